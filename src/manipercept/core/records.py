@@ -1,0 +1,129 @@
+"""Immutable records that flow between stages. Arrays are numpy; frames are said in names."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from manipercept.core.camera import CameraIntrinsics
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    """One registered colour + depth image.
+
+    Attributes:
+        color: (H, W, 3) uint8 RGB.
+        depth: (H, W) float32 metres; 0 or NaN = no reading.
+        intrinsics: camera model shared by colour and depth.
+        stamp: time in seconds.
+        name: stem of the frame (file name without extension, or a sequence number).
+        T_world_camera: camera pose when known (simulation, robot kinematics), else None.
+    """
+
+    color: np.ndarray
+    depth: np.ndarray
+    intrinsics: CameraIntrinsics
+    stamp: float = 0.0
+    name: str = ""
+    T_world_camera: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    """A stereo pair; ``T_left_right`` maps right-camera coordinates to the left camera."""
+
+    left: np.ndarray
+    right: np.ndarray
+    intrinsics_left: CameraIntrinsics
+    intrinsics_right: CameraIntrinsics
+    T_left_right: np.ndarray
+    stamp: float = 0.0
+    name: str = ""
+
+    @property
+    def baseline(self) -> float:
+        return float(np.linalg.norm(self.T_left_right[:3, 3]))
+
+
+@dataclass(frozen=True)
+class RangeScan:
+    """Points measured by a range sensor.
+
+    Attributes:
+        points_sensor: (N, 3) float64 points in the sensor frame at measurement time.
+        T_world_sensor: (N, 4, 4) pose per point (a swept profile scanner), or (4, 4) for all.
+        stamp: time of the first point in seconds.
+    """
+
+    points_sensor: np.ndarray
+    T_world_sensor: np.ndarray
+    stamp: float = 0.0
+
+    def points_world(self) -> np.ndarray:
+        """(N, 3) points in the world frame."""
+        T = self.T_world_sensor
+        if T.ndim == 2:
+            return self.points_sensor @ T[:3, :3].T + T[:3, 3]
+        return np.einsum("nij,nj->ni", T[:, :3, :3], self.points_sensor) + T[:, :3, 3]
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A detector's output for one object in one image.
+
+    Attributes:
+        box: (4,) float64 pixels x0, y0, x1, y1 (x1, y1 exclusive).
+        label: class name.
+        score: confidence in [0, 1].
+        mask: optional (H, W) bool instance mask.
+    """
+
+    box: np.ndarray
+    label: str
+    score: float = 1.0
+    mask: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "box", np.asarray(self.box, dtype=np.float64).reshape(4))
+
+
+@dataclass(frozen=True)
+class OrientedBox:
+    """Box with centre, full side lengths and rotation (columns = box axes) in some frame."""
+
+    center: np.ndarray
+    extent: np.ndarray
+    R: np.ndarray
+
+    def corners(self) -> np.ndarray:
+        """(8, 3) corner points."""
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+        return self.center + (signs * self.extent / 2.0) @ self.R.T
+
+    def to_dict(self) -> dict:
+        return {"center": self.center.tolist(), "extent": self.extent.tolist(), "rotation": self.R.tolist()}
+
+
+@dataclass(frozen=True)
+class ObjectEstimate:
+    """What the estimate stage says about one object in one frame, in ``frame_id`` coordinates.
+
+    Attributes:
+        label: class name.
+        centroid: (3,) metres.
+        num_points: points the estimate used.
+        obb: oriented bounding box of the points, when computed.
+        track_id: identity given by a tracker, None before tracking.
+        frame_id: coordinate frame of the numbers ("camera" or "world").
+        extras: named arrays a later stage adds (axis, approach normal, ...).
+    """
+
+    label: str
+    centroid: np.ndarray
+    num_points: int
+    obb: OrientedBox | None = None
+    track_id: int | None = None
+    frame_id: str = "camera"
+    extras: dict[str, np.ndarray] = field(default_factory=dict)

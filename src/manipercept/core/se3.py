@@ -1,0 +1,65 @@
+"""SE(3) helpers on 4x4 float64 matrices named ``T_a_b`` (maps coordinates in frame b to frame a)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def make_T(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
+    """Builds a 4x4 transform from a 3x3 rotation and a 3-vector translation."""
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if t is not None:
+        T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def invert(T_a_b: np.ndarray) -> np.ndarray:
+    """Returns T_b_a, using the rotation's transpose rather than a general inverse."""
+    R = T_a_b[:3, :3]
+    T_b_a = np.eye(4)
+    T_b_a[:3, :3] = R.T
+    T_b_a[:3, 3] = -R.T @ T_a_b[:3, 3]
+    return T_b_a
+
+
+def compose(*transforms: np.ndarray) -> np.ndarray:
+    """compose(T_a_b, T_b_c, ...) = T_a_b @ T_b_c @ ...; chain names must meet in the middle."""
+    T = np.eye(4)
+    for step in transforms:
+        T = T @ step
+    return T
+
+
+def apply(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
+    """Maps points (..., 3) given in frame b into frame a."""
+    points_b = np.asarray(points_b, dtype=np.float64)
+    return points_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle in radians of a rotation matrix (geodesic distance to the identity)."""
+    cos = (np.trace(R) - 1.0) / 2.0
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def rotation_from_axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues' formula for a unit (or non-unit) axis and an angle in radians."""
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+    """T_world_camera of an OpenCV camera (z forward, y down) at ``eye`` looking at ``target``."""
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:  # looking along ``up``: any perpendicular will do
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return make_T(np.column_stack([x, y, z]), eye)
