@@ -1,2 +1,131 @@
-def main():
-    raise SystemExit("not yet")
+"""Command line: a thin layer over pipelines, sim and eval. Heavy imports stay inside commands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEMO_SCENARIOS = ("tabletop",)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "command"):
+        parser.print_help()
+        return 2
+    from manipercept.errors import InputError
+
+    try:
+        return args.command(args) or 0
+    except InputError as error:
+        print(f"manipercept: error: {error}", file=sys.stderr)
+        return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="manipercept", description=__doc__)
+    commands = parser.add_subparsers(metavar="COMMAND")
+
+    demo = commands.add_parser("demo", help="run a simulated scenario end to end and print its results")
+    demo.add_argument("scenario", nargs="?", help="scenario name (default: a tour of every scenario)")
+    demo.add_argument("--episodes", type=int, default=2)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", type=Path, default=Path("runs/demo"))
+    demo.set_defaults(command=cmd_demo)
+
+    evaluate = commands.add_parser("eval", help="evaluate a scenario over episodes; writes metrics.json and report.md")
+    evaluate.add_argument("scenario", nargs="?")
+    evaluate.add_argument("--list", action="store_true", help="name the scenarios and exit")
+    evaluate.add_argument("--episodes", type=int, default=5)
+    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--out", type=Path)
+    evaluate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                          help="override a config field, e.g. --set scene.views=2 (repeatable)")
+    evaluate.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
+    evaluate.add_argument("--no-record", action="store_true", help="skip the rerun recording")
+    evaluate.set_defaults(command=cmd_eval)
+
+    bench = commands.add_parser("bench", help="time stages against baseline implementations, same run")
+    bench.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
+    bench.add_argument("--out", type=Path, default=Path("runs/bench"))
+    bench.add_argument("--repeats", type=int, default=5)
+    bench.set_defaults(command=cmd_bench)
+
+    info = commands.add_parser("info", help="what a frame folder, TUM folder, bag or cloud file holds")
+    info.add_argument("path", type=Path)
+    info.add_argument("--check", action="store_true", help="decode every frame; exit 2 at the first bad one")
+    info.set_defaults(command=cmd_info)
+    return parser
+
+
+def _experiment(name: str | None):
+    from manipercept.errors import InputError
+    from manipercept.experiments import registry
+
+    experiments = registry()
+    if name not in experiments:
+        raise InputError("scenario", f"unknown scenario {name!r}; choose from {', '.join(experiments)}")
+    return experiments[name]
+
+
+def cmd_eval(args) -> int:
+    import json
+
+    from manipercept.core.config import apply_overrides, to_dict
+    from manipercept.errors import InputError
+    from manipercept.experiments import registry
+    from manipercept.experiments.base import headline_table, run
+
+    if args.list:
+        for name, experiment in registry().items():
+            print(f"{name:20s} {experiment.summary}")
+        return 0
+    experiment = _experiment(args.scenario)
+    config = apply_overrides(experiment.default_config(), args.set)
+    if args.print_config:
+        print(json.dumps(to_dict(config), indent=2))
+        return 0
+    if args.out is None:
+        raise InputError("--out", "eval needs an output folder")
+    if args.episodes < 1:
+        raise InputError("--episodes", "must be at least 1")
+    result = run(experiment, config, args.episodes, args.seed, args.out, record=not args.no_record)
+    print(headline_table(experiment, result.metrics))
+    print(f"\nrun folder: {result.out_dir}")
+    return 130 if result.interrupted else 0
+
+
+def cmd_demo(args) -> int:
+    from manipercept.experiments.base import headline_table, run
+
+    names = [args.scenario] if args.scenario else list(DEMO_SCENARIOS)
+    for name in names:
+        experiment = _experiment(name)
+        result = run(experiment, experiment.default_config(), args.episodes, args.seed, args.out / name)
+        print(f"\n== {name}: {experiment.summary} ({result.episodes_done} episodes, seed {args.seed})")
+        print(headline_table(experiment, result.metrics))
+        print(f"run folder: {result.out_dir} (report.md, metrics.json, config.json, recording.rrd)")
+        if result.interrupted:
+            return 130
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from manipercept.eval.bench import run_benchmarks
+
+    run_benchmarks(args.names, args.out, args.repeats)
+    return 0
+
+
+def cmd_info(args) -> int:
+    from manipercept.io.inspect import info_lines
+
+    for line in info_lines(args.path, check=args.check):
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

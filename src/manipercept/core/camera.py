@@ -12,6 +12,9 @@ import cv2
 import numpy as np
 
 
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+
+
 @dataclass(frozen=True)
 class CameraIntrinsics:
     """Intrinsics of one camera.
@@ -84,7 +87,9 @@ class CameraIntrinsics:
         """(N, 3) rays (x/z, y/z, 1) through the pixels, with distortion removed."""
         pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
         if self.has_distortion:
-            xy = cv2.undistortPoints(pixels.reshape(-1, 1, 2), self.K, self.distortion).reshape(-1, 2)
+            # undistortPoints stops after 5 iterations, too few far from the centre of wide lenses.
+            xy = cv2.undistortPoints(pixels.reshape(-1, 1, 2), self.K, self.distortion,
+                                     criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
         else:
             xy = np.column_stack([(pixels[:, 0] - self.cx) / self.fx, (pixels[:, 1] - self.cy) / self.fy])
         return np.column_stack([xy, np.ones(len(xy))])

@@ -6,6 +6,7 @@ PyBullet's xyzw quaternions stay inside.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,6 +65,7 @@ class World:
         self.time_step = time_step
         self.time = 0.0
         self.objects: dict[int, SimObject] = {}
+        self._before_step: list[Callable[[World], None]] = []
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         p.setTimeStep(time_step, physicsClientId=self.client)
         p.setGravity(0, 0, gravity, physicsClientId=self.client)
@@ -114,10 +116,19 @@ class World:
         return body_id
 
     # -- time and state ---------------------------------------------------------------------
+    def add_before_step(self, hook: Callable[[World], None]) -> None:
+        """Runs ``hook(world)`` before every physics step (kinematic bodies, conveyors)."""
+        self._before_step.append(hook)
+
+    def remove_before_step(self, hook: Callable[[World], None]) -> None:
+        self._before_step.remove(hook)
+
     def step(self, steps: int = 1) -> None:
         for _ in range(steps):
+            for hook in self._before_step:
+                hook(self)
             p.stepSimulation(physicsClientId=self.client)
-        self.time += steps * self.time_step
+            self.time += self.time_step
 
     def settle(self, seconds: float = 1.0) -> None:
         """Steps until objects come to rest (or ``seconds`` have passed)."""

@@ -1,0 +1,1 @@
+"""Simulated scenes, one module per scenario: world building, camera paths and ground truth."""

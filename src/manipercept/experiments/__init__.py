@@ -1,0 +1,16 @@
+"""Experiments: a simulated scenario, the system's pipeline and its metrics, run episode by episode.
+
+This is the one layer that joins ``sim`` (truth) with ``pipelines`` (estimates) and ``eval``.
+"""
+
+from __future__ import annotations
+
+from manipercept.experiments.base import Experiment
+
+
+def registry() -> dict[str, Experiment]:
+    """Scenario name -> experiment; imported lazily so the CLI starts fast."""
+    from manipercept.experiments.tabletop import TabletopExperiment
+
+    experiments = [TabletopExperiment()]
+    return {experiment.name: experiment for experiment in experiments}

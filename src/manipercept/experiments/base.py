@@ -1,0 +1,108 @@
+"""The experiment protocol and the episode loop that writes a run folder."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from manipercept.core.config import to_dict
+from manipercept.core.files import atomic_write_json
+from manipercept.eval.report import Report, format_number
+from manipercept.viz.recording import Recorder
+
+
+class Experiment(Protocol):
+    """A scenario with its pipeline and metrics."""
+
+    name: str
+    summary: str
+
+    def default_config(self) -> Any: ...
+
+    def run_episode(self, config: Any, seed: int, recorder: Recorder,
+                    progress: Callable[[str], None]) -> dict: ...
+
+    def metrics(self, episodes: list[dict]) -> dict[str, float]: ...
+
+    def headline(self, metrics: dict[str, float]) -> list[tuple[str, str]]:
+        """(metric key, reference text such as the paper's figure) rows of the printed table."""
+        ...
+
+    def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None: ...
+
+
+@dataclass
+class RunResult:
+    metrics: dict[str, float]
+    episodes_done: int
+    interrupted: bool
+    out_dir: Path
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Independent, reproducible seed per episode."""
+    return int(__import__("numpy").random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: Path, record: bool = True,
+        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True)) -> RunResult:
+    """Runs episodes, keeping each finished one; Ctrl-C ends the run with the episodes done.
+
+    Writes ``config.json`` first, then ``episodes.jsonl`` as episodes finish, then
+    ``metrics.json``, ``report.md`` and plots, and ``recording.rrd`` (the first episode).
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out_dir / "config.json", {"scenario": experiment.name, "episodes": episodes, "seed": seed,
+                                                **to_dict(config)})
+    results: list[dict] = []
+    interrupted = False
+    episodes_log = out_dir / "episodes.jsonl"
+    episodes_log.unlink(missing_ok=True)
+    try:
+        for episode in range(episodes):
+            recorder = Recorder(out_dir / "recording.rrd" if record and episode == 0 else None)
+            try:
+                result = experiment.run_episode(config, episode_seed(seed, episode), recorder,
+                                                lambda text, e=episode: log(f"[{experiment.name}] episode {e + 1}/{episodes}: {text}"))
+            finally:
+                recorder.close()
+            result["episode"] = episode
+            results.append(result)
+            with episodes_log.open("a") as stream:
+                stream.write(json.dumps(result, default=_plain) + "\n")
+            log(f"[{experiment.name}] episode {episode + 1}/{episodes} done")
+    except KeyboardInterrupt:
+        interrupted = True
+        log(f"[{experiment.name}] interrupted: keeping {len(results)} finished episode(s)")
+    metrics = experiment.metrics(results) if results else {}
+    metrics["episodes"] = len(results)
+    atomic_write_json(out_dir / "metrics.json", metrics)
+    report = Report(out_dir, f"{experiment.name}: {experiment.summary}")
+    report.text(f"{len(results)} episode(s), seed {seed}{' (interrupted)' if interrupted else ''}. "
+                "Configuration in `config.json`, metrics in `metrics.json`.")
+    if results:
+        experiment.write_report(report, results, metrics)
+    report.write()
+    return RunResult(metrics, len(results), interrupted, out_dir)
+
+
+def headline_table(experiment: Experiment, metrics: dict[str, float]) -> str:
+    """The table printed at the end of eval and demo."""
+    rows = [(key, format_number(metrics.get(key, float("nan"))), reference)
+            for key, reference in experiment.headline(metrics)]
+    width_key = max(len(r[0]) for r in rows)
+    width_value = max(len(r[1]) for r in rows)
+    lines = [f"{'metric'.ljust(width_key)}  {'value'.rjust(width_value)}  reference",
+             f"{'-' * width_key}  {'-' * width_value}  ---------"]
+    lines += [f"{k.ljust(width_key)}  {v.rjust(width_value)}  {ref}" for k, v, ref in rows]
+    return "\n".join(lines)
+
+
+def _plain(value):
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(type(value).__name__)

@@ -1,0 +1,173 @@
+"""tabletop: primitives on a table, oracle detections, centroids by point mean and minimal OBB.
+
+Errors are per axis in the camera frame (x right, y down, z forward), as seed 000's tables
+give them, and in 3-D; both centroid methods run on the same frames and detections.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.se3 import apply, invert
+from manipercept.detect.oracle import OracleConfig, OracleDetector
+from manipercept.estimate.centroid import CENTROID_METHODS
+from manipercept.eval.matching import match_detections
+from manipercept.eval.metrics import per_axis_error, summary
+from manipercept.eval.report import Report
+from manipercept.pipelines.tabletop import TabletopPipeline, TabletopPipelineConfig
+from manipercept.sim.camera import RGBDCamera
+from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
+from manipercept.sim.scenarios.tabletop import TabletopSceneConfig, build_tabletop, sample_camera_pose
+from manipercept.sim.world import World
+from manipercept.viz.recording import Recorder
+
+
+@dataclass(frozen=True)
+class TabletopConfig:
+    scene: TabletopSceneConfig = field(default_factory=TabletopSceneConfig)
+    depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
+    image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
+    detector: OracleConfig = field(default_factory=OracleConfig)
+    pipeline: TabletopPipelineConfig = field(default_factory=TabletopPipelineConfig)
+
+
+class TabletopExperiment:
+    name = "tabletop"
+    summary = "centroids of primitives on a table from one RGB-D camera"
+
+    def default_config(self) -> TabletopConfig:
+        return TabletopConfig()
+
+    def run_episode(self, config: TabletopConfig, seed: int, recorder: Recorder, progress) -> dict:
+        sensor_rng, detector_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+        scene = config.scene
+        intrinsics = CameraIntrinsics.from_fov(scene.width, scene.height, np.radians(scene.fov_y_deg))
+        pipelines = {method: TabletopPipeline(dataclasses.replace(config.pipeline, centroid_method=method))
+                     for method in CENTROID_METHODS}
+        rows, frame_ms = [], {method: [] for method in pipelines}
+        counts = dict.fromkeys(("visible", "detections", "found", "false_positives", "label_errors", "skipped"), 0)
+        with World(seed) as world:
+            bodies = build_tabletop(world, scene)
+            labels = {body: world.objects[body].label for body in bodies}
+            captures = {}
+            oracle = OracleDetector(lambda frame: (captures[frame.name].instance_mask, labels), detector_rng,
+                                    config.detector)
+            for view in range(scene.views):
+                camera = RGBDCamera(intrinsics, sample_camera_pose(world.rng, scene), noise=config.depth_noise,
+                                    image_noise=config.image_noise)
+                capture = camera.capture(world, sensor_rng)
+                frame = dataclasses.replace(capture.frame, name=f"{view:04d}")
+                captures[frame.name] = capture
+                detections = oracle.detect(frame)
+                matched = match_detections(detections, capture.instance_mask, labels)
+                T_camera_world = invert(frame.T_world_camera)
+                visible = {b for b in bodies if np.count_nonzero(capture.instance_mask == b) >= config.detector.min_visible_pixels}
+                counts["visible"] += len(visible)
+                counts["detections"] += len(detections)
+                counts["found"] += len({m for m in matched if m is not None} & visible)
+                counts["false_positives"] += sum(m is None for m in matched)
+                counts["label_errors"] += sum(m is not None and d.label != labels[m] for d, m in zip(detections, matched))
+                for method, pipeline in pipelines.items():
+                    start = time.perf_counter_ns()
+                    result = pipeline.process(frame, detections)
+                    frame_ms[method].append((time.perf_counter_ns() - start) / 1e6)
+                    if method == config.pipeline.centroid_method:
+                        counts["skipped"] += len(result.skipped)
+                        self._record(recorder, world.time + view, frame, capture, detections, result)
+                    for estimate, index in zip(result.estimates, result.estimate_detection):
+                        body = matched[index]
+                        if body is None:
+                            continue
+                        truth = apply(T_camera_world, world.centroid_world(body))
+                        rows.append({"view": view, "method": method, "shape": world.objects[body].shape,
+                                     "estimate": estimate.centroid.tolist(), "truth": truth.tolist(),
+                                     "num_points": estimate.num_points, "depth": float(truth[2])})
+                progress(f"view {view + 1}/{scene.views}, {len(detections)} detections")
+        return {"rows": rows, "frame_ms": frame_ms, "counts": counts, "frames": scene.views,
+                "primary_method": config.pipeline.centroid_method}
+
+    @staticmethod
+    def _record(recorder: Recorder, t: float, frame, capture, detections, result) -> None:
+        if not recorder.enabled:
+            return
+        recorder.set_time(t, frame=int(frame.name))
+        recorder.image("camera/rgb", frame.color)
+        recorder.depth("camera/depth", frame.depth)
+        recorder.segmentation("camera/instances", capture.instance_mask + 1)
+        recorder.detections("camera/rgb/detections", detections)
+        recorder.estimates("camera_frame/estimates", result.estimates)
+
+    def metrics(self, episodes: list[dict]) -> dict[str, float]:
+        primary = episodes[0]["primary_method"]
+        metrics: dict[str, float] = {"frames": sum(e["frames"] for e in episodes)}
+        for method in CENTROID_METHODS:
+            errors = _errors(episodes, method)
+            stats = per_axis_error(errors[0], errors[1]) if len(errors[0]) else None
+            for key in ("mean", "median", "max"):
+                value = stats["3d"][key] * 1000 if stats else float("nan")
+                metrics[f"centroid_error_3d_mm_{key}_{method}"] = value
+                if method == primary:
+                    metrics[f"centroid_error_3d_mm_{key}"] = value
+        times = np.concatenate([e["frame_ms"][primary] for e in episodes])
+        metrics["frame_time_ms_median"] = float(np.median(times))
+        metrics["frame_time_ms_p95"] = float(np.percentile(times, 95))
+        counts = {key: sum(e["counts"][key] for e in episodes) for key in episodes[0]["counts"]}
+        metrics["estimates"] = len(_errors(episodes, primary)[0])
+        metrics["detection_recall"] = counts["found"] / max(counts["visible"], 1)
+        metrics["false_positives_per_frame"] = counts["false_positives"] / max(metrics["frames"], 1)
+        metrics["label_error_rate"] = counts["label_errors"] / max(counts["detections"], 1)
+        metrics["skipped_detections"] = counts["skipped"]
+        return metrics
+
+    def headline(self, metrics):
+        return [("centroid_error_3d_mm_mean", "mean 3-D error, primary method (camera frame)"),
+                ("centroid_error_3d_mm_max", "worst 3-D error"),
+                ("centroid_error_3d_mm_mean_mean", "point mean (surface-biased)"),
+                ("centroid_error_3d_mm_mean_obb", "minimal-OBB centre (seed 000's method)"),
+                ("detection_recall", "oracle detector with misses"),
+                ("false_positives_per_frame", "oracle false positives"),
+                ("frames", ""), ("estimates", ""),
+                ("frame_time_ms_median", "perception per frame, detector excluded"),
+                ("frame_time_ms_p95", "")]
+
+    def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
+        report.heading("Centroid error per axis (camera frame, mm)")
+        report.text("Signed error estimate - truth over every matched object in every frame; z is along the "
+                    "optical axis, where surface-only methods are biased toward the camera.")
+        rows = []
+        for method in CENTROID_METHODS:
+            estimates, truths = _errors(episodes, method)
+            if not len(estimates):
+                continue
+            stats = per_axis_error(estimates, truths)
+            for axis in ("x", "y", "z", "3d"):
+                s = stats[axis]
+                rows.append([method, axis, s["mean"] * 1e3, s["std"] * 1e3, s["min"] * 1e3, s["max"] * 1e3])
+        report.table(["method", "axis", "mean", "std", "min", "max"], rows)
+        groups = {}
+        for method in CENTROID_METHODS:
+            for shape in ("box", "cylinder", "sphere"):
+                estimates, truths = _errors(episodes, method, shape)
+                groups[f"{method}\n{shape}"] = np.linalg.norm(estimates - truths, axis=1) * 1e3 if len(estimates) else []
+        report.box_plot("centroid_error_by_shape", groups, "3-D error [mm]", "Centroid error by method and shape")
+        report.heading("Detector (oracle with realistic errors)")
+        report.table(["recall", "false positives / frame", "label error rate", "skipped detections"],
+                     [[metrics["detection_recall"], metrics["false_positives_per_frame"],
+                       metrics["label_error_rate"], metrics["skipped_detections"]]])
+        report.heading("Runtime per frame (ms, detector excluded)")
+        samples = {m: np.concatenate([e["frame_ms"][m] for e in episodes]) for m in CENTROID_METHODS}
+        report.table(["method", "mean", "std", "min", "max", "median"],
+                     [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))] for m, v in samples.items()])
+        report.timing_plot("frame_time", samples, "Perception time per frame")
+
+
+def _errors(episodes: list[dict], method: str, shape: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    rows = [r for e in episodes for r in e["rows"] if r["method"] == method and (shape is None or r["shape"] == shape)]
+    estimates = np.array([r["estimate"] for r in rows]).reshape(-1, 3)
+    truths = np.array([r["truth"] for r in rows]).reshape(-1, 3)
+    return estimates, truths

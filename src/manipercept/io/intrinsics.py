@@ -1,0 +1,139 @@
+"""Camera intrinsics files: Open3D ``PinholeCameraIntrinsic`` JSON and PCL ImageGrabber XML."""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from manipercept.core import CameraIntrinsics
+from manipercept.errors import InputError
+from manipercept.io._atomic import write_text_atomic
+
+
+def _number(value: object, path: Path, key: str) -> float:
+    # bool is an int in Python, but `true` is no focal length.
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(path, f"{key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _numbers(value: object, path: Path, key: str, count: int | None = None) -> np.ndarray:
+    if not isinstance(value, list) or (count is not None and len(value) != count):
+        raise InputError(path, f"{key} must be a list of {count or 'some'} numbers, got {value!r}")
+    return np.array([_number(v, path, key) for v in value])
+
+
+def _size(value: object, path: Path, key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise InputError(path, f"{key} must be a positive integer, got {value!r}")
+    return value
+
+
+def read_intrinsics_json(path: str | Path, default_depth_scale: float = 1000.0) -> tuple[CameraIntrinsics, float]:
+    """Reads Open3D's ``PinholeCameraIntrinsic`` JSON with an optional ``depth_scale`` key.
+
+    The file holds ``width``, ``height`` and ``intrinsic_matrix``: the 9 entries of K in
+    column-major order (``[fx, 0, 0, 0, fy, 0, cx, cy, 1]``), as Open3D writes them. Optional
+    keys: ``depth_scale`` (depth image units per metre) and ``distortion`` (OpenCV k1, k2,
+    p1, p2, k3).
+
+    Args:
+        path: the JSON file.
+        default_depth_scale: depth scale when the file has no ``depth_scale`` key.
+
+    Returns:
+        The intrinsics and the depth scale in units per metre.
+
+    Raises:
+        InputError: the file is missing, not JSON, or a key is missing or not numeric.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file is missing")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise InputError(path, f"not valid JSON ({error})") from None
+    if not isinstance(data, dict):
+        raise InputError(path, "expected a JSON object with width, height and intrinsic_matrix")
+    missing = [key for key in ("width", "height", "intrinsic_matrix") if key not in data]
+    if missing:
+        raise InputError(path, f"missing key(s) {', '.join(missing)}")
+    K = _numbers(data["intrinsic_matrix"], path, "intrinsic_matrix", 9).reshape(3, 3, order="F")
+    distortion = _numbers(data.get("distortion", [0.0] * 5), path, "distortion")
+    depth_scale = _number(data.get("depth_scale", default_depth_scale), path, "depth_scale")
+    if depth_scale <= 0:
+        raise InputError(path, f"depth_scale must be positive, got {depth_scale}")
+    intrinsics = CameraIntrinsics(K, _size(data["width"], path, "width"), _size(data["height"], path, "height"), distortion)
+    return intrinsics, depth_scale
+
+
+def write_intrinsics_json(path: str | Path, intrinsics: CameraIntrinsics, depth_scale: float = 1000.0) -> None:
+    """Writes intrinsics as Open3D JSON (K column-major) plus ``depth_scale``, atomically.
+
+    ``distortion`` is written only when the model has distortion (Open3D ignores the key).
+    """
+    data = {
+        "width": intrinsics.width,
+        "height": intrinsics.height,
+        "intrinsic_matrix": intrinsics.K.ravel(order="F").tolist(),
+        "depth_scale": float(depth_scale),
+    }
+    if intrinsics.has_distortion:
+        data["distortion"] = intrinsics.distortion.tolist()
+    write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def read_pcl_grabber_xml(path: str | Path, width: int, height: int) -> tuple[CameraIntrinsics, float]:
+    """Reads the intrinsics XML that PCL's ImageGrabber keeps beside each frame.
+
+    The file has two top-level elements, ``<rgb>`` and ``<depth>``, each with
+    ``focal_length_x/y`` and ``principal_point_x/y``; ``<depth>`` also has
+    ``z_multiplication_factor`` (metres per depth unit, 0.001 by default). The ``<depth>``
+    block gives the model, as PCL builds its clouds from it; the file has no image size.
+
+    Args:
+        path: the XML file.
+        width: image width in pixels.
+        height: image height in pixels.
+
+    Returns:
+        The intrinsics and the depth scale in units per metre (1 / z_multiplication_factor).
+
+    Raises:
+        InputError: the file is missing, not XML, or lacks a depth value.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file is missing")
+    text = path.read_text()
+    # Two root elements are not well-formed XML: wrap them in one (after the declaration).
+    if text.startswith("<?xml"):
+        text = text.split("?>", 1)[1]
+    try:
+        depth = ET.fromstring(f"<grabber>{text}</grabber>").find("depth")
+    except ET.ParseError as error:
+        raise InputError(path, f"not valid XML ({error})") from None
+    if depth is None:
+        raise InputError(path, "no <depth> element")
+
+    def value(tag: str, default: float | None = None) -> float:
+        element = depth.find(tag)
+        if element is None and default is not None:
+            return default
+        try:
+            return float(element.text)  # type: ignore[union-attr, arg-type]
+        except (AttributeError, TypeError, ValueError):
+            raise InputError(path, f"<depth><{tag}> missing or not a number") from None
+
+    fx, fy = value("focal_length_x"), value("focal_length_y")
+    cx, cy = value("principal_point_x"), value("principal_point_y")
+    z_factor = value("z_multiplication_factor", 0.001)
+    if z_factor <= 0:
+        raise InputError(path, f"z_multiplication_factor must be positive, got {z_factor}")
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return CameraIntrinsics(K, width, height), 1.0 / z_factor

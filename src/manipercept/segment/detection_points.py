@@ -1,0 +1,73 @@
+"""An object's points from its detection: the mask (or the box) on the organized point map.
+
+Mask edges carry the depth sensor's worst errors (flying pixels, mixed foreground and
+background), so the mask is eroded first. A box without a mask also holds the background;
+there the points nearest the camera are kept, up to the deepest an object may be.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import cv2
+import numpy as np
+
+from manipercept.core.records import Detection
+
+
+class SkipReason(str, Enum):
+    """Why a detection gave no object points (reported, never raised)."""
+
+    OUTSIDE_IMAGE = "box outside the image"
+    EMPTY_BOX = "empty box"
+    NO_DEPTH = "no valid depth in the box"
+    TOO_FEW_POINTS = "too few points"
+
+
+@dataclass(frozen=True)
+class ObjectPointsConfig:
+    """Attributes:
+    mask_erosion_px: pixels removed from the mask's edge before taking points.
+    max_object_depth: for box-only detections, metres kept behind the nearest surface.
+    min_points: fewer valid points than this and the detection is skipped.
+    """
+
+    mask_erosion_px: int = 2
+    max_object_depth: float = 0.3
+    min_points: int = 20
+
+
+def object_points(point_map: np.ndarray, detection: Detection,
+                  config: ObjectPointsConfig = ObjectPointsConfig()) -> tuple[np.ndarray, SkipReason | None]:
+    """(N, 3) camera-frame points of the detected object, or an empty array and the reason.
+
+    Args:
+        point_map: (H, W, 3) organized points, NaN where there is no depth.
+        detection: box in pixels and optional (H, W) mask.
+    """
+    height, width = point_map.shape[:2]
+    x0, y0, x1, y1 = detection.box
+    if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
+        return np.empty((0, 3), np.float32), SkipReason.OUTSIDE_IMAGE
+    c0, r0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+    c1, r1 = min(int(np.ceil(x1)), width), min(int(np.ceil(y1)), height)
+    if c1 - c0 < 1 or r1 - r0 < 1:
+        return np.empty((0, 3), np.float32), SkipReason.EMPTY_BOX
+    window = point_map[r0:r1, c0:c1]
+    valid = np.isfinite(window[..., 2])
+    if not valid.any():
+        return np.empty((0, 3), np.float32), SkipReason.NO_DEPTH
+    if detection.mask is not None and detection.mask.shape == (height, width):
+        region = detection.mask[r0:r1, c0:c1].astype(np.uint8)
+        if config.mask_erosion_px > 0:
+            size = 2 * config.mask_erosion_px + 1
+            region = cv2.erode(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+        points = window[valid & region.astype(bool)]
+    else:
+        points = window[valid]
+        nearest = np.percentile(points[:, 2], 2)
+        points = points[points[:, 2] <= nearest + config.max_object_depth]
+    if len(points) < config.min_points:
+        return np.empty((0, 3), np.float32), SkipReason.TOO_FEW_POINTS
+    return points, None

@@ -1,0 +1,380 @@
+"""Simulated arms from pybullet_data: forward kinematics, verified IK and timed joint motions.
+
+An :class:`Arm` is a fixed-base serial arm (Franka Panda by default, KUKA iiwa 7-DoF or the
+UFactory xArm6 6-DoF) at ``T_world_base``. Tools and cameras ride on the flange at a fixed
+``T_flange_tool``; this module only does their poses, the tools live in ``grippers.py`` and the
+sensors in ``camera.py``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from manipercept.core.se3 import invert, rotation_angle
+from manipercept.sim.world import T_to_pose, World, pose_to_T
+
+TickCallback = Callable[[float], None]
+"""Called with the world time in seconds at the requested rate while an arm moves or dwells."""
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """What the code needs to know about one arm's URDF.
+
+    Attributes:
+        urdf: path relative to pybullet_data.
+        flange_link: name of the end-effector (flange) link; tools are mounted on its frame.
+        rest_pose: arm joint angles in radians the IK's null space pulls towards (flange down).
+        finger_joints: names of gripper finger joints in the URDF (not arm joints).
+        grasp_link: name of a link marking the fingers' grasp centre, or "" if none.
+    """
+
+    urdf: str
+    flange_link: str
+    rest_pose: tuple[float, ...]
+    finger_joints: tuple[str, ...] = ()
+    grasp_link: str = ""
+
+
+ARM_MODELS: dict[str, ArmModel] = {
+    # panda_link8 is the flange; panda_hand sits on it turned -45 deg about z, and
+    # panda_grasptarget marks the point between the fingertips.
+    "panda": ArmModel("franka_panda/panda.urdf", "panda_link8", (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),
+                      ("panda_finger_joint1", "panda_finger_joint2"), "panda_grasptarget"),
+    "iiwa": ArmModel("kuka_iiwa/model.urdf", "lbr_iiwa_link_7", (0.0, 0.5, 0.0, -1.3, 0.0, 1.35, 0.0)),
+    # The 6-DoF arm for the conveyor system; link6 carries the flange.
+    "xarm6": ArmModel("xarm/xarm6_robot.urdf", "link6", (0.0, -0.3, -1.0, 0.0, 1.3, 0.0)),
+}
+
+
+@dataclass
+class ArmConfig:
+    """Arm model, IK tolerances and motor settings.
+
+    Attributes:
+        model: key of :data:`ARM_MODELS` ("panda", "iiwa" or "xarm6").
+        ik_position_tolerance_m: IK succeeds when the flange is this close to its target.
+        ik_orientation_tolerance_rad: ... and its rotation this close.
+        ik_rounds: IK refinement rounds checked against the true forward kinematics.
+        motor_force_scale: multiplies the URDF joint efforts used as motor force limits.
+        position_gain: PyBullet position-control gain (0-1) while tracking a trajectory.
+        velocity_gain: PyBullet velocity-control gain (0-1) while tracking a trajectory.
+        settle_s: longest time a motion keeps holding its goal after the trajectory ends,
+            waiting for the tool to come within the IK tolerances.
+    """
+
+    model: str = "panda"
+    ik_position_tolerance_m: float = 1e-3
+    ik_orientation_tolerance_rad: float = float(np.radians(1.0))
+    ik_rounds: int = 40
+    motor_force_scale: float = 1.0
+    position_gain: float = 0.3
+    velocity_gain: float = 1.0
+    settle_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class MotionResult:
+    """How a timed motion ended.
+
+    Attributes:
+        reached: the flange came within the IK tolerances of its goal.
+        position_error_m: flange position error at the end.
+        orientation_error_rad: flange rotation error at the end.
+        duration_s: simulated time the motion took, settling included.
+    """
+
+    reached: bool
+    position_error_m: float
+    orientation_error_rad: float
+    duration_s: float
+
+
+class UnreachableError(ValueError):
+    """The arm has no joint solution for a requested tool pose."""
+
+
+def min_jerk(s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-jerk profile and its derivative at normalised time ``s`` in [0, 1].
+
+    Returns:
+        (progress, d progress / d s), both 0 at the ends except progress(1) = 1.
+    """
+    s = np.clip(s, 0.0, 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4
+
+
+def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """(position distance in m, rotation angle in rad) between two poses of the same frame."""
+    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+
+
+class Arm:
+    """A fixed-base arm loaded into a world.
+
+    Args:
+        world: the world to load into.
+        config: model and control settings.
+        T_world_base: pose of the arm's base link.
+
+    Attributes:
+        body_id: PyBullet body id.
+        arm_joints: joint indices of the arm (7 or 6), base to tip.
+        flange_link: link index of the flange.
+        lower, upper: (n,) arm joint limits in radians.
+    """
+
+    def __init__(self, world: World, config: ArmConfig | None = None, T_world_base: np.ndarray | None = None) -> None:
+        self.world = world
+        self.config = config or ArmConfig()
+        if self.config.model not in ARM_MODELS:
+            raise ValueError(f"unknown arm model {self.config.model!r}; choose from {', '.join(ARM_MODELS)}")
+        self.model = ARM_MODELS[self.config.model]
+        self._c = world.client
+        position, quat = T_to_pose(np.eye(4) if T_world_base is None else T_world_base)
+        self.body_id = p.loadURDF(self.model.urdf, position, quat, useFixedBase=True, physicsClientId=self._c)
+
+        self._link_by_name: dict[str, int] = {}
+        self._joint_by_name: dict[str, int] = {}
+        # PyBullet's IK works on every movable joint (DoF) in index order, fingers included.
+        self._dof_joints: list[int] = []
+        efforts = {}
+        for j in range(p.getNumJoints(self.body_id, physicsClientId=self._c)):
+            info = p.getJointInfo(self.body_id, j, physicsClientId=self._c)
+            self._joint_by_name[info[1].decode()] = j
+            self._link_by_name[info[12].decode()] = j
+            if info[2] != p.JOINT_FIXED:
+                self._dof_joints.append(j)
+                efforts[j] = info[10]
+        fingers = {self._joint_by_name[name] for name in self.model.finger_joints}
+        self.arm_joints = [j for j in self._dof_joints if j not in fingers]
+        self.flange_link = self.link_index(self.model.flange_link)
+        self._dof_lower, self._dof_upper = (np.array([p.getJointInfo(self.body_id, j, physicsClientId=self._c)[k]
+                                                      for j in self._dof_joints]) for k in (8, 9))
+        self._arm_in_dof = np.array([self._dof_joints.index(j) for j in self.arm_joints])
+        self.lower = self._dof_lower[self._arm_in_dof]
+        self.upper = self._dof_upper[self._arm_in_dof]
+        self.rest_pose = np.array(self.model.rest_pose, dtype=np.float64)
+        self._forces = np.array([efforts[j] for j in self.arm_joints]) * self.config.motor_force_scale
+        self.reset_joints(self.rest_pose)
+
+    # -- kinematics ---------------------------------------------------------------------------
+    @property
+    def dof(self) -> int:
+        return len(self.arm_joints)
+
+    def link_index(self, name: str) -> int:
+        """Index of a link by its URDF name (-1 for the base link)."""
+        if name not in self._link_by_name:
+            base = p.getBodyInfo(self.body_id, physicsClientId=self._c)[0].decode()
+            if name == base:
+                return -1
+            raise KeyError(f"{self.model.urdf} has no link {name!r}")
+        return self._link_by_name[name]
+
+    def joint_index(self, name: str) -> int:
+        """Index of a joint by its URDF name."""
+        return self._joint_by_name[name]
+
+    def T_world_link(self, link_index: int) -> np.ndarray:
+        """Pose of a link's URDF frame (not its centre of mass); -1 is the base."""
+        if link_index == -1:
+            # The base's reported pose is its inertial frame; undo the inertial offset.
+            position, quat = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self._c)
+            dyn = p.getDynamicsInfo(self.body_id, -1, physicsClientId=self._c)
+            return pose_to_T(position, quat) @ invert(pose_to_T(dyn[3], dyn[4]))
+        state = p.getLinkState(self.body_id, link_index, computeForwardKinematics=True, physicsClientId=self._c)
+        return pose_to_T(state[4], state[5])
+
+    def T_world_flange(self) -> np.ndarray:
+        """Pose of the flange frame, the frame tools are mounted on."""
+        return self.T_world_link(self.flange_link)
+
+    def T_world_tool(self, T_flange_tool: np.ndarray) -> np.ndarray:
+        """Pose of a tool or camera mounted rigidly on the flange at ``T_flange_tool``."""
+        return self.T_world_flange() @ T_flange_tool
+
+    def T_flange_link(self, link_name: str) -> np.ndarray:
+        """Fixed offset of a link rigidly attached behind the flange (e.g. the Panda's grasp target)."""
+        return invert(self.T_world_flange()) @ self.T_world_link(self.link_index(link_name))
+
+    def joint_positions(self) -> np.ndarray:
+        """(n,) current arm joint angles in radians."""
+        states = p.getJointStates(self.body_id, self.arm_joints, physicsClientId=self._c)
+        return np.array([s[0] for s in states])
+
+    def reset_joints(self, q: np.ndarray) -> None:
+        """Teleports the arm to ``q`` (no dynamics) and holds it there with the motors."""
+        q = np.asarray(q, dtype=np.float64)
+        for j, value in zip(self.arm_joints, q):
+            p.resetJointState(self.body_id, j, float(value), 0.0, physicsClientId=self._c)
+        self._command(q, np.zeros_like(q))
+
+    def forward_kinematics(self, q: np.ndarray) -> np.ndarray:
+        """T_world_flange at joint angles ``q``, leaving the arm's state untouched."""
+        with self._joints_set_to(q):
+            return self.T_world_flange()
+
+    def solve_ik(self, T_world_tool: np.ndarray, T_flange_tool: np.ndarray | None = None,
+                 q_seed: np.ndarray | None = None) -> np.ndarray | None:
+        """Joint angles that put the tool at ``T_world_tool``, or None if none is found.
+
+        PyBullet's null-space IK (pulled to the rest pose, within joint limits) gives a first
+        solution; plain IK rounds from there remove the residual the null-space term leaves,
+        each round checked against the true forward kinematics. Tried from ``q_seed`` (default:
+        the current joints) and then from the rest pose.
+
+        Args:
+            T_world_tool: target pose of the tool.
+            T_flange_tool: the tool's fixed offset on the flange (identity: the flange itself).
+            q_seed: (n,) joint angles to start from.
+
+        Returns:
+            (n,) joint angles within the limits whose flange pose is within the configured
+            position and orientation tolerances, or None.
+        """
+        T_flange_tool = np.eye(4) if T_flange_tool is None else T_flange_tool
+        T_world_flange = T_world_tool @ invert(T_flange_tool)
+        position, quat = T_to_pose(T_world_flange)
+        seeds = [self.joint_positions() if q_seed is None else np.asarray(q_seed, dtype=np.float64), self.rest_pose]
+        dof_rest = self._dof_positions()
+        dof_rest[self._arm_in_dof] = self.rest_pose
+        best_q, best_error = None, np.inf
+        for seed in seeds:
+            with self._joints_set_to(seed):
+                solution = p.calculateInverseKinematics(
+                    self.body_id, self.flange_link, position, quat, lowerLimits=self._dof_lower.tolist(),
+                    upperLimits=self._dof_upper.tolist(), jointRanges=(self._dof_upper - self._dof_lower).tolist(),
+                    restPoses=dof_rest.tolist(), maxNumIterations=100, residualThreshold=1e-6,
+                    physicsClientId=self._c)
+                for _ in range(self.config.ik_rounds):
+                    q = np.clip(np.asarray(solution)[self._arm_in_dof], self.lower, self.upper)
+                    self._set_joint_states(q)
+                    error_m, error_rad = pose_error(self.T_world_flange(), T_world_flange)
+                    # Error in units of the tolerances; aim well inside them, accept just inside.
+                    error = max(error_m / self.config.ik_position_tolerance_m,
+                                error_rad / self.config.ik_orientation_tolerance_rad)
+                    if error < best_error:
+                        best_q, best_error = q, error
+                    if error < 0.05:
+                        return q
+                    solution = p.calculateInverseKinematics(self.body_id, self.flange_link, position, quat,
+                                                            maxNumIterations=20, residualThreshold=1e-7,
+                                                            physicsClientId=self._c)
+            if best_error < 1.0:
+                return best_q
+        return None
+
+    # -- timed motion -------------------------------------------------------------------------
+    def move_to(self, world: World, T_world_tool: np.ndarray, duration_s: float,
+                T_flange_tool: np.ndarray | None = None, callback: TickCallback | None = None,
+                callback_hz: float | None = None) -> MotionResult:
+        """Moves the tool to ``T_world_tool`` along a minimum-jerk joint-space path.
+
+        Args:
+            world: the world to step (its before-step hooks run too).
+            T_world_tool: goal pose of the tool.
+            duration_s: time of the trajectory (settling may add up to ``config.settle_s``).
+            T_flange_tool: the tool's offset on the flange (identity: the flange).
+            callback: called with the world time at ``callback_hz`` (every physics step if
+                None) over the half-open interval [start, end), so a move followed by a
+                dwell ticks without a duplicate; e.g. to capture camera frames while moving.
+            callback_hz: callback rate in Hz.
+
+        Raises:
+            UnreachableError: IK found no solution; the arm does not move.
+        """
+        q_goal = self.solve_ik(T_world_tool, T_flange_tool)
+        if q_goal is None:
+            raise UnreachableError(f"no IK solution for tool position {np.round(T_world_tool[:3, 3], 4).tolist()}")
+        T_goal = T_world_tool @ invert(np.eye(4) if T_flange_tool is None else T_flange_tool)
+        return self._track(world, q_goal, T_goal, duration_s, callback, callback_hz)
+
+    def move_joints(self, world: World, q_goal: np.ndarray, duration_s: float, callback: TickCallback | None = None,
+                    callback_hz: float | None = None) -> MotionResult:
+        """Moves to joint angles ``q_goal`` along a minimum-jerk path under position control.
+
+        The same arguments as :meth:`move_to`; the goal is given in joint space.
+        """
+        q_goal = np.clip(np.asarray(q_goal, dtype=np.float64), self.lower, self.upper)
+        return self._track(world, q_goal, self.forward_kinematics(q_goal), duration_s, callback, callback_hz)
+
+    def _track(self, world: World, q_goal: np.ndarray, T_goal: np.ndarray, duration_s: float,
+               callback: TickCallback | None, callback_hz: float | None) -> MotionResult:
+        """Follows a minimum-jerk path to ``q_goal``; errors are measured to flange pose ``T_goal``."""
+        q_start = self.joint_positions()
+        t_start = world.time
+        ticks = _Ticker(world, callback, callback_hz)
+        n_steps = max(1, int(round(duration_s / world.time_step)))
+        for i in range(n_steps):
+            ticks.maybe_call()
+            progress, rate = min_jerk(i / n_steps)
+            self._command(q_start + progress * (q_goal - q_start), rate / duration_s * (q_goal - q_start))
+            world.step()
+        self._command(q_goal, np.zeros_like(q_goal))
+        for _ in range(int(round(self.config.settle_s / world.time_step))):
+            if self._within_tolerance(T_goal):
+                break
+            ticks.maybe_call()
+            world.step()
+        error_m, error_rad = pose_error(self.T_world_flange(), T_goal)
+        return MotionResult(self._within_tolerance(T_goal), error_m, error_rad, world.time - t_start)
+
+    def dwell(self, world: World, duration_s: float, callback: TickCallback | None = None,
+              callback_hz: float | None = None) -> None:
+        """Holds the current joint targets for ``duration_s``, calling ``callback`` as in :meth:`move_to`."""
+        ticks = _Ticker(world, callback, callback_hz)
+        for _ in range(int(round(duration_s / world.time_step))):
+            ticks.maybe_call()
+            world.step()
+
+    # -- internals ----------------------------------------------------------------------------
+    def _command(self, q: np.ndarray, qd: np.ndarray) -> None:
+        n = self.dof
+        p.setJointMotorControlArray(self.body_id, self.arm_joints, p.POSITION_CONTROL, targetPositions=q.tolist(),
+                                    targetVelocities=qd.tolist(), forces=self._forces.tolist(),
+                                    positionGains=[self.config.position_gain] * n,
+                                    velocityGains=[self.config.velocity_gain] * n, physicsClientId=self._c)
+
+    def _within_tolerance(self, T_world_flange_goal: np.ndarray) -> bool:
+        error_m, error_rad = pose_error(self.T_world_flange(), T_world_flange_goal)
+        return error_m < self.config.ik_position_tolerance_m and error_rad < self.config.ik_orientation_tolerance_rad
+
+    def _dof_positions(self) -> np.ndarray:
+        return np.array([s[0] for s in p.getJointStates(self.body_id, self._dof_joints, physicsClientId=self._c)])
+
+    def _set_joint_states(self, q: np.ndarray) -> None:
+        for j, value in zip(self.arm_joints, q):
+            p.resetJointState(self.body_id, j, float(value), physicsClientId=self._c)
+
+    @contextlib.contextmanager
+    def _joints_set_to(self, q: np.ndarray) -> Iterator[None]:
+        """Temporarily teleports the arm joints (no physics step happens in between)."""
+        saved = p.getJointStates(self.body_id, self.arm_joints, physicsClientId=self._c)
+        self._set_joint_states(q)
+        try:
+            yield
+        finally:
+            for j, state in zip(self.arm_joints, saved):
+                p.resetJointState(self.body_id, j, state[0], state[1], physicsClientId=self._c)
+
+
+class _Ticker:
+    """Calls a callback at a fixed rate of world time (every step when no rate is given)."""
+
+    def __init__(self, world: World, callback: TickCallback | None, hz: float | None) -> None:
+        self.world = world
+        self.callback = callback
+        self.period = world.time_step if hz is None else 1.0 / hz
+        self.next_time = world.time
+
+    def maybe_call(self) -> None:
+        # Half a step of slack so a period that is a whole number of steps never skips a tick.
+        if self.callback is not None and self.world.time >= self.next_time - 0.5 * self.world.time_step:
+            self.callback(self.world.time)
+            self.next_time += self.period

@@ -1,0 +1,103 @@
+"""Tabletop scene: a few primitives of random size and pose on a table, seen by an RGB-D camera."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from manipercept.core.se3 import look_at, make_T
+from manipercept.sim.world import World
+
+TABLE_TOP_Z = 0.0
+
+
+@dataclass(frozen=True)
+class TabletopSceneConfig:
+    """Attributes:
+    num_objects_min / num_objects_max: objects per episode, drawn uniformly.
+    size_min / size_max: smallest and largest object dimension in metres.
+    area: half extents (x, y) of the table area objects are dropped on.
+    standoff_min / standoff_max: camera distance to the look-at point in metres.
+    elevation_deg_min / elevation_deg_max: camera elevation above the table plane.
+    views: camera poses per episode (each a frame).
+    width / height / fov_y_deg: camera image size and vertical field of view.
+    light_jitter: random spread of the light direction per episode (0 = fixed).
+    """
+
+    num_objects_min: int = 2
+    num_objects_max: int = 5
+    size_min: float = 0.04
+    size_max: float = 0.12
+    area: tuple[float, float] = (0.22, 0.16)
+    standoff_min: float = 0.6
+    standoff_max: float = 1.1
+    elevation_deg_min: float = 35.0
+    elevation_deg_max: float = 75.0
+    views: int = 4
+    width: int = 640
+    height: int = 480
+    fov_y_deg: float = 45.0
+    light_jitter: float = 0.5
+
+
+SHAPES = ("box", "cylinder", "sphere")
+
+
+def build_tabletop(world: World, config: TabletopSceneConfig) -> list[int]:
+    """Adds a table and drops random primitives on it; returns the labelled body ids."""
+    rng = world.rng
+    world.add_plane()
+    world.add_box([0.6, 0.45, 0.02], make_T(t=[0, 0, TABLE_TOP_Z - 0.02]), mass=0.0,
+                  color=(0.55, 0.45, 0.35, 1), label="table")
+    table_id = max(world.objects)
+    del world.objects[table_id]  # the table is scenery, not an object to detect
+    bodies = []
+    count = int(rng.integers(config.num_objects_min, config.num_objects_max + 1))
+    placed: list[tuple[np.ndarray, float]] = []
+    for index in range(count):
+        shape = SHAPES[int(rng.integers(len(SHAPES)))]
+        dims = rng.uniform(config.size_min, config.size_max, 3)
+        footprint = float(np.linalg.norm(dims[:2])) / 2
+        xy = _free_spot(rng, config.area, footprint, placed)
+        placed.append((xy, footprint))
+        color = (*rng.uniform(0.15, 0.95, 3), 1.0)
+        yaw = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi)).as_matrix()
+        if shape == "box":
+            T = make_T(yaw, [*xy, TABLE_TOP_Z + dims[2] / 2 + 0.002])
+            bodies.append(world.add_box(dims / 2, T, color=color, label="box", name=f"box_{index}"))
+        elif shape == "cylinder":
+            radius, height = dims[0] / 2, dims[2]
+            T = make_T(yaw, [*xy, TABLE_TOP_Z + height / 2 + 0.002])
+            bodies.append(world.add_cylinder(radius, height, T, color=color, label="cylinder", name=f"cylinder_{index}"))
+        else:
+            radius = dims[0] / 2
+            T = make_T(yaw, [*xy, TABLE_TOP_Z + radius + 0.002])
+            bodies.append(world.add_sphere(radius, T, color=color, label="sphere", name=f"sphere_{index}"))
+    world.settle(0.5)
+    return bodies
+
+
+def _free_spot(rng: np.random.Generator, area, footprint: float, placed) -> np.ndarray:
+    """A table position clear of the objects placed so far (best of a few tries)."""
+    best, best_clearance = None, -np.inf
+    for _ in range(30):
+        xy = rng.uniform(-np.asarray(area), np.asarray(area))
+        clearance = min((np.linalg.norm(xy - other) - footprint - r for other, r in placed), default=np.inf)
+        if clearance > 0.01:
+            return xy
+        if clearance > best_clearance:
+            best, best_clearance = xy, clearance
+    return best
+
+
+def sample_camera_pose(rng: np.random.Generator, config: TabletopSceneConfig) -> np.ndarray:
+    """T_world_camera looking at the table area from a random standoff, azimuth and elevation."""
+    standoff = rng.uniform(config.standoff_min, config.standoff_max)
+    elevation = np.radians(rng.uniform(config.elevation_deg_min, config.elevation_deg_max))
+    azimuth = rng.uniform(-np.pi, np.pi)
+    target = np.array([*rng.uniform(-0.05, 0.05, 2), TABLE_TOP_Z + 0.03])
+    eye = target + standoff * np.array([np.cos(elevation) * np.cos(azimuth),
+                                        np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    return look_at(eye, target)

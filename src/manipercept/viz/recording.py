@@ -1,0 +1,94 @@
+"""rerun recordings: images, depth, masks, boxes, point clouds and estimates over time.
+
+A :class:`Recorder` with no path records nothing, so pipelines log unconditionally.
+Open a recording with ``rerun FILE.rrd``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from manipercept.core.records import Detection, ObjectEstimate
+
+
+class Recorder:
+    """Logs pipeline stages to a rerun .rrd file (rerun-sdk's RecordingStream.save).
+
+    Args:
+        path: .rrd file to write; None disables recording.
+        application_id: name shown in the viewer.
+    """
+
+    def __init__(self, path: str | Path | None, application_id: str = "manipercept") -> None:
+        self.path = Path(path) if path else None
+        self.stream = None
+        if self.path is not None:
+            import rerun as rr
+
+            self.rr = rr
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.stream = rr.RecordingStream(application_id)
+            self.stream.save(str(self.path))
+
+    @property
+    def enabled(self) -> bool:
+        return self.stream is not None
+
+    def set_time(self, seconds: float, frame: int | None = None) -> None:
+        if self.stream is None:
+            return
+        self.stream.set_time("sim_time", duration=float(seconds))
+        if frame is not None:
+            self.stream.set_time("frame", sequence=int(frame))
+
+    def image(self, entity: str, rgb: np.ndarray) -> None:
+        if self.stream is not None:
+            self.stream.log(entity, self.rr.Image(rgb))
+
+    def depth(self, entity: str, depth_m: np.ndarray) -> None:
+        if self.stream is not None:
+            self.stream.log(entity, self.rr.DepthImage(np.nan_to_num(depth_m, nan=0.0), meter=1.0))
+
+    def segmentation(self, entity: str, labels: np.ndarray) -> None:
+        if self.stream is not None:
+            self.stream.log(entity, self.rr.SegmentationImage(np.asarray(labels, dtype=np.uint16)))
+
+    def detections(self, entity: str, detections: Sequence[Detection]) -> None:
+        if self.stream is None:
+            return
+        boxes = np.array([d.box for d in detections]).reshape(-1, 4)
+        labels = [f"{d.label} {d.score:.2f}" for d in detections]
+        self.stream.log(entity, self.rr.Boxes2D(array=boxes, array_format=self.rr.Box2DFormat.XYXY, labels=labels))
+
+    def points(self, entity: str, points: np.ndarray, colors: np.ndarray | None = None, radius: float = 0.002) -> None:
+        if self.stream is not None:
+            self.stream.log(entity, self.rr.Points3D(np.asarray(points, dtype=np.float32), colors=colors, radii=radius))
+
+    def estimates(self, entity: str, estimates: Sequence[ObjectEstimate]) -> None:
+        """Centroids as points and oriented boxes, labelled by class and track."""
+        if self.stream is None or not estimates:
+            return
+        names = [e.label if e.track_id is None else f"{e.label} #{e.track_id}" for e in estimates]
+        self.stream.log(f"{entity}/centroids", self.rr.Points3D([e.centroid for e in estimates], labels=names, radii=0.005))
+        boxed = [e for e in estimates if e.obb is not None]
+        if boxed:
+            from scipy.spatial.transform import Rotation
+
+            self.stream.log(f"{entity}/boxes", self.rr.Boxes3D(
+                centers=[e.obb.center for e in boxed],
+                half_sizes=[e.obb.extent / 2 for e in boxed],
+                quaternions=[self.rr.Quaternion(xyzw=Rotation.from_matrix(e.obb.R).as_quat()) for e in boxed],
+                labels=[e.label for e in boxed]))
+
+    def scalar(self, entity: str, value: float) -> None:
+        if self.stream is not None:
+            self.stream.log(entity, self.rr.Scalars(float(value)))
+
+    def close(self) -> None:
+        if self.stream is not None:
+            self.stream.flush()
+            self.stream.disconnect()
+            self.stream = None
