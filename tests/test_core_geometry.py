@@ -109,3 +109,25 @@ def test_minimal_obb_of_a_flat_patch_has_zero_thickness():
     np.testing.assert_allclose(np.sort(box.extent), [0.0, 0.06, 0.2], atol=0.004)
     np.testing.assert_allclose(box.center, [0.2, 0.1, 1.0], atol=0.003)
     assert abs(np.linalg.det(box.R) - 1) < 1e-9
+
+
+def test_minimal_obb_contains_the_points_and_matches_open3d():
+    import open3d as o3d
+
+    rng = np.random.default_rng(5)
+    for trial in range(5):
+        # A depth-camera-like view of a box: three visible faces with noise.
+        extent = rng.uniform(0.03, 0.2, 3)
+        faces = [np.column_stack([rng.uniform(-0.5, 0.5, (300, 2)) * extent[[1, 2]], np.full(300, 0.5) * extent[0]]),
+                 np.column_stack([rng.uniform(-0.5, 0.5, 300) * extent[0], np.full(300, 0.5) * extent[1],
+                                  rng.uniform(-0.5, 0.5, 300) * extent[2]]),
+                 np.column_stack([rng.uniform(-0.5, 0.5, (300, 2)) * extent[[0, 1]], np.full(300, 0.5) * extent[2]])]
+        points = np.vstack(faces)[:, [2, 1, 0]] if trial % 2 else np.vstack(faces)
+        points = points + rng.normal(0, 0.0005, points.shape)
+        points = points @ Rotation.random(random_state=trial).as_matrix().T + rng.uniform(-1, 1, 3)
+        box = minimal_obb(points)
+        local = (points - box.center) @ box.R
+        assert np.all(np.abs(local) <= box.extent / 2 + 1e-9)
+        assert abs(np.linalg.det(box.R) - 1) < 1e-9
+        reference = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).get_minimal_oriented_bounding_box()
+        assert np.prod(box.extent) <= 1.02 * np.prod(reference.extent)

@@ -8,46 +8,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import cv2
 import numpy as np
-import open3d as o3d
 
 from manipercept.core.records import OrientedBox
+from manipercept.estimate.obb import minimal_obb
 
 CentroidEstimator = Callable[[np.ndarray], tuple[np.ndarray, OrientedBox | None]]
-
-
-def minimal_obb(points: np.ndarray) -> OrientedBox:
-    """Minimal-volume oriented bounding box of (N, 3) points.
-
-    Open3D's search over convex-hull edges does the work; Qhull fails on flat input (a
-    single visible face, common in depth images), so points thinner than ``FLAT_RATIO`` of
-    their length get the minimal rectangle in their PCA plane (OpenCV) and zero thickness.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    centre = points.mean(axis=0)
-    _, singular, axes = np.linalg.svd(points - centre, full_matrices=False)
-    if len(points) < 4 or singular[2] < FLAT_RATIO * singular[0]:
-        return _flat_obb(points, centre, axes)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    box = cloud.get_minimal_oriented_bounding_box(robust=True)
-    return OrientedBox(np.asarray(box.center).copy(), np.asarray(box.extent).copy(), np.asarray(box.R).copy())
-
-
-FLAT_RATIO = 1e-3
-
-
-def _flat_obb(points: np.ndarray, centre: np.ndarray, axes: np.ndarray) -> OrientedBox:
-    in_plane = ((points - centre) @ axes[:2].T).astype(np.float32)
-    (cu, cv), (width, height), angle_deg = cv2.minAreaRect(in_plane)
-    angle = np.deg2rad(angle_deg)
-    u = np.cos(angle) * axes[0] + np.sin(angle) * axes[1]
-    v = -np.sin(angle) * axes[0] + np.cos(angle) * axes[1]
-    R = np.column_stack([u, v, np.cross(u, v)])
-    offset = (points - centre) @ axes[2]
-    thickness = float(offset.max() - offset.min()) if len(points) else 0.0
-    center = centre + cu * axes[0] + cv * axes[1] + 0.5 * (offset.max() + offset.min()) * axes[2]
-    return OrientedBox(center, np.array([width, height, thickness]), R)
 
 
 def mean_centroid(points: np.ndarray) -> tuple[np.ndarray, OrientedBox | None]:

@@ -15,7 +15,6 @@ import numpy as np
 from manipercept.errors import InputError
 from manipercept.io._atomic import atomic_path
 
-COLOR_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 DEPTH_SUFFIXES = (".png", ".tif", ".tiff", ".npy")
 
 _JPEG_END = b"\xff\xd9"
@@ -27,7 +26,7 @@ def _decode(path: Path) -> np.ndarray:
     data = path.read_bytes()
     # OpenCV rejects truncated PNG and TIFF but decodes a truncated JPEG with a grey
     # bottom, so a JPEG must end with its end-of-image marker.
-    if path.suffix.lower() in (".jpg", ".jpeg") and not data.rstrip(b"\0").endswith(_JPEG_END):
+    if path.suffix.lower() in (".jpg", ".jpeg") and not data.endswith(_JPEG_END):
         raise InputError(path, "JPEG is truncated (no end-of-image marker)")
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:

@@ -23,7 +23,8 @@ def _number(value: object, path: Path, key: str) -> float:
 
 def _numbers(value: object, path: Path, key: str, count: int | None = None) -> np.ndarray:
     if not isinstance(value, list) or (count is not None and len(value) != count):
-        raise InputError(path, f"{key} must be a list of {count or 'some'} numbers, got {value!r}")
+        expected = f"a list of {count} numbers" if count is not None else "a list of numbers"
+        raise InputError(path, f"{key} must be {expected}, got {value!r}")
     return np.array([_number(v, path, key) for v in value])
 
 
@@ -122,13 +123,15 @@ def read_pcl_grabber_xml(path: str | Path, width: int, height: int) -> tuple[Cam
         raise InputError(path, "no <depth> element")
 
     def value(tag: str, default: float | None = None) -> float:
-        element = depth.find(tag)
-        if element is None and default is not None:
+        text = depth.findtext(tag)
+        if text is None:
+            if default is None:
+                raise InputError(path, f"<depth><{tag}> is missing")
             return default
         try:
-            return float(element.text)  # type: ignore[union-attr, arg-type]
-        except (AttributeError, TypeError, ValueError):
-            raise InputError(path, f"<depth><{tag}> missing or not a number") from None
+            return float(text)
+        except ValueError:
+            raise InputError(path, f"<depth><{tag}> is not a number: {text.strip()!r}") from None
 
     fx, fy = value("focal_length_x"), value("focal_length_y")
     cx, cy = value("principal_point_x"), value("principal_point_y")

@@ -8,17 +8,23 @@ import sys as _sys
 
 
 def _import_pybullet_quietly() -> None:
-    # PyBullet's C extension prints its build time to stdout on import; keep stdout for results.
-    _sys.stdout.flush()
-    saved = _os.dup(1)
+    # PyBullet prints its build time on import; keep the CLI's output to results.
+    for stream in (_sys.stdout, _sys.stderr):
+        stream.flush()
+    saved = {fd: _os.dup(fd) for fd in (1, 2)}
     devnull = _os.open(_os.devnull, _os.O_WRONLY)
     try:
-        _os.dup2(devnull, 1)
+        for fd in saved:
+            _os.dup2(devnull, fd)
         import pybullet  # noqa: F401
+
+        for stream in (_sys.stdout, _sys.stderr):
+            stream.flush()
     finally:
-        _os.dup2(saved, 1)
+        for fd, copy in saved.items():
+            _os.dup2(copy, fd)
+            _os.close(copy)
         _os.close(devnull)
-        _os.close(saved)
 
 
 _import_pybullet_quietly()

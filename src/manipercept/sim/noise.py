@@ -44,7 +44,9 @@ class DepthNoiseConfig:
         baseline_m: projector-to-camera baseline b of the disparity, metres.
         subpixel_steps: disparity steps per pixel (8 = 1/8 pixel).
         edge_dropout: drop pixels at depth discontinuities.
-        edge_jump_m: a depth jump larger than this inside the neighbourhood is a discontinuity.
+        edge_jump_rel: a depth jump inside the neighbourhood larger than this fraction of its
+            nearest depth is a discontinuity (relative, so steep but continuous surfaces far
+            away are not mistaken for edges).
         edge_width_px: neighbourhood radius in pixels (1 = 3x3 window).
         edge_dropout_prob: probability that a discontinuity pixel has no reading.
         flying_pixels: give some discontinuity pixels a depth between foreground and background.
@@ -76,7 +78,7 @@ class DepthNoiseConfig:
     baseline_m: float = 0.075
     subpixel_steps: int = 8
     edge_dropout: bool = True
-    edge_jump_m: float = 0.02
+    edge_jump_rel: float = 0.02
     edge_width_px: int = 1
     edge_dropout_prob: float = 0.5
     flying_pixels: bool = True
@@ -118,15 +120,16 @@ def axial_sigma(depth: np.ndarray, config: DepthNoiseConfig) -> np.ndarray:
     ) ** 2
 
 
-def depth_discontinuities(depth: np.ndarray, jump_m: float, width_px: int = 1) -> np.ndarray:
-    """(H, W) bool: valid pixels whose neighbourhood spans a depth jump above ``jump_m``.
+def depth_discontinuities(depth: np.ndarray, jump_rel: float, width_px: int = 1) -> np.ndarray:
+    """(H, W) bool: valid pixels whose (2 width_px + 1)^2 neighbourhood spans a depth jump
+    larger than ``jump_rel`` times its nearest depth.
 
     A pixel next to a pixel with no reading (background, out of range) counts as a
     discontinuity too: the far side of the jump is simply not measured.
     """
     z, valid = _as_depth(depth)
     z_min, z_max, next_to_none = _neighbourhood_range(z, valid, width_px)
-    return valid & ((z_max - z_min > jump_m) | next_to_none)
+    return valid & ((z_max - z_min > np.float32(jump_rel) * z_min) | next_to_none)
 
 
 def incidence_cosine(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -168,9 +171,9 @@ def apply_depth_noise(
 ) -> np.ndarray:
     """Turns a true depth image into what a structured-light depth camera would report.
 
-    Steps, each switchable: lateral resampling; dropout probabilities from dark, grazing and
-    specular surfaces; dropouts and flying pixels at discontinuities; axial noise; disparity
-    quantization; range limits.
+    Steps, each switchable: dropouts of dark, grazing and specular surfaces (from the true
+    image); lateral resampling; dropouts and flying pixels at discontinuities; axial noise;
+    disparity quantization; range limits.
 
     Args:
         depth: (H, W) true depth in metres, 0 = no reading.
@@ -193,18 +196,20 @@ def apply_depth_noise(
     K = np.asarray(K, dtype=np.float64)
     H, W = z.shape
 
+    # Surface properties (albedo, normal, material) come from the true image, before the
+    # lateral resampling scrambles the depth gradient.
+    dropped = _surface_dropouts(z, color, K, rng, config, specular_mask)
+
     if config.lateral and config.lateral_sigma_px > 0:
         z = _lateral_resample(z, rng, config.lateral_sigma_px)
         valid = z > 0
-
-    dropped = _surface_dropouts(z, color, K, rng, config, specular_mask)
 
     # Discontinuities: one uniform draw per edge pixel decides drop / flying / untouched.
     p_edge_drop = config.edge_dropout_prob if config.edge_dropout else 0.0
     p_flying = config.flying_pixel_prob if config.flying_pixels else 0.0
     if p_edge_drop > 0 or p_flying > 0:
         z_min, z_max, next_to_none = _neighbourhood_range(z, valid, config.edge_width_px)
-        jump = valid & (z_max - z_min > np.float32(config.edge_jump_m))
+        jump = valid & (z_max - z_min > np.float32(config.edge_jump_rel) * z_min)
         rows, cols = np.nonzero(jump | (valid & next_to_none))
         draw = rng.random(rows.size)
         drop_here = draw < p_edge_drop
@@ -251,9 +256,10 @@ def _surface_dropouts(z: np.ndarray, color: np.ndarray | None, K: np.ndarray, rn
         return factor if keep_prob is None else keep_prob * factor
 
     if config.dark_dropout and color is not None and config.dark_intensity_threshold > 0:
-        intensity = cv2.cvtColor(np.ascontiguousarray(color), cv2.COLOR_RGB2GRAY).astype(np.float32)
-        ramp = np.clip(1.0 - intensity / np.float32(255.0 * config.dark_intensity_threshold), 0.0, 1.0)
-        keep_prob = times(1.0 - np.float32(config.dark_dropout_max_prob) * ramp)
+        luma = cv2.cvtColor(np.ascontiguousarray(color, dtype=np.uint8), cv2.COLOR_RGB2GRAY)
+        ramp = np.clip(1.0 - np.arange(256) / (255.0 * config.dark_intensity_threshold), 0.0, 1.0)
+        keep_of_level = (1.0 - config.dark_dropout_max_prob * ramp).astype(np.float32)
+        keep_prob = times(np.take(keep_of_level, luma))
     if config.grazing_dropout and config.grazing_start_rad < np.pi / 2:
         cos = incidence_cosine(z, K)
         grazing = cos < np.cos(config.grazing_start_rad)  # arccos only where it matters
@@ -271,13 +277,15 @@ def _surface_dropouts(z: np.ndarray, color: np.ndarray | None, K: np.ndarray, rn
 
 def apply_image_noise(color: np.ndarray, rng: np.random.Generator, config: ImageNoiseConfig) -> np.ndarray:
     """Shot + read noise on an (H, W, 3) uint8 RGB image; returns a new uint8 image."""
-    color = np.asarray(color)
+    color = np.ascontiguousarray(color, dtype=np.uint8)
     if not config.enabled:
         return color.copy()
-    signal = color.astype(np.float32)
-    sigma = np.sqrt(np.float32(config.shot_gain) * signal + np.float32(config.read_sigma) ** 2)
-    noisy = signal + sigma * standard_normal(rng, signal.shape)
-    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    # sigma depends only on the 8-bit level: one table lookup instead of per-pixel arithmetic.
+    levels = np.arange(256, dtype=np.float32)
+    sigma_of_level = np.sqrt(np.float32(config.shot_gain) * levels + np.float32(config.read_sigma) ** 2)
+    noise = standard_normal(rng, color.shape)
+    noise *= np.take(sigma_of_level, color)
+    return cv2.add(color, noise, dtype=cv2.CV_8U)  # rounds and saturates to 0..255
 
 
 def _as_depth(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -304,20 +312,29 @@ def _lateral_resample(z: np.ndarray, rng: np.random.Generator, sigma_px: float) 
     is invented). The rounded offsets are drawn directly from their discrete distribution."""
     H, W = z.shape
     table = _rounded_gaussian_table(float(sigma_px))
-    offsets = table[rng.integers(0, table.size, size=(2, H, W), dtype=np.uint16)]
-    map_x = offsets[0] + np.arange(W, dtype=np.float32)[None, :]
-    map_y = offsets[1] + np.arange(H, dtype=np.float32)[:, None]
-    return cv2.remap(z, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+    source = np.take(table, rng.integers(0, table.size, size=(H, W, 2), dtype=np.uint16))
+    source += _pixel_grid(H, W)
+    # An int16 (x, y) map selects nearest-neighbour remapping; borders clamp.
+    return cv2.remap(z, source, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
 
 
 @functools.lru_cache(maxsize=8)
 def _rounded_gaussian_table(sigma: float, size: int = 65536) -> np.ndarray:
-    """float32 lookup table: entry i = round(sigma * n) for the normal quantile n of (i + 0.5) / size."""
+    """int16 lookup table: entry i = round(sigma * n) for the normal quantile n of (i + 0.5) / size."""
     from scipy.special import ndtri
 
-    table = np.rint(sigma * ndtri((np.arange(size) + 0.5) / size)).astype(np.float32)
+    table = np.rint(sigma * ndtri((np.arange(size) + 0.5) / size)).astype(np.int16)
     table.flags.writeable = False
     return table
+
+
+@functools.lru_cache(maxsize=8)
+def _pixel_grid(height: int, width: int) -> np.ndarray:
+    """(H, W, 2) int16 (u, v) of every pixel."""
+    u, v = np.meshgrid(np.arange(width, dtype=np.int16), np.arange(height, dtype=np.int16))
+    grid = np.stack([u, v], axis=-1)
+    grid.flags.writeable = False
+    return grid
 
 
 def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:

@@ -32,6 +32,8 @@ class ArmModel:
         rest_pose: arm joint angles in radians the IK's null space pulls towards (flange down).
         finger_joints: names of gripper finger joints in the URDF (not arm joints).
         grasp_link: name of a link marking the fingers' grasp centre, or "" if none.
+        tool_clearance_m: how far along the flange z the arm's own hardware (the Panda's hand
+            and fingers) reaches; a tool mounted on the flange z axis must start beyond it.
     """
 
     urdf: str
@@ -39,16 +41,19 @@ class ArmModel:
     rest_pose: tuple[float, ...]
     finger_joints: tuple[str, ...] = ()
     grasp_link: str = ""
+    tool_clearance_m: float = 0.0
 
 
 ARM_MODELS: dict[str, ArmModel] = {
     # panda_link8 is the flange; panda_hand sits on it turned -45 deg about z, and
     # panda_grasptarget marks the point between the fingertips.
     "panda": ArmModel("franka_panda/panda.urdf", "panda_link8", (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785),
-                      ("panda_finger_joint1", "panda_finger_joint2"), "panda_grasptarget"),
-    "iiwa": ArmModel("kuka_iiwa/model.urdf", "lbr_iiwa_link_7", (0.0, 0.5, 0.0, -1.3, 0.0, 1.35, 0.0)),
+                      ("panda_finger_joint1", "panda_finger_joint2"), "panda_grasptarget", 0.12),
+    # Tool clearances: how far the collision geometry reaches past the flange frame (measured).
+    "iiwa": ArmModel("kuka_iiwa/model.urdf", "lbr_iiwa_link_7", (0.0, 0.5, 0.0, -1.3, 0.0, 1.35, 0.0),
+                     tool_clearance_m=0.05),
     # The 6-DoF arm for the conveyor system; link6 carries the flange.
-    "xarm6": ArmModel("xarm/xarm6_robot.urdf", "link6", (0.0, -0.3, -1.0, 0.0, 1.3, 0.0)),
+    "xarm6": ArmModel("xarm/xarm6_robot.urdf", "link6", (0.0, -0.3, -1.0, 0.0, 1.3, 0.0), tool_clearance_m=0.005),
 }
 
 
@@ -130,7 +135,6 @@ class Arm:
     """
 
     def __init__(self, world: World, config: ArmConfig | None = None, T_world_base: np.ndarray | None = None) -> None:
-        self.world = world
         self.config = config or ArmConfig()
         if self.config.model not in ARM_MODELS:
             raise ValueError(f"unknown arm model {self.config.model!r}; choose from {', '.join(ARM_MODELS)}")

@@ -40,6 +40,7 @@ class SimObject:
         shape: "box", "cylinder", "sphere", "mesh" or "urdf".
         size: shape parameters in metres (half_extents, radius, height, ...).
         T_body_centroid: volumetric centroid in the body frame (identity for primitives).
+        specular: shiny surface; simulated depth cameras drop many of its pixels.
     """
 
     body_id: int
@@ -48,6 +49,7 @@ class SimObject:
     shape: str
     size: dict = field(default_factory=dict)
     T_body_centroid: np.ndarray = field(default_factory=lambda: np.eye(4))
+    specular: bool = False
 
 
 class World:
@@ -125,7 +127,7 @@ class World:
 
     def step(self, steps: int = 1) -> None:
         for _ in range(steps):
-            for hook in self._before_step:
+            for hook in list(self._before_step):  # a hook may remove itself
                 hook(self)
             p.stepSimulation(physicsClientId=self.client)
             self.time += self.time_step

@@ -1,0 +1,335 @@
+"""Grippers that can fail the way real ones do.
+
+:class:`SuctionGripper` is a cup body on the flange that holds an object only when its rim
+seals on one gently curved surface, approached within its tilt limit, with a load the vacuum
+can carry; it lets go when the load pulls harder than the vacuum. :class:`ParallelGripper`
+closes the Panda's own fingers under a force limit and holds by friction alone, so an
+off-centre grasp slips or misses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from manipercept.core.se3 import apply, invert, make_T
+from manipercept.sim.robot import Arm
+from manipercept.sim.world import T_to_pose, World, pose_to_T
+
+GRAVITY = 9.81
+_CUP_GROUP = 4  # collision group bit of cups, so their own rays can skip them
+
+
+@dataclass
+class SuctionConfig:
+    """A bellows suction cup.
+
+    Attributes:
+        cup_radius: rim radius in metres.
+        cup_length: length of the cup body along its axis in metres.
+        max_tilt_rad: largest angle between the cup axis and the surface normal that seals.
+        seal_tolerance: largest deviation in metres of the rim (and centre) from a plane that
+            the bellows absorb; rough, edged or strongly curved surfaces exceed it.
+        contact_distance: a ray hit this close to the cup face (metres) counts as touching.
+        vacuum_force_N: holding force; heavier objects fail with "load", and a held object is
+            lost when the cup must pull harder than this.
+        rim_rays: number of rays cast along the axis from the rim.
+        mass: mass of the cup body in kg.
+        mount_offset: (x, y, z) of the cup's face centre in the flange frame, cup axis along
+            the flange z; None puts it on the flange z axis just past the arm's own clearance
+            (the Panda's fingers).
+    """
+
+    cup_radius: float = 0.01
+    cup_length: float = 0.03
+    max_tilt_rad: float = float(np.radians(20.0))
+    seal_tolerance: float = 0.002
+    contact_distance: float = 0.004
+    vacuum_force_N: float = 15.0
+    rim_rays: int = 12
+    mass: float = 0.05
+    mount_offset: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class SuctionResult:
+    """Outcome of :meth:`SuctionGripper.activate`.
+
+    Attributes:
+        success: the cup now holds ``body_id``.
+        cause: "ok", "no_contact" (nothing within ``contact_distance``), "tilt", "seal" (rim
+            not on one surface within ``seal_tolerance``, or the centre ray missed), "static"
+            (a fixed body such as the table), "load" (weight above the vacuum force) or
+            "busy" (already holding).
+        body_id, link_index: the surface hit at the cup centre (None, -1 if none).
+        tilt_rad: angle between the cup axis and the surface normal at the centre (NaN if none).
+        seal_error_m: largest deviation of rim and centre hits from their fitted plane (NaN if none).
+        load_N: weight of the hit link in newtons (NaN if not reached).
+    """
+
+    success: bool
+    cause: str
+    body_id: int | None = None
+    link_index: int = -1
+    tilt_rad: float = float("nan")
+    seal_error_m: float = float("nan")
+    load_N: float = float("nan")
+
+
+class SuctionGripper:
+    """A cylindrical cup body fixed to the arm's flange, colliding with the world but not the arm.
+
+    Args:
+        world: the world the arm is in.
+        arm: the arm to mount on.
+        config: cup geometry and limits.
+
+    Attributes:
+        T_flange_tcp: the cup face centre (tool centre point) on the flange, z along the cup
+            axis out of the face; pass it to ``Arm.move_to`` as ``T_flange_tool``.
+        body_id: the cup's body.
+        held: (body_id, link_index) of the held object, or None.
+        lost: True when a held object was pulled off by a load above the vacuum force.
+    """
+
+    def __init__(self, world: World, arm: Arm, config: SuctionConfig | None = None) -> None:
+        self.config = cfg = config or SuctionConfig()
+        self.arm = arm
+        self._c = world.client
+        offset = cfg.mount_offset or (0.0, 0.0, arm.model.tool_clearance_m + cfg.cup_length)
+        self.T_flange_tcp = make_T(None, offset)
+        T_flange_cup = self.T_flange_tcp @ make_T(None, [0.0, 0.0, -cfg.cup_length / 2])
+        kwargs = {"physicsClientId": self._c}
+        col = p.createCollisionShape(p.GEOM_CYLINDER, radius=cfg.cup_radius, height=cfg.cup_length, **kwargs)
+        vis = p.createVisualShape(p.GEOM_CYLINDER, radius=cfg.cup_radius, length=cfg.cup_length,
+                                  rgbaColor=(0.15, 0.15, 0.15, 1.0), **kwargs)
+        position, quat = T_to_pose(arm.T_world_flange() @ T_flange_cup)
+        self.body_id = p.createMultiBody(cfg.mass, col, vis, position, quat, **kwargs)
+        p.setCollisionFilterGroupMask(self.body_id, -1, _CUP_GROUP, -1, **kwargs)
+        for link in range(-1, p.getNumJoints(arm.body_id, **kwargs)):
+            p.setCollisionFilterPair(self.body_id, arm.body_id, -1, link, 0, **kwargs)
+        # Constraint frames are given relative to the parent link's centre of mass.
+        T_com_cup = invert(_T_world_com(arm.body_id, arm.flange_link, self._c)) @ arm.T_world_flange() @ T_flange_cup
+        mount_position, mount_quat = T_to_pose(T_com_cup)
+        self._mount = p.createConstraint(arm.body_id, arm.flange_link, self.body_id, -1, p.JOINT_FIXED, [0, 0, 0],
+                                         mount_position, [0, 0, 0], mount_quat, **kwargs)
+        p.changeConstraint(self._mount, maxForce=1000.0, **kwargs)
+        self.held: tuple[int, int] | None = None
+        self.lost = False
+        self._grip: int | None = None
+        self._world: World | None = None
+
+    def T_world_tcp(self) -> np.ndarray:
+        """Pose of the cup face centre, z along the cup axis out of the face."""
+        return self.arm.T_world_flange() @ self.T_flange_tcp
+
+    def activate(self, world: World) -> SuctionResult:
+        """Switches the vacuum on: holds the surface under the cup if it seals, else reports why not."""
+        cfg = self.config
+        if self.held is not None:
+            return SuctionResult(False, "busy", *self.held)
+        T_world_tcp = self.T_world_tcp()
+        hits = self._cast_rays(T_world_tcp)
+        centre, rim = hits[0], hits[1:]
+        touching = [h for h in hits if h is not None and h[2] <= cfg.contact_distance]
+        if not touching:
+            return SuctionResult(False, "no_contact")
+        if centre is None:
+            return SuctionResult(False, "seal")
+        body_id, link_index, _, normal_world = centre
+        tilt = float(np.arccos(np.clip(-normal_world @ T_world_tcp[:3, 2], -1.0, 1.0)))
+        if tilt > cfg.max_tilt_rad:
+            return SuctionResult(False, "tilt", body_id, link_index, tilt)
+        if any(h is None or (h[0], h[1]) != (body_id, link_index) for h in rim):
+            return SuctionResult(False, "seal", body_id, link_index, tilt)
+        seal_error = self._seal_error(hits)
+        if seal_error > cfg.seal_tolerance:
+            return SuctionResult(False, "seal", body_id, link_index, tilt, seal_error)
+        mass = p.getDynamicsInfo(body_id, link_index, physicsClientId=self._c)[0]
+        if mass <= 0.0:
+            return SuctionResult(False, "static", body_id, link_index, tilt, seal_error)
+        load = mass * GRAVITY
+        if load > cfg.vacuum_force_N:
+            return SuctionResult(False, "load", body_id, link_index, tilt, seal_error, load)
+        self._attach(world, body_id, link_index)
+        return SuctionResult(True, "ok", body_id, link_index, tilt, seal_error, load)
+
+    def release(self) -> int | None:
+        """Switches the vacuum off; returns the body that was held (or None)."""
+        if self.held is None:
+            return None
+        body_id, link_index = self.held
+        p.removeConstraint(self._grip, physicsClientId=self._c)
+        p.setCollisionFilterPair(self.body_id, body_id, -1, link_index, 1, physicsClientId=self._c)
+        if self._world is not None:
+            self._world.remove_before_step(self._watch_load)
+        self.held, self._grip, self._world = None, None, None
+        return body_id
+
+    # -- internals ----------------------------------------------------------------------------
+    def _ray_grid(self) -> np.ndarray:
+        """(1 + rim_rays, 2) ray positions in the cup face: the centre, then the rim."""
+        angles = np.linspace(0.0, 2 * np.pi, self.config.rim_rays, endpoint=False)
+        rim = self.config.cup_radius * np.column_stack([np.cos(angles), np.sin(angles)])
+        return np.vstack([[0.0, 0.0], rim])
+
+    def _probe_length(self) -> float:
+        cfg = self.config
+        # Far enough to see the far rim of a surface tilted by the limit, plus the seal slack.
+        return cfg.contact_distance + 2 * cfg.cup_radius * np.tan(cfg.max_tilt_rad) + 2 * cfg.seal_tolerance
+
+    def _cast_rays(self, T_world_tcp: np.ndarray) -> list[tuple[int, int, float, np.ndarray] | None]:
+        """Per ray: (body, link, distance beyond the cup face, normal_world) or None for a miss."""
+        grid = self._ray_grid()
+        # Start inside the cup so a face pressed slightly into the surface still sees it.
+        start, end = -self.config.cup_length / 2, self._probe_length()
+        starts = apply(T_world_tcp, np.column_stack([grid, np.full(len(grid), start)]))
+        ends = apply(T_world_tcp, np.column_stack([grid, np.full(len(grid), end)]))
+        results = p.rayTestBatch(starts.tolist(), ends.tolist(), collisionFilterMask=~_CUP_GROUP,
+                                 physicsClientId=self._c)
+        hits = []
+        for body_id, link_index, fraction, _, normal in results:
+            hits.append(None if body_id < 0 else
+                        (body_id, link_index, start + fraction * (end - start), np.asarray(normal)))
+        return hits
+
+    def _seal_error(self, hits: list[tuple[int, int, float, np.ndarray]]) -> float:
+        """Largest deviation of the hit distances from a plane fitted over the cup face.
+
+        The plane absorbs the tilt, so what is left is curvature, steps and roughness.
+        """
+        grid = self._ray_grid()
+        distances = np.array([h[2] for h in hits])
+        design = np.column_stack([np.ones(len(grid)), grid])
+        coefficients, *_ = np.linalg.lstsq(design, distances, rcond=None)
+        return float(np.max(np.abs(design @ coefficients - distances)))
+
+    def _attach(self, world: World, body_id: int, link_index: int) -> None:
+        # Hold the object where it is now: a fixed constraint at the current relative pose.
+        T_cup_object = invert(_T_world_com(self.body_id, -1, self._c)) @ _T_world_com(body_id, link_index, self._c)
+        position, quat = T_to_pose(T_cup_object)
+        self._grip = p.createConstraint(self.body_id, -1, body_id, link_index, p.JOINT_FIXED, [0, 0, 0], position,
+                                        [0, 0, 0], quat, physicsClientId=self._c)
+        # Stiffer than the vacuum so the load check, not the solver, decides when it lets go.
+        p.changeConstraint(self._grip, maxForce=10.0 * self.config.vacuum_force_N, physicsClientId=self._c)
+        p.setCollisionFilterPair(self.body_id, body_id, -1, link_index, 0, physicsClientId=self._c)
+        self.held, self.lost, self._world = (body_id, link_index), False, world
+        self._overload_steps = 0
+        world.add_before_step(self._watch_load)
+
+    def _watch_load(self, world: World) -> None:
+        """Drops the object once it has pulled on the cup harder than the vacuum for a few steps.
+
+        The pull is the force along the cup axis away from the face (pressing does not count)
+        plus the shear across it, so a tilted or swung load comes off sooner.
+        """
+        force_world = np.asarray(p.getConstraintState(self._grip, physicsClientId=self._c)[:3])
+        axis_world = self.T_world_tcp()[:3, 2]
+        tension = float(force_world @ axis_world)  # PyBullet reports the object's weight along +axis
+        shear = float(np.linalg.norm(force_world - tension * axis_world))
+        pull = max(tension, 0.0) + shear
+        self._overload_steps = self._overload_steps + 1 if pull > self.config.vacuum_force_N else 0
+        if self._overload_steps >= 3:  # a one-step spike (a bump) does not break the seal
+            self.release()
+            self.lost = True
+
+
+@dataclass
+class ParallelGripperConfig:
+    """The Panda's two fingers, force controlled.
+
+    Attributes:
+        force_N: squeezing force limit of each finger motor.
+        finger_friction: lateral friction coefficient of the finger pads (PyBullet multiplies
+            it with the object's, 0.5 by default).
+        spinning_friction: torsional friction of the pads.
+        open_width: finger gap when open, metres (the Panda opens to 0.08).
+        max_motion_s: longest a close or open waits for the fingers to stop.
+    """
+
+    force_N: float = 20.0
+    finger_friction: float = 1.0
+    spinning_friction: float = 0.1
+    open_width: float = 0.08
+    max_motion_s: float = 1.0
+
+
+class ParallelGripper:
+    """The arm's own two prismatic fingers, holding by friction only (no constraint).
+
+    Args:
+        world: the world the arm is in.
+        arm: an arm whose model has two finger joints and a grasp link (the Panda).
+        config: force and friction.
+
+    Attributes:
+        T_flange_tcp: the grasp centre between the fingertips on the flange, fingers closing
+            along its y axis, z along the approach; pass it to ``Arm.move_to``.
+        finger_joints: the two finger joint indices (9, 10 on the Panda).
+    """
+
+    def __init__(self, world: World, arm: Arm, config: ParallelGripperConfig | None = None) -> None:
+        if len(arm.model.finger_joints) != 2 or not arm.model.grasp_link:
+            raise ValueError(f"arm model {arm.config.model!r} has no parallel fingers")
+        self.config = cfg = config or ParallelGripperConfig()
+        self.arm = arm
+        self._c = world.client
+        self.finger_joints = [arm.joint_index(name) for name in arm.model.finger_joints]
+        self.T_flange_tcp = arm.T_flange_link(arm.model.grasp_link)
+        for j in self.finger_joints:
+            p.changeDynamics(arm.body_id, j, lateralFriction=cfg.finger_friction,
+                             spinningFriction=cfg.spinning_friction, physicsClientId=self._c)
+            p.resetJointState(arm.body_id, j, cfg.open_width / 2, physicsClientId=self._c)
+        self._drive(cfg.open_width / 2, cfg.force_N)
+
+    def T_world_tcp(self) -> np.ndarray:
+        """Pose of the grasp centre between the fingertips."""
+        return self.arm.T_world_flange() @ self.T_flange_tcp
+
+    def width(self) -> float:
+        """Current gap between the fingers in metres."""
+        return float(sum(p.getJointState(self.arm.body_id, j, physicsClientId=self._c)[0] for j in self.finger_joints))
+
+    def open(self, world: World) -> float:
+        """Opens the fingers and waits until they stop; returns the gap."""
+        self._drive(self.config.open_width / 2, self.config.force_N)
+        return self._wait(world)
+
+    def close(self, world: World, force_N: float | None = None) -> float:
+        """Squeezes with ``force_N`` per finger (config default) until the fingers stop.
+
+        Returns:
+            The finger gap in metres; near 0 means the fingers closed on nothing.
+        """
+        self._drive(0.0, self.config.force_N if force_N is None else force_N)
+        return self._wait(world)
+
+    def is_holding(self, body_id: int) -> bool:
+        """Both fingers touch ``body_id``."""
+        return all(p.getContactPoints(self.arm.body_id, body_id, j, physicsClientId=self._c)
+                   for j in self.finger_joints)
+
+    def _drive(self, target: float, force_N: float) -> None:
+        for j in self.finger_joints:
+            p.setJointMotorControl2(self.arm.body_id, j, p.POSITION_CONTROL, targetPosition=target, force=force_N,
+                                    physicsClientId=self._c)
+
+    def _wait(self, world: World) -> float:
+        still_steps = 0
+        for _ in range(int(round(self.config.max_motion_s / world.time_step))):
+            world.step()
+            speeds = [abs(p.getJointState(self.arm.body_id, j, physicsClientId=self._c)[1]) for j in self.finger_joints]
+            still_steps = still_steps + 1 if max(speeds) < 1e-3 else 0
+            if still_steps >= 10:
+                break
+        return self.width()
+
+
+def _T_world_com(body_id: int, link_index: int, client: int) -> np.ndarray:
+    """Pose of a link's (or the base's, -1) centre-of-mass frame, the frame constraints use."""
+    if link_index == -1:
+        return pose_to_T(*p.getBasePositionAndOrientation(body_id, physicsClientId=client))
+    state = p.getLinkState(body_id, link_index, computeForwardKinematics=True, physicsClientId=client)
+    return pose_to_T(state[0], state[1])

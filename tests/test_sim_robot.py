@@ -1,0 +1,215 @@
+"""Arms, IK, timed motions and grippers in the simulator, checked against ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from manipercept.core.se3 import make_T, rotation_angle, rotation_from_axis_angle
+from manipercept.sim.grippers import ParallelGripper, SuctionConfig, SuctionGripper
+from manipercept.sim.robot import Arm, ArmConfig, UnreachableError, pose_error
+from manipercept.sim.world import World
+
+# Tool z pointing down, x along the world x axis.
+DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+MM, DEG = 1e-3, np.radians(1.0)
+
+
+@pytest.fixture
+def world():
+    with World(seed=0) as w:
+        w.add_plane()
+        yield w
+
+
+def approach(world: World, arm: Arm, T_flange_tool: np.ndarray, T_world_target: np.ndarray,
+             standoff: float = 0.06) -> None:
+    """Moves the tool above the target along its axis, then onto it."""
+    T_above = T_world_target.copy()
+    T_above[:3, 3] -= standoff * T_world_target[:3, 2]
+    assert arm.move_to(world, T_above, 1.0, T_flange_tool).reached
+    arm.move_to(world, T_world_target, 0.8, T_flange_tool)
+
+
+# -- arm ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("model", ["panda", "iiwa", "xarm6"])
+def test_ik_reaches_reachable_pose_within_1mm_1deg(world, model):
+    arm = Arm(world, ArmConfig(model=model), make_T(None, [0.0, 0.0, 0.0]))
+    assert arm.dof == (6 if model == "xarm6" else 7)
+    T_target = make_T(rotation_from_axis_angle([1, 0, 0], 0.3) @ DOWN, [0.45, 0.15, 0.3])
+    q = arm.solve_ik(T_target)
+    assert q is not None
+    assert np.all(q >= arm.lower - 1e-9) and np.all(q <= arm.upper + 1e-9)
+    error_m, error_rad = pose_error(arm.forward_kinematics(q), T_target)
+    assert error_m < 1 * MM and error_rad < 1 * DEG
+    # Solving must not move the arm.
+    np.testing.assert_allclose(arm.joint_positions(), arm.rest_pose, atol=1e-12)
+
+
+def test_ik_with_tool_offset_and_unreachable_pose(world):
+    arm = Arm(world, T_world_base=make_T(None, [0.1, -0.2, 0.05]))
+    T_flange_camera = make_T(rotation_from_axis_angle([0, 0, 1], 0.4), [0.05, 0.0, 0.03])
+    T_target = make_T(DOWN, [0.5, 0.0, 0.35])
+    q = arm.solve_ik(T_target, T_flange_camera)
+    assert q is not None
+    arm.reset_joints(q)
+    error_m, error_rad = pose_error(arm.T_world_tool(T_flange_camera), T_target)
+    assert error_m < 1 * MM and error_rad < 1 * DEG
+    assert arm.solve_ik(make_T(DOWN, [2.0, 0.0, 0.3])) is None
+    with pytest.raises(UnreachableError):
+        arm.move_to(world, make_T(DOWN, [2.0, 0.0, 0.3]), 1.0)
+
+
+def test_flange_is_panda_link8(world):
+    arm = Arm(world)
+    assert arm.flange_link == 7 and arm.arm_joints == list(range(7))
+    T_flange_grasp = arm.T_flange_link("panda_grasptarget")
+    # The hand sits on the flange turned -45 deg about z; the grasp point is 0.105 m out.
+    np.testing.assert_allclose(T_flange_grasp[:3, 3], [0.0, 0.0, 0.105], atol=1e-6)
+    assert abs(rotation_angle(T_flange_grasp[:3, :3]) - np.pi / 4) < 1e-6
+
+
+def test_move_to_reaches_target_and_calls_back_at_rate(world):
+    arm = Arm(world)
+    T_a = make_T(DOWN, [0.45, -0.2, 0.35])
+    T_b = make_T(rotation_from_axis_angle([0, 1, 0], 0.4) @ DOWN, [0.4, 0.25, 0.25])
+    assert arm.move_to(world, T_a, 1.0).reached
+    stamps: list[float] = []
+    result = arm.move_to(world, T_b, 2.0, callback=stamps.append, callback_hz=15.0)
+    assert result.reached
+    error_m, error_rad = pose_error(arm.T_world_flange(), T_b)
+    assert error_m < 1 * MM and error_rad < 1 * DEG
+    # Half-open interval [start, end): 2 s at 15 Hz is 30 calls, 1/15 s apart to within a step.
+    assert len(stamps) == 30
+    np.testing.assert_allclose(np.diff(stamps), 1 / 15, atol=world.time_step / 2 + 1e-9)
+    # Dwelling holds the pose and keeps ticking.
+    dwell_stamps: list[float] = []
+    arm.dwell(world, 1.0, callback=dwell_stamps.append, callback_hz=15.0)
+    assert len(dwell_stamps) == 15 and dwell_stamps[0] >= stamps[-1] + 1 / 15 - world.time_step
+    assert pose_error(arm.T_world_flange(), T_b)[0] < 1 * MM
+
+
+def test_move_joints_follows_min_jerk_path(world):
+    arm = Arm(world)
+    q_goal = arm.rest_pose + np.array([0.4, 0.2, -0.3, 0.3, 0.2, -0.2, 0.5])
+    seen: list[np.ndarray] = []
+    arm.move_joints(world, q_goal, 1.0, callback=lambda t: seen.append(arm.joint_positions()))
+    np.testing.assert_allclose(arm.joint_positions(), q_goal, atol=2e-3)
+    # Min-jerk: halfway in time is halfway in joint space, and it starts and ends slowly.
+    halfway = seen[len(seen) // 2]
+    np.testing.assert_allclose(halfway, (arm.rest_pose + q_goal) / 2, atol=0.02)
+
+
+# -- suction --------------------------------------------------------------------------------------
+def suction_setup(world: World, config: SuctionConfig | None = None):
+    arm = Arm(world)
+    cup = SuctionGripper(world, arm, config)
+    return arm, cup
+
+
+def test_suction_lifts_a_flat_box_top_approached_straight(world):
+    arm, cup = suction_setup(world)
+    box = world.add_box([0.04, 0.04, 0.03], make_T(None, [0.5, 0.0, 0.03]), mass=0.3)
+    world.settle(0.2)
+    approach(world, arm, cup.T_flange_tcp, make_T(DOWN, [0.5, 0.0, 0.06 + 0.002]))
+    result = cup.activate(world)
+    assert result.success and result.cause == "ok" and result.body_id == box
+    assert result.tilt_rad < np.radians(2) and result.seal_error_m < 1e-4
+    T_lift = make_T(DOWN, [0.5, 0.1, 0.26])
+    T_tcp_box_before = np.linalg.inv(cup.T_world_tcp()) @ world.pose(box)
+    arm.move_to(world, T_lift, 1.5, cup.T_flange_tcp)
+    arm.dwell(world, 0.3)
+    assert not cup.lost
+    # The box rose with the cup and kept its pose in the cup frame.
+    assert world.pose(box)[2, 3] > 0.2
+    T_tcp_box_after = np.linalg.inv(cup.T_world_tcp()) @ world.pose(box)
+    assert np.linalg.norm(T_tcp_box_after[:3, 3] - T_tcp_box_before[:3, 3]) < 2 * MM
+    assert cup.release() == box
+    arm.dwell(world, 1.0)
+    assert world.pose(box)[2, 3] < 0.05  # dropped back onto the floor
+
+
+def test_suction_fails_on_tilt(world):
+    arm, cup = suction_setup(world)
+    world.add_box([0.04, 0.04, 0.03], make_T(None, [0.5, 0.0, 0.03]), mass=0.3)
+    world.settle(0.2)
+    R = rotation_from_axis_angle([0, 1, 0], np.radians(30)) @ DOWN
+    approach(world, arm, cup.T_flange_tcp, make_T(R, [0.5, 0.0, 0.062]))
+    result = cup.activate(world)
+    assert not result.success and result.cause == "tilt"
+    assert abs(result.tilt_rad - np.radians(30)) < np.radians(2)
+    assert cup.held is None
+
+
+def test_suction_fails_seal_over_an_edge(world):
+    arm, cup = suction_setup(world)
+    world.add_box([0.04, 0.04, 0.03], make_T(None, [0.5, 0.0, 0.03]), mass=0.3)
+    world.settle(0.2)
+    # Cup centre 4 mm inside the box's +x edge: a good part of the rim hangs in the air.
+    approach(world, arm, cup.T_flange_tcp, make_T(DOWN, [0.536, 0.0, 0.062]))
+    result = cup.activate(world)
+    assert not result.success and result.cause == "seal"
+
+
+def test_suction_fails_seal_on_a_strongly_curved_sphere(world):
+    arm, cup = suction_setup(world)
+    world.add_sphere(0.012, make_T(None, [0.5, 0.0, 0.012]), mass=0.05)
+    world.settle(0.2)
+    approach(world, arm, cup.T_flange_tcp, make_T(DOWN, [0.5, 0.0, 0.024 + 0.001]))
+    result = cup.activate(world)
+    assert not result.success and result.cause == "seal"
+    assert result.seal_error_m > cup.config.seal_tolerance
+
+
+def test_suction_fails_load_when_too_heavy_and_no_contact_in_the_air(world):
+    arm, cup = suction_setup(world, SuctionConfig(vacuum_force_N=15.0))
+    world.add_box([0.04, 0.04, 0.03], make_T(None, [0.5, 0.0, 0.03]), mass=2.0)
+    world.settle(0.2)
+    approach(world, arm, cup.T_flange_tcp, make_T(DOWN, [0.5, 0.0, 0.062]), standoff=0.05)
+    assert cup.activate(world).cause == "load"
+    arm.move_to(world, make_T(DOWN, [0.5, 0.0, 0.12]), 0.5, cup.T_flange_tcp)
+    assert cup.activate(world).cause == "no_contact"
+
+
+def test_suction_loses_a_load_it_cannot_accelerate(world):
+    arm, cup = suction_setup(world, SuctionConfig(vacuum_force_N=15.0))
+    box = world.add_box([0.04, 0.04, 0.03], make_T(None, [0.5, 0.0, 0.03]), mass=1.3)  # 12.8 N: holds at rest
+    world.settle(0.2)
+    approach(world, arm, cup.T_flange_tcp, make_T(DOWN, [0.5, 0.0, 0.062]))
+    assert cup.activate(world).success
+    arm.move_to(world, make_T(DOWN, [0.5, 0.0, 0.30]), 0.25, cup.T_flange_tcp)  # jerked up
+    arm.dwell(world, 0.5)
+    assert cup.lost and cup.held is None
+    assert world.pose(box)[2, 3] < 0.05
+
+
+# -- parallel gripper -----------------------------------------------------------------------------
+def grasp_and_lift(world: World, offset: np.ndarray, mass: float = 0.1) -> tuple[float, bool]:
+    """Grasps a 5 cm cube at ``offset`` from its centre (grasp frame y = closing direction)."""
+    arm = Arm(world)
+    gripper = ParallelGripper(world, arm)
+    cube = world.add_box([0.025] * 3, make_T(None, [0.5, 0.0, 0.025]), mass=mass)
+    world.settle(0.2)
+    T_grasp = make_T(DOWN, np.array([0.5, 0.0, 0.03]) + offset)
+    approach(world, arm, gripper.T_flange_tcp, T_grasp, standoff=0.1)
+    gripper.close(world)
+    arm.move_to(world, make_T(DOWN, T_grasp[:3, 3] + [0.0, 0.0, 0.15]), 1.0, gripper.T_flange_tcp)
+    arm.dwell(world, 0.5)
+    return world.pose(cube)[2, 3], gripper.is_holding(cube)
+
+
+def test_parallel_gripper_lifts_a_centrally_grasped_cube(world):
+    height, holding = grasp_and_lift(world, np.zeros(3))
+    assert holding and height > 0.16
+
+
+def test_parallel_gripper_misses_a_cube_grasped_3cm_off_its_side(world):
+    # 3 cm along the closing direction (world -y is grasp +y): one finger lands on the cube.
+    height, holding = grasp_and_lift(world, np.array([0.0, 0.03, 0.0]))
+    assert not holding and height < 0.03
+
+
+def test_parallel_gripper_holds_by_friction_only(world):
+    # 2.5 kg needs 24.5 N of friction; 2 fingers x 20 N x (1.0 x 0.5) give 20 N: it slips.
+    height, holding = grasp_and_lift(world, np.zeros(3), mass=2.5)
+    assert height < 0.05
