@@ -22,6 +22,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as error:
         print(f"manipercept: error: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into head & co.
+        sys.stderr.close()
+        return 0
 
 
 def build_parser() -> argparse.ArgumentParser:

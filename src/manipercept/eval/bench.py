@@ -112,27 +112,11 @@ def bench_obb(repeats: int) -> dict:
 
 
 def _tabletop_frames(config, episodes: int):
-    from manipercept.core.camera import CameraIntrinsics
-    from manipercept.detect.oracle import OracleDetector
-    from manipercept.sim.camera import RGBDCamera
-    from manipercept.sim.scenarios.tabletop import build_tabletop, sample_camera_pose
-    from manipercept.sim.world import World
+    """(frame, detections) of simulated tabletop views: rendered once, before any timing."""
+    from manipercept.experiments.tabletop import simulate_views
 
-    scene = config.scene
-    intrinsics = CameraIntrinsics.from_fov(scene.width, scene.height, np.radians(scene.fov_y_deg))
-    frames = []
-    for episode in range(episodes):
-        rng = np.random.default_rng(episode)
-        with World(episode) as world:
-            bodies = build_tabletop(world, scene)
-            labels = {b: world.objects[b].label for b in bodies}
-            for _ in range(scene.views):
-                camera = RGBDCamera(intrinsics, sample_camera_pose(world.rng, scene), noise=config.depth_noise,
-                                    image_noise=config.image_noise)
-                capture = camera.capture(world, rng)
-                oracle = OracleDetector(lambda f, c=capture: (c.instance_mask, labels), rng, config.detector)
-                frames.append((capture.frame, oracle.detect(capture.frame)))
-    return frames
+    return [(frame, detections) for episode in range(episodes)
+            for _, _, frame, _, _, detections in simulate_views(config, episode)]
 
 
 BENCHMARKS: dict[str, Callable[[int], dict]] = {"tabletop": bench_tabletop, "obb": bench_obb}

@@ -8,6 +8,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.se3 import look_at, make_T
+from manipercept.sim.camera import LightingConfig
 from manipercept.sim.world import World
 
 TABLE_TOP_Z = 0.0
@@ -24,6 +25,7 @@ class TabletopSceneConfig:
     views: camera poses per episode (each a frame).
     width / height / fov_y_deg: camera image size and vertical field of view.
     light_jitter: random spread of the light direction per episode (0 = fixed).
+    brightness_min / brightness_max: range of the light's intensity per episode.
     """
 
     num_objects_min: int = 2
@@ -40,6 +42,8 @@ class TabletopSceneConfig:
     height: int = 480
     fov_y_deg: float = 45.0
     light_jitter: float = 0.5
+    brightness_min: float = 0.7
+    brightness_max: float = 1.0
 
 
 SHAPES = ("box", "cylinder", "sphere")
@@ -101,3 +105,12 @@ def sample_camera_pose(rng: np.random.Generator, config: TabletopSceneConfig) ->
     eye = target + standoff * np.array([np.cos(elevation) * np.cos(azimuth),
                                         np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
     return look_at(eye, target)
+
+
+def sample_lighting(rng: np.random.Generator, config: TabletopSceneConfig) -> LightingConfig:
+    """A light above the table from a random direction, at a random intensity."""
+    default = LightingConfig()
+    direction = np.asarray(default.direction) + rng.normal(0.0, config.light_jitter, 3) * [1, 1, 0.3]
+    direction[2] = abs(direction[2]) + 0.3  # always from above the table
+    level = rng.uniform(config.brightness_min, config.brightness_max)
+    return LightingConfig(direction=tuple(direction), color=(level, level, level))
