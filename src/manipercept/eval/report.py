@@ -12,7 +12,7 @@ matplotlib.use("Agg")  # headless: reports are written on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from manipercept.core.files import atomic_write, atomic_write_text  # noqa: E402
+from manipercept.core.files import atomic_path, atomic_write_text  # noqa: E402
 
 
 def format_number(value) -> str:
@@ -83,7 +83,8 @@ class Report:
     def _figure(self, name: str, fig, title: str) -> None:
         fig.tight_layout()
         relative = Path("plots") / f"{name}.png"
-        atomic_write(self.out_dir / relative, lambda temp: fig.savefig(temp, dpi=110, format="png"))
+        with atomic_path(self.out_dir / relative) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
         plt.close(fig)
         self.parts.append(f"![{title}]({relative.as_posix()})\n")
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from manipercept.errors import InputError
-from manipercept.io._atomic import atomic_path
+from manipercept.core.files import atomic_path
 
 CLOUD_SUFFIXES = (".ply", ".pcd")
 
@@ -69,15 +69,18 @@ def _header_lines(path: Path, last_keyword: str) -> tuple[list[list[str]], int]:
 def _pcd_header(path: Path) -> CloudHeader:
     lines, offset = _header_lines(path, "DATA")
     header = {words[0].upper(): words[1:] for words in lines}
+    missing = [key for key in ("FIELDS", "SIZE", "WIDTH", "HEIGHT", "DATA") if not header.get(key)]
+    if missing:
+        raise InputError(path, f"PCD header has no {', '.join(missing)}")
+    fields = tuple(header["FIELDS"])
+    encoding = header["DATA"][0].lower()
     try:
-        fields = tuple(header["FIELDS"])
         sizes = [int(v) for v in header["SIZE"]]
         counts = [int(v) for v in header.get("COUNT", ["1"] * len(fields))]
         width, height = int(header["WIDTH"][0]), int(header["HEIGHT"][0])
         num_points = int(header.get("POINTS", [width * height])[0])
-        encoding = header["DATA"][0].lower()
-    except (KeyError, IndexError, ValueError) as error:
-        raise InputError(path, f"PCD header is missing or has a bad {error}") from None
+    except ValueError:
+        raise InputError(path, "PCD header has a SIZE, COUNT, WIDTH, HEIGHT or POINTS that is not an integer") from None
     if not (len(fields) == len(sizes) == len(counts)) or num_points != width * height:
         raise InputError(path, "PCD header is inconsistent (FIELDS/SIZE/COUNT lengths or WIDTH*HEIGHT != POINTS)")
     if encoding not in ("ascii", "binary", "binary_compressed"):
@@ -109,10 +112,13 @@ def _ply_header(path: Path) -> CloudHeader:
     if "vertex" not in names:
         raise InputError(path, "PLY has no vertex element")
     _, num_points, properties = elements[names.index("vertex")]
-    fixed = all(p[0] != "list" for p in properties)
+    unknown = [p[0] for p in properties if p[0] != "list" and p[0] not in _PLY_TYPE_BYTES]
+    if unknown:
+        raise InputError(path, f"unknown PLY property type {unknown[0]!r}")
     # Sizes are checked only where the vertices come first and have no list properties.
-    point_bytes = sum(_PLY_TYPE_BYTES.get(p[0], 0) for p in properties) if fixed and names[0] == "vertex" else None
-    values = len(properties) if fixed and names[0] == "vertex" else None
+    sized = names[0] == "vertex" and all(p[0] != "list" for p in properties)
+    point_bytes = sum(_PLY_TYPE_BYTES[p[0]] for p in properties) if sized else None
+    values = len(properties) if sized else None
     fields = tuple(p[-1] for p in properties)
     return CloudHeader("ply", encoding, num_points, num_points, 1, fields, point_bytes, values, offset)
 

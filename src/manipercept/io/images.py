@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from manipercept.errors import InputError
-from manipercept.io._atomic import atomic_path
+from manipercept.core.files import atomic_path
 
 DEPTH_SUFFIXES = (".png", ".tif", ".tiff", ".npy")
 
@@ -24,8 +24,8 @@ def _decode(path: Path) -> np.ndarray:
     if not path.is_file():
         raise InputError(path, "file is missing")
     data = path.read_bytes()
-    # OpenCV rejects truncated PNG and TIFF but decodes a truncated JPEG with a grey
-    # bottom, so a JPEG must end with its end-of-image marker.
+    # OpenCV rejects truncated PNG and TIFF but decodes a truncated JPEG with only a
+    # warning on stderr, so a JPEG must end with its end-of-image marker.
     if path.suffix.lower() in (".jpg", ".jpeg") and not data.endswith(_JPEG_END):
         raise InputError(path, "JPEG is truncated (no end-of-image marker)")
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)

@@ -11,7 +11,7 @@ import numpy as np
 
 from manipercept.core import CameraIntrinsics
 from manipercept.errors import InputError
-from manipercept.io._atomic import write_text_atomic
+from manipercept.core.files import atomic_write_text
 
 
 def _number(value: object, path: Path, key: str) -> float:
@@ -86,7 +86,7 @@ def write_intrinsics_json(path: str | Path, intrinsics: CameraIntrinsics, depth_
     }
     if intrinsics.has_distortion:
         data["distortion"] = intrinsics.distortion.tolist()
-    write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 def read_pcl_grabber_xml(path: str | Path, width: int, height: int) -> tuple[CameraIntrinsics, float]:
