@@ -52,8 +52,11 @@ class Report:
 
     def box_plot(self, name: str, groups: Mapping[str, Sequence[float]], ylabel: str, title: str) -> None:
         """One box per condition (view, method, class count ...)."""
-        fig, ax = plt.subplots(figsize=(6.4, 3.6))
         labels = [label for label, values in groups.items() if len(values)]
+        if not labels:
+            self.text(f"*{title}: no data.*")
+            return
+        fig, ax = plt.subplots(figsize=(6.4, 3.6))
         ax.boxplot([np.asarray(groups[label], dtype=float) for label in labels], tick_labels=labels)
         ax.set_ylabel(ylabel)
         ax.set_title(title)

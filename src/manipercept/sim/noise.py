@@ -154,11 +154,11 @@ def incidence_cosine(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     norm_sq += n_z * n_z
     norm_sq *= x * x + y * y + np.float32(1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        cos = np.abs(z) / np.sqrt(norm_sq)
-    # Differences across a pixel without a reading mean nothing: call those head-on.
-    neighbours_valid = cv2.erode(valid.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
-    cos[~neighbours_valid | ~(norm_sq > 0)] = 1.0
-    return cos
+        cos = z / np.sqrt(norm_sq)
+    # Differences across a pixel without a reading mean nothing: call those head-on. (Masks
+    # are applied arithmetically: boolean indexing of a scattered mask is ten times slower.)
+    no_neighbours = 1 - cv2.erode(valid.view(np.uint8), np.ones((3, 3), np.uint8))
+    return np.fmax(cos, no_neighbours.astype(np.float32))  # fmax also replaces 0 / 0
 
 
 def apply_depth_noise(
@@ -188,7 +188,7 @@ def apply_depth_noise(
         (H, W) float32 depth in metres, 0 = no reading.
     """
     z, valid = _as_depth(depth)
-    z = z.copy()
+    z = z.copy() if z is depth else z
     if not config.enabled:
         return z
     if config.edge_dropout_prob + config.flying_pixel_prob > 1.0 + 1e-9:
@@ -210,16 +210,16 @@ def apply_depth_noise(
     if p_edge_drop > 0 or p_flying > 0:
         z_min, z_max, next_to_none = _neighbourhood_range(z, valid, config.edge_width_px)
         jump = valid & (z_max - z_min > np.float32(config.edge_jump_rel) * z_min)
-        rows, cols = np.nonzero(jump | (valid & next_to_none))
-        draw = rng.random(rows.size)
-        drop_here = draw < p_edge_drop
-        dropped[rows[drop_here], cols[drop_here]] = True
+        edge = np.flatnonzero(jump | (valid & next_to_none))  # flat indices: fast on sparse masks
+        draw = rng.random(edge.size)
+        dropped.ravel()[edge[draw < p_edge_drop]] = True
         if p_flying > 0:
             # A flying pixel needs both sides of the jump measured.
-            fly = (draw >= p_edge_drop) & (draw < p_edge_drop + p_flying) & jump[rows, cols]
-            r, c = rows[fly], cols[fly]
+            fly = (draw >= p_edge_drop) & (draw < p_edge_drop + p_flying) & jump.ravel()[edge]
+            at = edge[fly]
             t = ((draw[fly] - p_edge_drop) / p_flying).astype(np.float32)  # uniform in [0, 1)
-            z[r, c] = z_min[r, c] + t * (z_max[r, c] - z_min[r, c])
+            low, high = z_min.ravel()[at], z_max.ravel()[at]
+            z.ravel()[at] = low + t * (high - low)
 
     if config.axial:
         sigma = z - np.float32(config.axial_sigma_center_m)
@@ -236,12 +236,12 @@ def apply_depth_noise(
             z = fb_steps / disparity_steps
         dropped |= ~(disparity_steps > 0)  # beyond the last disparity step: no reading
 
-    dropped |= ~valid
+    keep = valid & ~dropped
     if config.min_depth_m > 0:
-        dropped |= z < np.float32(config.min_depth_m)
-    dropped |= z > np.float32(config.max_depth_m)
-    z[dropped] = 0.0
-    return z.astype(np.float32, copy=False)
+        keep &= z >= np.float32(config.min_depth_m)
+    keep &= z <= np.float32(config.max_depth_m)
+    np.multiply(z, keep, out=z)  # no reading = 0
+    return z
 
 
 def _surface_dropouts(z: np.ndarray, color: np.ndarray | None, K: np.ndarray, rng: np.random.Generator,
@@ -261,15 +261,15 @@ def _surface_dropouts(z: np.ndarray, color: np.ndarray | None, K: np.ndarray, rn
         keep_of_level = (1.0 - config.dark_dropout_max_prob * ramp).astype(np.float32)
         keep_prob = times(np.take(keep_of_level, luma))
     if config.grazing_dropout and config.grazing_start_rad < np.pi / 2:
-        cos = incidence_cosine(z, K)
-        grazing = cos < np.cos(config.grazing_start_rad)  # arccos only where it matters
-        angle = np.arccos(np.clip(cos[grazing], 0.0, 1.0))
-        ramp = np.clip((angle - config.grazing_start_rad) / (np.pi / 2 - config.grazing_start_rad), 0.0, 1.0)
-        factor = np.ones(z.shape, np.float32)
-        factor[grazing] = 1.0 - config.grazing_dropout_max_prob * ramp
-        keep_prob = times(factor)
+        start = np.float32(config.grazing_start_rad)
+        # Angle beyond the start (0 below it), as a fraction of the way to 90 degrees.
+        ramp = np.arccos(np.minimum(incidence_cosine(z, K), np.float32(np.cos(start))))
+        ramp -= start
+        ramp *= np.float32(config.grazing_dropout_max_prob / (np.pi / 2 - config.grazing_start_rad))
+        keep_prob = times(np.float32(1.0) - ramp)
     if config.specular_dropout and specular_mask is not None and config.specular_dropout_prob > 0:
-        keep_prob = times(np.where(specular_mask, np.float32(1.0 - config.specular_dropout_prob), np.float32(1.0)))
+        specular = np.asarray(specular_mask, dtype=np.float32)
+        keep_prob = times(np.float32(1.0) - np.float32(config.specular_dropout_prob) * specular)
     if keep_prob is None:
         return np.zeros(z.shape, bool)
     return rng.random(z.shape, dtype=np.float32) >= keep_prob

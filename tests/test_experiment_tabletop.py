@@ -1,0 +1,101 @@
+"""The tabletop chain against simulation truth: estimates near the true centroids, honest errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+from manipercept.cli import main
+from manipercept.core.config import apply_overrides
+from manipercept.experiments import base
+from manipercept.experiments.tabletop import TabletopExperiment, _errors
+
+PERFECT_SENSING = [
+    "depth_noise.enabled=false", "image_noise.enabled=false", "detector.box_jitter_frac=0",
+    "detector.box_jitter_px=0", "detector.miss_probability=0", "detector.false_positives_per_frame=0",
+    "detector.label_confusion_probability=0", "detector.mask_edge_px=0", "scene.views=3",
+]
+
+
+def run_episodes(overrides, seeds=(1, 2)):
+    experiment = TabletopExperiment()
+    config = apply_overrides(experiment.default_config(), overrides)
+    return [experiment.run_episode(config, seed, base.Recorder(None), lambda text: None) for seed in seeds]
+
+
+@pytest.mark.slow
+def test_perfect_sensing_shows_the_surface_bias_and_nothing_else():
+    episodes = run_episodes(PERFECT_SENSING)
+    estimates, truths = _errors(episodes, "mean")
+    assert len(estimates) >= 6
+    errors = estimates - truths
+    # The visible surface is nearer the camera than the centroid: z error < 0 for every object.
+    assert np.all(errors[:, 2] < -0.005)
+    # Across the optical axis the mean is unbiased to a few millimetres.
+    assert np.abs(errors[:, :2].mean(axis=0)).max() < 0.004
+    obb_estimates, obb_truths = _errors(episodes, "obb")
+    obb_error = np.linalg.norm(obb_estimates - obb_truths, axis=1)
+    assert obb_error.mean() < 0.6 * np.linalg.norm(errors, axis=1).mean()
+    assert obb_error.max() < 0.05
+
+
+@pytest.mark.slow
+def test_realistic_noise_and_detector_errors_stay_bounded():
+    experiment = TabletopExperiment()
+    episodes = run_episodes(["scene.views=3"], seeds=(3, 4))
+    metrics = experiment.metrics(episodes)
+    assert metrics["frames"] == 6
+    assert 5.0 < metrics["centroid_error_3d_mm_mean"] < 30.0  # noisy, so never zero
+    assert metrics["centroid_error_3d_mm_mean_obb"] < metrics["centroid_error_3d_mm_mean_mean"]
+    assert 0.5 < metrics["detection_recall"] <= 1.0
+
+
+@pytest.mark.slow
+def test_eval_command_writes_the_run_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["eval", "tabletop", "--episodes", "2", "--seed", "3", "--out", str(out),
+                 "--set", "scene.views=2"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("centroid_error_3d_mm_mean", "centroid_error_3d_mm_max", "frames", "frame_time_ms_median"):
+        assert np.isfinite(metrics[key])
+    assert metrics["frames"] == 4 and metrics["episodes"] == 2
+    config = json.loads((out / "config.json").read_text())
+    assert config["scene"]["views"] == 2 and config["seed"] == 3
+    report = (out / "report.md").read_text()
+    assert "| obb | z |" in report and (out / "plots" / "centroid_error_by_shape.png").stat().st_size > 1000
+    assert (out / "recording.rrd").stat().st_size > 10_000
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 2
+    assert "centroid_error_3d_mm_mean" in capsys.readouterr().out
+
+
+def test_interrupted_eval_keeps_finished_episodes(tmp_path, monkeypatch):
+    calls = []
+
+    def run_episode(self, config, seed, recorder, progress):
+        calls.append(seed)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return {"rows": [], "frame_ms": {"mean": [1.0], "obb": [2.0]}, "frames": 1, "primary_method": "obb",
+                "counts": dict.fromkeys(("visible", "detections", "found", "false_positives", "label_errors",
+                                         "skipped"), 0)}
+
+    monkeypatch.setattr(TabletopExperiment, "run_episode", run_episode)
+    assert main(["eval", "tabletop", "--episodes", "5", "--out", str(tmp_path), "--no-record"]) == 130
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["episodes"] == 1 and metrics["frame_time_ms_median"] == 2.0
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1
+
+
+def test_unknown_set_key_is_a_one_line_error(tmp_path, capsys):
+    assert main(["eval", "tabletop", "--out", str(tmp_path), "--set", "scene.colour=red"]) == 2
+    message = capsys.readouterr().err.strip()
+    assert "\n" not in message and "scene.colour" in message and "scene.views" in message
+    assert not (tmp_path / "metrics.json").exists()
+
+
+def test_list_and_print_config(capsys):
+    assert main(["eval", "--list"]) == 0
+    assert "tabletop" in capsys.readouterr().out
+    assert main(["eval", "tabletop", "--print-config", "--set", "scene.views=7"]) == 0
+    assert json.loads(capsys.readouterr().out)["scene"]["views"] == 7
+    assert main(["eval", "nowhere", "--out", "x"]) == 2
