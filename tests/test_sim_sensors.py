@@ -9,10 +9,12 @@ import cv2
 import numpy as np
 import pybullet as p
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, compose, invert, look_at, make_T, rotation_from_axis_angle
-from manipercept.sim.camera import LightingConfig, RGBDCamera, link_frame_pose
+from manipercept.sim.camera import LightingConfig, RGBDCamera, link_frame_pose, linearize_depth
 from manipercept.sim.laser import MAX_RAYS_PER_BATCH, LaserProfileScanner, linear_sweep
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.stereo import ProjectorConfig, StereoRig
@@ -66,6 +68,30 @@ def test_tilted_plane_depth_matches_ray_intersection_per_pixel(world, intrinsics
     inside = (expected > 0) & (expected < 4.5)
     assert inside.mean() > 0.9
     assert np.abs(depth[inside] - expected[inside]).max() < 1e-3
+
+
+@settings(max_examples=12, deadline=None)
+@given(fx=st.floats(60, 250), aspect=st.floats(0.7, 1.4), cx=st.floats(30, 90), cy=st.floats(20, 60),
+       eye=st.tuples(st.floats(-0.4, 0.4), st.floats(-0.4, 0.4), st.floats(0.3, 1.2)))
+def test_any_pinhole_renders_the_depth_it_models(fx, aspect, cx, cy, eye):
+    """Property: for any K (fx != fy, principal point anywhere near the centre) and any pose
+    looking at the floor, the rendered depth is the ray-plane intersection of every pixel."""
+    intrinsics = CameraIntrinsics(np.array([[fx, 0, cx], [0, fx * aspect, cy], [0, 0, 1]]), 120, 80)
+    with World() as world:
+        world.add_box([4.0, 4.0, 0.05], make_T(t=[0, 0, -0.05]), mass=0.0)
+        T_world_camera = look_at(eye, [0.05, -0.03, 0.0])
+        depth = RGBDCamera(intrinsics, T_world_camera).render(world, segmentation=False).depth
+    rays_world = pixel_rays(intrinsics) @ T_world_camera[:3, :3].T
+    expected = -T_world_camera[2, 3] / rays_world[..., 2]
+    inside = (expected > 0) & (expected < 4.0)
+    assert np.abs(depth[inside] - expected[inside]).max() < 1e-3
+
+
+@given(z=st.floats(0.05, 4.99), near=st.floats(0.01, 0.05), far=st.floats(5.0, 20.0))
+def test_depth_buffer_linearizes(z, near, far):
+    buffer = np.float32((far - far * near / z) / (far - near))  # OpenGL depth of z
+    assert float(linearize_depth(np.array([buffer, 1.0]), near, far)[0]) == pytest.approx(z, rel=1e-4)
+    assert linearize_depth(np.array([1.0], np.float32), near, far)[0] == 0.0
 
 
 def test_background_beyond_far_plane_reads_zero(world):
@@ -208,7 +234,8 @@ def test_camera_on_a_link_follows_it(world):
     world.add_box([3.0, 3.0, 0.05], make_T(t=[0, 0, -0.05]), mass=0.0)
     kw = {"physicsClientId": world.client}
     arm = p.createMultiBody(0.0, -1, -1, [0, 0, 0.5], [0, 0, 0, 1], linkMasses=[0.0], linkCollisionShapeIndices=[-1],
-                            linkVisualShapeIndices=[-1], linkPositions=[[0.2, 0.0, 0.1]], linkOrientations=[[0, 0, 0, 1]],
+                            linkVisualShapeIndices=[-1], linkPositions=[[0.2, 0.0, 0.1]],
+                            linkOrientations=[[0, 0, 0, 1]],
                             linkInertialFramePositions=[[0, 0, 0]], linkInertialFrameOrientations=[[0, 0, 0, 1]],
                             linkParentIndices=[0], linkJointTypes=[p.JOINT_FIXED], linkJointAxis=[[0, 0, 1]], **kw)
     T_link_camera = make_T(R_DOWN, [0.0, 0.0, -0.05])
@@ -248,7 +275,7 @@ def test_light_direction_changes_shading(world):
 # -- stereo -------------------------------------------------------------------------------------
 def test_stereo_sphere_disparity_is_f_b_over_z(world):
     world.add_box([3.0, 3.0, 0.05], make_T(t=[0, 0, -0.05]), mass=0.0, color=(0.9, 0.9, 0.9, 1))
-    world.add_sphere(0.03, make_T(t=[0.02, 0.01, 0.25]), mass=0.0, color=(0.9, 0.1, 0.1, 1))
+    ball = world.add_sphere(0.03, make_T(t=[0.02, 0.01, 0.25]), mass=0.0, color=(0.9, 0.1, 0.1, 1))
     baseline = 0.06
     rig = StereoRig(OFF_CENTRE, down_camera(1.0, x=-0.03), baseline, image_noise=ImageNoiseConfig())
     capture = rig.capture(world, np.random.default_rng(4))
@@ -265,7 +292,9 @@ def test_stereo_sphere_disparity_is_f_b_over_z(world):
     z = 1.0 - 0.25
     assert disparity[0] == pytest.approx(OFF_CENTRE.fx * baseline / z, abs=0.2)
     assert abs(disparity[1]) < 0.2  # rectified: same row
-    assert np.abs(capture.depth_true_left[capture.instance_mask_left == 1] - z).min() < 0.031
+    for depth, mask in ((capture.depth_true_left, capture.instance_mask_left),
+                        (capture.depth_true_right, capture.instance_mask_right)):
+        assert depth[mask == ball].min() == pytest.approx(z - 0.03, abs=2e-3)  # top of the ball
 
 
 def test_projected_dots_texture_both_views_consistently(world):
@@ -311,8 +340,8 @@ def test_projector_shadows_leave_occluded_surfaces_unlit(world):
     config = ProjectorConfig(shadows=True, shadow_scale=1.0, dot_density=1.0, dot_sigma_px=0.0, strength=0.5)
     intrinsics = CameraIntrinsics.from_fov(160, 120, np.radians(60.0))
     T_world_left = down_camera(0.6, x=-0.1)
-    rigs = [StereoRig(intrinsics, T_world_left, 0.2, projector=True, projector_config=dataclasses.replace(config, shadows=s))
-            for s in (False, True)]
+    rigs = [StereoRig(intrinsics, T_world_left, 0.2, projector=True,
+                      projector_config=dataclasses.replace(config, shadows=shadows)) for shadows in (False, True)]
     lit, shaded = (rig.capture(world, np.random.default_rng(0)) for rig in rigs)
     darker = shaded.frame.left.astype(int).sum(-1) < lit.frame.left.astype(int).sum(-1) - 60
     projector = (T_world_left @ rigs[1].T_left_projector)[:3, 3]

@@ -154,8 +154,8 @@ class RGBDCamera:
         near: near clipping plane in metres (nothing nearer is seen).
         far: far clipping plane in metres; beyond it depth reads 0.
         noise: depth noise model; None = perfect depth.
-        image_noise: colour noise model; None = perfect colour.
         renderer: "tiny" (TinyRenderer, the one that works headless in DIRECT mode).
+        image_noise: colour noise model; None = perfect colour.
         lighting: light direction, colour, coefficients and shadows; a scenario may replace
             ``camera.lighting`` at any time.
     """
@@ -167,8 +167,8 @@ class RGBDCamera:
         near: float = 0.05,
         far: float = 5.0,
         noise: DepthNoiseConfig | None = None,
-        image_noise: ImageNoiseConfig | None = None,
         renderer: str = "tiny",
+        image_noise: ImageNoiseConfig | None = None,
         lighting: LightingConfig = LightingConfig(),
     ) -> None:
         if renderer not in _RENDERERS:
