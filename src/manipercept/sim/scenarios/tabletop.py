@@ -11,7 +11,7 @@ from manipercept.core.se3 import look_at, make_T
 from manipercept.sim.camera import LightingConfig
 from manipercept.sim.world import World
 
-TABLE_TOP_Z = 0.0
+TABLE_TOP_Z = 0.4  # a table standing on the ground plane
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ def build_tabletop(world: World, config: TabletopSceneConfig) -> list[int]:
     """Adds a table and drops random primitives on it; returns the labelled body ids."""
     rng = world.rng
     world.add_plane()
-    world.add_box([0.6, 0.45, 0.02], make_T(t=[0, 0, TABLE_TOP_Z - 0.02]), mass=0.0,
+    world.add_box([0.6, 0.45, TABLE_TOP_Z / 2], make_T(t=[0, 0, TABLE_TOP_Z / 2]), mass=0.0,
                   color=(0.55, 0.45, 0.35, 1), label="table")
     table_id = max(world.objects)
     del world.objects[table_id]  # the table is scenery, not an object to detect
