@@ -9,8 +9,8 @@ from scipy.spatial.transform import Rotation
 
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.sim.models import (CabinetConfig, Conveyor, ConveyorConfig, KinematicBody, LinearPath,
-                                    RailBlockConfig, TurntableConfig, WaypointPath, door, drawer, rail_block,
-                                    turntable)
+                                    RailBlockConfig, TurntableConfig, WaypointPath, door, drawer, parts_by_link,
+                                    rail_block, rigid_centroid_world, turntable)
 from manipercept.sim.world import World
 
 
@@ -70,12 +70,17 @@ def test_rail_block_part_centroids(world):
     # A rod and the bearing on it are coaxial: the line joining their centroids is the rail.
     line = truths["bearing_left"].centroid_world - truths["rod_left"].centroid_world
     assert angle_between(line, model.joint_axis_world(world, "slide").direction_world) < 1e-6
-    # The block link's centroid is the volume-weighted mean of block and bearings.
+    # The moving body (block link + the bearings fixed to it) has the volume-weighted mean of
+    # block and bearings as its centroid.
     volumes = {"block": np.prod(cfg.block_size), "bearing": np.pi * cfg.bearing_radius**2 * cfg.bearing_length}
     parts = ["block", "bearing_left", "bearing_right"]
     weights = np.array([volumes[truths[n].label] for n in parts])
     mean = weights @ np.array([truths[n].centroid_world for n in parts]) / weights.sum()
-    np.testing.assert_allclose(model.link_centroid_world(world, "block"), mean, atol=1e-6)
+    np.testing.assert_allclose(rigid_centroid_world(model, world, "block"), mean, atol=1e-6)
+    # Each labelled part is a link of its own (segmentation masks tell links apart, not shapes).
+    by_link = {index: part.name for index, part in parts_by_link(model).items()}
+    assert sorted(by_link.values()) == ["bearing_left", "bearing_right", "block", "rod_left", "rod_right"]
+    assert all(model.link_index[name] == index for index, name in by_link.items())
     # Scenery unless a scenario registers it; the ground truth is in the record.
     assert model.body_id not in world.objects
 

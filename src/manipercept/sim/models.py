@@ -312,7 +312,7 @@ def _table_pose(position: tuple[float, float, float], yaw_rad: float) -> np.ndar
 
 
 # -- rail block ---------------------------------------------------------------------------------
-@dataclass
+@dataclass(frozen=True)
 class RailBlockConfig:
     """A block sliding on two parallel rods (the seed-000 rig). Lengths in metres.
 
@@ -326,10 +326,12 @@ class RailBlockConfig:
         support_thickness: length along the rail of each end support.
         block_size: (along rail, across, height) of the block.
         bearing_radius, bearing_length: the two linear bearings, coaxial with the rods; their
-            upper halves are inside the block, the lower halves show below it.
-        block_mass: kg.
+            upper halves are inside the block, the lower halves show below it (and, when longer
+            than the block, their ends stick out in front of and behind it).
+        block_mass: kg of the block and its bearings together.
         block_position: initial joint position (block centre from the rail middle, metres).
         friction: force in N that holds the block in place.
+        block_rgba, bearing_rgba, rod_rgba, support_rgba: colours.
     """
 
     position: tuple[float, float, float] = (0.6, 0.0, 0.0)
@@ -345,45 +347,96 @@ class RailBlockConfig:
     block_mass: float = 0.5
     block_position: float = 0.05
     friction: float = 2.0
+    block_rgba: tuple[float, float, float, float] = (0.8, 0.55, 0.3, 1.0)
+    bearing_rgba: tuple[float, float, float, float] = (0.25, 0.25, 0.3, 1.0)
+    rod_rgba: tuple[float, float, float, float] = (0.75, 0.75, 0.78, 1.0)
+    support_rgba: tuple[float, float, float, float] = (0.25, 0.25, 0.3, 1.0)
+
+
+def rail_block_travel(config: RailBlockConfig) -> float:
+    """Largest |joint position| of the block before it or a bearing meets an end support."""
+    return config.rod_length / 2 - config.support_thickness - max(config.block_size[0], config.bearing_length) / 2
 
 
 def rail_block(world: World, config: RailBlockConfig | None = None, name: str = "rail_block") -> ArticulatedModel:
-    """Loads the rail-block rig: base "rails" (two rods + end supports), link "block" (block +
-    two bearings) on prismatic joint "slide" along the base x axis.
+    """Loads the rail-block rig with one link per labelled part.
+
+    PyBullet's segmentation mask tells links apart, not the shapes of a link, so every labelled
+    part is a link of its own: base "rails" (the two end supports) with the rods "rod_left" and
+    "rod_right" on fixed joints; link "block" on prismatic joint "slide" along the base x axis,
+    carrying "bearing_left" and "bearing_right" on fixed joints. Each link is named after its
+    only part; :func:`parts_by_link` maps link indices to parts.
 
     Part labels: "rod", "support", "block", "bearing".
     """
     cfg = config or RailBlockConfig()
     half_spacing, h = cfg.rod_spacing / 2, cfg.rod_height
-    metal, dark, wood = (0.75, 0.75, 0.78, 1.0), (0.25, 0.25, 0.3, 1.0), (0.8, 0.55, 0.3, 1.0)
     support_height = h + 2 * cfg.rod_radius + 0.01
     support_width = cfg.rod_spacing + 2 * cfg.bearing_radius + 0.02
     support_x = cfg.rod_length / 2 - cfg.support_thickness / 2
     base = LinkSpec("rails", (
-        Part("rod_left", "rod", "cylinder", (cfg.rod_radius, cfg.rod_length), make_T(_Z_TO_X, [0, half_spacing, h]),
-             metal),
-        Part("rod_right", "rod", "cylinder", (cfg.rod_radius, cfg.rod_length),
-             make_T(_Z_TO_X, [0, -half_spacing, h]), metal),
         Part("support_back", "support", "box", (cfg.support_thickness, support_width, support_height),
-             make_T(None, [-support_x, 0, support_height / 2]), dark),
+             make_T(None, [-support_x, 0, support_height / 2]), cfg.support_rgba),
         Part("support_front", "support", "box", (cfg.support_thickness, support_width, support_height),
-             make_T(None, [support_x, 0, support_height / 2]), dark),
+             make_T(None, [support_x, 0, support_height / 2]), cfg.support_rgba),
     ), mass=0.0)
     length, width, height = cfg.block_size
+    block_volume = length * width * height
+    bearing_volume = np.pi * cfg.bearing_radius**2 * cfg.bearing_length
+    bearing_mass = cfg.block_mass * bearing_volume / (block_volume + 2 * bearing_volume)
+    links, joints = [base], []
+    for side, y in (("left", half_spacing), ("right", -half_spacing)):
+        # Link frames sit at the part centres, axes as the base's (x along the rail).
+        links.append(LinkSpec(f"rod_{side}", (
+            Part(f"rod_{side}", "rod", "cylinder", (cfg.rod_radius, cfg.rod_length), make_T(_Z_TO_X), cfg.rod_rgba),
+        ), mass=0.1))
+        joints.append(JointSpec(f"rod_{side}_mount", "fixed", "rails", f"rod_{side}", make_T(None, [0, y, h])))
     # Block link frame: on the rail centre line at rod-axis height.
-    block = LinkSpec("block", (
-        Part("block", "block", "box", cfg.block_size, make_T(None, [0, 0, height / 2]), wood),
-        Part("bearing_left", "bearing", "cylinder", (cfg.bearing_radius, cfg.bearing_length),
-             make_T(_Z_TO_X, [0, half_spacing, 0]), dark),
-        Part("bearing_right", "bearing", "cylinder", (cfg.bearing_radius, cfg.bearing_length),
-             make_T(_Z_TO_X, [0, -half_spacing, 0]), dark),
-    ), mass=cfg.block_mass)
-    travel = cfg.rod_length / 2 - cfg.support_thickness - max(length, cfg.bearing_length) / 2
-    slide = JointSpec("slide", "prismatic", "rails", "block", make_T(None, [0, 0, h]), (1.0, 0.0, 0.0),
-                      -travel, travel, cfg.friction)
-    model = articulated_model(world, name, [base, block], [slide], _table_pose(cfg.position, cfg.rail_yaw_rad))
+    links.append(LinkSpec("block", (
+        Part("block", "block", "box", cfg.block_size, make_T(None, [0, 0, height / 2]), cfg.block_rgba),
+    ), mass=cfg.block_mass - 2 * bearing_mass))
+    travel = rail_block_travel(cfg)
+    joints.append(JointSpec("slide", "prismatic", "rails", "block", make_T(None, [0, 0, h]), (1.0, 0.0, 0.0),
+                            -travel, travel, cfg.friction))
+    for side, y in (("left", half_spacing), ("right", -half_spacing)):
+        links.append(LinkSpec(f"bearing_{side}", (
+            Part(f"bearing_{side}", "bearing", "cylinder", (cfg.bearing_radius, cfg.bearing_length), make_T(_Z_TO_X),
+                 cfg.bearing_rgba),
+        ), mass=bearing_mass))
+        joints.append(JointSpec(f"bearing_{side}_mount", "fixed", "block", f"bearing_{side}",
+                                make_T(None, [0, y, 0])))
+    model = articulated_model(world, name, links, joints, _table_pose(cfg.position, cfg.rail_yaw_rad))
     model.set_joint(world, "slide", cfg.block_position)
     return model
+
+
+def parts_by_link(model: ArticulatedModel) -> dict[int, Part]:
+    """PyBullet link index (-1 = base) -> the part of each link that holds exactly one part.
+
+    With :func:`rail_block` this covers every rod, bearing and the block, so a pixel's
+    (body, link) from the segmentation mask names the part it shows.
+    """
+    return {model.link_index[name]: link.parts[0] for name, link in model.links.items() if len(link.parts) == 1}
+
+
+def rigid_centroid_world(model: ArticulatedModel, world: World, link: str) -> np.ndarray:
+    """(3,) volumetric centroid of a link together with every link fixed to it below it.
+
+    For :func:`rail_block`'s "block" this is the moving body: the block and its two bearings.
+    """
+    names, frontier = [link], [link]
+    while frontier:
+        parent = frontier.pop()
+        children = [j.child for j in model.joints.values() if j.parent == parent and j.kind == "fixed"]
+        names += children
+        frontier += children
+    volumes, centres = [], []
+    for name in names:
+        T_world_link = model.T_world_link(world, name)
+        for part in model.links[name].parts:
+            volumes.append(part.volume)
+            centres.append(apply(T_world_link, part.T_link_part[:3, 3]))
+    return np.asarray(volumes) @ np.asarray(centres) / np.sum(volumes)
 
 
 # -- cabinets with a drawer or a door -------------------------------------------------------------

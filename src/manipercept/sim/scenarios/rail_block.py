@@ -1,0 +1,775 @@
+"""rail-block scene (seed 000): a block on two rods in front of a Panda with a wrist RGB-D camera.
+
+The arm visits the paper's three views of the block (Table I): positive isometric, straight,
+negative isometric, dwelling ``dwell_s`` at each and moving ``move_s`` between them, starting at
+positive isometric. Every camera frame comes with a part mask (one id per block, bearing and
+rod) and the ground truth seed 000 measures against: part centroids, rail directions and the
+motion constraint lambda of Eq. 10.
+
+Views are defined around the (first) block, not in absolute coordinates, so they follow the
+rail wherever an episode puts it. Seen from above, with ``toward_base`` the horizontal
+direction from the block to the arm base:
+
+- straight: the camera stands between the base and the block (azimuth 0), looking at the block;
+- pos_iso: the viewpoint swung by ``iso_azimuth`` about the vertical through the block, to the
+  base's +y side (the arm's left, Table I's y = +0.25);
+- neg_iso: the same to the base's -y side.
+
+The arm base stands at the world origin (x, y) on the table top, x forward; the first block is
+``distance`` in front of it (0.62-0.72 m: nearer, the straight view puts the camera almost
+above the base and the Panda cannot fold that far; the paper's Kinova had its block at 0.915 m).
+All three look down at the block from ``elevation`` above the horizontal at ``standoff`` metres,
+image rows level. Where the IK cannot reach a view (or, for the straight view, the camera would
+not see all five parts) nearby views are tried: other elevations, standoffs and rolls about
+the optical axis; the view actually used is kept in :class:`ViewPose`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as p
+
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.records import RGBDFrame
+from manipercept.core.se3 import invert, look_at, make_T, rotation_from_axis_angle
+from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
+from manipercept.sim.models import ArticulatedModel, RailBlockConfig, parts_by_link, rail_block, rail_block_travel
+from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
+from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
+from manipercept.sim.world import World
+
+VIEW_NAMES = ("pos_iso", "straight", "neg_iso")
+"""The views in the order the arm visits them."""
+MOVING = "moving"
+"""Phase of frames captured while the arm travels between two views."""
+PART_NAMES = ("block", "bearing_left", "bearing_right", "rod_left", "rod_right")
+"""The labelled parts of one assembly, in the order their ids are given."""
+
+
+@dataclass(frozen=True)
+class RailBlockSceneConfig:
+    """Attributes (lengths in metres, angles in degrees; a pair of ``*_min`` / ``*_max`` is a
+    range drawn uniformly per episode):
+
+    num_assemblies: block-on-rails assemblies on the table (1 or 2); the views look at the first,
+        a second stands beside it, clear of it and of the straight view's line of sight.
+    neighbour_gap_max: largest gap between the footprints of the two assemblies (so the views
+        catch some of the second).
+    num_distractors: primitives (box, cylinder, sphere) on the table near the first assembly,
+        clear of the rails and of the line of sight.
+    label_distractors: give distractors their shape names as part labels (classes a rail-block
+        pipeline does not know); False leaves them out of the part mask.
+    distance_min / distance_max: horizontal distance of the first block from the arm base.
+    bearing_deg_max: direction of the first block from the base x axis, drawn in +-this.
+    rail_yaw_deg_min / rail_yaw_deg_max: rail direction in the table plane from the world x axis
+        (the full circle by default; 0 / 0 is the paper's rail along the arm's x axis).
+    rod_length_min / rod_length_max, rod_spacing_min / rod_spacing_max: the rods.
+    rod_radius_min / rod_radius_max: the rods' radius.
+    rod_height_min / rod_height_max: height of the rod axes above the table.
+    block_length_min / block_length_max: block length along the rail.
+    block_height_min / block_height_max: block height.
+    block_margin_min / block_margin_max: how far the block reaches past the bearings across the rail.
+    bearing_radius_min / bearing_radius_max: the bearings' radius.
+    bearing_overhang_min / bearing_overhang_max: how far each bearing sticks out in front of and
+        behind the block (so the bearings show from above, as on the paper's rig).
+    travel_fraction_min / travel_fraction_max: |block position| from the rail middle as a
+        fraction of its travel, side drawn at random; kept off the middle, where the direction
+        from a rod's centroid to its bearing's is undefined.
+    standoff_min / standoff_max: camera distance to the block centroid.
+    elevation_deg_min / elevation_deg_max: camera elevation above the table plane, seen from the block.
+    iso_azimuth_deg_min / iso_azimuth_deg_max: azimuth of the isometric views from the straight one.
+    min_straight_pixels: each of the five parts of the first assembly must show at least this
+        many pixels in the straight view (else a nearby view is used).
+    colour_jitter: each colour channel is drawn within +-this of its base value.
+    block_rgb, bearing_rgb, rod_rgb, support_rgb, table_rgb: base colours (RGB in [0, 1]).
+    light_jitter: spread of the light direction per episode (0 = fixed).
+    brightness_min / brightness_max: light intensity per episode.
+    shadows: render shadows (slower).
+    camera_hz: frame rate of the wrist camera.
+    dwell_s: time the arm holds each view.
+    move_s: time of each move between views (minimum-jerk in joint space).
+    width / height / fov_y_deg: image size and vertical field of view.
+    near_m / far_m: clipping planes of the renderer (depth limits of the sensor are in the
+        depth noise config).
+    camera_offset_m: the camera sits this far from the gripper axis, beside the hand, across the
+        fingers' opening direction (so the fingers stay out of view).
+    camera_forward_m: ... and this far along the gripper axis from the flange.
+    table_height: table top above the floor; the arm base stands on it.
+    table_size: (x, y) extent of the table top.
+    table_center_x: x of the table centre in the arm base frame.
+    """
+
+    num_assemblies: int = 1
+    neighbour_gap_max: float = 0.15
+    num_distractors: int = 0
+    label_distractors: bool = True
+    distance_min: float = 0.62
+    distance_max: float = 0.72
+    bearing_deg_max: float = 12.0
+    rail_yaw_deg_min: float = -180.0
+    rail_yaw_deg_max: float = 180.0
+    rod_length_min: float = 0.30
+    rod_length_max: float = 0.42
+    rod_spacing_min: float = 0.08
+    rod_spacing_max: float = 0.12
+    rod_radius_min: float = 0.004
+    rod_radius_max: float = 0.006
+    rod_height_min: float = 0.04
+    rod_height_max: float = 0.06
+    block_length_min: float = 0.06
+    block_length_max: float = 0.10
+    block_height_min: float = 0.03
+    block_height_max: float = 0.05
+    block_margin_min: float = 0.005
+    block_margin_max: float = 0.02
+    bearing_radius_min: float = 0.011
+    bearing_radius_max: float = 0.015
+    bearing_overhang_min: float = 0.012
+    bearing_overhang_max: float = 0.025
+    travel_fraction_min: float = 0.25
+    travel_fraction_max: float = 0.85
+    standoff_min: float = 0.35
+    standoff_max: float = 0.43
+    elevation_deg_min: float = 35.0
+    elevation_deg_max: float = 50.0
+    iso_azimuth_deg_min: float = 25.0
+    iso_azimuth_deg_max: float = 35.0
+    min_straight_pixels: int = 400
+    colour_jitter: float = 0.08
+    block_rgb: tuple[float, ...] = (0.80, 0.55, 0.30)
+    bearing_rgb: tuple[float, ...] = (0.30, 0.30, 0.34)
+    rod_rgb: tuple[float, ...] = (0.75, 0.75, 0.78)
+    support_rgb: tuple[float, ...] = (0.20, 0.22, 0.45)
+    table_rgb: tuple[float, ...] = (0.55, 0.52, 0.48)
+    light_jitter: float = 0.4
+    brightness_min: float = 0.75
+    brightness_max: float = 1.0
+    shadows: bool = False
+    camera_hz: float = 15.0
+    dwell_s: float = 4.0
+    move_s: float = 10.0
+    width: int = 640
+    height: int = 480
+    fov_y_deg: float = 45.0
+    near_m: float = 0.05
+    far_m: float = 3.0
+    camera_offset_m: float = 0.06
+    camera_forward_m: float = 0.07
+    table_height: float = 0.4
+    table_size: tuple[float, ...] = (1.5, 1.6)
+    table_center_x: float = 0.4
+
+
+# -- records ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ScenePart:
+    """One part the scenario gives an id in the part mask.
+
+    Attributes:
+        part_id: id in ``part_mask``.
+        name: unique name ("a0/block", "a1/rod_left", "distractor_0", ...).
+        label: class ("block", "bearing", "rod"; a distractor's shape name).
+        assembly: index of the assembly it belongs to, -1 for a distractor.
+        body_id, link_index: what PyBullet's segmentation reports for its pixels.
+    """
+
+    part_id: int
+    name: str
+    label: str
+    assembly: int
+    body_id: int
+    link_index: int
+
+
+@dataclass(frozen=True)
+class ViewPose:
+    """A camera view the arm can reach.
+
+    Attributes:
+        name: one of :data:`VIEW_NAMES`.
+        T_world_camera: (4, 4) the camera pose the arm is sent to.
+        q: (7,) joint angles that reach it.
+        azimuth_rad: viewpoint about the vertical through the block, from the straight view;
+            positive towards the base's +y side.
+        elevation_rad: above the table plane.
+        standoff_m: distance to the look-at point.
+        roll_rad: rotation about the optical axis away from level image rows.
+        nominal: the view drawn for the episode was reachable (no fallback needed).
+    """
+
+    name: str
+    T_world_camera: np.ndarray
+    q: np.ndarray
+    azimuth_rad: float
+    elevation_rad: float
+    standoff_m: float
+    roll_rad: float
+    nominal: bool
+
+
+@dataclass(frozen=True)
+class AssemblyTruth:
+    """Ground truth of one block-on-rails assembly.
+
+    Attributes:
+        index: assembly index (0 is the one the views look at).
+        config: the rig as drawn for the episode.
+        rail_direction_world: (3,) unit direction of the prismatic joint (the block's only motion).
+        rail_direction_base: (3,) the same in the robot base frame.
+        motion_lambda: (6,) diagonal of lambda, Eq. 10 of seed 000, from ``rail_direction_base``:
+            (1 - |v1|, 1 - |v2|, 1 - |v3|, 1, 1, 1); 0 = free, 1 = constrained.
+        block_position_m: joint position of the block from the rail middle.
+        block_ids, bearing_ids, rod_ids: part ids of its parts.
+    """
+
+    index: int
+    config: RailBlockConfig
+    rail_direction_world: np.ndarray
+    rail_direction_base: np.ndarray
+    motion_lambda: np.ndarray
+    block_position_m: float
+    block_ids: tuple[int, ...]
+    bearing_ids: tuple[int, ...]
+    rod_ids: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class RailBlockRecord:
+    """One wrist-camera frame of a rail-block episode with the truth of that instant.
+
+    Attributes:
+        frame: the noisy RGB-D frame; ``stamp`` = ``t``, ``name`` = frame counter ("000000"),
+            ``T_world_camera`` set.
+        capture: the simulator's capture (noise-free depth and colour, body and link masks).
+        part_mask: (H, W) int32 part id per pixel, -1 elsewhere (table, supports, arm, ...).
+        part_labels: class of every part id (what ``OracleDetector`` takes with ``part_mask``).
+        part_names: unique name of every part id.
+        phase: the view being held ("pos_iso", "straight", "neg_iso") or "moving".
+        view: the view held, or while moving the view the arm is heading to.
+        t: time since the episode's first frame, seconds.
+        centroids_world: (3,) volumetric centroid of every part id, world frame.
+        assemblies: truth of each assembly.
+        T_world_base: (4, 4) pose of the robot base.
+    """
+
+    frame: RGBDFrame
+    capture: SimCapture
+    part_mask: np.ndarray
+    part_labels: dict[int, str]
+    part_names: dict[int, str]
+    phase: str
+    view: str
+    t: float
+    centroids_world: dict[int, np.ndarray]
+    assemblies: tuple[AssemblyTruth, ...]
+    T_world_base: np.ndarray
+
+
+@dataclass
+class RailBlockScene:
+    """A built rail-block world: arm, wrist camera, assemblies, distractors and reachable views.
+
+    Attributes:
+        world: the world it lives in.
+        config: what it was drawn from.
+        arm: the Panda; its base is at ``T_world_base``.
+        camera: the wrist camera, attached to the flange at ``T_flange_camera``.
+        T_world_base: (4, 4) robot base pose.
+        T_flange_camera: (4, 4) camera mount.
+        models: the assemblies' articulated models.
+        rigs: the rig config of each assembly.
+        parts: every part with an id, by id.
+        views: the three views by name.
+        distractors: body ids of the distractor primitives.
+    """
+
+    world: World
+    config: RailBlockSceneConfig
+    arm: Arm
+    camera: RGBDCamera
+    T_world_base: np.ndarray
+    T_flange_camera: np.ndarray
+    models: list[ArticulatedModel]
+    rigs: list[RailBlockConfig]
+    parts: dict[int, ScenePart]
+    views: dict[str, ViewPose] = field(default_factory=dict)
+    distractors: list[int] = field(default_factory=list)
+
+    @property
+    def part_labels(self) -> dict[int, str]:
+        return {part_id: part.label for part_id, part in self.parts.items()}
+
+    def part_mask(self, capture: SimCapture) -> np.ndarray:
+        """(H, W) int32 part id per pixel of a capture (-1 where no part shows)."""
+        if capture.instance_mask is None or capture.link_mask is None:
+            raise ValueError("the capture has no segmentation; capture with segmentation=True")
+        mask = np.full(capture.instance_mask.shape, -1, dtype=np.int32)
+        for part in self.parts.values():
+            mask[(capture.instance_mask == part.body_id) & (capture.link_mask == part.link_index)] = part.part_id
+        return mask
+
+    def centroids_world(self) -> dict[int, np.ndarray]:
+        """(3,) volumetric centroid of every part id in the world, now."""
+        by_model = [model.part_centroids_world(self.world) for model in self.models]
+        centroids = {}
+        for part in self.parts.values():
+            if part.assembly >= 0:
+                centroids[part.part_id] = by_model[part.assembly][part.name.split("/", 1)[1]]
+            else:
+                centroids[part.part_id] = self.world.centroid_world(part.body_id)
+        return centroids
+
+    def assembly_truths(self) -> tuple[AssemblyTruth, ...]:
+        """Rail direction, lambda and part ids of every assembly, now."""
+        R_base_world = invert(self.T_world_base)[:3, :3]
+        truths = []
+        for index, (model, rig) in enumerate(zip(self.models, self.rigs)):
+            direction = model.joint_axis_world(self.world, "slide").direction_world
+            direction_base = R_base_world @ direction
+            ids = {label: tuple(part.part_id for part in self.parts.values()
+                                if part.assembly == index and part.label == label)
+                   for label in ("block", "bearing", "rod")}
+            truths.append(AssemblyTruth(index, rig, direction, direction_base, motion_lambda(direction_base),
+                                        model.joint_position(self.world, "slide"), ids["block"], ids["bearing"],
+                                        ids["rod"]))
+        return tuple(truths)
+
+
+def motion_lambda(direction_base: np.ndarray) -> np.ndarray:
+    """(6,) diagonal of seed 000's lambda (Eq. 10) for a translation along a unit direction."""
+    v = np.asarray(direction_base, dtype=np.float64)
+    v = v / np.linalg.norm(v)
+    return np.concatenate([1.0 - np.abs(v), np.ones(3)])
+
+
+# -- building -----------------------------------------------------------------------------------
+def build_rail_block_scene(world: World, config: RailBlockSceneConfig,
+                           depth_noise: DepthNoiseConfig | None = None,
+                           image_noise: ImageNoiseConfig | None = None) -> RailBlockScene:
+    """Draws an episode's scene from ``world.rng`` and builds it: table, arm, assemblies,
+    distractors, wrist camera, and the three views (reachable; the straight one sees all five
+    parts of the first assembly). The arm is left at the positive isometric view.
+
+    Raises:
+        ValueError: the config asks for something impossible (no room on the table).
+        UnreachableError: no view near one of the drawn views could be reached.
+    """
+    if config.num_assemblies not in (1, 2):
+        raise ValueError(f"num_assemblies must be 1 or 2, got {config.num_assemblies}")
+    rng = world.rng
+    table_z = config.table_height
+    world.add_plane()
+    table_center = np.array([config.table_center_x, 0.0])
+    half_table = np.asarray(config.table_size, dtype=np.float64) / 2
+    table = world.add_box([*half_table, table_z / 2], make_T(None, [*table_center, table_z / 2]), mass=0.0,
+                          color=(*_jitter(rng, config.table_rgb, config.colour_jitter), 1.0), label="table")
+    del world.objects[table]  # scenery, not a part
+    T_world_base = make_T(None, [0.0, 0.0, table_z])
+    arm = Arm(world, ArmConfig(settle_s=0.0), T_world_base)  # no settling: moves take exactly move_s
+
+    rigs = _draw_rigs(rng, config, table_center, half_table, table_z)
+    models = [rail_block(world, rig, name=f"rail_block_{index}") for index, rig in enumerate(rigs)]
+    parts: dict[int, ScenePart] = {}
+    for index, model in enumerate(models):
+        link_of = {part.name: link for link, part in parts_by_link(model).items()}
+        for name in PART_NAMES:
+            part_id = len(parts)
+            parts[part_id] = ScenePart(part_id, f"a{index}/{name}", name.split("_")[0], index, model.body_id,
+                                       link_of[name])
+    distractors = _add_distractors(world, rng, config, rigs, table_center, half_table, table_z)
+    if config.label_distractors:
+        for body in distractors:
+            part_id = len(parts)
+            parts[part_id] = ScenePart(part_id, world.objects[body].name, world.objects[body].label, -1, body, -1)
+
+    intrinsics = CameraIntrinsics.from_fov(config.width, config.height, np.radians(config.fov_y_deg))
+    camera = RGBDCamera(intrinsics, np.eye(4), near=config.near_m, far=config.far_m, noise=depth_noise,
+                        image_noise=image_noise, lighting=_draw_lighting(rng, config))
+    T_flange_camera = _camera_mount(arm, config)
+    camera.attach(arm.body_id, arm.flange_link, T_flange_camera)
+    scene = RailBlockScene(world, config, arm, camera, T_world_base, T_flange_camera, models, rigs, parts,
+                           distractors=distractors)
+    scene.views = _plan_views(scene, rng)
+    arm.reset_joints(scene.views[VIEW_NAMES[0]].q)
+    return scene
+
+
+def _jitter(rng: np.random.Generator, rgb: tuple[float, ...], spread: float) -> tuple[float, float, float]:
+    return tuple(float(c) for c in np.clip(np.asarray(rgb[:3]) + rng.uniform(-spread, spread, 3), 0.0, 1.0))
+
+
+def _draw_lighting(rng: np.random.Generator, config: RailBlockSceneConfig) -> LightingConfig:
+    default = LightingConfig()
+    direction = np.asarray(default.direction) + rng.normal(0.0, config.light_jitter, 3) * [1, 1, 0.3]
+    direction[2] = abs(direction[2]) + 0.3  # always from above the table
+    level = float(rng.uniform(config.brightness_min, config.brightness_max))
+    return LightingConfig(direction=tuple(float(v) for v in direction), color=(level, level, level),
+                          shadows=config.shadows)
+
+
+def _camera_mount(arm: Arm, config: RailBlockSceneConfig) -> np.ndarray:
+    """T_flange_camera: beside the hand, looking along the gripper axis.
+
+    The camera's image y axis points from the camera to the gripper axis and its x axis along
+    the fingers' opening direction, so the fingers are below the image, out of the (narrower)
+    vertical field of view.
+    """
+    # The grasp frame carries the hand's orientation (the Panda's is turned -45 deg on the flange).
+    R_flange_hand = arm.T_flange_link(arm.model.grasp_link)[:3, :3] if arm.model.grasp_link else np.eye(3)
+    x_hand, y_hand, z_hand = R_flange_hand.T
+    R_flange_camera = np.column_stack([-y_hand, x_hand, z_hand])
+    return make_T(R_flange_camera, -config.camera_offset_m * x_hand + config.camera_forward_m * z_hand)
+
+
+# -- layout ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Footprint:
+    """A rectangle on the table: centre (2,), yaw, half extents (2,)."""
+
+    center: np.ndarray
+    yaw: float
+    half: np.ndarray
+
+    def corners(self) -> np.ndarray:
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        R = np.array([[c, -s], [s, c]])
+        signs = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=np.float64)
+        return self.center + (signs * self.half) @ R.T
+
+    def distance_to_point(self, point: np.ndarray) -> float:
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        local = np.array([[c, s], [-s, c]]) @ (np.asarray(point, dtype=np.float64) - self.center)
+        return float(np.linalg.norm(np.maximum(np.abs(local) - self.half, 0.0)))
+
+    def overlaps(self, other: _Footprint, clearance: float = 0.0) -> bool:
+        """Separating-axis test of the two rectangles grown by ``clearance`` / 2 each."""
+        grown = [_Footprint(f.center, f.yaw, f.half + clearance / 2) for f in (self, other)]
+        corners = [f.corners() for f in grown]
+        for f in grown:
+            for axis in (np.array([np.cos(f.yaw), np.sin(f.yaw)]), np.array([-np.sin(f.yaw), np.cos(f.yaw)])):
+                a, b = corners[0] @ axis, corners[1] @ axis
+                if a.max() < b.min() or b.max() < a.min():
+                    return False
+        return True
+
+    def inside(self, center: np.ndarray, half: np.ndarray, margin: float) -> bool:
+        return bool(np.all(np.abs(self.corners() - center) <= half - margin))
+
+
+def _rig_footprint(rig: RailBlockConfig) -> _Footprint:
+    width = rig.rod_spacing + 2 * rig.bearing_radius + 0.02  # the supports are the widest part
+    width = max(width, rig.block_size[1])
+    return _Footprint(np.asarray(rig.position[:2]), rig.rail_yaw_rad, np.array([rig.rod_length / 2, width / 2]))
+
+
+def _sight_corridor(block_xy: np.ndarray, width: float = 0.24) -> _Footprint:
+    """The strip between the arm base and the first block, where the straight view looks."""
+    return _Footprint(block_xy / 2, float(np.arctan2(block_xy[1], block_xy[0])),
+                      np.array([np.linalg.norm(block_xy) / 2, width / 2]))
+
+
+def _draw_rig(rng: np.random.Generator, config: RailBlockSceneConfig, block_xy: np.ndarray | None,
+              table_z: float) -> RailBlockConfig:
+    """One rig with drawn sizes, colours and yaw; centred so the block is at ``block_xy``
+    (or at the table origin when None, for the caller to move)."""
+    c = config
+    rod_length = rng.uniform(c.rod_length_min, c.rod_length_max)
+    rod_spacing = rng.uniform(c.rod_spacing_min, c.rod_spacing_max)
+    rod_radius = rng.uniform(c.rod_radius_min, c.rod_radius_max)
+    bearing_radius = max(rng.uniform(c.bearing_radius_min, c.bearing_radius_max), rod_radius + 0.003)
+    rod_height = max(rng.uniform(c.rod_height_min, c.rod_height_max), bearing_radius + 0.01)
+    block_length = rng.uniform(c.block_length_min, c.block_length_max)
+    block_width = rod_spacing + 2 * bearing_radius + 2 * rng.uniform(c.block_margin_min, c.block_margin_max)
+    block_height = rng.uniform(c.block_height_min, c.block_height_max)
+    bearing_length = block_length + 2 * rng.uniform(c.bearing_overhang_min, c.bearing_overhang_max)
+    yaw = float(np.radians(rng.uniform(c.rail_yaw_deg_min, c.rail_yaw_deg_max)))
+    rig = RailBlockConfig(rod_length=rod_length, rod_spacing=rod_spacing, rod_radius=rod_radius,
+                          rod_height=rod_height, block_size=(block_length, block_width, block_height),
+                          bearing_radius=bearing_radius, bearing_length=bearing_length, rail_yaw_rad=yaw,
+                          block_rgba=(*_jitter(rng, c.block_rgb, c.colour_jitter), 1.0),
+                          bearing_rgba=(*_jitter(rng, c.bearing_rgb, c.colour_jitter), 1.0),
+                          rod_rgba=(*_jitter(rng, c.rod_rgb, c.colour_jitter), 1.0),
+                          support_rgba=(*_jitter(rng, c.support_rgb, c.colour_jitter), 1.0))
+    travel = rail_block_travel(rig)
+    if travel <= 0:
+        raise ValueError(f"rods of {rod_length:.3f} m leave the block no travel; lengthen the rods or shorten "
+                         "block and bearings")
+    block_position = float(rng.choice([-1.0, 1.0]) * rng.uniform(c.travel_fraction_min, c.travel_fraction_max)
+                           * travel)
+    direction = np.array([np.cos(yaw), np.sin(yaw)])
+    block_xy = np.zeros(2) if block_xy is None else block_xy
+    center = block_xy - block_position * direction
+    return dataclasses.replace(rig, position=(float(center[0]), float(center[1]), table_z),
+                               block_position=block_position)
+
+
+def _draw_rigs(rng: np.random.Generator, config: RailBlockSceneConfig, table_center: np.ndarray,
+               half_table: np.ndarray, table_z: float, tries: int = 200) -> list[RailBlockConfig]:
+    """The first rig in front of the arm, a second (if asked for) elsewhere on the table."""
+    base_clearance, table_margin, rig_clearance = 0.20, 0.03, 0.05
+    first = None
+    for _ in range(tries):
+        distance = rng.uniform(config.distance_min, config.distance_max)
+        bearing = np.radians(rng.uniform(-config.bearing_deg_max, config.bearing_deg_max))
+        rig = _draw_rig(rng, config, distance * np.array([np.cos(bearing), np.sin(bearing)]), table_z)
+        footprint = _rig_footprint(rig)
+        if footprint.distance_to_point(np.zeros(2)) > base_clearance and \
+                footprint.inside(table_center, half_table, table_margin):
+            first = rig
+            break
+    if first is None:
+        raise ValueError("no room for the rail in front of the arm; check the distance and table settings")
+    rigs = [first]
+    if config.num_assemblies == 2:
+        keep_out = [_rig_footprint(first), _sight_corridor(np.asarray(first.position[:2])
+                                                           + first.block_position * np.array(
+                                                               [np.cos(first.rail_yaw_rad),
+                                                                np.sin(first.rail_yaw_rad)]))]
+        for _ in range(tries):
+            rig = _draw_rig(rng, config, None, table_z)
+            # Near the first, so that the views catch some of it.
+            angle, distance = rng.uniform(-np.pi, np.pi), rng.uniform(0.2, 0.7)
+            center = np.asarray(first.position[:2]) + distance * np.array([np.cos(angle), np.sin(angle)])
+            rig = dataclasses.replace(rig, position=(float(center[0]), float(center[1]), table_z))
+            footprint = _rig_footprint(rig)
+            if (footprint.inside(table_center, half_table, table_margin)
+                    and footprint.distance_to_point(np.zeros(2)) > base_clearance
+                    and footprint.overlaps(keep_out[0], config.neighbour_gap_max)
+                    and not any(footprint.overlaps(other, rig_clearance) for other in keep_out)):
+                rigs.append(rig)
+                break
+        else:
+            raise ValueError("no room for a second assembly on the table; enlarge table_size")
+    return rigs
+
+
+_DISTRACTOR_SHAPES = ("box", "cylinder", "sphere")
+
+
+def _add_distractors(world: World, rng: np.random.Generator, config: RailBlockSceneConfig,
+                     rigs: list[RailBlockConfig], table_center: np.ndarray, half_table: np.ndarray,
+                     table_z: float, tries: int = 100) -> list[int]:
+    """Static primitives near the first assembly, clear of every rig and of the line of sight."""
+    first = rigs[0]
+    block_xy = np.asarray(first.position[:2]) + first.block_position * np.array(
+        [np.cos(first.rail_yaw_rad), np.sin(first.rail_yaw_rad)])
+    keep_out = [_rig_footprint(rig) for rig in rigs] + [_sight_corridor(block_xy)]
+    reach = float(np.linalg.norm(_rig_footprint(first).half)) + 0.2
+    placed: list[tuple[np.ndarray, float]] = []
+    bodies = []
+    for index in range(config.num_distractors):
+        shape = _DISTRACTOR_SHAPES[int(rng.integers(len(_DISTRACTOR_SHAPES)))]
+        dims = rng.uniform(0.03, 0.07, 3)
+        radius = float(np.linalg.norm(dims[:2])) / 2
+        for _ in range(tries):
+            angle, distance = rng.uniform(-np.pi, np.pi), rng.uniform(0.1, reach)
+            xy = block_xy + distance * np.array([np.cos(angle), np.sin(angle)])
+            clear = all(f.distance_to_point(xy) > radius + 0.03 for f in keep_out) and \
+                all(np.linalg.norm(xy - other) > radius + r + 0.02 for other, r in placed) and \
+                bool(np.all(np.abs(xy - table_center) < half_table - radius))
+            if clear:
+                break
+        else:
+            continue  # no room for this one; the episode goes on with fewer
+        placed.append((xy, radius))
+        color = (*rng.uniform(0.15, 0.95, 3), 1.0)
+        R = rotation_from_axis_angle([0.0, 0.0, 1.0], rng.uniform(-np.pi, np.pi))
+        name = f"distractor_{index}"
+        # Static (mass 0): nothing in this scene pushes them, and frames are rendered by replay.
+        if shape == "box":
+            bodies.append(world.add_box(dims / 2, make_T(R, [*xy, table_z + dims[2] / 2]), mass=0.0, color=color,
+                                        label="box", name=name))
+        elif shape == "cylinder":
+            bodies.append(world.add_cylinder(dims[0] / 2, dims[2], make_T(R, [*xy, table_z + dims[2] / 2]), mass=0.0,
+                                             color=color, label="cylinder", name=name))
+        else:
+            bodies.append(world.add_sphere(dims[0] / 2, make_T(R, [*xy, table_z + dims[0] / 2]), mass=0.0,
+                                           color=color, label="sphere", name=name))
+    return bodies
+
+
+# -- views ----------------------------------------------------------------------------------------
+def view_pose(target_world: np.ndarray, T_world_base: np.ndarray, azimuth_rad: float, elevation_rad: float,
+              standoff_m: float, roll_rad: float = 0.0) -> np.ndarray:
+    """T_world_camera looking at ``target_world`` from a viewpoint around it (see the module doc).
+
+    Args:
+        target_world: (3,) the look-at point (the block centroid).
+        T_world_base: robot base pose; azimuth 0 is the horizontal direction to its origin.
+        azimuth_rad: about the vertical through the target; positive towards the base's +y side.
+        elevation_rad: above the horizontal.
+        standoff_m: distance from the target.
+        roll_rad: about the optical axis, from level image rows.
+    """
+    target = np.asarray(target_world, dtype=np.float64)
+    toward_base = T_world_base[:3, 3] - target
+    toward_base[2] = 0.0
+    toward_base /= np.linalg.norm(toward_base)
+    # Seen from the base looking at the block, its +y side is on the left of the line of sight.
+    base_left = np.cross([0.0, 0.0, 1.0], -toward_base)
+    horizontal = np.cos(azimuth_rad) * toward_base + np.sin(azimuth_rad) * base_left
+    eye = target + standoff_m * (np.cos(elevation_rad) * horizontal + np.sin(elevation_rad) * np.array([0, 0, 1.0]))
+    T = look_at(eye, target)
+    return T @ make_T(rotation_from_axis_angle([0.0, 0.0, 1.0], roll_rad))
+
+
+def _fallbacks(step_deg: float = 5.0, step_m: float = 0.05, roll_deg: float = 15.0) -> list[tuple[float, float, float]]:
+    """(elevation change rad, standoff change m, roll rad), nominal first, then by distance from it."""
+    deltas = itertools.product([0, -1, 1, -2, 2], [0, 1, -1], [0, 1, -1, 2, -2])
+    ordered = sorted(deltas, key=lambda d: abs(d[0]) + abs(d[1]) + abs(d[2]))
+    return [(np.radians(e * step_deg), s * step_m, np.radians(r * roll_deg)) for e, s, r in ordered]
+
+
+def _plan_views(scene: RailBlockScene, rng: np.random.Generator) -> dict[str, ViewPose]:
+    """Draws the episode's views and finds reachable ones near them (IK seeded view to view)."""
+    config, arm = scene.config, scene.arm
+    standoff = rng.uniform(config.standoff_min, config.standoff_max)
+    elevation = np.radians(rng.uniform(config.elevation_deg_min, config.elevation_deg_max))
+    azimuth = np.radians(rng.uniform(config.iso_azimuth_deg_min, config.iso_azimuth_deg_max))
+    target = scene.centroids_world()[0]  # part 0 is the first block
+    azimuths = {"pos_iso": azimuth, "straight": 0.0, "neg_iso": -azimuth}
+    views: dict[str, ViewPose] = {}
+    q_seed = arm.rest_pose
+    for name in VIEW_NAMES:
+        # Seeded from the view before (the IK also tries the rest pose): short joint moves, and
+        # the straight view, symmetric and folded near the base, converges far more often.
+        for d_elevation, d_standoff, roll in _fallbacks():
+            T_world_camera = view_pose(target, scene.T_world_base, azimuths[name], elevation + d_elevation,
+                                       standoff + d_standoff, roll)
+            q = arm.solve_ik(T_world_camera, scene.T_flange_camera, q_seed)
+            if q is None:
+                continue
+            if name == "straight" and not _sees_all_parts(scene, q):
+                continue
+            views[name] = ViewPose(name, T_world_camera, q, float(azimuths[name]), float(elevation + d_elevation),
+                                   float(standoff + d_standoff), float(roll),
+                                   bool(d_elevation == 0 and d_standoff == 0 and roll == 0))
+            q_seed = q
+            break
+        else:
+            raise UnreachableError(f"the arm reaches no {name} view of the block at "
+                                   f"{np.round(target, 3).tolist()}")
+    return views
+
+
+def _sees_all_parts(scene: RailBlockScene, q: np.ndarray) -> bool:
+    """Whether, with the arm at ``q``, the camera shows every part of the first assembly."""
+    saved = scene.arm.joint_positions()
+    scene.arm.reset_joints(q)
+    scene.camera.follow_mount(scene.world)
+    mask = scene.part_mask(_render_capture(scene))
+    scene.arm.reset_joints(saved)
+    counts = np.bincount(mask[mask >= 0], minlength=len(PART_NAMES))
+    return bool(np.all(counts[:len(PART_NAMES)] >= scene.config.min_straight_pixels))
+
+
+def _render_capture(scene: RailBlockScene) -> SimCapture:
+    """A noise-free capture at the camera's current pose (for planning)."""
+    images = scene.camera.render(scene.world, segmentation=True)
+    frame = RGBDFrame(images.color, images.depth, scene.camera.intrinsics, scene.world.time, "",
+                      scene.camera.T_world_camera)
+    return SimCapture(frame, images.depth, images.instance_mask, images.link_mask, {}, images.color)
+
+
+# -- episode --------------------------------------------------------------------------------------
+def episode_schedule(config: RailBlockSceneConfig) -> list[tuple[str, str, float]]:
+    """(phase, view, duration_s) of each segment: dwell, move, dwell, move, dwell."""
+    schedule = []
+    for index, view in enumerate(VIEW_NAMES):
+        if index > 0:
+            schedule.append((MOVING, view, config.move_s))
+        schedule.append((view, view, config.dwell_s))
+    return schedule
+
+
+def frames_per_segment(duration_s: float, camera_hz: float, time_step: float = 1.0 / 240.0) -> int:
+    """Frames a segment of ``duration_s`` yields at ``camera_hz``: the arm's ticks over
+    [start, end), the first at the start, each at the first physics step not half a step
+    before its time."""
+    steps = int(round(duration_s / time_step))
+    steps_per_frame = 1.0 / (camera_hz * time_step)
+    if steps == 0:
+        return 0
+    return min(steps, int(np.floor((steps - 0.5) / steps_per_frame)) + 1)  # at most one tick a step
+
+
+def run_episode(scene: RailBlockScene, sensor_rng: np.random.Generator) -> Iterator[RailBlockRecord]:
+    """Drives the arm through the views and yields a record per camera frame.
+
+    The arm runs each segment (``Arm.move_joints`` to the view's planned joint angles, a
+    minimum-jerk path as ``Arm.move_to`` takes but without solving the IK again, so the arm
+    arrives in the configuration the straight view was checked in; ``Arm.dwell``) with a
+    callback at ``camera_hz`` that notes the joint angles at every tick; the segment's frames
+    are then rendered from those angles. Only the arm moves in this scene (distractors are
+    static, the blocks are held by their joint friction; checked per segment), so the images
+    and the truth are those of the tick, and a generator can yield them without holding a
+    whole segment's images in memory.
+
+    Raises:
+        RuntimeError: a part moved during a segment (its replayed frames would be wrong).
+    """
+    world, arm, config = scene.world, scene.arm, scene.config
+    client = world.client
+    t0 = world.time
+    counter = 0
+    for phase, view, duration in episode_schedule(config):
+        ticks: list[tuple[float, np.ndarray]] = []
+
+        def note(t: float) -> None:
+            ticks.append((t, arm.joint_positions()))
+
+        before = scene.centroids_world()
+        if phase == MOVING:
+            arm.move_joints(world, scene.views[view].q, duration, callback=note, callback_hz=config.camera_hz)
+        else:
+            arm.dwell(world, duration, callback=note, callback_hz=config.camera_hz)
+        moved = max((np.linalg.norm(c - before[i]) for i, c in scene.centroids_world().items()), default=0.0)
+        if moved > 1e-5:
+            raise RuntimeError(f"a part moved {moved:.2g} m during a {phase} segment; frames are rendered by "
+                               "replaying the arm alone")
+        end_state = p.getJointStates(arm.body_id, arm.arm_joints, physicsClientId=client)
+        for t, q in ticks:
+            _set_arm_angles(arm, client, q)
+            capture = scene.camera.capture(world, sensor_rng, segmentation=True)
+            t_episode = round(t - t0, 6)  # world time is a running sum of steps
+            frame = dataclasses.replace(capture.frame, stamp=t_episode, name=f"{counter:06d}")
+            capture = dataclasses.replace(capture, frame=frame)
+            yield RailBlockRecord(frame, capture, scene.part_mask(capture), scene.part_labels,
+                                  {i: part.name for i, part in scene.parts.items()}, phase, view, t_episode,
+                                  scene.centroids_world(), scene.assembly_truths(), scene.T_world_base.copy())
+            counter += 1
+        # Back to the state the segment ended in (positions and velocities; motor targets untouched).
+        for joint, state in zip(arm.arm_joints, end_state):
+            p.resetJointState(arm.body_id, joint, state[0], state[1], physicsClientId=client)
+
+
+def _set_arm_angles(arm: Arm, client: int, q: np.ndarray) -> None:
+    # resetJointState leaves the motor targets alone, unlike Arm.reset_joints.
+    for joint, value in zip(arm.arm_joints, q):
+        p.resetJointState(arm.body_id, joint, float(value), 0.0, physicsClientId=client)
+
+
+def simulate_rail_block(config: RailBlockSceneConfig | None = None, depth_noise: DepthNoiseConfig | None = None,
+                        image_noise: ImageNoiseConfig | None = None, seed: int = 0) -> Iterator[RailBlockRecord]:
+    """Yields every wrist-camera frame of one rail-block episode (see :class:`RailBlockRecord`).
+
+    A seed reproduces the episode: the scene is drawn from ``World(seed).rng``, sensor noise
+    from the first child of ``SeedSequence(seed).spawn(2)`` (the second is left to the
+    detector). The world closes when the generator finishes or is closed.
+
+    Args:
+        config: scene, schedule and camera settings.
+        depth_noise: depth noise of the wrist camera (None = perfect depth).
+        image_noise: colour noise (None = perfect colour).
+        seed: episode seed.
+    """
+    config = config or RailBlockSceneConfig()
+    sensor_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
+    with World(seed) as world:
+        scene = build_rail_block_scene(world, config, depth_noise, image_noise)
+        yield from run_episode(scene, sensor_rng)
