@@ -8,7 +8,8 @@ from manipercept.detect import OracleConfig, OracleDetector, detections_from_jso
 from manipercept.errors import InputError
 
 NO_ERRORS = OracleConfig(box_jitter_frac=0, box_jitter_px=0, miss_probability=0, false_positives_per_frame=0,
-                         label_confusion_probability=0, mask_edge_px=0, occlusion_miss_pixels=0)
+                         label_confusion_probability=0, mask_edge_px=0, occlusion_miss_pixels=0,
+                         thin_miss_probability=0)
 
 
 def scene():
@@ -72,3 +73,13 @@ def test_detections_json_round_trip_and_errors(tmp_path):
     path.write_text("{not json")
     with pytest.raises(InputError, match="JSON"):
         detections_from_json(path)
+
+
+def test_thin_objects_are_missed_more_often():
+    frame, mask, labels = scene()
+    mask[60:64, 0:150] = 9  # a rod seen edge-on: 4 px wide, 600 px
+    labels = {**labels, 9: "rod"}
+    config = OracleConfig(miss_probability=0.0, false_positives_per_frame=0, thin_miss_probability=0.3)
+    oracle = OracleDetector(lambda f: (mask, labels), np.random.default_rng(4), config)
+    thin = sum(any(d.box[3] - d.box[1] < 10 for d in oracle.detect(frame)) for _ in range(300))
+    assert 0.6 * 300 < thin < 0.8 * 300

@@ -30,6 +30,9 @@ class OracleConfig:
         miss_probability: chance a fully visible object is missed.
         min_visible_pixels: objects with fewer visible pixels are never detected.
         occlusion_miss_pixels: below this many visible pixels the miss chance rises linearly to 1.
+        thin_width_px: objects whose visible mean width (area / longest box side) is below this
+            are thin (rods, handles seen edge-on), which detectors miss more often.
+        thin_miss_probability: miss chance of thin objects.
         false_positives_per_frame: mean of the Poisson number of spurious boxes.
         label_confusion_probability: chance a detection carries another known label.
         masks: whether detections carry instance masks.
@@ -43,6 +46,8 @@ class OracleConfig:
     miss_probability: float = 0.03
     min_visible_pixels: int = 30
     occlusion_miss_pixels: int = 400
+    thin_width_px: float = 14.0
+    thin_miss_probability: float = 0.2
     false_positives_per_frame: float = 0.1
     label_confusion_probability: float = 0.02
     masks: bool = True
@@ -73,10 +78,13 @@ class OracleDetector:
         for body_id, label in labels.items():
             mask = instance_mask == body_id
             visible = int(np.count_nonzero(mask))
-            if visible < self.config.min_visible_pixels or self.rng.random() < self._miss_chance(visible):
+            if visible < self.config.min_visible_pixels:
                 continue
             rows = np.flatnonzero(mask.any(axis=1))
             cols = np.flatnonzero(mask.any(axis=0))
+            mean_width = visible / max(rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1)
+            if self.rng.random() < self._miss_chance(visible, mean_width):
+                continue
             box = self._jitter(np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=np.float64), width, height)
             detections.append(Detection(box, self._confuse(label, known_labels), self._score(self.config.score_true),
                                         self._ragged(mask) if self.config.masks else None))
@@ -85,9 +93,10 @@ class OracleDetector:
                 detections.append(self._false_positive(known_labels, width, height))
         return detections
 
-    def _miss_chance(self, visible: int) -> float:
+    def _miss_chance(self, visible: int, width_px: float) -> float:
         occluded = max(0.0, 1.0 - visible / max(self.config.occlusion_miss_pixels, 1))
-        return max(self.config.miss_probability, occluded)
+        thin = self.config.thin_miss_probability if width_px < self.config.thin_width_px else 0.0
+        return max(self.config.miss_probability, occluded, thin)
 
     def _jitter(self, box: np.ndarray, width: int, height: int) -> np.ndarray:
         sides = np.array([box[2] - box[0], box[3] - box[1]] * 2)
