@@ -1,0 +1,167 @@
+"""rail-block (seed 000): labelled parts -> centroids -> tracks -> the block's permissible motion.
+
+Per frame, as the paper's flowchart: detections (boxes) -> instance segmentation by depth
+edges (Algorithm 1-2) -> centroid per part -> filtering (box-size rejection, association,
+Kalman filter, Eq. 4-7) -> motion model per block (Eq. 8-10) and a push plan.
+
+Centroids are computed in the camera frame and tracked in a fixed frame: the robot's world
+frame when the frame carries its camera pose (from the arm's kinematics), else the camera
+frame of a static camera.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from manipercept.core.camera import depth_to_point_map
+from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
+from manipercept.core.se3 import apply, invert
+from manipercept.estimate.box_fit import upright_box
+from manipercept.estimate.centroid import CENTROID_METHODS, centroid_estimator
+from manipercept.estimate.cylinder import fit_cylinder
+from manipercept.estimate.obb import minimal_obb
+from manipercept.eval.timing import StageTimer
+from manipercept.kinematics.motion_model import MotionModel, MotionModelConfig, estimate_motion_models, push_plan
+from manipercept.segment.depth_edges import DepthEdgeConfig, segment_by_depth_edges
+from manipercept.segment.detection_points import SkipReason, object_points
+from manipercept.track.centroid_tracker import CentroidTracker, Track, TrackerConfig
+
+ROLES = ("block", "bearing", "rod")
+CYLINDER_ROLES = ("bearing", "rod")
+
+
+@dataclass(frozen=True)
+class RailBlockPipelineConfig:
+    """Attributes:
+    segmentation: depth-edge instance segmentation (Algorithm 1-2).
+    use_detector_masks: take a detection's own instance mask when it has one (eroded, on
+        valid depth) instead of grouping depth-edge surfaces by its box.
+    centroid_method: "mean", "obb" (centre of the minimal box: the paper's) or "shape"
+        (the default: cylinder axis fits for rods and bearings, an upright box for blocks
+        when gravity is known from the camera pose, else the minimal box).
+    tracker: filtering stage (Eq. 4-7).
+    motion: motion model (Eq. 8-10) and push plan.
+    """
+
+    segmentation: DepthEdgeConfig = field(default_factory=DepthEdgeConfig)
+    use_detector_masks: bool = True
+    centroid_method: str = "shape"
+    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",)))
+    # Spurious detections make short-lived tracks; parts seen 5 times are real.
+    motion: MotionModelConfig = field(default_factory=lambda: MotionModelConfig(method="rod_axis", min_observations=5))
+
+    @classmethod
+    def paper(cls) -> RailBlockPipelineConfig:
+        """The paper's method: normal-only edges, minimal-OBB centres, greedy association, Eq. 8-9."""
+        return cls(segmentation=DepthEdgeConfig.paper(), use_detector_masks=False, centroid_method="obb",
+                   tracker=TrackerConfig(association="greedy", process_noise="fixed",
+                                         coast_velocity_half_life=float("inf")),
+                   motion=MotionModelConfig(method="paper"))
+
+
+@dataclass(frozen=True)
+class PartEstimate:
+    """One detected part in one frame, camera frame unless named otherwise."""
+
+    detection_index: int
+    estimate: ObjectEstimate
+    track_id: int | None
+
+
+@dataclass(frozen=True)
+class BlockMotion:
+    """A block's permissible motion and push plan, in the tracking frame."""
+
+    model: MotionModel
+    push_start: np.ndarray
+    push_goal: np.ndarray
+
+
+@dataclass(frozen=True)
+class RailBlockResult:
+    """What one frame gives.
+
+    Attributes:
+        parts: estimates of this frame's detections (camera frame) with their track ids.
+        tracks: every track after this frame (tracking frame).
+        motions: one per block with a motion model (tracking frame).
+        skipped: (detection index, reason) of detections that gave no estimate.
+        T_camera_tracking: maps tracking-frame coordinates into this frame's camera frame.
+    """
+
+    parts: list[PartEstimate]
+    tracks: list[Track]
+    motions: list[BlockMotion]
+    skipped: list[tuple[int, str]]
+    T_camera_tracking: np.ndarray
+
+
+class RailBlockPipeline:
+    """Steps 2-5 of the paper per frame; holds the tracks between frames."""
+
+    def __init__(self, config: RailBlockPipelineConfig = RailBlockPipelineConfig(), timer: StageTimer | None = None):
+        self.config = config
+        self.timer = timer or StageTimer()
+        self.tracker = CentroidTracker(config.tracker)
+        if config.centroid_method not in ("shape", *CENTROID_METHODS):
+            raise ValueError(f"unknown centroid method {config.centroid_method!r}")
+        self._centroid = centroid_estimator("obb" if config.centroid_method == "shape" else config.centroid_method)
+
+    def process(self, frame: RGBDFrame, detections: list[Detection]) -> RailBlockResult:
+        known = [i for i, d in enumerate(detections) if d.label in ROLES]
+        skipped = [(i, f"unknown label {d.label!r}") for i, d in enumerate(detections) if d.label not in ROLES]
+        # The robot's kinematics give the camera pose, and with it gravity; a static camera
+        # without a pose is tracked in its own frame.
+        posed = frame.T_world_camera is not None
+        T_tracking_camera = frame.T_world_camera if posed else np.eye(4)
+        frame_id = "world" if posed else "static_camera"
+        with self.timer.stage("segment"):
+            point_map = depth_to_point_map(frame.depth, frame.intrinsics)
+            object_points = self._segment(point_map, [detections[i] for i in known])
+        with self.timer.stage("centroid"):
+            estimates, indices = [], []
+            for index, (points, reason) in zip(known, object_points):
+                if reason is not None:
+                    skipped.append((index, reason.value))
+                    continue
+                points = apply(T_tracking_camera, points)
+                estimates.append(self._estimate(detections[index].label, points, T_tracking_camera[:3, 3], frame_id))
+                indices.append(index)
+        with self.timer.stage("filter"):
+            tracks = self.tracker.update(estimates, frame.stamp)
+            track_ids = list(self.tracker.last_track_ids)
+        with self.timer.stage("motion"):
+            motions = [self._with_push_plan(model, tracks) for model in estimate_motion_models(tracks, self.config.motion)]
+        parts = [PartEstimate(i, e, t) for i, e, t in zip(indices, estimates, track_ids)]
+        return RailBlockResult(parts, tracks, motions, sorted(skipped), invert(T_tracking_camera))
+
+    def _segment(self, point_map: np.ndarray, detections: list[Detection]) -> list[tuple[np.ndarray, SkipReason | None]]:
+        """Each detection's points: from its own mask, or from depth-edge surfaces in its box."""
+        if self.config.use_detector_masks and all(d.mask is not None for d in detections):
+            return [object_points(point_map, d) for d in detections]
+        return [(s.points, s.skip) for s in segment_by_depth_edges(point_map, detections, self.config.segmentation)]
+
+    def _estimate(self, label: str, points: np.ndarray, viewpoint: np.ndarray, frame_id: str) -> ObjectEstimate:
+        """One part's centroid and box from its points in the tracking frame."""
+        method = self.config.centroid_method
+        if method == "shape" and label in CYLINDER_ROLES:
+            cylinder = fit_cylinder(points, viewpoint)
+            return ObjectEstimate(label, cylinder.centroid, len(points), cylinder.box, frame_id=frame_id,
+                                  extras={"axis": cylinder.axis})
+        if method == "shape":
+            box = upright_box(points) if frame_id == "world" else minimal_obb(points)
+            centroid = box.center
+        else:
+            centroid, box = self._centroid(points)
+            box = box if box is not None else minimal_obb(points)
+        extras = {"axis": box.R[:, int(np.argmax(box.extent))]} if label == "rod" else {}
+        return ObjectEstimate(label, centroid, len(points), box, frame_id=frame_id, extras=extras)
+
+    def _with_push_plan(self, model: MotionModel, tracks: list[Track]) -> BlockMotion:
+        block = next(t for t in tracks if t.track_id == model.block_id)
+        extent = block.extent if block.extent is not None else np.zeros(3)
+        start, goal = push_plan(block.centroid, extent, model.direction, self.config.motion.approach_offset,
+                                self.config.motion.travel)
+        return BlockMotion(model, start, goal)
