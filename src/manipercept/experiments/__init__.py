@@ -10,7 +10,8 @@ from manipercept.experiments.base import Experiment
 
 def registry() -> dict[str, Experiment]:
     """Scenario name -> experiment; imported lazily so the CLI starts fast."""
+    from manipercept.experiments.rail_block import RailBlockExperiment
     from manipercept.experiments.tabletop import TabletopExperiment
 
-    experiments = [TabletopExperiment()]
+    experiments = [TabletopExperiment(), RailBlockExperiment()]
     return {experiment.name: experiment for experiment in experiments}
