@@ -240,3 +240,13 @@ def test_end_to_end_from_noisy_estimates_through_the_tracker():
         assert model.bearing_ids == (1, 2) and model.rod_ids == (3, 4)
         errors[method] = np.degrees(undirected_error(model.direction, along))
     assert max(errors["nearest"], errors["pairs"], errors["paper"]) < 1.5 and errors["rod_axis"] < 0.3
+
+
+def test_rod_axis_ignores_a_spurious_rod_track():
+    from manipercept.kinematics.motion_model import consensus_axis
+
+    rail = np.array([0.6, 0.8, 0.0])
+    axes = np.array([rail, rail + [0, 0, 0.001], [0.0, 0.3, 1.0]])  # third: a confused bearing seen end-on
+    weights = np.array([40.0, 38.0, 12.0])
+    direction = consensus_axis(axes, weights)
+    assert np.arccos(min(1.0, abs(direction @ rail))) < 1e-3

@@ -135,7 +135,7 @@ def permissible_direction(
     if method == "rod_axis":
         if rod_axes is None:
             raise ValueError('method "rod_axis" needs rod_axes')
-        return average_axis(rod_axes, rod_weights)
+        return consensus_axis(rod_axes, rod_weights)
     if len(rods) == 1 or (len(bearings) == 1 and method != "nearest"):
         # One rod: the lines to every bearing; one bearing: its line to the first rod observed.
         lines = bearings - rods[0]
@@ -176,6 +176,25 @@ def pair_bearings_with_rods(bearings: np.ndarray, rods: np.ndarray, method: Dire
     first, second = np.triu_indices(n, k=1)
     cost = angles[pair_index[:, first], pair_index[:, second]].sum(axis=1)
     return pairings[int(np.argmin(cost))]
+
+
+ROD_AXIS_OUTLIER_RAD = 0.05  # rods of one rail are parallel; a track this far off is not a rail rod
+
+
+def consensus_axis(axes: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:
+    """:func:`average_axis` of the axes within ``ROD_AXIS_OUTLIER_RAD`` of the weighted mean.
+
+    A spurious rod track (a confused bearing, a false positive that lived a few frames)
+    would otherwise pull the mean of the parallel rail rods.
+    """
+    mean = average_axis(axes, weights)
+    if mean is None:
+        return None
+    axes = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+    weights = np.ones(len(axes)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+    lengths = np.maximum(np.linalg.norm(axes, axis=1), 1e-12)
+    agree = np.abs(axes @ mean) / lengths > np.cos(ROD_AXIS_OUTLIER_RAD)
+    return average_axis(axes[agree], weights[agree]) if agree.any() else mean
 
 
 def average_axis(axes: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray | None:

@@ -23,7 +23,13 @@ from manipercept.estimate.centroid import CENTROID_METHODS, centroid_estimator
 from manipercept.estimate.cylinder import fit_cylinder
 from manipercept.estimate.obb import minimal_obb
 from manipercept.eval.timing import StageTimer
-from manipercept.kinematics.motion_model import MotionModel, MotionModelConfig, estimate_motion_models, push_plan
+from manipercept.kinematics.motion_model import (
+    MotionModel,
+    MotionModelConfig,
+    estimate_motion_models,
+    lambda_from_direction,
+    push_plan,
+)
 from manipercept.segment.depth_edges import DepthEdgeConfig, segment_by_depth_edges
 from manipercept.segment.detection_points import SkipReason, object_points
 from manipercept.track.centroid_tracker import CentroidTracker, Track, TrackerConfig
@@ -165,3 +171,32 @@ class RailBlockPipeline:
         start, goal = push_plan(block.centroid, extent, model.direction, self.config.motion.approach_offset,
                                 self.config.motion.travel)
         return BlockMotion(model, start, goal)
+
+
+def frame_record(name: str, detections: list[Detection], result: RailBlockResult) -> dict:
+    """One frame of ``manipercept centroids`` output, in the camera frame (metres); see
+    docs/rail-block.md for the schema."""
+    T = result.T_camera_tracking
+    tracks = {t.track_id: t for t in result.tracks}
+    objects = []
+    for part in result.parts:
+        estimate, track = part.estimate, tracks.get(part.track_id)
+        box = estimate.obb
+        objects.append({
+            "label": estimate.label,
+            "track_id": part.track_id,
+            "centroid": apply(T, estimate.centroid).tolist(),
+            "centroid_filtered": None if track is None else apply(T, track.centroid).tolist(),
+            "obb": None if box is None else {"center": apply(T, box.center).tolist(), "extent": box.extent.tolist(),
+                                             "rotation": (T[:3, :3] @ box.R).tolist()},
+            "num_points": estimate.num_points,
+        })
+    motion = None
+    if result.motions:
+        model = result.motions[0].model
+        direction = T[:3, :3] @ model.direction
+        motion = {"direction": direction.tolist(), "lambda": lambda_from_direction(direction).tolist(),
+                  "block_track_id": model.block_id}
+    return {"frame": name, "objects": objects, "motion": motion,
+            "skipped": [{"box": detections[i].box.tolist(), "label": detections[i].label, "reason": reason}
+                        for i, reason in result.skipped]}
