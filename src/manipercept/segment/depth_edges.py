@@ -44,18 +44,19 @@ sim, 0.98 (0.92) axial; :meth:`DepthEdgeConfig.paper` 0.01 (0.00) and 0.11 (0.04
 - The mask is the kept patches inside the expanded box, where they were counted; the up to
   10 % of a kept face beyond a tight box is still the object.
 - Edge pixels are in no patch, and edge bands are several pixels wide on both sides of every
-  fold and silhouette: the paper's mask holds half of the object (sim recall 0.48), which
-  shrinks a box fitted to it by a band on every side. After Algorithm 2, pixels with depth up
-  to ``reclaim_edge_px`` steps from a patch go to the nearest patch, kept or not, so a band
-  between object and table splits down its middle (a pixel off at a contact fold); a pixel at
-  a depth jump takes a side but passes nothing on, so no side crosses a step. Eq. 2 marks up to
-  normal offset + 3 edge steps = 8 px on a side of a fold; 10 px leaves room for the opening
-  and noise (sim 0.83 at 6 px, 0.93 at 10): recall 0.93, precision 0.995 (0.999 without).
+  fold and silhouette: a mask of the patches alone holds half of the object (sim recall 0.48
+  with the other defaults), and a box fitted to it shrinks by a band on every side. After
+  Algorithm 2, pixels with depth up to ``reclaim_edge_px`` steps from a patch go to the
+  nearest patch, kept or not, so a band between object and table splits down its middle (a
+  pixel off at a contact fold); a pixel at a depth jump takes a side but passes nothing on,
+  so no side crosses a step. Eq. 2 marks up to normal offset + 3 edge steps = 8 px on a side
+  of a fold; 10 px leaves room for the opening and noise (sim 0.83 at 6 px, 0.93 at 10):
+  recall 0.93, precision 0.995 (0.999 without).
 - Each detection is worked on its expanded box alone: neighbours outside it are read, so
   normals and edges equal the whole image's, but patches are connected inside the window, so
-  a result depends on its own box only. Five boxes covering 1/4 of a 640x480 frame take
-  ~3.5 ms on one core (numba kernels + OpenCV labelling); one crop around all boxes is ~20 %
-  faster when they cluster (2.7 vs 3.3 ms) and slower when they spread (6.0 vs 4.7 ms).
+  a result depends on its own box only. Five boxes covering 1/4 of a 640x480 frame take 3 ms
+  (median, one core of a shared machine; 3.0-4.7 ms over runs); one crop around all boxes is
+  faster when they cluster (2.4 vs 3.0 ms) and slower when they spread (3.9 vs 3.1 ms).
 """
 
 from __future__ import annotations
