@@ -1,5 +1,6 @@
 """Motion model of a block on rails (seed 000, Sec. III-D): Eq. 8-10, edge cases, variants."""
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -34,7 +35,8 @@ def rig(yaw, block_position=0.05, spacing=0.1, centre=(0.6, 0.0, 0.05)):
 def track(track_id, label, centroid, axis=None, observations=10):
     c = np.asarray(centroid, dtype=np.float64)
     extras = {} if axis is None else {"axis": np.asarray(axis, dtype=np.float64)}
-    return Track(track_id, label, c, c, c, c, np.zeros(3), np.eye(3) * 1e-4, observations, 0.0, 1.0, extras=extras)
+    return Track(track_id, label, c, c, c, c, np.zeros(3), np.eye(3) * 1e-4, observations, observations, 0.0, 1.0,
+                 extras=extras)
 
 
 def undirected_error(v, truth):
@@ -250,3 +252,15 @@ def test_rod_axis_ignores_a_spurious_rod_track():
     weights = np.array([40.0, 38.0, 12.0])
     direction = consensus_axis(axes, weights)
     assert np.arccos(min(1.0, abs(direction @ rail))) < 1e-3
+
+
+def test_rarely_seen_block_tracks_do_not_take_the_constraints():
+    rail = np.array([1.0, 0.0, 0.0])
+    block = track(0, "block", [0.0, 0.0, 0.05])
+    ghost = dataclasses.replace(track(5, "block", [0.0, 0.06, 0.05], observations=8), num_frames=200)
+    parts = [track(1, "bearing", [0.03, 0.05, 0.0]), track(2, "rod", [0.0, 0.05, 0.0], axis=rail),
+             track(3, "rod", [0.0, -0.05, 0.0], axis=rail)]
+    config = MotionModelConfig(method="rod_axis", min_hit_rate=0.3)
+    models = estimate_motion_models([block, ghost, *parts], config)
+    assert [m.block_id for m in models] == [0]
+    assert not estimate_motion_models([ghost, *parts], config)

@@ -304,3 +304,15 @@ def test_filter_equals_a_plain_six_state_kalman_filter_with_eq5_to_eq7():
         np.testing.assert_allclose(tracks[0].centroid_filtered, x[:3], rtol=0, atol=1e-12)
         np.testing.assert_allclose(tracks[0].velocity, x[3:], rtol=0, atol=1e-10)
         np.testing.assert_allclose(tracks[0].position_covariance, P[:3, :3], rtol=1e-9, atol=1e-15)
+
+
+def test_axes_are_weighted_by_their_length_and_hit_rate_counts_frames():
+    tracker = CentroidTracker()
+    good, poor = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    tracker.update([estimate("rod", [0, 0, 0], axis=10.0 * good)], 0.0)
+    tracker.update([estimate("rod", [0, 0, 0], axis=-1.0 * good)], 0.1)
+    (rod,) = tracker.update([estimate("rod", [0, 0, 0], axis=0.5 * poor)], 0.2)
+    assert np.arccos(abs(rod.axis @ good)) < np.arctan(0.5 / 11.0) + 1e-9
+    for k in range(3):
+        (rod,) = tracker.update([], 0.3 + 0.1 * k)
+    assert rod.num_frames == 6 and rod.hit_rate == pytest.approx(0.5)

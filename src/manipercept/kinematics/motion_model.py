@@ -61,6 +61,10 @@ class MotionModelConfig:
             nearest block only within this centroid distance. A single block takes all
             bearings and rods (the paper's assumption).
         min_observations: tracks seen fewer times are ignored (1: all, the paper).
+        min_hit_rate: tracks observed in a smaller fraction of the frames since they began
+            are ignored: a false positive that recurs builds a track with many observations
+            but a low hit rate, and as the nearest "block" it would take the real block's
+            bearings and rods (0: all, the paper).
         approach_offset: metres between the block's face and the push start.
         travel: metres from push start to goal.
     """
@@ -71,6 +75,7 @@ class MotionModelConfig:
     rod_label: str = "rod"
     max_assignment_distance: float = 0.5
     min_observations: int = 1
+    min_hit_rate: float = 0.0
     approach_offset: float = 0.05
     travel: float = 0.1
 
@@ -272,7 +277,8 @@ def estimate_motion_models(
     Returns:
         One model per block with a computable direction, ordered by block track id.
     """
-    kept = sorted((t for t in tracks if t.num_observations >= config.min_observations), key=lambda t: t.track_id)
+    kept = sorted((t for t in tracks if t.num_observations >= config.min_observations
+                   and t.hit_rate >= config.min_hit_rate), key=lambda t: t.track_id)
     blocks = [t for t in kept if t.label == config.block_label]
     bearings = [t for t in kept if t.label == config.bearing_label]
     rods = [t for t in kept if t.label == config.rod_label]

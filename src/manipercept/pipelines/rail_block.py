@@ -55,8 +55,9 @@ class RailBlockPipelineConfig:
     use_detector_masks: bool = True
     centroid_method: str = "shape"
     tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",)))
-    # Spurious detections make short-lived tracks; parts seen 5 times are real.
-    motion: MotionModelConfig = field(default_factory=lambda: MotionModelConfig(method="rod_axis", min_observations=5))
+    # Spurious detections make short-lived or rarely-hit tracks; real parts are seen often.
+    motion: MotionModelConfig = field(
+        default_factory=lambda: MotionModelConfig(method="rod_axis", min_observations=5, min_hit_rate=0.3))
 
     @classmethod
     def paper(cls) -> RailBlockPipelineConfig:
@@ -154,8 +155,11 @@ class RailBlockPipeline:
         method = self.config.centroid_method
         if method == "shape" and label in CYLINDER_ROLES:
             cylinder = fit_cylinder(points, viewpoint)
+            # The axis is weighted by its information, ~ points x length^2: a rod half out of
+            # view or hidden by the block tells little about the rail's direction.
+            weight = len(points) * cylinder.length**2
             return ObjectEstimate(label, cylinder.centroid, len(points), cylinder.box, frame_id=frame_id,
-                                  extras={"axis": cylinder.axis})
+                                  extras={"axis": cylinder.axis * weight})
         if method == "shape":
             box = upright_box(points) if frame_id == "world" else minimal_obb(points)
             centroid = box.center

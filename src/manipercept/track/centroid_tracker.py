@@ -166,6 +166,7 @@ class Track:
         velocity: (3,) Kalman filter velocity, metres per second.
         position_covariance: (3, 3) Kalman filter position covariance, m^2.
         num_observations: estimates associated so far.
+        num_frames: frames processed since the track began (its own first included).
         first_seen, last_seen: stamps of the first and latest observation, seconds.
         extent: (3,) tracked OBB side lengths, sorted descending ("tracked dimensions"); None
             until an estimate with an OBB arrives.
@@ -183,11 +184,17 @@ class Track:
     velocity: np.ndarray
     position_covariance: np.ndarray
     num_observations: int
+    num_frames: int
     first_seen: float
     last_seen: float
     extent: np.ndarray | None = None
     extras: dict[str, np.ndarray] = field(default_factory=dict)
     frame_id: str = "world"
+
+    @property
+    def hit_rate(self) -> float:
+        """Fraction of the frames since the track began in which it was observed."""
+        return self.num_observations / max(self.num_frames, 1)
 
     @property
     def axis(self) -> np.ndarray | None:
@@ -196,7 +203,8 @@ class Track:
 
 
 class _RunningExtras:
-    """Running means of one track's extras; undirected ones sign-aligned and unit length."""
+    """Running means of one track's extras; undirected ones sign-aligned, weighted by their
+    length and reported with unit length."""
 
     __slots__ = ("sums", "counts", "means")
 
@@ -210,10 +218,11 @@ class _RunningExtras:
             value = np.array(value, dtype=np.float64)
             is_axis = name in undirected
             if is_axis:
+                # An axis's length is its weight (e.g. the information of the fit behind it):
+                # the running axis is the weighted mean; unit axes weigh the same.
                 norm = math.sqrt(float(np.dot(value.ravel(), value.ravel())))
                 if not norm > 0.0:  # zero or NaN: no direction to add
                     continue
-                value /= norm
             total = self.sums.get(name)
             if total is None or total.shape != value.shape:
                 total, self.counts[name] = value, 1
@@ -262,6 +271,7 @@ class CentroidTracker:
         self._num_obs = np.zeros(0, dtype=np.int64)
         self._last = np.zeros((0, 3))
         self._first_seen = np.zeros(0)
+        self._num_frames = np.zeros(0, dtype=np.int64)
         self._last_seen = np.zeros(0)
         self._ids: list[int] = []
         self._labels: list[str] = []
@@ -301,6 +311,7 @@ class CentroidTracker:
         observed = np.zeros(len(self._ids), dtype=bool)
         observed[[t for t in track_of if t is not None]] = True
         self._damp_unobserved(~observed)
+        self._num_frames += 1
         self.last_track_ids = [None if t is None else self._ids[t] for t in track_of]
         self._drop_stale(stamp)
         return self.tracks()
@@ -327,6 +338,7 @@ class CentroidTracker:
                 velocity=velocities[i],
                 position_covariance=covariances[i],
                 num_observations=int(self._num_obs[i]),
+                num_frames=int(self._num_frames[i]),
                 first_seen=float(self._first_seen[i]),
                 last_seen=float(self._last_seen[i]),
                 extent=None if self._num_extents[i] == 0 else extents[i],
@@ -466,6 +478,7 @@ class CentroidTracker:
         self._num_obs = np.append(self._num_obs, 0)
         self._last = np.vstack([self._last, centroid])
         self._first_seen = np.append(self._first_seen, stamp)
+        self._num_frames = np.append(self._num_frames, 0)
         self._last_seen = np.append(self._last_seen, stamp)
         self._ids.append(self._next_id)
         self._labels.append(estimate.label)
@@ -498,6 +511,7 @@ class CentroidTracker:
         self._x, self._p, self._history = self._x[keep], self._p[keep], self._history[keep]
         self._num_obs, self._last = self._num_obs[keep], self._last[keep]
         self._first_seen, self._last_seen = self._first_seen[keep], self._last_seen[keep]
+        self._num_frames = self._num_frames[keep]
         self._extent_history, self._num_extents = self._extent_history[keep], self._num_extents[keep]
         self._extent = self._extent[keep]
         kept = np.flatnonzero(keep)
