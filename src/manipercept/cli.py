@@ -6,7 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-DEMO_SCENARIOS = ("tabletop",)
+# The demo's tour: scenario -> episodes (a rail-block episode is 480 frames, about 3 minutes).
+DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = commands.add_parser("demo", help="run a simulated scenario end to end and print its results")
     demo.add_argument("scenario", nargs="?", help="scenario name (default: a tour of every scenario)")
-    demo.add_argument("--episodes", type=int, default=2)
+    demo.add_argument("--episodes", type=int, help="episodes per scenario (default: the tour's)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.set_defaults(command=cmd_demo)
@@ -116,7 +117,8 @@ def cmd_demo(args) -> int:
     names = [args.scenario] if args.scenario else list(DEMO_SCENARIOS)
     for name in names:
         experiment = _experiment(name)
-        result = run(experiment, experiment.default_config(), args.episodes, args.seed, args.out / name)
+        episodes = args.episodes or DEMO_SCENARIOS.get(name, 1)
+        result = run(experiment, experiment.default_config(), episodes, args.seed, args.out / name)
         print(f"\n== {name}: {experiment.summary} ({result.episodes_done} episodes, seed {args.seed})")
         print(headline_table(experiment, result.metrics))
         print(f"run folder: {result.out_dir} (report.md, metrics.json, config.json, recording.rrd)")

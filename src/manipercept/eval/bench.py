@@ -132,8 +132,11 @@ def bench_rail_block(repeats: int) -> dict:
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     scene = RailBlockSceneConfig(dwell_s=0.8, move_s=1.0)
     rng = np.random.default_rng(0)
+    # Every 6th frame of a short episode: all views and moves, and the Open3D chain (seconds
+    # per frame: DBSCAN over a rod's whole box) still finishes in a minute.
+    records = list(simulate_rail_block(scene, DepthNoiseConfig(), ImageNoiseConfig(), seed=3))[::6]
     frames = [(r.frame, OracleDetector(lambda f, r=r: (r.part_mask, r.part_labels), rng).detect(r.frame))
-              for r in simulate_rail_block(scene, DepthNoiseConfig(), ImageNoiseConfig(), seed=3)]
+              for r in records]
 
     def ours() -> float:
         timer = StageTimer()
