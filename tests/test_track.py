@@ -316,3 +316,12 @@ def test_axes_are_weighted_by_their_length_and_hit_rate_counts_frames():
     for k in range(3):
         (rod,) = tracker.update([], 0.3 + 0.1 * k)
     assert rod.num_frames == 6 and rod.hit_rate == pytest.approx(0.5)
+
+
+def test_axis_gate_keeps_a_stray_axis_out():
+    tracker = CentroidTracker(TrackerConfig(axis_gate_rad=0.05))
+    rail = np.array([1.0, 0.0, 0.0])
+    for k in range(3):
+        tracker.update([estimate("rod", [0, 0, 0], axis=rail)], 0.1 * k)
+    (rod,) = tracker.update([estimate("rod", [0, 0, 0], axis=100.0 * np.array([0.0, 1.0, 0.0]))], 0.3)
+    assert np.allclose(rod.axis, rail)

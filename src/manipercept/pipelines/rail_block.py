@@ -54,7 +54,8 @@ class RailBlockPipelineConfig:
     segmentation: DepthEdgeConfig = field(default_factory=DepthEdgeConfig)
     use_detector_masks: bool = True
     centroid_method: str = "shape"
-    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",)))
+    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",),
+                                                                         axis_gate_rad=0.05))
     # Spurious detections make short-lived or rarely-hit tracks; real parts are seen often.
     motion: MotionModelConfig = field(
         default_factory=lambda: MotionModelConfig(method="rod_axis", min_observations=5, min_hit_rate=0.3))

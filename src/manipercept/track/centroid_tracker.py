@@ -105,6 +105,9 @@ class TrackerConfig:
             usually static part away. ``inf`` coasts at constant velocity.
         max_unseen_time: seconds without an observation after which a track is dropped
             (default: never within an episode).
+        axis_gate_rad: once a track has 3 axes, an axis further than this from their mean is
+            not added (a false positive or a confused label associated to the track would
+            pull a rod's axis); ``inf`` adds all (the paper has no axes).
         undirected_extras: names of estimate extras that are undirected unit vectors (axes);
             they are averaged with their signs aligned to the track's current value.
         extent_percentile: the tracked extent is this percentile, per sorted side, of the OBB
@@ -132,6 +135,7 @@ class TrackerConfig:
     coast_velocity_half_life: float = 0.5
     max_unseen_time: float = math.inf
     undirected_extras: tuple[str, ...] = ("axis",)
+    axis_gate_rad: float = math.inf
     extent_percentile: float = 90.0
     extent_history: int = 100
 
@@ -213,7 +217,7 @@ class _RunningExtras:
         self.counts: dict[str, int] = {}
         self.means: dict[str, np.ndarray] = {}
 
-    def add(self, extras: dict[str, np.ndarray], undirected: tuple[str, ...]) -> None:
+    def add(self, extras: dict[str, np.ndarray], undirected: tuple[str, ...], gate_rad: float = math.inf) -> None:
         for name, value in extras.items():
             value = np.array(value, dtype=np.float64)
             is_axis = name in undirected
@@ -223,6 +227,11 @@ class _RunningExtras:
                 norm = math.sqrt(float(np.dot(value.ravel(), value.ravel())))
                 if not norm > 0.0:  # zero or NaN: no direction to add
                     continue
+                mean = self.means.get(name)
+                if (gate_rad < math.pi / 2 and self.counts.get(name, 0) >= 3 and mean is not None
+                        and mean.shape == value.shape):
+                    if abs(float(np.dot(value.ravel(), mean.ravel()))) / norm < math.cos(gate_rad):
+                        continue
             total = self.sums.get(name)
             if total is None or total.shape != value.shape:
                 total, self.counts[name] = value, 1
@@ -445,7 +454,7 @@ class CentroidTracker:
             self._add_extents(index[boxed], np.array([estimates[k].obb.extent for k in boxed], dtype=np.float64))
         for t, estimate in zip(tracks, estimates):
             if estimate.extras:
-                self._extras[t].add(estimate.extras, cfg.undirected_extras)
+                self._extras[t].add(estimate.extras, cfg.undirected_extras, cfg.axis_gate_rad)
 
     def _add_extents(self, index: np.ndarray, extents: np.ndarray) -> None:
         # Sides sorted, because a box's axis order says nothing about the part's.
