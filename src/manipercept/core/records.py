@@ -97,14 +97,6 @@ class OrientedBox:
     extent: np.ndarray
     R: np.ndarray
 
-    def corners(self) -> np.ndarray:
-        """(8, 3) corner points."""
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-        return self.center + (signs * self.extent / 2.0) @ self.R.T
-
-    def to_dict(self) -> dict:
-        return {"center": self.center.tolist(), "extent": self.extent.tolist(), "rotation": self.R.tolist()}
-
 
 @dataclass(frozen=True)
 class ObjectEstimate:

@@ -32,10 +32,6 @@ class StageTimer:
     def add(self, name: str, milliseconds: float) -> None:
         self.samples_ms[name].append(milliseconds)
 
-    def merge(self, other: StageTimer) -> None:
-        for name, values in other.samples_ms.items():
-            self.samples_ms[name].extend(values)
-
     def stats(self) -> dict[str, dict[str, float]]:
         """{stage: mean/std/min/max/median/p95 in ms, plus count}."""
         return {name: {**summary(values), "count": len(values)} for name, values in self.samples_ms.items()}

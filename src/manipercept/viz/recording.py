@@ -83,10 +83,6 @@ class Recorder:
                 quaternions=[self.rr.Quaternion(xyzw=Rotation.from_matrix(e.obb.R).as_quat()) for e in boxed],
                 labels=[e.label for e in boxed]))
 
-    def scalar(self, entity: str, value: float) -> None:
-        if self.stream is not None:
-            self.stream.log(entity, self.rr.Scalars(float(value)))
-
     def close(self) -> None:
         if self.stream is not None:
             self.stream.flush()
