@@ -71,7 +71,7 @@ class RailBlockPipelineConfig:
 
 @dataclass(frozen=True)
 class PartEstimate:
-    """One detected part in one frame, camera frame unless named otherwise."""
+    """One detected part in one frame, in the tracking frame, with the track it went to."""
 
     detection_index: int
     estimate: ObjectEstimate
@@ -92,7 +92,7 @@ class RailBlockResult:
     """What one frame gives.
 
     Attributes:
-        parts: estimates of this frame's detections (camera frame) with their track ids.
+        parts: estimates of this frame's detections (tracking frame) with their track ids.
         tracks: every track after this frame (tracking frame).
         motions: one per block with a motion model (tracking frame).
         skipped: (detection index, reason) of detections that gave no estimate.
