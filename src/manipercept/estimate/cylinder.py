@@ -50,33 +50,39 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
         viewpoint: (3,) camera centre in the points' frame (origin for camera-frame points).
         iterations: Gauss-Newton steps of the surface fit after the moment estimate (0 = none).
     """
-    points = np.asarray(points, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
     viewpoint = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
-    mean = points.mean(axis=0)
-    centred = points - mean
-    _, vectors = np.linalg.eigh(centred.T @ centred)
-    axis = vectors[:, 2]
-    toward_back = mean - viewpoint
-    toward_back -= (toward_back @ axis) * axis  # viewing direction across the axis
-    toward_back /= np.linalg.norm(toward_back)
-    lateral = np.cross(axis, toward_back)
-    radius = float(np.sqrt(3.0) * np.std(centred @ lateral))
-    along = centred @ axis
-    middle = 0.5 * (along.min() + along.max())
-    centroid = mean + middle * axis + (np.pi / 4.0) * radius * toward_back
+    centroid, axis, radius, lateral = _moment_estimate(points, viewpoint)
     if iterations > 0 and len(points) >= 20:
         # A regular subsample keeps the fit's cost flat; a thousand points pin 5 unknowns.
-        sample = points[:: max(1, len(points) // REFINE_POINTS)]
-        centroid, axis, radius = _refine(np.ascontiguousarray(sample), centroid, axis, float(radius), iterations)
-        lateral = np.cross(axis, toward_back - (toward_back @ axis) * axis)
+        sample = np.ascontiguousarray(points[:: max(1, len(points) // REFINE_POINTS)])
+        centroid, axis, radius = _refine(sample, centroid, axis, radius, iterations)
+        lateral = lateral - (lateral @ axis) * axis
         lateral /= np.linalg.norm(lateral)
-        along = (points - centroid) @ axis
-        centroid = centroid + 0.5 * (along.min() + along.max()) * axis
-        along = (points - centroid) @ axis
+    along = (points - centroid) @ axis
+    centroid = centroid + 0.5 * (along.min() + along.max()) * axis  # midway between the visible ends
     length = float(along.max() - along.min())
     box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]),
                       np.column_stack([axis, lateral, np.cross(axis, lateral)]))
-    return CylinderEstimate(centroid, axis, radius, length, box)
+    return CylinderEstimate(centroid, axis, float(radius), length, box)
+
+
+@numba.njit(cache=True)
+def _moment_estimate(points: np.ndarray, viewpoint: np.ndarray):
+    """Axis from the principal moment, radius from the lateral spread, axis point behind the mean."""
+    mean = np.zeros(3)
+    for i in range(len(points)):
+        mean += points[i]
+    mean /= len(points)
+    centred = points - mean
+    _, vectors = np.linalg.eigh(centred.T @ centred)
+    axis = vectors[:, 2].copy()
+    toward_back = mean - viewpoint
+    toward_back -= (toward_back @ axis) * axis  # viewing direction across the axis
+    toward_back /= np.sqrt(toward_back @ toward_back)
+    lateral = np.cross(axis, toward_back)
+    radius = np.sqrt(3.0) * np.std(centred @ lateral)
+    return mean + (np.pi / 4.0) * radius * toward_back, axis, radius, lateral
 
 
 @numba.njit(cache=True)

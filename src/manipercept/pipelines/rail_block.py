@@ -11,6 +11,7 @@ frame of a static camera.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +36,7 @@ from manipercept.segment.detection_points import SkipReason, object_points
 from manipercept.track.centroid_tracker import CentroidTracker, Track, TrackerConfig
 
 ROLES = ("block", "bearing", "rod")
+MAX_POINTS_PER_PART = 3000
 CYLINDER_ROLES = ("bearing", "rod")
 
 
@@ -134,8 +136,12 @@ class RailBlockPipeline:
                 if reason is not None:
                     skipped.append((index, reason.value))
                     continue
-                points = apply(T_tracking_camera, points)
-                estimates.append(self._estimate(detections[index].label, points, T_tracking_camera[:3, 3], frame_id))
+                count = len(points)
+                # A regular subsample bounds the cost per part; a few thousand points pin a
+                # box or a cylinder as well as tens of thousands (the block fills 10 % of a frame).
+                points = apply(T_tracking_camera, points[:: max(1, count // MAX_POINTS_PER_PART)])
+                estimate = self._estimate(detections[index].label, points, T_tracking_camera[:3, 3], frame_id)
+                estimates.append(dataclasses.replace(estimate, num_points=count))
                 indices.append(index)
         with self.timer.stage("filter"):
             tracks = self.tracker.update(estimates, frame.stamp)
