@@ -22,7 +22,7 @@ import numpy as np
 from manipercept.core.records import OrientedBox
 
 
-REFINE_POINTS = 1000
+REFINE_POINTS = 400
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
     viewpoint = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
     centroid, axis, radius, lateral = _moment_estimate(points, viewpoint)
     if iterations > 0 and len(points) >= 20:
-        # A regular subsample keeps the fit's cost flat; a thousand points pin 5 unknowns.
+        # A regular subsample keeps the fit's cost flat; a few hundred points pin 5 unknowns.
         sample = np.ascontiguousarray(points[:: max(1, len(points) // REFINE_POINTS)])
         centroid, axis, radius = _refine(sample, centroid, axis, radius, iterations)
         lateral = lateral - (lateral @ axis) * axis
