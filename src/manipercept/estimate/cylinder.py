@@ -52,19 +52,28 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     viewpoint = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    centroid, axis, radius, lateral, length = _fit(points, viewpoint, iterations)
+    box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]),
+                      np.column_stack([axis, lateral, np.cross(axis, lateral)]))
+    return CylinderEstimate(centroid, axis, radius, length, box)
+
+
+@numba.njit(cache=True)
+def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int):
+    """The whole fit in one compiled call: per-part Python overhead is most of its cost."""
     centroid, axis, radius, lateral = _moment_estimate(points, viewpoint)
     if iterations > 0 and len(points) >= 20:
         # A regular subsample keeps the fit's cost flat; a few hundred points pin 5 unknowns.
         sample = np.ascontiguousarray(points[:: max(1, len(points) // REFINE_POINTS)])
         centroid, axis, radius = _refine(sample, centroid, axis, radius, iterations)
         lateral = lateral - (lateral @ axis) * axis
-        lateral /= np.linalg.norm(lateral)
-    along = (points - centroid) @ axis
-    centroid = centroid + 0.5 * (along.min() + along.max()) * axis  # midway between the visible ends
-    length = float(along.max() - along.min())
-    box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]),
-                      np.column_stack([axis, lateral, np.cross(axis, lateral)]))
-    return CylinderEstimate(centroid, axis, float(radius), length, box)
+        lateral /= np.sqrt(lateral @ lateral)
+    lo, hi = np.inf, -np.inf
+    for i in range(len(points)):
+        t = (points[i, 0] - centroid[0]) * axis[0] + (points[i, 1] - centroid[1]) * axis[1] \
+            + (points[i, 2] - centroid[2]) * axis[2]
+        lo, hi = min(lo, t), max(hi, t)
+    return centroid + 0.5 * (lo + hi) * axis, axis, radius, lateral, hi - lo  # midway between the visible ends
 
 
 @numba.njit(cache=True)

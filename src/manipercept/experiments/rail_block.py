@@ -101,7 +101,11 @@ class RailBlockExperiment:
             T_base_world = invert(record.T_world_base)
             row = {"t": record.t, "phase": record.phase, "view": record.view, "detections": len(detections),
                    "variants": {}}
-            for name, pipeline in pipelines.items():
+            # Rotate the order per frame: whichever variant runs first pays for bringing the new
+            # frame into the caches, which would bias the timing comparison.
+            shift = len(frames) % len(names)
+            for name in names[shift:] + names[:shift]:
+                pipeline = pipelines[name]
                 selected = [d for d in detections if d.label in VARIANTS[name].labels or d.label not in
                             VARIANTS["default"].labels]
                 start = time.perf_counter_ns()
