@@ -38,13 +38,16 @@ class ObjectPointsConfig:
     min_points: int = 20
 
 
-def object_points(point_map: np.ndarray, detection: Detection,
-                  config: ObjectPointsConfig = ObjectPointsConfig()) -> tuple[np.ndarray, SkipReason | None]:
+def object_points(point_map: np.ndarray, detection: Detection, config: ObjectPointsConfig = ObjectPointsConfig(),
+                  valid_depth: np.ndarray | None = None) -> tuple[np.ndarray, SkipReason | None]:
     """(N, 3) camera-frame points of the detected object, or an empty array and the reason.
 
     Args:
         point_map: (H, W, 3) organized points, NaN where there is no depth.
         detection: box in pixels and optional (H, W) mask.
+        config: erosion and limits.
+        valid_depth: (H, W) bool, finite depth; pass it when segmenting many detections of
+            one frame, so it is computed once.
     """
     height, width = point_map.shape[:2]
     x0, y0, x1, y1 = detection.box
@@ -55,7 +58,7 @@ def object_points(point_map: np.ndarray, detection: Detection,
     if c1 - c0 < 1 or r1 - r0 < 1:
         return np.empty((0, 3), np.float32), SkipReason.EMPTY_BOX
     window = point_map[r0:r1, c0:c1]
-    valid = np.isfinite(window[..., 2])
+    valid = np.isfinite(window[..., 2]) if valid_depth is None else valid_depth[r0:r1, c0:c1]
     if not valid.any():
         return np.empty((0, 3), np.float32), SkipReason.NO_DEPTH
     if detection.mask is not None and detection.mask.shape == (height, width):
