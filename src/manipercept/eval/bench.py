@@ -129,7 +129,6 @@ def bench_rail_block(repeats: int) -> dict:
     from manipercept.sim.scenarios.rail_block import RailBlockSceneConfig, simulate_rail_block
 
     cv2.setNumThreads(1)
-    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     scene = RailBlockSceneConfig(dwell_s=0.8, move_s=1.0)
     rng = np.random.default_rng(0)
     # Every 6th frame of a short episode: all views and moves, and the Open3D chain (seconds
@@ -202,6 +201,9 @@ def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:
     unknown = [name for name in names if name not in BENCHMARKS]
     if unknown:
         raise InputError("bench", f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHMARKS)}")
+    import open3d as o3d
+
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # baselines warn on degenerate boxes
     results = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "repeats": repeats}}
     for name in names or list(BENCHMARKS):
         result = BENCHMARKS[name](repeats)
