@@ -36,6 +36,7 @@ class RailBlockConfig:
     detector: the oracle's errors.
     pipeline: the default pipeline (the targets apply to it).
     variants: also run the comparison variants (paper, class counts, stage variants).
+    record_every: frames between two frames written to the recording (images are large).
     """
 
     scene: RailBlockSceneConfig = field(default_factory=RailBlockSceneConfig)
@@ -44,6 +45,7 @@ class RailBlockConfig:
     detector: OracleConfig = field(default_factory=OracleConfig)
     pipeline: RailBlockPipelineConfig = field(default_factory=RailBlockPipelineConfig)
     variants: bool = True
+    record_every: int = 5
 
 
 @dataclass(frozen=True)
@@ -112,7 +114,7 @@ class RailBlockExperiment:
                 result = pipeline.process(record.frame, selected)
                 elapsed_ms = (time.perf_counter_ns() - start) / 1e6
                 row["variants"][name] = {"ms": elapsed_ms, **_score(result, record, T_base_world)}
-                if name == "default":
+                if name == "default" and len(frames) % max(config.record_every, 1) == 0:
                     _record(recorder, record, detections, result)
             frames.append(row)
             if len(frames) % 30 == 0:
