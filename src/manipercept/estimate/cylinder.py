@@ -64,7 +64,7 @@ def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int):
     centroid, axis, radius, lateral = _moment_estimate(points, viewpoint)
     if iterations > 0 and len(points) >= 20:
         # A regular subsample keeps the fit's cost flat; a few hundred points pin 5 unknowns.
-        sample = np.ascontiguousarray(points[:: max(1, len(points) // REFINE_POINTS)])
+        sample = np.ascontiguousarray(points[:: -(-len(points) // REFINE_POINTS)])  # at most REFINE_POINTS
         centroid, axis, radius = _refine(sample, centroid, axis, radius, iterations)
         lateral = lateral - (lateral @ axis) * axis
         lateral /= np.sqrt(lateral @ lateral)
@@ -134,6 +134,6 @@ def _refine(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, radius: fl
         a /= np.sqrt(a @ a)
         c = c + delta[2] * u + delta[3] * v
         radius = abs(radius + delta[4])
-        if max(abs(delta[0]), abs(delta[1]), abs(delta[2]), abs(delta[3])) < 1e-7:
+        if max(abs(delta[0]), abs(delta[1]), abs(delta[2]), abs(delta[3])) < 1e-6:  # 1 um, 1 urad
             break
     return c, a, radius
