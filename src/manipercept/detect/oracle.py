@@ -56,6 +56,13 @@ class OracleConfig:
     score_false: tuple[float, float] = (0.45, 0.12)
 
 
+def mask_box(mask: np.ndarray) -> np.ndarray:
+    """Tight (x0, y0, x1, y1) pixel box of a non-empty (H, W) bool mask (x1, y1 exclusive)."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    return np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=np.float64)
+
+
 class OracleDetector:
     """Detections from simulation truth, degraded like a real detector's.
 
@@ -80,12 +87,11 @@ class OracleDetector:
             visible = int(np.count_nonzero(mask))
             if visible < self.config.min_visible_pixels:
                 continue
-            rows = np.flatnonzero(mask.any(axis=1))
-            cols = np.flatnonzero(mask.any(axis=0))
-            mean_width = visible / max(rows[-1] - rows[0] + 1, cols[-1] - cols[0] + 1)
+            tight = mask_box(mask)
+            mean_width = visible / max(tight[2] - tight[0], tight[3] - tight[1])
             if self.rng.random() < self._miss_chance(visible, mean_width):
                 continue
-            box = self._jitter(np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=np.float64), width, height)
+            box = self._jitter(tight, width, height)
             detections.append(Detection(box, self._confuse(label, known_labels), self._score(self.config.score_true),
                                         self._ragged(mask) if self.config.masks else None))
         for _ in range(self.rng.poisson(self.config.false_positives_per_frame)):

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from manipercept.core.records import Detection
+from manipercept.detect.oracle import mask_box
 
 
 def truth_boxes(instance_mask: np.ndarray, body_ids) -> dict[int, np.ndarray]:
@@ -16,9 +17,7 @@ def truth_boxes(instance_mask: np.ndarray, body_ids) -> dict[int, np.ndarray]:
         mask = instance_mask == body_id
         if not mask.any():
             continue
-        rows = np.flatnonzero(mask.any(axis=1))
-        cols = np.flatnonzero(mask.any(axis=0))
-        boxes[body_id] = np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=np.float64)
+        boxes[body_id] = mask_box(mask)
     return boxes
 
 

@@ -117,7 +117,8 @@ class RailBlockPipeline:
         self.tracker = CentroidTracker(config.tracker)
         if config.centroid_method not in ("shape", *CENTROID_METHODS):
             raise ValueError(f"unknown centroid method {config.centroid_method!r}")
-        self._centroid = centroid_estimator("obb" if config.centroid_method == "shape" else config.centroid_method)
+        # "shape" picks its estimator per part in _estimate; the others are one estimator for all.
+        self._centroid = None if config.centroid_method == "shape" else centroid_estimator(config.centroid_method)
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> RailBlockResult:
         known = [i for i, d in enumerate(detections) if d.label in ROLES]

@@ -69,7 +69,7 @@ import numba
 import numpy as np
 
 from manipercept.core.records import Detection
-from manipercept.segment.detection_points import SkipReason
+from manipercept.segment.detection_points import SkipReason, box_pixels
 
 EDGE_REACH_PX = 3  # Eq. 2 compares each normal with the 3 nearest in each direction
 EDGE_LABEL = -1  # the paper's label of edge pixels in the patch map
@@ -467,20 +467,6 @@ def surface_patches(point_map: np.ndarray, window: tuple[int, int, int, int] | N
     return SurfaceMaps((x0, y0, x1, y1), normals, edge_values, depth_jump, surface.astype(bool), relabel[labels])
 
 
-def _pixel_window(box: np.ndarray, height: int, width: int) -> tuple[int, int, int, int] | SkipReason:
-    """Integer pixels (c0, r0, c1, r1) a box touches, clipped to the image, or why there are none."""
-    x0, y0, x1, y1 = box
-    if not np.all(np.isfinite(box)) or x1 <= x0 or y1 <= y0:
-        return SkipReason.EMPTY_BOX
-    if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
-        return SkipReason.OUTSIDE_IMAGE
-    c0, r0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
-    c1, r1 = min(int(np.ceil(x1)), width), min(int(np.ceil(y1)), height)
-    if c1 <= c0 or r1 <= r0:
-        return SkipReason.EMPTY_BOX
-    return c0, r0, c1, r1
-
-
 def _skipped(index: int, reason: SkipReason, window=(0, 0, 0, 0)) -> SegmentResult:
     return SegmentResult(index, np.empty((0, 3), np.float32), np.zeros((0, 0), bool), window, 0, reason)
 
@@ -529,7 +515,7 @@ def segment_by_depth_edges(point_map: np.ndarray, detections: list[Detection],
         point_map = np.ascontiguousarray(point_map, dtype=np.float32)  # the kernels' one signature
     results = []
     for index, detection in enumerate(detections):
-        box = _pixel_window(detection.box, height, width)
+        box = box_pixels(detection.box, height, width)
         if isinstance(box, SkipReason):
             results.append(_skipped(index, box))
             continue

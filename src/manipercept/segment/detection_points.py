@@ -38,6 +38,20 @@ class ObjectPointsConfig:
     min_points: int = 20
 
 
+def box_pixels(box: np.ndarray, height: int, width: int) -> tuple[int, int, int, int] | SkipReason:
+    """Integer pixels (c0, r0, c1, r1) a box touches, clipped to the image, or why there are none."""
+    x0, y0, x1, y1 = box
+    if not np.all(np.isfinite(box)) or x1 <= x0 or y1 <= y0:
+        return SkipReason.EMPTY_BOX
+    if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
+        return SkipReason.OUTSIDE_IMAGE
+    c0, r0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+    c1, r1 = min(int(np.ceil(x1)), width), min(int(np.ceil(y1)), height)
+    if c1 <= c0 or r1 <= r0:
+        return SkipReason.EMPTY_BOX
+    return c0, r0, c1, r1
+
+
 def object_points(point_map: np.ndarray, detection: Detection, config: ObjectPointsConfig = ObjectPointsConfig(),
                   valid_depth: np.ndarray | None = None) -> tuple[np.ndarray, SkipReason | None]:
     """(N, 3) camera-frame points of the detected object, or an empty array and the reason.
@@ -50,13 +64,10 @@ def object_points(point_map: np.ndarray, detection: Detection, config: ObjectPoi
             one frame, so it is computed once.
     """
     height, width = point_map.shape[:2]
-    x0, y0, x1, y1 = detection.box
-    if x1 <= 0 or y1 <= 0 or x0 >= width or y0 >= height:
-        return np.empty((0, 3), np.float32), SkipReason.OUTSIDE_IMAGE
-    c0, r0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
-    c1, r1 = min(int(np.ceil(x1)), width), min(int(np.ceil(y1)), height)
-    if c1 - c0 < 1 or r1 - r0 < 1:
-        return np.empty((0, 3), np.float32), SkipReason.EMPTY_BOX
+    pixels = box_pixels(detection.box, height, width)
+    if isinstance(pixels, SkipReason):
+        return np.empty((0, 3), np.float32), pixels
+    c0, r0, c1, r1 = pixels
     window = point_map[r0:r1, c0:c1]
     valid = np.isfinite(window[..., 2]) if valid_depth is None else valid_depth[r0:r1, c0:c1]
     if not valid.any():
