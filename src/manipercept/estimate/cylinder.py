@@ -52,10 +52,9 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     viewpoint = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
-    centroid, axis, radius, lateral, length = _fit(points, viewpoint, iterations)
-    box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]),
-                      np.column_stack([axis, lateral, np.cross(axis, lateral)]))
-    return CylinderEstimate(centroid, axis, radius, length, box)
+    centroid, rotation, radius, length = _fit(points, viewpoint, iterations)
+    box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]), rotation)
+    return CylinderEstimate(centroid, rotation[:, 0], radius, length, box)
 
 
 @numba.njit(cache=True)
@@ -73,24 +72,36 @@ def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int):
         t = (points[i, 0] - centroid[0]) * axis[0] + (points[i, 1] - centroid[1]) * axis[1] \
             + (points[i, 2] - centroid[2]) * axis[2]
         lo, hi = min(lo, t), max(hi, t)
-    return centroid + 0.5 * (lo + hi) * axis, axis, radius, lateral, hi - lo  # midway between the visible ends
+    rotation = np.empty((3, 3))  # box axes: the cylinder's axis first
+    rotation[:, 0], rotation[:, 1], rotation[:, 2] = axis, lateral, np.cross(axis, lateral)
+    return centroid + 0.5 * (lo + hi) * axis, rotation, radius, hi - lo  # midway between the visible ends
 
 
 @numba.njit(cache=True)
 def _moment_estimate(points: np.ndarray, viewpoint: np.ndarray):
     """Axis from the principal moment, radius from the lateral spread, axis point behind the mean."""
+    n = len(points)
     mean = np.zeros(3)
-    for i in range(len(points)):
-        mean += points[i]
-    mean /= len(points)
-    centred = points - mean
-    _, vectors = np.linalg.eigh(centred.T @ centred)
+    for i in range(n):
+        for j in range(3):
+            mean[j] += points[i, j]
+    mean /= n
+    scatter = np.zeros((3, 3))  # summed in loops: no (n, 3) temporaries
+    for i in range(n):
+        for j in range(3):
+            for k in range(j, 3):
+                scatter[j, k] += (points[i, j] - mean[j]) * (points[i, k] - mean[k])
+    for j in range(3):
+        for k in range(j):
+            scatter[j, k] = scatter[k, j]
+    _, vectors = np.linalg.eigh(scatter)
     axis = vectors[:, 2].copy()
     toward_back = mean - viewpoint
     toward_back -= (toward_back @ axis) * axis  # viewing direction across the axis
     toward_back /= np.sqrt(toward_back @ toward_back)
     lateral = np.cross(axis, toward_back)
-    radius = np.sqrt(3.0) * np.std(centred @ lateral)
+    # The mean's lateral offset is zero, so the lateral variance is lateral' S lateral / n.
+    radius = np.sqrt(3.0 * (lateral @ scatter @ lateral) / n)
     return mean + (np.pi / 4.0) * radius * toward_back, axis, radius, lateral
 
 
@@ -106,7 +117,8 @@ def _refine(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, radius: fl
     n = len(points)
     residual = np.empty(n)
     jacobian = np.empty((n, 5))
-    for _ in range(iterations):
+    limit = np.inf
+    for iteration in range(iterations):
         seed = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
         u = np.cross(a, seed)
         u /= np.sqrt(u @ u)
@@ -124,12 +136,34 @@ def _refine(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, radius: fl
             jacobian[i, 4] = -1.0
         # Masks bleed onto neighbouring surfaces: points off the surface by more than 2.5
         # robust sigmas (at least 1 mm) are outliers and leave the step.
-        sigma = 1.4826 * np.median(np.abs(residual - np.median(residual)))
-        inliers = np.abs(residual) < max(2.5 * sigma, 1e-3)
-        J = jacobian[inliers]
-        if len(J) < 5:
+        if iteration == 0:
+            sigma = 1.4826 * np.median(np.abs(residual - np.median(residual)))
+        else:  # from the residuals inside the last limit: no selection, as robust once started
+            sum_squares, inside = 0.0, 0
+            for i in range(n):
+                if abs(residual[i]) < limit:
+                    sum_squares += residual[i] * residual[i]
+                    inside += 1
+            sigma = np.sqrt(sum_squares / max(inside, 1)) / 0.955  # a normal cut at 2.5 sigma keeps 0.955 of its RMS
+        limit = max(2.5 * sigma, 1e-3)
+        # Normal equations summed in the loop: boolean-indexed copies and BLAS calls on
+        # (n, 5) arrays cost more than the arithmetic at this size.
+        normal = 1e-12 * np.eye(5)
+        gradient = np.zeros(5)
+        count = 0
+        for i in range(n):
+            if abs(residual[i]) < limit:
+                count += 1
+                for j in range(5):
+                    gradient[j] -= jacobian[i, j] * residual[i]
+                    for k in range(j, 5):
+                        normal[j, k] += jacobian[i, j] * jacobian[i, k]
+        if count < 5:
             break
-        delta = np.linalg.solve(J.T @ J + 1e-12 * np.eye(5), -(J.T @ residual[inliers]))
+        for j in range(5):
+            for k in range(j):
+                normal[j, k] = normal[k, j]
+        delta = np.linalg.solve(normal, gradient)
         a = a + delta[0] * u + delta[1] * v
         a /= np.sqrt(a @ a)
         c = c + delta[2] * u + delta[3] * v

@@ -155,8 +155,7 @@ class RailBlockPipeline:
     def _segment(self, point_map: np.ndarray, detections: list[Detection]) -> list[tuple[np.ndarray, SkipReason | None]]:
         """Each detection's points: from its own mask, or from depth-edge surfaces in its box."""
         if self.config.use_detector_masks and all(d.mask is not None for d in detections):
-            valid = np.isfinite(point_map[..., 2])
-            return [object_points(point_map, d, valid_depth=valid) for d in detections]
+            return [object_points(point_map, d) for d in detections]
         return [(s.points, s.skip) for s in segment_by_depth_edges(point_map, detections, self.config.segmentation)]
 
     def _estimate(self, label: str, points: np.ndarray, viewpoint: np.ndarray, frame_id: str) -> ObjectEstimate:

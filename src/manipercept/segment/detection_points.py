@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 import cv2
+import numba
 import numpy as np
 
 from manipercept.core.records import Detection
@@ -52,16 +53,14 @@ def box_pixels(box: np.ndarray, height: int, width: int) -> tuple[int, int, int,
     return c0, r0, c1, r1
 
 
-def object_points(point_map: np.ndarray, detection: Detection, config: ObjectPointsConfig = ObjectPointsConfig(),
-                  valid_depth: np.ndarray | None = None) -> tuple[np.ndarray, SkipReason | None]:
+def object_points(point_map: np.ndarray, detection: Detection,
+                  config: ObjectPointsConfig = ObjectPointsConfig()) -> tuple[np.ndarray, SkipReason | None]:
     """(N, 3) camera-frame points of the detected object, or an empty array and the reason.
 
     Args:
         point_map: (H, W, 3) organized points, NaN where there is no depth.
         detection: box in pixels and optional (H, W) mask.
         config: erosion and limits.
-        valid_depth: (H, W) bool, finite depth; pass it when segmenting many detections of
-            one frame, so it is computed once.
     """
     height, width = point_map.shape[:2]
     pixels = box_pixels(detection.box, height, width)
@@ -69,19 +68,38 @@ def object_points(point_map: np.ndarray, detection: Detection, config: ObjectPoi
         return np.empty((0, 3), np.float32), pixels
     c0, r0, c1, r1 = pixels
     window = point_map[r0:r1, c0:c1]
-    valid = np.isfinite(window[..., 2]) if valid_depth is None else valid_depth[r0:r1, c0:c1]
-    if not valid.any():
-        return np.empty((0, 3), np.float32), SkipReason.NO_DEPTH
     if detection.mask is not None and detection.mask.shape == (height, width):
-        region = detection.mask[r0:r1, c0:c1].astype(np.uint8)
+        region = detection.mask[r0:r1, c0:c1].view(np.uint8)
         if config.mask_erosion_px > 0:
             size = 2 * config.mask_erosion_px + 1
             region = cv2.erode(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
-        points = window[valid & region.astype(bool)]
+        points = _masked_points(window, region)
+        if len(points) == 0 and not np.isfinite(window[..., 2]).any():
+            return points, SkipReason.NO_DEPTH
     else:
+        valid = np.isfinite(window[..., 2])
+        if not valid.any():
+            return np.empty((0, 3), np.float32), SkipReason.NO_DEPTH
         points = window[valid]
         nearest = np.percentile(points[:, 2], 2)
         points = points[points[:, 2] <= nearest + config.max_object_depth]
     if len(points) < config.min_points:
         return np.empty((0, 3), np.float32), SkipReason.TOO_FEW_POINTS
     return points, None
+
+
+@numba.njit(cache=True)
+def _masked_points(window: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """Points of ``window`` (h, w, 3) under a nonzero ``region`` (h, w) with finite depth.
+
+    Compiled, and reading the point map only under the mask: numpy's boolean gather copies
+    the strided window first and costs 0.1-0.3 ms for a rod's tall, thin box.
+    """
+    points = np.empty((np.count_nonzero(region), 3), window.dtype)
+    count = 0
+    for r in range(region.shape[0]):
+        for c in range(region.shape[1]):
+            if region[r, c] and np.isfinite(window[r, c, 2]):
+                points[count, 0], points[count, 1], points[count, 2] = window[r, c, 0], window[r, c, 1], window[r, c, 2]
+                count += 1
+    return points[:count]
