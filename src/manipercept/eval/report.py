@@ -61,7 +61,7 @@ class Report:
         ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
-        self._figure(name, fig, title)
+        self.figure(name, fig, title)
 
     def time_plot(self, name: str, series: Mapping[str, tuple[Sequence[float], Sequence[float]]], ylabel: str,
                   title: str, events: Mapping[str, float] | None = None) -> None:
@@ -78,12 +78,13 @@ class Report:
         ax.grid(alpha=0.3)
         if len(series) > 1:
             ax.legend(fontsize=8)
-        self._figure(name, fig, title)
+        self.figure(name, fig, title)
 
     def timing_plot(self, name: str, stage_samples_ms: Mapping[str, Sequence[float]], title: str = "Stage timing") -> None:
         self.box_plot(name, stage_samples_ms, "time [ms]", title)
 
-    def _figure(self, name: str, fig, title: str) -> None:
+    def figure(self, name: str, fig, title: str) -> None:
+        """Saves a matplotlib figure as plots/NAME.png and links it in the report."""
         fig.tight_layout()
         relative = Path("plots") / f"{name}.png"
         with atomic_path(self.out_dir / relative) as tmp:

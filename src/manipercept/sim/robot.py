@@ -9,11 +9,14 @@ sensors in ``camera.py``.
 from __future__ import annotations
 
 import contextlib
+import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
+import pybullet_data
 
 from manipercept.core.se3 import invert, rotation_angle
 from manipercept.sim.world import T_to_pose, World, pose_to_T
@@ -34,6 +37,7 @@ class ArmModel:
         grasp_link: name of a link marking the fingers' grasp centre, or "" if none.
         tool_clearance_m: how far along the flange z the arm's own hardware (the Panda's hand
             and fingers) reaches; a tool mounted on the flange z axis must start beyond it.
+        edit_urdf: rewrites the URDF's text before loading (adds a gripper), or None.
     """
 
     urdf: str
@@ -42,6 +46,47 @@ class ArmModel:
     finger_joints: tuple[str, ...] = ()
     grasp_link: str = ""
     tool_clearance_m: float = 0.0
+    edit_urdf: Callable[[str], str] | None = None
+
+
+def _with_parallel_jaws(urdf: str, flange_link: str = "link6", finger_length: float = 0.06,
+                        max_half_gap: float = 0.045) -> str:
+    """Adds a two-finger parallel-jaw gripper (prismatic fingers along the flange's y) to an URDF.
+
+    pybullet_data's xArm6 comes either bare or with the xArm gripper, whose fingers are a
+    four-bar linkage that an URDF tree (and PyBullet) cannot close. These fingers are sliding
+    pads, like a Robotiq Hand-E's; the finger joint value is the pad's distance from the centre.
+    The grasp link sits between the pads, 12 mm above their tips.
+    """
+    mesh_root = Path(pybullet_data.getDataPath()) / "xarm"
+    urdf = urdf.replace("package://", f"{mesh_root}/")  # the text is loaded from another folder
+
+    def box_link(name: str, size: tuple[float, float, float], xyz: tuple[float, float, float], mass: float) -> str:
+        dims, origin = " ".join(map(str, size)), f'<origin xyz="{" ".join(map(str, xyz))}" rpy="0 0 0"/>'
+        inertia = mass * (sum(v * v for v in size) / 12)
+        return (f'<link name="{name}"><visual>{origin}<geometry><box size="{dims}"/></geometry>'
+                f'<material name="grey"><color rgba="0.3 0.3 0.32 1"/></material></visual>'
+                f'<collision>{origin}<geometry><box size="{dims}"/></geometry></collision>'
+                f'<inertial>{origin}<mass value="{mass}"/><inertia ixx="{inertia}" iyy="{inertia}" izz="{inertia}" '
+                f'ixy="0" ixz="0" iyz="0"/></inertial></link>')
+
+    palm_depth = 0.03
+    pad = (0.02, 0.01, finger_length)
+    parts = [
+        box_link("jaw_palm", (0.05, 0.11, palm_depth), (0, 0, palm_depth / 2), 0.3),
+        f'<joint name="jaw_palm_joint" type="fixed"><parent link="{flange_link}"/><child link="jaw_palm"/>'
+        f'<origin xyz="0 0 0" rpy="0 0 0"/></joint>',
+    ]
+    for side, sign in (("left", 1), ("right", -1)):
+        parts.append(box_link(f"jaw_{side}", pad, (0, sign * pad[1] / 2, palm_depth + finger_length / 2), 0.05))
+        parts.append(f'<joint name="jaw_{side}_joint" type="prismatic"><parent link="jaw_palm"/>'
+                     f'<child link="jaw_{side}"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 {sign} 0"/>'
+                     f'<limit lower="0" upper="{max_half_gap}" effort="40" velocity="0.2"/></joint>')
+    parts.append('<link name="jaw_grasp"><inertial><mass value="0.001"/>'
+                 '<inertia ixx="1e-8" iyy="1e-8" izz="1e-8" ixy="0" ixz="0" iyz="0"/></inertial></link>')
+    parts.append(f'<joint name="jaw_grasp_joint" type="fixed"><parent link="jaw_palm"/><child link="jaw_grasp"/>'
+                 f'<origin xyz="0 0 {palm_depth + finger_length - 0.012}" rpy="0 0 0"/></joint>')
+    return urdf.replace("</robot>", "\n".join(parts) + "\n</robot>")
 
 
 ARM_MODELS: dict[str, ArmModel] = {
@@ -54,6 +99,8 @@ ARM_MODELS: dict[str, ArmModel] = {
                      tool_clearance_m=0.05),
     # The 6-DoF arm for the conveyor system; link6 carries the flange.
     "xarm6": ArmModel("xarm/xarm6_robot.urdf", "link6", (0.0, -0.3, -1.0, 0.0, 1.3, 0.0), tool_clearance_m=0.005),
+    "xarm6_jaws": ArmModel("xarm/xarm6_robot.urdf", "link6", (0.0, -0.3, -1.0, 0.0, 1.3, 0.0),
+                           ("jaw_left_joint", "jaw_right_joint"), "jaw_grasp", 0.1, edit_urdf=_with_parallel_jaws),
 }
 
 
@@ -62,7 +109,7 @@ class ArmConfig:
     """Arm model, IK tolerances and motor settings.
 
     Attributes:
-        model: key of :data:`ARM_MODELS` ("panda", "iiwa" or "xarm6").
+        model: key of :data:`ARM_MODELS` ("panda", "iiwa", "xarm6" or "xarm6_jaws").
         ik_position_tolerance_m: IK succeeds when the flange is this close to its target.
         ik_orientation_tolerance_rad: ... and its rotation this close.
         ik_rounds: IK refinement rounds checked against the true forward kinematics.
@@ -141,7 +188,7 @@ class Arm:
         self.model = ARM_MODELS[self.config.model]
         self._c = world.client
         position, quat = T_to_pose(np.eye(4) if T_world_base is None else T_world_base)
-        self.body_id = p.loadURDF(self.model.urdf, position, quat, useFixedBase=True, physicsClientId=self._c)
+        self.body_id = self._load(position, quat)
 
         self._link_by_name: dict[str, int] = {}
         self._joint_by_name: dict[str, int] = {}
@@ -166,6 +213,16 @@ class Arm:
         self.rest_pose = np.array(self.model.rest_pose, dtype=np.float64)
         self._forces = np.array([efforts[j] for j in self.arm_joints]) * self.config.motor_force_scale
         self.reset_joints(self.rest_pose)
+
+    def _load(self, position: list[float], quat: list[float]) -> int:
+        kwargs = {"useFixedBase": True, "physicsClientId": self._c}
+        if self.model.edit_urdf is None:
+            return p.loadURDF(self.model.urdf, position, quat, **kwargs)
+        text = (Path(pybullet_data.getDataPath()) / self.model.urdf).read_text()
+        with tempfile.TemporaryDirectory(prefix="manipercept-arm-") as folder:
+            path = Path(folder) / Path(self.model.urdf).name
+            path.write_text(self.model.edit_urdf(text))
+            return p.loadURDF(str(path), position, quat, **kwargs)
 
     # -- kinematics ---------------------------------------------------------------------------
     @property

@@ -1,8 +1,10 @@
-"""Simulated rectified stereo pair, optionally with an active random-dot projector.
+"""Simulated stereo pair, optionally with an active random-dot projector.
 
-The two cameras share intrinsics and orientation; the right camera sits at +baseline along the
-left camera's x axis (T_left_right = translation (baseline, 0, 0)), so the pair is rectified by
-construction and a point at depth Z has disparity u_left - u_right = fx * baseline / Z.
+By default the two cameras share intrinsics and orientation and the right camera sits at
++baseline along the left camera's x axis (T_left_right = translation (baseline, 0, 0)), so the
+pair is rectified by construction and a point at depth Z has disparity
+u_left - u_right = fx * baseline / Z. A real rig is never that exact: give the right camera its
+own intrinsics and a small rotation, and the pair has to be calibrated and rectified first.
 
 The projector emulates an IR dot projector (RealSense-style): a seeded dot image fixed in the
 projector's frame, midway between the cameras, lights the scene. Each camera's true depth gives
@@ -90,17 +92,18 @@ class SimStereoCapture:
     T_world_object: dict[int, np.ndarray]
 
     def disparity_true(self) -> np.ndarray:
-        """(H, W) float32 true left-image disparity fx * baseline / Z, 0 where no depth."""
+        """(H, W) float32 true left-image disparity fx * baseline / Z, 0 where no depth
+        (for a rig rectified by construction: no ``intrinsics_right`` or ``R_left_right``)."""
         fb = np.float32(self.frame.intrinsics_left.fx * self.frame.baseline)
         z = self.depth_true_left
         return np.where(z > 0, fb / np.where(z > 0, z, np.float32(1.0)), np.float32(0.0)).astype(np.float32)
 
 
 class StereoRig:
-    """Two parallel pinhole cameras rendered with TinyRenderer.
+    """Two pinhole cameras rendered with TinyRenderer.
 
     Args:
-        intrinsics: shared by both cameras (ideal pinhole).
+        intrinsics: the left camera's (ideal pinhole), and the right one's unless given.
         T_world_left: pose of the left camera (OpenCV frame).
         baseline: distance to the right camera along the left camera's x axis, metres.
         near, far: clipping planes in metres.
@@ -108,6 +111,9 @@ class StereoRig:
         projector: light the scene with a random-dot pattern.
         projector_config: the pattern and its strength.
         lighting: scene lighting of both renders.
+        intrinsics_right: the right camera's own model (a real pair's lenses differ).
+        R_left_right: the right camera's rotation in the left camera's frame (a real pair is
+            mounted a fraction of a degree off parallel); identity when None.
     """
 
     def __init__(
@@ -121,17 +127,20 @@ class StereoRig:
         projector: bool = False,
         projector_config: ProjectorConfig = ProjectorConfig(),
         lighting: LightingConfig = LightingConfig(),
+        intrinsics_right: CameraIntrinsics | None = None,
+        R_left_right: np.ndarray | None = None,
     ) -> None:
         if baseline <= 0:
             raise ValueError(f"baseline must be positive, got {baseline}")
         self.intrinsics = intrinsics
+        self.intrinsics_right = intrinsics if intrinsics_right is None else intrinsics_right
         self.baseline = float(baseline)
-        self.T_left_right = make_T(t=[self.baseline, 0.0, 0.0])
+        self.T_left_right = make_T(R_left_right, [self.baseline, 0.0, 0.0])
         self.image_noise = image_noise
         self.projector = projector
         self.projector_config = projector_config
         self.left = RGBDCamera(intrinsics, T_world_left, near, far, lighting=lighting)
-        self.right = RGBDCamera(intrinsics, T_world_left @ self.T_left_right, near, far, lighting=lighting)
+        self.right = RGBDCamera(self.intrinsics_right, T_world_left @ self.T_left_right, near, far, lighting=lighting)
         self.mount: LinkMount | None = None
         self._captures = 0
 
@@ -177,7 +186,7 @@ class StereoRig:
         if self.image_noise is not None:
             colors = [apply_image_noise(c, rng, self.image_noise) for c in colors]
         frame = StereoFrame(left=colors[0], right=colors[1], intrinsics_left=self.intrinsics,
-                            intrinsics_right=self.intrinsics, T_left_right=self.T_left_right.copy(),
+                            intrinsics_right=self.intrinsics_right, T_left_right=self.T_left_right.copy(),
                             stamp=world.time, name=f"{self._captures:06d}")
         self._captures += 1
         return SimStereoCapture(
