@@ -1,7 +1,7 @@
 """Property tests: projection round trips, SE(3) algebra, oriented boxes under rotation."""
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
@@ -53,6 +53,10 @@ def test_rotation_angle_of_axis_angle(axis, angle):
 @given(cameras(), st.floats(0.05, 1), st.floats(0.05, 1), st.floats(0.1, 20))
 def test_project_backproject_round_trip(camera, fu, fv, depth):
     pixel = np.array([[fu * camera.width, fv * camera.height]])
+    # The distortion polynomial describes a lens within its field of view; beyond ~50 degrees
+    # off axis it folds over and has no unique inverse (the radial factor stops growing).
+    if camera.has_distortion:
+        assume(np.hypot((pixel[0, 0] - camera.cx) / camera.fx, (pixel[0, 1] - camera.cy) / camera.fy) < 1.2)
     point = camera.backproject(pixel, np.array([depth]))
     assert abs(point[0, 2] - depth) < 1e-9
     np.testing.assert_allclose(camera.project(point), pixel, atol=1e-3)

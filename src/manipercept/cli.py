@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from manipercept.commands import calibrate as calibrate_commands
+from manipercept.commands import stereo as stereo_commands
+
 # The demo's tour: scenario -> episodes (a rail-block episode is 480 frames, about 3 minutes).
 DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1}
 
@@ -71,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("path", type=Path)
     info.add_argument("--check", action="store_true", help="decode every frame; exit 2 at the first bad one")
     info.set_defaults(command=cmd_info)
+
+    calibrate_commands.add_parser(commands)
+    stereo_commands.add_parser(commands)
     return parser
 
 

@@ -193,8 +193,14 @@ def _tabletop_frames(config, episodes: int):
             for _, _, frame, _, _, detections in simulate_views(config, episode)]
 
 
+def _bench_stereo(repeats: int) -> dict:
+    from manipercept.eval.bench_stereo import bench_stereo  # it imports this module's timer
+
+    return bench_stereo(repeats)
+
+
 BENCHMARKS: dict[str, Callable[[int], dict]] = {"tabletop": bench_tabletop, "obb": bench_obb,
-                                                "rail-block": bench_rail_block}
+                                                "rail-block": bench_rail_block, "stereo": _bench_stereo}
 
 
 def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:
@@ -208,8 +214,12 @@ def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:
     for name in names or list(BENCHMARKS):
         result = BENCHMARKS[name](repeats)
         results[name] = result
-        print(f"{name:12s} ours {result['ours_ms']['median']:9.2f} ms   baseline {result['baseline_ms']['median']:9.2f} ms"
-              f"   speedup x{result['speedup']:.2f}   ({result['what']})")
+        # A benchmark gives one comparison, or several by name (e.g. stereo: position, dense).
+        parts = {name: result} if "ours_ms" in result else {f"{name}.{key}": value for key, value in result.items()
+                                                            if isinstance(value, dict) and "ours_ms" in value}
+        for label, part in parts.items():
+            print(f"{label:16s} ours {part['ours_ms']['median']:9.2f} ms   baseline {part['baseline_ms']['median']:9.2f} ms"
+                  f"   speedup x{part['speedup']:.2f}   ({part['what']})")
     atomic_write_json(out_dir / "bench.json", results)
     print(f"written: {out_dir / 'bench.json'}")
     return results

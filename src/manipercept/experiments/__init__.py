@@ -10,8 +10,9 @@ from manipercept.experiments.base import Experiment
 
 def registry() -> dict[str, Experiment]:
     """Scenario name -> experiment; imported lazily so the CLI starts fast."""
+    from manipercept.experiments.conveyor_stereo import ConveyorStereoExperiment
     from manipercept.experiments.rail_block import RailBlockExperiment
     from manipercept.experiments.tabletop import TabletopExperiment
 
-    experiments = [TabletopExperiment(), RailBlockExperiment()]
+    experiments = [TabletopExperiment(), RailBlockExperiment(), ConveyorStereoExperiment()]
     return {experiment.name: experiment for experiment in experiments}

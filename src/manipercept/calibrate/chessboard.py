@@ -1,0 +1,398 @@
+"""Checkerboard stereo calibration and rectification (seed 003, sections 4.1.1 and 5.2).
+
+Each camera is calibrated alone first, then the pair together; the result keeps OpenCV's
+conventions (x_right = R x_left + T, metres) and the paper's accuracy measure, the mean
+Euclidean reprojection error over every corner of both cameras.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from manipercept.core.files import atomic_path, atomic_write_json
+from manipercept.errors import InputError
+
+# Measured on rendered boards (1024 px, the test rig): findChessboardCornersSB with its accuracy
+# refinement finds corners 0.021 px from the truth on average, without it 0.033 px, and
+# findChessboardCorners + cornerSubPix (11 x 11 window) 0.047 px; calibrated from 24 views, the
+# stereo RMS is 0.032 against 0.050 px and the rotation error 0.005 against 0.012 deg. It costs
+# 0.28 s a 1024 px image against 3 ms; EXHAUSTIVE adds nothing measurable to that.
+CORNER_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+
+# The radial/tangential terms each model estimates; "k1k2" is the paper's (two radial terms).
+DISTORTION_MODELS = {
+    "k1k2": cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+    "k1k2k3": cv2.CALIB_ZERO_TANGENT_DIST,
+    "k1k2p1p2k3": 0,
+}
+
+MIN_VIEWS = 3
+CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+
+# Refining both cameras' intrinsics jointly with the pair (the mono results as the start) or
+# keeping them fixed: on the test rig (1024 px, 24 views, 4 seeds) the joint refinement leaves
+# 0.0031 deg of rotation error against 0.0047 (what aligns the rectified rows), 0.015 % of
+# focal error against 0.018 %, 0.006 mm of baseline error against 0.001, and a reprojection
+# error 1e-4 px lower.
+STEREO_FLAGS = cv2.CALIB_USE_INTRINSIC_GUESS
+
+# alpha = 0 zooms each rectified view until every pixel has a source pixel, so a matcher never
+# sees black wedges without image (alpha = 1 keeps them; -1 is OpenCV's unspecified default).
+# A near-parallel rig loses little: 1.3 % of the focal length on the test rig (k1 = -0.02).
+RECTIFY_ALPHA = 0.0
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A checkerboard of ``columns`` x ``rows`` squares.
+
+    Board frame: origin at the first inner corner, x along the columns, y along the rows,
+    z = x cross y (away from a camera that reads the board). The square beyond the first
+    corner, (0, 0), is white; findChessboardCornersSB numbers the corners from there. With one
+    count even and the other odd (e.g. 10 x 7) the board has no half-turn symmetry, so that
+    numbering is tied to the board whatever its roll in the image.
+
+    Attributes:
+        columns: squares along the board's x axis.
+        rows: squares along the board's y axis.
+        square: side of one square, metres.
+        margin_squares: width of the white border around the squares, in squares.
+    """
+
+    columns: int
+    rows: int
+    square: float
+    margin_squares: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.columns < 3 or self.rows < 3 or self.square <= 0:
+            raise ValueError(f"a board needs at least 3x3 squares of positive size, got {self}")
+
+    @property
+    def inner_corners(self) -> tuple[int, int]:
+        """OpenCV's pattern size: (inner corners per row, inner corners per column)."""
+        return self.columns - 1, self.rows - 1
+
+    def object_points(self) -> np.ndarray:
+        """(N, 3) float32 inner corners in the board frame (z = 0), row by row, x fastest."""
+        cols, rows = self.inner_corners
+        x, y = np.meshgrid(np.arange(cols), np.arange(rows))
+        points = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)]) * self.square
+        return points.astype(np.float32)
+
+    def outline(self) -> np.ndarray:
+        """(4, 3) corners of the whole board, white border included, in the board frame."""
+        border = (1.0 + self.margin_squares) * self.square
+        x0, y0 = -border, -border
+        x1 = (self.columns - 2) * self.square + border
+        y1 = (self.rows - 2) * self.square + border
+        return np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class StereoCalibration:
+    """Calibrated stereo pair and its rectification.
+
+    Attributes:
+        image_size: (width, height) of both cameras' images, pixels.
+        K_left: (3, 3) left camera matrix.
+        dist_left: (5,) left distortion k1, k2, p1, p2, k3.
+        K_right: (3, 3) right camera matrix.
+        dist_right: (5,) right distortion.
+        R: (3, 3) rotation, x_right = R x_left + T (OpenCV's stereoCalibrate).
+        T: (3,) translation, metres.
+        rms_px: stereoCalibrate's RMS reprojection error, pixels.
+        mean_reprojection_px: mean Euclidean reprojection error over all corners of both
+            cameras, pixels (the paper's measure).
+        per_view_px: that mean for each used view, in ``used_views`` order.
+        used_views: names of the pairs the calibration used.
+        rejected_views: (name, reason) of the pairs it could not use.
+        R1: (3, 3) rotation of the left camera frame into the rectified left frame.
+        R2: (3, 3) the same for the right camera.
+        P1: (3, 4) projection of the rectified left camera (rectified left frame).
+        P2: (3, 4) projection of the rectified right camera, P2[0, 3] = -focal * baseline.
+        Q: (4, 4) disparity-to-depth matrix of cv2.reprojectImageTo3D.
+        maps_left: cv2.remap maps of the left image: (H, W, 2) int16 source pixels and (H, W)
+            uint16 interpolation-table indices.
+        maps_right: the same for the right image.
+    """
+
+    image_size: tuple[int, int]
+    K_left: np.ndarray
+    dist_left: np.ndarray
+    K_right: np.ndarray
+    dist_right: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    rms_px: float
+    mean_reprojection_px: float
+    per_view_px: list[float]
+    used_views: list[str]
+    rejected_views: list[tuple[str, str]]
+    R1: np.ndarray
+    R2: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    Q: np.ndarray
+    maps_left: tuple[np.ndarray, np.ndarray] = field(repr=False, compare=False)
+    maps_right: tuple[np.ndarray, np.ndarray] = field(repr=False, compare=False)
+
+    @property
+    def baseline(self) -> float:
+        """Distance between the two optical centres, metres."""
+        return float(np.linalg.norm(self.T))
+
+    @property
+    def focal_px(self) -> float:
+        """Focal length of the rectified pair: depth = focal_px * baseline / disparity."""
+        return float(self.P1[0, 0])
+
+    def to_json(self, path: str | Path) -> Path:
+        """Writes the parameters to ``path`` and the rectification maps beside it.
+
+        The maps (6 bytes a pixel and camera: 50 MB at 2048 x 2048) go to ``<stem>.maps.npz``,
+        whose file name the JSON records under ``maps``; both files are written atomically.
+        """
+        path = Path(path)
+        maps_path = _maps_path(path)
+        with atomic_path(maps_path) as tmp:
+            np.savez(tmp, left_xy=self.maps_left[0], left_interpolation=self.maps_left[1],
+                     right_xy=self.maps_right[0], right_interpolation=self.maps_right[1])
+        data = {key: getattr(self, key) for key in _ARRAY_SHAPES}
+        data |= {
+            "image_size": list(self.image_size),
+            "rms_px": self.rms_px,
+            "mean_reprojection_px": self.mean_reprojection_px,
+            "per_view_px": self.per_view_px,
+            "used_views": self.used_views,
+            "rejected_views": [list(view) for view in self.rejected_views],
+            "baseline_m": self.baseline,
+            "focal_px": self.focal_px,
+            "maps": maps_path.name,
+        }
+        return atomic_write_json(path, data)
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> StereoCalibration:
+        """Reads a calibration written by ``to_json``; rebuilds the maps if their file is gone.
+
+        Raises:
+            InputError: the file is missing, not JSON, lacks a key or holds a malformed value.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(path, "calibration file is missing")
+        try:
+            data = json.loads(path.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise InputError(path, f"not a calibration file ({error})") from None
+        if not isinstance(data, dict):
+            raise InputError(path, "not a calibration file (expected a JSON object)")
+        missing = [key for key in (*_ARRAY_SHAPES, *_OTHER_KEYS) if key not in data]
+        if missing:
+            raise InputError(path, f"missing key '{missing[0]}'")
+        arrays = {key: _array(data, key, shape, path) for key, shape in _ARRAY_SHAPES.items()}
+        try:
+            width, height = (int(value) for value in data["image_size"])
+            scalars = dict(
+                rms_px=float(data["rms_px"]),
+                mean_reprojection_px=float(data["mean_reprojection_px"]),
+                per_view_px=[float(value) for value in data["per_view_px"]],
+                used_views=[str(name) for name in data["used_views"]],
+                rejected_views=[(str(name), str(reason)) for name, reason in data["rejected_views"]],
+            )
+        except (TypeError, ValueError) as error:
+            raise InputError(path, f"malformed calibration value ({error})") from None
+        maps_path = path.with_name(str(data.get("maps", _maps_path(path).name)))
+        if maps_path.is_file():
+            maps_left, maps_right = _read_maps(maps_path, (width, height))
+        else:
+            maps_left, maps_right = _rectification_maps(arrays, (width, height))
+        return cls(image_size=(width, height), **arrays, **scalars, maps_left=maps_left, maps_right=maps_right)
+
+
+def find_corners(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
+    """Inner corners of ``board`` in a grey (H, W) or BGR (H, W, 3) image.
+
+    Returns:
+        (N, 1, 2) float32 pixels in ``board.object_points()`` order (on a symmetric board, up to
+        its symmetry), or None if the whole board is not found.
+    """
+    found, corners = cv2.findChessboardCornersSB(_grey(image), board.inner_corners, flags=CORNER_FLAGS)
+    return corners.astype(np.float32).reshape(-1, 1, 2) if found else None
+
+
+def calibrate_stereo(
+    pairs: list[tuple[str, np.ndarray, np.ndarray]],
+    board: BoardSpec,
+    distortion: str = "k1k2",
+) -> StereoCalibration:
+    """Calibrates a stereo pair from checkerboard views and computes its rectification.
+
+    Args:
+        pairs: (name, left image, right image) per view; grey or BGR, all of one size.
+        board: the checkerboard.
+        distortion: lens model, a key of ``DISTORTION_MODELS``.
+
+    Returns:
+        The calibration; pairs where the board is not found in both images are listed in
+        ``rejected_views`` with the reason.
+
+    Raises:
+        InputError: unknown distortion model, images of different sizes, or the board found in
+            both images of fewer than ``MIN_VIEWS`` pairs.
+    """
+    if distortion not in DISTORTION_MODELS:
+        raise InputError("distortion", f"unknown model '{distortion}'; choose from {', '.join(DISTORTION_MODELS)}")
+    image_size = _common_size(pairs)
+    used, rejected, left_points, right_points = _corners_of_pairs(pairs, board)
+    if len(used) < MIN_VIEWS:
+        raise InputError("calibration images", f"board of {board.columns}x{board.rows} squares found in both "
+                         f"images of {len(used)} of {len(pairs)} pairs; need at least {MIN_VIEWS}")
+
+    object_points = [board.object_points()] * len(used)
+    flags = DISTORTION_MODELS[distortion]
+    # Each camera alone first: the joint optimisation started from nothing is prone to local
+    # minima (OpenCV's advice), and the mono estimates are its starting point.
+    _, K_left, dist_left, _, _ = cv2.calibrateCamera(object_points, left_points, image_size, None, None,
+                                                     flags=flags, criteria=CRITERIA)
+    _, K_right, dist_right, _, _ = cv2.calibrateCamera(object_points, right_points, image_size, None, None,
+                                                       flags=flags, criteria=CRITERIA)
+    rms, K_left, dist_left, K_right, dist_right, R, T, _, _, rvecs, tvecs, _ = cv2.stereoCalibrateExtended(
+        object_points, left_points, right_points, K_left, dist_left, K_right, dist_right, image_size,
+        None, None, flags=flags | STEREO_FLAGS, criteria=CRITERIA)
+    dist_left, dist_right, T = dist_left.ravel(), dist_right.ravel(), T.ravel()
+
+    per_view = []
+    for seen_left, seen_right, rvec, tvec in zip(left_points, right_points, rvecs, tvecs):
+        # The right camera sees the board at T_right_board = [R | T] T_left_board.
+        rvec_right = cv2.Rodrigues(R @ cv2.Rodrigues(rvec)[0])[0]
+        tvec_right = R @ tvec.reshape(3) + T
+        errors = np.concatenate([
+            _reprojection_errors(board.object_points(), seen_left, rvec, tvec, K_left, dist_left),
+            _reprojection_errors(board.object_points(), seen_right, rvec_right, tvec_right, K_right, dist_right),
+        ])
+        per_view.append(float(errors.mean()))
+
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K_left, dist_left, K_right, dist_right, image_size, R,
+                                                T.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY,
+                                                alpha=RECTIFY_ALPHA)
+    arrays = dict(K_left=K_left, dist_left=dist_left, K_right=K_right, dist_right=dist_right,
+                  R=R, T=T, R1=R1, R2=R2, P1=P1, P2=P2, Q=Q)
+    maps_left, maps_right = _rectification_maps(arrays, image_size)
+    return StereoCalibration(
+        image_size=image_size, **arrays, rms_px=float(rms),
+        # Every view has the same number of corners, so the mean of the view means is the
+        # mean over all corners.
+        mean_reprojection_px=float(np.mean(per_view)), per_view_px=per_view,
+        used_views=used, rejected_views=rejected, maps_left=maps_left, maps_right=maps_right)
+
+
+_ARRAY_SHAPES = {
+    "K_left": (3, 3), "dist_left": (5,), "K_right": (3, 3), "dist_right": (5,), "R": (3, 3), "T": (3,),
+    "R1": (3, 3), "R2": (3, 3), "P1": (3, 4), "P2": (3, 4), "Q": (4, 4),
+}
+_OTHER_KEYS = ("image_size", "rms_px", "mean_reprojection_px", "per_view_px", "used_views", "rejected_views")
+
+
+def _reprojection_errors(board_points: np.ndarray, corners: np.ndarray, rvec: np.ndarray, tvec: np.ndarray,
+                         K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """(N,) distances in pixels between detected corners and the board projected at its pose."""
+    projected = cv2.projectPoints(board_points, rvec, tvec, K, dist)[0]
+    return np.linalg.norm(projected.reshape(-1, 2) - corners.reshape(-1, 2), axis=1)
+
+
+def _maps_path(json_path: Path) -> Path:
+    return json_path.with_name(f"{json_path.stem}.maps.npz")
+
+
+def _array(data: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
+    try:
+        value = np.asarray(data[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        value = None
+    if value is None or value.shape != shape:
+        raise InputError(path, f"'{key}' must be a {'x'.join(map(str, shape))} array of numbers")
+    return value
+
+
+def _rectification_maps(arrays: dict, image_size: tuple[int, int]) -> tuple[tuple, tuple]:
+    # Fixed-point maps: half the size of float32 ones, faster to remap, and no less exact,
+    # since remap quantises float maps to the same 1/32 pixel for INTER_LINEAR.
+    return tuple(
+        cv2.initUndistortRectifyMap(arrays[f"K_{side}"], arrays[f"dist_{side}"], arrays[R], arrays[P],
+                                    image_size, cv2.CV_16SC2)
+        for side, R, P in (("left", "R1", "P1"), ("right", "R2", "P2"))
+    )
+
+
+def _read_maps(path: Path, image_size: tuple[int, int]) -> tuple[tuple, tuple]:
+    width, height = image_size
+    try:
+        with np.load(path) as maps:
+            maps_left = (maps["left_xy"], maps["left_interpolation"])
+            maps_right = (maps["right_xy"], maps["right_interpolation"])
+    except (OSError, ValueError, KeyError) as error:
+        raise InputError(path, f"cannot read rectification maps ({error})") from None
+    if any(m.shape[:2] != (height, width) for m in (*maps_left, *maps_right)):
+        raise InputError(path, f"rectification maps do not fit the calibration's {width}x{height} images")
+    return maps_left, maps_right
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+
+
+def _common_size(pairs: list[tuple[str, np.ndarray, np.ndarray]]) -> tuple[int, int]:
+    """(width, height) shared by every image."""
+    if not pairs:
+        raise InputError("calibration images", "no image pairs given")
+    height, width = pairs[0][1].shape[:2]
+    for name, left, right in pairs:
+        for side, image in (("left", left), ("right", right)):
+            if image.shape[:2] != (height, width):
+                raise InputError(name, f"{side} image is {image.shape[1]}x{image.shape[0]}, "
+                                 f"the first left image is {width}x{height}")
+    return width, height
+
+
+def _corners_of_pairs(
+    pairs: list[tuple[str, np.ndarray, np.ndarray]], board: BoardSpec
+) -> tuple[list, list, list, list]:
+    """Names of the pairs with the board in both images, (name, reason) of the others, and
+    the (N, 1, 2) corners of the used pairs in the left and right images, numbered alike."""
+    used, rejected, left_points, right_points = [], [], [], []
+    for name, left, right in pairs:
+        corners_left, corners_right = find_corners(left, board), find_corners(right, board)
+        unseen = [side for side, corners in (("left", corners_left), ("right", corners_right)) if corners is None]
+        if unseen:
+            images = "image" if len(unseen) == 1 else "images"
+            rejected.append((name, f"board not found in the {' and '.join(unseen)} {images}"))
+            continue
+        used.append(name)
+        left_points.append(corners_left)
+        right_points.append(_align_corner_order(corners_right, corners_left, board))
+    return used, rejected, left_points, right_points
+
+
+def _align_corner_order(corners: np.ndarray, reference: np.ndarray, board: BoardSpec) -> np.ndarray:
+    """``corners`` renumbered to match ``reference`` where the board is symmetric.
+
+    A board that maps onto itself under a half turn (both square counts odd or both even) or a
+    quarter turn (square) lets the detector start its numbering at a different corner in each
+    image. The two views of a near-parallel rig differ by little more than a shift, so of the
+    numberings the board allows, the one whose centred corners lie closest to the reference's
+    is the true one.
+    """
+    cols, rows = board.inner_corners
+    grid = np.arange(cols * rows).reshape(rows, cols)
+    turns = (0, 1, 2, 3) if cols == rows else (0, 2)
+    centred_reference = reference - reference.mean(axis=0)
+    candidates = [corners[np.rot90(grid, k).ravel()] for k in turns]
+    residuals = [np.abs(c - c.mean(axis=0) - centred_reference).sum() for c in candidates]
+    return candidates[int(np.argmin(residuals))]

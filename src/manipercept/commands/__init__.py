@@ -1,0 +1,1 @@
+"""Command-line subcommands, one module each; the CLI adds their parsers."""

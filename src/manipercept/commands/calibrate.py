@@ -1,0 +1,68 @@
+"""``manipercept calibrate stereo``: a stereo pair's calibration from checkerboard images."""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import re
+from pathlib import Path
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Adds ``calibrate`` (with subcommand ``stereo``) to the CLI's subcommands."""
+    calibrate = commands.add_parser("calibrate", help="calibrate cameras from checkerboard images")
+    targets = calibrate.add_subparsers(metavar="TARGET", required=True)
+    stereo = targets.add_parser("stereo", help="stereo pair: intrinsics, extrinsics, rectification -> CALIB.json")
+    stereo.add_argument("--left", required=True, metavar="GLOB", help="left images, e.g. 'L*.png' (quoted)")
+    stereo.add_argument("--right", required=True, metavar="GLOB",
+                        help="right images, paired with --left in sorted order")
+    stereo.add_argument("--board", required=True, metavar="COLSxROWS", help="squares (not inner corners), e.g. 9x7")
+    stereo.add_argument("--square", required=True, type=float, metavar="METRES", help="side of one square")
+    stereo.add_argument("--out", required=True, type=Path, help="CALIB.json; the rectification maps go beside it")
+    stereo.set_defaults(command=cmd_calibrate_stereo)
+
+
+def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
+    import cv2
+
+    from manipercept.calibrate import BoardSpec, calibrate_stereo
+    from manipercept.errors import InputError
+    from manipercept.io.images import read_color
+
+    match = re.fullmatch(r"(\d+)x(\d+)", args.board)
+    if not match or min(int(match[1]), int(match[2])) < 3:
+        raise InputError("--board", f"expected COLSxROWS squares, at least 3x3, e.g. 9x7; got '{args.board}'")
+    if not args.square > 0:
+        raise InputError("--square", f"must be a positive length in metres, got {args.square}")
+    board = BoardSpec(int(match[1]), int(match[2]), args.square)
+
+    left_paths, right_paths = sorted(glob.glob(args.left)), sorted(glob.glob(args.right))
+    for option, pattern, paths in (("--left", args.left, left_paths), ("--right", args.right, right_paths)):
+        if not paths:
+            raise InputError(option, f"'{pattern}' matches no file")
+    if len(left_paths) != len(right_paths):
+        raise InputError("--left/--right", f"{len(left_paths)} left and {len(right_paths)} right images; "
+                         "they are paired in sorted order, so the counts must match")
+    pairs = []
+    for left_path, right_path in zip(left_paths, right_paths):
+        left, right = (cv2.cvtColor(read_color(path), cv2.COLOR_RGB2GRAY) for path in (left_path, right_path))
+        if left.shape != right.shape:
+            raise InputError(right_path, f"image is {right.shape[1]}x{right.shape[0]}, "
+                             f"its left image {left_path} is {left.shape[1]}x{left.shape[0]}")
+        pairs.append((Path(left_path).name, left, right))
+
+    calibration = calibrate_stereo(pairs, board)
+    path = calibration.to_json(args.out)
+    rows = [
+        ("views used", f"{len(calibration.used_views)} of {len(pairs)}"),
+        *((f"  rejected {name}", reason) for name, reason in calibration.rejected_views),
+        ("RMS (stereoCalibrate)", f"{calibration.rms_px:.4f} px"),
+        ("mean reprojection", f"{calibration.mean_reprojection_px:.4f} px (over every corner of both cameras)"),
+        ("baseline", f"{calibration.baseline * 1e3:.2f} mm"),
+        ("focal length", f"left {calibration.K_left[0, 0]:.2f} px, right {calibration.K_right[0, 0]:.2f} px, "
+                         f"rectified {calibration.focal_px:.2f} px"),
+        ("wrote", f"{path} (+ {path.stem}.maps.npz)"),
+    ]
+    for label, value in rows:
+        print(f"{label + ':':<23} {value}")
+    return 0

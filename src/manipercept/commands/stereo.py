@@ -1,0 +1,136 @@
+"""``manipercept stereo``: disparity maps and object positions from a stereo pair."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DISPARITY_SUFFIXES = (".pfm", ".npy")
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Adds ``stereo`` (subcommands ``disparity`` and ``locate``) to the CLI's subcommands."""
+    stereo = commands.add_parser("stereo", help="disparity maps and object positions from a stereo pair")
+    tasks = stereo.add_subparsers(metavar="TASK")
+
+    disparity = tasks.add_parser("disparity", help="dense disparity of the left image (SGBM) -> PFM or NPY")
+    _add_pair_arguments(disparity, calib_required=False)
+    disparity.add_argument("--max-disparity", type=int, default=64, metavar="N",
+                           help="largest disparity searched, pixels (default 64)")
+    disparity.add_argument("--out", required=True, type=Path,
+                           help="DISP.pfm or DISP.npy: float32 pixels of the (rectified) left image, inf = invalid")
+    disparity.set_defaults(command=cmd_stereo_disparity)
+
+    locate = tasks.add_parser("locate", help="3-D position of each detected object -> POS.json")
+    _add_pair_arguments(locate, calib_required=True)
+    locate.add_argument("--detections", required=True, type=Path,
+                        help="DETS.json: {left image stem: [{label, box, mask}]} in the original left image")
+    locate.add_argument("--method", choices=("dense", "feature", "block_matching"), default="dense",
+                        help="dense: SGBM + cube top face (centroid, default); feature / block_matching: "
+                             "seed 003's Algorithms 1 / 2 (visible surface)")
+    locate.add_argument("--out", required=True, type=Path,
+                        help="POS.json: positions in the original left camera frame, metres")
+    locate.set_defaults(command=cmd_stereo_locate)
+
+
+def _add_pair_arguments(parser: argparse.ArgumentParser, calib_required: bool) -> None:
+    parser.add_argument("--left", required=True, type=Path, help="left image")
+    parser.add_argument("--right", required=True, type=Path, help="right image")
+    parser.add_argument("--calib", required=calib_required, type=Path,
+                        help="CALIB.json of `manipercept calibrate stereo`: rectify first"
+                             + ("" if calib_required else " (without it the pair is taken as rectified)"))
+
+
+def cmd_stereo_disparity(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from manipercept.errors import InputError
+    from manipercept.io.pfm import write_pfm
+    from manipercept.stereo.dense import dense_disparity
+
+    suffix = args.out.suffix.lower()
+    if suffix not in DISPARITY_SUFFIXES:
+        raise InputError("--out", f"expected a .pfm or .npy file, got '{args.out.name}'")
+    if args.max_disparity < 1:
+        raise InputError("--max-disparity", f"must be a positive number of pixels, got {args.max_disparity}")
+    left, right = _read_pair(args.left, args.right)
+    if args.calib is not None:
+        left, right = _rectifier(args.calib, left).rectify(left, right)
+    disparity = dense_disparity(left, right, args.max_disparity)
+    if suffix == ".pfm":
+        write_pfm(args.out, disparity)
+    else:
+        from manipercept.core.files import atomic_path
+
+        with atomic_path(args.out) as tmp:
+            np.save(tmp, disparity)
+    valid = np.isfinite(disparity)
+    print(f"{disparity.shape[1]}x{disparity.shape[0]} disparity, {100.0 * valid.mean():.1f} % valid"
+          + (f", {disparity[valid].min():.1f}..{disparity[valid].max():.1f} px" if valid.any() else "")
+          + f" -> {args.out}")
+    return 0
+
+
+def cmd_stereo_locate(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import cv2
+    import numpy as np
+
+    from manipercept.core.files import atomic_write_json
+    from manipercept.core.se3 import apply
+    from manipercept.detect.base import detections_from_json
+    from manipercept.errors import InputError
+    from manipercept.stereo.locate import locate
+
+    left, right = _read_pair(args.left, args.right)
+    rectifier = _rectifier(args.calib, left)
+    detections = detections_from_json(args.detections)
+    if args.left.stem not in detections:
+        raise InputError(args.detections, f"has no entry for the left image '{args.left.stem}'")
+    left_rect, right_rect = rectifier.rectify(left, right)
+    calibration = rectifier.calibration
+    objects = []
+    for detection in detections[args.left.stem]:
+        # Detections are in the original left image: map box outline and mask into the rectified view.
+        x0, y0, x1, y1 = detection.box
+        outline = np.array([[x, y] for x in np.linspace(x0, x1, 9) for y in (y0, y1)]
+                           + [[x, y] for y in np.linspace(y0, y1, 9) for x in (x0, x1)], dtype=np.float64)
+        mapped = cv2.undistortPoints(outline.reshape(-1, 1, 2), calibration.K_left, calibration.dist_left,
+                                     R=calibration.R1, P=calibration.P1).reshape(-1, 2)
+        mask = None
+        if detection.mask is not None:
+            rectifier.check_size((detection.mask.shape[1], detection.mask.shape[0]), f"mask of '{detection.label}'")
+            mask = rectifier.rectify_mask(detection.mask)
+        rectified = dataclasses.replace(detection, box=np.concatenate([mapped.min(axis=0), mapped.max(axis=0)]),
+                                        mask=mask)
+        result = locate(left_rect, right_rect, rectifier.intrinsics, rectifier.baseline, rectified, args.method)
+        position = None if result.position is None else apply(rectifier.T_left_rectleft, result.position)
+        objects.append({"label": detection.label, "box": detection.box, "position": position,
+                        "method": args.method, "reason": result.reason})
+    atomic_write_json(args.out, {"objects": objects})
+    located = sum(item["position"] is not None for item in objects)
+    print(f"{located} of {len(objects)} objects located ({args.method}) -> {args.out}")
+    return 0
+
+
+def _read_pair(left_path: Path, right_path: Path):
+    """Both images as (H, W, 3) uint8 RGB; InputError naming a file that cannot be used."""
+    from manipercept.errors import InputError
+    from manipercept.io.images import read_color
+
+    left, right = read_color(left_path), read_color(right_path)
+    if left.shape != right.shape:
+        raise InputError(right_path, f"image is {right.shape[1]}x{right.shape[0]}, "
+                                     f"the left image is {left.shape[1]}x{left.shape[0]}")
+    return left, right
+
+
+def _rectifier(calib_path: Path, left):
+    """The calibration's Rectifier; InputError when the images do not have its size."""
+    from manipercept.calibrate import StereoCalibration
+    from manipercept.stereo.rectify import Rectifier
+
+    rectifier = Rectifier(StereoCalibration.from_json(calib_path))
+    rectifier.check_size((left.shape[1], left.shape[0]), calib_path)
+    return rectifier

@@ -1,0 +1,5 @@
+"""Stereo perception: rectification, feature and block matching, dense disparity, cube pose."""
+
+from manipercept.stereo.rectify import Rectifier
+
+__all__ = ["Rectifier"]

@@ -1,0 +1,65 @@
+"""Rectification of a calibrated stereo pair: rows of the two images become epipolar lines.
+
+The rectified left camera shares the original left camera's centre and is rotated by R1
+(x_rectleft = R1 x_left); its pinhole has no distortion and the right one sits at +baseline
+along its x axis, so a point at depth Z has disparity u_left - u_right = f * baseline / Z.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from manipercept.calibrate.chessboard import StereoCalibration
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.se3 import make_T
+from manipercept.errors import InputError
+
+
+class Rectifier:
+    """Remaps image pairs of one calibrated rig into its rectified views.
+
+    Attributes:
+        intrinsics: the rectified left camera (from P1, no distortion).
+        baseline: distance of the rectified right camera along the left's x axis, metres.
+        T_left_rectleft: (4, 4) maps rectified-left-camera coordinates into the original
+            left camera frame (rotation R1^T).
+    """
+
+    def __init__(self, calibration: StereoCalibration) -> None:
+        self.calibration = calibration
+        width, height = calibration.image_size
+        self.intrinsics = CameraIntrinsics(calibration.P1[:3, :3], width, height)
+        self.baseline = float(-calibration.P2[0, 3] / calibration.P2[0, 0])
+        self.T_left_rectleft = make_T(calibration.R1.T)
+
+    def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rectified (left, right) of a pair of (H, W) or (H, W, C) images (bilinear).
+
+        Raises:
+            InputError: an image does not have the calibration's size.
+        """
+        self.check_size((left.shape[1], left.shape[0]), "left image")
+        self.check_size((right.shape[1], right.shape[0]), "right image")
+        return (cv2.remap(left, *self.calibration.maps_left, cv2.INTER_LINEAR),
+                cv2.remap(right, *self.calibration.maps_right, cv2.INTER_LINEAR))
+
+    def rectify_mask(self, mask_left: np.ndarray) -> np.ndarray:
+        """A left-image mask or label image in the rectified left view (nearest, 0 outside).
+
+        Raises:
+            InputError: the mask does not have the calibration's size.
+        """
+        self.check_size((mask_left.shape[1], mask_left.shape[0]), "left mask")
+        # remap has no bool images and would blend labels; nearest on uint8/int keeps them.
+        source = mask_left.astype(np.uint8) if mask_left.dtype == bool else mask_left
+        mapped = cv2.remap(source, *self.calibration.maps_left, cv2.INTER_NEAREST,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return mapped.astype(bool) if mask_left.dtype == bool else mapped
+
+    def check_size(self, image_size: tuple[int, int], source: str) -> None:
+        """Raises InputError naming ``source`` if ``image_size`` (width, height) is not the
+        calibration's."""
+        width, height = self.calibration.image_size
+        if tuple(image_size) != (width, height):
+            raise InputError(source, f"image is {image_size[0]}x{image_size[1]}, calibration is {width}x{height}")

@@ -1,0 +1,284 @@
+"""Stereo perception against ground truth: a textured cube on a textured belt under an ideal
+rectified rig (1024 x 1024, f = 1236 px, B = 63.5 mm, 0.5 m up), real Middlebury pairs, PFM
+files and the ``stereo`` commands."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from manipercept.commands.stereo import add_parser
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.records import Detection
+from manipercept.core.se3 import apply, invert, make_T
+from manipercept.errors import InputError
+from manipercept.io.pfm import read_pfm, write_pfm
+from manipercept.sim.stereo import StereoRig
+from manipercept.sim.textures import textured_cube_on_belt
+from manipercept.sim.world import World
+from manipercept.stereo.cube import CubeConfig, mean_position, plane_in_camera
+from manipercept.stereo.dense import dense_disparity, region_disparity, to_grey
+from manipercept.stereo.locate import LocateConfig, get_locator, locate
+
+SIZE, FOCAL, BASELINE, HEIGHT = 1024, 1236.0, 0.0635, 0.5
+INTRINSICS = CameraIntrinsics(np.array([[FOCAL, 0, (SIZE - 1) / 2], [0, FOCAL, (SIZE - 1) / 2], [0, 0, 1.0]]),
+                              SIZE, SIZE)
+MIDDLEBURY = Path(__file__).parents[1] / ".." / "shared" / "realdata" / "middlebury_2001"
+
+
+@dataclasses.dataclass(frozen=True)
+class CubeScene:
+    left: np.ndarray
+    right: np.ndarray
+    disparity_true: np.ndarray
+    detection: Detection
+    centroid_camera: np.ndarray
+    edge: float
+
+
+def render_cube(edge: float, xy: tuple[float, float], yaw: float, seed: int) -> CubeScene:
+    """The rig's pair of one cube; the left camera sits above the origin, offset half a baseline."""
+    with World(seed=seed) as world:
+        _, cube = textured_cube_on_belt(world, np.random.default_rng(seed), edge, xy, yaw)
+        rig = StereoRig(INTRINSICS, make_T(np.diag([1.0, -1.0, -1.0]), [-BASELINE / 2, 0.0, HEIGHT]), BASELINE)
+        capture = rig.capture(world, np.random.default_rng(seed))
+        centroid = apply(invert(capture.T_world_left), world.centroid_world(cube))
+    mask = capture.instance_mask_left == cube
+    rows, cols = np.nonzero(mask)
+    box = np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], dtype=np.float64)
+    return CubeScene(capture.frame.left, capture.frame.right, capture.disparity_true(), Detection(box, "cube", 1.0, mask),
+                     centroid, edge)
+
+
+# Near the image centre, and off to one side at another yaw, where two side faces show.
+POSES = {"centre": (0.040, (0.01, 0.005), 0.3, 1), "side": (0.045, (0.06, -0.04), 1.1, 2)}
+
+
+@functools.lru_cache(maxsize=None)
+def posed_scene(name: str) -> CubeScene:
+    return render_cube(*POSES[name])  # about 1 s a pair: rendered once per session
+
+
+@pytest.fixture(params=list(POSES))
+def scene(request) -> CubeScene:
+    return posed_scene(request.param)
+
+
+@pytest.fixture
+def centre_scene() -> CubeScene:
+    return posed_scene("centre")
+
+
+def error_mm(position: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.linalg.norm(position - truth) * 1000.0)
+
+
+# -- the cube's centroid ------------------------------------------------------------------------
+def test_dense_centroid_within_1p5_mm(scene):
+    result = locate(scene.left, scene.right, INTRINSICS, BASELINE, scene.detection)
+    assert result.reason is None
+    assert error_mm(result.position, scene.centroid_camera) < 1.5  # measured 0.3-0.7 mm over 8 poses
+    cube = result.detail
+    assert abs(cube.edge - scene.edge) < 1.5e-3
+    assert np.degrees(np.arccos(cube.top_normal[2])) < 1.0  # the belt is square to the optical axis
+    assert set(result.times_ms) == {"grey", "disparity", "cube"}
+
+
+def test_dense_centroid_from_box_alone_and_known_edge(centre_scene):
+    box_only = dataclasses.replace(centre_scene.detection, mask=None)
+    result = locate(centre_scene.left, centre_scene.right, INTRINSICS, BASELINE, box_only)
+    assert error_mm(result.position, centre_scene.centroid_camera) < 1.5  # the belt in the box is peeled off
+    known = LocateConfig(cube=CubeConfig(known_edge=centre_scene.edge))
+    result = locate(centre_scene.left, centre_scene.right, INTRINSICS, BASELINE, centre_scene.detection, config=known)
+    assert result.detail.edge == centre_scene.edge
+    assert error_mm(result.position, centre_scene.centroid_camera) < 1.5
+
+
+def test_region_disparity_matches_the_true_disparity(centre_scene):
+    box = centre_scene.detection.box
+    truth = centre_scene.disparity_true
+    region = region_disparity(to_grey(centre_scene.left), to_grey(centre_scene.right), box,
+                              (FOCAL * BASELINE / 0.75, FOCAL * BASELINE / 0.38))
+    h, w = region.disparity.shape
+    assert (region.x0, region.y0, w, h) == (int(box[0]), int(box[1]), int(box[2] - box[0]), int(box[3] - box[1]))
+    valid = np.isfinite(region.disparity)
+    assert valid.mean() > 0.85
+    error = np.abs(region.disparity - truth[region.y0:region.y0 + h, region.x0:region.x0 + w])[valid]
+    # SGBM's own sub-pixel step is biased towards integers by up to 0.2 px (see refine_disparity_plane).
+    assert np.median(error) < 0.25 and np.mean(error > 1.0) < 0.02
+
+
+def test_paper_methods_see_the_surface_not_the_centroid(centre_scene):
+    """Algorithm 1 and 2 average the visible surface: up to half an edge in front of the centroid."""
+    s = centre_scene
+    feature = locate(s.left, s.right, INTRINSICS, BASELINE, s.detection, "feature")
+    assert feature.reason is None and feature.detail.matches >= 50
+    assert error_mm(feature.position, s.centroid_camera) < 20.0  # measured 6-15 mm at 1024, 14-20 at 2048
+    low, high = feature.detail.disparity_range
+    assert FOCAL * BASELINE / HEIGHT - 3 < low < high < FOCAL * BASELINE / (HEIGHT - s.edge) + 3
+    block = locate(s.left, s.right, INTRINSICS, BASELINE, s.detection, "block_matching")
+    assert (block.position is None) != (block.reason is None)
+    assert block.position is not None and block.position[2] < s.centroid_camera[2]
+    assert set(block.times_ms) == {"grey", "features", "disparity", "position"}
+    region = region_disparity(to_grey(s.left), to_grey(s.right), s.detection.box, (100.0, 220.0))
+    h, w = region.disparity.shape
+    surface = mean_position(region, s.detection.mask[region.y0:region.y0 + h, region.x0:region.x0 + w], INTRINSICS,
+                            BASELINE)
+    assert 0.3 * s.edge < s.centroid_camera[2] - surface[2] < 0.55 * s.edge
+
+
+def test_no_texture_gives_a_reason_not_a_position():
+    flat = np.full((200, 300, 3), 128, np.uint8)
+    detection = Detection(np.array([100.0, 50.0, 180.0, 130.0]), "cube")
+    intrinsics = CameraIntrinsics(np.array([[300.0, 0, 150], [0, 300.0, 100], [0, 0, 1]]), 300, 200)
+    config = LocateConfig(depth_range_m=(0.5, 1.0))
+    for method in ("feature", "block_matching", "dense"):
+        result = locate(flat, flat, intrinsics, BASELINE, detection, method, config)
+        assert result.position is None and result.reason
+
+
+def test_unknown_method_and_mismatched_images_are_rejected(centre_scene):
+    with pytest.raises(ValueError, match="dense"):
+        get_locator("sgbm")
+    with pytest.raises(ValueError, match="right"):
+        locate(centre_scene.left, centre_scene.right[:-1], INTRINSICS, BASELINE, centre_scene.detection)
+
+
+def test_disparity_plane_maps_to_the_camera_plane():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        normal = rng.normal(size=3) * [0.3, 0.3, 0.0] + [0.0, 0.0, 1.0]
+        normal /= np.linalg.norm(normal)
+        distance = rng.uniform(0.3, 1.0)
+        pixels = rng.uniform(0, SIZE, size=(3, 2))
+        rays = INTRINSICS.normalized_rays(pixels)
+        points = rays * (distance / (rays @ normal))[:, None]
+        d = FOCAL * BASELINE / points[:, 2]
+        plane = np.linalg.solve(np.column_stack([pixels, np.ones(3)]), d)
+        fitted_normal, fitted_distance = plane_in_camera(plane, INTRINSICS, BASELINE)
+        assert np.allclose(fitted_normal, normal, atol=1e-9) and fitted_distance == pytest.approx(distance)
+
+
+# -- real pairs -----------------------------------------------------------------------------------
+@pytest.mark.skipif(not MIDDLEBURY.is_dir(), reason="Middlebury 2001 pairs not present (../shared/realdata)")
+@pytest.mark.parametrize("name, left, right, truth, scale, limit", [
+    ("tsukuba", "im3.png", "im4.png", "disp3.pgm", 16, 15.0),  # measured 12.7 %
+    ("venus", "im2.png", "im6.png", "disp2.pgm", 8, 8.5),  # measured 6.7 %
+])
+def test_middlebury_bad2(name, left, right, truth, scale, limit):
+    folder = MIDDLEBURY / name
+    images = [cv2.cvtColor(cv2.imread(str(folder / f)), cv2.COLOR_BGR2RGB) for f in (left, right)]
+    gt = cv2.imread(str(folder / truth), cv2.IMREAD_UNCHANGED).astype(np.float32) / scale
+    disparity = dense_disparity(*images, max_disparity=int(np.ceil(gt.max())) + 2)
+    assert disparity.dtype == np.float32 and disparity.shape == gt.shape
+    known = gt > 0
+    border = 18  # Tsukuba's unknown border; the same for both
+    known[:border], known[-border:], known[:, :border], known[:, -border:] = False, False, False, False
+    # Invalid (inf) pixels count as wrong.
+    bad = np.abs(np.where(np.isfinite(disparity), disparity, 1e6) - gt)[known] > 2.0
+    assert 100.0 * bad.mean() < limit
+
+
+# -- PFM --------------------------------------------------------------------------------------------
+def test_pfm_round_trip_keeps_inf_and_row_order(tmp_path):
+    image = np.arange(12, dtype=np.float32).reshape(3, 4) / 3
+    image[0, 1] = np.inf
+    path = write_pfm(tmp_path / "d.pfm", image)
+    assert path.read_bytes().startswith(b"Pf\n4 3\n-1\n")
+    assert np.array_equal(read_pfm(path), image)
+    # Bottom row first in the file.
+    assert np.frombuffer(path.read_bytes()[-16:], "<f4").tolist() == image[0].tolist()
+
+
+@pytest.mark.parametrize("content, problem", [(b"P5\n4 3\n255\n", "not a PFM"), (b"PF\n1 1\n-1\n" + bytes(12), "colour"),
+                                               (b"Pf\n4 3\n-1\n" + bytes(40), "needs 48"),
+                                               (b"Pf\n1 1\n-1e\n" + bytes(4), "not a number")])
+def test_garbled_pfm_is_an_input_error(tmp_path, content, problem):
+    path = tmp_path / "bad.pfm"
+    path.write_bytes(content)
+    with pytest.raises(InputError, match=problem):
+        read_pfm(path)
+
+
+# -- the commands ------------------------------------------------------------------------------------
+def run_cli(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(argv)
+    return args.command(args)
+
+
+@pytest.fixture
+def pair_files(tmp_path, centre_scene):
+    paths = [tmp_path / "000.png", tmp_path / "000_right.png"]
+    for path, image in zip(paths, (centre_scene.left, centre_scene.right)):
+        cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return paths
+
+
+def ideal_calibration(path: Path) -> Path:
+    """CALIB.json of the ideal rig: identity rectification, right camera at +B along x."""
+    K = INTRINSICS.K
+    P2 = np.column_stack([K, [-FOCAL * BASELINE, 0, 0]])
+    Q = np.array([[1, 0, 0, -K[0, 2]], [0, 1, 0, -K[1, 2]], [0, 0, 0, FOCAL], [0, 0, 1 / BASELINE, 0]])
+    data = {"K_left": K, "dist_left": np.zeros(5), "K_right": K, "dist_right": np.zeros(5), "R": np.eye(3),
+            "T": [-BASELINE, 0, 0], "R1": np.eye(3), "R2": np.eye(3), "P1": np.column_stack([K, np.zeros(3)]),
+            "P2": P2, "Q": Q, "image_size": [SIZE, SIZE], "rms_px": 0.0, "mean_reprojection_px": 0.0,
+            "per_view_px": [], "used_views": [], "rejected_views": []}
+    path.write_text(json.dumps({k: np.asarray(v).tolist() if k[0] in "KdRTPQ" else v for k, v in data.items()}))
+    return path
+
+
+def test_cli_disparity_without_calibration(tmp_path, pair_files, centre_scene):
+    out = tmp_path / "disp.pfm"
+    assert run_cli(["stereo", "disparity", "--left", str(pair_files[0]), "--right", str(pair_files[1]),
+                    "--max-disparity", "200", "--out", str(out)]) == 0
+    disparity = read_pfm(out)
+    mask = centre_scene.detection.mask & np.isfinite(disparity)
+    assert mask.sum() > 0.8 * centre_scene.detection.mask.sum()
+    assert np.median(np.abs(disparity - centre_scene.disparity_true)[mask]) < 0.2
+
+
+def test_cli_locate_with_ideal_calibration(tmp_path, pair_files, centre_scene):
+    cv2.imwrite(str(tmp_path / "mask.png"), centre_scene.detection.mask.astype(np.uint8) * 255)
+    dets = tmp_path / "dets.json"
+    dets.write_text(json.dumps({"000": [{"label": "cube", "box": centre_scene.detection.box.tolist(), "mask": "mask.png"},
+                                        {"label": "cube", "box": [2000, 2000, 2100, 2100]}]}))
+    out = tmp_path / "pos.json"
+    assert run_cli(["stereo", "locate", "--left", str(pair_files[0]), "--right", str(pair_files[1]),
+                    "--calib", str(ideal_calibration(tmp_path / "calib.json")), "--detections", str(dets),
+                    "--out", str(out)]) == 0
+    found, outside = json.loads(out.read_text())["objects"]
+    assert found["method"] == "dense" and found["reason"] is None
+    assert error_mm(np.array(found["position"]), centre_scene.centroid_camera) < 1.5
+    assert outside["position"] is None and outside["reason"]
+
+
+def test_cli_input_errors(tmp_path, pair_files):
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.zeros((100, 120, 3), np.uint8))
+    broken = tmp_path / "broken.png"
+    broken.write_bytes(pair_files[0].read_bytes()[:500])
+    calib = ideal_calibration(tmp_path / "calib.json")
+    left, right = str(pair_files[0]), str(pair_files[1])
+    cases = [
+        (["disparity", "--left", left, "--right", str(small), "--out", str(tmp_path / "d.pfm")], "small.png: image is 120x100"),
+        (["disparity", "--left", str(broken), "--right", right, "--out", str(tmp_path / "d.pfm")], "broken.png"),
+        (["disparity", "--left", left, "--right", right, "--out", str(tmp_path / "d.tif")], "--out"),
+        (["disparity", "--left", str(small), "--right", str(small), "--calib", str(calib),
+          "--out", str(tmp_path / "d.pfm")], "calibration is 1024x1024"),
+        (["locate", "--left", left, "--right", right, "--calib", str(calib), "--detections",
+          str(tmp_path / "none.json"), "--out", str(tmp_path / "p.json")], "none.json"),
+    ]
+    for argv, message in cases:
+        with pytest.raises(InputError, match=message):
+            run_cli(["stereo", *argv])
+    with pytest.raises(SystemExit):  # locate needs the calibration
+        run_cli(["stereo", "locate", "--left", left, "--right", right, "--detections", "d.json", "--out", "p.json"])
