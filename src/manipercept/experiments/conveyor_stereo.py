@@ -144,26 +144,25 @@ class ConveyorStereoExperiment:
             truth_left = apply(T_left_world_true, world.centroid_world(cube.body_id))
             current = {}
             oracle = OracleDetector(lambda _: (current["mask"], {cube.body_id: "cube"}), detector_rng, config.detector)
-            estimates, rectify_ms, captures = [], 0.0, 0
-            while not estimates and captures < config.max_captures:
+            result, captures = None, 0
+            while (result is None or not result.workpieces) and captures < config.max_captures:
                 capture = cell.capture(sensor_rng)
                 captures += 1
-                start = time.perf_counter_ns()
-                left_rect, right_rect = pipeline.rectify(capture.frame.left, capture.frame.right)
-                rectify_ms = (time.perf_counter_ns() - start) / 1e6
                 # The detector sees the rectified image: its truth is the rectified instance mask.
                 cube_pixels = pipeline.rectifier.rectify_mask(capture.instance_mask_left == cube.body_id)
                 current["mask"] = np.where(cube_pixels, cube.body_id, -1)
                 detections = oracle.detect(capture.frame)
-                estimates = pipeline.process(left_rect, right_rect, detections)
+                result = pipeline.process(capture.frame.left, capture.frame.right, detections)
+            estimates = result.workpieces
             # The detection with the best score is the cube (false positives score lower).
             best = max(estimates, key=lambda e: e.detection.score) if estimates else None
-            if best is not None:
+            if recorder.enabled and best is not None:
                 recorder.set_time(world.time)
-                recorder.image("stereo/left_rectified", left_rect)
+                recorder.image("stereo/left_rectified", pipeline.rectifier.rectify(capture.frame.left,
+                                                                                   capture.frame.right)[0])
                 recorder.detections("stereo/left_rectified/detections", [e.detection for e in estimates])
             row = {"stopped": stopped, "captures": captures, "class_true": cube.cube_class, "edge": cube.edge,
-                   "truth_left": truth_left.tolist(), "rectify_ms": rectify_ms, "methods": {}}
+                   "truth_left": truth_left.tolist(), "rectify_ms": result.rectify_ms, "methods": {}}
             for method in config.pipeline.methods:
                 position = None if best is None else best.positions[method]
                 row["methods"][method] = {

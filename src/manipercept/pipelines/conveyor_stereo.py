@@ -1,7 +1,8 @@
 """conveyor-stereo (seed 003): a calibrated stereo pair -> the 3-D position of each cube.
 
-Per stereo pair, as the paper's Figure 6: rectify with the estimated calibration -> detection
-boxes and masks on the rectified left image -> position per method (Algorithm 1: features;
+Per stereo pair, as the paper's Figure 6: rectify with the estimated calibration (grey: the
+detector brings its own input) -> detection boxes and masks on the rectified left image ->
+position per method (Algorithm 1: features;
 Algorithm 2: block matching; the default: region-restricted SGBM and the cube's centroid from
 its top face) -> class from the cube's colour. Positions are in the ORIGINAL left camera frame
 (the calibration's), so ``T_world_left`` from the cell's extrinsic calibration places them.
@@ -19,6 +20,7 @@ from manipercept.calibrate import StereoCalibration
 from manipercept.core.records import Detection
 from manipercept.core.se3 import apply
 from manipercept.stereo.cube import CubeEstimate
+from manipercept.stereo.dense import to_grey
 from manipercept.stereo.locate import LocateConfig, locate
 from manipercept.stereo.rectify import Rectifier
 
@@ -51,7 +53,8 @@ class WorkpieceEstimate:
             method failed; ``reasons`` says why.
         face_direction_left: (3,) unit direction of one of the cube's top edges in the left
             camera frame (the dense method measures it), None otherwise.
-        times_ms: method -> milliseconds (one thread), rectification excluded.
+        times_ms: method -> milliseconds (one thread), rectification excluded; the first
+            method's includes the colour class.
     """
 
     detection: Detection
@@ -60,6 +63,14 @@ class WorkpieceEstimate:
     reasons: dict[str, str]
     face_direction_left: np.ndarray | None
     times_ms: dict[str, float]
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """What one stereo pair gives: the cubes, and the rectification's milliseconds."""
+
+    workpieces: list[WorkpieceEstimate]
+    rectify_ms: float
 
 
 class ConveyorStereoPipeline:
@@ -73,13 +84,19 @@ class ConveyorStereoPipeline:
         self.config = config
         self.rectifier = Rectifier(calibration)
 
-    def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.rectifier.rectify(left, right)
+    def process(self, left: np.ndarray, right: np.ndarray, detections: list[Detection]) -> PairResult:
+        """Positions of every detection labelled as a workpiece, in the left camera frame.
 
-    def process(self, left_rect: np.ndarray, right_rect: np.ndarray, detections: list[Detection]) -> list[WorkpieceEstimate]:
-        """Positions of every detection labelled as a workpiece, in the left camera frame."""
+        Args:
+            left, right: the pair as the cameras give it (RGB or grey, not rectified).
+            detections: boxes and masks in the RECTIFIED left image (the detector's input).
+        """
+        start = time.perf_counter_ns()
+        # Matching needs grey only: remapping one channel instead of three is 3x cheaper at 2048 px.
+        left_rect, right_rect = self.rectifier.rectify(to_grey(left), to_grey(right))
+        rectify_ms = (time.perf_counter_ns() - start) / 1e6
         T_left_rect = self.rectifier.T_left_rectleft
-        estimates = []
+        workpieces = []
         for detection in detections:
             if detection.label != self.config.label:
                 continue
@@ -88,6 +105,8 @@ class ConveyorStereoPipeline:
                 start = time.perf_counter_ns()
                 result = locate(left_rect, right_rect, self.rectifier.intrinsics, self.rectifier.baseline, detection,
                                 method, self.config.locate)
+                if method == self.config.methods[0]:  # the robot acts on this one: its class comes with it
+                    cube_class = self._classify(left, detection)
                 times[method] = (time.perf_counter_ns() - start) / 1e6
                 positions[method] = None if result.position is None else apply(T_left_rect, result.position)
                 reasons[method] = result.reason
@@ -96,22 +115,22 @@ class ConveyorStereoPipeline:
                     # the face's direction to a fraction of a degree.
                     edge = np.array([np.cos(result.detail.yaw), np.sin(result.detail.yaw), 0.0])
                     face = T_left_rect[:3, :3] @ edge
-            estimates.append(WorkpieceEstimate(detection, self._classify(left_rect, detection), positions, reasons,
-                                               face, times))
-        return estimates
+            workpieces.append(WorkpieceEstimate(detection, cube_class, positions, reasons, face, times))
+        return PairResult(workpieces, rectify_ms)
 
-    def _classify(self, left_rect: np.ndarray, detection: Detection) -> str:
+    def _classify(self, left: np.ndarray, detection: Detection) -> str:
         """The palette class nearest in chromaticity (brightness varies with the light) to the
-        mean colour of the cube's pixels."""
-        if not self.config.palette:
+        mean colour of the cube's pixels in the rectified left view."""
+        if not self.config.palette or left.ndim != 3:
             return ""
-        x0, y0, x1, y1 = np.round(detection.box).astype(int)
-        region = left_rect[max(y0, 0):y1, max(x0, 0):x1].reshape(-1, 3).astype(np.float64)
+        x0, y0, x1, y1 = (int(v) for v in np.round(detection.box))
+        window = self.rectifier.rectify_left_window(left, (x0, y0, x1, y1)).reshape(-1, 3).astype(np.float64)
         if detection.mask is not None:
-            mask = cv2.erode(detection.mask.astype(np.uint8), np.ones((5, 5), np.uint8))
-            inside = mask[max(y0, 0):y1, max(x0, 0):x1].reshape(-1).astype(bool)
-            region = region[inside] if inside.any() else region
-        colour = region.mean(axis=0) if len(region) else np.ones(3)
+            h, w = detection.mask.shape
+            mask = cv2.erode(detection.mask[max(y0, 0):min(y1, h), max(x0, 0):min(x1, w)].astype(np.uint8),
+                             np.ones((5, 5), np.uint8)).reshape(-1).astype(bool)
+            window = window[mask] if mask.any() else window
+        colour = window.mean(axis=0) if len(window) else np.ones(3)
         names = list(self.config.palette)
         palette = np.array([self.config.palette[name] for name in names])
         chroma = colour / max(colour.sum(), 1e-9)

@@ -44,6 +44,15 @@ class Rectifier:
         return (cv2.remap(left, *self.calibration.maps_left, cv2.INTER_LINEAR),
                 cv2.remap(right, *self.calibration.maps_right, cv2.INTER_LINEAR))
 
+    def rectify_left_window(self, left: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+        """The rectified left view's pixels in ``window`` (x0, y0, x1, y1, clipped), remapping
+        only those: a detection's colour without rectifying a whole colour frame."""
+        self.check_size((left.shape[1], left.shape[0]), "left image")
+        width, height = self.calibration.image_size
+        x0, y0, x1, y1 = max(window[0], 0), max(window[1], 0), min(window[2], width), min(window[3], height)
+        map_xy, map_fraction = self.calibration.maps_left
+        return cv2.remap(left, map_xy[y0:y1, x0:x1], map_fraction[y0:y1, x0:x1], cv2.INTER_LINEAR)
+
     def rectify_mask(self, mask_left: np.ndarray) -> np.ndarray:
         """A left-image mask or label image in the rectified left view (nearest, 0 outside).
 
