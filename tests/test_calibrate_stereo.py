@@ -227,11 +227,11 @@ def test_cli_refuses_unpaired_or_unreadable_images(tmp_path):
 
 
 def test_from_json_names_the_problem(tmp_path):
-    with pytest.raises(InputError, match="calibration file is missing"):
+    with pytest.raises(InputError, match="file is missing"):
         StereoCalibration.from_json(tmp_path / "none.json")
     garbled = tmp_path / "garbled.json"
     garbled.write_text('{"K_left": [[1, 0')
-    with pytest.raises(InputError, match="garbled.json: not a calibration file"):
+    with pytest.raises(InputError, match="garbled.json: not valid JSON"):
         StereoCalibration.from_json(garbled)
     partial = tmp_path / "partial.json"
     partial.write_text(json.dumps({"K_left": np.eye(3).tolist()}))

@@ -9,8 +9,9 @@ from pathlib import Path
 from manipercept.commands import calibrate as calibrate_commands
 from manipercept.commands import stereo as stereo_commands
 
-# The demo's tour: scenario -> episodes (a rail-block episode is 480 frames, about 3 minutes).
-DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1}
+# The demo's tour: scenario -> episodes (a rail-block episode is 480 frames, about 3 minutes;
+# conveyor-stereo calibrates its 2048 px pair first, about 2 minutes, then ~7 s an episode).
+DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1, "conveyor-stereo": 2}
 
 
 def main(argv: list[str] | None = None) -> int:

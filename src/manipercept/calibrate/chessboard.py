@@ -7,14 +7,13 @@ Euclidean reprojection error over every corner of both cameras.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from manipercept.core.files import atomic_path, atomic_write_json
+from manipercept.core.files import atomic_path, atomic_write_json, read_json_object
 from manipercept.errors import InputError
 
 # Measured on rendered boards (1024 px, the test rig): findChessboardCornersSB with its accuracy
@@ -185,14 +184,7 @@ class StereoCalibration:
             InputError: the file is missing, not JSON, lacks a key or holds a malformed value.
         """
         path = Path(path)
-        if not path.is_file():
-            raise InputError(path, "calibration file is missing")
-        try:
-            data = json.loads(path.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise InputError(path, f"not a calibration file ({error})") from None
-        if not isinstance(data, dict):
-            raise InputError(path, "not a calibration file (expected a JSON object)")
+        data = read_json_object(path, "a calibration (a JSON object)")
         missing = [key for key in (*_ARRAY_SHAPES, *_OTHER_KEYS) if key not in data]
         if missing:
             raise InputError(path, f"missing key '{missing[0]}'")

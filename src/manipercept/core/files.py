@@ -1,4 +1,5 @@
-"""Atomic file writes: write beside the target, then rename, so nothing is left half-written."""
+"""Atomic file writes (write beside the target, then rename, so nothing is left half-written),
+and reading a JSON object with the one-line errors."""
 
 from __future__ import annotations
 
@@ -44,3 +45,21 @@ def _jsonable(value):
     if hasattr(value, "tolist"):
         return value.tolist()
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def read_json_object(path: str | Path, expected: str) -> dict:
+    """The JSON object in ``path``; InputError when the file is missing, is not JSON, or holds
+    something else than an object (``expected`` says what it should hold)."""
+    from manipercept.errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file is missing")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise InputError(path, f"not valid JSON ({error})") from None
+    if not isinstance(data, dict):
+        raise InputError(path, f"expected {expected}")
+    return data
+

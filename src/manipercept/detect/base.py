@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Protocol
 
 import cv2
 import numpy as np
 
+from manipercept.core.files import read_json_object
 from manipercept.core.records import Detection, RGBDFrame
 from manipercept.errors import InputError
 
@@ -26,14 +26,7 @@ def detections_from_json(path: str | Path) -> dict[str, list[Detection]]:
     image: deciding what to do with them is the pipeline's job (it reports them as skipped).
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise InputError(path, f"not valid JSON ({error})") from None
-    if not isinstance(data, dict):
-        raise InputError(path, "expected an object mapping frame stems to lists of detections")
+    data = read_json_object(path, "an object mapping frame stems to lists of detections")
     detections: dict[str, list[Detection]] = {}
     for stem, items in data.items():
         if not isinstance(items, list):

@@ -11,7 +11,7 @@ import numpy as np
 
 from manipercept.core import CameraIntrinsics
 from manipercept.errors import InputError
-from manipercept.core.files import atomic_write_text
+from manipercept.core.files import atomic_write_text, read_json_object
 
 
 def _number(value: object, path: Path, key: str) -> float:
@@ -53,14 +53,7 @@ def read_intrinsics_json(path: str | Path, default_depth_scale: float = 1000.0) 
         InputError: the file is missing, not JSON, or a key is missing or not numeric.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file is missing")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise InputError(path, f"not valid JSON ({error})") from None
-    if not isinstance(data, dict):
-        raise InputError(path, "expected a JSON object with width, height and intrinsic_matrix")
+    data = read_json_object(path, "a JSON object with width, height and intrinsic_matrix")
     missing = [key for key in ("width", "height", "intrinsic_matrix") if key not in data]
     if missing:
         raise InputError(path, f"missing key(s) {', '.join(missing)}")

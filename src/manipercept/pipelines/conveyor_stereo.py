@@ -25,6 +25,7 @@ from manipercept.stereo.locate import LocateConfig, locate
 from manipercept.stereo.rectify import Rectifier
 
 METHODS = ("dense", "feature", "block_matching")
+ROW_MARGIN_PX = 64  # rows kept beyond a detection's (scaled) box: feature scale space, blocks
 
 
 @dataclass(frozen=True)
@@ -91,15 +92,21 @@ class ConveyorStereoPipeline:
             left, right: the pair as the cameras give it (RGB or grey, not rectified).
             detections: boxes and masks in the RECTIFIED left image (the detector's input).
         """
+        detections = [d for d in detections if d.label == self.config.label]
+        if not detections:
+            return PairResult([], 0.0)
         start = time.perf_counter_ns()
-        # Matching needs grey only: remapping one channel instead of three is 3x cheaper at 2048 px.
-        left_rect, right_rect = self.rectifier.rectify(to_grey(left), to_grey(right))
+        # Matching needs the detections' rows only (the box scaled up and a margin for
+        # descriptors and blocks), in grey: ~5 ms at 2048 px instead of ~40 for the whole pair.
+        heights = [d.box[3] - d.box[1] for d in detections]
+        band = (min(d.box[1] - (0.2 * h + ROW_MARGIN_PX) for d, h in zip(detections, heights)),
+                max(d.box[3] + (0.2 * h + ROW_MARGIN_PX) for d, h in zip(detections, heights)))
+        rows = (max(int(band[0]), 0), min(int(np.ceil(band[1])), left.shape[0]))
+        left_rect, right_rect = (_grey_rows(image, rows) for image in self.rectifier.rectify(left, right, rows=rows))
         rectify_ms = (time.perf_counter_ns() - start) / 1e6
         T_left_rect = self.rectifier.T_left_rectleft
         workpieces = []
         for detection in detections:
-            if detection.label != self.config.label:
-                continue
             positions, reasons, times, face = {}, {}, {}, None
             for method in self.config.methods:
                 start = time.perf_counter_ns()
@@ -136,3 +143,13 @@ class ConveyorStereoPipeline:
         chroma = colour / max(colour.sum(), 1e-9)
         distances = np.linalg.norm(palette / palette.sum(axis=1, keepdims=True) - chroma, axis=1)
         return names[int(np.argmin(distances))]
+
+
+def _grey_rows(image: np.ndarray, rows: tuple[int, int]) -> np.ndarray:
+    """(H, W) uint8 grey of ``image`` converted in ``rows`` only (0 elsewhere)."""
+    if image.ndim == 2:
+        return image
+    grey = np.zeros(image.shape[:2], np.uint8)
+    grey[rows[0]:rows[1]] = to_grey(image[rows[0]:rows[1]])
+    return grey
+

@@ -33,16 +33,31 @@ class Rectifier:
         self.baseline = float(-calibration.P2[0, 3] / calibration.P2[0, 0])
         self.T_left_rectleft = make_T(calibration.R1.T)
 
-    def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def rectify(self, left: np.ndarray, right: np.ndarray,
+                rows: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Rectified (left, right) of a pair of (H, W) or (H, W, C) images (bilinear).
+
+        Args:
+            left, right: the pair as the cameras give it.
+            rows: (r0, r1): remap only these rectified rows and leave the rest 0 — matching
+                a detection needs its rows only (at 2048 px a full pair costs ~40 ms).
 
         Raises:
             InputError: an image does not have the calibration's size.
         """
         self.check_size((left.shape[1], left.shape[0]), "left image")
         self.check_size((right.shape[1], right.shape[0]), "right image")
-        return (cv2.remap(left, *self.calibration.maps_left, cv2.INTER_LINEAR),
-                cv2.remap(right, *self.calibration.maps_right, cv2.INTER_LINEAR))
+        if rows is None:
+            return (cv2.remap(left, *self.calibration.maps_left, cv2.INTER_LINEAR),
+                    cv2.remap(right, *self.calibration.maps_right, cv2.INTER_LINEAR))
+        r0, r1 = max(int(rows[0]), 0), min(int(rows[1]), self.calibration.image_size[1])
+        rectified = []
+        for image, (map_xy, map_fraction) in ((left, self.calibration.maps_left), (right, self.calibration.maps_right)):
+            out = np.zeros_like(image)
+            if r1 > r0:
+                out[r0:r1] = cv2.remap(image, map_xy[r0:r1], map_fraction[r0:r1], cv2.INTER_LINEAR)
+            rectified.append(out)
+        return rectified[0], rectified[1]
 
     def rectify_left_window(self, left: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
         """The rectified left view's pixels in ``window`` (x0, y0, x1, y1, clipped), remapping
