@@ -53,7 +53,7 @@ class Rectifier:
         r0, r1 = max(int(rows[0]), 0), min(int(rows[1]), self.calibration.image_size[1])
         rectified = []
         for image, (map_xy, map_fraction) in ((left, self.calibration.maps_left), (right, self.calibration.maps_right)):
-            out = np.zeros_like(image)
+            out = np.zeros(image.shape, image.dtype)  # calloc: pages outside the rows stay untouched
             if r1 > r0:
                 out[r0:r1] = cv2.remap(image, map_xy[r0:r1], map_fraction[r0:r1], cv2.INTER_LINEAR)
             rectified.append(out)
