@@ -31,6 +31,7 @@ from manipercept.sim.scenarios.conveyor_stereo import (
     rig_pose,
 )
 from manipercept.sim.world import World
+from manipercept.stereo.locate import LocateConfig
 from manipercept.viz.recording import Recorder
 
 PAPER = {"position_rmse_mm": 7.94, "estimation_rate": 0.99, "estimate_ms_median": 6174.0,
@@ -53,8 +54,11 @@ class ConveyorStereoConfig:
 
     scene: ConveyorStereoSceneConfig = field(default_factory=ConveyorStereoSceneConfig)
     detector: OracleConfig = field(default_factory=OracleConfig)
+    # The cell's drawing: the belt 0.5 m below the cameras, cubes up to 50 mm, so surfaces lie
+    # 0.45-0.5 m away; 5-10 cm of margin each side (change it with scene.rig.camera_height).
     pipeline: ConveyorStereoPipelineConfig = field(
-        default_factory=lambda: ConveyorStereoPipelineConfig(palette=dict(CUBE_CLASSES)))
+        default_factory=lambda: ConveyorStereoPipelineConfig(palette=dict(CUBE_CLASSES),
+                                                             locate=LocateConfig(depth_range_m=(0.40, 0.60))))
     board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=9, rows=7, square=0.025))
     calibration_views: int = 24
     calibration_seed: int = 11
@@ -227,7 +231,9 @@ class ConveyorStereoExperiment:
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
         methods = list(episodes[0]["methods"])
         report.heading("Position error per method (left camera frame, mm)")
-        report.text("Errors of the cube's centroid: x right, y down, z forward (depth), as Figure 16.")
+        report.text("Errors of the cube's centroid: x right, y down, z forward (depth), as Figure 16. "
+                    "Algorithms 1 and 2 measure the visible top face, so their Z error is about half an edge "
+                    "(the paper's 'estimated depth smaller than actual'); ours fits the top face and adds it back.")
         rows = []
         for method in methods:
             estimates, truths = _positions(episodes, method)
