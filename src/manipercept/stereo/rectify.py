@@ -50,19 +50,12 @@ class Rectifier:
         if rows is None:
             return (cv2.remap(left, *self.calibration.maps_left, cv2.INTER_LINEAR),
                     cv2.remap(right, *self.calibration.maps_right, cv2.INTER_LINEAR))
-        height = self.calibration.image_size[1]
-        r0, r1 = max(int(rows[0]), 0), min(int(rows[1]), height)
+        r0, r1 = max(int(rows[0]), 0), min(int(rows[1]), self.calibration.image_size[1])
         rectified = []
         for image, (map_xy, map_fraction) in ((left, self.calibration.maps_left), (right, self.calibration.maps_right)):
             out = np.zeros(image.shape, image.dtype)  # calloc: pages outside the rows stay untouched
             if r1 > r0:
-                # Only the source rows these rectified rows sample (+1 for the bilinear neighbour).
-                band = map_xy[r0:r1]
-                s0 = max(int(band[..., 1].min()), 0)
-                s1 = min(int(band[..., 1].max()) + 2, height)
-                shifted = band - np.array([0, s0], dtype=band.dtype)
-                out[r0:r1] = cv2.remap(image[s0:s1], shifted, map_fraction[r0:r1], cv2.INTER_LINEAR,
-                                       borderMode=cv2.BORDER_CONSTANT)
+                out[r0:r1] = cv2.remap(image, map_xy[r0:r1], map_fraction[r0:r1], cv2.INTER_LINEAR)
             rectified.append(out)
         return rectified[0], rectified[1]
 
