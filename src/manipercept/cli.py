@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from manipercept.commands import bin_scan as bin_scan_commands
 from manipercept.commands import calibrate as calibrate_commands
 from manipercept.commands import stereo as stereo_commands
 
@@ -78,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     calibrate_commands.add_parser(commands)
     stereo_commands.add_parser(commands)
+    bin_scan_commands.add_parser(commands)
     return parser
 
 

@@ -199,8 +199,15 @@ def _bench_stereo(repeats: int) -> dict:
     return bench_stereo(repeats)
 
 
+def _bench_pellet_bin(repeats: int) -> dict:
+    from manipercept.eval.bench_pellets import bench_pellet_bin  # it imports this module's timer
+
+    return bench_pellet_bin(repeats)
+
+
 BENCHMARKS: dict[str, Callable[[int], dict]] = {"tabletop": bench_tabletop, "obb": bench_obb,
-                                                "rail-block": bench_rail_block, "stereo": _bench_stereo}
+                                                "rail-block": bench_rail_block, "stereo": _bench_stereo,
+                                                "pellet-bin": _bench_pellet_bin}
 
 
 def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:

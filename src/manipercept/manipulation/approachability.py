@@ -85,25 +85,26 @@ def wall_pair(direction_xy: np.ndarray) -> tuple[int, int]:
     return quadrant, (quadrant + 1) % 4
 
 
-def wall_distance(points_xy: np.ndarray, direction_xy: np.ndarray, bin: BinGeometry) -> np.ndarray:
+def wall_distance(points_xy: np.ndarray, direction_xy: np.ndarray, bin_geometry: BinGeometry) -> np.ndarray:
     """g of Eq. 1: distance from each point along the direction to the nearer wall of f's pair.
 
     Args:
-        points_xy: (M, 2) world xy, inside the bin.
+        points_xy: (M, 2) world xy.
         direction_xy: (2,) horizontal approach direction (any length > 0).
-        bin: the bin.
+        bin_geometry: the bin.
 
     Returns:
-        (M,) metres, >= 0; inf along a wall's direction (parallel to both walls cannot happen).
+        (M,) metres, >= 0: 0 for points outside the bin, inf where no wall lies ahead.
     """
     u = np.asarray(direction_xy, dtype=np.float64) / np.linalg.norm(direction_xy)
     walls = list(wall_pair(u))
-    outward = _WALL_OUTWARD[walls]  # (2, 2)
-    rate = outward @ u  # how fast a step along u approaches each wall
-    gap = bin.wall_offsets()[walls][None, :] - np.atleast_2d(points_xy) @ outward.T  # (M, 2)
+    points_xy = np.atleast_2d(points_xy)
+    rate = _WALL_OUTWARD[walls] @ u  # how fast a step along u approaches each wall
+    gap = bin_geometry.wall_offsets()[None, :] - points_xy @ _WALL_OUTWARD.T  # (M, 4), < 0 beyond a wall
     with np.errstate(divide="ignore"):
-        along = np.where(rate > 1e-12, gap / rate, np.inf)
-    return np.maximum(along.min(axis=1), 0.0)
+        along = np.where(rate > 1e-12, gap[:, walls] / rate, np.inf)
+    # A rod side line shifted beyond any wall (also one parallel to it) is in that wall.
+    return np.where((gap < 0).any(axis=1), 0.0, np.maximum(along.min(axis=1), 0.0))
 
 
 def clearance_angle(g: np.ndarray, h: np.ndarray | float, radius: np.ndarray | float) -> np.ndarray:
@@ -126,7 +127,7 @@ def clearance_angle(g: np.ndarray, h: np.ndarray | float, radius: np.ndarray | f
     return np.where(np.isinf(g), 0.0, edge + lean)
 
 
-def check_approach(pick_point: np.ndarray, approach_normal: np.ndarray, bin: BinGeometry, rod_radius: float,
+def check_approach(pick_point: np.ndarray, approach_normal: np.ndarray, bin_geometry: BinGeometry, rod_radius: float,
                    max_reroute: float = float(np.radians(15.0)),
                    reroute_margin: float = float(np.radians(1.0))) -> Approachability:
     """Whether the rod reaches ``pick_point`` along ``approach_normal`` without touching a wall.
@@ -134,7 +135,7 @@ def check_approach(pick_point: np.ndarray, approach_normal: np.ndarray, bin: Bin
     Args:
         pick_point: (3,) world, the surface centroid where the rod's face lands.
         approach_normal: (3,) world, pointing out of the surface toward the rod.
-        bin: the bin.
+        bin_geometry: the bin.
         rod_radius: the rod's radius, metres.
         max_reroute: largest tilt toward vertical the suction cup tolerates (the paper's 15 deg).
         reroute_margin: extra elevation above gamma when re-routing.
@@ -154,8 +155,8 @@ def check_approach(pick_point: np.ndarray, approach_normal: np.ndarray, bin: Bin
         u = n[:2] / horizontal
         across = np.array([-u[1], u[0]])
         shifted = p[:2][None, :] + (rod_radius * np.sin(_SIDE_PHIS))[:, None] * across[None, :]
-        g = wall_distance(shifted, u, bin)
-        gamma = float(clearance_angle(g, bin.wall_top_z - p[2], rod_radius * np.cos(_SIDE_PHIS)).max())
+        g = wall_distance(shifted, u, bin_geometry)
+        gamma = float(clearance_angle(g, bin_geometry.wall_top_z - p[2], rod_radius * np.cos(_SIDE_PHIS)).max())
         if theta <= gamma:
             needed = gamma - theta
             if needed >= max_reroute or gamma >= np.pi / 2:
@@ -163,14 +164,14 @@ def check_approach(pick_point: np.ndarray, approach_normal: np.ndarray, bin: Bin
                                                                  f"of tilt (limit {np.degrees(max_reroute):.0f})")
             elevation = min(gamma + reroute_margin, np.pi / 2)
             adjusted = np.array([np.cos(elevation) * u[0], np.cos(elevation) * u[1], np.sin(elevation)])
-    if not _face_clear(p, adjusted, bin, rod_radius):
+    if not _face_clear(p, adjusted, bin_geometry, rod_radius):
         return Approachability(False, adjusted, gamma, theta, "skipped: rod face within its radius of a wall")
     reason = "free" if adjusted is n else f"re-routed by {np.degrees(np.arccos(np.clip(adjusted @ n, -1, 1))):.1f} deg"
     return Approachability(True, adjusted, gamma, theta, reason)
 
 
-def _face_clear(p: np.ndarray, n: np.ndarray, bin: BinGeometry, rod_radius: float) -> bool:
+def _face_clear(p: np.ndarray, n: np.ndarray, bin_geometry: BinGeometry, rod_radius: float) -> bool:
     """The face's projected extent toward each wall, r sqrt(1 - (n . w)^2), stays inside the bin."""
-    distance = bin.wall_offsets() - _WALL_OUTWARD @ p[:2]
+    distance = bin_geometry.wall_offsets() - _WALL_OUTWARD @ p[:2]
     extent = rod_radius * np.sqrt(np.clip(1.0 - (_WALL_OUTWARD @ n[:2]) ** 2, 0.0, 1.0))
     return bool(np.all(distance > extent))

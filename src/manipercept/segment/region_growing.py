@@ -1,11 +1,12 @@
 """Normals, curvature and region growing on an unorganised cloud (seed 004, Algorithm 1, steps 1-3).
 
 The laser scan of a bin is a 2.5-D cloud without image structure, so neighbourhoods are the
-k nearest points (SciPy's KD-tree, one thread). Each point's normal and curvature come from
-the PCA of its neighbourhood: the normal is the eigenvector of the smallest eigenvalue and the
-curvature its share of the eigenvalue sum (Rusu's surface variation, 0 on a plane, 1/3 for
-isotropic scatter). Normals are turned toward the sensor, so neighbouring normals compare by
-their signed angle.
+k nearest points: SciPy's KD-tree, one thread (22k points, k = 16: ~50 ms, as fast as
+Open3D's tensor k-NN search; a numba voxel-grid search we tried took 95-210 ms). Each
+point's normal and curvature come from the PCA of its neighbourhood: the normal is the
+eigenvector of the smallest eigenvalue and the curvature its share of the eigenvalue sum
+(Rusu's surface variation, 0 on a plane, 1/3 for isotropic scatter). Normals are turned
+toward the sensor, so neighbouring normals compare by their signed angle.
 
 Region growing follows Rusu's thesis [14] as PCL implements it: seeds in order of rising
 curvature; a neighbour within ``max_neighbour_distance`` whose normal is within
@@ -105,8 +106,8 @@ def _pca_normals(points: np.ndarray, neighbours: np.ndarray, toward: np.ndarray)
     """Closed-form smallest eigenpair of each 3x3 neighbourhood covariance.
 
     The trigonometric eigenvalues of a symmetric 3x3 matrix and a cross product for the
-    eigenvector cost ~0.1 us a point; a LAPACK ``eigh`` per point costs ~2 us, batched
-    numpy ``eigh`` on (N, 3, 3) ~3 us (16k points, k = 16, this machine).
+    eigenvector cost ~0.2 us a point; a LAPACK ``eigh`` per point in numba ~1.7 us, numpy's
+    batched ``eigh`` on (N, 3, 3) ~2.7 us (15-22k points, k = 16, one core).
     """
     n, k = neighbours.shape
     normals = np.empty((n, 3))
@@ -203,7 +204,8 @@ def _grow(neighbours: np.ndarray, distances: np.ndarray, normals: np.ndarray, cu
                 j = neighbours[i, b]
                 if labels[j] >= 0 or distances[i, b] > max_distance:
                     continue
-                if normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1] + normals[i, 2] * normals[j, 2] < min_cos:
+                cosine = normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1] + normals[i, 2] * normals[j, 2]
+                if cosine < min_cos:
                     continue
                 labels[j] = count
                 if curvature[j] <= max_seed_curvature:

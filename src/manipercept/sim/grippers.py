@@ -9,6 +9,7 @@ off-centre grasp slips or misses.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,10 @@ from manipercept.sim.world import T_to_pose, World, pose_to_T
 
 GRAVITY = 9.81
 _CUP_GROUP = 4  # collision group bit of cups, so their own rays can skip them
+
+RayTest = Callable[[np.ndarray, np.ndarray, int], list[tuple]]
+"""``ray_test(starts (n, 3), ends (n, 3), collision_filter_mask)`` -> per ray PyBullet's
+``rayTestBatch`` tuple (body, link, fraction, position, normal), body -1 for a miss."""
 
 
 @dataclass
@@ -85,6 +90,9 @@ class SuctionGripper:
         world: the world the arm is in.
         arm: the arm to mount on.
         config: cup geometry and limits.
+        ray_test: casts the cup's probe rays; default PyBullet's ``rayTestBatch``, whose hits on
+            curved convex shapes stop up to 1 mm short of the surface (GJK's termination
+            distance), too coarse for a small cup on a small cylinder.
 
     Attributes:
         T_flange_tcp: the cup face centre (tool centre point) on the flange, z along the cup
@@ -94,10 +102,12 @@ class SuctionGripper:
         lost: True when a held object was pulled off by a load above the vacuum force.
     """
 
-    def __init__(self, world: World, arm: Arm, config: SuctionConfig | None = None) -> None:
+    def __init__(self, world: World, arm: Arm, config: SuctionConfig | None = None,
+                 ray_test: RayTest | None = None) -> None:
         self.config = cfg = config or SuctionConfig()
         self.arm = arm
         self._c = world.client
+        self._ray_test = ray_test or self._pybullet_ray_test
         offset = cfg.mount_offset or (0.0, 0.0, arm.model.tool_clearance_m + cfg.cup_length)
         self.T_flange_tcp = make_T(None, offset)
         T_flange_cup = self.T_flange_tcp @ make_T(None, [0.0, 0.0, -cfg.cup_length / 2])
@@ -124,6 +134,19 @@ class SuctionGripper:
     def T_world_tcp(self) -> np.ndarray:
         """Pose of the cup face centre, z along the cup axis out of the face."""
         return self.arm.T_world_flange() @ self.T_flange_tcp
+
+    def reset_to_mount(self) -> None:
+        """Teleports the cup onto its mount after the arm was teleported (``Arm.reset_joints``).
+
+        Without it the mount constraint drags the cup from where it was across the scene on the
+        next step. Not while holding: the held object would stay behind.
+        """
+        if self.held is not None:
+            raise RuntimeError("release the held object before teleporting the cup")
+        T_world_cup = self.T_world_tcp() @ make_T(None, [0.0, 0.0, -self.config.cup_length / 2])
+        position, quat = T_to_pose(T_world_cup)
+        p.resetBasePositionAndOrientation(self.body_id, position, quat, physicsClientId=self._c)
+        p.resetBaseVelocity(self.body_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=self._c)
 
     def activate(self, world: World) -> SuctionResult:
         """Switches the vacuum on: holds the surface under the cup if it seals, else reports why not."""
@@ -187,13 +210,15 @@ class SuctionGripper:
         start, end = -self.config.cup_length / 2, self._probe_length()
         starts = apply(T_world_tcp, np.column_stack([grid, np.full(len(grid), start)]))
         ends = apply(T_world_tcp, np.column_stack([grid, np.full(len(grid), end)]))
-        results = p.rayTestBatch(starts.tolist(), ends.tolist(), collisionFilterMask=~_CUP_GROUP,
-                                 physicsClientId=self._c)
+        results = self._ray_test(starts, ends, ~_CUP_GROUP)
         hits = []
         for body_id, link_index, fraction, _, normal in results:
             hits.append(None if body_id < 0 else
                         (body_id, link_index, start + fraction * (end - start), np.asarray(normal)))
         return hits
+
+    def _pybullet_ray_test(self, starts: np.ndarray, ends: np.ndarray, mask: int) -> list[tuple]:
+        return p.rayTestBatch(starts.tolist(), ends.tolist(), collisionFilterMask=mask, physicsClientId=self._c)
 
     def _seal_error(self, hits: list[tuple[int, int, float, np.ndarray]]) -> float:
         """Largest deviation of the hit distances from a plane fitted over the cup face.

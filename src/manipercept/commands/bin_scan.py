@@ -1,0 +1,173 @@
+"""``manipercept bin-scan``: pellet poses and approachability from a laser scan of a bin (seed 004).
+
+Inputs (metres, world frame: z up, the scanner above the bin):
+
+- ``--cloud SCAN.ply|.pcd``: the scan's points in the world frame.
+- ``--image IMG --camera CAM.json --calib CALIB.json`` (optional, all three): the camera
+  image for Algorithm 2. CAM.json is Open3D's ``PinholeCameraIntrinsic`` JSON (``width``,
+  ``height``, ``intrinsic_matrix`` column-major, optional ``distortion``; see
+  ``io/intrinsics.py``). CALIB.json holds the camera's pose in the scan's world frame,
+  OpenCV camera axes (x right, y down, z forward)::
+
+      {"T_world_camera": [[r00, r01, r02, tx], [r10, r11, r12, ty], [r20, r21, r22, tz], [0, 0, 0, 1]]}
+
+- ``--radius R`` and ``--height MIN:MAX``: the pellets (default 0.006 and 0.014:0.017).
+- ``--bin BIN.json``: ``{"inner_min": [x, y], "inner_max": [x, y], "floor_z": z,
+  "wall_top_z": z}``, the bin's inner rectangle, floor and wall top. Without it the bin is
+  the cloud's xy bounding box with its floor at the lowest point and no walls.
+
+Output ``--out POSES.json``, pellets in pick order::
+
+    {"pellets": [{"position": [x, y, z], "axis": [...], "approach_normal": [...],
+                  "pick_point": [...], "surface": "flat" | "cylindrical",
+                  "status": "qualified" | "occluded" | "merged", "confidence": c,
+                  "graspable": bool, "approachable": bool, "adjusted_normal": [...],
+                  "reason": "free" | "re-routed by X deg" | "skipped: ..."}],
+     "patches": n, "points_used": n, "timings_ms": {stage: ms}, "config": {...}}
+
+``position`` is the pellet's centre, ``pick_point`` where the suction cup lands, and
+``adjusted_normal`` the approach direction to use (re-routed away from a wall if needed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Adds ``bin-scan`` to the CLI's subcommands."""
+    scan = commands.add_parser("bin-scan", help="pellet poses + approachability from a bin scan -> POSES.json")
+    scan.add_argument("--cloud", required=True, type=Path, help="SCAN.ply or .pcd: points in the world frame, metres")
+    scan.add_argument("--image", type=Path, help="camera image for the image refinement (needs --camera, --calib)")
+    scan.add_argument("--camera", type=Path, help="CAM.json: Open3D intrinsics of the image's camera")
+    scan.add_argument("--calib", type=Path, help='CALIB.json: {"T_world_camera": 4x4}, the camera pose')
+    scan.add_argument("--radius", type=float, default=0.006, metavar="R", help="pellet radius, metres (default 0.006)")
+    scan.add_argument("--height", default="0.014:0.017", metavar="MIN:MAX",
+                      help="pellet height range, metres (default 0.014:0.017)")
+    scan.add_argument("--bin", type=Path,
+                      help="BIN.json: inner_min, inner_max, floor_z, wall_top_z (default: the cloud's bounds)")
+    scan.add_argument("--out", required=True, type=Path, help="POSES.json")
+    scan.set_defaults(command=cmd_bin_scan)
+
+
+def cmd_bin_scan(args: argparse.Namespace) -> int:
+    from manipercept.core.config import to_dict
+    from manipercept.core.files import atomic_write_json
+    from manipercept.errors import InputError
+    from manipercept.estimate.pellets import PelletGeometry
+    from manipercept.io.clouds import read_cloud, read_cloud_header
+    from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, crop_to_bin
+
+    if not (math.isfinite(args.radius) and args.radius > 0):
+        raise InputError("--radius", f"must be a positive number of metres, got {args.radius}")
+    height_min, height_max = _height_range(args.height)
+    points, _ = read_cloud(args.cloud)
+    missing = read_cloud_header(args.cloud).num_points - len(points)
+    if missing:
+        raise InputError(args.cloud, f"{missing} points have NaN or infinite coordinates")
+    bin_geometry = _read_bin(args.bin) if args.bin is not None else _bin_of_cloud(points)
+    image, intrinsics, T_world_camera = _read_camera(args)
+    config = PelletBinPipelineConfig(bin_geometry=bin_geometry,
+                                     pellet=PelletGeometry(radius=args.radius, height_min=height_min,
+                                                           height_max=height_max))
+    if not crop_to_bin(points, bin_geometry, config.wall_margin, config.floor_margin).any():
+        raise InputError(args.cloud, f"no points inside the bin ({args.bin or 'the cloud bounds'})")
+    result = PelletBinPipeline(config).process(points, image, intrinsics, T_world_camera)
+    pellets = [{"position": p.centre, "axis": p.axis, "approach_normal": p.approach_normal,
+                "pick_point": p.surface_point, "surface": p.surface, "status": p.status,
+                "confidence": round(p.confidence, 4), "graspable": graspable, "approachable": a.approachable,
+                "adjusted_normal": a.adjusted_normal, "reason": a.reason}
+               for p, a, graspable in zip(result.pellets, result.approach, result.graspable)]
+    atomic_write_json(args.out, {"pellets": pellets, "patches": result.patch_count, "points_used": result.points_used,
+                                 "timings_ms": result.timings_ms, "config": to_dict(config)})
+    qualified = sum(p["status"] == "qualified" for p in pellets)
+    reachable = sum(p["approachable"] and p["graspable"] for p in pellets)
+    print(f"{len(pellets)} pellets ({qualified} qualified, {reachable} pickable) from {result.patch_count} patches "
+          f"in {sum(result.timings_ms.values()):.0f} ms -> {args.out}")
+    return 0
+
+
+def _height_range(text: str) -> tuple[float, float]:
+    from manipercept.errors import InputError
+
+    parts = text.split(":")
+    try:
+        low, high = (float(part) for part in parts) if len(parts) == 2 else (math.nan, math.nan)
+    except ValueError:
+        low = high = math.nan
+    if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
+        raise InputError("--height", f"expected MIN:MAX metres with 0 < MIN <= MAX, got {text!r}")
+    return low, high
+
+
+def _numbers(value: object, count: int) -> list[float] | None:
+    """``value`` as ``count`` finite floats, or None."""
+    if not isinstance(value, list) or len(value) != count:
+        return None
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        return None
+    return [float(v) for v in value]
+
+
+def _read_bin(path: Path):
+    from manipercept.core.files import read_json_object
+    from manipercept.errors import InputError
+    from manipercept.manipulation.approachability import BinGeometry
+
+    data = read_json_object(path, "a JSON object with inner_min, inner_max, floor_z and wall_top_z")
+    missing = [key for key in ("inner_min", "inner_max", "floor_z", "wall_top_z") if key not in data]
+    if missing:
+        raise InputError(path, f"missing key(s) {', '.join(missing)}")
+    low, high = _numbers(data["inner_min"], 2), _numbers(data["inner_max"], 2)
+    floor, top = _numbers([data["floor_z"]], 1), _numbers([data["wall_top_z"]], 1)
+    if low is None or high is None or floor is None or top is None:
+        raise InputError(path, "inner_min and inner_max must be [x, y], floor_z and wall_top_z numbers (metres)")
+    if not (low[0] < high[0] and low[1] < high[1]):
+        raise InputError(path, f"inner_min {low} must be below inner_max {high} in x and y")
+    if not floor[0] < top[0]:
+        raise InputError(path, f"wall_top_z {top[0]} must be above floor_z {floor[0]}")
+    return BinGeometry(tuple(low), tuple(high), floor[0], top[0])
+
+
+def _bin_of_cloud(points):
+    """The cloud's xy bounding box, floor at its lowest point, walls of no height."""
+    from manipercept.manipulation.approachability import BinGeometry
+
+    low, high = points.min(axis=0), points.max(axis=0)
+    return BinGeometry((float(low[0]), float(low[1])), (float(high[0]), float(high[1])), float(low[2]), float(low[2]))
+
+
+def _read_camera(args: argparse.Namespace):
+    """(image, intrinsics, T_world_camera), all None without --image."""
+    import numpy as np
+
+    from manipercept.core.files import read_json_object
+    from manipercept.errors import InputError
+    from manipercept.io.images import read_color
+    from manipercept.io.intrinsics import read_intrinsics_json
+
+    if args.image is None:
+        if args.camera is not None or args.calib is not None:
+            raise InputError("--camera" if args.camera is not None else "--calib", "is used only with --image")
+        return None, None, None
+    if args.camera is None or args.calib is None:
+        raise InputError("--image", "needs --camera CAM.json and --calib CALIB.json")
+    image = read_color(args.image)
+    intrinsics, _ = read_intrinsics_json(args.camera)
+    if image.shape[:2] != (intrinsics.height, intrinsics.width):
+        raise InputError(args.image, f"image is {image.shape[1]}x{image.shape[0]}, {args.camera.name} says "
+                                     f"{intrinsics.width}x{intrinsics.height}")
+    data = read_json_object(args.calib, 'a JSON object {"T_world_camera": 4x4}')
+    rows = data.get("T_world_camera")
+    matrix = [_numbers(row, 4) for row in rows] if isinstance(rows, list) and len(rows) == 4 else None
+    if matrix is None or any(row is None for row in matrix):
+        raise InputError(args.calib, "T_world_camera must be a 4x4 list of finite numbers")
+    T_world_camera = np.array(matrix)
+    R = T_world_camera[:3, :3]
+    if not (np.allclose(T_world_camera[3], [0, 0, 0, 1]) and np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+            and np.linalg.det(R) > 0):
+        raise InputError(args.calib, "T_world_camera is not a rigid transform (rotation, translation, "
+                                     "last row 0 0 0 1)")
+    return image, intrinsics, T_world_camera

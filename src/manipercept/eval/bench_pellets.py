@@ -1,0 +1,348 @@
+"""``bench pellet-bin``: whole-scan segmentation + pose of a heap of pellets, ours against the
+Open3D chain a user would write; and the synthetic heap it runs on.
+
+The heap (seed 004's setting, no simulator): pellets (black cylinders, radius 6 +- 0.5 mm,
+height 14-17 mm) dropped one by one into a bin at random positions and orientations, each at
+the lowest height where it touches no pellet already there (surface samples tested inside the
+others' cylinders, so interpenetration stays below the ~1.5 mm sample spacing); then a
+top-down scanner's view: one vertical ray per cell of a regular xy grid (the laser line along
+x, the sweep along y), the first hit of pellets, floor, wall tops and the table outside, range
+noise along the ray. The visible fraction of a pellet is the share of its own top-down
+footprint where it is the first hit: its camera-facing surface that nothing covers.
+
+Ours: :class:`PelletBinPipeline` without the image (crop, voxel grid, outlier removal,
+normals, region growing, Algorithm 1, dedup, approachability). Baseline: crop, Open3D's
+``voxel_down_sample``, ``remove_statistical_outlier``, ``estimate_normals``,
+``cluster_dbscan`` and a PCA per cluster (centroid and principal axes), the same parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from manipercept.eval.bench import _time_interleaved
+from manipercept.manipulation.approachability import BinGeometry
+
+HEAP_BIN = BinGeometry(inner_min=(-0.075, -0.06), inner_max=(0.075, 0.06), floor_z=0.0, wall_top_z=0.08)
+WALL_THICKNESS = 0.003
+TABLE_BELOW_FLOOR = 0.01
+
+
+@dataclass(frozen=True)
+class PelletHeap:
+    """A synthetic scan of pellets in a bin, with the truth.
+
+    Attributes:
+        points_world: (N, 3) scan points, world frame (z up, the scanner above).
+        point_pellet: (N,) index of the pellet each point lies on, -1 for floor, walls, table.
+        point_on_cap: (N,) True where the point lies on a pellet's flat end.
+        centres: (P, 3) pellet centres, world.
+        axes: (P, 3) unit pellet axes (z >= 0).
+        radii: (P,) metres.
+        heights: (P,) metres.
+        visible_fraction: (P,) share of each pellet's top-down footprint the scanner sees.
+        bin_geometry: the bin.
+    """
+
+    points_world: np.ndarray
+    point_pellet: np.ndarray
+    point_on_cap: np.ndarray
+    centres: np.ndarray
+    axes: np.ndarray
+    radii: np.ndarray
+    heights: np.ndarray
+    visible_fraction: np.ndarray
+    bin_geometry: BinGeometry
+
+
+def pellet_heap(count: int = 125, seed: int = 0, bin_geometry: BinGeometry = HEAP_BIN, spacing: float = 0.0006,
+                range_noise: float = 0.0002, radius: float = 0.006, radius_tolerance: float = 0.0005,
+                height_range: tuple[float, float] = (0.014, 0.017)) -> PelletHeap:
+    """A heap of ``count`` pellets dropped into the bin, scanned from above.
+
+    Args:
+        count: pellets.
+        seed: of the random generator (positions, orientations, sizes, noise).
+        bin_geometry: the bin; the scan also covers a 5 mm band around it.
+        spacing: of the scan grid, metres.
+        range_noise: standard deviation of the range (z) noise, metres.
+        radius: nominal pellet radius; each is drawn within +- ``radius_tolerance``.
+        radius_tolerance: metres.
+        height_range: (min, max) pellet height, metres.
+    """
+    rng = np.random.default_rng(seed)
+    centres, axes, radii, heights = drop_pellets(count, rng, bin_geometry, radius, radius_tolerance, height_range)
+    return scan_top_down(centres, axes, radii, heights, bin_geometry, rng, spacing, range_noise)
+
+
+def drop_pellets(count: int, rng: np.random.Generator, bin_geometry: BinGeometry, radius: float,
+                 radius_tolerance: float, height_range: tuple[float, float]):
+    """Places pellets one by one at the lowest free height over a random spot.
+
+    Returns:
+        centres (P, 3), unit axes (P, 3), radii (P,), heights (P,); P < ``count`` when the
+        bin is full (a pellet finds no free spot below the wall top in 50 tries).
+    """
+    template_caps, template_side = _surface_template()
+    centres, axes, radii, heights, samples = [], [], [], [], []
+    lo, hi = np.array(bin_geometry.inner_min), np.array(bin_geometry.inner_max)
+    for _ in range(count):
+        r = radius + rng.uniform(-radius_tolerance, radius_tolerance)
+        h = rng.uniform(*height_range)
+        axis = rng.normal(size=3)
+        axis = axis / np.linalg.norm(axis) * np.sign(axis[2] or 1.0)
+        # Half extents of the pellet along x, y, z: its bounding box.
+        half = 0.5 * h * np.abs(axis) + r * np.sqrt(np.clip(1.0 - axis ** 2, 0.0, 1.0))
+        local = _posed_template(template_caps, template_side, axis, r, h)  # (S, 3) about the centre
+        for _ in range(50):
+            xy = rng.uniform(lo + half[:2], hi - half[:2])
+            z = _lowest_free_z(xy, local, (axis, r, h), half, bin_geometry, centres, axes, radii, heights, samples)
+            if z is not None:
+                break
+        else:
+            break
+        centres.append(np.array([xy[0], xy[1], z]))
+        axes.append(axis)
+        radii.append(r)
+        heights.append(h)
+        samples.append(local + centres[-1])
+    return np.array(centres).reshape(-1, 3), np.array(axes).reshape(-1, 3), np.array(radii), np.array(heights)
+
+
+def _surface_template() -> tuple[np.ndarray, np.ndarray]:
+    """Samples ~1.5 mm apart on a unit-radius cylinder of unit height: (cap rho, phi) and (side t, phi)."""
+    rings = [(rho, phi) for rho, n in ((0.0, 1), (0.33, 8), (0.67, 16), (1.0, 24))
+             for phi in np.linspace(0, 2 * np.pi, n, endpoint=False)]
+    side = [(t, phi) for t in np.linspace(-0.5, 0.5, 11) for phi in np.linspace(0, 2 * np.pi, 24, endpoint=False)]
+    return np.array(rings), np.array(side)
+
+
+def _posed_template(caps: np.ndarray, side: np.ndarray, axis: np.ndarray, r: float, h: float) -> np.ndarray:
+    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    rho = np.concatenate([caps[:, 0], caps[:, 0], np.ones(len(side))]) * r
+    phi = np.concatenate([caps[:, 1], caps[:, 1], side[:, 1]])
+    t = np.concatenate([np.full(len(caps), 0.5), np.full(len(caps), -0.5), side[:, 0]]) * h
+    return t[:, None] * axis + (rho * np.cos(phi))[:, None] * u + (rho * np.sin(phi))[:, None] * v
+
+
+def _lowest_free_z(xy, local, shape, half, bin_geometry, centres, axes, radii, heights, samples) -> float | None:
+    """Lowest centre height where the pellet touches neither the floor nor the pellets near it.
+
+    A vertical line meets a cylinder in one interval of z, so each sample of the candidate
+    over another pellet, and each sample of that pellet under the candidate, forbids one
+    interval of the candidate's height; the answer is the lowest height in none of them.
+    ``local``: the candidate's surface samples about its centre; ``shape``: its (axis, r, h).
+    """
+    lowest = bin_geometry.floor_z + half[2]
+    starts, ends = [], []
+    for j, c in enumerate(centres):
+        if np.linalg.norm(c[:2] - xy) > 0.03:  # farther than two pellet diagonals
+            continue
+        low, high = _vertical_extent(xy + local[:, :2], c, axes[j], radii[j], heights[j])
+        starts.append(low - local[:, 2])
+        ends.append(high - local[:, 2])
+        low, high = _vertical_extent(samples[j][:, :2], np.array([xy[0], xy[1], 0.0]), *shape)
+        starts.append(samples[j][:, 2] - high)
+        ends.append(samples[j][:, 2] - low)
+    start, end = np.concatenate(starts or [[]]), np.concatenate(ends or [[]])
+    keep = (end > start) & (end > lowest)
+    order = np.argsort(start[keep])
+    start, end = start[keep][order], end[keep][order]
+    if len(start):
+        # Highest forbidden z among the intervals before each one: where an interval starts
+        # above it, the candidate fits in between.
+        before = np.concatenate([[lowest], np.maximum(lowest, np.maximum.accumulate(end))[:-1]])
+        gap = start > before
+        lowest = float(before[np.argmax(gap)]) if gap.any() else float(end.max())
+    return None if lowest > bin_geometry.wall_top_z - half[2] else float(lowest)
+
+
+def _vertical_extent(points_xy: np.ndarray, centre: np.ndarray, axis: np.ndarray, r: float, h: float):
+    """(M,) z interval [low, high] of each vertical line through ``points_xy`` inside a cylinder; low >= high: none."""
+    wx, wy = points_xy[:, 0] - centre[0], points_xy[:, 1] - centre[1]
+    s0 = wx * axis[0] + wy * axis[1]  # (w . a) at z = centre z
+    az = axis[2]
+    # Infinite cylinder: (1 - az^2) dz^2 - 2 s0 az dz + (wx^2 + wy^2 - s0^2 - r^2) <= 0.
+    a, b, c = 1.0 - az * az, -s0 * az, wx * wx + wy * wy - s0 * s0 - r * r
+    if a > 1e-12:
+        root = np.sqrt(np.maximum(b * b - a * c, 0.0))
+        inside = b * b - a * c > 0
+        low, high = np.where(inside, (-b - root) / a, np.inf), np.where(inside, (-b + root) / a, -np.inf)
+    else:  # a vertical axis: the whole line or nothing
+        low, high = np.where(c <= 0, -np.inf, np.inf), np.where(c <= 0, np.inf, -np.inf)
+    if abs(az) > 1e-12:  # the slab |s0 + az dz| <= h / 2
+        slab = np.sort(np.column_stack([(-0.5 * h - s0) / az, (0.5 * h - s0) / az]), axis=1)
+        low, high = np.maximum(low, slab[:, 0]), np.minimum(high, slab[:, 1])
+    else:
+        outside = np.abs(s0) > 0.5 * h
+        low, high = np.where(outside, np.inf, low), np.where(outside, -np.inf, high)
+    return low + centre[2], high + centre[2]
+
+
+def ray_cylinder(origins: np.ndarray, directions: np.ndarray, centre: np.ndarray, axis: np.ndarray,
+                 r: float, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First hits of rays on a closed cylinder.
+
+    Args:
+        origins: (M, 3) ray origins.
+        directions: (M, 3) unit ray directions.
+        centre, axis, r, h: the cylinder (unit axis, radius, full height).
+
+    Returns:
+        t (M,) distances (inf = miss), on_cap (M,) bool, normals (M, 3) outward at the hit.
+    """
+    w = origins - centre
+    w_along, d_along = w @ axis, directions @ axis
+    w_perp, d_perp = w - w_along[:, None] * axis, directions - d_along[:, None] * axis
+    a = (d_perp ** 2).sum(axis=1)
+    b = (w_perp * d_perp).sum(axis=1)
+    c = (w_perp ** 2).sum(axis=1) - r * r
+    disc = b * b - a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_side = (-b - np.sqrt(np.where(disc > 0, disc, np.nan))) / a
+        t_side[~(np.abs(w_along + t_side * d_along) <= 0.5 * h) | ~(t_side > 0)] = np.inf
+        t_caps = []
+        for end in (0.5 * h, -0.5 * h):
+            t_cap = (end - w_along) / d_along
+            radial = w_perp + t_cap[:, None] * d_perp
+            t_cap[~((radial ** 2).sum(axis=1) <= r * r) | ~(t_cap > 0)] = np.inf
+            t_caps.append(t_cap)
+    t_cap = np.minimum(*t_caps)
+    on_cap = t_cap < t_side
+    t = np.where(on_cap, t_cap, t_side)
+    normals = np.where(on_cap[:, None], np.where((t_caps[0] <= t_caps[1])[:, None], axis, -axis),
+                       w_perp + np.where(np.isfinite(t), t, 0.0)[:, None] * d_perp)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    return t, on_cap, normals
+
+
+def scan_top_down(centres: np.ndarray, axes: np.ndarray, radii: np.ndarray, heights: np.ndarray,
+                  bin_geometry: BinGeometry, rng: np.random.Generator, spacing: float = 0.0006,
+                  range_noise: float = 0.0002) -> PelletHeap:
+    """A top-down scanner's points of the pellets, the bin floor, the wall tops and the table.
+
+    Args:
+        centres, axes, radii, heights: the pellets (P, 3), (P, 3), (P,), (P,).
+        bin_geometry: the bin; walls are ``WALL_THICKNESS`` thick, the table 10 mm below the floor.
+        rng: for the noise.
+        spacing: scan grid, metres.
+        range_noise: z noise standard deviation, metres.
+    """
+    lo = np.array(bin_geometry.inner_min) - 0.005
+    hi = np.array(bin_geometry.inner_max) + 0.005
+    xs = np.arange(lo[0], hi[0], spacing)
+    ys = np.arange(lo[1], hi[1], spacing)
+    gx, gy = np.meshgrid(xs, ys)
+    inner = ((gx > bin_geometry.inner_min[0]) & (gx < bin_geometry.inner_max[0])
+             & (gy > bin_geometry.inner_min[1]) & (gy < bin_geometry.inner_max[1]))
+    wall = ((gx > bin_geometry.inner_min[0] - WALL_THICKNESS) & (gx < bin_geometry.inner_max[0] + WALL_THICKNESS)
+            & (gy > bin_geometry.inner_min[1] - WALL_THICKNESS) & (gy < bin_geometry.inner_max[1] + WALL_THICKNESS)
+            & ~inner)
+    top = np.where(inner, bin_geometry.floor_z, np.where(wall, bin_geometry.wall_top_z,
+                                                         bin_geometry.floor_z - TABLE_BELOW_FLOOR)).ravel()
+    owner = np.full(top.shape, -1)
+    on_cap = np.zeros(top.shape, dtype=bool)
+    footprint = np.zeros(len(centres), dtype=np.int64)
+    sky = bin_geometry.wall_top_z + 1.0
+    for p, (c, a, r, h) in enumerate(zip(centres, axes, radii, heights)):
+        half = 0.5 * h * np.abs(a[:2]) + r * np.sqrt(np.clip(1.0 - a[:2] ** 2, 0.0, 1.0))
+        ix = np.flatnonzero((xs >= c[0] - half[0]) & (xs <= c[0] + half[0]))
+        iy = np.flatnonzero((ys >= c[1] - half[1]) & (ys <= c[1] + half[1]))
+        cells = (iy[:, None] * len(xs) + ix[None, :]).ravel()
+        origins = np.column_stack([gx.ravel()[cells], gy.ravel()[cells], np.full(len(cells), sky)])
+        t, cap, _ = ray_cylinder(origins, np.tile([0.0, 0.0, -1.0], (len(cells), 1)), c, a, r, h)
+        hit = np.isfinite(t)
+        footprint[p] = np.count_nonzero(hit)
+        z = sky - t[hit]
+        cells, cap = cells[hit], cap[hit]
+        higher = z > top[cells]
+        top[cells[higher]] = z[higher]
+        owner[cells[higher]] = p
+        on_cap[cells[higher]] = cap[higher]
+    visible = np.bincount(owner[owner >= 0], minlength=len(centres)) / np.maximum(footprint, 1)
+    jitter = rng.normal(0.0, 0.05 * spacing, (top.size, 2))
+    points = np.column_stack([gx.ravel() + jitter[:, 0], gy.ravel() + jitter[:, 1],
+                              top + rng.normal(0.0, range_noise, top.size)])
+    return PelletHeap(points, owner, on_cap, centres, axes, radii, heights, visible, bin_geometry)
+
+
+def score_poses(heap: PelletHeap, centres: np.ndarray, axes: np.ndarray, min_visible: float = 0.4,
+                max_distance: float = 0.002, max_angle_deg: float = 5.0) -> dict:
+    """Matches each well-visible truth pellet to the nearest estimated centre.
+
+    Args:
+        heap: the truth.
+        centres: (K, 3) estimated pellet centres, world.
+        axes: (K, 3) estimated axes (sign ignored).
+        min_visible: pellets with a smaller visible fraction are not scored (the paper: 40 %).
+        max_distance: metres, and max_angle_deg: degrees, of a pose that counts as found.
+
+    Returns:
+        {"visible": pellets scored, "found": share within both limits, "position_mm": (V,)
+         and "axis_deg": (V,) errors to the nearest estimate}.
+    """
+    visible = np.flatnonzero(heap.visible_fraction >= min_visible)
+    if len(centres) == 0:
+        return {"visible": len(visible), "found": 0.0, "position_mm": np.full(len(visible), np.inf),
+                "axis_deg": np.full(len(visible), 90.0)}
+    distance, nearest = cKDTree(np.asarray(centres).reshape(-1, 3)).query(heap.centres[visible])
+    cosine = np.abs((np.asarray(axes).reshape(-1, 3)[nearest] * heap.axes[visible]).sum(axis=1))
+    angle = np.degrees(np.arccos(np.clip(cosine, 0.0, 1.0)))
+    found = (distance < max_distance) & (angle < max_angle_deg)
+    return {"visible": len(visible), "found": float(found.mean()), "position_mm": 1e3 * distance, "axis_deg": angle}
+
+
+def bench_pellet_bin(repeats: int) -> dict:
+    """Segmentation + pose of all pellets of one 125-pellet scan, ours against Open3D's chain.
+
+    See the module docstring. Both get the scan cropped the same way; the result holds each
+    side's share of well-visible pellets found within 2 mm and 5 deg beside its time (the
+    baseline's pose of a cluster: its centroid and principal axis).
+    """
+    import open3d as o3d
+
+    from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, crop_to_bin
+
+    heap = pellet_heap(125, seed=0)
+    config = PelletBinPipelineConfig(bin_geometry=heap.bin_geometry)
+    pipeline = PelletBinPipeline(config)
+
+    def ours() -> tuple[np.ndarray, np.ndarray]:
+        pellets = pipeline.process(heap.points_world).pellets
+        return np.array([p.centre for p in pellets]), np.array([p.axis for p in pellets])
+
+    def baseline() -> tuple[np.ndarray, np.ndarray]:
+        points = heap.points_world[crop_to_bin(heap.points_world, config.bin_geometry, config.wall_margin,
+                                               config.floor_margin)]
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(config.voxel_size)
+        cloud, _ = cloud.remove_statistical_outlier(config.outlier_neighbours, config.outlier_std_ratio)
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(config.growing.normal_neighbours))
+        labels = np.asarray(cloud.cluster_dbscan(eps=1.5 * config.voxel_size, min_points=10))
+        points = np.asarray(cloud.points)
+        centres, axes = [], []
+        for label in range(labels.max() + 1):
+            cluster = points[labels == label]
+            centre = cluster.mean(axis=0)
+            _, vectors = np.linalg.eigh(np.cov((cluster - centre).T))
+            centres.append(centre)
+            axes.append(vectors[:, 2])
+        return np.array(centres), np.array(axes)
+
+    result = _time_interleaved(ours, baseline, repeats)
+    result["accuracy"] = {}
+    for name, run in (("ours", ours), ("baseline", baseline)):
+        centres, axes = run()
+        score = score_poses(heap, centres, axes)
+        result["accuracy"][name] = {"found": score["found"], "estimates": len(centres),
+                                    "median_position_mm": float(np.median(score["position_mm"])),
+                                    "median_axis_deg": float(np.median(score["axis_deg"]))}
+    result["visible_pellets"] = score["visible"]
+    result["scan_points"] = len(heap.points_world)
+    result["stages_ms"] = {stage: values["median"] for stage, values in pipeline.timer.stats().items()}
+    result["what"] = "crop, condition, segment and pose all pellets of a 125-pellet scan (ours vs Open3D DBSCAN + PCA)"
+    return result

@@ -1,0 +1,343 @@
+"""pellet-bin (seed 004): calibrate the eye-in-hand camera and laser, then empty a bin of black
+pellets scan by scan with a suction cup.
+
+Per run, the sensor head is calibrated once (hand-eye for the camera, the raised board's tops
+and edges for the laser); the pipeline sees only those estimates. Per episode (one bin):
+scan -> photo -> segmentation and poses (Algorithms 1-2) -> approachability and graspability
+-> picks in order, each followed by a photo: pixels that changed beyond the noise threshold
+learned from repeated photos delete the range points behind them, so candidates on disturbed
+pellets are dropped without a new scan; a new scan when no candidate is left; a shake when a
+scan's yield is low.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from manipercept.calibrate import BoardSpec
+from manipercept.calibrate.hand_eye import calibrate_hand_eye
+from manipercept.calibrate.laser import calibrate_laser, projection_error_mm
+from manipercept.core.se3 import invert, make_T
+from manipercept.eval.report import Report
+from manipercept.manipulation.approachability import BinGeometry
+from manipercept.manipulation.disturbance import delete_disturbed_points, disturbed_mask, noise_threshold
+from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
+from manipercept.sim.calibration_board import render_board
+from manipercept.sim.calibration_target import CalibrationTarget, SensorHead, calibration_poses
+from manipercept.sim.robot import Arm
+from manipercept.sim.scenarios.pellet_bin import PelletBinCell, PelletBinSceneConfig, sensor_mount
+from manipercept.sim.world import World
+from manipercept.viz.recording import Recorder
+
+PAPER = {"visible_localized_fraction": 0.70, "pick_success_rate": 0.93, "calibration_projection_error_mm": 1.2,
+         "scan_segmentation_ms_median": 300.0}
+LOCALIZED_MM, LOCALIZED_DEG, VISIBLE = 2.0, 5.0, 0.4
+
+
+@dataclass(frozen=True)
+class PelletBinConfig:
+    """Attributes:
+    scene: the cell (bin, heap, sensors, arm, cup, tray).
+    pipeline: perception and approachability (its bin geometry is set from the scene's).
+    board: the calibration board (its white squares raised for the laser).
+    calibration_views: flange poses the head is calibrated from.
+    calibration_seed: draws those poses (one calibration per run and head).
+    noise_frames: photos of the unchanged bin the disturbance threshold is learned from.
+    max_scans: scans per episode before it gives up on the bin.
+    low_yield: a scan that clears fewer pellets than this is followed by a shake.
+    """
+
+    scene: PelletBinSceneConfig = field(default_factory=PelletBinSceneConfig)
+    pipeline: PelletBinPipelineConfig = field(default_factory=PelletBinPipelineConfig)
+    board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=10, rows=7, square=0.015))
+    calibration_views: int = 12
+    calibration_seed: int = 5
+    noise_frames: int = 3
+    max_scans: int = 60
+    low_yield: int = 2
+
+
+@dataclass(frozen=True)
+class HeadCalibration:
+    intrinsics: object
+    T_flange_camera: np.ndarray
+    T_flange_laser: np.ndarray
+    projection_error_mm: float
+    camera_error_mm: float
+    laser_error_mm: float
+
+
+_CALIBRATIONS: dict[str, HeadCalibration] = {}
+
+
+def calibrate_head(config: PelletBinConfig) -> HeadCalibration:
+    """The head's calibration from board images and laser profiles at several flange poses
+    (once per process for the same scene and board)."""
+    key = repr((config.scene, config.board, config.calibration_views, config.calibration_seed))
+    if key not in _CALIBRATIONS:
+        _CALIBRATIONS[key] = _calibrate(config)
+    return _CALIBRATIONS[key]
+
+
+def _calibrate(config: PelletBinConfig) -> HeadCalibration:
+    rng = np.random.default_rng(config.calibration_seed)
+    board = config.board
+    with World(seed=config.calibration_seed) as world:
+        cell = PelletBinCell(world, _empty(config.scene))  # the same arm and head, no pellets
+        truth_camera, truth_laser, intrinsics = cell.T_flange_camera, cell.T_flange_laser, cell.camera.intrinsics
+        scanner = cell.scanner
+        # The mounting drawing: the nominal mounts, without the head's small misalignments.
+        scene = config.scene
+        drawing = SensorHead(intrinsics, sensor_mount(scene.camera_offset, scene.camera_squint_deg), scanner,
+                             sensor_mount(scene.laser_offset, scene.laser_squint_deg))
+        face_up = np.diag([1.0, -1.0, -1.0])
+        board_centre = np.array([*config.scene.bin_center_xy, cell.rim_z + 0.02])
+        T_world_board = make_T(face_up, board_centre - face_up @ board.outline().mean(axis=0))
+        target = CalibrationTarget(world, board, T_world_board)
+        arm: Arm = cell.arm
+        camera_views, laser_views = [], []
+        for index, T_goal in enumerate(calibration_poses(rng, 3 * config.calibration_views, drawing, board,
+                                                         T_world_board, margin_px=40.0)):
+            q = arm.solve_ik(T_goal)
+            if q is None:
+                continue
+            arm.reset_joints(q)
+            T_world_flange = arm.T_world_flange()  # what the controller reports
+            name = f"pose_{index:02d}"
+            T_camera_board = invert(T_world_flange @ truth_camera) @ T_world_board
+            camera_views.append((name, render_board(intrinsics, T_camera_board, board, rng), T_world_flange))
+            laser_views.append((name, target.profile(scanner, T_world_flange @ truth_laser, rng), T_world_flange))
+            if len(camera_views) == config.calibration_views:
+                break
+    hand_eye = calibrate_hand_eye(camera_views, board)
+    laser = calibrate_laser(laser_views, board, hand_eye.T_base_board, drawing.T_flange_laser)
+    error = projection_error_mm(laser_views, hand_eye, laser.T_flange_laser, board)
+    return HeadCalibration(hand_eye.intrinsics, hand_eye.T_flange_camera, laser.T_flange_laser, error.mean_mm,
+                           float(np.linalg.norm(hand_eye.T_flange_camera[:3, 3] - truth_camera[:3, 3]) * 1e3),
+                           float(np.linalg.norm(laser.T_flange_laser[:3, 3] - truth_laser[:3, 3]) * 1e3))
+
+
+def _empty(scene: PelletBinSceneConfig) -> PelletBinSceneConfig:
+    import dataclasses
+
+    return dataclasses.replace(scene, num_pellets=0)
+
+
+def bin_geometry(scene: PelletBinSceneConfig) -> BinGeometry:
+    """The bin as the cell's drawing gives it (the pipeline's crop and the walls of Eq. 1-2)."""
+    (cx, cy), (sx, sy) = scene.bin_center_xy, scene.bin_inner_size
+    return BinGeometry((cx - sx / 2, cy - sy / 2), (cx + sx / 2, cy + sy / 2), scene.bin_floor_thickness,
+                       scene.bin_floor_thickness + scene.bin_wall_height)
+
+
+@dataclass
+class _Scored:
+    """A scan's estimates matched to the truth at scan time."""
+
+    truth_of: list[int | None]  # per estimate: index into the truth list, None = false positive
+    position_mm: list[float]
+    axis_deg: list[float]
+    visible: int
+    localized: int
+
+
+def score_scan(estimates, truth) -> _Scored:
+    """One-to-one matching of estimated to true centres (Hungarian, 5 mm gate); a visible pellet
+    (>= 40 % of its camera-facing surface) is localized when its estimate is within 2 mm and 5 deg."""
+    from scipy.optimize import linear_sum_assignment
+
+    truth_of: list[int | None] = [None] * len(estimates)
+    position_mm, axis_deg = [], []
+    localized_truth = set()
+    if estimates and truth:
+        distances = np.linalg.norm(np.array([e.centre for e in estimates])[:, None]
+                                   - np.array([t.centre for t in truth])[None], axis=2)
+        for i, j in zip(*linear_sum_assignment(distances)):
+            if distances[i, j] > 0.005:
+                continue
+            truth_of[i] = int(j)
+            error_mm = distances[i, j] * 1e3
+            angle = np.degrees(rotation_angle_between_axes(estimates[i].axis, truth[j].axis))
+            position_mm.append(float(error_mm))
+            axis_deg.append(float(angle))
+            if error_mm <= LOCALIZED_MM and angle <= LOCALIZED_DEG:
+                localized_truth.add(int(j))
+    visible = [j for j, t in enumerate(truth) if t.visible_fraction >= VISIBLE]
+    return _Scored(truth_of, position_mm, axis_deg, len(visible), sum(j in localized_truth for j in visible))
+
+
+def rotation_angle_between_axes(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two undirected axes, radians in [0, pi/2]."""
+    cos = abs(float(np.dot(a, b)) / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return float(np.arccos(min(cos, 1.0)))
+
+
+class PelletBinExperiment:
+    name = "pellet-bin"
+    summary = "bin picking of black pellets with laser scanner + camera fusion and a suction cup (seed 004)"
+
+    def default_config(self) -> PelletBinConfig:
+        return PelletBinConfig()
+
+    def run_episode(self, config: PelletBinConfig, seed: int, recorder: Recorder, progress) -> dict:
+        import cv2
+        import dataclasses
+
+        cv2.setNumThreads(1)  # the segmentation time is one thread's
+        head = calibrate_head(config)
+        pipeline = PelletBinPipeline(dataclasses.replace(config.pipeline, bin_geometry=bin_geometry(config.scene)))
+        rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+        scans, picks, skipped = [], [], {"collision avoided": 0, "not graspable": 0, "disturbed": 0}
+        with World(seed) as world:
+            cell = PelletBinCell(world, config.scene)
+            initial = len(cell.bin_pellets())
+            photos = [cell.photo(rng) for _ in range(config.noise_frames)]
+            threshold = noise_threshold([p.color for p in photos])
+            previous = photos[-1]
+            slot, slots = 0, int(np.prod(config.scene.tray_slots))
+            while cell.bin_pellets() and len(scans) < config.max_scans:
+                truth = cell.truth()
+                scan = cell.scan(rng)
+                T_world_laser = scan.T_world_flange[scan.profile_index] @ head.T_flange_laser
+                points = np.einsum("nij,nj->ni", T_world_laser[:, :3, :3], scan.points_laser) + T_world_laser[:, :3, 3]
+                T_world_camera = previous.T_world_flange @ head.T_flange_camera
+                start = time.perf_counter_ns()
+                result = pipeline.process(points, previous.color, head.intrinsics, T_world_camera)
+                segmentation_ms = (time.perf_counter_ns() - start) / 1e6
+                scored = score_scan(result.pellets, truth)
+                poses_at_scan = {t.body_id: t.centre for t in truth}
+                deleted = np.zeros(previous.color.shape[:2], bool)
+                yield_before = len([p for p in picks if p["success"]])
+                for index, (estimate, approach, graspable) in enumerate(zip(result.pellets, result.approach,
+                                                                            result.graspable)):
+                    if not approach.approachable:
+                        skipped["collision avoided"] += 1
+                        continue
+                    if not graspable:
+                        skipped["not graspable"] += 1
+                        continue
+                    if not delete_disturbed_points(estimate.surface_point[None], deleted, head.intrinsics,
+                                                   T_world_camera)[0]:
+                        skipped["disturbed"] += 1  # its range points were deleted: wait for a new scan
+                        continue
+                    match = scored.truth_of[index]
+                    target = None if match is None else truth[match]
+                    outcome = cell.pick(estimate.surface_point, approach.adjusted_normal, estimate.axis,
+                                        slot % slots)
+                    slot += outcome.success
+                    picks.append({"success": outcome.success, "cause": _cause(outcome, target, estimate, poses_at_scan,
+                                                                              cell),
+                                  "cycle_s": outcome.cycle_s, "surface": estimate.surface})
+                    after = cell.photo(rng)
+                    deleted |= disturbed_mask(previous.color, after.color, threshold)
+                    previous = after
+                    if not cell.bin_pellets():
+                        break
+                scan_yield = len([p for p in picks if p["success"]]) - yield_before
+                scans.append({"segmentation_ms": segmentation_ms, "points": len(points), "estimates": len(result.pellets),
+                              "false_positives": sum(t is None for t in scored.truth_of),
+                              "position_mm": scored.position_mm, "axis_deg": scored.axis_deg,
+                              "visible": scored.visible, "localized": scored.localized, "picked": scan_yield,
+                              "timings_ms": result.timings_ms})
+                progress(f"scan {len(scans)}: {len(result.pellets)} pellets found, {scan_yield} picked, "
+                         f"{len(cell.bin_pellets())} left")
+                if scan_yield < config.low_yield and cell.bin_pellets():
+                    cell.shake(rng)
+                    previous = cell.photo(rng)
+            left = len(cell.bin_pellets())
+        return {"initial": initial, "left": left, "scans": scans, "picks": picks, "skipped": skipped,
+                "calibration": {"projection_error_mm": head.projection_error_mm,
+                                "camera_error_mm": head.camera_error_mm, "laser_error_mm": head.laser_error_mm}}
+
+    def metrics(self, episodes: list[dict]) -> dict[str, float]:
+        scans = [s for e in episodes for s in e["scans"]]
+        picks = [p for e in episodes for p in e["picks"]]
+        visible = sum(s["visible"] for s in scans)
+        estimates = sum(s["estimates"] for s in scans)
+        position = [v for s in scans for v in s["position_mm"]]
+        axis = [v for s in scans for v in s["axis_deg"]]
+        return {
+            "visible_localized_fraction": sum(s["localized"] for s in scans) / visible if visible else float("nan"),
+            "position_error_mm_median": float(np.median(position)) if position else float("nan"),
+            "axis_error_deg_median": float(np.median(axis)) if axis else float("nan"),
+            "false_positive_rate": sum(s["false_positives"] for s in scans) / estimates if estimates else float("nan"),
+            "scan_segmentation_ms_median": float(np.median([s["segmentation_ms"] for s in scans])),
+            "pick_success_rate": float(np.mean([p["success"] for p in picks])) if picks else float("nan"),
+            "picks_attempted": len(picks),
+            "picks_per_scan_mean": float(np.mean([s["picked"] for s in scans])),
+            "bin_cleared_fraction": sum(e["initial"] - e["left"] for e in episodes) / sum(e["initial"] for e in episodes),
+            "calibration_projection_error_mm": episodes[0]["calibration"]["projection_error_mm"],
+            "scans": len(scans),
+        }
+
+    def headline(self, metrics):
+        return [
+            ("visible_localized_fraction", ">= 0.90 within 2 mm and 5 deg  [paper: 0.70]"),
+            ("position_error_mm_median", "matched pellets, centre"),
+            ("axis_error_deg_median", "matched pellets"),
+            ("false_positive_rate", "estimates matching no pellet"),
+            ("scan_segmentation_ms_median", "<= 300 ms whole scan, one thread  [paper: 300 ms per pellet]"),
+            ("pick_success_rate", ">= 0.97 over >= 1000 picks  [paper: 0.93 over 1200]"),
+            ("picks_attempted", ""),
+            ("picks_per_scan_mean", ">= 5"),
+            ("bin_cleared_fraction", ">= 0.98"),
+            ("calibration_projection_error_mm", "<= 1.2 mm  [paper: 1.2 mm]"),
+            ("scans", ""),
+        ]
+
+    def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
+        report.heading("Localisation (every scan, against the heap at scan time)")
+        scans = [s for e in episodes for s in e["scans"]]
+        position = [v for s in scans for v in s["position_mm"]]
+        axis = [v for s in scans for v in s["axis_deg"]]
+        report.table(["measure", "here", "paper"], [
+            ["visible pellets localized (2 mm, 5 deg)", metrics["visible_localized_fraction"],
+             PAPER["visible_localized_fraction"]],
+            ["position error, median / p95 (mm)", f"{np.median(position):.2f} / {np.percentile(position, 95):.2f}"
+             if position else "-", "-"],
+            ["axis error, median / p95 (deg)", f"{np.median(axis):.2f} / {np.percentile(axis, 95):.2f}"
+             if axis else "-", "-"],
+            ["false positive rate", metrics["false_positive_rate"], "-"],
+            ["segmentation + pose per scan, median (ms)", metrics["scan_segmentation_ms_median"],
+             "300 per pellet"]])
+        stages: dict[str, list[float]] = {}
+        for scan in scans:
+            for stage, ms in scan["timings_ms"].items():
+                stages.setdefault(stage, []).append(ms)
+        report.timing_plot("stages", stages, "Per-scan stage times (one thread)")
+        report.heading("Picking (Section V-B)")
+        picks = [p for e in episodes for p in e["picks"]]
+        causes: dict[str, int] = {}
+        for pick in picks:
+            causes[pick["cause"]] = causes.get(pick["cause"], 0) + 1
+        for episode in episodes:
+            for cause, count in episode["skipped"].items():
+                causes[f"skipped: {cause}"] = causes.get(f"skipped: {cause}", 0) + count
+        report.table(["outcome", "count"], sorted(causes.items(), key=lambda item: -item[1]))
+        report.table(["measure", "here", "paper"], [
+            ["pick success rate", metrics["pick_success_rate"], PAPER["pick_success_rate"]],
+            ["picks attempted", metrics["picks_attempted"], 1200],
+            ["picks per scan", metrics["picks_per_scan_mean"], "several (disturbance detection)"],
+            ["bin cleared", metrics["bin_cleared_fraction"], "-"],
+            ["cycle time per pick, mean (simulated s)",
+             float(np.mean([p["cycle_s"] for p in picks])) if picks else "-", "-"],
+            ["calibration projection error (mm)", metrics["calibration_projection_error_mm"],
+             PAPER["calibration_projection_error_mm"]]])
+
+
+def _cause(outcome, target, estimate, poses_at_scan: dict[int, np.ndarray], cell) -> str:
+    """The failure cause as Section V-B counts them ("ok" for a success)."""
+    if outcome.success:
+        return "ok"
+    if target is None:
+        return "segmentation"
+    moved = np.linalg.norm(cell.world.pose(target.body_id)[:3, 3] - poses_at_scan[target.body_id]) > 0.002
+    if moved and outcome.cause.startswith("suction"):
+        return "disturbance"
+    facing_top = abs(float(np.dot(estimate.approach_normal, target.axis))) > np.cos(np.radians(30.0))
+    if (estimate.surface == "flat") != facing_top:
+        return "surface misclassified"
+    return outcome.cause.split(":")[0]

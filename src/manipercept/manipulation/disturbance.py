@@ -1,0 +1,98 @@
+"""Disturbance detection after a pick (seed 004, Section IV-C).
+
+After each pick the camera takes an image from the pose of the previous one. Pixels whose
+difference exceeds the sensor's noise threshold moved; the scan points that project into
+them are deleted (back projection, Section II-B), so the next pick of the same scan does not
+aim at a pellet that was pushed. The noise threshold comes from repeated images of an
+unchanged scene (the paper's Fig. 9a): a high percentile of the absolute differences of
+image pairs, over the whole image or per pixel.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.se3 import apply, invert
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 intensities of an (H, W) grey or (H, W, 3) RGB image."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    return image.astype(np.float32)
+
+
+def noise_threshold(frames: Sequence[np.ndarray], percentile: float = 99.9, per_pixel: bool = False) -> np.ndarray:
+    """Difference threshold from images of an unchanged scene from one pose.
+
+    Args:
+        frames: two or more (H, W) grey or (H, W, 3) RGB images of the same still scene.
+        percentile: of |I_k+1 - I_k| over consecutive pairs that counts as noise.
+        per_pixel: one threshold per pixel (over the pairs; needs many frames, e.g. where
+            sensor noise grows with brightness) instead of one for the image.
+
+    Returns:
+        A 0-d float32 array, or (H, W) float32 with ``per_pixel``; it broadcasts against images.
+    """
+    if len(frames) < 2:
+        raise ValueError("a noise threshold needs at least two frames")
+    grey = [to_grey(frame) for frame in frames]
+    differences = np.abs(np.diff(np.stack(grey), axis=0))  # (K - 1, H, W)
+    if per_pixel:
+        return np.percentile(differences, percentile, axis=0).astype(np.float32)
+    return np.asarray(np.percentile(differences, percentile), dtype=np.float32)
+
+
+def disturbed_mask(before: np.ndarray, after: np.ndarray, threshold: np.ndarray | float,
+                   open_px: int = 3, grow_px: int = 2) -> np.ndarray:
+    """Pixels that changed between two images of the scene from one pose.
+
+    Args:
+        before: (H, W) grey or (H, W, 3) RGB image taken before the pick.
+        after: the same after the pick.
+        threshold: from :func:`noise_threshold`, scalar or (H, W).
+        open_px: side of the square opening that removes isolated noise pixels (0 = none).
+        grow_px: dilation of what is left, so a moved pellet's soft rim is covered.
+
+    Returns:
+        (H, W) bool mask of disturbed pixels.
+    """
+    changed = (np.abs(to_grey(after) - to_grey(before)) > threshold).astype(np.uint8)
+    if open_px > 1:
+        changed = cv2.morphologyEx(changed, cv2.MORPH_OPEN, np.ones((open_px, open_px), np.uint8))
+    if grow_px > 0:
+        changed = cv2.dilate(changed, np.ones((2 * grow_px + 1, 2 * grow_px + 1), np.uint8))
+    return changed.astype(bool)
+
+
+def delete_disturbed_points(points_world: np.ndarray, mask: np.ndarray, intrinsics: CameraIntrinsics,
+                            T_world_camera: np.ndarray) -> np.ndarray:
+    """Which scan points to keep: those that do not project into a disturbed pixel.
+
+    Every point along a disturbed pixel's ray goes, hidden or not: the camera cannot tell what
+    moved behind the surface it sees, and a pellet resting on a moved one may have slid.
+
+    Args:
+        points_world: (N, 3) scan points, world frame.
+        mask: (H, W) bool disturbed pixels of the camera at ``T_world_camera``.
+        intrinsics: that camera's model (size equal to the mask's).
+        T_world_camera: (4, 4) camera pose.
+
+    Returns:
+        (N,) bool, True = keep. Points behind the camera or outside the image are kept.
+    """
+    if mask.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(f"mask is {mask.shape[1]}x{mask.shape[0]}, camera {intrinsics.width}x{intrinsics.height}")
+    points_camera = apply(invert(T_world_camera), points_world)
+    keep = np.ones(len(points_camera), dtype=bool)
+    front = np.flatnonzero(points_camera[:, 2] > 0)
+    pixels = np.rint(intrinsics.project(points_camera[front])).astype(np.int64)
+    inside = ((pixels[:, 0] >= 0) & (pixels[:, 0] < intrinsics.width)
+              & (pixels[:, 1] >= 0) & (pixels[:, 1] < intrinsics.height))
+    seen = front[inside]
+    keep[seen] = ~mask[pixels[inside, 1], pixels[inside, 0]]
+    return keep

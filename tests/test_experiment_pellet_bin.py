@@ -1,0 +1,45 @@
+"""pellet-bin end to end on a small heap: calibration, scans, picks, disturbance, metrics."""
+
+import json
+
+import numpy as np
+import pytest
+
+from manipercept.cli import main
+
+SMALL = ["--set", "scene.num_pellets=20", "--set", "scene.camera_width=612", "--set", "scene.camera_height=512",
+         "--set", "max_scans=8"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pellets")
+    assert main(["eval", "pellet-bin", "--episodes", "1", "--seed", "1", "--out", str(out), "--no-record",
+                 *SMALL]) == 0
+    return out, json.loads((out / "metrics.json").read_text())
+
+
+@pytest.mark.slow
+def test_every_metric_the_issue_names_is_written(run):
+    _, metrics = run
+    for key in ("visible_localized_fraction", "position_error_mm_median", "axis_error_deg_median",
+                "false_positive_rate", "scan_segmentation_ms_median", "pick_success_rate", "picks_attempted",
+                "picks_per_scan_mean", "bin_cleared_fraction", "calibration_projection_error_mm"):
+        assert np.isfinite(metrics[key]), key
+
+
+@pytest.mark.slow
+def test_a_small_bin_is_emptied_with_estimated_calibrations(run):
+    out, metrics = run
+    assert metrics["calibration_projection_error_mm"] < 1.2
+    assert metrics["bin_cleared_fraction"] >= 0.9
+    assert metrics["visible_localized_fraction"] > 0.6
+    assert metrics["position_error_mm_median"] < 1.5
+    assert metrics["pick_success_rate"] > 0.6
+    # Several picks per scan: disturbance detection, not a rescan, after each pick.
+    assert metrics["picks_per_scan_mean"] >= 3
+    episode = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    causes = {pick["cause"] for pick in episode["picks"]}
+    assert causes <= {"ok", "segmentation", "disturbance", "surface misclassified", "suction", "collision",
+                      "unreachable", "dropped", "missed tray"}
+    assert "Section V-B" in (out / "report.md").read_text()

@@ -1,0 +1,290 @@
+"""Pellet bin (seed 004): poses on synthetic heaps, surface classes, merged patches split by the
+image, approachability against the walls (Eq. 1-2), disturbance detection, the bin-scan CLI."""
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from pellet_clouds import HEAP_BIN, camera_over_bin, pellet_heap, placed_pellets, render_image, score_poses
+from manipercept.commands import bin_scan
+from manipercept.core.se3 import apply
+from manipercept.errors import InputError
+from manipercept.estimate.pellets import estimate_pellets, patch_mean_curvature
+from manipercept.io.clouds import write_cloud
+from manipercept.io.intrinsics import write_intrinsics_json
+from manipercept.manipulation.approachability import (
+    BinGeometry,
+    check_approach,
+    clearance_angle,
+    wall_distance,
+    wall_pair,
+)
+from manipercept.manipulation.disturbance import delete_disturbed_points, disturbed_mask, noise_threshold
+from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, condition_cloud, crop_to_bin
+from manipercept.segment.region_growing import estimate_normals, grow_regions
+
+PIPELINE = PelletBinPipeline(PelletBinPipelineConfig(bin_geometry=HEAP_BIN))
+HEIGHT = 0.0155
+
+
+@pytest.fixture(scope="module")
+def heaps():
+    return {seed: pellet_heap(125, seed=seed) for seed in (0, 1, 2)}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_heap_poses_within_2mm_and_5deg(heaps, seed):
+    # Measured on seeds 0-11: 98.4-100 % found, median errors 0.15-0.34 mm and 0.21-0.31 deg.
+    heap = heaps[seed]
+    result = PIPELINE.process(heap.points_world)
+    score = score_poses(heap, np.array([p.centre for p in result.pellets]), np.array([p.axis for p in result.pellets]))
+    assert score["visible"] >= 55  # the paper's scans: 70-80 of 125 visible
+    assert score["found"] >= 0.95
+    assert np.median(score["position_mm"]) < 0.5 and np.median(score["axis_deg"]) < 1.0
+    assert set(result.timings_ms) == {"crop", "condition", "normals", "region_growing", "estimate", "select"}
+    assert all(0.0 <= p.confidence <= 1.0 for p in result.pellets)
+    heights = [p.centre[2] for p, a, g in zip(result.pellets, result.approach, result.graspable)
+               if a.approachable and g and p.status == "qualified"]
+    assert heights == sorted(heights, reverse=True)  # pick order: pickable and qualified first, highest first
+
+
+def test_tops_and_sides_are_classified_as_seen(heaps):
+    heap = heaps[0]
+    config = PIPELINE.config
+    points = condition_cloud(heap.points_world[crop_to_bin(heap.points_world, HEAP_BIN, config.wall_margin,
+                                                           config.floor_margin)],
+                             config.voxel_size, config.outlier_neighbours, config.outlier_std_ratio)
+    surface = estimate_normals(points)
+    patches = grow_regions(surface)
+    estimates = estimate_pellets(points, surface, patches)
+    # Truth of a conditioned point: the scan point nearest to it.
+    _, nearest = cKDTree(heap.points_world).query(points)
+    owner, on_cap = heap.point_pellet[nearest], heap.point_on_cap[nearest]
+    right = total = 0
+    for patch, estimate in zip(patches, estimates):
+        pellets, counts = np.unique(owner[patch], return_counts=True)
+        if pellets[np.argmax(counts)] < 0 or counts.max() < 0.9 * len(patch):
+            continue  # a patch of floor or of several pellets has no one true class
+        cap_share = on_cap[patch].mean()
+        if 0.1 < cap_share < 0.9:
+            continue
+        total += 1
+        right += (estimate.surface == "flat") == (cap_share >= 0.9)
+    assert total >= 100
+    assert right / total >= 0.97  # measured 1.0
+
+
+def test_patch_mean_curvature_is_zero_on_a_top_and_half_the_inverse_radius_on_a_side():
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-0.006, 0.006, (2, 400))
+    plane = np.column_stack([x, y, 0.2 * x + rng.normal(0, 2e-4, 400)])
+    assert abs(patch_mean_curvature(plane, np.tile([-0.196, 0.0, 0.981], (400, 1)))) < 5.0
+    phi, t = rng.uniform(-1.3, 1.3, 400), rng.uniform(-0.007, 0.007, 400)
+    normals = np.column_stack([np.sin(phi), np.zeros(400), np.cos(phi)])
+    side = np.column_stack([0.006 * np.sin(phi), t, 0.006 * np.cos(phi)])
+    assert patch_mean_curvature(side, normals) == pytest.approx(1 / 0.012, rel=0.05)
+
+
+def test_touching_tops_merge_and_the_image_splits_them():
+    truth = np.array([[0.01, 0.005, HEIGHT / 2], [0.022, 0.005, HEIGHT / 2]])  # standing, touching
+    heap = placed_pellets(np.vstack([truth, [[-0.03, -0.02, 0.006]]]), [[0, 0, 1], [0, 0, 1], [1, 0.3, 0]],
+                          height=HEIGHT)
+    pair = [p for p in PIPELINE.process(heap.points_world).pellets if p.surface == "flat"]
+    assert len(pair) == 1 and pair[0].status == "merged" and pair[0].extent[0] > 0.02
+    intrinsics, T_world_camera = camera_over_bin()
+    image = render_image(heap, intrinsics, T_world_camera)
+    split = [p for p in PIPELINE.process(heap.points_world, image, intrinsics, T_world_camera).pellets
+             if p.surface == "flat"]
+    assert len(split) == 2 and all(p.status == "qualified" for p in split)
+    errors = np.linalg.norm(np.array(sorted(p.centre.tolist() for p in split)) - truth, axis=1)
+    assert errors.max() < 0.001  # measured 0.1-0.3 mm
+    assert all(p.confidence > pair[0].confidence for p in split)
+
+
+def test_image_leaves_a_heap_as_accurate():
+    heap = pellet_heap(125, seed=0)
+    intrinsics, T_world_camera = camera_over_bin()
+    result = PIPELINE.process(heap.points_world, render_image(heap, intrinsics, T_world_camera), intrinsics,
+                              T_world_camera)
+    assert "image" in result.timings_ms
+    score = score_poses(heap, np.array([p.centre for p in result.pellets]), np.array([p.axis for p in result.pellets]))
+    assert score["found"] >= 0.95  # measured 1.0, as without the image
+
+
+# Approachability: a 200 x 150 mm bin, walls 80 mm high, a rod of radius 8 mm.
+BIN = BinGeometry(inner_min=(0.0, 0.0), inner_max=(0.2, 0.15), floor_z=0.0, wall_top_z=0.08)
+ROD = 0.008
+
+
+def tilted(elevation_deg, azimuth_deg=0.0):
+    e, a = np.radians(elevation_deg), np.radians(azimuth_deg)
+    return np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+
+
+def test_vertical_approach_in_the_middle_is_free():
+    result = check_approach([0.1, 0.075, 0.02], [0, 0, 1], BIN, ROD)
+    assert result.approachable and result.reason == "free"
+    assert result.theta == pytest.approx(np.pi / 2) and result.gamma == 0.0
+
+
+def test_steep_approach_toward_a_near_wall_is_skipped():
+    # 10 mm from the east wall, 60 mm below its top, leaning 40 deg toward it (theta = 50 deg).
+    result = check_approach([0.19, 0.075, 0.02], tilted(50.0), BIN, ROD)
+    gamma = np.arctan2(0.06, 0.01) + np.arcsin(ROD / np.hypot(0.06, 0.01))  # 80.5 + 7.6 = 88.1 deg
+    assert result.gamma == pytest.approx(gamma)
+    assert not result.approachable and "38.1 deg" in result.reason
+
+
+def test_shallow_approach_is_rerouted_by_the_needed_angle():
+    # 80 mm from the east wall, 30 mm below its top, 20 deg above the floor plane.
+    result = check_approach([0.12, 0.075, 0.05], tilted(20.0), BIN, ROD)
+    gamma = np.arctan2(0.03, 0.08) + np.arcsin(ROD / np.hypot(0.03, 0.08))  # 20.6 + 5.4 = 25.9 deg
+    assert result.gamma == pytest.approx(gamma) and result.approachable
+    np.testing.assert_allclose(result.adjusted_normal, tilted(np.degrees(gamma) + 1.0), atol=1e-12)
+    assert "re-routed by 6.9 deg" in result.reason
+    assert check_approach([0.12, 0.075, 0.05], tilted(30.0), BIN, ROD).reason == "free"
+
+
+def test_clearance_grows_nearer_the_wall_and_deeper():
+    # The paper's tan(alpha) = g / h would make both shrink: alpha is atan2(h, g).
+    near, far = clearance_angle(np.array([0.01, 0.05]), 0.03, ROD)
+    shallow, deep = clearance_angle(0.03, np.array([0.01, 0.05]), ROD)
+    assert near > far and deep > shallow
+    assert clearance_angle(np.inf, 0.05, ROD) == 0.0
+
+
+def test_wall_pair_and_distance_follow_the_quadrant():
+    assert [wall_pair(np.array(d)) for d in ([1, 0.1], [-0.1, 1], [-1, -0.1], [0.1, -1])] == \
+        [(0, 1), (1, 2), (2, 3), (3, 0)]
+    # From (0.1, 0.1) toward +x+y: the north wall (y = 0.15) is 0.05 * sqrt(2) away, east 0.1 * sqrt(2).
+    assert wall_distance(np.array([[0.1, 0.1]]), np.array([1.0, 1.0]), BIN)[0] == pytest.approx(0.05 * np.sqrt(2))
+
+
+def test_rod_sides_and_face_keep_off_the_walls():
+    # Leaning east 5 mm from the north wall: the centre line is clear, the rod's side is not.
+    side = check_approach([0.1, 0.145, 0.05], tilted(60.0), BIN, ROD)
+    assert not side.approachable and side.gamma > np.radians(80)
+    face = check_approach([0.1, 0.005, 0.05], [0, 0, 1], BIN, ROD)
+    assert not face.approachable and "face" in face.reason
+
+
+def test_disturbance_threshold_mask_and_deleted_points():
+    rng = np.random.default_rng(0)
+    scene = np.full((120, 160), 150.0)
+    yy, xx = np.mgrid[:120, :160]
+    scene[(xx - 60) ** 2 + (yy - 60) ** 2 < 15 ** 2] = 40.0  # a dark pellet
+    frames = [np.clip(scene + rng.normal(0, 2.0, scene.shape), 0, 255).astype(np.uint8) for _ in range(6)]
+    threshold = noise_threshold(frames)
+    assert 8.0 < float(threshold) < 11.0  # 99.9 % of |N(0, 2 sqrt 2)|: 9.3 grey levels
+    assert noise_threshold(frames, per_pixel=True).shape == scene.shape
+    moved = scene.copy()
+    moved[(xx - 60) ** 2 + (yy - 60) ** 2 < 15 ** 2] = 150.0
+    moved[(xx - 75) ** 2 + (yy - 60) ** 2 < 15 ** 2] = 40.0  # pushed 15 px to the right
+    after = np.clip(moved + rng.normal(0, 2.0, scene.shape), 0, 255).astype(np.uint8)
+    mask = disturbed_mask(frames[-1], after, threshold)
+    changed = np.abs(moved - scene) > 0
+    assert mask[changed].mean() > 0.99
+    far = ~(np.hypot(xx - 67, yy - 60) < 30)
+    assert not mask[far].any()
+    intrinsics, T_world_camera = camera_over_bin(width=160, height=120)
+    # A point on the scan plane under each pixel: those under the disturbed pixels go.
+    pixels = np.column_stack([xx.ravel(), yy.ravel()]).astype(float)
+    rays = intrinsics.normalized_rays(pixels)
+    points_world = apply(T_world_camera, rays * 0.3)
+    behind = apply(T_world_camera, np.array([[0.0, 0.0, -0.1]]))
+    keep = delete_disturbed_points(np.vstack([points_world, behind]), mask, intrinsics, T_world_camera)
+    np.testing.assert_array_equal(keep[:-1], ~mask.ravel())
+    assert keep[-1]
+
+
+def run_bin_scan(argv):
+    parser = argparse.ArgumentParser()
+    bin_scan.add_parser(parser.add_subparsers())
+    args = parser.parse_args(["bin-scan", *argv])
+    return args.command(args)
+
+
+def write_json(path, data):
+    path.write_text(json.dumps(data))
+    return path
+
+
+BIN_JSON = {"inner_min": list(HEAP_BIN.inner_min), "inner_max": list(HEAP_BIN.inner_max),
+            "floor_z": HEAP_BIN.floor_z, "wall_top_z": HEAP_BIN.wall_top_z}
+
+
+def test_bin_scan_round_trip(tmp_path, capsys):
+    heap = pellet_heap(40, seed=3)
+    write_cloud(tmp_path / "scan.ply", heap.points_world)
+    bin_json = write_json(tmp_path / "bin.json", BIN_JSON)
+    out = tmp_path / "poses.json"
+    assert run_bin_scan(["--cloud", str(tmp_path / "scan.ply"), "--bin", str(bin_json), "--radius", "0.006",
+                         "--height", "0.014:0.017", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert "pellets" in capsys.readouterr().out
+    pellets = result["pellets"]
+    assert {"position", "axis", "approach_normal", "surface", "status", "confidence", "approachable",
+            "adjusted_normal", "reason"} <= set(pellets[0])
+    score = score_poses(heap, np.array([p["position"] for p in pellets]), np.array([p["axis"] for p in pellets]))
+    assert score["found"] >= 0.95
+    assert result["config"]["pellet"]["radius"] == 0.006
+
+
+def test_bin_scan_with_the_image_splits_a_merged_pair(tmp_path):
+    heap = placed_pellets([[0.01, 0.005, HEIGHT / 2], [0.022, 0.005, HEIGHT / 2]], [[0, 0, 1], [0, 0, 1]],
+                          height=HEIGHT)
+    intrinsics, T_world_camera = camera_over_bin()
+    from manipercept.io.images import write_color
+
+    write_color(tmp_path / "image.png", np.repeat(render_image(heap, intrinsics, T_world_camera)[..., None], 3, 2))
+    write_intrinsics_json(tmp_path / "camera.json", intrinsics)
+    write_json(tmp_path / "calib.json", {"T_world_camera": T_world_camera.tolist()})
+    write_cloud(tmp_path / "scan.ply", heap.points_world)
+    out = tmp_path / "poses.json"
+    run_bin_scan(["--cloud", str(tmp_path / "scan.ply"), "--bin", str(write_json(tmp_path / "bin.json", BIN_JSON)),
+                  "--image", str(tmp_path / "image.png"), "--camera", str(tmp_path / "camera.json"),
+                  "--calib", str(tmp_path / "calib.json"), "--out", str(out)])
+    pellets = json.loads(out.read_text())["pellets"]
+    assert len(pellets) == 2 and all(p["status"] == "qualified" for p in pellets)
+
+
+@pytest.fixture
+def scan_files(tmp_path):
+    heap = placed_pellets([[0.0, 0.0, 0.006]], [[1, 0, 0]])
+    write_cloud(tmp_path / "scan.ply", heap.points_world)
+    intrinsics, T_world_camera = camera_over_bin(width=64, height=48)
+    from manipercept.io.images import write_color
+
+    write_color(tmp_path / "small.png", np.zeros((40, 64, 3), np.uint8))
+    write_intrinsics_json(tmp_path / "camera.json", intrinsics)
+    write_json(tmp_path / "calib.json", {"T_world_camera": T_world_camera.tolist()})
+    write_json(tmp_path / "bin.json", BIN_JSON)
+    return tmp_path
+
+
+def test_bin_scan_input_errors(scan_files):
+    d = scan_files
+    base = ["--out", str(d / "out.json")]
+    (d / "empty.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+                                 "property float z\nend_header\n")
+    write_cloud(d / "nan.ply", np.array([[0.0, 0.0, 0.01], [np.nan, 0.0, 0.01], [0.01, 0.0, 0.01]]))
+    far = write_json(d / "far.json", {**BIN_JSON, "inner_min": [1.0, 1.0], "inner_max": [1.1, 1.1]})
+    cases = [
+        (["--cloud", str(d / "empty.ply")], "empty.ply", "no points"),
+        (["--cloud", str(d / "nan.ply")], "nan.ply", "1 points have NaN"),
+        (["--cloud", str(d / "scan.ply"), "--bin", str(far)], "scan.ply", "no points inside the bin"),
+        (["--cloud", str(d / "scan.ply"), "--image", str(d / "small.png"), "--camera", str(d / "camera.json"),
+          "--calib", str(d / "calib.json")], "small.png", "64x40"),
+        (["--cloud", str(d / "scan.ply"), "--height", "0.017:0.014"], "--height", "MIN <= MAX"),
+        (["--cloud", str(d / "scan.ply"), "--height", "tall"], "--height", "MIN:MAX"),
+        (["--cloud", str(d / "scan.ply"), "--image", str(d / "small.png")], "--image", "needs --camera"),
+        (["--cloud", str(d / "scan.ply"), "--bin", str(write_json(d / "bad.json", {"floor_z": 0}))], "bad.json",
+         "missing key"),
+    ]
+    for argv, source, problem in cases:
+        with pytest.raises(InputError) as error:
+            run_bin_scan(argv + base)
+        assert source in error.value.source and problem in error.value.problem, (argv, str(error.value))
