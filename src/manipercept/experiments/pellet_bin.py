@@ -53,7 +53,7 @@ class PelletBinConfig:
     scene: PelletBinSceneConfig = field(default_factory=PelletBinSceneConfig)
     pipeline: PelletBinPipelineConfig = field(default_factory=PelletBinPipelineConfig)
     board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=10, rows=7, square=0.015))
-    calibration_views: int = 12
+    calibration_views: int = 20
     calibration_seed: int = 5
     noise_frames: int = 3
     max_scans: int = 60
@@ -219,8 +219,8 @@ class PelletBinExperiment:
                     if not graspable:
                         skipped["not graspable"] += 1
                         continue
-                    if not delete_disturbed_points(estimate.surface_point[None], deleted, head.intrinsics,
-                                                   T_world_camera)[0]:
+                    if not delete_disturbed_points(_footprint(estimate, config.pipeline.pellet.radius), deleted,
+                                                   head.intrinsics, T_world_camera).all():
                         skipped["disturbed"] += 1  # its range points were deleted: wait for a new scan
                         continue
                     match = scored.truth_of[index]
@@ -326,6 +326,18 @@ class PelletBinExperiment:
              float(np.mean([p["cycle_s"] for p in picks])) if picks else "-", "-"],
             ["calibration projection error (mm)", metrics["calibration_projection_error_mm"],
              PAPER["calibration_projection_error_mm"]]])
+
+
+def _footprint(estimate, radius: float) -> np.ndarray:
+    """(9, 3) the pick point and 8 points a radius around it across the approach normal: a black
+    pellet sliding over black pellets changes few pixels, so its whole footprint is checked."""
+    normal = estimate.approach_normal / np.linalg.norm(estimate.approach_normal)
+    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    angles = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
+    ring = estimate.surface_point + radius * (np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v)
+    return np.vstack([estimate.surface_point, ring])
 
 
 def _cause(outcome, target, estimate, poses_at_scan: dict[int, np.ndarray], cell) -> str:
