@@ -265,6 +265,8 @@ class PelletBinExperiment:
             "axis_error_deg_median": float(np.median(axis)) if axis else float("nan"),
             "false_positive_rate": sum(s["false_positives"] for s in scans) / estimates if estimates else float("nan"),
             "scan_segmentation_ms_median": float(np.median([s["segmentation_ms"] for s in scans])),
+            # The first scan of each bin sees the whole heap: the "all pellets" case.
+            "scan_segmentation_ms_full_heap": float(np.median([e["scans"][0]["segmentation_ms"] for e in episodes])),
             "pick_success_rate": float(np.mean([p["success"] for p in picks])) if picks else float("nan"),
             "picks_attempted": len(picks),
             "picks_per_scan_mean": float(np.mean([s["picked"] for s in scans])),
@@ -279,7 +281,8 @@ class PelletBinExperiment:
             ("position_error_mm_median", "matched pellets, centre"),
             ("axis_error_deg_median", "matched pellets"),
             ("false_positive_rate", "estimates matching no pellet"),
-            ("scan_segmentation_ms_median", "<= 300 ms whole scan, one thread  [paper: 300 ms per pellet]"),
+            ("scan_segmentation_ms_median", "every scan, one thread (later scans see few pellets)"),
+            ("scan_segmentation_ms_full_heap", "<= 300 ms, first scan of a bin, one thread  [paper: 300 ms per pellet]"),
             ("pick_success_rate", ">= 0.97 over >= 1000 picks  [paper: 0.93 over 1200]"),
             ("picks_attempted", ""),
             ("picks_per_scan_mean", ">= 5"),
