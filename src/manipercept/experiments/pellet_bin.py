@@ -48,6 +48,10 @@ class PelletBinConfig:
     noise_frames: photos of the unchanged bin the disturbance threshold is learned from.
     max_scans: scans per episode before it gives up on the bin.
     low_yield: a scan that clears fewer pellets than this is followed by a shake.
+    max_approach_tilt_deg: steeper approaches (after re-routing) wait for a later scan: the
+        arm's wrist, not the rod, is what hits the walls or runs out of reach there.
+        (50 pellets, seed 3: pick success 0.60 at 90 deg, 0.72 at 40, 0.85 at 32, 0.86 at 25;
+        the bin cleared in each).
     """
 
     scene: PelletBinSceneConfig = field(default_factory=PelletBinSceneConfig)
@@ -58,6 +62,7 @@ class PelletBinConfig:
     noise_frames: int = 3
     max_scans: int = 60
     low_yield: int = 2
+    max_approach_tilt_deg: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -190,7 +195,8 @@ class PelletBinExperiment:
         head = calibrate_head(config)
         pipeline = PelletBinPipeline(dataclasses.replace(config.pipeline, bin_geometry=bin_geometry(config.scene)))
         rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
-        scans, picks, skipped = [], [], {"collision avoided": 0, "not graspable": 0, "disturbed": 0}
+        scans, picks, skipped = [], [], {"collision avoided": 0, "not graspable": 0, "disturbed": 0, "too steep": 0}
+        min_up = np.cos(np.radians(config.max_approach_tilt_deg))
         with World(seed) as world:
             cell = PelletBinCell(world, config.scene)
             initial = len(cell.bin_pellets())
@@ -218,6 +224,9 @@ class PelletBinExperiment:
                         continue
                     if not graspable:
                         skipped["not graspable"] += 1
+                        continue
+                    if approach.adjusted_normal[2] < min_up:
+                        skipped["too steep"] += 1
                         continue
                     if not delete_disturbed_points(_footprint(estimate, config.pipeline.pellet.radius), deleted,
                                                    head.intrinsics, T_world_camera).all():
