@@ -119,21 +119,7 @@ def _refine(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, radius: fl
     jacobian = np.empty((n, 5))
     limit = np.inf
     for iteration in range(iterations):
-        seed = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        u = np.cross(a, seed)
-        u /= np.sqrt(u @ u)
-        v = np.cross(a, u)
-        for i in range(n):  # scalar arithmetic: small-vector ops allocate and call BLAS in numba
-            dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
-            along = dx * a[0] + dy * a[1] + dz * a[2]
-            px, py, pz = dx - along * a[0], dy - along * a[1], dz - along * a[2]
-            rho = max(np.sqrt(px * px + py * py + pz * pz), 1e-12)
-            residual[i] = rho - radius
-            jacobian[i, 0] = -along * (dx * u[0] + dy * u[1] + dz * u[2]) / rho  # tilt of the axis toward u
-            jacobian[i, 1] = -along * (dx * v[0] + dy * v[1] + dz * v[2]) / rho
-            jacobian[i, 2] = -(px * u[0] + py * u[1] + pz * u[2]) / rho  # shift of the axis along u
-            jacobian[i, 3] = -(px * v[0] + py * v[1] + pz * v[2]) / rho
-            jacobian[i, 4] = -1.0
+        u, v = surface_residuals(points, c, a, radius, residual, jacobian)
         # Masks bleed onto neighbouring surfaces: points off the surface by more than 2.5
         # robust sigmas (at least 1 mm) are outliers and leave the step.
         if iteration == 0:
@@ -146,28 +132,67 @@ def _refine(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, radius: fl
                     inside += 1
             sigma = np.sqrt(sum_squares / max(inside, 1)) / 0.955  # a normal cut at 2.5 sigma keeps 0.955 of its RMS
         limit = max(2.5 * sigma, 1e-3)
-        # Normal equations summed in the loop: boolean-indexed copies and BLAS calls on
-        # (n, 5) arrays cost more than the arithmetic at this size.
-        normal = 1e-12 * np.eye(5)
-        gradient = np.zeros(5)
-        count = 0
-        for i in range(n):
-            if abs(residual[i]) < limit:
-                count += 1
-                for j in range(5):
-                    gradient[j] -= jacobian[i, j] * residual[i]
-                    for k in range(j, 5):
-                        normal[j, k] += jacobian[i, j] * jacobian[i, k]
+        normal, gradient, count, _ = gated_normal_equations(residual, jacobian, limit)
         if count < 5:
             break
-        for j in range(5):
-            for k in range(j):
-                normal[j, k] = normal[k, j]
-        delta = np.linalg.solve(normal, gradient)
-        a = a + delta[0] * u + delta[1] * v
-        a /= np.sqrt(a @ a)
-        c = c + delta[2] * u + delta[3] * v
-        radius = abs(radius + delta[4])
-        if max(abs(delta[0]), abs(delta[1]), abs(delta[2]), abs(delta[3])) < 1e-6:  # 1 um, 1 urad
+        c, a, radius, converged = surface_step(c, a, radius, u, v, np.linalg.solve(normal, gradient))
+        if converged:
             break
     return c, a, radius
+
+
+@numba.njit(cache=True)
+def surface_residuals(points: np.ndarray, c: np.ndarray, a: np.ndarray, radius: float, residual: np.ndarray,
+                      jacobian: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fills ``residual`` (n,) with |(p_i - c) x a| - radius and ``jacobian`` (n, 5) with its
+    derivatives by (tilt of a toward u, toward v, shift of c along u, along v, radius); returns
+    the basis (u, v) across the axis those parameters use. Shared by the pellet side fit."""
+    seed = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(a, seed)
+    u /= np.sqrt(u @ u)
+    v = np.cross(a, u)
+    for i in range(len(points)):  # scalar arithmetic: small-vector ops allocate and call BLAS in numba
+        dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+        along = dx * a[0] + dy * a[1] + dz * a[2]
+        px, py, pz = dx - along * a[0], dy - along * a[1], dz - along * a[2]
+        rho = max(np.sqrt(px * px + py * py + pz * pz), 1e-12)
+        residual[i] = rho - radius
+        jacobian[i, 0] = -along * (dx * u[0] + dy * u[1] + dz * u[2]) / rho  # tilt of the axis toward u
+        jacobian[i, 1] = -along * (dx * v[0] + dy * v[1] + dz * v[2]) / rho
+        jacobian[i, 2] = -(px * u[0] + py * u[1] + pz * u[2]) / rho  # shift of the axis along u
+        jacobian[i, 3] = -(px * v[0] + py * v[1] + pz * v[2]) / rho
+        jacobian[i, 4] = -1.0
+    return u, v
+
+
+@numba.njit(cache=True)
+def gated_normal_equations(residual: np.ndarray, jacobian: np.ndarray, limit: float):
+    """(J^T J (5, 5), -J^T r (5,), inlier count, inliers' sum of squares) over the rows with
+    |r| < ``limit``; summed in the loop: boolean-indexed copies and BLAS calls on (n, 5)
+    arrays cost more than the arithmetic at this size. The lower triangle is filled on return."""
+    normal = 1e-12 * np.eye(5)
+    gradient = np.zeros(5)
+    count, sum_squares = 0, 0.0
+    for i in range(len(residual)):
+        if abs(residual[i]) < limit:
+            count += 1
+            sum_squares += residual[i] * residual[i]
+            for j in range(5):
+                gradient[j] -= jacobian[i, j] * residual[i]
+                for k in range(j, 5):
+                    normal[j, k] += jacobian[i, j] * jacobian[i, k]
+    for j in range(5):
+        for k in range(j):
+            normal[j, k] = normal[k, j]
+    return normal, gradient, count, sum_squares
+
+
+@numba.njit(cache=True)
+def surface_step(c: np.ndarray, a: np.ndarray, radius: float, u: np.ndarray, v: np.ndarray, delta: np.ndarray):
+    """Applies a Gauss-Newton step of :func:`surface_residuals`' parameters; the last value
+    says it moved less than 1 um / 1 urad."""
+    a = a + delta[0] * u + delta[1] * v
+    a /= np.sqrt(a @ a)
+    c = c + delta[2] * u + delta[3] * v
+    converged = max(abs(delta[0]), abs(delta[1]), abs(delta[2]), abs(delta[3])) < 1e-6
+    return c, a, abs(radius + delta[4]), converged

@@ -46,6 +46,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, invert
+from manipercept.estimate.cylinder import gated_normal_equations, surface_residuals, surface_step
 from manipercept.segment.region_growing import SurfaceNormals
 
 Surface = Literal["flat", "cylindrical"]
@@ -467,49 +468,17 @@ def _fit_side(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, prior_ra
     jacobian = np.empty((n, 5))
     rms = 0.0
     for _ in range(iterations):
-        seed = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        u = np.cross(a, seed)
-        u /= np.sqrt(u @ u)
-        v = np.cross(a, u)
-        for i in range(n):
-            dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
-            along = dx * a[0] + dy * a[1] + dz * a[2]
-            px, py, pz = dx - along * a[0], dy - along * a[1], dz - along * a[2]
-            rho = max(np.sqrt(px * px + py * py + pz * pz), 1e-12)
-            residual[i] = rho - radius
-            jacobian[i, 0] = -along * (dx * u[0] + dy * u[1] + dz * u[2]) / rho
-            jacobian[i, 1] = -along * (dx * v[0] + dy * v[1] + dz * v[2]) / rho
-            jacobian[i, 2] = -(px * u[0] + py * u[1] + pz * u[2]) / rho
-            jacobian[i, 3] = -(px * v[0] + py * v[1] + pz * v[2]) / rho
-            jacobian[i, 4] = -1.0
+        u, v = surface_residuals(points, c, a, radius, residual, jacobian)
         sigma = 1.4826 * np.median(np.abs(residual - np.median(residual)))
-        limit = max(2.5 * sigma, 5e-4)
-        normal = 1e-12 * np.eye(5)
-        gradient = np.zeros(5)
-        sum_squares, count = 0.0, 0
-        for i in range(n):
-            if abs(residual[i]) < limit:
-                count += 1
-                sum_squares += residual[i] * residual[i]
-                for j in range(5):
-                    gradient[j] -= jacobian[i, j] * residual[i]
-                    for k in range(j, 5):
-                        normal[j, k] += jacobian[i, j] * jacobian[i, k]
+        normal, gradient, count, sum_squares = gated_normal_equations(residual, jacobian, max(2.5 * sigma, 5e-4))
         if count < 6:
             break
         rms = np.sqrt(sum_squares / count)
         weight = (max(rms, 1e-5) / prior_sigma) ** 2  # the prior counts as one point of the data's noise
         normal[4, 4] += weight
         gradient[4] -= weight * (radius - prior_radius)
-        for j in range(5):
-            for k in range(j):
-                normal[j, k] = normal[k, j]
-        delta = np.linalg.solve(normal, gradient)
-        a = a + delta[0] * u + delta[1] * v
-        a /= np.sqrt(a @ a)
-        c = c + delta[2] * u + delta[3] * v
-        radius = abs(radius + delta[4])
-        if max(abs(delta[0]), abs(delta[1]), abs(delta[2]), abs(delta[3])) < 1e-6:
+        c, a, radius, converged = surface_step(c, a, radius, u, v, np.linalg.solve(normal, gradient))
+        if converged:
             break
     return c, a, radius, rms
 
