@@ -11,8 +11,12 @@ from manipercept.calibrate.laser import calibrate_laser, profile_features, proje
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle, rotation_from_axis_angle
 from manipercept.errors import InputError
-from manipercept.sim.calibration_board import render_board
-from manipercept.sim.calibration_target import CalibrationTarget, SensorHead, calibration_poses
+from manipercept.sim.calibration_target import (
+    CalibrationTarget,
+    SensorHead,
+    calibration_poses,
+    capture_calibration_views,
+)
 from manipercept.sim.laser import LaserProfileScanner
 from manipercept.sim.robot import Arm, ArmConfig
 from manipercept.sim.world import World
@@ -51,24 +55,13 @@ def rig():
                          _off_by(T_FLANGE_LASER, 0.01, 5.0, rng))
     face_up = np.diag([1.0, -1.0, -1.0])  # the board's z points away from a camera above it
     T_world_board = make_T(face_up, np.array([0.55, 0.0, 0.05]) - face_up @ BOARD.outline().mean(axis=0))
-    camera_views, laser_views = [], []
     with World(0) as world:
         arm = Arm(world, ArmConfig(model="iiwa"))  # its base frame is the world's
         target = CalibrationTarget(world, BOARD, T_world_board)
         # Planned with the drawing's camera mount: 40 px of margin keep the board in the true views.
-        for index, T_goal in enumerate(calibration_poses(rng, VIEWS + 6, drawing, BOARD, T_world_board,
-                                                         margin_px=40.0)):
-            q = arm.solve_ik(T_goal)
-            if q is None:
-                continue
-            arm.reset_joints(q)
-            T_world_flange = arm.T_world_flange()  # what the controller reports
-            name = f"pose_{index:02d}"
-            T_camera_board = invert(T_world_flange @ T_FLANGE_CAMERA) @ T_world_board
-            camera_views.append((name, render_board(CAMERA, T_camera_board, BOARD, rng), T_world_flange))
-            laser_views.append((name, target.profile(SCANNER, T_world_flange @ T_FLANGE_LASER, rng), T_world_flange))
-            if len(camera_views) == VIEWS:
-                break
+        poses = calibration_poses(rng, VIEWS + 6, drawing, BOARD, T_world_board, margin_px=40.0)
+        camera_views, laser_views = capture_calibration_views(
+            arm, target, SensorHead(CAMERA, T_FLANGE_CAMERA, SCANNER, T_FLANGE_LASER), poses, VIEWS, rng)
     assert len(camera_views) == VIEWS
     return camera_views, laser_views, drawing, T_world_board
 

@@ -20,14 +20,17 @@ import numpy as np
 from manipercept.calibrate import BoardSpec
 from manipercept.calibrate.hand_eye import calibrate_hand_eye
 from manipercept.calibrate.laser import calibrate_laser, projection_error_mm
-from manipercept.core.se3 import invert, make_T
+from manipercept.core.se3 import make_T
 from manipercept.eval.report import Report
 from manipercept.manipulation.approachability import BinGeometry
 from manipercept.manipulation.disturbance import delete_disturbed_points, disturbed_mask, noise_threshold
 from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
-from manipercept.sim.calibration_board import render_board
-from manipercept.sim.calibration_target import CalibrationTarget, SensorHead, calibration_poses
-from manipercept.sim.robot import Arm
+from manipercept.sim.calibration_target import (
+    CalibrationTarget,
+    SensorHead,
+    calibration_poses,
+    capture_calibration_views,
+)
 from manipercept.sim.scenarios.pellet_bin import PelletBinCell, PelletBinSceneConfig, sensor_mount
 from manipercept.sim.world import World
 from manipercept.viz.recording import Recorder
@@ -102,21 +105,10 @@ def _calibrate(config: PelletBinConfig) -> HeadCalibration:
         board_centre = np.array([*config.scene.bin_center_xy, cell.rim_z + 0.02])
         T_world_board = make_T(face_up, board_centre - face_up @ board.outline().mean(axis=0))
         target = CalibrationTarget(world, board, T_world_board)
-        arm: Arm = cell.arm
-        camera_views, laser_views = [], []
-        for index, T_goal in enumerate(calibration_poses(rng, 3 * config.calibration_views, drawing, board,
-                                                         T_world_board, margin_px=40.0)):
-            q = arm.solve_ik(T_goal)
-            if q is None:
-                continue
-            arm.reset_joints(q)
-            T_world_flange = arm.T_world_flange()  # what the controller reports
-            name = f"pose_{index:02d}"
-            T_camera_board = invert(T_world_flange @ truth_camera) @ T_world_board
-            camera_views.append((name, render_board(intrinsics, T_camera_board, board, rng), T_world_flange))
-            laser_views.append((name, target.profile(scanner, T_world_flange @ truth_laser, rng), T_world_flange))
-            if len(camera_views) == config.calibration_views:
-                break
+        poses = calibration_poses(rng, 3 * config.calibration_views, drawing, board, T_world_board, margin_px=40.0)
+        truth = SensorHead(intrinsics, truth_camera, scanner, truth_laser)
+        camera_views, laser_views = capture_calibration_views(cell.arm, target, truth, poses,
+                                                              config.calibration_views, rng)
     hand_eye = calibrate_hand_eye(camera_views, board)
     laser = calibrate_laser(laser_views, board, hand_eye.T_base_board, drawing.T_flange_laser)
     error = projection_error_mm(laser_views, hand_eye, laser.T_flange_laser, board)

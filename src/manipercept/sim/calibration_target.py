@@ -28,7 +28,9 @@ from manipercept.calibrate.chessboard import BoardSpec
 from manipercept.calibrate.laser import black_squares
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, invert, look_at, make_T, rotation_from_axis_angle
+from manipercept.sim.calibration_board import render_board
 from manipercept.sim.laser import LaserProfileScanner
+from manipercept.sim.robot import Arm
 from manipercept.sim.world import T_to_pose, World
 
 
@@ -156,6 +158,40 @@ def _is_white(board: BoardSpec, points_board: np.ndarray) -> np.ndarray:
     on_black = np.any((x >= x0) & (x < x1) & (y >= y0) & (y < y1), axis=1)
     (x_min, y_min), (x_max, y_max) = board.outline()[0, :2], board.outline()[2, :2]
     return (x[:, 0] >= x_min) & (x[:, 0] < x_max) & (y[:, 0] >= y_min) & (y[:, 0] < y_max) & ~on_black
+
+
+def capture_calibration_views(arm: Arm, target: CalibrationTarget, head: SensorHead, poses: list[np.ndarray],
+                              count: int, rng: np.random.Generator) -> tuple[list[tuple], list[tuple]]:
+    """Board images and laser profiles from the first ``count`` of ``poses`` the arm reaches.
+
+    Args:
+        arm: the arm carrying the head; set kinematically to each pose.
+        target: the board it looks at.
+        head: the sensors as truly mounted (the simulation's, not the drawing's).
+        poses: (4, 4) planned flange poses (e.g. :func:`calibration_poses` with the drawing).
+        count: views wanted.
+        rng: image and range noise.
+
+    Returns:
+        (camera views, laser views): ``(name, image, T_world_flange)`` and ``(name, profile,
+        T_world_flange)`` as the hand-eye and laser calibrations take them, with the flange pose
+        the arm's controller reports.
+    """
+    camera_views, laser_views = [], []
+    for index, T_goal in enumerate(poses):
+        q = arm.solve_ik(T_goal)
+        if q is None:
+            continue
+        arm.reset_joints(q)
+        T_world_flange = arm.T_world_flange()  # what the controller reports
+        name = f"pose_{index:02d}"
+        T_camera_board = invert(T_world_flange @ head.T_flange_camera) @ target.T_world_board
+        camera_views.append((name, render_board(head.intrinsics, T_camera_board, target.board, rng), T_world_flange))
+        laser_views.append((name, target.profile(head.scanner, T_world_flange @ head.T_flange_laser, rng),
+                            T_world_flange))
+        if len(camera_views) == count:
+            break
+    return camera_views, laser_views
 
 
 def calibration_poses(
