@@ -92,6 +92,22 @@ def test_profiles_break_at_the_grid_edges(rig):
     assert np.max(gaps) < 0.5e-3 and np.mean(gaps) < 0.15e-3
 
 
+def test_the_target_is_the_nearest_line_not_the_longest():
+    # In a cell the profile also holds the bin floor, farther off and over more beams than the
+    # board: the tops are the line with nothing in front of it.
+    angles = np.linspace(-0.3, 0.3, 200)
+    beams = np.column_stack([np.sin(angles), np.zeros(200), np.cos(angles)])
+    on_board = (np.arange(200) >= 70) & (np.arange(200) < 130)
+    white = on_board & ((np.arange(200) - 70) % 15 < 10)  # 10 beams of white top, 5 of black
+    depth = np.where(on_board, 0.30, 0.45)  # board plane z = 0.30, floor z = 0.45
+    profile = beams * (depth / beams[:, 2])[:, None]
+    profile[on_board & ~white] = np.nan
+    tops, crossings = profile_features(profile)
+    assert len(tops) == np.count_nonzero(white) and np.allclose(tops[:, 2], 0.30)
+    assert len(crossings) == 8  # 4 white runs, each ending on both sides
+    assert np.allclose(crossings[:, 2], 0.30)
+
+
 @pytest.mark.slow
 def test_hand_eye_recovers_the_camera_mount(rig, calibrations):
     hand_eye, _ = calibrations

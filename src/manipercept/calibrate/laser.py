@@ -105,8 +105,11 @@ def target_edges(board: BoardSpec) -> np.ndarray:
 def profile_features(profile: np.ndarray, plane_tolerance_m: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
     """White top points and cross-section points of one profile.
 
-    The tops of a flat target are one line in the profile's x-z plane; the returns within
-    ``plane_tolerance_m`` of a robust line fit are the tops. Where a run of top beams meets a
+    The tops of a flat target are one line in the profile's x-z plane, and nothing lies between
+    it and the scanner; in a cell the same profile also holds the floor, a bin's rim and the
+    like, farther away, often over more beams than the target. So the tops are the line (from
+    pairs of returns) with the most returns within ``plane_tolerance_m`` less ten times those in
+    front of it, refined by total least squares. Where a run of top beams meets a
     run without them, the edge lies between the two beams: its point is the mean of the two
     beams' intersections with the line. The beams' angles follow from the returns (a return
     lies on its beam whatever its range noise), beams being evenly spaced in angle.
@@ -123,12 +126,14 @@ def profile_features(profile: np.ndarray, plane_tolerance_m: float = 1e-3) -> tu
     if len(valid) < 2 * MIN_TOP_RUN:
         return empty, empty
     xz = profile[valid][:, [0, 2]]
-    keep = np.ones(len(xz), dtype=bool)
-    for tolerance in (3.0 * plane_tolerance_m, plane_tolerance_m):  # coarse, then fine: off-plane points drop out
-        centre, normal = _fit_line(xz[keep])
-        keep = np.abs((xz - centre) @ normal) < tolerance
+    keep = _front_line_inliers(xz, plane_tolerance_m)
+    for _ in range(2):  # refit on the inliers, then take the inliers of the refit
         if np.count_nonzero(keep) < 2 * MIN_TOP_RUN:
             return empty, empty
+        centre, normal = _fit_line(xz[keep])
+        keep = np.abs((xz - centre) @ normal) < plane_tolerance_m
+    if np.count_nonzero(keep) < 2 * MIN_TOP_RUN:
+        return empty, empty
     centre, normal = _fit_line(xz[keep])
     top = np.zeros(len(profile), dtype=bool)
     top[valid[keep]] = True
@@ -264,6 +269,28 @@ def projection_error_mm(
         raise InputError("laser views", "no cross-section point in a view the camera calibration used")
     errors_mm = np.concatenate(errors) * 1e3
     return ProjectionError(mean_mm=float(errors_mm.mean()), max_mm=float(errors_mm.max()), num_points=len(errors_mm))
+
+
+def _front_line_inliers(xz: np.ndarray, tolerance: float, max_samples: int = 48) -> np.ndarray:
+    """(N,) bool: the returns on the line through two of (N, 2) points (x-z, scanner at the
+    origin) that has the most returns within ``tolerance`` less ten times those nearer the scanner
+    than the line. Candidates are the lines through all pairs of up to ``max_samples`` returns
+    spread evenly along the profile (exhaustive and deterministic where RANSAC would sample)."""
+    pick = np.unique(np.linspace(0, len(xz) - 1, min(max_samples, len(xz))).astype(int))
+    first, second = np.triu_indices(len(pick), k=1)
+    a, b = xz[pick[first]], xz[pick[second]]
+    along = b - a
+    length = np.linalg.norm(along, axis=1)
+    usable = length > 4.0 * tolerance
+    a, along, length = a[usable], along[usable], length[usable]
+    normal = np.column_stack([-along[:, 1], along[:, 0]]) / length[:, None]
+    normal *= np.where(np.einsum("ck,ck->c", a, normal) < 0, -1.0, 1.0)[:, None]  # scanner on the negative side
+    signed = (xz[None, :, :] - a[:, None, :]) @ normal[..., None]  # (C, N, 1)
+    signed = signed[..., 0]
+    score = np.count_nonzero(np.abs(signed) < tolerance, axis=1) - 10 * np.count_nonzero(signed < -tolerance, axis=1)
+    if len(score) == 0:
+        return np.zeros(len(xz), dtype=bool)
+    return np.abs(signed[int(np.argmax(score))]) < tolerance
 
 
 def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
