@@ -99,3 +99,17 @@ def test_list_and_print_config(capsys):
     assert main(["eval", "tabletop", "--print-config", "--set", "scene.views=7"]) == 0
     assert json.loads(capsys.readouterr().out)["scene"]["views"] == 7
     assert main(["eval", "nowhere", "--out", "x"]) == 2
+
+
+@pytest.mark.slow
+def test_episodes_in_worker_processes_give_the_same_results(tmp_path):
+    results = {}
+    for jobs in (1, 2):
+        out = tmp_path / f"jobs{jobs}"
+        assert main(["eval", "tabletop", "--episodes", "2", "--seed", "5", "--out", str(out), "--no-record",
+                     "--set", "scene.views=1", "--jobs", str(jobs)]) == 0
+        results[jobs] = json.loads((out / "metrics.json").read_text())
+        assert len((out / "episodes.jsonl").read_text().splitlines()) == 2
+    for key in ("centroid_error_3d_mm_mean", "detection_recall", "frames"):
+        assert results[1][key] == results[2][key]
+    assert main(["eval", "tabletop", "--out", str(tmp_path / "x"), "--jobs", "0"]) == 2

@@ -177,8 +177,9 @@ def test_disturbance_threshold_mask_and_deleted_points():
     yy, xx = np.mgrid[:120, :160]
     scene[(xx - 60) ** 2 + (yy - 60) ** 2 < 15 ** 2] = 40.0  # a dark pellet
     frames = [np.clip(scene + rng.normal(0, 2.0, scene.shape), 0, 255).astype(np.uint8) for _ in range(6)]
+    assert 8.0 < float(noise_threshold(frames, blur_sigma_px=0.0)) < 11.0  # 99.9 % of |N(0, 2 sqrt 2)|: 9.3
     threshold = noise_threshold(frames)
-    assert 8.0 < float(threshold) < 11.0  # 99.9 % of |N(0, 2 sqrt 2)|: 9.3 grey levels
+    assert 1.0 < float(threshold) < 1.8  # smoothed (sigma 2 px): noise / 7, 1.3 grey levels
     assert noise_threshold(frames, per_pixel=True).shape == scene.shape
     moved = scene.copy()
     moved[(xx - 60) ** 2 + (yy - 60) ** 2 < 15 ** 2] = 150.0
@@ -187,8 +188,22 @@ def test_disturbance_threshold_mask_and_deleted_points():
     mask = disturbed_mask(frames[-1], after, threshold)
     changed = np.abs(moved - scene) > 0
     assert mask[changed].mean() > 0.99
-    far = ~(np.hypot(xx - 67, yy - 60) < 30)
+    far = ~(np.hypot(xx - 67, yy - 60) < 36)  # the discs reach 22 px out, the mask 6 px (grown) + blur
     assert not mask[far].any()
+    # Black on black: the pellet only 4 grey levels off its background, pushed 6 px. Unsmoothed
+    # differences drown in the noise; the smoothed ones do not.
+    dark = np.full((120, 160), 36.0)
+    dark[(xx - 60) ** 2 + (yy - 60) ** 2 < 15 ** 2] = 40.0
+    dark_moved = np.full((120, 160), 36.0)
+    dark_moved[(xx - 66) ** 2 + (yy - 60) ** 2 < 15 ** 2] = 40.0
+    dark_frames = [np.clip(dark + rng.normal(0, 2.0, scene.shape), 0, 255).astype(np.uint8) for _ in range(4)]
+    dark_after = np.clip(dark_moved + rng.normal(0, 2.0, scene.shape), 0, 255).astype(np.uint8)
+    changed = dark != dark_moved
+    plain = disturbed_mask(dark_frames[-1], dark_after, noise_threshold(dark_frames, blur_sigma_px=0.0),
+                           blur_sigma_px=0.0)
+    assert plain[changed].mean() < 0.2
+    smooth = disturbed_mask(dark_frames[-1], dark_after, noise_threshold(dark_frames))
+    assert smooth[changed].mean() > 0.9 and not smooth[far].any()
     intrinsics, T_world_camera = camera_over_bin(width=160, height=120)
     # A point on the scan plane under each pixel: those under the disturbed pixels go.
     pixels = np.column_stack([xx.ravel(), yy.ravel()]).astype(float)

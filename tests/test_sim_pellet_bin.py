@@ -94,7 +94,7 @@ def test_the_scan_measures_pellet_surfaces_through_the_flange_kinematics(heap_ce
     before = np.array([t.centre for t in heap_cell.truth()])
     scan = heap_cell.scan(np.random.default_rng(0))
     np.testing.assert_array_equal(before, [t.centre for t in heap_cell.truth()])  # kinematic sweep
-    assert scan.T_world_flange.shape == (SCENE.scan_profiles, 4, 4)
+    assert scan.T_world_flange.shape == (SCENE.scan_sweeps * SCENE.scan_profiles, 4, 4)
     # Only the scene is seen, never the arm or the rod.
     assert set(np.unique(scan.hit_body_ids)) <= {0, *heap_cell.bin_ids, *heap_cell.pellet_ids}
     on_pellet = np.isin(scan.hit_body_ids, heap_cell.pellet_ids)

@@ -54,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
                           help="override a config field, e.g. --set scene.views=2 (repeatable)")
     evaluate.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
     evaluate.add_argument("--no-record", action="store_true", help="skip the rerun recording")
+    evaluate.add_argument("--jobs", type=int, default=1,
+                          help="episodes run at once, one process each (same results; timings share the cores)")
     evaluate.set_defaults(command=cmd_eval)
 
     bench = commands.add_parser("bench", help="time stages against baseline implementations, same run")
@@ -114,7 +116,9 @@ def cmd_eval(args) -> int:
         raise InputError("--out", "eval needs an output folder")
     if args.episodes < 1:
         raise InputError("--episodes", "must be at least 1")
-    result = run(experiment, config, args.episodes, args.seed, args.out, record=not args.no_record)
+    if args.jobs < 1:
+        raise InputError("--jobs", "must be at least 1")
+    result = run(experiment, config, args.episodes, args.seed, args.out, record=not args.no_record, jobs=args.jobs)
     print(headline_table(experiment, result.metrics))
     print(f"\nrun folder: {result.out_dir}")
     return 130 if result.interrupted else 0

@@ -49,11 +49,17 @@ def episode_seed(seed: int, episode: int) -> int:
 
 
 def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: Path, record: bool = True,
-        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True)) -> RunResult:
+        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True),
+        jobs: int = 1) -> RunResult:
     """Runs episodes, keeping each finished one; Ctrl-C ends the run with the episodes done.
 
     Writes ``config.json`` first, then ``episodes.jsonl`` as episodes finish, then
     ``metrics.json``, ``report.md`` and plots, and ``recording.rrd`` (the first episode).
+
+    Args:
+        jobs: episodes run at once, each in its own process (``spawn``: PyBullet and the
+            thread pools start clean). The results do not depend on it: each episode has its
+            own seed and world; a per-run cache (a calibration) is rebuilt once per process.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out_dir / "config.json", {"scenario": experiment.name, "episodes": episodes, "seed": seed,
@@ -62,22 +68,36 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
     interrupted = False
     episodes_log = out_dir / "episodes.jsonl"
     episodes_log.unlink(missing_ok=True)
+
+    def keep(result: dict) -> None:
+        results.append(result)
+        with episodes_log.open("a") as stream:
+            stream.write(json.dumps(result, default=_plain) + "\n")
+        log(f"[{experiment.name}] episode {result['episode'] + 1}/{episodes} done")
+
+    recording = [out_dir / "recording.rrd" if record and episode == 0 else None for episode in range(episodes)]
     try:
-        for episode in range(episodes):
-            recorder = Recorder(out_dir / "recording.rrd" if record and episode == 0 else None)
-            try:
-                result = experiment.run_episode(config, episode_seed(seed, episode), recorder,
-                                                lambda text, e=episode: log(f"[{experiment.name}] episode {e + 1}/{episodes}: {text}"))
-            finally:
-                recorder.close()
-            result["episode"] = episode
-            results.append(result)
-            with episodes_log.open("a") as stream:
-                stream.write(json.dumps(result, default=_plain) + "\n")
-            log(f"[{experiment.name}] episode {episode + 1}/{episodes} done")
+        if jobs <= 1:
+            for episode in range(episodes):
+                keep(_run_episode(experiment, config, seed, episode, episodes, recording[episode], log))
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = [pool.submit(_run_episode, experiment, config, seed, episode, episodes, recording[episode])
+                           for episode in range(episodes)]
+                try:
+                    for future in as_completed(futures):
+                        keep(future.result())
+                except KeyboardInterrupt:
+                    for future in futures:
+                        future.cancel()
+                    raise
     except KeyboardInterrupt:
         interrupted = True
         log(f"[{experiment.name}] interrupted: keeping {len(results)} finished episode(s)")
+    results.sort(key=lambda result: result["episode"])
     metrics = experiment.metrics(results) if results else {}
     metrics["episodes"] = len(results)
     atomic_write_json(out_dir / "metrics.json", metrics)
@@ -88,6 +108,20 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
         experiment.write_report(report, results, metrics)
     report.write()
     return RunResult(metrics, len(results), interrupted, out_dir)
+
+
+def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, episodes: int,
+                 recording: Path | None, log: Callable[[str], None] | None = None) -> dict:
+    """One episode with its recorder; ``log`` None (in a worker process): progress to stderr."""
+    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    recorder = Recorder(recording)
+    try:
+        result = experiment.run_episode(config, episode_seed(seed, episode), recorder,
+                                        lambda text: log(f"[{experiment.name}] episode {episode + 1}/{episodes}: {text}"))
+    finally:
+        recorder.close()
+    result["episode"] = episode
+    return result
 
 
 def headline_table(experiment: Experiment, metrics: dict[str, float]) -> str:

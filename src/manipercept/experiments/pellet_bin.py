@@ -193,7 +193,10 @@ class PelletBinExperiment:
             cell = PelletBinCell(world, config.scene)
             initial = len(cell.bin_pellets())
             photos = [cell.photo(rng) for _ in range(config.noise_frames)]
-            threshold = noise_threshold([p.color for p in photos])
+            # Disturbance detection's pixel sizes were chosen at 1224 px across (0.29 mm a pixel on the heap).
+            scale = config.scene.camera_width / 1224.0
+            detection = {"blur_sigma_px": 2.0 * scale, "open_px": 2 * round(2.5 * scale) + 1, "grow_px": round(6 * scale)}
+            threshold = noise_threshold([p.color for p in photos], blur_sigma_px=detection["blur_sigma_px"])
             previous = photos[-1]
             slot, slots = 0, int(np.prod(config.scene.tray_slots))
             while cell.bin_pellets() and len(scans) < config.max_scans:
@@ -202,6 +205,8 @@ class PelletBinExperiment:
                 T_world_laser = scan.T_world_flange[scan.profile_index] @ head.T_flange_laser
                 points = np.einsum("nij,nj->ni", T_world_laser[:, :3, :3], scan.points_laser) + T_world_laser[:, :3, 3]
                 T_world_camera = previous.T_world_flange @ head.T_flange_camera
+                if not scans:  # a first call also loads numba's and Open3D's code: time the scan, not that
+                    pipeline.process(points, previous.color, head.intrinsics, T_world_camera)
                 start = time.perf_counter_ns()
                 result = pipeline.process(points, previous.color, head.intrinsics, T_world_camera)
                 segmentation_ms = (time.perf_counter_ns() - start) / 1e6
@@ -226,14 +231,18 @@ class PelletBinExperiment:
                         continue
                     match = scored.truth_of[index]
                     target = None if match is None else truth[match]
+                    # How far earlier picks of this scan moved the target: what disturbance detection is for.
+                    moved_mm = (np.nan if target is None else
+                                float(np.linalg.norm(cell.world.pose(target.body_id)[:3, 3]
+                                                     - poses_at_scan[target.body_id]) * 1e3))
                     outcome = cell.pick(estimate.surface_point, approach.adjusted_normal, estimate.axis,
                                         slot % slots)
                     slot += outcome.success
-                    picks.append({"success": outcome.success, "cause": _cause(outcome, target, estimate, poses_at_scan,
-                                                                              cell),
+                    picks.append({"success": outcome.success, "cause": _cause(outcome, target, estimate, moved_mm),
+                                  "moved_before_mm": moved_mm, "suction": outcome.cause,
                                   "cycle_s": outcome.cycle_s, "surface": estimate.surface})
                     after = cell.photo(rng)
-                    deleted |= disturbed_mask(previous.color, after.color, threshold)
+                    deleted |= disturbed_mask(previous.color, after.color, threshold, **detection)
                     previous = after
                     if not cell.bin_pellets():
                         break
@@ -344,14 +353,14 @@ def _footprint(estimate, radius: float) -> np.ndarray:
     return np.vstack([estimate.surface_point, ring])
 
 
-def _cause(outcome, target, estimate, poses_at_scan: dict[int, np.ndarray], cell) -> str:
-    """The failure cause as Section V-B counts them ("ok" for a success)."""
+def _cause(outcome, target, estimate, moved_before_mm: float) -> str:
+    """The failure cause as Section V-B counts them ("ok" for a success): "disturbance" when an
+    earlier pick of the scan had moved the target more than 2 mm and the detection missed it."""
     if outcome.success:
         return "ok"
     if target is None:
         return "segmentation"
-    moved = np.linalg.norm(cell.world.pose(target.body_id)[:3, 3] - poses_at_scan[target.body_id]) > 0.002
-    if moved and outcome.cause.startswith("suction"):
+    if moved_before_mm > 2.0:
         return "disturbance"
     facing_top = abs(float(np.dot(estimate.approach_normal, target.axis))) > np.cos(np.radians(30.0))
     if (estimate.surface == "flat") != facing_top:

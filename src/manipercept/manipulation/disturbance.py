@@ -6,6 +6,12 @@ them are deleted (back projection, Section II-B), so the next pick of the same s
 aim at a pellet that was pushed. The noise threshold comes from repeated images of an
 unchanged scene (the paper's Fig. 9a): a high percentile of the absolute differences of
 image pairs, over the whole image or per pixel.
+
+Both images are smoothed (Gaussian, ``blur_sigma_px``) before they are differenced, the
+threshold's frames as well: a black pellet that slides over black pellets changes the image by
+a few grey levels over hundreds of pixels, below the per-pixel noise but well above the noise
+of the smoothed image (sigma 2 px divides white noise by about 7). In the 125-pellet bin,
+pellets pushed 2.5 mm were caught 68 % of the time without it.
 """
 
 from __future__ import annotations
@@ -19,14 +25,17 @@ from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, invert
 
 
-def to_grey(image: np.ndarray) -> np.ndarray:
-    """(H, W) float32 intensities of an (H, W) grey or (H, W, 3) RGB image."""
+def smoothed_grey(image: np.ndarray, blur_sigma_px: float) -> np.ndarray:
+    """(H, W) float32 intensities of an (H, W) grey or (H, W, 3) RGB image, Gaussian-smoothed
+    (``blur_sigma_px`` 0: not smoothed)."""
     if image.ndim == 3:
         image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
-    return image.astype(np.float32)
+    grey = image.astype(np.float32)
+    return cv2.GaussianBlur(grey, (0, 0), blur_sigma_px) if blur_sigma_px > 0 else grey
 
 
-def noise_threshold(frames: Sequence[np.ndarray], percentile: float = 99.9, per_pixel: bool = False) -> np.ndarray:
+def noise_threshold(frames: Sequence[np.ndarray], percentile: float = 99.9, per_pixel: bool = False,
+                    blur_sigma_px: float = 2.0) -> np.ndarray:
     """Difference threshold from images of an unchanged scene from one pose.
 
     Args:
@@ -34,13 +43,14 @@ def noise_threshold(frames: Sequence[np.ndarray], percentile: float = 99.9, per_
         percentile: of |I_k+1 - I_k| over consecutive pairs that counts as noise.
         per_pixel: one threshold per pixel (over the pairs; needs many frames, e.g. where
             sensor noise grows with brightness) instead of one for the image.
+        blur_sigma_px: smoothing before differencing; the same as :func:`disturbed_mask`'s.
 
     Returns:
         A 0-d float32 array, or (H, W) float32 with ``per_pixel``; it broadcasts against images.
     """
     if len(frames) < 2:
         raise ValueError("a noise threshold needs at least two frames")
-    grey = [to_grey(frame) for frame in frames]
+    grey = [smoothed_grey(frame, blur_sigma_px) for frame in frames]
     differences = np.abs(np.diff(np.stack(grey), axis=0))  # (K - 1, H, W)
     if per_pixel:
         return np.percentile(differences, percentile, axis=0).astype(np.float32)
@@ -48,20 +58,23 @@ def noise_threshold(frames: Sequence[np.ndarray], percentile: float = 99.9, per_
 
 
 def disturbed_mask(before: np.ndarray, after: np.ndarray, threshold: np.ndarray | float,
-                   open_px: int = 3, grow_px: int = 2) -> np.ndarray:
+                   open_px: int = 5, grow_px: int = 6, blur_sigma_px: float = 2.0) -> np.ndarray:
     """Pixels that changed between two images of the scene from one pose.
 
     Args:
         before: (H, W) grey or (H, W, 3) RGB image taken before the pick.
         after: the same after the pick.
         threshold: from :func:`noise_threshold`, scalar or (H, W).
-        open_px: side of the square opening that removes isolated noise pixels (0 = none).
+        open_px: side of the square opening that removes noise (smoothed noise comes in blobs of
+            a few pixels; 0 = none).
         grow_px: dilation of what is left, so a moved pellet's soft rim is covered.
+        blur_sigma_px: smoothing before differencing; the same as the threshold's.
 
     Returns:
         (H, W) bool mask of disturbed pixels.
     """
-    changed = (np.abs(to_grey(after) - to_grey(before)) > threshold).astype(np.uint8)
+    changed = (np.abs(smoothed_grey(after, blur_sigma_px) - smoothed_grey(before, blur_sigma_px))
+               > threshold).astype(np.uint8)
     if open_px > 1:
         changed = cv2.morphologyEx(changed, cv2.MORPH_OPEN, np.ones((open_px, open_px), np.uint8))
     if grow_px > 0:

@@ -91,6 +91,10 @@ class PelletBinSceneConfig:
     scan_profiles: profiles in one sweep across the bin.
     scan_height: the laser above the bin's rim during the sweep.
     scan_margin: the sweep starts and ends this far beyond the inner walls.
+    scan_sweeps: 1 sweeps across the bin once (the paper); 2 sweeps back with the head turned
+        half round, so the scanner's receiver looks from the other side: a triangulation
+        sensor's receiver shadows (beside the walls, in the heap's pits) fall on opposite sides
+        in the two sweeps.
     laser_offset, laser_misalignment_deg: the scanner's true position on the flange and its
         (x, y, z) Euler rotation off the nominal axes, which are the flange's: the laser line
         along the flange x, the receiver along +y, away from the rod (its rays never pass it).
@@ -146,6 +150,7 @@ class PelletBinSceneConfig:
     scan_profiles: int = 300
     scan_height: float = 0.25
     scan_margin: float = 0.02
+    scan_sweeps: int = 2
     laser_offset: tuple[float, float, float] = (0.0, 0.08, 0.03)
     laser_squint_deg: float = 20.0
     laser_misalignment_deg: tuple[float, float, float] = (0.8, -0.5, 1.2)
@@ -182,7 +187,7 @@ def default_suction() -> SuctionConfig:
 
 @dataclass(frozen=True)
 class PelletScan:
-    """One sweep of the laser scanner across the bin; arrays per measured point unless noted.
+    """One scan of the bin (one sweep of the laser scanner, or two); arrays per measured point unless noted.
 
     Attributes:
         points_laser: (N, 3) float64 noisy points in the laser frame of their profile.
@@ -682,7 +687,8 @@ class PelletBinCell:
 
     # -- sensors ---------------------------------------------------------------------------------
     def scan(self, rng: np.random.Generator) -> PelletScan:
-        """Sweeps the laser line (along the bin's long side) across the bin; returns to home.
+        """Sweeps the laser line (along the bin's long side) across the bin, and back with the
+        head turned half round when ``scan_sweeps`` is 2; returns to home.
 
         The arm is set kinematically to each profile's IK solution (no physics step, so the heap
         is untouched); the flange pose reported is the arm's forward kinematics there. All
@@ -699,14 +705,17 @@ class PelletBinCell:
         # Program the flange with the nominal mounting, as a robot program would: the laser
         # looking straight down, whatever its lean on the flange.
         T_laser_flange = invert(sensor_mount(cfg.laser_offset, cfg.laser_squint_deg))
+        half_turn = np.diag([-1.0, -1.0, 1.0])  # about the vertical
+        sweeps = [(TOOL_DOWN, laser_y), (half_turn @ TOOL_DOWN, laser_y[::-1])][:cfg.scan_sweeps]
         poses = []
-        for y in laser_y:
-            T_world_flange = make_T(TOOL_DOWN, [cfg.bin_center_xy[0], y, laser_z]) @ T_laser_flange
-            q = arm.solve_ik(T_world_flange)
-            if q is None:
-                raise UnreachableError(f"scan pose at laser y = {y:.3f} is out of reach")
-            self._teleport_arm(q)
-            poses.append(arm.T_world_flange())
+        for R_world_laser, path_y in sweeps:
+            for y in path_y:
+                T_world_flange = make_T(R_world_laser, [cfg.bin_center_xy[0], y, laser_z]) @ T_laser_flange
+                q = arm.solve_ik(T_world_flange)
+                if q is None:
+                    raise UnreachableError(f"scan pose at laser y = {y:.3f} is out of reach")
+                self._teleport_arm(q)
+                poses.append(arm.T_world_flange())
         T_world_flange = np.array(poses)
         sim = self._sweep(T_world_flange @ self.T_flange_laser, rng)
         self._teleport_arm(self.home)
