@@ -240,7 +240,12 @@ class PelletBinExperiment:
                     slot += outcome.success
                     picks.append({"success": outcome.success, "cause": _cause(outcome, target, estimate, moved_mm),
                                   "moved_before_mm": moved_mm, "suction": outcome.cause,
-                                  "cycle_s": outcome.cycle_s, "surface": estimate.surface})
+                                  "cycle_s": outcome.cycle_s, "surface": estimate.surface, "status": estimate.status,
+                                  "confidence": estimate.confidence, "num_points": estimate.num_points,
+                                  "tilt_deg": float(np.degrees(np.arccos(np.clip(approach.adjusted_normal[2], -1, 1)))),
+                                  "reroute_deg": float(np.degrees(np.arccos(np.clip(
+                                      approach.adjusted_normal @ estimate.approach_normal, -1, 1)))),
+                                  **_aim_errors(estimate, target)})
                     after = cell.photo(rng)
                     deleted |= disturbed_mask(previous.color, after.color, threshold, **detection)
                     previous = after
@@ -351,6 +356,24 @@ def _footprint(estimate, radius: float) -> np.ndarray:
     angles = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
     ring = estimate.surface_point + radius * (np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v)
     return np.vstack([estimate.surface_point, ring])
+
+
+def _aim_errors(estimate, target) -> dict[str, float]:
+    """The estimate against the truth at scan time (the report's diagnostics, not the robot's):
+    centre and axis errors, and how far the pick line passes from the true axis (a side's seal
+    and tilt depend on it)."""
+    if target is None:
+        return {"centre_error_mm": float("nan"), "axis_error_deg": float("nan"), "aim_offset_mm": float("nan")}
+    offset = estimate.surface_point - target.centre
+    normal = estimate.approach_normal / np.linalg.norm(estimate.approach_normal)
+    across = np.cross(normal, target.axis)
+    if np.linalg.norm(across) > 0.5:  # a side: the pick line's closest approach to the true axis
+        aim = abs(float(offset @ across)) / float(np.linalg.norm(across))
+    else:  # a face: the pick point's distance from the face's centre, across the axis
+        aim = float(np.linalg.norm(offset - (offset @ target.axis) * target.axis))
+    return {"centre_error_mm": float(np.linalg.norm(estimate.centre - target.centre) * 1e3),
+            "axis_error_deg": float(np.degrees(rotation_angle_between_axes(estimate.axis, target.axis))),
+            "aim_offset_mm": aim * 1e3}
 
 
 def _cause(outcome, target, estimate, moved_before_mm: float) -> str:

@@ -71,6 +71,10 @@ class PelletBinSceneConfig:
     pellet_density: kg/m^3 (a plastic pellet weighs about 2 g).
     pellet_friction, pellet_rolling_friction: PyBullet lateral and rolling friction; rolling
         friction keeps lying pellets from rolling off the heap.
+    solver_iterations: PyBullet's constraint solver iterations. At its default 50 a woken heap
+        creeps (solver jitter, 0.42 mm mean and 3.9 mm at most in 0.5 s): the rod's approach
+        wakes the pellets near it and the target slides 1 mm or more from under the cup. 100
+        cut that to 0.10 / 0.60 mm, for 37 % more time per step of an awake heap.
     bin_center_xy: centre of the bin on the floor.
     bin_inner_size: inner (x, y) size of the bin.
     bin_wall_height: wall height above the bin's inner floor.
@@ -126,6 +130,7 @@ class PelletBinSceneConfig:
     pellet_density: float = 1200.0
     pellet_friction: float = 1.0
     pellet_rolling_friction: float = 0.002
+    solver_iterations: int = 100
     bin_center_xy: tuple[float, float] = (0.6, 0.0)
     bin_inner_size: tuple[float, float] = (0.22, 0.18)
     bin_wall_height: float = 0.10
@@ -497,6 +502,7 @@ class PelletBinCell:
         self.config = cfg = config or PelletBinSceneConfig()
         self._c = world.client
         rng = world.rng
+        p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, physicsClientId=self._c)
         floor_id = world.add_plane()
         self.floor_z = cfg.bin_floor_thickness
         self.rim_z = self.floor_z + cfg.bin_wall_height
