@@ -105,8 +105,8 @@ class PelletEstimate:
 
     Attributes:
         centre: (3,) the pellet's centre (on its axis, halfway between the faces), metres.
-        surface_point: (3,) the pick point on the visible surface (the patch's centroid on
-            the fitted surface), metres.
+        surface_point: (3,) the pick point on the visible surface, metres: a qualified top's
+            fitted circle centre, else the patch's centroid on the fitted surface.
         axis: (3,) unit pellet axis, pointing toward the sensor's side.
         approach_normal: (3,) unit surface normal at ``surface_point``, out of the surface
             toward the sensor.
@@ -264,7 +264,10 @@ def _top_estimate(patch: np.ndarray, scene: _Scene, centroid: np.ndarray, vector
         top_centre = centroid
     confidence = _confidence(extent, np.array([diameter, diameter]), float(np.sqrt(np.mean(residual ** 2))),
                              float(normal @ scene.toward), status)
-    return PelletEstimate(top_centre - 0.5 * pellet.height_mid * normal, centroid, normal, normal, "flat",
+    # The cup seals with the most margin on the face's centre; on a face seen only in part
+    # (occluded), the centroid keeps it on what was seen.
+    pick_point = top_centre if status == "qualified" else centroid
+    return PelletEstimate(top_centre - 0.5 * pellet.height_mid * normal, pick_point, normal, normal, "flat",
                           status, confidence, extent, len(face))
 
 

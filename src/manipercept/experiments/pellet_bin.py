@@ -7,7 +7,8 @@ scan -> photo -> segmentation and poses (Algorithms 1-2) -> approachability and 
 -> picks in order, each followed by a photo: pixels that changed beyond the noise threshold
 learned from repeated photos delete the range points behind them, so candidates on disturbed
 pellets are dropped without a new scan; a new scan when no candidate is left; a shake when a
-scan's yield is low.
+scan's yield is low. Candidates wait (for a later scan or a shake) when their approach is
+steep, their patch stayed merged after the image step, or suction already failed there.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ from manipercept.viz.recording import Recorder
 PAPER = {"visible_localized_fraction": 0.70, "pick_success_rate": 0.93, "calibration_projection_error_mm": 1.2,
          "scan_segmentation_ms_median": 300.0}
 LOCALIZED_MM, LOCALIZED_DEG, VISIBLE = 2.0, 5.0, 0.4
+# A candidate this close to where suction failed since the last shake is the same pellet, seen
+# the same way: trying again fails again (the full bin of seed 0 tried one merged top 5 times).
+FAILED_RADIUS_M = 0.003
 
 
 @dataclass(frozen=True)
@@ -54,7 +58,8 @@ class PelletBinConfig:
     max_approach_tilt_deg: steeper approaches (after re-routing) wait for a later scan: the
         arm's wrist, not the rod, is what hits the walls or runs out of reach there.
         (50 pellets, seed 3: pick success 0.60 at 90 deg, 0.72 at 40, 0.85 at 32, 0.86 at 25;
-        the bin cleared in each).
+        the bin cleared in each. The full bin of seed 0 at 30 deg: 6 collisions in 148 picks,
+        all between 24 and 29 deg.)
     """
 
     scene: PelletBinSceneConfig = field(default_factory=PelletBinSceneConfig)
@@ -65,7 +70,7 @@ class PelletBinConfig:
     noise_frames: int = 3
     max_scans: int = 60
     low_yield: int = 2
-    max_approach_tilt_deg: float = 30.0
+    max_approach_tilt_deg: float = 25.0
 
 
 @dataclass(frozen=True)
@@ -187,7 +192,10 @@ class PelletBinExperiment:
         head = calibrate_head(config)
         pipeline = PelletBinPipeline(dataclasses.replace(config.pipeline, bin_geometry=bin_geometry(config.scene)))
         rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
-        scans, picks, skipped = [], [], {"collision avoided": 0, "not graspable": 0, "disturbed": 0, "too steep": 0}
+        scans, picks = [], []
+        skipped = {"collision avoided": 0, "not graspable": 0, "merged": 0, "disturbed": 0, "too steep": 0,
+                   "failed there": 0}
+        failed_at: list[np.ndarray] = []  # where suction failed since the last shake
         min_up = np.cos(np.radians(config.max_approach_tilt_deg))
         with World(seed) as world:
             cell = PelletBinCell(world, config.scene)
@@ -222,12 +230,18 @@ class PelletBinExperiment:
                     if not graspable:
                         skipped["not graspable"] += 1
                         continue
+                    if estimate.status == "merged":
+                        skipped["merged"] += 1  # the image did not split it: the pose is of no one pellet
+                        continue
                     if approach.adjusted_normal[2] < min_up:
                         skipped["too steep"] += 1
                         continue
                     if not delete_disturbed_points(_footprint(estimate, config.pipeline.pellet.radius), deleted,
                                                    head.intrinsics, T_world_camera).all():
                         skipped["disturbed"] += 1  # its range points were deleted: wait for a new scan
+                        continue
+                    if any(np.linalg.norm(estimate.surface_point - point) < FAILED_RADIUS_M for point in failed_at):
+                        skipped["failed there"] += 1  # the same estimate again: wait for a shake
                         continue
                     match = scored.truth_of[index]
                     target = None if match is None else truth[match]
@@ -238,6 +252,8 @@ class PelletBinExperiment:
                     outcome = cell.pick(estimate.surface_point, approach.adjusted_normal, estimate.axis,
                                         slot % slots)
                     slot += outcome.success
+                    if outcome.cause.startswith("suction"):
+                        failed_at.append(np.asarray(estimate.surface_point))
                     picks.append({"success": outcome.success, "cause": _cause(outcome, target, estimate, moved_mm),
                                   "moved_before_mm": moved_mm, "suction": outcome.cause,
                                   "cycle_s": outcome.cycle_s, "surface": estimate.surface, "status": estimate.status,
@@ -262,6 +278,7 @@ class PelletBinExperiment:
                 if scan_yield < config.low_yield and cell.bin_pellets():
                     cell.shake(rng)
                     previous = cell.photo(rng)
+                    failed_at.clear()
             left = len(cell.bin_pellets())
         return {"initial": initial, "left": left, "scans": scans, "picks": picks, "skipped": skipped,
                 "calibration": {"projection_error_mm": head.projection_error_mm,
