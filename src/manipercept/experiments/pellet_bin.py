@@ -38,6 +38,9 @@ from manipercept.viz.recording import Recorder
 
 PAPER = {"visible_localized_fraction": 0.70, "pick_success_rate": 0.93, "calibration_projection_error_mm": 1.2,
          "scan_segmentation_ms_median": 300.0}
+# Section V-B's shares of the 1200 picks ("surface misclassified": picked, orientation missed).
+PAPER_OUTCOMES = {"ok": "93 %", "surface misclassified": "2 %", "segmentation": "2 %",
+                  "disturbance": "3 % (with suction)", "suction": "3 % (with disturbance)"}
 LOCALIZED_MM, LOCALIZED_DEG, VISIBLE = 2.0, 5.0, 0.4
 # A candidate this close to where suction failed since the last shake is the same pellet, seen
 # the same way: trying again fails again (the full bin of seed 0 tried one merged top 5 times).
@@ -348,10 +351,15 @@ class PelletBinExperiment:
         causes: dict[str, int] = {}
         for pick in picks:
             causes[pick["cause"]] = causes.get(pick["cause"], 0) + 1
+        rows = [[cause, count, f"{100.0 * count / len(picks):.1f} %", PAPER_OUTCOMES.get(cause, "-")]
+                for cause, count in sorted(causes.items(), key=lambda item: -item[1])]
+        report.table(["pick outcome", "picks", "share", "paper (1200 picks)"], rows)
+        skipped: dict[str, int] = {}
         for episode in episodes:
-            for cause, count in episode["skipped"].items():
-                causes[f"skipped: {cause}"] = causes.get(f"skipped: {cause}", 0) + count
-        report.table(["outcome", "count"], sorted(causes.items(), key=lambda item: -item[1]))
+            for reason, count in episode["skipped"].items():
+                skipped[reason] = skipped.get(reason, 0) + count
+        report.table(["candidate skipped (waits for a later scan or a shake)", "count"],
+                     sorted(skipped.items(), key=lambda item: -item[1]))
         report.table(["measure", "here", "paper"], [
             ["pick success rate", metrics["pick_success_rate"], PAPER["pick_success_rate"]],
             ["picks attempted", metrics["picks_attempted"], 1200],
