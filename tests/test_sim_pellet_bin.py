@@ -235,3 +235,13 @@ def test_shaking_moves_the_heap_and_keeps_it_in_the_bin():
         assert after.keys() == before.keys()
         moved = [np.linalg.norm(after[b] - before[b]) for b in before]
         assert np.median(moved) > 2 * MM
+
+
+def test_a_full_tray_is_swapped_for_an_empty_one(empty_cell):
+    cell = empty_cell
+    tray = np.array([*cell.config.tray_center_xy, 0.0])
+    body = cell.add_pellet(make_T(None, tray + [0.0, 0.0, cell._tray_floor_z + H / 2 + 0.001]), R, H)
+    cell.settle(0.3)
+    assert cell.in_tray(body)
+    assert cell.swap_tray() == 1
+    assert not cell.in_tray(body) and not cell.in_bin(body)

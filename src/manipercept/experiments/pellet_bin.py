@@ -63,6 +63,9 @@ class PelletBinConfig:
         (50 pellets, seed 3: pick success 0.60 at 90 deg, 0.72 at 40, 0.85 at 32, 0.86 at 25;
         the bin cleared in each. The full bin of seed 0 at 30 deg: 6 collisions in 148 picks,
         all between 24 and 29 deg.)
+    min_confidence: estimates less confident than this wait for a later scan, unless none in the
+        scan reaches it (4 bins of seed 0, 531 picks: success 0.31 below 0.7, 0.81 at 0.7-0.8,
+        0.93 at 0.8-0.9, 0.975 above).
     """
 
     scene: PelletBinSceneConfig = field(default_factory=PelletBinSceneConfig)
@@ -74,6 +77,7 @@ class PelletBinConfig:
     max_scans: int = 60
     low_yield: int = 2
     max_approach_tilt_deg: float = 25.0
+    min_confidence: float = 0.8
 
 
 @dataclass(frozen=True)
@@ -196,8 +200,8 @@ class PelletBinExperiment:
         pipeline = PelletBinPipeline(dataclasses.replace(config.pipeline, bin_geometry=bin_geometry(config.scene)))
         rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
         scans, picks = [], []
-        skipped = {"collision avoided": 0, "not graspable": 0, "merged": 0, "disturbed": 0, "too steep": 0,
-                   "failed there": 0}
+        skipped = {"collision avoided": 0, "not graspable": 0, "low confidence": 0, "merged": 0, "disturbed": 0,
+                   "too steep": 0, "failed there": 0}
         failed_at: list[np.ndarray] = []  # where suction failed since the last shake
         min_up = np.cos(np.radians(config.max_approach_tilt_deg))
         with World(seed) as world:
@@ -224,6 +228,9 @@ class PelletBinExperiment:
                 scored = score_scan(result.pellets, truth)
                 poses_at_scan = {t.body_id: t.centre for t in truth}
                 deleted = np.zeros(previous.color.shape[:2], bool)
+                # With no estimate above the confidence gate the best there is goes (no waiting forever).
+                gate = config.min_confidence if any(e.confidence >= config.min_confidence
+                                                    for e in result.pellets) else 0.0
                 yield_before = len([p for p in picks if p["success"]])
                 for index, (estimate, approach, graspable) in enumerate(zip(result.pellets, result.approach,
                                                                             result.graspable)):
@@ -232,6 +239,9 @@ class PelletBinExperiment:
                         continue
                     if not graspable:
                         skipped["not graspable"] += 1
+                        continue
+                    if estimate.confidence < gate:
+                        skipped["low confidence"] += 1
                         continue
                     if estimate.status == "merged":
                         skipped["merged"] += 1  # the image did not split it: the pose is of no one pellet
@@ -255,6 +265,8 @@ class PelletBinExperiment:
                     outcome = cell.pick(estimate.surface_point, approach.adjusted_normal, estimate.axis,
                                         slot % slots)
                     slot += outcome.success
+                    if outcome.success and slot % slots == 0:
+                        cell.swap_tray()  # full: the next pellet would land on one already placed
                     if outcome.cause.startswith("suction"):
                         failed_at.append(np.asarray(estimate.surface_point))
                     picks.append({"success": outcome.success, "cause": _cause(outcome, target, estimate, moved_mm),

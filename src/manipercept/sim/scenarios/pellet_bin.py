@@ -674,6 +674,16 @@ class PelletBinCell:
         inside = np.abs(position[:2] - np.asarray(self.config.tray_center_xy)) < self._tray_half
         return bool(np.all(inside) and self._tray_floor_z <= position[2] <= self._tray_rim_z + 0.01)
 
+    def swap_tray(self) -> int:
+        """Takes the full tray away and puts an empty one in its place (the pellets on it go to a
+        shelf far from the cell, where they stay still); returns how many went."""
+        full = [b for b in self.pellet_ids if self.in_tray(b)]
+        for k, body in enumerate(full):
+            p.resetBasePositionAndOrientation(body, [5.0 + 0.03 * (k % 30), 0.03 * (k // 30), 0.01], [0, 0, 0, 1],
+                                              physicsClientId=self._c)
+            p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self._c)
+        return len(full)
+
     def bin_pellets(self) -> list[int]:
         """Ids of the pellets in the bin now."""
         return [b for b in self.pellet_ids if self.in_bin(b)]
