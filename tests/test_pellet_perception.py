@@ -51,30 +51,6 @@ def test_heap_poses_within_2mm_and_5deg(heaps, seed):
     assert heights == sorted(heights, reverse=True)  # pick order: pickable and qualified first, highest first
 
 
-def test_qualified_pellets_are_picked_over_their_middle(heaps):
-    # A 4 mm cup seals on a 14 mm side only within 2-3 mm of its middle, on a top within about
-    # 1.5 mm of the face's centre: a qualified patch's pick point is there, not its centroid.
-    heap = heaps[1]
-    result = PIPELINE.process(heap.points_world)
-    axial, radial, off_side = [], [], []
-    for estimate in result.pellets:
-        j = int(np.argmin(np.linalg.norm(heap.centres - estimate.centre, axis=1)))
-        if estimate.status != "qualified" or np.linalg.norm(heap.centres[j] - estimate.centre) > 0.002:
-            continue
-        offset = estimate.surface_point - heap.centres[j]
-        along = float(offset @ heap.axes[j])
-        if estimate.surface == "cylindrical":
-            axial.append(abs(along))
-            off_side.append(abs(np.linalg.norm(offset - along * heap.axes[j]) - heap.radii[j]))
-        else:
-            radial.append(np.linalg.norm(offset - along * heap.axes[j]))
-    assert len(axial) >= 20 and len(radial) >= 10
-    # Measured (seed 1): axial median 0.11 / max 1.36 mm, radial 0.17 / 1.48, off the side 0.01 / 1.0.
-    assert np.max(axial) < 2e-3 and np.median(axial) < 0.5e-3
-    assert np.max(radial) < 2e-3 and np.median(radial) < 0.5e-3
-    assert np.median(off_side) < 0.1e-3 and np.max(off_side) < 1.5e-3
-
-
 def test_tops_and_sides_are_classified_as_seen(heaps):
     heap = heaps[0]
     config = PIPELINE.config

@@ -105,9 +105,8 @@ class PelletEstimate:
 
     Attributes:
         centre: (3,) the pellet's centre (on its axis, halfway between the faces), metres.
-        surface_point: (3,) the pick point on the visible surface, metres: on a qualified
-            patch over the pellet's middle (a top's fitted circle centre, a side's crown over
-            the centre), else the patch's centroid on the fitted surface.
+        surface_point: (3,) the pick point on the visible surface, metres: a qualified top's
+            fitted circle centre, else the patch's centroid on the fitted surface.
         axis: (3,) unit pellet axis, pointing toward the sensor's side.
         approach_normal: (3,) unit surface normal at ``surface_point``, out of the surface
             toward the sensor.
@@ -388,10 +387,6 @@ def _side_estimate(patch: np.ndarray, scene: _Scene, axis: np.ndarray, approach:
     confidence = _confidence(extent, np.array([pellet.height_mid, 2 * pellet.radius]), rms,
                              float(approach @ scene.toward), status)
     centre = on_axis + 0.5 * (t_low + t_high) * axis
-    if status == "qualified":
-        # Over the middle, not the patch's centroid: a 4 mm cup on a 14 mm side seals only
-        # within 2-3 mm of the middle (its rim runs over the end beyond that).
-        surface_point = centre + radius * approach
     return PelletEstimate(centre, surface_point, axis, approach, "cylindrical", status, confidence, extent, len(grown))
 
 
