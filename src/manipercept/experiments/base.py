@@ -48,9 +48,13 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(__import__("numpy").random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 
+def log_to_stderr(line: str) -> None:
+    """Progress lines (a module function, so worker processes can be handed it)."""
+    print(line, file=sys.stderr, flush=True)
+
+
 def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: Path, record: bool = True,
-        log: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True),
-        jobs: int = 1) -> RunResult:
+        log: Callable[[str], None] = log_to_stderr, jobs: int = 1) -> RunResult:
     """Runs episodes, keeping each finished one; Ctrl-C ends the run with the episodes done.
 
     Writes ``config.json`` first, then ``episodes.jsonl`` as episodes finish, then
@@ -60,6 +64,7 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
         jobs: episodes run at once, each in its own process (``spawn``: PyBullet and the
             thread pools start clean). The results do not depend on it: each episode has its
             own seed and world; a per-run cache (a calibration) is rebuilt once per process.
+            Workers write their progress to stderr, not to ``log``.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out_dir / "config.json", {"scenario": experiment.name, "episodes": episodes, "seed": seed,
@@ -85,8 +90,8 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
             with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(_run_episode, experiment, config, seed, episode, episodes, recording[episode])
-                           for episode in range(episodes)]
+                futures = [pool.submit(_run_episode, experiment, config, seed, episode, episodes, recording[episode],
+                                       log_to_stderr) for episode in range(episodes)]
                 try:
                     for future in as_completed(futures):
                         keep(future.result())
@@ -111,9 +116,8 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
 
 
 def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, episodes: int,
-                 recording: Path | None, log: Callable[[str], None] | None = None) -> dict:
-    """One episode with its recorder; ``log`` None (in a worker process): progress to stderr."""
-    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+                 recording: Path | None, log: Callable[[str], None]) -> dict:
+    """One episode with its recorder (``recording`` None: none)."""
     recorder = Recorder(recording)
     try:
         result = experiment.run_episode(config, episode_seed(seed, episode), recorder,
