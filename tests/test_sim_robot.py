@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from manipercept.core.se3 import make_T, rotation_angle, rotation_from_axis_angle
@@ -159,6 +160,35 @@ def test_suction_fails_seal_on_a_strongly_curved_sphere(world):
     result = cup.activate(world)
     assert not result.success and result.cause == "seal"
     assert result.seal_error_m > cup.config.seal_tolerance
+
+
+def cup_on_box_beside(world: World, low: float, high: float, inset: float) -> tuple[SuctionGripper, int]:
+    """A cup resting 2.5 mm above a box top and a fixed plate beside its +x rim ray, spanning
+    ``low`` to ``high`` along the cup axis from the face (negative: behind the face), its near
+    face ``inset`` inside the rim radius; the plate does not push the cup (as a pellet the
+    solver lets overlap the wall)."""
+    arm, cup = suction_setup(world)
+    world.add_box([0.04, 0.04, 0.03], make_T(None, [0.5, 0.0, 0.03]), mass=0.3)
+    world.settle(0.2)
+    approach(world, arm, cup.T_flange_tcp, make_T(DOWN, [0.5, 0.0, 0.0625]))
+    T = cup.T_world_tcp()
+    face_z, rim_x = T[2, 3], T[0, 3] + cup.config.cup_radius
+    plate = world.add_box([0.005, 0.003, (high - low) / 2],
+                          make_T(None, [rim_x - inset + 0.005, T[1, 3], face_z - (low + high) / 2]), mass=0.0)
+    p.setCollisionFilterPair(plate, cup.body_id, -1, -1, 0, physicsClientId=world.client)
+    return cup, plate
+
+
+def test_suction_seals_with_a_body_leaning_on_the_cup_wall_above_the_face(world):
+    cup, _ = cup_on_box_beside(world, low=-0.015, high=-0.001, inset=0.0002)
+    result = cup.activate(world)
+    assert result.success, result
+
+
+def test_suction_fails_seal_with_a_body_under_the_rim(world):
+    cup, _ = cup_on_box_beside(world, low=0.0005, high=0.0015, inset=0.002)
+    result = cup.activate(world)
+    assert not result.success and result.cause == "seal"
 
 
 def test_suction_fails_load_when_too_heavy_and_no_contact_in_the_air(world):

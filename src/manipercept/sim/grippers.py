@@ -204,18 +204,33 @@ class SuctionGripper:
         return cfg.contact_distance + 2 * cfg.cup_radius * np.tan(cfg.max_tilt_rad) + 2 * cfg.seal_tolerance
 
     def _cast_rays(self, T_world_tcp: np.ndarray) -> list[tuple[int, int, float, np.ndarray] | None]:
-        """Per ray: (body, link, distance beyond the cup face, normal_world) or None for a miss."""
+        """Per ray: (body, link, distance beyond the cup face, normal_world) or None for a miss.
+
+        The rays start inside the cup so a face pressed slightly into the surface still sees it.
+        A rim ray runs along the cup's wall, so its first hit can also be a body resting against
+        the wall above the face (the solver lets it overlap the wall by a hair): a rim ray whose
+        first hit is another body than the centre's, behind the face plane, is cast again from
+        the face, where the rim meets the surface. A body reaching past the face under the rim
+        is still hit and still breaks the seal.
+        """
         grid = self._ray_grid()
-        # Start inside the cup so a face pressed slightly into the surface still sees it.
-        start, end = -self.config.cup_length / 2, self._probe_length()
+        hits = self._cast_from(T_world_tcp, grid, -self.config.cup_length / 2)
+        centre = hits[0]
+        beside = [i for i, hit in enumerate(hits) if i > 0 and hit is not None and centre is not None
+                  and hit[:2] != centre[:2] and hit[2] < 0.0]
+        if beside:
+            for i, hit in zip(beside, self._cast_from(T_world_tcp, grid[beside], 0.0)):
+                hits[i] = hit
+        return hits
+
+    def _cast_from(self, T_world_tcp: np.ndarray, grid: np.ndarray,
+                   start: float) -> list[tuple[int, int, float, np.ndarray] | None]:
+        """The rays at ``grid`` (cup face coordinates) from ``start`` along the axis to the probe's end."""
+        end = self._probe_length()
         starts = apply(T_world_tcp, np.column_stack([grid, np.full(len(grid), start)]))
         ends = apply(T_world_tcp, np.column_stack([grid, np.full(len(grid), end)]))
-        results = self._ray_test(starts, ends, ~_CUP_GROUP)
-        hits = []
-        for body_id, link_index, fraction, _, normal in results:
-            hits.append(None if body_id < 0 else
-                        (body_id, link_index, start + fraction * (end - start), np.asarray(normal)))
-        return hits
+        return [None if body_id < 0 else (body_id, link_index, start + fraction * (end - start), np.asarray(normal))
+                for body_id, link_index, fraction, _, normal in self._ray_test(starts, ends, ~_CUP_GROUP)]
 
     def _pybullet_ray_test(self, starts: np.ndarray, ends: np.ndarray, mask: int) -> list[tuple]:
         return p.rayTestBatch(starts.tolist(), ends.tolist(), collisionFilterMask=mask, physicsClientId=self._c)
