@@ -325,3 +325,16 @@ def test_axis_gate_keeps_a_stray_axis_out():
         tracker.update([estimate("rod", [0, 0, 0], axis=rail)], 0.1 * k)
     (rod,) = tracker.update([estimate("rod", [0, 0, 0], axis=100.0 * np.array([0.0, 1.0, 0.0]))], 0.3)
     assert np.allclose(rod.axis, rail)
+
+
+def test_axis_gate_lets_a_track_recover_from_stray_first_axes():
+    tracker = CentroidTracker(TrackerConfig(axis_gate_rad=0.05))
+    rail, across = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    for k in range(3):  # the rod first seen end-on: three heavy axes across the rail
+        tracker.update([estimate("rod", [0, 0, 0], axis=50.0 * across)], 0.1 * k)
+    for k in range(3, 7):  # then seen whole, any sign: the held axes outnumber and outweigh by the 4th
+        (rod,) = tracker.update([estimate("rod", [0, 0, 0], axis=(-1) ** k * 60.0 * rail)], 0.1 * k)
+        assert (abs(rod.axis @ across) > 0.999) == (k < 6)
+    assert abs(rod.axis @ rail) > 0.999
+    (rod,) = tracker.update([estimate("rod", [0, 0, 0], axis=500.0 * across)], 0.7)
+    assert abs(rod.axis @ rail) > 0.999  # the strays, now held, do not win back with one more

@@ -107,7 +107,8 @@ class TrackerConfig:
             (default: never within an episode).
         axis_gate_rad: once a track has 3 axes, an axis further than this from their mean is
             not added (a false positive or a confused label associated to the track would
-            pull a rod's axis); ``inf`` adds all (the paper has no axes).
+            pull a rod's axis) but held: when the held ones outnumber and outweigh the added
+            ones, they change places; ``inf`` adds all (the paper has no axes).
         undirected_extras: names of estimate extras that are undirected unit vectors (axes);
             they are averaged with their signs aligned to the track's current value.
         extent_percentile: the tracked extent is this percentile, per sorted side, of the OBB
@@ -208,14 +209,22 @@ class Track:
 
 class _RunningExtras:
     """Running means of one track's extras; undirected ones sign-aligned, weighted by their
-    length and reported with unit length."""
+    length and reported with unit length.
 
-    __slots__ = ("sums", "counts", "means")
+    An axis the gate keeps out is held, not dropped: when the held axes outnumber and outweigh
+    (length of their sign-aligned sum) the accepted ones, it was the track's first axes that
+    were strays (a rod first seen end-on, a confused label), and the two sets change places.
+    Without this, three stray axes at a track's start lock the gate on them for good (seed 0
+    of rail-block: a rod track kept a perpendicular axis over 255 observations).
+    """
+
+    __slots__ = ("sums", "counts", "means", "held")
 
     def __init__(self) -> None:
         self.sums: dict[str, np.ndarray] = {}
         self.counts: dict[str, int] = {}
         self.means: dict[str, np.ndarray] = {}
+        self.held: dict[str, tuple[np.ndarray, int]] = {}  # per axis: sum and count of the gated ones
 
     def add(self, extras: dict[str, np.ndarray], undirected: tuple[str, ...], gate_rad: float = math.inf) -> None:
         for name, value in extras.items():
@@ -231,21 +240,39 @@ class _RunningExtras:
                 if (gate_rad < math.pi / 2 and self.counts.get(name, 0) >= 3 and mean is not None
                         and mean.shape == value.shape):
                     if abs(float(np.dot(value.ravel(), mean.ravel()))) / norm < math.cos(gate_rad):
+                        self._hold(name, value)
                         continue
             total = self.sums.get(name)
             if total is None or total.shape != value.shape:
-                total, self.counts[name] = value, 1
-                self.sums[name] = total
+                self.sums[name], self.counts[name] = value, 1
+                self.held.pop(name, None)
             else:
-                if is_axis and np.dot(value.ravel(), total.ravel()) < 0.0:
-                    value = -value  # v and -v are one axis
-                total += value
+                total += _aligned(value, total) if is_axis else value
                 self.counts[name] += 1
-            mean = total / self.counts[name]
-            if is_axis:
-                mean /= math.sqrt(float(np.dot(mean.ravel(), mean.ravel()))) or 1.0
-            mean.flags.writeable = False
-            self.means = {**self.means, name: mean}  # a new dict: earlier records keep theirs
+            self._update_mean(name, is_axis)
+
+    def _hold(self, name: str, value: np.ndarray) -> None:
+        held, count = self.held.get(name, (None, 0))
+        held, count = (value if held is None else held + _aligned(value, held)), count + 1
+        total = self.sums[name]
+        if count > self.counts[name] and np.linalg.norm(held) > np.linalg.norm(total):
+            self.held[name] = (total, self.counts[name])
+            self.sums[name], self.counts[name] = held, count
+            self._update_mean(name, True)
+        else:
+            self.held[name] = (held, count)
+
+    def _update_mean(self, name: str, is_axis: bool) -> None:
+        mean = self.sums[name] / self.counts[name]
+        if is_axis:
+            mean /= math.sqrt(float(np.dot(mean.ravel(), mean.ravel()))) or 1.0
+        mean.flags.writeable = False
+        self.means = {**self.means, name: mean}  # a new dict: earlier records keep theirs
+
+
+def _aligned(axis: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``axis`` or ``-axis``, whichever points along ``reference`` (v and -v are one axis)."""
+    return -axis if np.dot(axis.ravel(), reference.ravel()) < 0.0 else axis
 
 
 class CentroidTracker:
