@@ -226,6 +226,24 @@ def test_a_pick_leaning_into_a_wall_is_a_collision(empty_cell, lean_deg, cause):
     assert np.allclose(cell.arm.joint_positions(), cell.home, atol=0.01)  # back home either way
 
 
+@pytest.mark.parametrize("clearance, cause", [(None, "collision"), (0.005, "collision avoided")])
+def test_a_deep_pick_tilted_toward_a_wall_brings_the_wrist_onto_the_rim(clearance, cause):
+    # A pellet on the floor 6 cm from the +y wall, approached 23 deg toward it: the rod clears
+    # the rim (Eq. 2), the wrist beyond it does not. Planned against the bin, the pick is not tried.
+    with World(seed=0) as world:
+        cell = PelletBinCell(world, replace(EMPTY, plan_clearance=clearance))
+        wall_y = SCENE.bin_center_xy[1] + SCENE.bin_inner_size[1] / 2
+        body = _lying(cell, (0.655, wall_y - 0.058))
+        top = cell.world.pose(body)[:3, 3] + [0.0, 0.0, R]
+        normal = rotation_from_axis_angle([1, 0, 0], -np.radians(23.0)) @ np.array([0.0, 0.0, 1.0])
+        start = world.time
+        outcome = cell.pick(top, normal, np.array([0.0, 1.0, 0.0]), tray_slot=0)
+        assert outcome.cause == cause, outcome
+        assert np.allclose(cell.arm.joint_positions(), cell.home, atol=0.01)
+        if clearance is not None:
+            assert world.time == start and cell.in_bin(body)  # the arm never moved
+
+
 def test_shaking_moves_the_heap_and_keeps_it_in_the_bin():
     with World(seed=4) as world:
         cell = PelletBinCell(world, replace(SCENE, num_pellets=20))

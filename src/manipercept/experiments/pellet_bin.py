@@ -200,8 +200,8 @@ class PelletBinExperiment:
         pipeline = PelletBinPipeline(dataclasses.replace(config.pipeline, bin_geometry=bin_geometry(config.scene)))
         rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
         scans, picks = [], []
-        skipped = {"collision avoided": 0, "not graspable": 0, "low confidence": 0, "merged": 0, "disturbed": 0,
-                   "too steep": 0, "failed there": 0}
+        skipped = {"collision avoided": 0, "arm near the bin": 0, "unreachable": 0, "not graspable": 0,
+                   "low confidence": 0, "merged": 0, "disturbed": 0, "too steep": 0, "failed there": 0}
         failed_at: list[np.ndarray] = []  # where suction failed since the last shake
         min_up = np.cos(np.radians(config.max_approach_tilt_deg))
         with World(seed) as world:
@@ -264,6 +264,9 @@ class PelletBinExperiment:
                                                      - poses_at_scan[target.body_id]) * 1e3))
                     outcome = cell.pick(estimate.surface_point, approach.adjusted_normal, estimate.axis,
                                         slot % slots)
+                    if outcome.cause in ("collision avoided", "unreachable"):  # planned, not tried
+                        skipped["arm near the bin" if outcome.cause == "collision avoided" else "unreachable"] += 1
+                        continue
                     slot += outcome.success
                     if outcome.success and slot % slots == 0:
                         cell.swap_tray()  # full: the next pellet would land on one already placed

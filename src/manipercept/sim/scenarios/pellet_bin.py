@@ -113,6 +113,11 @@ class PelletBinSceneConfig:
     touch_standoff: the cup face stops this far short of the estimated surface point (the
         cup senses contact within ``suction.contact_distance``).
     rim_clearance: where the approach line enters the bin: this far above the rim.
+    plan_clearance: metres the arm's links must keep from the bin at every waypoint of the
+        approach, checked kinematically before the arm moves (a planner's check against the
+        cell's known bin); closer, the pick is not tried ("collision avoided"). The rod is
+        Eq. 2's; beyond it, the wrist can meet the rim on approaches tilted toward a wall.
+        None: no check (the arm moves and finds out).
     approach_speed: m/s along the approach and retreat lines.
     travel_speed: m/s of the flange between bin, tray and home.
     transfer_height: the cup above the floor while moving between bin and tray.
@@ -167,6 +172,7 @@ class PelletBinSceneConfig:
     approach_distance: float = 0.05
     touch_standoff: float = 0.001
     rim_clearance: float = 0.03
+    plan_clearance: float | None = 0.005
     approach_speed: float = 0.1
     travel_speed: float = 0.5
     transfer_height: float = 0.25
@@ -258,8 +264,9 @@ class PickOutcome:
 
     Attributes:
         success: the pellet lies in the tray.
-        cause: "ok", "unreachable" (no continuous joint path), "collision" (arm or rod touched
-            the bin), "suction: <cause>" (no seal: tilt, seal, no_contact, load, static, see
+        cause: "ok", "unreachable" (no continuous joint path), "collision avoided" (the planned
+            approach brings the arm within ``plan_clearance`` of the bin; not tried), "collision"
+            (arm or rod touched the bin), "suction: <cause>" (no seal: tilt, seal, no_contact, load, static, see
             :class:`~manipercept.sim.grippers.SuctionResult`), "dropped" (lost on the way) or
             "missed tray" (released but not in the tray).
         body_id: the pellet the cup held (None if it held nothing).
@@ -852,6 +859,8 @@ class PelletBinCell:
             q_place = self._plan_place(tray_slot, side_grasp, q_in[0])
         except UnreachableError:
             return PickOutcome(False, "unreachable", cycle_s=world.time - t0)
+        if cfg.plan_clearance is not None and self._path_near_bin(q_in):
+            return PickOutcome(False, "collision avoided", cycle_s=world.time - t0)
 
         result, body = None, None
         try:
@@ -941,6 +950,20 @@ class PelletBinCell:
             path.append(q)
             seed = q
         return path
+
+    def _path_near_bin(self, path: list[np.ndarray]) -> bool:
+        """Whether the arm comes within ``plan_clearance`` of the bin at a waypoint of ``path``:
+        set kinematically to each (no physics step, as :meth:`scan`), then back where it was."""
+        arm, q_now = self.arm, self.arm.joint_positions()
+        try:
+            for q in path:
+                arm.reset_joints(q)
+                if any(p.getClosestPoints(arm.body_id, b, self.config.plan_clearance, physicsClientId=self._c)
+                       for b in self.bin_ids):
+                    return True
+            return False
+        finally:
+            arm.reset_joints(q_now)
 
     def _follow(self, path: list[np.ndarray], speed: float) -> None:
         """Moves through joint waypoints, the flange at ``speed`` m/s, checking for bin contact."""
