@@ -83,7 +83,11 @@ def test_any_pinhole_renders_the_depth_it_models(fx, aspect, cx, cy, eye):
         depth = RGBDCamera(intrinsics, T_world_camera).render(world, segmentation=False).depth
     rays_world = pixel_rays(intrinsics) @ T_world_camera[:3, :3].T
     expected = -T_world_camera[2, 3] / rays_world[..., 2]
-    inside = (expected > 0) & (expected < 4.0)
+    # Pixels whose ray meets the floor box's top in front of the camera within its 4 m sides (a
+    # grazing ray of a wide lens can reach the plane beyond them: nothing is hit there).
+    hits_xy = T_world_camera[:2, 3] + expected[..., None] * rays_world[..., :2]
+    inside = (expected > 0) & (expected < 4.0) & np.all(np.abs(hits_xy) < 3.9, axis=-1)
+    assert inside.mean() > 0.5
     assert np.abs(depth[inside] - expected[inside]).max() < 1e-3
 
 
