@@ -226,7 +226,7 @@ def test_a_pick_leaning_into_a_wall_is_a_collision(empty_cell, lean_deg, cause):
     assert np.allclose(cell.arm.joint_positions(), cell.home, atol=0.01)  # back home either way
 
 
-@pytest.mark.parametrize("clearance, cause", [(None, "collision"), (0.005, "collision avoided")])
+@pytest.mark.parametrize("clearance, cause", [(None, "collision"), (0.005, "arm near the bin")])
 def test_a_deep_pick_tilted_toward_a_wall_brings_the_wrist_onto_the_rim(clearance, cause):
     # A pellet on the floor 6 cm from the +y wall, approached 23 deg toward it: the rod clears
     # the rim (Eq. 2), the wrist beyond it does not. Planned against the bin, the pick is not tried.

@@ -264,8 +264,8 @@ class PelletBinExperiment:
                                                      - poses_at_scan[target.body_id]) * 1e3))
                     outcome = cell.pick(estimate.surface_point, approach.adjusted_normal, estimate.axis,
                                         slot % slots)
-                    if outcome.cause in ("collision avoided", "unreachable"):  # planned, not tried
-                        skipped["arm near the bin" if outcome.cause == "collision avoided" else "unreachable"] += 1
+                    if outcome.cause in ("arm near the bin", "unreachable"):  # planned, not tried
+                        skipped[outcome.cause] += 1
                         continue
                     slot += outcome.success
                     if outcome.success and slot % slots == 0:

@@ -216,8 +216,8 @@ class SuctionGripper:
         grid = self._ray_grid()
         hits = self._cast_from(T_world_tcp, grid, -self.config.cup_length / 2)
         centre = hits[0]
-        beside = [i for i, hit in enumerate(hits) if i > 0 and hit is not None and centre is not None
-                  and hit[:2] != centre[:2] and hit[2] < 0.0]
+        beside = [] if centre is None else [i for i, hit in enumerate(hits) if i > 0 and hit is not None
+                                            and hit[:2] != centre[:2] and hit[2] < 0.0]
         if beside:
             for i, hit in zip(beside, self._cast_from(T_world_tcp, grid[beside], 0.0)):
                 hits[i] = hit

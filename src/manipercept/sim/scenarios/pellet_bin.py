@@ -115,7 +115,7 @@ class PelletBinSceneConfig:
     rim_clearance: where the approach line enters the bin: this far above the rim.
     plan_clearance: metres the arm's links must keep from the bin at every waypoint of the
         approach, checked kinematically before the arm moves (a planner's check against the
-        cell's known bin); closer, the pick is not tried ("collision avoided"). The rod is
+        cell's known bin); closer, the pick is not tried ("arm near the bin"). The rod is
         Eq. 2's; beyond it, the wrist can meet the rim on approaches tilted toward a wall.
         None: no check (the arm moves and finds out).
     approach_speed: m/s along the approach and retreat lines.
@@ -264,7 +264,7 @@ class PickOutcome:
 
     Attributes:
         success: the pellet lies in the tray.
-        cause: "ok", "unreachable" (no continuous joint path), "collision avoided" (the planned
+        cause: "ok", "unreachable" (no continuous joint path), "arm near the bin" (the planned
             approach brings the arm within ``plan_clearance`` of the bin; not tried), "collision"
             (arm or rod touched the bin), "suction: <cause>" (no seal: tilt, seal, no_contact, load, static, see
             :class:`~manipercept.sim.grippers.SuctionResult`), "dropped" (lost on the way) or
@@ -856,11 +856,11 @@ class PelletBinCell:
         side_grasp = abs(R_grasp[:, 2] @ _unit(axis)) < np.cos(np.radians(45.0))
         try:
             q_in = self._plan_approach(np.asarray(position, dtype=np.float64), normal, R_grasp)
+            if cfg.plan_clearance is not None and self._path_near_bin(q_in):
+                return PickOutcome(False, "arm near the bin", cycle_s=world.time - t0)
             q_place = self._plan_place(tray_slot, side_grasp, q_in[0])
         except UnreachableError:
             return PickOutcome(False, "unreachable", cycle_s=world.time - t0)
-        if cfg.plan_clearance is not None and self._path_near_bin(q_in):
-            return PickOutcome(False, "collision avoided", cycle_s=world.time - t0)
 
         result, body = None, None
         try:
