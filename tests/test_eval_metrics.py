@@ -1,8 +1,9 @@
 import numpy as np
 
 from manipercept.core.se3 import make_T, rotation_from_axis_angle
-from manipercept.eval.metrics import angle_between, per_axis_error, pose_error, rmse
-from manipercept.eval.timing import StageTimer
+from manipercept.core.se3 import angle_between, pose_error
+from manipercept.eval.metrics import per_axis_error, rmse
+from manipercept.core.timing import StageTimer
 
 
 def test_per_axis_error_signs_and_3d():
@@ -21,11 +22,11 @@ def test_rmse_and_angles():
     assert np.isclose(angle_between([1, 0, 0], [np.cos(tiny), np.sin(tiny), 0]), tiny, rtol=1e-3)
 
 
-def test_pose_error_in_mm_and_degrees():
+def test_pose_error_in_metres_and_radians():
     T_true = make_T(t=[1, 2, 3])
     T_est = make_T(rotation_from_axis_angle([0, 0, 1], np.radians(2.0)), [1.003, 2, 3.004])
-    mm, deg = pose_error(T_est, T_true)
-    assert np.isclose(mm, 5.0) and np.isclose(deg, 2.0)
+    metres, radians = pose_error(T_est, T_true)
+    assert np.isclose(metres, 0.005) and np.isclose(radians, np.radians(2.0))
 
 
 def test_stage_timer_collects_statistics():

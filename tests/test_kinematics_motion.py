@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from manipercept.core.records import ObjectEstimate
-from manipercept.eval.metrics import angle_between
+from manipercept.core.se3 import angle_between
 from manipercept.kinematics import (
     MotionModelConfig,
     assign_constraints,

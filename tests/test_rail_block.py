@@ -8,7 +8,7 @@ import pytest
 
 from manipercept.cli import main
 from manipercept.detect.oracle import OracleConfig, OracleDetector
-from manipercept.eval.metrics import angle_between
+from manipercept.core.se3 import angle_between
 from manipercept.io import write_frame_folder
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig

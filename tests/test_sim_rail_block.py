@@ -13,7 +13,7 @@ from manipercept.core.camera import depth_to_point_map
 from manipercept.core.se3 import apply, invert
 from manipercept.sim.models import rail_block_travel
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.robot import pose_error
+from manipercept.core.se3 import pose_error
 from manipercept.sim.scenarios.rail_block import (
     MOVING,
     PART_NAMES,

@@ -8,7 +8,8 @@ import pytest
 
 from manipercept.core.se3 import make_T, rotation_angle, rotation_from_axis_angle
 from manipercept.sim.grippers import ParallelGripper, SuctionConfig, SuctionGripper
-from manipercept.sim.robot import Arm, ArmConfig, UnreachableError, pose_error
+from manipercept.core.se3 import pose_error
+from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
 from manipercept.sim.world import World
 
 # Tool z pointing down, x along the world x axis.

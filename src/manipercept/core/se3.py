@@ -44,6 +44,23 @@ def rotation_angle(R: np.ndarray) -> float:
     return float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
+def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """(position distance in m, rotation angle in rad) between two poses of the same frame."""
+    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+
+
+def angle_between(u: np.ndarray, v: np.ndarray, undirected: bool = False) -> float:
+    """Angle in radians between two directions; ``undirected`` treats v and -v as equal (axes)."""
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    cos = float(np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v)))
+    if undirected:
+        cos = abs(cos)
+    # arctan2 of |u x v| and u.v keeps precision for tiny angles, where arccos does not.
+    sin = float(np.linalg.norm(np.cross(u / np.linalg.norm(u), v / np.linalg.norm(v))))
+    return float(np.arctan2(sin, cos))
+
+
 def rotation_from_axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues' formula for a unit (or non-unit) axis and an angle in radians."""
     axis = np.asarray(axis, dtype=np.float64)

@@ -18,7 +18,7 @@ import numpy as np
 
 from manipercept.core.files import atomic_write_json
 from manipercept.errors import InputError
-from manipercept.eval.metrics import summary
+from manipercept.core.stats import summary
 
 
 def _time_interleaved(ours: Callable[[], object], baseline: Callable[[], object], repeats: int) -> dict:
@@ -123,7 +123,7 @@ def bench_rail_block(repeats: int) -> dict:
     import open3d as o3d
 
     from manipercept.detect.oracle import OracleDetector
-    from manipercept.eval.timing import StageTimer
+    from manipercept.core.timing import StageTimer
     from manipercept.pipelines.rail_block import RailBlockPipeline
     from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
     from manipercept.sim.scenarios.rail_block import RailBlockSceneConfig, simulate_rail_block

@@ -20,7 +20,8 @@ import numpy as np
 from manipercept.calibrate import StereoCalibration, calibrate_stereo, find_corners
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.detect.oracle import OracleConfig, OracleDetector
-from manipercept.eval.metrics import per_axis_error, rmse, summary
+from manipercept.core.stats import summary
+from manipercept.eval.metrics import per_axis_error, rmse
 from manipercept.eval.report import Report
 from manipercept.pipelines.conveyor_stereo import METHODS, ConveyorStereoPipeline, ConveyorStereoPipelineConfig
 from manipercept.sim.calibration_board import BoardSpec, random_board_poses, render_board

@@ -17,7 +17,8 @@ from manipercept.core.se3 import apply, invert
 from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.estimate.centroid import CENTROID_METHODS
 from manipercept.eval.matching import match_detections
-from manipercept.eval.metrics import per_axis_error, summary
+from manipercept.core.stats import summary
+from manipercept.eval.metrics import per_axis_error
 from manipercept.eval.report import Report
 from manipercept.pipelines.tabletop import TabletopPipeline, TabletopPipelineConfig
 from manipercept.sim.camera import RGBDCamera

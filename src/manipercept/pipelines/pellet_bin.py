@@ -23,7 +23,7 @@ from manipercept.estimate.pellets import (
     suppress_duplicates,
 )
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.eval.timing import StageTimer
+from manipercept.core.timing import StageTimer
 from manipercept.manipulation.approachability import Approachability, BinGeometry, check_approach
 from manipercept.segment.region_growing import RegionGrowingConfig, estimate_normals, grow_regions
 

@@ -23,7 +23,7 @@ from manipercept.estimate.box_fit import upright_box
 from manipercept.estimate.centroid import CENTROID_METHODS, centroid_estimator
 from manipercept.estimate.cylinder import fit_cylinder
 from manipercept.estimate.obb import minimal_obb
-from manipercept.eval.timing import StageTimer
+from manipercept.core.timing import StageTimer
 from manipercept.kinematics.motion_model import (
     MotionModel,
     MotionModelConfig,

@@ -12,7 +12,7 @@ import numpy as np
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
 from manipercept.estimate.centroid import centroid_estimator, minimal_obb
-from manipercept.eval.timing import StageTimer
+from manipercept.core.timing import StageTimer
 from manipercept.segment.detection_points import ObjectPointsConfig, object_points
 
 

@@ -18,7 +18,7 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from manipercept.core.se3 import invert, rotation_angle
+from manipercept.core.se3 import invert, pose_error, rotation_angle
 from manipercept.sim.world import T_to_pose, World, pose_to_T
 
 TickCallback = Callable[[float], None]
@@ -159,11 +159,6 @@ def min_jerk(s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     """
     s = np.clip(s, 0.0, 1.0)
     return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4
-
-
-def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
-    """(position distance in m, rotation angle in rad) between two poses of the same frame."""
-    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
 
 
 class Arm:

@@ -6,7 +6,7 @@ import time
 from collections import defaultdict
 from contextlib import contextmanager
 
-from manipercept.eval.metrics import summary
+from manipercept.core.stats import summary
 
 
 class StageTimer:
