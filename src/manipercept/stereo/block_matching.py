@@ -15,6 +15,7 @@ import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.stereo.dense import RegionDisparity, crop_pair
+from manipercept.stereo.geometry import points_from_disparity
 
 
 @dataclass(frozen=True)
@@ -93,8 +94,7 @@ def block_matching_position(region: RegionDisparity, mask: np.ndarray | None, in
     if not valid.any():
         return BlockMatchingEstimate(None, float("nan"), 0, int(mask.sum()))
     d = float(region.disparity[valid].mean())
-    z = intrinsics.fx * baseline / d
     rows, cols = np.nonzero(mask)
     u, v = cols.mean() + region.x0, rows.mean() + region.y0
-    position = np.array([z * (u - intrinsics.cx) / intrinsics.fx, z * (v - intrinsics.cy) / intrinsics.fy, z])
+    position = points_from_disparity(u, v, d, intrinsics, baseline)
     return BlockMatchingEstimate(position, d, int(valid.sum()), int(mask.sum()))

@@ -19,6 +19,7 @@ import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.stereo.dense import RegionDisparity, refine_disparity_plane
+from manipercept.stereo.geometry import points_from_disparity
 
 
 @dataclass(frozen=True)
@@ -80,13 +81,6 @@ def region_pixels(region: RegionDisparity, mask: np.ndarray | None) -> tuple[np.
         valid &= mask
     rows, cols = np.nonzero(valid)
     return cols + float(region.x0), rows + float(region.y0), region.disparity[rows, cols].astype(np.float64)
-
-
-def points_from_disparity(u: np.ndarray, v: np.ndarray, d: np.ndarray, intrinsics: CameraIntrinsics,
-                          baseline: float) -> np.ndarray:
-    """(N, 3) points of pixels (u, v) with disparity d: Z = fx B / d (Eq. 5), X, Y by Eq. 9."""
-    z = intrinsics.fx * baseline / d
-    return np.column_stack([z * (u - intrinsics.cx) / intrinsics.fx, z * (v - intrinsics.cy) / intrinsics.fy, z])
 
 
 def mean_position(region: RegionDisparity, mask: np.ndarray | None, intrinsics: CameraIntrinsics,

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.stereo.geometry import points_from_disparity
 
 
 @dataclass(frozen=True)
@@ -154,9 +155,8 @@ def _estimate(left: _Features, right: _Features, intrinsics: CameraIntrinsics, b
         return FeatureEstimate(None, float("nan"), (float("nan"), float("nan")), 0, left.count)
     disparity, uv_left = disparity[keep], uv_left[keep]
     d = float(disparity.mean())
-    z = intrinsics.fx * baseline / d
     u, v = uv_left.mean(axis=0)
-    position = np.array([z * (u - intrinsics.cx) / intrinsics.fx, z * (v - intrinsics.cy) / intrinsics.fy, z])
+    position = points_from_disparity(u, v, d, intrinsics, baseline)
     return FeatureEstimate(position, d, (float(disparity.min()), float(disparity.max())), int(keep.sum()), left.count)
 
 

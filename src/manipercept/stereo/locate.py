@@ -14,15 +14,14 @@ Positions are in the rectified left camera frame (OpenCV axes, metres).
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import Detection
+from manipercept.core.timing import StageTimer
 from manipercept.stereo.block_matching import (
     BlockMatchingConfig,
     BlockMatchingEstimate,
@@ -32,6 +31,7 @@ from manipercept.stereo.block_matching import (
 from manipercept.stereo.cube import CubeConfig, CubeEstimate, fit_cube
 from manipercept.stereo.dense import RegionDisparity, SGBMConfig, region_disparity, to_grey
 from manipercept.stereo.features import FeatureConfig, FeatureEstimate, feature_position
+from manipercept.stereo.geometry import disparity_from_depth
 
 
 @dataclass(frozen=True)
@@ -102,26 +102,11 @@ class StereoInput:
     baseline: float
 
     def disparity_of_depth(self, depth: float) -> float:
-        return self.intrinsics.fx * self.baseline / depth
+        return disparity_from_depth(depth, self.intrinsics.fx, self.baseline)
 
 
-class _Clock:
-    """Milliseconds per named stage (perf_counter_ns)."""
-
-    def __init__(self) -> None:
-        self.ms: dict[str, float] = {}
-
-    @contextmanager
-    def stage(self, name: str) -> Iterator[None]:
-        start = time.perf_counter_ns()
-        try:
-            yield
-        finally:
-            self.ms[name] = (time.perf_counter_ns() - start) / 1e6
-
-
-# A method: (pair, detection, config, clock) -> (position or None, reason or None, detail).
-Locator = Callable[[StereoInput, Detection, LocateConfig, _Clock],
+# A method: (pair, detection, config, timer) -> (position or None, reason or None, detail).
+Locator = Callable[[StereoInput, Detection, LocateConfig, StageTimer],
                    tuple[np.ndarray | None, str | None, object]]
 
 
@@ -146,11 +131,13 @@ def locate(left_rect: np.ndarray, right_rect: np.ndarray, intrinsics: CameraIntr
     x0, y0, x1, y1 = detection.box
     if min(x1, width) - max(x0, 0) < 1 or min(y1, height) - max(y0, 0) < 1:
         return LocateResult(None, "box outside the image", method, {})
-    clock = _Clock()
-    with clock.stage("grey"):
+    timer = StageTimer()
+    with timer.stage("grey"):
         pair = StereoInput(to_grey(left_rect), to_grey(right_rect), intrinsics, float(baseline))
-    position, reason, detail = locator(pair, detection, config, clock)
-    return LocateResult(position, reason, method, clock.ms, detail)
+    position, reason, detail = locator(pair, detection, config, timer)
+    # Every stage runs once per call: its one sample is its time.
+    times_ms = {name: samples[-1] for name, samples in timer.samples_ms.items()}
+    return LocateResult(position, reason, method, times_ms, detail)
 
 
 def get_locator(method: str) -> Locator:
@@ -160,28 +147,28 @@ def get_locator(method: str) -> Locator:
     return LOCATORS[method]
 
 
-def _feature(pair: StereoInput, detection: Detection, config: LocateConfig, clock: _Clock):
-    with clock.stage("features"):
+def _feature(pair: StereoInput, detection: Detection, config: LocateConfig, timer: StageTimer):
+    with timer.stage("features"):
         estimate = feature_position(pair.left_grey, pair.right_grey, pair.intrinsics, pair.baseline, detection.box,
                                     pair.disparity_of_depth(config.depth_range_m[0]), config.features)
     return estimate.position, None if estimate.matches else "no feature matches", estimate
 
 
-def _block_matching(pair: StereoInput, detection: Detection, config: LocateConfig, clock: _Clock):
-    position, reason, features = _feature(pair, detection, config, clock)
+def _block_matching(pair: StereoInput, detection: Detection, config: LocateConfig, timer: StageTimer):
+    position, reason, features = _feature(pair, detection, config, timer)
     if position is None:
         return None, f"{reason}: no disparity range", features
-    with clock.stage("disparity"):
+    with timer.stage("disparity"):
         region = block_matching_disparity(pair.left_grey, pair.right_grey, detection.box, features.disparity_range,
                                           config.block_matching)
-    with clock.stage("position"):
+    with timer.stage("position"):
         estimate = block_matching_position(region, _region_mask(detection, region), pair.intrinsics, pair.baseline)
     return estimate.position, None if estimate.valid_pixels else "no valid disparity in the mask", estimate
 
 
-def _dense(pair: StereoInput, detection: Detection, config: LocateConfig, clock: _Clock):
+def _dense(pair: StereoInput, detection: Detection, config: LocateConfig, timer: StageTimer):
     if config.dense_prior == "features":
-        position, reason, features = _feature(pair, detection, config, clock)
+        position, reason, features = _feature(pair, detection, config, timer)
         if position is None:
             return None, f"{reason}: no disparity range", features
         low, high = features.disparity_range
@@ -191,9 +178,9 @@ def _dense(pair: StereoInput, detection: Detection, config: LocateConfig, clock:
         disparity_range = (pair.disparity_of_depth(far), pair.disparity_of_depth(near))
     margin = config.dense_box_margin_px
     box = detection.box + np.array([-margin, -margin, margin, margin])
-    with clock.stage("disparity"):
+    with timer.stage("disparity"):
         region = region_disparity(pair.left_grey, pair.right_grey, box, disparity_range, config.sgbm)
-    with clock.stage("cube"):
+    with timer.stage("cube"):
         estimate = fit_cube(region, _region_mask(detection, region), pair.intrinsics, pair.baseline, config.cube,
                             images=(pair.left_grey, pair.right_grey))
     if estimate is None:
