@@ -14,12 +14,15 @@ import cv2
 import numpy as np
 import pytest
 
+from manipercept.calibrate import StereoCalibration
 from manipercept.commands.stereo import add_parser
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.records import Detection
+from manipercept.core.records import Detection, StereoFrame
 from manipercept.core.se3 import apply, invert, make_T
 from manipercept.errors import InputError
+from manipercept.estimate.color import mean_color
 from manipercept.io.pfm import read_pfm, write_pfm
+from manipercept.pipelines.conveyor_stereo import METHODS, ConveyorStereoPipeline, ConveyorStereoPipelineConfig
 from manipercept.sim.stereo import StereoRig
 from manipercept.sim.textures import textured_cube_on_belt
 from manipercept.sim.world import World
@@ -205,6 +208,32 @@ def test_garbled_pfm_is_an_input_error(tmp_path, content, problem):
     path.write_bytes(content)
     with pytest.raises(InputError, match=problem):
         read_pfm(path)
+
+
+# -- the conveyor-stereo pipeline ------------------------------------------------------------------
+def test_pipeline_takes_a_stereo_frame_and_reads_the_cubes_class(tmp_path, centre_scene):
+    s = centre_scene
+    calibration = StereoCalibration.from_json(ideal_calibration(tmp_path / "calib.json"))
+    cube_color = mean_color(s.left[s.detection.mask][None])
+    palette = {"cube": tuple(cube_color / 255.0), "other": (0.1, 0.1, 0.9)}
+    pipeline = ConveyorStereoPipeline(calibration, ConveyorStereoPipelineConfig(palette=palette))
+    frame = StereoFrame(s.left, s.right, INTRINSICS, INTRINSICS, make_T(None, [BASELINE, 0.0, 0.0]))
+    belt = Detection(np.array([0.0, 0.0, 50.0, 50.0]), "belt")
+    result = pipeline.process(frame, [belt, s.detection])
+    (cube,) = result.workpieces  # the belt's label is not a workpiece's
+    assert cube.cube_class == "cube"
+    # The ideal rig's rectification is the identity: the pair's rows give what the whole pair gives.
+    for method in METHODS:
+        alone = locate(s.left, s.right, INTRINSICS, BASELINE, s.detection, method)
+        np.testing.assert_allclose(cube.positions[method], alone.position, atol=1e-9)
+        assert cube.reasons[method] is None
+    assert error_mm(cube.positions["dense"], s.centroid_camera) < 1.5
+    assert np.linalg.norm(cube.face_direction_left) == pytest.approx(1.0)
+    assert set(cube.times_ms) == set(METHODS) and result.rectify_ms > 0
+    stages = pipeline.timer.stats()
+    assert set(stages) == {"rectify", *METHODS, "classify"} and stages["classify"]["count"] == 1
+    assert cube.times_ms["dense"] == pytest.approx(stages["dense"]["mean"] + stages["classify"]["mean"])
+    assert pipeline.process(frame, [belt]).workpieces == []
 
 
 # -- the commands ------------------------------------------------------------------------------------

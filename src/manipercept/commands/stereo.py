@@ -72,11 +72,6 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
 
 
 def cmd_stereo_locate(args: argparse.Namespace) -> int:
-    import dataclasses
-
-    import cv2
-    import numpy as np
-
     from manipercept.core.files import atomic_write_json
     from manipercept.core.se3 import apply
     from manipercept.detect.base import detections_from_json
@@ -89,21 +84,10 @@ def cmd_stereo_locate(args: argparse.Namespace) -> int:
     if args.left.stem not in detections:
         raise InputError(args.detections, f"has no entry for the left image '{args.left.stem}'")
     left_rect, right_rect = rectifier.rectify(left, right)
-    calibration = rectifier.calibration
     objects = []
     for detection in detections[args.left.stem]:
-        # Detections are in the original left image: map box outline and mask into the rectified view.
-        x0, y0, x1, y1 = detection.box
-        outline = np.array([[x, y] for x in np.linspace(x0, x1, 9) for y in (y0, y1)]
-                           + [[x, y] for y in np.linspace(y0, y1, 9) for x in (x0, x1)], dtype=np.float64)
-        mapped = cv2.undistortPoints(outline.reshape(-1, 1, 2), calibration.K_left, calibration.dist_left,
-                                     R=calibration.R1, P=calibration.P1).reshape(-1, 2)
-        mask = None
-        if detection.mask is not None:
-            rectifier.check_size((detection.mask.shape[1], detection.mask.shape[0]), f"mask of '{detection.label}'")
-            mask = rectifier.rectify_mask(detection.mask)
-        rectified = dataclasses.replace(detection, box=np.concatenate([mapped.min(axis=0), mapped.max(axis=0)]),
-                                        mask=mask)
+        # Detections are in the original left image, positions in the original left camera frame.
+        rectified = rectifier.rectify_detection(detection)
         result = locate(left_rect, right_rect, rectifier.intrinsics, rectifier.baseline, rectified, args.method)
         position = None if result.position is None else apply(rectifier.T_left_rectleft, result.position)
         objects.append({"label": detection.label, "box": detection.box, "position": position,

@@ -23,7 +23,7 @@ from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.core.stats import summary
 from manipercept.eval.metrics import per_axis_error, rmse
 from manipercept.eval.report import Report
-from manipercept.pipelines.conveyor_stereo import METHODS, ConveyorStereoPipeline, ConveyorStereoPipelineConfig
+from manipercept.pipelines.conveyor_stereo import ConveyorStereoPipeline, ConveyorStereoPipelineConfig
 from manipercept.sim.calibration_board import BoardSpec, random_board_poses, render_board
 from manipercept.sim.scenarios.conveyor_stereo import (
     CUBE_CLASSES,
@@ -157,7 +157,7 @@ class ConveyorStereoExperiment:
                 cube_pixels = pipeline.rectifier.rectify_mask(capture.instance_mask_left == cube.body_id)
                 current["mask"] = np.where(cube_pixels, cube.body_id, -1)
                 detections = oracle.detect(capture.frame)
-                result = pipeline.process(capture.frame.left, capture.frame.right, detections)
+                result = pipeline.process(capture.frame, detections)
             estimates = result.workpieces
             # The detection with the best score is the cube (false positives score lower).
             best = max(estimates, key=lambda e: e.detection.score) if estimates else None

@@ -10,18 +10,18 @@ its top face) -> class from the cube's colour. Positions are in the ORIGINAL lef
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from manipercept.calibrate import StereoCalibration
-from manipercept.core.records import Detection
+from manipercept.core.records import Detection, StereoFrame
 from manipercept.core.se3 import apply
+from manipercept.core.timing import StageTimer
+from manipercept.estimate.color import mean_color, nearest_color_class
 from manipercept.stereo.cube import CubeEstimate
 from manipercept.stereo.dense import to_grey
-from manipercept.stereo.locate import LocateConfig, locate
+from manipercept.stereo.locate import LocateConfig, LocateResult, locate
 from manipercept.stereo.rectify import Rectifier
 
 METHODS = ("dense", "feature", "block_matching")
@@ -75,74 +75,93 @@ class PairResult:
 
 
 class ConveyorStereoPipeline:
-    """Rectifies a pair and locates each detected cube with every configured method."""
+    """Rectifies a pair and locates each detected cube with every configured method.
+
+    The pair's calibration is the rig's, given once: a ``StereoFrame`` carries the cameras'
+    pinholes and ``T_left_right`` but not their distortion nor the rectification.
+    """
 
     def __init__(self, calibration: StereoCalibration,
-                 config: ConveyorStereoPipelineConfig = ConveyorStereoPipelineConfig()) -> None:
+                 config: ConveyorStereoPipelineConfig = ConveyorStereoPipelineConfig(),
+                 timer: StageTimer | None = None) -> None:
         unknown = set(config.methods) - set(METHODS)
         if unknown:
             raise ValueError(f"unknown position methods {sorted(unknown)}; choose from {', '.join(METHODS)}")
         self.config = config
+        self.timer = timer or StageTimer()
         self.rectifier = Rectifier(calibration)
 
-    def process(self, left: np.ndarray, right: np.ndarray, detections: list[Detection]) -> PairResult:
+    def process(self, frame: StereoFrame, detections: list[Detection]) -> PairResult:
         """Positions of every detection labelled as a workpiece, in the left camera frame.
 
         Args:
-            left, right: the pair as the cameras give it (RGB or grey, not rectified).
+            frame: the pair as the cameras give it (RGB or grey, not rectified); its images
+                are used, the geometry is the calibration's.
             detections: boxes and masks in the RECTIFIED left image (the detector's input).
         """
         detections = [d for d in detections if d.label == self.config.label]
         if not detections:
             return PairResult([], 0.0)
-        start = time.perf_counter_ns()
-        # Matching needs the detections' rows only (the box scaled up and a margin for
-        # descriptors and blocks), in grey: ~5 ms at 2048 px instead of ~40 for the whole pair.
+        with self.timer.stage("rectify"):
+            left_rect, right_rect = self._rectify_rows(frame, detections)
+        workpieces = []
+        for detection in detections:
+            results = {}
+            for method in self.config.methods:
+                with self.timer.stage(method):
+                    results[method] = locate(left_rect, right_rect, self.rectifier.intrinsics,
+                                             self.rectifier.baseline, detection, method, self.config.locate)
+            with self.timer.stage("classify"):
+                cube_class = self._classify(frame.left, detection)
+            workpieces.append(self._workpiece(detection, cube_class, results))
+        return PairResult(workpieces, self._last_ms("rectify"))
+
+    def _rectify_rows(self, frame: StereoFrame, detections: list[Detection]) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W) uint8 grey rectified pair, remapped in the detections' rows only (0 elsewhere).
+
+        Matching needs those rows only (the box scaled up and a margin for descriptors and
+        blocks), in grey: ~5 ms at 2048 px instead of ~40 for the whole pair.
+        """
         heights = [d.box[3] - d.box[1] for d in detections]
         band = (min(d.box[1] - (0.2 * h + ROW_MARGIN_PX) for d, h in zip(detections, heights)),
                 max(d.box[3] + (0.2 * h + ROW_MARGIN_PX) for d, h in zip(detections, heights)))
-        rows = (max(int(band[0]), 0), min(int(np.ceil(band[1])), left.shape[0]))
-        left_rect, right_rect = (_grey_rows(image, rows) for image in self.rectifier.rectify(left, right, rows=rows))
-        rectify_ms = (time.perf_counter_ns() - start) / 1e6
-        T_left_rect = self.rectifier.T_left_rectleft
-        workpieces = []
-        for detection in detections:
-            positions, reasons, times, face = {}, {}, {}, None
-            for method in self.config.methods:
-                start = time.perf_counter_ns()
-                result = locate(left_rect, right_rect, self.rectifier.intrinsics, self.rectifier.baseline, detection,
-                                method, self.config.locate)
-                if method == self.config.methods[0]:  # the robot acts on this one: its class comes with it
-                    cube_class = self._classify(left, detection)
-                times[method] = (time.perf_counter_ns() - start) / 1e6
-                positions[method] = None if result.position is None else apply(T_left_rect, result.position)
-                reasons[method] = result.reason
-                if isinstance(result.detail, CubeEstimate):
-                    # The edge's angle is measured in the image plane; near a top view that is
-                    # the face's direction to a fraction of a degree.
-                    edge = np.array([np.cos(result.detail.yaw), np.sin(result.detail.yaw), 0.0])
-                    face = T_left_rect[:3, :3] @ edge
-            workpieces.append(WorkpieceEstimate(detection, cube_class, positions, reasons, face, times))
-        return PairResult(workpieces, rectify_ms)
+        rows = (max(int(band[0]), 0), min(int(np.ceil(band[1])), frame.left.shape[0]))
+        left_rect, right_rect = self.rectifier.rectify(frame.left, frame.right, rows=rows)
+        return _grey_rows(left_rect, rows), _grey_rows(right_rect, rows)
 
     def _classify(self, left: np.ndarray, detection: Detection) -> str:
-        """The palette class nearest in chromaticity (brightness varies with the light) to the
-        mean colour of the cube's pixels in the rectified left view."""
+        """The palette class of the cube's colour in the rectified left view ("" without a
+        palette or colour); only the detection's box is rectified, in colour."""
         if not self.config.palette or left.ndim != 3:
             return ""
         x0, y0, x1, y1 = (int(v) for v in np.round(detection.box))
-        window = self.rectifier.rectify_left_window(left, (x0, y0, x1, y1)).reshape(-1, 3).astype(np.float64)
+        window = self.rectifier.rectify_left_window(left, (x0, y0, x1, y1))
+        mask = None
         if detection.mask is not None:
             h, w = detection.mask.shape
-            mask = cv2.erode(detection.mask[max(y0, 0):min(y1, h), max(x0, 0):min(x1, w)].astype(np.uint8),
-                             np.ones((5, 5), np.uint8)).reshape(-1).astype(bool)
-            window = window[mask] if mask.any() else window
-        colour = window.mean(axis=0) if len(window) else np.ones(3)
-        names = list(self.config.palette)
-        palette = np.array([self.config.palette[name] for name in names])
-        chroma = colour / max(colour.sum(), 1e-9)
-        distances = np.linalg.norm(palette / palette.sum(axis=1, keepdims=True) - chroma, axis=1)
-        return names[int(np.argmin(distances))]
+            mask = detection.mask[max(y0, 0):min(y1, h), max(x0, 0):min(x1, w)]
+        return nearest_color_class(mean_color(window, mask), self.config.palette)
+
+    def _workpiece(self, detection: Detection, cube_class: str,
+                   results: dict[str, LocateResult]) -> WorkpieceEstimate:
+        """The methods' results in the original left camera frame, with their milliseconds."""
+        T_left_rect = self.rectifier.T_left_rectleft
+        positions = {m: None if r.position is None else apply(T_left_rect, r.position) for m, r in results.items()}
+        face = None
+        for result in results.values():
+            if isinstance(result.detail, CubeEstimate):
+                # The edge's angle is measured in the image plane; near a top view that is
+                # the face's direction to a fraction of a degree.
+                edge = np.array([np.cos(result.detail.yaw), np.sin(result.detail.yaw), 0.0])
+                face = T_left_rect[:3, :3] @ edge
+        times = {method: self._last_ms(method) for method in results}
+        times[self.config.methods[0]] += self._last_ms("classify")  # the robot acts on it: its class comes with it
+        return WorkpieceEstimate(detection, cube_class, positions, {m: r.reason for m, r in results.items()}, face,
+                                 times)
+
+    def _last_ms(self, stage: str) -> float:
+        """Milliseconds of the latest run of ``stage``."""
+        return self.timer.samples_ms[stage][-1]
 
 
 def _grey_rows(image: np.ndarray, rows: tuple[int, int]) -> np.ndarray:
@@ -152,4 +171,3 @@ def _grey_rows(image: np.ndarray, rows: tuple[int, int]) -> np.ndarray:
     grey = np.zeros(image.shape[:2], np.uint8)
     grey[rows[0]:rows[1]] = to_grey(image[rows[0]:rows[1]])
     return grey
-

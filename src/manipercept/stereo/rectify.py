@@ -7,11 +7,14 @@ along its x axis, so a point at depth Z has disparity u_left - u_right = f * bas
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 
 from manipercept.calibrate.chessboard import StereoCalibration
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.records import Detection
 from manipercept.core.se3 import make_T
 from manipercept.errors import InputError
 
@@ -67,6 +70,25 @@ class Rectifier:
         x0, y0, x1, y1 = max(window[0], 0), max(window[1], 0), min(window[2], width), min(window[3], height)
         map_xy, map_fraction = self.calibration.maps_left
         return cv2.remap(left, map_xy[y0:y1, x0:x1], map_fraction[y0:y1, x0:x1], cv2.INTER_LINEAR)
+
+    def rectify_detection(self, detection: Detection) -> Detection:
+        """A detection of the original left image in the rectified left view: the box that
+        bounds its outline's undistorted, rotated points (9 per side), the mask remapped.
+
+        Raises:
+            InputError: the mask does not have the calibration's size.
+        """
+        calibration = self.calibration
+        x0, y0, x1, y1 = detection.box
+        outline = np.array([[x, y] for x in np.linspace(x0, x1, 9) for y in (y0, y1)]
+                           + [[x, y] for y in np.linspace(y0, y1, 9) for x in (x0, x1)], dtype=np.float64)
+        mapped = cv2.undistortPoints(outline.reshape(-1, 1, 2), calibration.K_left, calibration.dist_left,
+                                     R=calibration.R1, P=calibration.P1).reshape(-1, 2)
+        mask = None
+        if detection.mask is not None:
+            self.check_size((detection.mask.shape[1], detection.mask.shape[0]), f"mask of '{detection.label}'")
+            mask = self.rectify_mask(detection.mask)
+        return dataclasses.replace(detection, box=np.concatenate([mapped.min(axis=0), mapped.max(axis=0)]), mask=mask)
 
     def rectify_mask(self, mask_left: np.ndarray) -> np.ndarray:
         """A left-image mask or label image in the rectified left view (nearest, 0 outside).
