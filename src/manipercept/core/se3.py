@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 
-def make_T(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
+def make_T(R: npt.ArrayLike | None = None, t: npt.ArrayLike | None = None) -> np.ndarray:
     """Builds a 4x4 transform from a 3x3 rotation and a 3-vector translation."""
     T = np.eye(4)
     if R is not None:
@@ -32,7 +33,7 @@ def compose(*transforms: np.ndarray) -> np.ndarray:
     return T
 
 
-def apply(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
+def apply(T_a_b: np.ndarray, points_b: npt.ArrayLike) -> np.ndarray:
     """Maps points (..., 3) given in frame b into frame a."""
     points_b = np.asarray(points_b, dtype=np.float64)
     return points_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
@@ -49,7 +50,7 @@ def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
 
 
-def angle_between(u: np.ndarray, v: np.ndarray, undirected: bool = False) -> float:
+def angle_between(u: npt.ArrayLike, v: npt.ArrayLike, undirected: bool = False) -> float:
     """Angle in radians between two directions; ``undirected`` treats v and -v as equal (axes)."""
     u = np.asarray(u, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
@@ -61,7 +62,7 @@ def angle_between(u: np.ndarray, v: np.ndarray, undirected: bool = False) -> flo
     return float(np.arctan2(sin, cos))
 
 
-def rotation_from_axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+def rotation_from_axis_angle(axis: npt.ArrayLike, angle: float) -> np.ndarray:
     """Rodrigues' formula for a unit (or non-unit) axis and an angle in radians."""
     axis = np.asarray(axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis)
@@ -69,7 +70,7 @@ def rotation_from_axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at(eye: npt.ArrayLike, target: npt.ArrayLike, up: npt.ArrayLike = (0.0, 0.0, 1.0)) -> np.ndarray:
     """T_world_camera of an OpenCV camera (z forward, y down) at ``eye`` looking at ``target``."""
     eye = np.asarray(eye, dtype=np.float64)
     z = np.asarray(target, dtype=np.float64) - eye
