@@ -9,12 +9,14 @@ enough to run per object on 2048 x 2048 frames.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
 
 _SGBM_MODES = {"sgbm": cv2.StereoSGBM_MODE_SGBM, "3way": cv2.StereoSGBM_MODE_SGBM_3WAY,
                "hh": cv2.StereoSGBM_MODE_HH, "hh4": cv2.StereoSGBM_MODE_HH4}
+SGBMMode = Literal["sgbm", "3way", "hh", "hh4"]
 
 
 @dataclass(frozen=True)
@@ -43,7 +45,7 @@ class SGBMConfig:
     """
 
     block_size: int = 3
-    mode: str = "3way"
+    mode: SGBMMode = "3way"
     p1: float = 8.0
     p2: float = 32.0
     uniqueness_ratio: int = 10

@@ -14,8 +14,10 @@ Positions are in the rectified left camera frame (OpenCV axes, metres).
 
 from __future__ import annotations
 
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -32,6 +34,8 @@ from manipercept.stereo.cube import CubeConfig, CubeEstimate, fit_cube
 from manipercept.stereo.dense import RegionDisparity, SGBMConfig, region_disparity, to_grey
 from manipercept.stereo.features import FeatureConfig, FeatureEstimate, feature_position
 from manipercept.stereo.geometry import disparity_from_depth
+
+DensePrior = Literal["geometry", "features"]
 
 
 @dataclass(frozen=True)
@@ -56,7 +60,7 @@ class LocateConfig:
     """
 
     depth_range_m: tuple[float, float] = (0.38, 0.75)
-    dense_prior: str = "geometry"
+    dense_prior: DensePrior = "geometry"
     prior_margin_px: float = 4.0
     dense_box_margin_px: int = 4
     features: FeatureConfig = field(default_factory=FeatureConfig)
@@ -65,8 +69,8 @@ class LocateConfig:
     cube: CubeConfig = field(default_factory=CubeConfig)
 
     def __post_init__(self) -> None:
-        if self.dense_prior not in ("geometry", "features"):
-            raise ValueError(f"dense_prior must be 'geometry' or 'features', got {self.dense_prior!r}")
+        if self.dense_prior not in typing.get_args(DensePrior):
+            raise ValueError(f"dense_prior must be one of {typing.get_args(DensePrior)}, got {self.dense_prior!r}")
         near, far = self.depth_range_m
         if not 0 < near < far:
             raise ValueError(f"depth_range_m must be 0 < near < far, got {self.depth_range_m}")
