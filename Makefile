@@ -10,6 +10,8 @@ demo: setup
 	$(BIN)/manipercept demo
 
 test: setup
+	$(BIN)/ruff check src tests
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 bench: setup
