@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 
 from pellet_clouds import HEAP_BIN, camera_over_bin, pellet_heap, placed_pellets, render_image, score_poses
 from manipercept.commands import bin_scan
+from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import apply
 from manipercept.errors import InputError
 from manipercept.estimate.pellets import estimate_pellets, patch_mean_curvature
@@ -23,11 +24,22 @@ from manipercept.manipulation.approachability import (
     wall_pair,
 )
 from manipercept.manipulation.disturbance import delete_disturbed_points, disturbed_mask, noise_threshold
-from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, condition_cloud, crop_to_bin
+from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
+from manipercept.segment.cloud_conditioning import condition_cloud, crop_to_bin
 from manipercept.segment.region_growing import estimate_normals, grow_regions
 
 PIPELINE = PelletBinPipeline(PelletBinPipelineConfig(bin_geometry=HEAP_BIN))
 HEIGHT = 0.0155
+
+
+def world_scan(heap) -> RangeScan:
+    """The synthetic heap's scan, its points already in the world frame."""
+    return RangeScan(heap.points_world, np.eye(4))
+
+
+def photo(image, intrinsics, T_world_camera) -> RGBDFrame:
+    """A grey render as a colour camera's frame (no depth)."""
+    return RGBDFrame(np.repeat(image[..., None], 3, axis=2), None, intrinsics, T_world_camera=T_world_camera)
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +51,7 @@ def heaps():
 def test_heap_poses_within_2mm_and_5deg(heaps, seed):
     # Measured on seeds 0-11: 98.4-100 % found, median errors 0.15-0.34 mm and 0.21-0.31 deg.
     heap = heaps[seed]
-    result = PIPELINE.process(heap.points_world)
+    result = PIPELINE.process(world_scan(heap))
     score = score_poses(heap, np.array([p.centre for p in result.pellets]), np.array([p.axis for p in result.pellets]))
     assert score["visible"] >= 55  # the paper's scans: 70-80 of 125 visible
     assert score["found"] >= 0.95
@@ -92,11 +104,11 @@ def test_touching_tops_merge_and_the_image_splits_them():
     truth = np.array([[0.01, 0.005, HEIGHT / 2], [0.022, 0.005, HEIGHT / 2]])  # standing, touching
     heap = placed_pellets(np.vstack([truth, [[-0.03, -0.02, 0.006]]]), [[0, 0, 1], [0, 0, 1], [1, 0.3, 0]],
                           height=HEIGHT)
-    pair = [p for p in PIPELINE.process(heap.points_world).pellets if p.surface == "flat"]
+    pair = [p for p in PIPELINE.process(world_scan(heap)).pellets if p.surface == "flat"]
     assert len(pair) == 1 and pair[0].status == "merged" and pair[0].extent[0] > 0.02
     intrinsics, T_world_camera = camera_over_bin()
     image = render_image(heap, intrinsics, T_world_camera)
-    split = [p for p in PIPELINE.process(heap.points_world, image, intrinsics, T_world_camera).pellets
+    split = [p for p in PIPELINE.process(world_scan(heap), photo(image, intrinsics, T_world_camera)).pellets
              if p.surface == "flat"]
     assert len(split) == 2 and all(p.status == "qualified" for p in split)
     errors = np.linalg.norm(np.array(sorted(p.centre.tolist() for p in split)) - truth, axis=1)
@@ -107,8 +119,8 @@ def test_touching_tops_merge_and_the_image_splits_them():
 def test_image_leaves_a_heap_as_accurate():
     heap = pellet_heap(125, seed=0)
     intrinsics, T_world_camera = camera_over_bin()
-    result = PIPELINE.process(heap.points_world, render_image(heap, intrinsics, T_world_camera), intrinsics,
-                              T_world_camera)
+    result = PIPELINE.process(world_scan(heap), photo(render_image(heap, intrinsics, T_world_camera), intrinsics,
+                                                      T_world_camera))
     assert "image" in result.timings_ms
     score = score_poses(heap, np.array([p.centre for p in result.pellets]), np.array([p.axis for p in result.pellets]))
     assert score["found"] >= 0.95  # measured 1.0, as without the image

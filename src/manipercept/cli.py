@@ -101,16 +101,16 @@ def cmd_eval(args) -> int:
     from manipercept.core.config import apply_overrides, to_dict
     from manipercept.errors import InputError
     from manipercept.experiments import registry
-    from manipercept.experiments.base import headline_table, run
+    from manipercept.experiments.base import derived_keys, headline_table, resolve_config, run
 
     if args.list:
         for name, experiment in registry().items():
             print(f"{name:20s} {experiment.summary}")
         return 0
     experiment = _experiment(args.scenario)
-    config = apply_overrides(experiment.default_config(), args.set)
+    config = apply_overrides(experiment.default_config(), args.set, derived_keys(experiment))
     if args.print_config:
-        print(json.dumps(to_dict(config), indent=2))
+        print(json.dumps(to_dict(resolve_config(experiment, config)), indent=2))
         return 0
     if args.out is None:
         raise InputError("--out", "eval needs an output folder")

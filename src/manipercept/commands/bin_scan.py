@@ -16,17 +16,24 @@ Inputs (metres, world frame: z up, the scanner above the bin):
   "wall_top_z": z}``, the bin's inner rectangle, floor and wall top. Without it the bin is
   the cloud's xy bounding box with its floor at the lowest point and no walls.
 
-Output ``--out POSES.json``, pellets in pick order::
+Output ``--out POSES.json``, pellets in the pipeline's order::
 
     {"pellets": [{"position": [x, y, z], "axis": [...], "approach_normal": [...],
                   "pick_point": [...], "surface": "flat" | "cylindrical",
                   "status": "qualified" | "occluded" | "merged", "confidence": c,
                   "graspable": bool, "approachable": bool, "adjusted_normal": [...],
-                  "reason": "free" | "re-routed by X deg" | "skipped: ..."}],
-     "patches": n, "points_used": n, "timings_ms": {stage: ms}, "config": {...}}
+                  "reason": "free" | "re-routed by X deg" | "skipped: ...",
+                  "skip": null | "collision avoided" | "not graspable" | "low confidence"
+                          | "merged" | "too steep"}],
+     "pick_order": [i, ...],
+     "patches": n, "points_used": n, "timings_ms": {stage: ms}, "config": {...}, "policy": {...}}
 
 ``position`` is the pellet's centre, ``pick_point`` where the suction cup lands, and
 ``adjusted_normal`` the approach direction to use (re-routed away from a wall if needed).
+``skip`` is why the pick policy (``manipulation/pick_policy.py``, its default thresholds in
+``policy``) would not pick the pellet from this scan, null if it would; ``pick_order`` lists
+the indices into ``pellets`` it would pick, in order. One scan has no picks yet, so the
+policy's "disturbed" and "failed there" never show here.
 """
 
 from __future__ import annotations
@@ -53,12 +60,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def cmd_bin_scan(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from manipercept.core.config import to_dict
     from manipercept.core.files import atomic_write_json
+    from manipercept.core.records import RangeScan
     from manipercept.errors import InputError
     from manipercept.estimate.pellets import PelletGeometry
     from manipercept.io.clouds import read_cloud, read_cloud_header
-    from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, crop_to_bin
+    from manipercept.manipulation.pick_policy import PickPolicy
+    from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
+    from manipercept.segment.cloud_conditioning import crop_to_bin
 
     if not (math.isfinite(args.radius) and args.radius > 0):
         raise InputError("--radius", f"must be a positive number of metres, got {args.radius}")
@@ -68,20 +80,24 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     if missing:
         raise InputError(args.cloud, f"{missing} points have NaN or infinite coordinates")
     bin_geometry = _read_bin(args.bin) if args.bin is not None else _bin_of_cloud(points)
-    image, intrinsics, T_world_camera = _read_camera(args)
+    image = _read_camera(args)
     config = PelletBinPipelineConfig(bin_geometry=bin_geometry,
                                      pellet=PelletGeometry(radius=args.radius, height_min=height_min,
                                                            height_max=height_max))
     if not crop_to_bin(points, bin_geometry, config.wall_margin, config.floor_margin).any():
         raise InputError(args.cloud, f"no points inside the bin ({args.bin or 'the cloud bounds'})")
-    result = PelletBinPipeline(config).process(points, image, intrinsics, T_world_camera)
+    result = PelletBinPipeline(config).process(RangeScan(points, np.eye(4)), image)  # the cloud is in the world frame
+    policy = PickPolicy(pellet_radius=args.radius)
+    candidates = list(policy.candidates(result))
     pellets = [{"position": p.centre, "axis": p.axis, "approach_normal": p.approach_normal,
                 "pick_point": p.surface_point, "surface": p.surface, "status": p.status,
                 "confidence": round(p.confidence, 4), "graspable": graspable, "approachable": a.approachable,
-                "adjusted_normal": a.adjusted_normal, "reason": a.reason}
-               for p, a, graspable in zip(result.pellets, result.approach, result.graspable)]
-    atomic_write_json(args.out, {"pellets": pellets, "patches": result.patch_count, "points_used": result.points_used,
-                                 "timings_ms": result.timings_ms, "config": to_dict(config)})
+                "adjusted_normal": a.adjusted_normal, "reason": a.reason, "skip": candidate.skip}
+               for p, a, graspable, candidate in zip(result.pellets, result.approach, result.graspable, candidates)]
+    pick_order = [candidate.index for candidate in candidates if candidate.skip is None]
+    atomic_write_json(args.out, {"pellets": pellets, "pick_order": pick_order, "patches": result.patch_count,
+                                 "points_used": result.points_used, "timings_ms": result.timings_ms,
+                                 "config": to_dict(config), "policy": to_dict(policy.config)})
     qualified = sum(p["status"] == "qualified" for p in pellets)
     reachable = sum(p["approachable"] and p["graspable"] for p in pellets)
     print(f"{len(pellets)} pellets ({qualified} qualified, {reachable} pickable) from {result.patch_count} patches "
@@ -140,10 +156,11 @@ def _bin_of_cloud(points):
 
 
 def _read_camera(args: argparse.Namespace):
-    """(image, intrinsics, T_world_camera), all None without --image."""
+    """The image as an RGBDFrame without depth (a colour camera), None without --image."""
     import numpy as np
 
     from manipercept.core.files import read_json_object
+    from manipercept.core.records import RGBDFrame
     from manipercept.errors import InputError
     from manipercept.io.images import read_color
     from manipercept.io.intrinsics import read_intrinsics_json
@@ -151,7 +168,7 @@ def _read_camera(args: argparse.Namespace):
     if args.image is None:
         if args.camera is not None or args.calib is not None:
             raise InputError("--camera" if args.camera is not None else "--calib", "is used only with --image")
-        return None, None, None
+        return None
     if args.camera is None or args.calib is None:
         raise InputError("--image", "needs --camera CAM.json and --calib CALIB.json")
     image = read_color(args.image)
@@ -170,4 +187,4 @@ def _read_camera(args: argparse.Namespace):
             and np.linalg.det(R) > 0):
         raise InputError(args.calib, "T_world_camera is not a rigid transform (rotation, translation, "
                                      "last row 0 0 0 1)")
-    return image, intrinsics, T_world_camera
+    return RGBDFrame(image, None, intrinsics, T_world_camera=T_world_camera)

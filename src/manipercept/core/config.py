@@ -1,7 +1,8 @@
 """Configuration as nested dataclasses, overridden by ``section.field=value`` strings.
 
 Every stage and scenario has a dataclass with documented fields and defaults; a run's
-resolved configuration is written beside its results with :func:`to_dict`.
+resolved configuration is written beside its results with :func:`to_dict`. Fields an
+experiment derives from others (its resolve step sets them) cannot be overridden.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import typing
+from collections.abc import Mapping
 from typing import Any
 
 from manipercept.errors import InputError
@@ -69,18 +71,29 @@ def _coerce(text: str, field_type: Any, key: str) -> Any:
     raise InputError(f"--set {key}", f"cannot set a field of type {field_type}")
 
 
-def apply_overrides(config: Any, overrides: list[str]) -> Any:
+def apply_overrides(config: Any, overrides: list[str], derived: Mapping[str, str] | None = None) -> Any:
     """Returns a copy of ``config`` with ``section.field=value`` overrides applied.
+
+    Args:
+        config: the dataclass config.
+        overrides: ``KEY=VALUE`` strings, applied in order.
+        derived: dotted key -> what it is derived from, for fields that are set from others
+            (``pipeline.bin_geometry`` also covers ``pipeline.bin_geometry.floor_z``).
 
     Raises:
         InputError: for a malformed override, an unknown key (the message names the valid
-            keys) or a value that does not parse as the field's type.
+            keys), a derived key (the message names its source) or a value that does not
+            parse as the field's type.
     """
     for override in overrides:
         if "=" not in override:
             raise InputError(f"--set {override}", "expected KEY=VALUE")
         key, text = override.split("=", 1)
-        config = _replace_path(config, key.strip().split("."), text.strip(), key.strip(), config)
+        key = key.strip()
+        for derived_key, source in (derived or {}).items():
+            if key == derived_key or key.startswith(derived_key + "."):
+                raise InputError(f"--set {key}", f"{derived_key} is derived from {source}, so it cannot be set")
+        config = _replace_path(config, key.split("."), text.strip(), key, config)
     return config
 
 

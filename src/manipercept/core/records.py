@@ -15,7 +15,8 @@ class RGBDFrame:
 
     Attributes:
         color: (H, W, 3) uint8 RGB.
-        depth: (H, W) float32 metres; 0 or NaN = no reading.
+        depth: (H, W) float32 metres; 0 or NaN = no reading. None for a colour camera without
+            depth (the pellet bin's photo: its depth comes from the laser scan).
         intrinsics: camera model shared by colour and depth.
         stamp: time in seconds.
         name: stem of the frame (file name without extension, or a sequence number).
@@ -23,7 +24,7 @@ class RGBDFrame:
     """
 
     color: np.ndarray
-    depth: np.ndarray
+    depth: np.ndarray | None
     intrinsics: CameraIntrinsics
     stamp: float = 0.0
     name: str = ""

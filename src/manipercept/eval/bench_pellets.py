@@ -306,14 +306,16 @@ def bench_pellet_bin(repeats: int) -> dict:
     """
     import open3d as o3d
 
-    from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, crop_to_bin
+    from manipercept.core.records import RangeScan
+    from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
+    from manipercept.segment.cloud_conditioning import crop_to_bin
 
     heap = pellet_heap(125, seed=0)
     config = PelletBinPipelineConfig(bin_geometry=heap.bin_geometry)
     pipeline = PelletBinPipeline(config)
 
     def ours() -> tuple[np.ndarray, np.ndarray]:
-        pellets = pipeline.process(heap.points_world).pellets
+        pellets = pipeline.process(RangeScan(heap.points_world, np.eye(4))).pellets
         return np.array([p.centre for p in pellets]), np.array([p.axis for p in pellets])
 
     def baseline() -> tuple[np.ndarray, np.ndarray]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -16,7 +16,14 @@ from manipercept.viz.recording import Recorder
 
 
 class Experiment(Protocol):
-    """A scenario with its pipeline and metrics."""
+    """A scenario with its pipeline and metrics.
+
+    Optional members (see :func:`resolve_config` and :func:`derived_keys`):
+    ``resolve_config(config) -> config`` fills in the fields derived from others (the bin's
+    geometry from the scene, pixel sizes from the camera), once, before ``config.json`` is
+    written; ``derived_keys``, a mapping of the dotted keys it sets to what they come from,
+    makes a ``--set`` of those keys an error.
+    """
 
     name: str
     summary: str
@@ -43,6 +50,18 @@ class RunResult:
     out_dir: Path
 
 
+def resolve_config(experiment: Experiment, config: Any) -> Any:
+    """The configuration that runs: ``config`` with the experiment's derived fields set (the
+    experiment's optional ``resolve_config``; unchanged without one)."""
+    resolve = getattr(experiment, "resolve_config", None)
+    return config if resolve is None else resolve(config)
+
+
+def derived_keys(experiment: Experiment) -> Mapping[str, str]:
+    """Dotted config keys the experiment derives -> what from (its optional ``derived_keys``)."""
+    return getattr(experiment, "derived_keys", {})
+
+
 def episode_seed(seed: int, episode: int) -> int:
     """Independent, reproducible seed per episode."""
     return int(__import__("numpy").random.SeedSequence([seed, episode]).generate_state(1)[0])
@@ -57,7 +76,7 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
         log: Callable[[str], None] = log_to_stderr, jobs: int = 1) -> RunResult:
     """Runs episodes, keeping each finished one; Ctrl-C ends the run with the episodes done.
 
-    Writes ``config.json`` first, then ``episodes.jsonl`` as episodes finish, then
+    Resolves ``config`` (:func:`resolve_config`), writes it to ``config.json`` first, then ``episodes.jsonl`` as episodes finish, then
     ``metrics.json``, ``report.md`` and plots, and ``recording.rrd`` (the first episode).
 
     Args:
@@ -66,6 +85,7 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
             own seed and world; a per-run cache (a calibration) is rebuilt once per process.
             Workers write their progress to stderr, not to ``log``.
     """
+    config = resolve_config(experiment, config)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out_dir / "config.json", {"scenario": experiment.name, "episodes": episodes, "seed": seed,
                                                 **to_dict(config)})

@@ -7,12 +7,13 @@ scan -> photo -> segmentation and poses (Algorithms 1-2) -> approachability and 
 -> picks in order, each followed by a photo: pixels that changed beyond the noise threshold
 learned from repeated photos delete the range points behind them, so candidates on disturbed
 pellets are dropped without a new scan; a new scan when no candidate is left; a shake when a
-scan's yield is low. Candidates wait (for a later scan or a shake) when their approach is
-steep, their patch stayed merged after the image step, or suction already failed there.
+scan's yield is low. Which candidates wait, and when to shake, is the pick policy's
+(``manipulation/pick_policy.py``); this module simulates, asks it, and scores.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -21,10 +22,13 @@ import numpy as np
 from manipercept.calibrate import BoardSpec
 from manipercept.calibrate.hand_eye import calibrate_hand_eye
 from manipercept.calibrate.laser import calibrate_laser, projection_error_mm
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import make_T
 from manipercept.eval.report import Report
 from manipercept.manipulation.approachability import BinGeometry
-from manipercept.manipulation.disturbance import delete_disturbed_points, disturbed_mask, noise_threshold
+from manipercept.manipulation.disturbance import DisturbanceConfig, DisturbanceMonitor
+from manipercept.manipulation.pick_policy import PickPolicy, PickPolicyConfig
 from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
 from manipercept.sim.calibration_target import (
     CalibrationTarget,
@@ -42,47 +46,40 @@ PAPER = {"visible_localized_fraction": 0.70, "pick_success_rate": 0.93, "calibra
 PAPER_OUTCOMES = {"ok": "93 %", "surface misclassified": "2 %", "segmentation": "2 %",
                   "disturbance": "3 % (with suction)", "suction": "3 % (with disturbance)"}
 LOCALIZED_MM, LOCALIZED_DEG, VISIBLE = 2.0, 5.0, 0.4
-# A candidate this close to where suction failed since the last shake is the same pellet, seen
-# the same way: trying again fails again (the full bin of seed 0 tried one merged top 5 times).
-FAILED_RADIUS_M = 0.003
+# The camera width DisturbanceConfig's default pixel sizes were chosen at (0.29 mm a pixel on the heap).
+DISTURBANCE_WIDTH_PX = 1224
 
 
 @dataclass(frozen=True)
 class PelletBinConfig:
     """Attributes:
     scene: the cell (bin, heap, sensors, arm, cup, tray).
-    pipeline: perception and approachability (its bin geometry is set from the scene's).
+    pipeline: perception and approachability. Its ``bin_geometry`` is derived from the scene's
+        bin (see :meth:`PelletBinExperiment.resolve_config`).
+    policy: the pick policy (skip rules, failures, shakes).
+    disturbance: pixel sizes of the disturbance detection; derived: ``DisturbanceConfig``'s
+        defaults (chosen at 1224 px across) scaled to ``scene.camera_width``.
     board: the calibration board (its white squares raised for the laser).
     calibration_views: flange poses the head is calibrated from.
     calibration_seed: draws those poses (one calibration per run and head).
     noise_frames: photos of the unchanged bin the disturbance threshold is learned from.
     max_scans: scans per episode before it gives up on the bin.
-    low_yield: a scan that clears fewer pellets than this is followed by a shake.
-    max_approach_tilt_deg: steeper approaches (after re-routing) wait for a later scan: the
-        arm's wrist, not the rod, is what hits the walls or runs out of reach there.
-        (50 pellets, seed 3: pick success 0.60 at 90 deg, 0.72 at 40, 0.85 at 32, 0.86 at 25;
-        the bin cleared in each. The full bin of seed 0 at 30 deg: 6 collisions in 148 picks,
-        all between 24 and 29 deg.)
-    min_confidence: estimates less confident than this wait for a later scan, unless none in the
-        scan reaches it (4 bins of seed 0, 531 picks: success 0.31 below 0.7, 0.81 at 0.7-0.8,
-        0.93 at 0.8-0.9, 0.975 above).
     """
 
     scene: PelletBinSceneConfig = field(default_factory=PelletBinSceneConfig)
     pipeline: PelletBinPipelineConfig = field(default_factory=PelletBinPipelineConfig)
+    policy: PickPolicyConfig = field(default_factory=PickPolicyConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=10, rows=7, square=0.015))
     calibration_views: int = 20
     calibration_seed: int = 5
     noise_frames: int = 3
     max_scans: int = 60
-    low_yield: int = 2
-    max_approach_tilt_deg: float = 25.0
-    min_confidence: float = 0.8
 
 
 @dataclass(frozen=True)
 class HeadCalibration:
-    intrinsics: object
+    intrinsics: CameraIntrinsics
     T_flange_camera: np.ndarray
     T_flange_laser: np.ndarray
     projection_error_mm: float
@@ -130,8 +127,6 @@ def _calibrate(config: PelletBinConfig) -> HeadCalibration:
 
 
 def _empty(scene: PelletBinSceneConfig) -> PelletBinSceneConfig:
-    import dataclasses
-
     return dataclasses.replace(scene, num_pellets=0)
 
 
@@ -187,76 +182,60 @@ def rotation_angle_between_axes(a: np.ndarray, b: np.ndarray) -> float:
 class PelletBinExperiment:
     name = "pellet-bin"
     summary = "bin picking of black pellets with laser scanner + camera fusion and a suction cup (seed 004)"
+    # Config keys resolve_config sets (a --set of them is refused), and what they come from.
+    derived_keys = {
+        "pipeline.bin_geometry": "scene.bin_center_xy, scene.bin_inner_size, scene.bin_floor_thickness and "
+                                 "scene.bin_wall_height",
+        "disturbance": "scene.camera_width (the sizes chosen at 1224 px, scaled)",
+    }
 
     def default_config(self) -> PelletBinConfig:
         return PelletBinConfig()
 
+    def resolve_config(self, config: PelletBinConfig) -> PelletBinConfig:
+        """The configuration that runs: the pipeline's bin is the scene's, the disturbance
+        detection's pixel sizes are scaled to the camera."""
+        return dataclasses.replace(
+            config, pipeline=dataclasses.replace(config.pipeline, bin_geometry=bin_geometry(config.scene)),
+            disturbance=DisturbanceConfig().scaled(config.scene.camera_width / DISTURBANCE_WIDTH_PX))
+
     def run_episode(self, config: PelletBinConfig, seed: int, recorder: Recorder, progress) -> dict:
+        """One bin emptied; ``config`` as :meth:`resolve_config` returns it."""
         import cv2
-        import dataclasses
 
         cv2.setNumThreads(1)  # the segmentation time is one thread's
         head = calibrate_head(config)
-        pipeline = PelletBinPipeline(dataclasses.replace(config.pipeline, bin_geometry=bin_geometry(config.scene)))
+        pipeline = PelletBinPipeline(config.pipeline)
+        policy = PickPolicy(config.policy, config.pipeline.pellet.radius)
         rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
         scans, picks = [], []
         skipped = {"collision avoided": 0, "arm near the bin": 0, "unreachable": 0, "not graspable": 0,
                    "low confidence": 0, "merged": 0, "disturbed": 0, "too steep": 0, "failed there": 0}
-        failed_at: list[np.ndarray] = []  # where suction failed since the last shake
-        min_up = np.cos(np.radians(config.max_approach_tilt_deg))
         with World(seed) as world:
             cell = PelletBinCell(world, config.scene)
             initial = len(cell.bin_pellets())
-            photos = [cell.photo(rng) for _ in range(config.noise_frames)]
-            # Disturbance detection's pixel sizes were chosen at 1224 px across (0.29 mm a pixel on the heap).
-            scale = config.scene.camera_width / 1224.0
-            detection = {"blur_sigma_px": 2.0 * scale, "open_px": 2 * round(2.5 * scale) + 1, "grow_px": round(6 * scale)}
-            threshold = noise_threshold([p.color for p in photos], blur_sigma_px=detection["blur_sigma_px"])
-            previous = photos[-1]
+            disturbance = DisturbanceMonitor([_camera_frame(cell.photo(rng), head) for _ in range(config.noise_frames)],
+                                             config.disturbance)
             slot, slots = 0, int(np.prod(config.scene.tray_slots))
             while cell.bin_pellets() and len(scans) < config.max_scans:
                 truth = cell.truth()
-                scan = cell.scan(rng)
-                T_world_laser = scan.T_world_flange[scan.profile_index] @ head.T_flange_laser
-                points = np.einsum("nij,nj->ni", T_world_laser[:, :3, :3], scan.points_laser) + T_world_laser[:, :3, 3]
-                T_world_camera = previous.T_world_flange @ head.T_flange_camera
+                scan = _range_scan(cell.scan(rng), head)
+                image = disturbance.last_photo
                 if not scans:  # a first call also loads numba's and Open3D's code: time the scan, not that
-                    pipeline.process(points, previous.color, head.intrinsics, T_world_camera)
+                    pipeline.process(scan, image)
                 start = time.perf_counter_ns()
-                result = pipeline.process(points, previous.color, head.intrinsics, T_world_camera)
+                result = pipeline.process(scan, image)
                 segmentation_ms = (time.perf_counter_ns() - start) / 1e6
                 scored = score_scan(result.pellets, truth)
                 poses_at_scan = {t.body_id: t.centre for t in truth}
-                deleted = np.zeros(previous.color.shape[:2], bool)
-                # With no estimate above the confidence gate the best there is goes (no waiting forever).
-                gate = config.min_confidence if any(e.confidence >= config.min_confidence
-                                                    for e in result.pellets) else 0.0
+                disturbance.start_scan()
                 yield_before = len([p for p in picks if p["success"]])
-                for index, (estimate, approach, graspable) in enumerate(zip(result.pellets, result.approach,
-                                                                            result.graspable)):
-                    if not approach.approachable:
-                        skipped["collision avoided"] += 1
+                for candidate in policy.candidates(result, disturbance):
+                    if candidate.skip is not None:
+                        skipped[candidate.skip] += 1
                         continue
-                    if not graspable:
-                        skipped["not graspable"] += 1
-                        continue
-                    if estimate.confidence < gate:
-                        skipped["low confidence"] += 1
-                        continue
-                    if estimate.status == "merged":
-                        skipped["merged"] += 1  # the image did not split it: the pose is of no one pellet
-                        continue
-                    if approach.adjusted_normal[2] < min_up:
-                        skipped["too steep"] += 1
-                        continue
-                    if not delete_disturbed_points(_footprint(estimate, config.pipeline.pellet.radius), deleted,
-                                                   head.intrinsics, T_world_camera).all():
-                        skipped["disturbed"] += 1  # its range points were deleted: wait for a new scan
-                        continue
-                    if any(np.linalg.norm(estimate.surface_point - point) < FAILED_RADIUS_M for point in failed_at):
-                        skipped["failed there"] += 1  # the same estimate again: wait for a shake
-                        continue
-                    match = scored.truth_of[index]
+                    estimate, approach = candidate.pellet, candidate.approach
+                    match = scored.truth_of[candidate.index]
                     target = None if match is None else truth[match]
                     # How far earlier picks of this scan moved the target: what disturbance detection is for.
                     moved_mm = (np.nan if target is None else
@@ -271,7 +250,7 @@ class PelletBinExperiment:
                     if outcome.success and slot % slots == 0:
                         cell.swap_tray()  # full: the next pellet would land on one already placed
                     if outcome.cause.startswith("suction"):
-                        failed_at.append(np.asarray(estimate.surface_point))
+                        policy.record_failure(estimate.surface_point)
                     picks.append({"success": outcome.success, "cause": _cause(outcome, target, estimate, moved_mm),
                                   "moved_before_mm": moved_mm, "suction": outcome.cause,
                                   "cycle_s": outcome.cycle_s, "surface": estimate.surface, "status": estimate.status,
@@ -280,23 +259,22 @@ class PelletBinExperiment:
                                   "reroute_deg": float(np.degrees(np.arccos(np.clip(
                                       approach.adjusted_normal @ estimate.approach_normal, -1, 1)))),
                                   **_aim_errors(estimate, target)})
-                    after = cell.photo(rng)
-                    deleted |= disturbed_mask(previous.color, after.color, threshold, **detection)
-                    previous = after
+                    disturbance.observe(_camera_frame(cell.photo(rng), head))
                     if not cell.bin_pellets():
                         break
                 scan_yield = len([p for p in picks if p["success"]]) - yield_before
-                scans.append({"segmentation_ms": segmentation_ms, "points": len(points), "estimates": len(result.pellets),
+                scans.append({"segmentation_ms": segmentation_ms, "points": len(scan.points_sensor),
+                              "estimates": len(result.pellets),
                               "false_positives": sum(t is None for t in scored.truth_of),
                               "position_mm": scored.position_mm, "axis_deg": scored.axis_deg,
                               "visible": scored.visible, "localized": scored.localized, "picked": scan_yield,
                               "timings_ms": result.timings_ms})
                 progress(f"scan {len(scans)}: {len(result.pellets)} pellets found, {scan_yield} picked, "
                          f"{len(cell.bin_pellets())} left")
-                if scan_yield < config.low_yield and cell.bin_pellets():
+                if policy.shake_after(scan_yield) and cell.bin_pellets():
                     cell.shake(rng)
-                    previous = cell.photo(rng)
-                    failed_at.clear()
+                    disturbance.rebase(_camera_frame(cell.photo(rng), head))
+                    policy.reset()
             left = len(cell.bin_pellets())
         return {"initial": initial, "left": left, "scans": scans, "picks": picks, "skipped": skipped,
                 "calibration": {"projection_error_mm": head.projection_error_mm,
@@ -386,16 +364,17 @@ class PelletBinExperiment:
              PAPER["calibration_projection_error_mm"]]])
 
 
-def _footprint(estimate, radius: float) -> np.ndarray:
-    """(9, 3) the pick point and 8 points a radius around it across the approach normal: a black
-    pellet sliding over black pellets changes few pixels, so its whole footprint is checked."""
-    normal = estimate.approach_normal / np.linalg.norm(estimate.approach_normal)
-    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(normal, u)
-    angles = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
-    ring = estimate.surface_point + radius * (np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v)
-    return np.vstack([estimate.surface_point, ring])
+def _range_scan(scan, head: HeadCalibration) -> RangeScan:
+    """The cell's scan (``PelletScan``) as the pipeline takes it: each point in its profile's
+    laser frame, posed by the arm's kinematics and the estimated laser mount."""
+    return RangeScan(scan.points_laser, scan.T_world_flange[scan.profile_index] @ head.T_flange_laser, scan.stamp)
+
+
+def _camera_frame(photo, head: HeadCalibration) -> RGBDFrame:
+    """The cell's photo (``PelletPhoto``) as the pipeline and the disturbance monitor take it:
+    colour only, posed by the arm's kinematics and the estimated camera mount."""
+    return RGBDFrame(photo.color, None, head.intrinsics, photo.stamp, T_world_camera=photo.T_world_flange
+                     @ head.T_flange_camera)
 
 
 def _aim_errors(estimate, target) -> dict[str, float]:

@@ -1,2 +1,3 @@
 """Manipulation: whether the gripper can reach an estimate (approachability against the bin
-walls) and what a pick disturbed (image differencing, back projection onto the scan)."""
+walls), what a pick disturbed (image differencing, back projection onto the scan) and which
+candidates to pick (the pick policy's skip rules, failures, shakes)."""

@@ -12,17 +12,47 @@ threshold's frames as well: a black pellet that slides over black pellets change
 a few grey levels over hundreds of pixels, below the per-pixel noise but well above the noise
 of the smoothed image (sigma 2 px divides white noise by about 7). In the 125-pellet bin,
 pellets pushed 2.5 mm were caught 68 % of the time without it.
+
+:class:`DisturbanceMonitor` keeps this state for a cell: the threshold, the last photo and the
+pixels disturbed since the last scan.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import apply, invert
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """Pixel sizes of the disturbance detection, in pixels of the camera that takes the photos.
+
+    The defaults were chosen at 1224 px across (0.29 mm a pixel on the heap); :meth:`scaled`
+    carries them to another camera width.
+
+    Attributes:
+        blur_sigma_px: Gaussian smoothing before differencing (threshold and mask alike).
+        open_px: side of the square opening that removes noise blobs (odd; 0 or 1 = none).
+        grow_px: dilation of the disturbed pixels, so a moved pellet's soft rim is covered.
+    """
+
+    blur_sigma_px: float = 2.0
+    open_px: int = 5
+    grow_px: int = 6
+
+    def scaled(self, factor: float) -> DisturbanceConfig:
+        """The same sizes on the heap for a camera ``factor`` times as many pixels across (the
+        opening's half side is scaled and rounded, so its side stays odd)."""
+        return DisturbanceConfig(blur_sigma_px=self.blur_sigma_px * factor,
+                                 open_px=2 * round(self.open_px / 2 * factor) + 1,
+                                 grow_px=round(self.grow_px * factor))
 
 
 def smoothed_grey(image: np.ndarray, blur_sigma_px: float) -> np.ndarray:
@@ -109,3 +139,57 @@ def delete_disturbed_points(points_world: np.ndarray, mask: np.ndarray, intrinsi
     seen = front[inside]
     keep[seen] = ~mask[pixels[inside, 1], pixels[inside, 0]]
     return keep
+
+
+class DisturbanceMonitor:
+    """What the picks since the last scan disturbed, seen in photos from one camera pose.
+
+    The threshold is learned once from photos of the unchanged bin. Each photo after a pick is
+    compared with the one before; the disturbed pixels add up until the next scan, which sees
+    the bin as it is. The photos' ``depth`` is not used (None for a colour camera).
+
+    Attributes:
+        config: the pixel sizes.
+        threshold: from :func:`noise_threshold` (0-d float32).
+        last_photo: the latest photo (the one the next scan's image refinement uses).
+        disturbed: (H, W) bool pixels disturbed since the last scan.
+    """
+
+    def __init__(self, still_photos: Sequence[RGBDFrame], config: DisturbanceConfig = DisturbanceConfig()):
+        """Args:
+        still_photos: two or more photos of the unchanged bin from the photo pose, each with
+            its ``intrinsics`` and ``T_world_camera``.
+        config: the pixel sizes.
+        """
+        self.config = config
+        self.threshold = noise_threshold([photo.color for photo in still_photos], blur_sigma_px=config.blur_sigma_px)
+        self.last_photo = still_photos[-1]
+        self._scan_photo = self.last_photo
+        self.disturbed = np.zeros(self.last_photo.color.shape[:2], dtype=bool)
+
+    def start_scan(self) -> None:
+        """A scan was taken: nothing is disturbed yet, in the camera of the last photo."""
+        self._scan_photo = self.last_photo
+        self.disturbed = np.zeros(self.last_photo.color.shape[:2], dtype=bool)
+
+    def observe(self, photo: RGBDFrame) -> None:
+        """The photo after a pick: the pixels that changed since the last photo are disturbed."""
+        config = self.config
+        self.disturbed |= disturbed_mask(self.last_photo.color, photo.color, self.threshold, open_px=config.open_px,
+                                         grow_px=config.grow_px, blur_sigma_px=config.blur_sigma_px)
+        self.last_photo = photo
+
+    def rebase(self, photo: RGBDFrame) -> None:
+        """A new reference photo after the bin was changed on purpose (a shake): a scan follows."""
+        self.last_photo = photo
+
+    def moved(self, points_world: np.ndarray) -> bool:
+        """Whether any of the points lies behind a disturbed pixel (its scan point is deleted).
+
+        Args:
+            points_world: (N, 3) points, world frame.
+        """
+        camera = self._scan_photo
+        if camera.T_world_camera is None:
+            raise ValueError("disturbance detection needs the photos' camera pose (T_world_camera)")
+        return not delete_disturbed_points(points_world, self.disturbed, camera.intrinsics, camera.T_world_camera).all()

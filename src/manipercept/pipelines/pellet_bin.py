@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-import open3d as o3d
 
 from manipercept.estimate.pellets import (
     ImageRefineConfig,
@@ -22,9 +21,10 @@ from manipercept.estimate.pellets import (
     refine_with_image,
     suppress_duplicates,
 )
-from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.manipulation.approachability import Approachability, BinGeometry, check_approach
+from manipercept.segment.cloud_conditioning import condition_cloud, crop_to_bin
 from manipercept.segment.region_growing import RegionGrowingConfig, estimate_normals, grow_regions
 
 
@@ -86,34 +86,6 @@ class PelletScanResult:
     timings_ms: dict[str, float]
 
 
-def crop_to_bin(points_world: np.ndarray, bin_geometry: BinGeometry, wall_margin: float,
-                floor_margin: float) -> np.ndarray:
-    """(N,) bool: points inside the bin's walls (less a margin), above its floor (plus a margin)."""
-    (x0, y0), (x1, y1) = bin_geometry.inner_min, bin_geometry.inner_max
-    x, y, z = points_world[:, 0], points_world[:, 1], points_world[:, 2]
-    return ((x > x0 + wall_margin) & (x < x1 - wall_margin) & (y > y0 + wall_margin) & (y < y1 - wall_margin)
-            & (z > bin_geometry.floor_z + floor_margin))
-
-
-def condition_cloud(points: np.ndarray, voxel_size: float, outlier_neighbours: int,
-                    outlier_std_ratio: float) -> np.ndarray:
-    """Voxel grid (even density), then statistical outlier removal, both Open3D's.
-
-    22k points of a 125-pellet scan: the voxel grid 5-7 ms (a numpy grid takes 3 ms: not
-    worth its code), the outlier removal 26 ms with its own k-NN search (SciPy's k-NN alone
-    takes 50 ms).
-
-    Returns:
-        (M, 3) voxel centroids that pass the outlier test.
-    """
-    if len(points) == 0:
-        return points
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(voxel_size)
-    if len(cloud.points) > outlier_neighbours:
-        cloud, _ = cloud.remove_statistical_outlier(outlier_neighbours, outlier_std_ratio)
-    return np.asarray(cloud.points)
-
-
 class PelletBinPipeline:
     """Scan (+ image) -> pellets in pick order; one instance serves many scans, timing each."""
 
@@ -122,20 +94,19 @@ class PelletBinPipeline:
         self.timer = timer or StageTimer()
         self.toward = np.asarray(config.toward_sensor, dtype=np.float64)
 
-    def process(self, points_world: np.ndarray, image: np.ndarray | None = None,
-                intrinsics: CameraIntrinsics | None = None,
-                T_world_camera: np.ndarray | None = None) -> PelletScanResult:
+    def process(self, scan: RangeScan, image: RGBDFrame | None = None) -> PelletScanResult:
         """Pellet poses of one scan.
 
         Args:
-            points_world: (N, 3) finite scan points, world frame.
-            image: optional (H, W) grey or (H, W, 3) RGB uint8 image for Algorithm 2.
-            intrinsics: the image's camera (needed with ``image``).
-            T_world_camera: (4, 4) the camera's pose (needed with ``image``).
+            scan: the range scan (its points carried into the world frame by its poses).
+            image: optional camera image for Algorithm 2: ``color`` (H, W, 3) RGB or (H, W) grey
+                uint8, with ``intrinsics`` and ``T_world_camera`` (needed); ``depth`` is not
+                used (None for a colour camera).
         """
         config, timer = self.config, self.timer
         start = {name: len(samples) for name, samples in timer.samples_ms.items()}
         with timer.stage("crop"):
+            points_world = scan.points_world()
             points = points_world[crop_to_bin(points_world, config.bin_geometry, config.wall_margin,
                                               config.floor_margin)]
         with timer.stage("condition"):
@@ -149,15 +120,16 @@ class PelletBinPipeline:
         with timer.stage("estimate"):
             estimates = estimate_pellets(points, surface, patches, config.pellet, config.estimate, self.toward)
         if image is not None and config.image_refinement:
-            if intrinsics is None or T_world_camera is None:
-                raise ValueError("image refinement needs the camera's intrinsics and pose")
+            if image.T_world_camera is None:
+                raise ValueError("image refinement needs the camera's pose (image.T_world_camera)")
             with timer.stage("image"):
-                grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)  # once, not per patch
+                color = image.color  # once to grey, not per patch
+                grey = color if color.ndim == 2 else cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
                 # The paper's Algorithm 2 is for what the size check did not qualify.
                 estimates = [refined for estimate, patch in zip(estimates, patches)
                              for refined in ([estimate] if estimate.status == "qualified" else
-                                             refine_with_image(estimate, points[patch], grey, intrinsics,
-                                                               T_world_camera, config.pellet, config.image))]
+                                             refine_with_image(estimate, points[patch], grey, image.intrinsics,
+                                                               image.T_world_camera, config.pellet, config.image))]
         with timer.stage("select"):
             pellets = suppress_duplicates(estimates, config.pellet.radius)  # a top and a side of one pellet
             approach = [check_approach(p.surface_point, p.approach_normal, config.bin_geometry, config.rod_radius,
