@@ -38,3 +38,14 @@ def test_unknown_key_names_the_valid_keys():
 def test_bad_values_are_input_errors(override):
     with pytest.raises(InputError):
         apply_overrides(Outer(), [override])
+
+
+def test_a_derived_key_and_those_under_it_are_refused_naming_the_source():
+    derived = {"scene": "the camera file"}
+    for override in ("scene=1", "scene.views=5"):
+        with pytest.raises(InputError) as error:
+            apply_overrides(Outer(), [override], derived)
+        assert error.value.source == f"--set {override.split('=')[0]}"
+        assert "derived from the camera file" in error.value.problem and "\n" not in str(error.value)
+    assert apply_overrides(Outer(), ["rate=1"], derived).rate == 1.0
+    assert apply_overrides(Outer(), ["rate=2"], {"r": "x", "rat": "y"}).rate == 2.0  # a prefix of a name is not its parent

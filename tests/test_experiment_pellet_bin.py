@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from manipercept.cli import main
+from manipercept.experiments.pellet_bin import PelletBinConfig, bin_geometry
+from manipercept.sim.scenarios.pellet_bin import PelletBinSceneConfig
 
 SMALL = ["--set", "scene.num_pellets=20", "--set", "scene.camera_width=612", "--set", "scene.camera_height=512",
          "--set", "max_scans=8"]
@@ -44,3 +46,37 @@ def test_a_small_bin_is_emptied_with_estimated_calibrations(run):
     assert causes <= {"ok", "segmentation", "disturbance", "surface misclassified", "suction", "collision",
                       "unreachable", "dropped", "missed tray"}
     assert "Section V-B" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_config_json_is_the_configuration_that_ran(run):
+    out, _ = run
+    config = json.loads((out / "config.json").read_text())
+    scene = PelletBinSceneConfig()
+    # The bin the pipeline cropped to and checked approaches against: the scene's, not the default.
+    assert config["pipeline"]["bin_geometry"] == {"inner_min": [0.49, -0.09], "inner_max": [0.71, 0.09],
+                                                  "floor_z": scene.bin_floor_thickness,
+                                                  "wall_top_z": scene.bin_floor_thickness + scene.bin_wall_height}
+    assert config["disturbance"] == {"blur_sigma_px": 1.0, "open_px": 3, "grow_px": 3}  # 612 px: half of 1224
+
+
+def test_print_config_shows_the_resolved_configuration(capsys):
+    assert main(["eval", "pellet-bin", "--print-config", "--set", "scene.camera_width=2448",
+                 "--set", "scene.bin_center_xy=0.5,0.1"]) == 0
+    config = json.loads(capsys.readouterr().out)
+    expected = bin_geometry(PelletBinSceneConfig(bin_center_xy=(0.5, 0.1)))
+    assert config["pipeline"]["bin_geometry"]["inner_min"] == list(expected.inner_min)
+    assert config["pipeline"]["bin_geometry"]["floor_z"] == expected.floor_z
+    assert config["disturbance"] == {"blur_sigma_px": 4.0, "open_px": 11, "grow_px": 12}
+    assert PelletBinConfig().pipeline.bin_geometry != expected  # the default is not the scene's
+
+
+@pytest.mark.parametrize("key", ["pipeline.bin_geometry.floor_z=0.1", "pipeline.bin_geometry=x",
+                                 "disturbance.grow_px=2"])
+def test_a_derived_key_is_refused_in_one_line(capsys, key):
+    assert main(["eval", "pellet-bin", "--print-config", "--set", key]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and "derived from scene." in lines[0], lines
+    assert lines[0].startswith(f"manipercept: error: --set {key.split('=')[0]}: ")

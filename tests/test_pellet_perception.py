@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 
 from pellet_clouds import HEAP_BIN, camera_over_bin, pellet_heap, placed_pellets, render_image, score_poses
 from manipercept.commands import bin_scan
+from manipercept.core.config import to_dict
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import apply
 from manipercept.errors import InputError
@@ -24,6 +25,7 @@ from manipercept.manipulation.approachability import (
     wall_pair,
 )
 from manipercept.manipulation.disturbance import delete_disturbed_points, disturbed_mask, noise_threshold
+from manipercept.manipulation.pick_policy import PickPolicyConfig
 from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
 from manipercept.segment.cloud_conditioning import condition_cloud, crop_to_bin
 from manipercept.segment.region_growing import estimate_normals, grow_regions
@@ -258,6 +260,36 @@ def test_bin_scan_round_trip(tmp_path, capsys):
     score = score_poses(heap, np.array([p["position"] for p in pellets]), np.array([p["axis"] for p in pellets]))
     assert score["found"] >= 0.95
     assert result["config"]["pellet"]["radius"] == 0.006
+
+
+def test_bin_scan_writes_the_pick_policys_order_and_skips(tmp_path):
+    heap = pellet_heap(40, seed=3)
+    write_cloud(tmp_path / "scan.ply", heap.points_world)
+    out = tmp_path / "poses.json"
+    assert run_bin_scan(["--cloud", str(tmp_path / "scan.ply"), "--bin", str(write_json(tmp_path / "bin.json", BIN_JSON)),
+                         "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    pellets = result["pellets"]
+    assert result["policy"] == to_dict(PickPolicyConfig())
+    assert result["pick_order"] == [i for i, p in enumerate(pellets) if p["skip"] is None]
+    # Measured: 11 to pick of 38; 13 low confidence, 8 collision avoided, 3 too steep, 3 not graspable.
+    assert len(result["pick_order"]) >= 5
+    assert {p["skip"] for p in pellets} - {None} <= {"collision avoided", "not graspable", "low confidence", "merged",
+                                                     "too steep"}  # one scan: nothing disturbed or failed yet
+    min_up = np.cos(np.radians(PickPolicyConfig().max_approach_tilt_deg))
+    for p in pellets:  # the rules in the policy's order
+        if not p["approachable"]:
+            assert p["skip"] == "collision avoided"
+        elif not p["graspable"]:
+            assert p["skip"] == "not graspable"
+        elif p["skip"] == "low confidence":
+            assert p["confidence"] <= 0.8  # rounded to 4 digits
+        elif p["status"] == "merged":
+            assert p["skip"] == "merged"
+        elif p["adjusted_normal"][2] < min_up:
+            assert p["skip"] == "too steep"
+        else:
+            assert p["skip"] is None
 
 
 def test_bin_scan_with_the_image_splits_a_merged_pair(tmp_path):
