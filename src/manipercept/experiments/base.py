@@ -76,8 +76,9 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
         log: Callable[[str], None] = log_to_stderr, jobs: int = 1) -> RunResult:
     """Runs episodes, keeping each finished one; Ctrl-C ends the run with the episodes done.
 
-    Resolves ``config`` (:func:`resolve_config`), writes it to ``config.json`` first, then ``episodes.jsonl`` as episodes finish, then
-    ``metrics.json``, ``report.md`` and plots, and ``recording.rrd`` (the first episode).
+    Resolves ``config`` (:func:`resolve_config`) and writes that to ``config.json`` first, then
+    ``episodes.jsonl`` as episodes finish, then ``metrics.json``, ``report.md`` and plots, and
+    ``recording.rrd`` (the first episode).
 
     Args:
         jobs: episodes run at once, each in its own process (``spawn``: PyBullet and the
