@@ -1,0 +1,56 @@
+"""``manipercept centroids``: rail-block perception (seed 000) on recorded frames."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Adds ``centroids`` to the CLI's subcommands."""
+    centroids = commands.add_parser("centroids", help="rail-block perception (seed 000) on recorded frames")
+    centroids.add_argument("--frames", type=Path, required=True, help="frame folder, TUM folder, rosbag2 or .mcap")
+    centroids.add_argument("--detections", type=Path, required=True, help="DETS.json: stem -> list of detections")
+    centroids.add_argument("--out", type=Path, required=True, help="OUT.json")
+    centroids.add_argument("--labels", default="block=block,bearing=bearing,rod=rod",
+                           help="ROLE=LABEL pairs naming your detector's label for each role")
+    centroids.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                           help="override a pipeline config field, e.g. --set centroid_method=obb")
+    centroids.set_defaults(command=cmd_centroids)
+
+
+def cmd_centroids(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from manipercept.core.config import apply_overrides
+    from manipercept.core.files import atomic_write_json
+    from manipercept.detect.base import detections_from_json
+    from manipercept.errors import InputError
+    from manipercept.io import open_frames
+    from manipercept.pipelines.rail_block import ROLES, RailBlockPipeline, RailBlockPipelineConfig, frame_record
+
+    role_of = {}
+    for pair in filter(None, args.labels.split(",")):
+        role, _, label = pair.partition("=")
+        if role not in ROLES or not label:
+            raise InputError("--labels", f"expected ROLE=LABEL with ROLE one of {', '.join(ROLES)}, got {pair!r}")
+        role_of[label] = role
+    frames = open_frames(args.frames)
+    detections = detections_from_json(args.detections)
+    pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
+    records, matched = [], 0
+    for index, frame in enumerate(frames):
+        items = detections.get(frame.name, [])
+        matched += frame.name in detections
+        # Unknown labels pass through unchanged: the pipeline reports them as skipped.
+        items = [dataclasses.replace(d, label=role_of.get(d.label, d.label)) for d in items]
+        records.append(frame_record(frame.name, items, pipeline.process(frame, items)))
+        if (index + 1) % 50 == 0:
+            print(f"[centroids] {index + 1}/{len(frames)} frames", file=sys.stderr, flush=True)
+    if detections and not matched:
+        raise InputError(args.detections, f"names none of the {len(frames)} frames in {args.frames}")
+    atomic_write_json(args.out, {"frames": records})
+    print(f"{len(records)} frames, {sum(len(r['objects']) for r in records)} objects, "
+          f"{sum(len(r['skipped']) for r in records)} skipped -> {args.out}")
+    return 0

@@ -1,0 +1,102 @@
+"""``manipercept demo``, ``eval`` and ``bench``: simulated scenarios end to end, and timings."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+# The demo's tour: scenario -> episodes (a rail-block episode is 480 frames, about 3 minutes;
+# conveyor-stereo calibrates its 2048 px pair first, about 2 minutes, then ~7 s an episode).
+DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1, "conveyor-stereo": 2}
+
+
+def add_parsers(commands: argparse._SubParsersAction) -> None:
+    """Adds ``demo``, ``eval`` and ``bench`` to the CLI's subcommands."""
+    demo = commands.add_parser("demo", help="run a simulated scenario end to end and print its results")
+    demo.add_argument("scenario", nargs="?", help="scenario name (default: a tour of every scenario)")
+    demo.add_argument("--episodes", type=int, help="episodes per scenario (default: the tour's)")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", type=Path, default=Path("runs/demo"))
+    demo.set_defaults(command=cmd_demo)
+
+    evaluate = commands.add_parser("eval", help="evaluate a scenario over episodes; writes metrics.json and report.md")
+    evaluate.add_argument("scenario", nargs="?")
+    evaluate.add_argument("--list", action="store_true", help="name the scenarios and exit")
+    evaluate.add_argument("--episodes", type=int, default=5)
+    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--out", type=Path)
+    evaluate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                          help="override a config field, e.g. --set scene.views=2 (repeatable)")
+    evaluate.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
+    evaluate.add_argument("--no-record", action="store_true", help="skip the rerun recording")
+    evaluate.add_argument("--jobs", type=int, default=1,
+                          help="episodes run at once, one process each (same results; timings share the cores)")
+    evaluate.set_defaults(command=cmd_eval)
+
+    bench = commands.add_parser("bench", help="time stages against baseline implementations, same run")
+    bench.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
+    bench.add_argument("--out", type=Path, default=Path("runs/bench"))
+    bench.add_argument("--repeats", type=int, default=5)
+    bench.set_defaults(command=cmd_bench)
+
+
+def _experiment(name: str | None):
+    from manipercept.errors import InputError
+    from manipercept.experiments import registry
+
+    experiments = registry()
+    if name not in experiments:
+        raise InputError("scenario", f"unknown scenario {name!r}; choose from {', '.join(experiments)}")
+    return experiments[name]
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import json
+
+    from manipercept.core.config import apply_overrides, to_dict
+    from manipercept.errors import InputError
+    from manipercept.experiments import registry
+    from manipercept.experiments.base import derived_keys, headline_table, resolve_config, run
+
+    if args.list:
+        for name, experiment in registry().items():
+            print(f"{name:20s} {experiment.summary}")
+        return 0
+    experiment = _experiment(args.scenario)
+    config = apply_overrides(experiment.default_config(), args.set, derived_keys(experiment))
+    if args.print_config:
+        print(json.dumps(to_dict(resolve_config(experiment, config)), indent=2))
+        return 0
+    if args.out is None:
+        raise InputError("--out", "eval needs an output folder")
+    if args.episodes < 1:
+        raise InputError("--episodes", "must be at least 1")
+    if args.jobs < 1:
+        raise InputError("--jobs", "must be at least 1")
+    result = run(experiment, config, args.episodes, args.seed, args.out, record=not args.no_record, jobs=args.jobs)
+    print(headline_table(experiment, result.metrics))
+    print(f"\nrun folder: {result.out_dir}")
+    return 130 if result.interrupted else 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from manipercept.experiments.base import headline_table, run
+
+    names = [args.scenario] if args.scenario else list(DEMO_SCENARIOS)
+    for name in names:
+        experiment = _experiment(name)
+        episodes = args.episodes or DEMO_SCENARIOS.get(name, 1)
+        result = run(experiment, experiment.default_config(), episodes, args.seed, args.out / name)
+        print(f"\n== {name}: {experiment.summary} ({result.episodes_done} episodes, seed {args.seed})")
+        print(headline_table(experiment, result.metrics))
+        print(f"run folder: {result.out_dir} (report.md, metrics.json, config.json, recording.rrd)")
+        if result.interrupted:
+            return 130
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from manipercept.eval.bench import run_benchmarks
+
+    run_benchmarks(args.names, args.out, args.repeats)
+    return 0
