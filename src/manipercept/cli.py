@@ -7,7 +7,6 @@ import sys
 
 from manipercept.commands import bin_scan, calibrate, centroids, info, run, stereo
 
-
 DESCRIPTION = ("Perception for robot manipulation: RGB-D frames, stereo pairs and laser scans to centroids, "
                "boxes, axes, motions and grasps; a PyBullet harness measures every claim against ground truth.")
 
