@@ -7,12 +7,14 @@ import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from manipercept.core.config import to_dict
 from manipercept.core.files import atomic_write_json
 from manipercept.eval.report import Report, format_number
 from manipercept.viz.recording import Recorder
+
+T = TypeVar("T")
 
 
 class Experiment(Protocol):
@@ -60,6 +62,18 @@ def resolve_config(experiment: Experiment, config: Any) -> Any:
 def derived_keys(experiment: Experiment) -> Mapping[str, str]:
     """Dotted config keys the experiment derives -> what from (its optional ``derived_keys``)."""
     return getattr(experiment, "derived_keys", {})
+
+
+_PER_PROCESS: dict[str, Any] = {}
+
+
+def once_per_process(key: str, make: Callable[[], T]) -> T:
+    """``make()``'s result, computed once per process for each ``key`` (a repr of what it
+    depends on): a cell's calibration serves every episode of a run, and each worker of
+    ``--jobs`` calibrates once."""
+    if key not in _PER_PROCESS:
+        _PER_PROCESS[key] = make()
+    return _PER_PROCESS[key]
 
 
 def episode_seed(seed: int, episode: int) -> int:

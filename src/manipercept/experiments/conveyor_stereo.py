@@ -19,10 +19,11 @@ import numpy as np
 
 from manipercept.calibrate import StereoCalibration, calibrate_stereo, find_corners
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
-from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.core.stats import summary
+from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.metrics import per_axis_error, rmse
 from manipercept.eval.report import Report
+from manipercept.experiments.base import once_per_process
 from manipercept.pipelines.conveyor_stereo import ConveyorStereoPipeline, ConveyorStereoPipelineConfig
 from manipercept.sim.calibration_board import BoardSpec, random_board_poses, render_board
 from manipercept.sim.scenarios.conveyor_stereo import (
@@ -78,16 +79,11 @@ class CellCalibration:
     seconds: float
 
 
-_CALIBRATIONS: dict[str, CellCalibration] = {}
-
-
 def calibrate_cell(scene: ConveyorStereoSceneConfig, board: BoardSpec, views: int, seed: int) -> CellCalibration:
     """Calibrates the cell's pair from rendered board views and locates it on the belt fixture;
     once per process for the same rig, fixture, board and views."""
-    key = repr((scene.rig, scene.belt_x, scene.belt_z, board, views, seed))
-    if key not in _CALIBRATIONS:
-        _CALIBRATIONS[key] = _calibrate(scene, board, views, seed)
-    return _CALIBRATIONS[key]
+    return once_per_process(repr((scene.rig, scene.belt_x, scene.belt_z, board, views, seed)),
+                            lambda: _calibrate(scene, board, views, seed))
 
 
 def _calibrate(scene: ConveyorStereoSceneConfig, board: BoardSpec, views: int, seed: int) -> CellCalibration:

@@ -26,6 +26,7 @@ from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import make_T
 from manipercept.eval.report import Report
+from manipercept.experiments.base import once_per_process
 from manipercept.manipulation.approachability import BinGeometry
 from manipercept.manipulation.disturbance import DisturbanceConfig, DisturbanceMonitor
 from manipercept.manipulation.pick_policy import PickPolicy, PickPolicyConfig
@@ -87,16 +88,11 @@ class HeadCalibration:
     laser_error_mm: float
 
 
-_CALIBRATIONS: dict[str, HeadCalibration] = {}
-
-
 def calibrate_head(config: PelletBinConfig) -> HeadCalibration:
     """The head's calibration from board images and laser profiles at several flange poses
     (once per process for the same scene and board)."""
-    key = repr((config.scene, config.board, config.calibration_views, config.calibration_seed))
-    if key not in _CALIBRATIONS:
-        _CALIBRATIONS[key] = _calibrate(config)
-    return _CALIBRATIONS[key]
+    return once_per_process(repr((config.scene, config.board, config.calibration_views, config.calibration_seed)),
+                            lambda: _calibrate(config))
 
 
 def _calibrate(config: PelletBinConfig) -> HeadCalibration:
