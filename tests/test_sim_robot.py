@@ -102,6 +102,80 @@ def test_move_joints_follows_min_jerk_path(world):
     np.testing.assert_allclose(halfway, (arm.rest_pose + q_goal) / 2, atol=0.02)
 
 
+def test_solve_path_is_continuous_and_refuses_a_gap_or_a_flip(world):
+    arm = Arm(world)
+    T_flange_tool = make_T(None, [0.0, 0.0, 0.1])
+    line = [make_T(DOWN, [0.45, y, 0.3]) for y in np.linspace(-0.1, 0.1, 6)]
+    path = arm.solve_path(line, T_flange_tool)
+    assert len(path) == len(line)
+    for q, T in zip(path, line):
+        error_m, error_rad = pose_error(arm.forward_kinematics(q) @ T_flange_tool, T)
+        assert error_m < 1 * MM and error_rad < 1 * DEG
+    assert max(np.max(np.abs(b - a)) for a, b in zip(path, path[1:])) < 0.6
+    np.testing.assert_allclose(arm.joint_positions(), arm.rest_pose, atol=1e-12)  # planning only
+    with pytest.raises(UnreachableError):  # a waypoint out of reach
+        arm.solve_path([line[0], make_T(DOWN, [2.0, 0.0, 0.3])], T_flange_tool)
+    with pytest.raises(UnreachableError):  # 4 cm steps turn some joint more than 0.01 rad
+        arm.solve_path(line, T_flange_tool, max_joint_step_rad=0.01)
+
+
+def test_path_keeps_clear_only_of_bodies_beyond_the_clearance(world):
+    arm = Arm(world)
+    path = arm.solve_path([make_T(DOWN, [0.45, y, 0.3]) for y in (-0.1, 0.0, 0.1)])
+    # A plate 20 cm below the flange's last waypoint (the Panda's hand reaches 10 cm or so).
+    T_last = arm.forward_kinematics(path[-1])
+    plate = world.add_box([0.05, 0.05, 0.005], make_T(None, T_last[:3, 3] + [0.0, 0.0, -0.2]), mass=0.0)
+    q_before = arm.joint_positions()
+    arm.reset_joints(path[-1])
+    gap = min(c[8] for c in p.getClosestPoints(arm.body_id, plate, 1.0, physicsClientId=world.client))
+    arm.reset_joints(q_before)
+    assert 0.0 < gap < 0.15
+    assert arm.path_keeps_clear(path, [plate], gap - 0.005)
+    assert not arm.path_keeps_clear(path, [plate], gap + 0.005)
+    np.testing.assert_array_equal(arm.joint_positions(), q_before)  # set back where it was
+
+
+def test_move_joints_at_speed_takes_the_flange_or_the_joint_time_whichever_is_longer(world):
+    arm = Arm(world)
+    q_start = arm.joint_positions()
+    # A pure turn of the last joint: the flange stays put, the joint speed sets the time.
+    q_turn = q_start + np.r_[np.zeros(6), 0.9]
+    result = arm.move_joints_at_speed(world, q_turn, speed=0.1, joint_speed=1.5)
+    assert result.reached and 0.6 - world.time_step <= result.duration_s <= 0.6 + arm.config.settle_s
+    steps: list[float] = []
+    arm.move_joints_at_speed(world, q_start, speed=0.1, joint_speed=100.0, callback=steps.append)
+    # 0.9 rad at 100 rad/s is 9 ms: the shortest move, 0.15 s, holds (36 steps), settling aside.
+    assert 36 <= len(steps) <= 36 + arm.config.settle_s / world.time_step
+    # A long reach: the flange speed sets the time.
+    q_far = arm.solve_ik(make_T(DOWN, [0.45, 0.3, 0.3]))
+    distance = np.linalg.norm(arm.forward_kinematics(q_far)[:3, 3] - arm.T_world_flange()[:3, 3])
+    assert distance > 0.2
+    t0 = world.time
+    arm.follow_path(world, [q_far], speed=0.1, joint_speed=100.0)
+    assert distance / 0.1 - world.time_step <= world.time - t0 <= distance / 0.1 + arm.config.settle_s
+    np.testing.assert_allclose(arm.joint_positions(), q_far, atol=2e-3)
+
+
+def test_follow_path_stops_where_a_callback_finds_the_arm_touching(world):
+    arm, cup = suction_setup(world)
+    table = world.add_box([0.1, 0.1, 0.02], make_T(None, [0.5, 0.0, 0.02]), mass=0.0)
+    down = arm.solve_path([make_T(DOWN, [0.5, 0.0, z]) for z in (0.3, 0.15, 0.0)], cup.T_flange_tcp)
+    assert not arm.touches([table], carried=(cup.body_id,))
+
+    class Touch(Exception):
+        pass
+
+    def stop_on_touch(_time: float) -> None:
+        if arm.touches([table], carried=(cup.body_id,)):
+            raise Touch
+
+    with pytest.raises(Touch):
+        arm.follow_path(world, down, speed=0.2, joint_speed=1.5, callback=stop_on_touch)
+    # The cup, not the arm, met the table top, on the way to the last waypoint.
+    assert arm.touches([table], carried=(cup.body_id,)) and not arm.touches([table])
+    assert abs(cup.T_world_tcp()[2, 3] - 0.04) < 5 * MM
+
+
 # -- suction --------------------------------------------------------------------------------------
 def suction_setup(world: World, config: SuctionConfig | None = None):
     arm = Arm(world)

@@ -15,8 +15,9 @@ from hypothesis import strategies as st
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, compose, invert, look_at, make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig, RGBDCamera, link_frame_pose, linearize_depth
-from manipercept.sim.laser import MAX_RAYS_PER_BATCH, LaserProfileScanner, linear_sweep
+from manipercept.sim.laser import LaserProfileScanner, linear_sweep
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
+from manipercept.sim.rays import EXACT_GROUP, MAX_RAYS_PER_BATCH, ExactRays, cast_rays
 from manipercept.sim.stereo import ProjectorConfig, StereoRig
 from manipercept.sim.world import World
 
@@ -438,3 +439,100 @@ def test_laser_range_noise_is_along_the_beam(world):
     directions = noisy / np.linalg.norm(noisy, axis=1, keepdims=True)
     assert np.allclose(directions, true / np.linalg.norm(true, axis=1, keepdims=True), atol=1e-9)
     assert result.scan.stamp == world.time
+
+
+# -- exact rays -----------------------------------------------------------------------------------
+def rays_scene(world: World) -> tuple[ExactRays, int, int, list[int]]:
+    """A floor, a static box and three cylinders at odd poses, cast on by :class:`ExactRays`."""
+    floor = world.add_plane()
+    centre, half = np.array([0.15, 0.0, 0.04]), np.array([0.04, 0.06, 0.04])
+    box = world.add_box(half, make_T(t=centre), mass=0.0)
+    cylinders = []
+    for k, (axis, angle) in enumerate((([1, 0, 0], 0.0), ([1, 0, 0], np.pi / 2), ([1, 1, 0], 0.7))):
+        body = world.add_cylinder(0.006, 0.015, make_T(rotation_from_axis_angle(np.array(axis) / np.linalg.norm(axis),
+                                                                                 angle), [-0.05 + 0.04 * k, 0.0, 0.02]),
+                                  mass=0.0)
+        p.setCollisionFilterGroupMask(body, -1, EXACT_GROUP, -1, physicsClientId=world.client)
+        cylinders.append(body)
+    return ExactRays(world, cylinders, floor, [(box, centre, half)]), floor, box, cylinders
+
+
+def cylinder_surface_error(world: World, cylinders: list[int], body_ids: np.ndarray,
+                           points_world: np.ndarray) -> np.ndarray:
+    """Distance from each point on one of ``rays_scene``'s cylinders to that cylinder's surface."""
+    errors = np.full(len(points_world), np.nan)
+    for body in cylinders:
+        T, on = world.pose(body), body_ids == body
+        q = (points_world[on] - T[:3, 3]) @ T[:3, :3]
+        side, cap = np.abs(np.hypot(q[:, 0], q[:, 1]) - 0.006), np.abs(np.abs(q[:, 2]) - 0.0075)
+        errors[on] = np.minimum(np.maximum(side, np.abs(q[:, 2]) - 0.0075),
+                                np.maximum(cap, np.hypot(q[:, 0], q[:, 1]) - 0.006))
+    return errors
+
+
+def test_exact_rays_land_on_the_cylinder_and_box_surfaces_pybullet_misses_by_up_to_a_mm(world):
+    caster, floor, box, cylinders = rays_scene(world)
+    rng = np.random.default_rng(0)
+    starts = np.tile([0.0, 0.0, 0.3], (4000, 1)) + rng.uniform(-0.02, 0.02, (4000, 3))
+    # Half the rays over the whole scene, half over the strip the cylinders lie in.
+    targets = np.column_stack([np.r_[rng.uniform(-0.08, 0.22, 2000), rng.uniform(-0.06, 0.04, 2000)],
+                               np.r_[rng.uniform(-0.08, 0.08, 2000), rng.uniform(-0.01, 0.01, 2000)], np.zeros(4000)])
+    ends = starts + 1.2 * (targets - starts)  # every ray reaches the floor
+    hits = caster.cast(starts, ends)
+    assert set(np.unique(hits.body)) == {floor, box, *cylinders}
+    np.testing.assert_allclose(hits.point, starts + hits.fraction[:, None] * (ends - starts), atol=1e-12)
+    on_floor = hits.body == floor
+    assert np.abs(hits.point[on_floor, 2]).max() < 1e-12
+    # On the box's top or a side face, within its extents.
+    local = np.abs(hits.point[hits.body == box] - [0.15, 0.0, 0.04]) / [0.04, 0.06, 0.04]
+    assert np.all(local <= 1 + 1e-9) and np.abs(local.max(axis=1) - 1).max() < 1e-9
+    on_cylinder = np.isin(hits.body, cylinders)
+    assert all((hits.body == body).sum() > 20 for body in cylinders)
+    assert np.nanmax(cylinder_surface_error(world, cylinders, hits.body, hits.point)) < 1e-9
+    assert np.all(np.einsum("ij,ij->i", hits.normal, ends - starts)[on_cylinder | (hits.body == box)] < 0)
+    np.testing.assert_allclose(np.linalg.norm(hits.normal[on_cylinder], axis=1), 1.0, atol=1e-12)
+    # PyBullet mostly agrees on what was hit, its cylinder hits up to GJK's 1 mm off the surface.
+    bullet = cast_rays(world, starts, ends)
+    assert (bullet.body == hits.body).mean() > 0.97
+    bullet_error = cylinder_surface_error(world, cylinders, bullet.body, bullet.point)
+    bullet_error = bullet_error[np.isfinite(bullet_error)]
+    assert 1e-4 < bullet_error.max() < 1.2e-3
+
+
+def test_exact_ray_test_merges_exact_cylinders_into_pybullet_rays(world):
+    caster, _, box, cylinders = rays_scene(world)
+    # Straight down onto the first cylinder (standing) and, beside it, onto the box.
+    starts = np.array([[-0.05, 0.0, 0.2], [0.15, 0.0, 0.2]])
+    ends = starts - [0.0, 0.0, 0.19]
+    first, second = caster.ray_test(starts, ends, -1)
+    assert first[0] == cylinders[0] and first[1] == -1
+    assert abs(first[3][2] - (0.02 + 0.0075)) < 1e-12  # its top face, exactly
+    np.testing.assert_allclose(first[4], [0.0, 0.0, 1.0], atol=1e-12)
+    assert second[0] == box and abs(second[3][2] - 0.08) < 1e-3  # PyBullet's own hit
+    # Masked out of the exact group, the ray passes the cylinder: nothing else is below it.
+    assert caster.ray_test(starts[:1], ends[:1], ~EXACT_GROUP)[0][0] == -1
+
+
+def test_laser_scan_casts_on_the_caster_it_is_given(world):
+    caster, _, _, cylinders = rays_scene(world)
+    scanner = LaserProfileScanner(num_points_per_profile=120, fov_rad=0.5, max_range=0.6, range_noise_sigma=0.0)
+    path = down_sweep(0.3, -0.03, 0.03, 61)
+    path[:, 0, 3] = -0.01
+    calls: list[int] = []
+
+    def counted(ray_from: np.ndarray, ray_to: np.ndarray):
+        calls.append(len(ray_from))
+        return cast_rays(world, ray_from, ray_to)
+
+    default = scanner.scan(world, path, np.random.default_rng(1))
+    given = scanner.scan(world, path, np.random.default_rng(1), caster=counted)
+    assert len(calls) == 2 and calls[0] == len(path) * scanner.num_points_per_profile  # laser, then receiver
+    np.testing.assert_array_equal(given.scan.points_sensor, default.scan.points_sensor)
+    np.testing.assert_array_equal(given.hit_body_ids, default.hit_body_ids)
+    assert given.num_receiver_shadowed == default.num_receiver_shadowed > 0
+    # On exact rays the cylinder points lie on the surface; PyBullet's stop short of it.
+    exact = scanner.scan(world, path, np.random.default_rng(1), caster=caster.cast)
+    exact_error, bullet_error = (cylinder_surface_error(world, cylinders, r.hit_body_ids, r.scan.points_world())
+                                 for r in (exact, default))
+    assert np.isfinite(exact_error).sum() > 100 and np.nanmax(exact_error) < 1e-9
+    assert np.nanmax(bullet_error) > 1e-4

@@ -7,8 +7,9 @@ its normal, which is the usual sweep direction. A point is measured only when th
 it and the receiver sees it, so steps cast two kinds of shadow: the laser's (beside an object,
 along x) and the receiver's (on the side of an object away from the receiver, along y).
 
-Rays are cast with ``p.rayTestBatch`` against collision shapes, in chunks of at most 16,383
-(PyBullet's limit per call).
+Rays are cast with PyBullet's ``rayTestBatch`` against collision shapes
+(:func:`~manipercept.sim.rays.cast_rays`) unless a scan is given another caster, e.g. the exact
+one of :class:`~manipercept.sim.rays.ExactRays`.
 """
 
 from __future__ import annotations
@@ -16,13 +17,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 
 from manipercept.core.records import RangeScan
 from manipercept.sim.noise import standard_normal
+from manipercept.sim.rays import RayCaster, cast_rays
 from manipercept.sim.world import World
-
-MAX_RAYS_PER_BATCH = 16383
 
 
 @dataclass(frozen=True)
@@ -85,33 +84,36 @@ class LaserProfileScanner:
         return np.array([0.0, self.triangulation_baseline, 0.0])
 
     def scan(self, world: World, T_world_sensor_path: np.ndarray, rng: np.random.Generator,
-             stamp: float | None = None) -> SimScan:
+             stamp: float | None = None, caster: RayCaster | None = None) -> SimScan:
         """Measures one profile at each pose of the path.
 
         Args:
-            world: the scene (ray casts hit collision shapes).
+            world: the scene.
             T_world_sensor_path: (M, 4, 4) sensor poses, one profile each.
             rng: source of the range noise.
             stamp: time of the first profile; defaults to ``world.time``.
+            caster: casts the laser's and the receiver's rays; default PyBullet's ray test on
+                the world's collision shapes (:func:`~manipercept.sim.rays.cast_rays`).
 
         Returns:
             The points that both the laser and the receiver see, with their truth.
         """
         path = np.asarray(T_world_sensor_path, dtype=np.float64).reshape(-1, 4, 4)
+        cast = caster or (lambda ray_from, ray_to: cast_rays(world, ray_from, ray_to))
         directions = self.beam_directions()
         num_beams = len(directions)
         # Every beam of every pose in the world frame: (M * P, 3).
         origins = np.repeat(path[:, :3, 3], num_beams, axis=0)
         directions_world = np.einsum("mij,pj->mpi", path[:, :3, :3], directions).reshape(-1, 3)
-        body, link, fraction, hit = cast_rays(world, origins, origins + self.max_range * directions_world)
-        ranges = fraction * self.max_range
-        measured = (body >= 0) & (ranges >= self.min_range)
+        hits = cast(origins, origins + self.max_range * directions_world)
+        ranges = hits.fraction * self.max_range
+        measured = (hits.body >= 0) & (ranges >= self.min_range)
 
         num_shadowed = 0
         if self.receiver_check and np.any(measured):
             index = np.nonzero(measured)[0]
             receivers = np.repeat(path[:, :3, :3] @ self.receiver_sensor + path[:, :3, 3], num_beams, axis=0)[index]
-            seen = receiver_sees(world, receivers, hit[index], self.visibility_tolerance_m)
+            seen = receiver_sees(cast, receivers, hits.point[index], self.visibility_tolerance_m)
             num_shadowed = int(np.count_nonzero(~seen))
             measured[index[~seen]] = False
 
@@ -126,43 +128,21 @@ class LaserProfileScanner:
         points = directions[beam] * noisy_ranges[:, None]
         scan = RangeScan(points_sensor=points, T_world_sensor=path[profile],
                          stamp=world.time if stamp is None else float(stamp))
-        return SimScan(scan=scan, hit_body_ids=body[index].astype(np.int32), hit_link_ids=link[index].astype(np.int32),
+        return SimScan(scan=scan, hit_body_ids=hits.body[index].astype(np.int32),
+                       hit_link_ids=hits.link[index].astype(np.int32),
                        profile_index=profile, beam_index=beam, points_sensor_true=points_true,
                        num_receiver_shadowed=num_shadowed)
 
 
-def cast_rays(world: World, ray_from: np.ndarray, ray_to: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """First hits of straight rays, in batches PyBullet accepts.
-
-    Returns:
-        body: (N,) int body id hit, -1 for none; link: (N,) int link index;
-        fraction: (N,) float hit distance over ray length (1 for none); hit: (N, 3) world point.
-    """
-    n = len(ray_from)
-    body = np.full(n, -1, dtype=np.int64)
-    link = np.full(n, -1, dtype=np.int64)
-    fraction = np.ones(n)
-    hit = np.zeros((n, 3))
-    for start in range(0, n, MAX_RAYS_PER_BATCH):
-        stop = min(start + MAX_RAYS_PER_BATCH, n)
-        results = p.rayTestBatch(ray_from[start:stop].tolist(), ray_to[start:stop].tolist(),
-                                 physicsClientId=world.client)
-        body[start:stop] = [r[0] for r in results]
-        link[start:stop] = [r[1] for r in results]
-        fraction[start:stop] = [r[2] for r in results]
-        hit[start:stop] = [r[3] for r in results]
-    return body, link, fraction, hit
-
-
-def receiver_sees(world: World, receivers: np.ndarray, spots: np.ndarray, tolerance_m: float) -> np.ndarray:
-    """(N,) bool: the first surface on the ray receiver -> spot is the spot itself (within tolerance)."""
+def receiver_sees(cast: RayCaster, receivers: np.ndarray, spots: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """(N,) bool: the first surface on the ray receiver -> spot (both (N, 3) world points) is
+    the spot itself (within tolerance)."""
     offsets = spots - receivers
     lengths = np.linalg.norm(offsets, axis=1, keepdims=True)
     # Run the ray a little past the spot so the spot's own surface is always reached.
     ends = receivers + offsets * (1.0 + 2.0 * tolerance_m / np.maximum(lengths, 1e-9))
-    body, _, _, hit = cast_rays(world, receivers, ends)
-    return (body >= 0) & (np.linalg.norm(hit - spots, axis=1) <= tolerance_m)
+    hits = cast(receivers, ends)
+    return (hits.body >= 0) & (np.linalg.norm(hits.point - spots, axis=1) <= tolerance_m)
 
 
 def linear_sweep(T_world_start: np.ndarray, displacement_world: np.ndarray, num_profiles: int) -> np.ndarray:

@@ -326,6 +326,60 @@ class Arm:
                 return best_q
         return None
 
+    # -- planning -----------------------------------------------------------------------------
+    def solve_path(self, T_world_tool_path: list[np.ndarray], T_flange_tool: np.ndarray | None = None,
+                   q_seed: np.ndarray | None = None, max_joint_step_rad: float = 0.6) -> list[np.ndarray]:
+        """Joint angles through tool poses in order, each IK solution seeded by the one before.
+
+        Args:
+            T_world_tool_path: (4, 4) tool poses, the waypoints.
+            T_flange_tool: the tool's offset on the flange (identity: the flange).
+            q_seed: (n,) joint angles the first solution starts from (default: the current joints).
+            max_joint_step_rad: the most any joint may turn between consecutive waypoints.
+
+        Returns:
+            (n,) joint angles per waypoint; the arm does not move.
+
+        Raises:
+            UnreachableError: a pose has no IK solution, or consecutive ones are more than
+                ``max_joint_step_rad`` apart in some joint (the wrist would flip between them).
+        """
+        path: list[np.ndarray] = []
+        for T in T_world_tool_path:
+            q = self.solve_ik(T, T_flange_tool, q_seed=q_seed)
+            if q is None or (path and np.max(np.abs(q - path[-1])) > max_joint_step_rad):
+                raise UnreachableError(f"no continuous joint path through tool position {np.round(T[:3, 3], 3)}")
+            path.append(q)
+            q_seed = q
+        return path
+
+    def path_keeps_clear(self, path: list[np.ndarray], body_ids: list[int], clearance: float) -> bool:
+        """Whether the arm's links keep more than ``clearance`` metres from every body in
+        ``body_ids`` at each waypoint of ``path``: a planner's check before moving.
+
+        The arm is set kinematically to each waypoint (no physics step), then reset to where it
+        was (:meth:`reset_joints`: at rest there). Bodies mounted on the flange by a constraint
+        (a suction cup) stay where they are and are not checked.
+        """
+        q_now = self.joint_positions()
+        try:
+            for q in path:
+                self.reset_joints(q)
+                if any(p.getClosestPoints(self.body_id, b, clearance, physicsClientId=self._c) for b in body_ids):
+                    return False
+            return True
+        finally:
+            self.reset_joints(q_now)
+
+    def touches(self, body_ids: list[int], carried: tuple[int, ...] = ()) -> bool:
+        """Whether the arm, or a body it carries (a tool's), touches any of ``body_ids`` in the
+        last physics step's contacts (at zero distance or deeper, not just near)."""
+        for body in (self.body_id, *carried):
+            for contact in p.getContactPoints(bodyA=body, physicsClientId=self._c):
+                if contact[2] in body_ids and contact[8] <= 0.0:
+                    return True
+        return False
+
     # -- timed motion -------------------------------------------------------------------------
     def move_to(self, world: World, T_world_tool: np.ndarray, duration_s: float,
                 T_flange_tool: np.ndarray | None = None, callback: TickCallback | None = None,
@@ -359,6 +413,24 @@ class Arm:
         """
         q_goal = np.clip(np.asarray(q_goal, dtype=np.float64), self.lower, self.upper)
         return self._track(world, q_goal, self.forward_kinematics(q_goal), duration_s, callback, callback_hz)
+
+    def move_joints_at_speed(self, world: World, q_goal: np.ndarray, speed: float, joint_speed: float,
+                             min_duration_s: float = 0.15, callback: TickCallback | None = None,
+                             callback_hz: float | None = None) -> MotionResult:
+        """:meth:`move_joints` to ``q_goal``, taking as long as the flange at ``speed`` m/s
+        (straight from where it is) or the joints at ``joint_speed`` rad/s need, at least
+        ``min_duration_s``; the callback as in :meth:`move_to`."""
+        distance = np.linalg.norm(self.forward_kinematics(q_goal)[:3, 3] - self.T_world_flange()[:3, 3])
+        turn = np.max(np.abs(q_goal - self.joint_positions()))
+        duration = max(min_duration_s, distance / speed, turn / joint_speed)
+        return self.move_joints(world, q_goal, duration, callback=callback, callback_hz=callback_hz)
+
+    def follow_path(self, world: World, path: list[np.ndarray], speed: float, joint_speed: float,
+                    callback: TickCallback | None = None, callback_hz: float | None = None) -> None:
+        """Moves through joint waypoints (e.g. from :meth:`solve_path`), one
+        :meth:`move_joints_at_speed` each, stopping at every waypoint."""
+        for q in path:
+            self.move_joints_at_speed(world, q, speed, joint_speed, callback=callback, callback_hz=callback_hz)
 
     def _track(self, world: World, q_goal: np.ndarray, T_goal: np.ndarray, duration_s: float,
                callback: TickCallback | None, callback_hz: float | None) -> MotionResult:

@@ -18,11 +18,11 @@ calibration ground truth only; a pipeline must calibrate them).
   :class:`~manipercept.sim.grippers.SuctionGripper`), lifts out, places oriented in a tray slot.
 - :meth:`PelletBinCell.truth` gives each pellet's pose and its visible fraction in the photo.
 
-Rays on pellets are cast exactly (:class:`CellRays`): PyBullet's ray test on a convex shape
-stops when GJK comes within 1 mm of it, so on a 6 mm cylinder its hits lie 0-1 mm off the
-surface depending on the angle, ten times the scanner's noise, and the receiver check and the
-cup's seal test inherit the error. The sweep is therefore :meth:`PelletBinCell.scan`'s own copy
-of :meth:`LaserProfileScanner.scan` on these rays.
+Rays on pellets are cast exactly (:class:`~manipercept.sim.rays.ExactRays`): PyBullet's ray
+test on a convex shape stops when GJK comes within 1 mm of it, so on a 6 mm cylinder its hits
+lie 0-1 mm off the surface depending on the angle, ten times the scanner's noise, and the
+receiver check and the cup's seal test would inherit the error. The sweep, the visibility truth
+and the cup's probe rays all cast on :attr:`PelletBinCell.rays`.
 
 Settled pellets are put to sleep (PyBullet never deactivates bodies itself here): a heap that
 keeps being simulated costs about 6 ms a step at 125 pellets, a sleeping one under 1 ms, and
@@ -38,12 +38,12 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.records import RangeScan
 from manipercept.core.se3 import apply, invert, make_T
 from manipercept.sim.camera import LightingConfig, RGBDCamera
 from manipercept.sim.grippers import SuctionConfig, SuctionGripper, SuctionResult
-from manipercept.sim.laser import LaserProfileScanner, SimScan
-from manipercept.sim.noise import ImageNoiseConfig, standard_normal
+from manipercept.sim.laser import LaserProfileScanner
+from manipercept.sim.noise import ImageNoiseConfig
+from manipercept.sim.rays import EXACT_GROUP, ExactRays
 from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
 from manipercept.sim.textures import apply_texture, texture_image
 from manipercept.sim.world import T_to_pose, World
@@ -57,7 +57,6 @@ TOOL_DOWN = np.diag([-1.0, 1.0, -1.0])
 _STILL_SPEED = 0.01  # m/s: a heap whose pellets all move slower than this has settled
 _STILL_CHECK_STEPS = 12  # how often (physics steps) to check whether the pellets are still
 _JOINT_SPEED = 1.5  # rad/s: the fastest any joint turns in a pick's motions
-_PELLET_GROUP = 8  # collision group bit of pellets, so PyBullet's rays can skip them
 
 
 @dataclass(frozen=True)
@@ -91,7 +90,7 @@ class PelletBinSceneConfig:
     light_elevation_deg, light_level, ambient, specular: per-episode lighting ranges.
     image_noise: shot and read noise of the camera.
     scanner: the laser profile scanner's configuration (beams per profile, fan, baseline,
-        noise, receiver check); the sweep casts its rays on :class:`CellRays`.
+        noise, receiver check); the sweep casts its rays on :attr:`PelletBinCell.rays`.
     scan_profiles: profiles in one sweep across the bin.
     scan_height: the laser above the bin's rim during the sweep.
     scan_margin: the sweep starts and ends this far beyond the inner walls.
@@ -328,164 +327,6 @@ def _surface_samples() -> tuple[np.ndarray, np.ndarray]:
 _SAMPLES_UNIT, _NORMALS_UNIT = _surface_samples()
 
 
-@dataclass(frozen=True)
-class RayHits:
-    """First hits of a batch of rays.
-
-    Attributes:
-        body: (N,) int64 body id hit, -1 for none.
-        link: (N,) int64 link index hit (-1 = base).
-        fraction: (N,) float64 hit distance over ray length (1 for none).
-        point: (N, 3) float64 world hit point.
-        normal: (N, 3) float64 world surface normal at the hit.
-    """
-
-    body: np.ndarray
-    link: np.ndarray
-    fraction: np.ndarray
-    point: np.ndarray
-    normal: np.ndarray
-
-
-class CellRays:
-    """Exact ray casts in the cell: pellets as analytic cylinders, the bin's and tray's boxes
-    and the floor as planes; PyBullet only where the arm or rod may be in the way.
-
-    Args:
-        world: the scene; every pellet's pose and size are read from it at each cast.
-        pellet_ids: the pellets (the list may grow); they carry collision group
-            ``_PELLET_GROUP`` so that PyBullet's part of :meth:`ray_test` can drop them.
-        floor_id: the ground plane (z = 0).
-        boxes: (body id, centre (3,), half extents (3,)) of each static, axis-aligned box.
-    """
-
-    def __init__(self, world: World, pellet_ids: list[int], floor_id: int,
-                 boxes: list[tuple[int, np.ndarray, np.ndarray]]) -> None:
-        self.world = world
-        self.pellet_ids = pellet_ids
-        self.floor_id = floor_id
-        self._box_ids = np.array([b for b, _, _ in boxes], dtype=np.int64)
-        self._box_low = np.array([c - h for _, c, h in boxes])
-        self._box_high = np.array([c + h for _, c, h in boxes])
-
-    def cast(self, ray_from: np.ndarray, ray_to: np.ndarray) -> RayHits:
-        """First hits of straight rays (N, 3) -> (N, 3) on the pellets, boxes and floor.
-
-        The arm and the rod are not in the scene: the sensors' rays never meet them (the rod
-        hangs 8 cm beside the laser's fan, on the side away from its receiver, and outside the
-        camera's view from the photo pose; the arm is behind both).
-        """
-        ray_from, ray_to = np.asarray(ray_from, dtype=np.float64), np.asarray(ray_to, dtype=np.float64)
-        n = len(ray_from)
-        offsets = ray_to - ray_from
-        length = np.linalg.norm(offsets, axis=1)
-        u = offsets / length[:, None]
-        body, t, normal = np.full(n, -1, dtype=np.int64), np.full(n, np.inf), np.zeros((n, 3))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_floor = np.where(u[:, 2] < 0.0, -ray_from[:, 2] / u[:, 2], np.inf)
-        floor = (t_floor >= 0.0) & (t_floor <= length)
-        body[floor], t[floor], normal[floor] = self.floor_id, t_floor[floor], [0.0, 0.0, 1.0]
-        for ray, hit_body, hit_t, hit_normal in (self._boxes(ray_from, u, length), self._pellets(ray_from, u, length)):
-            closer = hit_t < t[ray]
-            ray = ray[closer]
-            body[ray], t[ray], normal[ray] = hit_body[closer], hit_t[closer], hit_normal[closer]
-        hit = body >= 0
-        return RayHits(body=body, link=np.full(n, -1, dtype=np.int64), fraction=np.where(hit, t / length, 1.0),
-                       point=np.where(hit[:, None], ray_from + np.where(hit, t, 0.0)[:, None] * u, 0.0), normal=normal)
-
-    def ray_test(self, starts: np.ndarray, ends: np.ndarray, mask: int) -> list[tuple]:
-        """PyBullet's ``rayTestBatch`` with exact pellet hits (the cup's ray test; its few rays
-        may meet anything, the arm included)."""
-        starts, ends = np.asarray(starts, dtype=np.float64), np.asarray(ends, dtype=np.float64)
-        results = [list(r) for r in p.rayTestBatch(starts.tolist(), ends.tolist(),
-                                                   collisionFilterMask=mask & ~_PELLET_GROUP,
-                                                   physicsClientId=self.world.client)]
-        if mask & _PELLET_GROUP:
-            offsets = ends - starts
-            length = np.linalg.norm(offsets, axis=1)
-            rays, bodies, ts, normals = self._pellets(starts, offsets / length[:, None], length)
-            for i, body, t, normal in zip(rays, bodies, ts, normals):
-                if results[i][0] < 0 or t / length[i] < results[i][2]:
-                    point = starts[i] + t * offsets[i] / length[i]
-                    results[i] = [int(body), -1, float(t / length[i]), point.tolist(), normal.tolist()]
-        return [tuple(r) for r in results]
-
-    def _boxes(self, o: np.ndarray, u: np.ndarray, length: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest box entry of each ray (slab method): (ray index, body, distance, normal), hits only."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inverse = 1.0 / u
-            t_low = (self._box_low[None] - o[:, None]) * inverse[:, None]  # (N, boxes, 3)
-            t_high = (self._box_high[None] - o[:, None]) * inverse[:, None]
-        t_near, t_far = np.minimum(t_low, t_high), np.maximum(t_low, t_high)
-        t_enter, t_exit = t_near.max(axis=2), t_far.min(axis=2)
-        t = np.where((t_enter <= t_exit) & (t_enter >= 0.0) & (t_enter <= length[:, None]), t_enter, np.inf)
-        box = t.argmin(axis=1)
-        ray = np.nonzero(np.isfinite(t[np.arange(len(o)), box]))[0]
-        box = box[ray]
-        face_axis = t_near[ray, box].argmax(axis=1)
-        normal = np.zeros((len(ray), 3))
-        normal[np.arange(len(ray)), face_axis] = -np.sign(u[ray, face_axis])
-        return ray, self._box_ids[box], t[ray, box], normal
-
-    def _pellets(self, o: np.ndarray, u: np.ndarray, length: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest pellet entry of each ray: (ray index, body, distance, normal), hits only."""
-        world = self.world
-        if not self.pellet_ids:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3))
-        poses = np.array([world.pose(b) for b in self.pellet_ids])
-        radius = np.array([world.objects[b].size["radius"] for b in self.pellet_ids])
-        half = np.array([world.objects[b].size["height"] / 2 for b in self.pellet_ids])
-        centres, R = poses[:, :3, 3], poses[:, :3, :3]
-        bound = np.hypot(radius, half)
-        # Candidate pairs: the pellet's bounding sphere meets the ray segment. Chunks of
-        # neighbouring rays (a sensor's rays come in fans) look only at the pellets near them.
-        rays, pellets = [], []
-        for start in range(0, len(o), 1024):
-            chunk = slice(start, start + 1024)
-            ends = o[chunk] + u[chunk] * length[chunk, None]
-            low, high = np.minimum(o[chunk], ends).min(axis=0), np.maximum(o[chunk], ends).max(axis=0)
-            nearby = np.nonzero(np.all((centres > low - bound[:, None]) & (centres < high + bound[:, None]), axis=1))[0]
-            w = centres[nearby][None] - o[chunk][:, None]  # (rays, pellets, 3)
-            along = np.einsum("nmk,nk->nm", w, u[chunk])
-            reach = bound[nearby]
-            near = ((np.einsum("nmk,nmk->nm", w, w) - along**2 < reach**2) & (along > -reach)
-                    & (along < length[chunk, None] + reach))
-            i, k = np.nonzero(near)
-            rays.append(i + start)
-            pellets.append(nearby[k])
-        i, j = np.concatenate(rays), np.concatenate(pellets)
-        # Exact entry in each candidate pellet's frame (axis z): the side's nearer root or a cap.
-        o_local = np.einsum("nkl,nk->nl", R[j], o[i] - centres[j])
-        d = np.einsum("nkl,nk->nl", R[j], u[i])
-        r, h = radius[j], half[j]
-        a = d[:, 0] ** 2 + d[:, 1] ** 2
-        b = o_local[:, 0] * d[:, 0] + o_local[:, 1] * d[:, 1]
-        c = o_local[:, 0] ** 2 + o_local[:, 1] ** 2 - r**2
-        disc = b**2 - a * c
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_side = (-b - np.sqrt(disc)) / a
-            # The cap a ray can enter through faces its origin: z = -sign(d_z) h.
-            t_cap = (-np.sign(d[:, 2]) * h - o_local[:, 2]) / d[:, 2]
-            xy = o_local[:, :2] + t_cap[:, None] * d[:, :2]
-            side_ok = (disc >= 0) & (a > 1e-12) & (t_side >= 0) & (np.abs(o_local[:, 2] + t_side * d[:, 2]) <= h)
-            cap_ok = np.isfinite(t_cap) & (t_cap >= 0) & (np.einsum("nk,nk->n", xy, xy) <= r**2)
-        t_side = np.where(side_ok, t_side, np.inf)
-        on_cap = cap_ok & (t_cap < t_side)
-        t = np.where(on_cap, t_cap, t_side)
-        hit = t <= length[i]
-        i, j, t, o_local, d, r, on_cap = i[hit], j[hit], t[hit], o_local[hit], d[hit], r[hit], on_cap[hit]
-        local = o_local + t[:, None] * d
-        normal_local = np.where(on_cap[:, None], np.column_stack([np.zeros((len(t), 2)), -np.sign(d[:, 2])]),
-                                np.column_stack([local[:, :2] / r[:, None], np.zeros(len(t))]))
-        normal = np.einsum("nkl,nl->nk", R[j], normal_local)
-        # Keep each ray's nearest pellet.
-        order = np.lexsort((t, i))
-        first = order[np.unique(i[order], return_index=True)[1]]
-        return i[first], np.asarray(self.pellet_ids)[j[first]], t[first], normal[first]
-
-
 class PelletBinCell:
     """The simulated cell of one episode; the world's seed draws the heap, sizes and lighting.
 
@@ -501,7 +342,12 @@ class PelletBinCell:
         home: (7,) joint angles of the photo pose, where the arm waits.
         bin_ids: the bin's floor and walls; tray_ids: the tray's floor and rims.
         pellet_ids: every pellet added, in the bin or not.
-        rays: exact ray casts on the pellets (the scanner's, the cup's and the truth's).
+        rays: exact ray casts on the pellets, the bin's and tray's boxes and the floor (the
+            scanner's, the cup's and the truth's). The arm and the rod are not in its scene
+            (:meth:`ExactRays.cast`): the sensors' rays never meet them (the rod hangs 8 cm
+            beside the laser's fan, on the side away from its receiver, and outside the
+            camera's view from the photo pose; the arm is behind both). The cup's few probe
+            rays (:meth:`ExactRays.ray_test`) may meet anything.
     """
 
     def __init__(self, world: World, config: PelletBinSceneConfig | None = None) -> None:
@@ -520,7 +366,7 @@ class PelletBinCell:
         self.T_flange_laser = sensor_mount(cfg.laser_offset, cfg.laser_squint_deg, cfg.laser_misalignment_deg)
         self.T_flange_camera = sensor_mount(cfg.camera_offset, cfg.camera_squint_deg, cfg.camera_misalignment_deg)
         self.scanner = cfg.scanner
-        self.rays = CellRays(world, self.pellet_ids, floor_id, self._boxes)
+        self.rays = ExactRays(world, self.pellet_ids, floor_id, self._boxes)
 
         self.arm = Arm(world, cfg.arm)
         self.gripper = SuctionGripper(world, self.arm, cfg.suction, ray_test=self.rays.ray_test)
@@ -611,7 +457,7 @@ class PelletBinCell:
         body = p.createMultiBody(mass, col, vis, position, quat, useMaximalCoordinates=True, **kwargs)
         p.changeDynamics(body, -1, lateralFriction=cfg.pellet_friction, rollingFriction=cfg.pellet_rolling_friction,
                          **kwargs)
-        p.setCollisionFilterGroupMask(body, -1, _PELLET_GROUP, -1, **kwargs)
+        p.setCollisionFilterGroupMask(body, -1, EXACT_GROUP, -1, **kwargs)
         self.world.register(body, "pellet", "cylinder", {"radius": float(radius), "height": float(height)})
         self.pellet_ids.append(body)
         return body
@@ -705,6 +551,8 @@ class PelletBinCell:
         return max(tops, default=self.floor_z) - self.floor_z
 
     def _teleport_arm(self, q: np.ndarray) -> None:
+        """Sets the arm to ``q`` kinematically with the rod on its mount (``Arm.reset_joints``
+        alone leaves the rod behind, for its mount constraint to drag across the bin)."""
         self.arm.reset_joints(q)
         self.gripper.reset_to_mount()
 
@@ -740,50 +588,12 @@ class PelletBinCell:
                 self._teleport_arm(q)
                 poses.append(arm.T_world_flange())
         T_world_flange = np.array(poses)
-        sim = self._sweep(T_world_flange @ self.T_flange_laser, rng)
+        sim = self.scanner.scan(self.world, T_world_flange @ self.T_flange_laser, rng, caster=self.rays.cast)
         self._teleport_arm(self.home)
         return PelletScan(points_laser=sim.scan.points_sensor, profile_index=sim.profile_index,
                           T_world_flange=T_world_flange, stamp=sim.scan.stamp, hit_body_ids=sim.hit_body_ids,
                           beam_index=sim.beam_index, points_laser_true=sim.points_sensor_true,
                           num_receiver_shadowed=sim.num_receiver_shadowed)
-
-    def _sweep(self, T_world_laser_path: np.ndarray, rng: np.random.Generator) -> SimScan:
-        """:meth:`LaserProfileScanner.scan` on exact rays: one profile per pose of the path."""
-        scanner, path = self.scanner, T_world_laser_path
-        directions = scanner.beam_directions()
-        num_beams = len(directions)
-        origins = np.repeat(path[:, :3, 3], num_beams, axis=0)
-        directions_world = np.einsum("mij,pj->mpi", path[:, :3, :3], directions).reshape(-1, 3)
-        hits = self.rays.cast(origins, origins + scanner.max_range * directions_world)
-        ranges = hits.fraction * scanner.max_range
-        measured = (hits.body >= 0) & (ranges >= scanner.min_range)
-
-        num_shadowed = 0
-        if scanner.receiver_check and np.any(measured):
-            index = np.nonzero(measured)[0]
-            receivers = (path[:, :3, :3] @ scanner.receiver_sensor + path[:, :3, 3])[index // num_beams]
-            spots = hits.point[index]
-            offsets = spots - receivers
-            tolerance = scanner.visibility_tolerance_m
-            # Run the ray a little past the spot so the spot's own surface is always reached.
-            ends = receivers + offsets * (1.0 + 2.0 * tolerance / np.linalg.norm(offsets, axis=1, keepdims=True))
-            seen_hits = self.rays.cast(receivers, ends)
-            seen = (seen_hits.body >= 0) & (np.linalg.norm(seen_hits.point - spots, axis=1) <= tolerance)
-            num_shadowed = int(np.count_nonzero(~seen))
-            measured[index[~seen]] = False
-
-        index = np.nonzero(measured)[0]
-        profile, beam = (index // num_beams).astype(np.int32), (index % num_beams).astype(np.int32)
-        true_ranges = ranges[index]
-        noisy_ranges = true_ranges
-        if scanner.range_noise_sigma > 0:
-            noise = standard_normal(rng, (index.size,)).astype(np.float64)
-            noisy_ranges = true_ranges + scanner.range_noise_sigma * noise
-        scan = RangeScan(points_sensor=directions[beam] * noisy_ranges[:, None], T_world_sensor=path[profile],
-                         stamp=self.world.time)
-        return SimScan(scan=scan, hit_body_ids=hits.body[index].astype(np.int32),
-                       hit_link_ids=hits.link[index].astype(np.int32), profile_index=profile, beam_index=beam,
-                       points_sensor_true=directions[beam] * true_ranges[:, None], num_receiver_shadowed=num_shadowed)
 
     def photo(self, rng: np.random.Generator) -> PelletPhoto:
         """The camera's image from the photo pose (the arm is set there kinematically).
@@ -856,7 +666,7 @@ class PelletBinCell:
         side_grasp = abs(R_grasp[:, 2] @ _unit(axis)) < np.cos(np.radians(45.0))
         try:
             q_in = self._plan_approach(np.asarray(position, dtype=np.float64), normal, R_grasp)
-            if cfg.plan_clearance is not None and self._path_near_bin(q_in):
+            if cfg.plan_clearance is not None and not arm.path_keeps_clear(q_in, self.bin_ids, cfg.plan_clearance):
                 return PickOutcome(False, "arm near the bin", cycle_s=world.time - t0)
             q_place = self._plan_place(tray_slot, side_grasp, q_in[0])
         except UnreachableError:
@@ -864,12 +674,12 @@ class PelletBinCell:
 
         result, body = None, None
         try:
-            self._move(q_in[0], cfg.travel_speed)
-            self._follow(q_in[1:], cfg.approach_speed)
+            self._follow(q_in[:1], cfg.travel_speed)  # to the entry above the rim
+            self._follow(q_in[1:], cfg.approach_speed)  # in along the normal line
             result = cup.activate(world)
             if not result.success:
                 self._follow(q_in[-2::-1], cfg.approach_speed)
-                self._move(self.home, cfg.travel_speed)
+                self._follow([self.home], cfg.travel_speed)
                 self.settle(0.5)
                 return PickOutcome(False, f"suction: {result.cause}", suction=result, cycle_s=world.time - t0)
             body = result.body_id
@@ -925,7 +735,7 @@ class PelletBinCell:
         distances = np.concatenate([np.arange(entry, touch + cfg.approach_distance, -0.02),
                                     [touch + cfg.approach_distance, touch]])
         poses = [make_T(R_grasp, position + d * normal) for d in distances]
-        return self._solve_path(poses, self.home)
+        return self.arm.solve_path(poses, self.gripper.T_flange_tcp, q_seed=self.home)
 
     def _plan_place(self, tray_slot: int, side_grasp: bool, q_seed: np.ndarray) -> list[np.ndarray]:
         """Joint angles above the tray slot, then at the release pose, starting near ``q_seed``."""
@@ -938,51 +748,16 @@ class PelletBinCell:
         hanging = 2 * cfg.pellet_radius if side_grasp else float(np.mean(cfg.pellet_height))
         release = make_T(TOOL_DOWN, [*slot, self._tray_floor_z + cfg.release_height + hanging])
         above = make_T(TOOL_DOWN, [*slot, cfg.transfer_height])
-        return self._solve_path([above, release], q_seed)
-
-    def _solve_path(self, poses: list[np.ndarray], seed: np.ndarray) -> list[np.ndarray]:
-        arm, tcp = self.arm, self.gripper.T_flange_tcp
-        path = []
-        for T in poses:
-            q = arm.solve_ik(T, tcp, q_seed=seed)
-            if q is None or (path and np.max(np.abs(q - path[-1])) > 0.6):
-                raise UnreachableError(f"no continuous joint path through tool position {np.round(T[:3, 3], 3)}")
-            path.append(q)
-            seed = q
-        return path
-
-    def _path_near_bin(self, path: list[np.ndarray]) -> bool:
-        """Whether the arm comes within ``plan_clearance`` of the bin at a waypoint of ``path``:
-        set kinematically to each (no physics step, as :meth:`scan`), then back where it was."""
-        arm, q_now = self.arm, self.arm.joint_positions()
-        try:
-            for q in path:
-                arm.reset_joints(q)
-                if any(p.getClosestPoints(arm.body_id, b, self.config.plan_clearance, physicsClientId=self._c)
-                       for b in self.bin_ids):
-                    return True
-            return False
-        finally:
-            arm.reset_joints(q_now)
+        return self.arm.solve_path([above, release], self.gripper.T_flange_tcp, q_seed=q_seed)
 
     def _follow(self, path: list[np.ndarray], speed: float) -> None:
-        """Moves through joint waypoints, the flange at ``speed`` m/s, checking for bin contact."""
-        for q in path:
-            self._move(q, speed)
-
-    def _move(self, q: np.ndarray, speed: float) -> None:
-        """One joint-space move, as long as the flange at ``speed`` or the joints at their limit need."""
-        arm = self.arm
-        distance = np.linalg.norm(arm.forward_kinematics(q)[:3, 3] - arm.T_world_flange()[:3, 3])
-        turn = np.max(np.abs(q - arm.joint_positions()))
-        duration = max(0.15, distance / speed, turn / _JOINT_SPEED)
-        arm.move_joints(self.world, q, duration, callback=self._check_collision)
+        """Moves through joint waypoints, the flange at ``speed`` m/s; raises :class:`_Collision`
+        at the first contact of the arm or the rod with the bin."""
+        self.arm.follow_path(self.world, path, speed, _JOINT_SPEED, callback=self._check_collision)
 
     def _check_collision(self, _time: float) -> None:
-        for body in (self.arm.body_id, self.gripper.body_id):
-            for contact in p.getContactPoints(bodyA=body, physicsClientId=self._c):
-                if contact[2] in self.bin_ids and contact[8] <= 0.0:  # touching, not just near
-                    raise _Collision
+        if self.arm.touches(self.bin_ids, carried=(self.gripper.body_id,)):
+            raise _Collision
 
     def shake(self, rng: np.random.Generator, duration_s: float = 1.0, kicks: int = 5) -> None:
         """Shakes the bin: ``kicks`` random velocity impulses to every pellet in it over
