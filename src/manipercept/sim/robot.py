@@ -1,4 +1,5 @@
-"""Simulated arms from pybullet_data: forward kinematics, verified IK and timed joint motions.
+"""Simulated arms from pybullet_data: forward kinematics, verified IK, joint paths through tool
+poses with clearance and contact checks, and timed joint motions.
 
 An :class:`Arm` is a fixed-base serial arm (Franka Panda by default, KUKA iiwa 7-DoF or the
 UFactory xArm6 6-DoF) at ``T_world_base``. Tools and cameras ride on the flange at a fixed
