@@ -13,6 +13,7 @@ import contextlib
 import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Literal
 from pathlib import Path
 
 import numpy as np
@@ -90,6 +91,7 @@ def _with_parallel_jaws(urdf: str, flange_link: str = "link6", finger_length: fl
     return urdf.replace("</robot>", "\n".join(parts) + "\n</robot>")
 
 
+ArmModelName = Literal["panda", "iiwa", "xarm6", "xarm6_jaws"]
 ARM_MODELS: dict[str, ArmModel] = {
     # panda_link8 is the flange; panda_hand sits on it turned -45 deg about z, and
     # panda_grasptarget marks the point between the fingertips.
@@ -121,7 +123,7 @@ class ArmConfig:
             waiting for the tool to come within the IK tolerances.
     """
 
-    model: str = "panda"
+    model: ArmModelName = "panda"
     ik_position_tolerance_m: float = 1e-3
     ik_orientation_tolerance_rad: float = float(np.radians(1.0))
     ik_rounds: int = 40
