@@ -30,14 +30,17 @@ def test_every_metric_the_issue_names_is_written(run):
 @pytest.mark.slow
 def test_the_centroid_method_beats_the_papers_and_the_robot_sorts_every_cube(run):
     out, metrics = run
-    # 512 px is a quarter of the paper's resolution: still well within the 2 mm target.
-    assert metrics["position_rmse_mm"] < 1.5
-    assert metrics["position_rmse_mm_feature"] > 3 * metrics["position_rmse_mm"]
+    # 512 px is a quarter of the paper's resolution. This run measured (docs/results/
+    # regression-issue11): RMSE 0.67 mm (feature 16.2, block matching 21.1), every cube
+    # located, classified and sorted, reprojection 0.047 px, baseline error 0.019 mm.
+    assert metrics["position_rmse_mm"] < 0.8
+    assert metrics["position_rmse_mm_feature"] > 10 * metrics["position_rmse_mm"]
     assert metrics["estimation_rate"] == 1.0
+    assert metrics["class_accuracy"] == 1.0
     assert metrics["pick_success_rate"] == 1.0
-    assert metrics["cycle_time_s_mean"] < 15.0
-    assert metrics["calibration_reprojection_px"] < 0.1
-    assert metrics["baseline_error_mm"] < 0.2
+    assert metrics["cycle_time_s_mean"] < 7.0
+    assert metrics["calibration_reprojection_px"] < 0.06
+    assert metrics["baseline_error_mm"] < 0.05
     report = (out / "report.md").read_text()
     assert "Figure 16" in report and (out / "plots" / "regression.png").exists()
 
