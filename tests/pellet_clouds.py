@@ -1,18 +1,20 @@
 """Synthetic pellet scenes for the pellet-bin tests: heaps, hand-placed pellets, camera images.
 
-The heap, the top-down scan and the scoring against the truth come from
-``manipercept.eval.bench_pellets`` (the benchmark runs on the same scans, and installed code
-cannot import the tests); this module adds the camera image and hand-placed scenes.
+The heap and the top-down scan come from ``manipercept.sim.pellet_heap``, the scoring against
+the truth from ``manipercept.bench.pellet_bin`` (the benchmark runs on the same scans, and
+installed code cannot import the tests); this module adds the camera image and hand-placed
+scenes.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from manipercept.bench.pellet_bin import score_poses
 from manipercept.core import CameraIntrinsics
 from manipercept.core.se3 import apply, invert, look_at
-from manipercept.eval.bench_pellets import HEAP_BIN, PelletHeap, pellet_heap, ray_cylinder, scan_top_down, score_poses
 from manipercept.manipulation.approachability import BinGeometry
+from manipercept.sim.pellet_heap import HEAP_BIN, PelletHeap, pellet_heap, ray_cylinder, scan_top_down
 
 __all__ = ["HEAP_BIN", "PelletHeap", "camera_over_bin", "pellet_heap", "placed_pellets", "render_image",
            "score_poses", "scan_top_down"]

@@ -7,29 +7,21 @@ give them, and in 3-D; both centroid methods run on the same frames and detectio
 from __future__ import annotations
 
 import dataclasses
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, invert
+from manipercept.core.stats import summary
+from manipercept.core.timing import StageTimer
 from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.estimate.centroid import CENTROID_METHODS
 from manipercept.eval.matching import match_detections
-from manipercept.core.stats import summary
 from manipercept.eval.metrics import per_axis_error
 from manipercept.eval.report import Report
 from manipercept.pipelines.tabletop import TabletopPipeline, TabletopPipelineConfig
-from manipercept.sim.camera import RGBDCamera
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.scenarios.tabletop import (
-    TabletopSceneConfig,
-    build_tabletop,
-    sample_camera_pose,
-    sample_lighting,
-)
-from manipercept.sim.world import World
+from manipercept.sim.scenarios.tabletop import TabletopSceneConfig, simulate_views
 from manipercept.viz.recording import Recorder
 
 
@@ -42,30 +34,6 @@ class TabletopConfig:
     pipeline: TabletopPipelineConfig = field(default_factory=TabletopPipelineConfig)
 
 
-def simulate_views(config: TabletopConfig, seed: int):
-    """Yields (view, world, frame, capture, labels, detections) for each camera view of one episode.
-
-    The world is open while the caller handles a view (for ground truth) and closed after.
-    """
-    sensor_rng, detector_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    scene = config.scene
-    intrinsics = CameraIntrinsics.from_fov(scene.width, scene.height, np.radians(scene.fov_y_deg))
-    with World(seed) as world:
-        bodies = build_tabletop(world, scene)
-        labels = {body: world.objects[body].label for body in bodies}
-        lighting = sample_lighting(world.rng, scene)
-        captures = {}
-        oracle = OracleDetector(lambda frame: (captures[frame.name].instance_mask, labels), detector_rng,
-                                config.detector)
-        for view in range(scene.views):
-            camera = RGBDCamera(intrinsics, sample_camera_pose(world.rng, scene), noise=config.depth_noise,
-                                image_noise=config.image_noise, lighting=lighting)
-            capture = camera.capture(world, sensor_rng)
-            frame = dataclasses.replace(capture.frame, name=f"{view:04d}")
-            captures[frame.name] = capture
-            yield view, world, frame, capture, labels, oracle.detect(frame)
-
-
 class TabletopExperiment:
     name = "tabletop"
     summary = "centroids of primitives on a table from one RGB-D camera"
@@ -76,9 +44,14 @@ class TabletopExperiment:
     def run_episode(self, config: TabletopConfig, seed: int, recorder: Recorder, progress) -> dict:
         pipelines = {method: TabletopPipeline(dataclasses.replace(config.pipeline, centroid_method=method))
                      for method in CENTROID_METHODS}
-        rows, frame_ms = [], {method: [] for method in pipelines}
+        rows, timer = [], StageTimer()
         counts = dict.fromkeys(("visible", "detections", "found", "false_positives", "label_errors", "skipped"), 0)
-        for view, world, frame, capture, labels, detections in simulate_views(config, seed):
+        detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
+        for view, world, frame, capture, labels in simulate_views(config.scene, config.depth_noise,
+                                                                  config.image_noise, seed):
+            # One detector rng across the views: the oracle's draws follow the views' order.
+            detections = OracleDetector(lambda _: (capture.instance_mask, labels), detector_rng,
+                                        config.detector).detect(frame)
             matched = match_detections(detections, capture.instance_mask, labels)
             T_camera_world = invert(frame.T_world_camera)
             visible = {b for b in labels
@@ -89,9 +62,8 @@ class TabletopExperiment:
             counts["false_positives"] += sum(m is None for m in matched)
             counts["label_errors"] += sum(m is not None and d.label != labels[m] for d, m in zip(detections, matched))
             for method, pipeline in pipelines.items():
-                start = time.perf_counter_ns()
-                result = pipeline.process(frame, detections)
-                frame_ms[method].append((time.perf_counter_ns() - start) / 1e6)
+                with timer.stage(method):
+                    result = pipeline.process(frame, detections)
                 if method == config.pipeline.centroid_method:
                     counts["skipped"] += len(result.skipped)
                     self._record(recorder, world.time + view, frame, capture, detections, result)
@@ -104,6 +76,7 @@ class TabletopExperiment:
                                  "estimate": estimate.centroid.tolist(), "truth": truth.tolist(),
                                  "num_points": estimate.num_points, "depth": float(truth[2])})
             progress(f"view {view + 1}/{config.scene.views}, {len(detections)} detections")
+        frame_ms = {method: timer.samples_ms[method] for method in pipelines}
         return {"rows": rows, "frame_ms": frame_ms, "counts": counts, "frames": config.scene.views,
                 "primary_method": config.pipeline.centroid_method}
 

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import look_at, make_T
-from manipercept.sim.camera import LightingConfig
+from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
+from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.world import World
 
 TABLE_TOP_Z = 0.4  # a table standing on the ground plane
@@ -114,3 +119,33 @@ def sample_lighting(rng: np.random.Generator, config: TabletopSceneConfig) -> Li
     direction[2] = abs(direction[2]) + 0.3  # always from above the table
     level = rng.uniform(config.brightness_min, config.brightness_max)
     return LightingConfig(direction=tuple(direction), color=(level, level, level))
+
+
+def simulate_views(scene: TabletopSceneConfig, depth_noise: DepthNoiseConfig | None = None,
+                   image_noise: ImageNoiseConfig | None = None,
+                   seed: int = 0) -> Iterator[tuple[int, World, RGBDFrame, SimCapture, dict[int, str]]]:
+    """Yields (view, world, frame, capture, labels) for each camera view of one episode.
+
+    A seed reproduces the episode: the scene, lighting and camera poses are drawn from
+    ``World(seed).rng``, sensor noise from the first child of ``SeedSequence(seed).spawn(2)``
+    (the second is left to the detector). ``frame.name`` is the view ("0000"); ``labels`` gives
+    the label of every object body id in ``capture.instance_mask``. The world is open while the
+    caller handles a view (for ground truth) and closed after.
+
+    Args:
+        scene: objects, camera and lighting settings.
+        depth_noise: depth noise of the camera (None = perfect depth).
+        image_noise: colour noise (None = perfect colour).
+        seed: episode seed.
+    """
+    sensor_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
+    intrinsics = CameraIntrinsics.from_fov(scene.width, scene.height, np.radians(scene.fov_y_deg))
+    with World(seed) as world:
+        bodies = build_tabletop(world, scene)
+        labels = {body: world.objects[body].label for body in bodies}
+        lighting = sample_lighting(world.rng, scene)
+        for view in range(scene.views):
+            camera = RGBDCamera(intrinsics, sample_camera_pose(world.rng, scene), noise=depth_noise,
+                                image_noise=image_noise, lighting=lighting)
+            capture = camera.capture(world, sensor_rng)
+            yield view, world, dataclasses.replace(capture.frame, name=f"{view:04d}"), capture, labels

@@ -7,14 +7,15 @@
     pass included) against OpenCV's full-frame StereoSGBM with the same parameters and the
     same disparity range (minDisparity = the prior's smallest), which has no second pass.
 
-One thread, inputs rendered once before timing, the two sides interleaved (``bench``'s rule).
+One thread, inputs rendered once before timing (``World(seed=0)``, the cube and the sensor
+noise from ``default_rng(0)``), the two sides interleaved (``bench.timing``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from manipercept.eval.bench import _time_interleaved
+from manipercept.bench.timing import time_interleaved
 
 RESOLUTION = 2048
 FOCAL_2048 = 2472.0
@@ -42,7 +43,7 @@ def bench_stereo(repeats: int) -> dict:
         return feature_position_full_image(to_grey(left), to_grey(right), intrinsics, BASELINE, detection.box,
                                            config.features).position
 
-    position = _time_interleaved(ours_position, paper_position, repeats)
+    position = time_interleaved(ours_position, paper_position, repeats)
     position["error_mm"] = {name: _error_mm(fn(), truth) for name, fn in (("ours", ours_position),
                                                                            ("baseline", paper_position))}
     position["what"] = "cube centroid: dense + top face vs Algorithm 1 on the whole image"
@@ -51,7 +52,7 @@ def bench_stereo(repeats: int) -> dict:
     disparity_range = (intrinsics.fx * BASELINE / far, intrinsics.fx * BASELINE / near)
     low = int(np.floor(disparity_range[0]))
     full_frame = make_sgbm(config.sgbm, low, round_up_16(disparity_range[1] + 1 - low))
-    dense = _time_interleaved(
+    dense = time_interleaved(
         lambda: region_disparity(left_grey, right_grey, detection.box, disparity_range, config.sgbm),
         lambda: full_frame.compute(left_grey, right_grey), repeats)
     dense["what"] = (f"SGBM ({config.sgbm.mode}, block {config.sgbm.block_size}) of the cube's box vs the "
