@@ -1,1 +1,1 @@
-"""Metrics against ground truth, stage timing and reports."""
+"""Metrics against ground truth, matching of detections to truth, and reports."""

@@ -1,4 +1,8 @@
-"""Tabletop scene: a few primitives of random size and pose on a table, seen by an RGB-D camera."""
+"""Tabletop scene: a few primitives of random size and pose on a table, seen by an RGB-D camera.
+
+:func:`simulate_views` renders one episode's views; the episode seed draws the scene, the
+camera poses and the sensor noise. Detections are left to the caller (the oracle detector).
+"""
 
 from __future__ import annotations
 
