@@ -96,7 +96,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from manipercept.eval.bench import run_benchmarks
+    from manipercept.bench import run_benchmarks
 
     run_benchmarks(args.names, args.out, args.repeats)
     return 0
