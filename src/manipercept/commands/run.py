@@ -56,16 +56,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from manipercept.core.config import apply_overrides, to_dict
     from manipercept.errors import InputError
     from manipercept.experiments import registry
-    from manipercept.experiments.base import derived_keys, headline_table, resolve_config, run
+    from manipercept.experiments.base import headline_table, run
 
     if args.list:
         for name, experiment in registry().items():
             print(f"{name:20s} {experiment.summary}")
         return 0
     experiment = _experiment(args.scenario)
-    config = apply_overrides(experiment.default_config(), args.set, derived_keys(experiment))
+    config = apply_overrides(experiment.default_config(), args.set, experiment.derived_keys)
     if args.print_config:
-        print(json.dumps(to_dict(resolve_config(experiment, config)), indent=2))
+        print(json.dumps(to_dict(experiment.resolve_config(config)), indent=2))
         return 0
     if args.out is None:
         raise InputError("--out", "eval needs an output folder")

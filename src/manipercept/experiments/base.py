@@ -18,19 +18,23 @@ T = TypeVar("T")
 
 
 class Experiment(Protocol):
-    """A scenario with its pipeline and metrics.
+    """A scenario with its pipeline and metrics; each scenario's class derives from it.
 
-    Optional members (see :func:`resolve_config` and :func:`derived_keys`):
-    ``resolve_config(config) -> config`` fills in the fields derived from others (the bin's
-    geometry from the scene, pixel sizes from the camera), once, before ``config.json`` is
-    written; ``derived_keys``, a mapping of the dotted keys it sets to what they come from,
-    makes a ``--set`` of those keys an error.
+    ``resolve_config`` fills in the fields derived from others (the bin's geometry from the
+    scene, pixel sizes from the camera), once, before ``config.json`` is written;
+    ``derived_keys`` maps the dotted keys it sets to what they come from, so that a ``--set``
+    of them is an error. Both default to nothing derived.
     """
 
     name: str
     summary: str
+    derived_keys: Mapping[str, str] = {}
 
     def default_config(self) -> Any: ...
+
+    def resolve_config(self, config: Any) -> Any:
+        """The configuration that runs (``config`` itself unless the scenario derives fields)."""
+        return config
 
     def run_episode(self, config: Any, seed: int, recorder: Recorder,
                     progress: Callable[[str], None]) -> dict: ...
@@ -50,18 +54,6 @@ class RunResult:
     episodes_done: int
     interrupted: bool
     out_dir: Path
-
-
-def resolve_config(experiment: Experiment, config: Any) -> Any:
-    """The configuration that runs: ``config`` with the experiment's derived fields set (the
-    experiment's optional ``resolve_config``; unchanged without one)."""
-    resolve = getattr(experiment, "resolve_config", None)
-    return config if resolve is None else resolve(config)
-
-
-def derived_keys(experiment: Experiment) -> Mapping[str, str]:
-    """Dotted config keys the experiment derives -> what from (its optional ``derived_keys``)."""
-    return getattr(experiment, "derived_keys", {})
 
 
 _PER_PROCESS: dict[str, Any] = {}
@@ -100,7 +92,7 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
             own seed and world; a per-run cache (a calibration) is rebuilt once per process.
             Workers write their progress to stderr, not to ``log``.
     """
-    config = resolve_config(experiment, config)
+    config = experiment.resolve_config(config)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out_dir / "config.json", {"scenario": experiment.name, "episodes": episodes, "seed": seed,
                                                 **to_dict(config)})

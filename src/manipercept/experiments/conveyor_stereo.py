@@ -23,7 +23,7 @@ from manipercept.core.stats import summary
 from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.metrics import per_axis_error, rmse
 from manipercept.eval.report import Report
-from manipercept.experiments.base import once_per_process
+from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.pipelines.conveyor_stereo import ConveyorStereoPipeline, ConveyorStereoPipelineConfig
 from manipercept.sim.calibration_board import BoardSpec, random_board_poses, render_board
 from manipercept.sim.scenarios.conveyor_stereo import (
@@ -125,7 +125,7 @@ def _calibrate(scene: ConveyorStereoSceneConfig, board: BoardSpec, views: int, s
         seconds=time.perf_counter() - start)
 
 
-class ConveyorStereoExperiment:
+class ConveyorStereoExperiment(Experiment):
     name = "conveyor-stereo"
     summary = "stereo pick-and-place of cubes on a conveyor (seed 003)"
 

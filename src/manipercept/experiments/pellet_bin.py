@@ -26,7 +26,7 @@ from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import make_T
 from manipercept.eval.report import Report
-from manipercept.experiments.base import once_per_process
+from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.manipulation.approachability import BinGeometry
 from manipercept.manipulation.disturbance import DisturbanceConfig, DisturbanceMonitor
 from manipercept.manipulation.pick_policy import PickPolicy, PickPolicyConfig
@@ -175,7 +175,7 @@ def rotation_angle_between_axes(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.arccos(min(cos, 1.0)))
 
 
-class PelletBinExperiment:
+class PelletBinExperiment(Experiment):
     name = "pellet-bin"
     summary = "bin picking of black pellets with laser scanner + camera fusion and a suction cup (seed 004)"
     # Config keys resolve_config sets (a --set of them is refused), and what they come from.

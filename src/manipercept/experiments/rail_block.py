@@ -21,6 +21,7 @@ from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.core.se3 import angle_between
 from manipercept.core.stats import summary
 from manipercept.eval.report import Report
+from manipercept.experiments.base import Experiment
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig, RailBlockResult
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.scenarios.rail_block import MOVING, VIEW_NAMES, RailBlockSceneConfig, simulate_rail_block
@@ -80,7 +81,7 @@ PAPER_FILTERED_MM = {"pos_iso": (13.0, 21.1, 59.2), "straight": (23.0, 13.7, 42.
 PAPER_RUNTIME_MS = {"pos_iso": 67.6, "straight": 61.9, "neg_iso": 66.2}
 
 
-class RailBlockExperiment:
+class RailBlockExperiment(Experiment):
     name = "rail-block"
     summary = "permissible motion of a block on rails from labelled parts (seed 000)"
 

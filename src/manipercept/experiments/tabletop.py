@@ -19,6 +19,7 @@ from manipercept.estimate.centroid import CENTROID_METHODS
 from manipercept.eval.matching import match_detections
 from manipercept.eval.metrics import per_axis_error
 from manipercept.eval.report import Report
+from manipercept.experiments.base import Experiment
 from manipercept.pipelines.tabletop import TabletopPipeline, TabletopPipelineConfig
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.scenarios.tabletop import TabletopSceneConfig, simulate_views
@@ -34,7 +35,7 @@ class TabletopConfig:
     pipeline: TabletopPipelineConfig = field(default_factory=TabletopPipelineConfig)
 
 
-class TabletopExperiment:
+class TabletopExperiment(Experiment):
     name = "tabletop"
     summary = "centroids of primitives on a table from one RGB-D camera"
 
