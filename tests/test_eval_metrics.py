@@ -1,9 +1,8 @@
 import numpy as np
 
-from manipercept.core.se3 import make_T, rotation_from_axis_angle
-from manipercept.core.se3 import angle_between, pose_error
-from manipercept.eval.metrics import per_axis_error, rmse
+from manipercept.core.se3 import angle_between, make_T, pose_error, rotation_from_axis_angle
 from manipercept.core.timing import StageTimer
+from manipercept.eval.metrics import per_axis_error, rmse
 
 
 def test_per_axis_error_signs_and_3d():

@@ -64,7 +64,7 @@ def render_cube(edge: float, xy: tuple[float, float], yaw: float, seed: int) -> 
 POSES = {"centre": (0.040, (0.01, 0.005), 0.3, 1), "side": (0.045, (0.06, -0.04), 1.1, 2)}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def posed_scene(name: str) -> CubeScene:
     return render_cube(*POSES[name])  # about 1 s a pair: rendered once per session
 

@@ -19,8 +19,8 @@ import numpy as np
 
 from manipercept.calibrate import StereoCalibration, calibrate_stereo, find_corners
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
-from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.core.stats import summary
+from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.metrics import per_axis_error, rmse
 from manipercept.eval.report import Report
 from manipercept.pipelines.conveyor_stereo import ConveyorStereoPipeline, ConveyorStereoPipelineConfig

@@ -16,10 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from manipercept.core.se3 import apply, invert
-from manipercept.detect.oracle import OracleConfig, OracleDetector
-from manipercept.core.se3 import angle_between
+from manipercept.core.se3 import angle_between, invert
 from manipercept.core.stats import summary
+from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.report import Report
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig, RailBlockResult
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from manipercept.errors import InputError
 from manipercept.core.files import atomic_path
+from manipercept.errors import InputError
 
 CLOUD_SUFFIXES = (".ply", ".pcd")
 

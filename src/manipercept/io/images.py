@@ -12,8 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from manipercept.errors import InputError
 from manipercept.core.files import atomic_path
+from manipercept.errors import InputError
 
 DEPTH_SUFFIXES = (".png", ".tif", ".tiff", ".npy")
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from manipercept.core import CameraIntrinsics
-from manipercept.errors import InputError
 from manipercept.core.files import atomic_write_text, read_json_object
+from manipercept.errors import InputError
 
 
 def _number(value: object, path: Path, key: str) -> float:

@@ -13,7 +13,7 @@ recorder's local time; it is read here as UTC, which keeps differences right).
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +30,7 @@ def stamp_from_stem(stem: str) -> float:
         moment = datetime.strptime(stem.removeprefix("frame_"), "%Y%m%dT%H%M%S.%f")
     except ValueError:
         return 0.0
-    return moment.replace(tzinfo=timezone.utc).timestamp()
+    return moment.replace(tzinfo=UTC).timestamp()
 
 
 def read_pcl_grabber_folder(folder: str | Path) -> FileFrameSequence:
