@@ -37,7 +37,8 @@ def test_upright_box_recovers_center_extent_and_yaw(sx, sy, sz, yaw):
     assert np.allclose(box.R[:, 2], [0.0, 0.0, 1.0])
     assert np.allclose(box.R.T @ box.R, np.eye(3), atol=1e-9)
     if long_side - short_side > 0.01:  # the long axis is the box's x or y axis, either sign
-        long_axis = np.array([np.cos(yaw), np.sin(yaw), 0.0]) if sx >= sy else np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+        x_axis, y_axis = np.array([np.cos(yaw), np.sin(yaw), 0.0]), np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+        long_axis = x_axis if sx >= sy else y_axis
         assert abs(box.R[:, 0] @ long_axis) > np.cos(np.radians(3.0))
 
 

@@ -22,7 +22,10 @@ from manipercept.io.inspect import info_lines
 STORE = get_typestore(Stores.ROS2_HUMBLE)
 T = STORE.types
 INTRINSICS = CameraIntrinsics(
-    np.array([[60.0, 0.0, 30.5], [0.0, 62.0, 22.25], [0.0, 0.0, 1.0]]), 64, 48, np.array([0.1, -0.05, 0.001, 0.002, 0.0])
+    np.array([[60.0, 0.0, 30.5], [0.0, 62.0, 22.25], [0.0, 0.0, 1.0]]),
+    64,
+    48,
+    np.array([0.1, -0.05, 0.001, 0.002, 0.0]),
 )
 
 
@@ -88,10 +91,12 @@ def test_pairs_by_header_stamp_and_yields_in_order(tmp_path):
         write_message(writer, info, 0.5, camera_info())
         for i, stamp in enumerate([1.0, 1.1, 1.2, 1.3]):
             h = header(*divmod(round(stamp * 1e9), 10**9))
-            write_message(writer, color, 2.0 if i == 0 else stamp + 0.05, image("bgr8", np.full((48, 64, 3), i, np.uint8), stamp_header=h))
+            color_image = image("bgr8", np.full((48, 64, 3), i, np.uint8), stamp_header=h)
+            write_message(writer, color, 2.0 if i == 0 else stamp + 0.05, color_image)
             if i != 2:
                 h = header(*divmod(round((stamp + 0.008) * 1e9), 10**9))
-                write_message(writer, depth, stamp + 0.03, image("16UC1", np.full((48, 64), 1000 + i, "<u2"), stamp_header=h))
+                depth_image = image("16UC1", np.full((48, 64), 1000 + i, "<u2"), stamp_header=h)
+                write_message(writer, depth, stamp + 0.03, depth_image)
     frames = list(open_frames(path))
     assert [f.stamp for f in frames] == pytest.approx([1.0, 1.1, 1.3])
     assert [int(f.color[0, 0, 0]) for f in frames] == [0, 1, 3]
@@ -117,7 +122,15 @@ def image(encoding, pixels, step=None, bigendian=0, stamp_header=None):
     step = step or row.shape[1]
     data = np.zeros((height, step), np.uint8)
     data[:, : row.shape[1]] = row
-    return T["sensor_msgs/msg/Image"](header=stamp_header or header(), height=height, width=width, encoding=encoding, is_bigendian=bigendian, step=step, data=data.reshape(-1))
+    return T["sensor_msgs/msg/Image"](
+        header=stamp_header or header(),
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=bigendian,
+        step=step,
+        data=data.reshape(-1),
+    )
 
 
 def test_decode_image_encodings_with_row_padding():
@@ -127,7 +140,9 @@ def test_decode_image_encodings_with_row_padding():
     np.testing.assert_array_equal(decode_color(image("mono8", rgb[..., 0].copy())), np.repeat(rgb[..., :1], 3, axis=2))
     mm = np.array([[0, 1500], [65535, 7]], np.uint16)
     np.testing.assert_allclose(decode_depth(image("16UC1", mm.astype("<u2"), step=6)), mm / 1000.0, rtol=1e-7)
-    np.testing.assert_array_equal(decode_depth(image("16UC1", mm.astype(">u2"), bigendian=1)), (mm / 1000.0).astype(np.float32))
+    np.testing.assert_array_equal(
+        decode_depth(image("16UC1", mm.astype(">u2"), bigendian=1)), (mm / 1000.0).astype(np.float32)
+    )
     metres = np.array([[0.5, np.nan]], np.float32)
     np.testing.assert_array_equal(decode_depth(image("32FC1", metres.astype("<f4"))), metres)
     with pytest.raises(ValueError, match="'yuv422' not supported"):
@@ -150,7 +165,8 @@ def point_cloud(points, point_step=32, rows=1, row_padding=8, bigendian=False):
         record[:, 16:20] = np.full(width, 7.0, order + "f4").view(np.uint8).reshape(width, 4)
         data[r, : width * point_step] = record.reshape(-1)
     field = T["sensor_msgs/msg/PointField"]
-    fields = [field(name=n, offset=o, datatype=7, count=1) for n, o in (("x", 0), ("y", 4), ("z", 8), ("intensity", 16))]
+    offsets = (("x", 0), ("y", 4), ("z", 8), ("intensity", 16))
+    fields = [field(name=n, offset=o, datatype=7, count=1) for n, o in offsets]
     return T["sensor_msgs/msg/PointCloud2"](
         header=header(), height=rows, width=width, fields=fields, is_bigendian=bigendian,
         point_step=point_step, row_step=row_step, data=data.reshape(-1), is_dense=False,
@@ -162,7 +178,8 @@ def test_decode_point_cloud2():
     msg = point_cloud(points, rows=2)
     np.testing.assert_array_equal(decode_point_cloud2(msg, remove_nan=False), points)
     np.testing.assert_array_equal(decode_point_cloud2(msg), points[[0, 2, 3]])
-    np.testing.assert_array_equal(decode_point_cloud2(point_cloud(points, point_step=20, row_padding=0, bigendian=True)), points[[0, 2, 3]])
+    big_endian = point_cloud(points, point_step=20, row_padding=0, bigendian=True)
+    np.testing.assert_array_equal(decode_point_cloud2(big_endian), points[[0, 2, 3]])
     msg.fields = msg.fields[:2]
     with pytest.raises(ValueError, match="no z field"):
         decode_point_cloud2(msg)

@@ -63,7 +63,9 @@ def test_empty_cloud_files(tmp_path):
     (tmp_path / "zero.ply").write_bytes(b"")
     with pytest.raises(InputError, match="not a PLY file"):
         read_cloud(tmp_path / "zero.ply")
-    (tmp_path / "none.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
+    (tmp_path / "none.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    )
     with pytest.raises(InputError, match="holds no points"):
         read_cloud(tmp_path / "none.ply")
     with pytest.raises(ValueError, match="without points"):
@@ -74,7 +76,9 @@ def test_unparsable_files(tmp_path):
     (tmp_path / "bad.pcd").write_text("hello\nworld\n")
     with pytest.raises(InputError, match="no 'DATA' line"):
         read_cloud(tmp_path / "bad.pcd")
-    (tmp_path / "bad2.pcd").write_text("FIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nDATA ascii\n1 2 3\n4 5 6\n")
+    (tmp_path / "bad2.pcd").write_text(
+        "FIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nDATA ascii\n1 2 3\n4 5 6\n"
+    )
     with pytest.raises(InputError, match="inconsistent"):
         read_cloud(tmp_path / "bad2.pcd")
     (tmp_path / "cloud.xyz").write_text("1 2 3\n")
@@ -98,4 +102,5 @@ def test_header_without_reading_points(tmp_path):
     path = tmp_path / "cloud.pcd"
     write_cloud(path, POINTS, COLORS)
     header = read_cloud_header(path)
-    assert (header.format, header.encoding, header.num_points, header.fields) == ("pcd", "binary", 200, ("x", "y", "z", "rgb"))
+    assert (header.format, header.encoding, header.num_points) == ("pcd", "binary", 200)
+    assert header.fields == ("x", "y", "z", "rgb")

@@ -37,7 +37,9 @@ def write_tum_folder(root, size=(640, 480)):
 
 def tum_reference_associate(first, second, max_difference):
     """TUM's associate.py (offset 0), on plain lists: every close pair, closest first."""
-    candidates = sorted((abs(a - b), i, j) for i, a in enumerate(first) for j, b in enumerate(second) if abs(a - b) < max_difference)
+    candidates = sorted(
+        (abs(a - b), i, j) for i, a in enumerate(first) for j, b in enumerate(second) if abs(a - b) < max_difference
+    )
     used_first, used_second, matches = set(), set(), []
     for _, i, j in candidates:
         if i not in used_first and j not in used_second:

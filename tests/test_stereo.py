@@ -56,8 +56,8 @@ def render_cube(edge: float, xy: tuple[float, float], yaw: float, seed: int) -> 
     mask = capture.instance_mask_left == cube
     rows, cols = np.nonzero(mask)
     box = np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], dtype=np.float64)
-    return CubeScene(capture.frame.left, capture.frame.right, capture.disparity_true(), Detection(box, "cube", 1.0, mask),
-                     centroid, edge)
+    detection = Detection(box, "cube", 1.0, mask)
+    return CubeScene(capture.frame.left, capture.frame.right, capture.disparity_true(), detection, centroid, edge)
 
 
 # Near the image centre, and off to one side at another yaw, where two side faces show.
@@ -200,9 +200,10 @@ def test_pfm_round_trip_keeps_inf_and_row_order(tmp_path):
     assert np.frombuffer(path.read_bytes()[-16:], "<f4").tolist() == image[0].tolist()
 
 
-@pytest.mark.parametrize("content, problem", [(b"P5\n4 3\n255\n", "not a PFM"), (b"PF\n1 1\n-1\n" + bytes(12), "colour"),
-                                               (b"Pf\n4 3\n-1\n" + bytes(40), "needs 48"),
-                                               (b"Pf\n1 1\n-1e\n" + bytes(4), "not a number")])
+@pytest.mark.parametrize("content, problem", [(b"P5\n4 3\n255\n", "not a PFM"),
+                                              (b"PF\n1 1\n-1\n" + bytes(12), "colour"),
+                                              (b"Pf\n4 3\n-1\n" + bytes(40), "needs 48"),
+                                              (b"Pf\n1 1\n-1e\n" + bytes(4), "not a number")])
 def test_garbled_pfm_is_an_input_error(tmp_path, content, problem):
     path = tmp_path / "bad.pfm"
     path.write_bytes(content)
@@ -278,8 +279,8 @@ def test_cli_disparity_without_calibration(tmp_path, pair_files, centre_scene):
 def test_cli_locate_with_ideal_calibration(tmp_path, pair_files, centre_scene):
     cv2.imwrite(str(tmp_path / "mask.png"), centre_scene.detection.mask.astype(np.uint8) * 255)
     dets = tmp_path / "dets.json"
-    dets.write_text(json.dumps({"000": [{"label": "cube", "box": centre_scene.detection.box.tolist(), "mask": "mask.png"},
-                                        {"label": "cube", "box": [2000, 2000, 2100, 2100]}]}))
+    inside = {"label": "cube", "box": centre_scene.detection.box.tolist(), "mask": "mask.png"}
+    dets.write_text(json.dumps({"000": [inside, {"label": "cube", "box": [2000, 2000, 2100, 2100]}]}))
     out = tmp_path / "pos.json"
     assert run_cli(["stereo", "locate", "--left", str(pair_files[0]), "--right", str(pair_files[1]),
                     "--calib", str(ideal_calibration(tmp_path / "calib.json")), "--detections", str(dets),
@@ -298,7 +299,8 @@ def test_cli_input_errors(tmp_path, pair_files):
     calib = ideal_calibration(tmp_path / "calib.json")
     left, right = str(pair_files[0]), str(pair_files[1])
     cases = [
-        (["disparity", "--left", left, "--right", str(small), "--out", str(tmp_path / "d.pfm")], "small.png: image is 120x100"),
+        (["disparity", "--left", left, "--right", str(small), "--out", str(tmp_path / "d.pfm")],
+         "small.png: image is 120x100"),
         (["disparity", "--left", str(broken), "--right", right, "--out", str(tmp_path / "d.pfm")], "broken.png"),
         (["disparity", "--left", left, "--right", right, "--out", str(tmp_path / "d.tif")], "--out"),
         (["disparity", "--left", str(small), "--right", str(small), "--calib", str(calib),

@@ -111,7 +111,9 @@ def depth_to_point_map(depth: np.ndarray, intrinsics: CameraIntrinsics) -> np.nd
     the ray of each pixel is taken from the distortion-free part of the model.
     """
     if depth.shape != (intrinsics.height, intrinsics.width):
-        raise ValueError(f"depth is {depth.shape[1]}x{depth.shape[0]}, intrinsics {intrinsics.width}x{intrinsics.height}")
+        raise ValueError(
+            f"depth is {depth.shape[1]}x{depth.shape[0]}, intrinsics {intrinsics.width}x{intrinsics.height}"
+        )
     z = depth.astype(np.float32, copy=True)
     z[~(z > 0)] = np.nan  # 0 and NaN both mean "no reading"
     u = (np.arange(intrinsics.width, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)

@@ -80,7 +80,9 @@ class Report:
             ax.legend(fontsize=8)
         self.figure(name, fig, title)
 
-    def timing_plot(self, name: str, stage_samples_ms: Mapping[str, Sequence[float]], title: str = "Stage timing") -> None:
+    def timing_plot(
+        self, name: str, stage_samples_ms: Mapping[str, Sequence[float]], title: str = "Stage timing"
+    ) -> None:
         self.box_plot(name, stage_samples_ms, "time [ms]", title)
 
     def figure(self, name: str, fig, title: str) -> None:

@@ -242,10 +242,11 @@ class ConveyorStereoExperiment:
                 rows.append([METHOD_NAMES[method], 0, *["-"] * 13])
                 continue
             stats = per_axis_error(estimates * 1e3, truths * 1e3)
+            estimate_ms = [e["methods"][method]["ms"] for e in episodes if e["methods"][method]["ms"]]
             rows.append([METHOD_NAMES[method], len(estimates),
                          *(stats[a][k] for a in "xyz" for k in ("mean", "std", "max")),
                          rmse(estimates * 1e3, truths * 1e3),
-                         summary([e["methods"][method]["ms"] for e in episodes if e["methods"][method]["ms"]])["median"],
+                         summary(estimate_ms)["median"],
                          *((PAPER["position_rmse_mm"], PAPER["estimate_ms_median"]) if method == "feature"
                            else ("-", "-"))])
         report.table(["method", "cubes", *(f"{a} {k}" for a in "XYZ" for k in ("mean", "std", "max")), "RMSE 3-D",

@@ -189,12 +189,17 @@ class RailBlockExperiment:
         t = [f["t"] for f in first]
         events = _events(first)
         report.heading("Figure 12: filtered block 3-D error over time (first episode)")
-        series = {f"{count} class{'es' if count > 1 else ''}": (t, [_norm_mm(f["variants"][name]["filt"]) for f in first])
-                  for name, count in classes}
+        series = {
+            f"{count} class{'es' if count > 1 else ''}": (t, [_norm_mm(f["variants"][name]["filt"]) for f in first])
+            for name, count in classes
+        }
         report.time_plot("fig12_block_error", series, "3-D error [mm]", "Filtered block centroid error", events)
         report.heading("Figure 15: motion direction error over time (first episode)")
-        series = {name: (t, [f["variants"][name]["direction_error"] if f["variants"][name]["direction_error"] is not None
-                             else np.nan for f in first]) for name in ("default", "paper") if name in variants}
+        series = {
+            name: (t, [np.nan if (error := f["variants"][name]["direction_error"]) is None else error for f in first])
+            for name in ("default", "paper")
+            if name in variants
+        }
         report.time_plot("fig15_direction_error", series, "angle [rad]", "Motion direction error", events)
         groups = {view: np.linalg.norm(_errors(episodes, "default", "filt", view), axis=1) * 1e3 for view in VIEW_NAMES}
         report.box_plot("block_error_by_view", groups, "3-D error [mm]", "Filtered block error per view (default)")

@@ -406,7 +406,13 @@ def _image_message(header: Any, pixels: np.ndarray, encoding: str) -> Any:
     height, width = pixels.shape[:2]
     data = np.ascontiguousarray(pixels).view(np.uint8).reshape(-1)
     return _typestore().types[IMAGE](
-        header=header, height=height, width=width, encoding=encoding, is_bigendian=0, step=len(data) // height, data=data
+        header=header,
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=0,
+        step=len(data) // height,
+        data=data,
     )
 
 
@@ -432,7 +438,9 @@ def _frame_messages(frame: RGBDFrame, intrinsics: CameraIntrinsics, depth_encodi
     """The colour, depth and camera info messages of one frame, by topic."""
     size = (intrinsics.height, intrinsics.width)
     if frame.color.shape[:2] != size or frame.depth.shape != size:
-        raise ValueError(f"frame {frame.name!r}: images do not match the {intrinsics.width}x{intrinsics.height} intrinsics")
+        raise ValueError(
+            f"frame {frame.name!r}: images do not match the {intrinsics.width}x{intrinsics.height} intrinsics"
+        )
     header = _header(round(frame.stamp * 1e9))
     if depth_encoding == "16UC1":
         depth = depth_to_units(frame.depth, 1000.0).astype("<u2")

@@ -63,7 +63,9 @@ def _header_lines(path: Path, last_keyword: str) -> tuple[list[list[str]], int]:
                     return lines, file.tell()
             if len(lines) > 1000:
                 break
-    raise InputError(path, f"no {last_keyword!r} line: header is truncated or the file is not a {path.suffix[1:].upper()}")
+    raise InputError(
+        path, f"no {last_keyword!r} line: header is truncated or the file is not a {path.suffix[1:].upper()}"
+    )
 
 
 def _pcd_header(path: Path) -> CloudHeader:

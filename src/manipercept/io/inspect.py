@@ -27,7 +27,9 @@ def description_lines(description: dict) -> list[str]:
     streams = entries.pop("streams", [])
     lines = [f"kind: {kind}"]
     lines += [
-        f"{key.replace('_', ' ')}: {_FORMATS.get(key, str)(value)}" for key, value in entries.items() if value is not None
+        f"{key.replace('_', ' ')}: {_FORMATS.get(key, str)(value)}"
+        for key, value in entries.items()
+        if value is not None
     ]
     name_width = max((len(s["name"]) for s in streams), default=0)
     type_width = max((len(s["type"]) for s in streams), default=0)

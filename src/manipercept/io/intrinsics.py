@@ -62,7 +62,8 @@ def read_intrinsics_json(path: str | Path, default_depth_scale: float = 1000.0) 
     depth_scale = _number(data.get("depth_scale", default_depth_scale), path, "depth_scale")
     if depth_scale <= 0:
         raise InputError(path, f"depth_scale must be positive, got {depth_scale}")
-    intrinsics = CameraIntrinsics(K, _size(data["width"], path, "width"), _size(data["height"], path, "height"), distortion)
+    width, height = _size(data["width"], path, "width"), _size(data["height"], path, "height")
+    intrinsics = CameraIntrinsics(K, width, height, distortion)
     return intrinsics, depth_scale
 
 

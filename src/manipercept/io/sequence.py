@@ -49,7 +49,9 @@ def check_sizes(
     """Raises InputError unless colour matches the intrinsics and depth matches colour."""
     height, width = color.shape[:2]
     if (width, height) != (intrinsics.width, intrinsics.height):
-        raise InputError(color_source, f"colour is {width}x{height}, intrinsics say {intrinsics.width}x{intrinsics.height}")
+        raise InputError(
+            color_source, f"colour is {width}x{height}, intrinsics say {intrinsics.width}x{intrinsics.height}"
+        )
     if depth.shape != (height, width):
         raise InputError(depth_source, f"depth is {depth.shape[1]}x{depth.shape[0]}, colour is {width}x{height}")
 

@@ -24,7 +24,9 @@ from manipercept.io.intrinsics import read_intrinsics_json
 from manipercept.io.sequence import FileFrameSequence, FrameFiles
 
 TUM_DEPTH_SCALE = 5000.0
-TUM_DEFAULT_INTRINSICS = CameraIntrinsics(np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]]), 640, 480)
+TUM_DEFAULT_INTRINSICS = CameraIntrinsics(
+    np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]]), 640, 480
+)
 
 
 def read_tum_list(path: Path) -> tuple[np.ndarray, list[Path]]:

@@ -8,7 +8,7 @@ there the points nearest the camera are kept, up to the deepest an object may be
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import cv2
 import numba
@@ -17,7 +17,7 @@ import numpy as np
 from manipercept.core.records import Detection
 
 
-class SkipReason(str, Enum):
+class SkipReason(StrEnum):
     """Why a detection gave no object points (reported, never raised)."""
 
     OUTSIDE_IMAGE = "box outside the image"

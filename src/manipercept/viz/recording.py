@@ -77,7 +77,8 @@ class Recorder:
         if self.stream is None or not estimates:
             return
         names = [e.label if e.track_id is None else f"{e.label} #{e.track_id}" for e in estimates]
-        self.stream.log(f"{entity}/centroids", self.rr.Points3D([e.centroid for e in estimates], labels=names, radii=0.005))
+        centroids = self.rr.Points3D([e.centroid for e in estimates], labels=names, radii=0.005)
+        self.stream.log(f"{entity}/centroids", centroids)
         boxed = [e for e in estimates if e.obb is not None]
         if boxed:
             from scipy.spatial.transform import Rotation
