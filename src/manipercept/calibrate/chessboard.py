@@ -191,13 +191,11 @@ class StereoCalibration:
         arrays = {key: _array(data, key, shape, path) for key, shape in _ARRAY_SHAPES.items()}
         try:
             width, height = (int(value) for value in data["image_size"])
-            scalars = dict(
-                rms_px=float(data["rms_px"]),
-                mean_reprojection_px=float(data["mean_reprojection_px"]),
-                per_view_px=[float(value) for value in data["per_view_px"]],
-                used_views=[str(name) for name in data["used_views"]],
-                rejected_views=[(str(name), str(reason)) for name, reason in data["rejected_views"]],
-            )
+            rms_px = float(data["rms_px"])
+            mean_reprojection_px = float(data["mean_reprojection_px"])
+            per_view_px = [float(value) for value in data["per_view_px"]]
+            used_views = [str(name) for name in data["used_views"]]
+            rejected_views = [(str(name), str(reason)) for name, reason in data["rejected_views"]]
         except (TypeError, ValueError) as error:
             raise InputError(path, f"malformed calibration value ({error})") from None
         maps_path = path.with_name(str(data.get("maps", _maps_path(path).name)))
@@ -205,7 +203,9 @@ class StereoCalibration:
             maps_left, maps_right = _read_maps(maps_path, (width, height))
         else:
             maps_left, maps_right = _rectification_maps(arrays, (width, height))
-        return cls(image_size=(width, height), **arrays, **scalars, maps_left=maps_left, maps_right=maps_right)
+        return cls(image_size=(width, height), **arrays, rms_px=rms_px, mean_reprojection_px=mean_reprojection_px,
+                   per_view_px=per_view_px, used_views=used_views, rejected_views=rejected_views,
+                   maps_left=maps_left, maps_right=maps_right)
 
 
 def find_corners(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
@@ -255,7 +255,8 @@ def calibrate_stereo(
                                                      flags=flags, criteria=CRITERIA)
     _, K_right, dist_right, _, _ = cv2.calibrateCamera(object_points, right_points, image_size, None, None,
                                                        flags=flags, criteria=CRITERIA)
-    rms, K_left, dist_left, K_right, dist_right, R, T, _, _, rvecs, tvecs, _ = cv2.stereoCalibrateExtended(
+    # The stubs type R and T as inputs; None asks OpenCV to allocate them (they are outputs).
+    rms, K_left, dist_left, K_right, dist_right, R, T, _, _, rvecs, tvecs, _ = cv2.stereoCalibrateExtended(  # type: ignore[call-overload]
         object_points, left_points, right_points, K_left, dist_left, K_right, dist_right, image_size,
         None, None, flags=flags | STEREO_FLAGS, criteria=CRITERIA)
     dist_left, dist_right, T = dist_left.ravel(), dist_right.ravel(), T.ravel()
@@ -316,11 +317,12 @@ def _array(data: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarr
 def _rectification_maps(arrays: dict, image_size: tuple[int, int]) -> tuple[tuple, tuple]:
     # Fixed-point maps: half the size of float32 ones, faster to remap, and no less exact,
     # since remap quantises float maps to the same 1/32 pixel for INTER_LINEAR.
-    return tuple(
+    maps_left, maps_right = (
         cv2.initUndistortRectifyMap(arrays[f"K_{side}"], arrays[f"dist_{side}"], arrays[R], arrays[P],
                                     image_size, cv2.CV_16SC2)
         for side, R, P in (("left", "R1", "P1"), ("right", "R2", "P2"))
     )
+    return maps_left, maps_right
 
 
 def _read_maps(path: Path, image_size: tuple[int, int]) -> tuple[tuple, tuple]:
@@ -361,8 +363,8 @@ def _corners_of_pairs(
     used, rejected, left_points, right_points = [], [], [], []
     for name, left, right in pairs:
         corners_left, corners_right = find_corners(left, board), find_corners(right, board)
-        unseen = [side for side, corners in (("left", corners_left), ("right", corners_right)) if corners is None]
-        if unseen:
+        if corners_left is None or corners_right is None:
+            unseen = [side for side, corners in (("left", corners_left), ("right", corners_right)) if corners is None]
             images = "image" if len(unseen) == 1 else "images"
             rejected.append((name, f"board not found in the {' and '.join(unseen)} {images}"))
             continue

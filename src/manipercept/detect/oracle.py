@@ -13,11 +13,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from manipercept.core.records import Detection, RGBDFrame
+from manipercept.core.records import Detection, RGBDFrame, StereoFrame
 
 # Returns the instance mask (H, W) int32 of body ids (-1 = none) behind a frame, and the
-# label of each labelled body id.
-TruthSource = Callable[[RGBDFrame], tuple[np.ndarray, Mapping[int, str]]]
+# label of each labelled body id. The oracle reads truth, not pixels: either kind of frame.
+TruthSource = Callable[[RGBDFrame | StereoFrame], tuple[np.ndarray, Mapping[int, str]]]
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ class OracleDetector:
         self.rng = rng
         self.config = config
 
-    def detect(self, frame: RGBDFrame) -> list[Detection]:
+    def detect(self, frame: RGBDFrame | StereoFrame) -> list[Detection]:
         instance_mask, labels = self.truth(frame)
         height, width = instance_mask.shape
         known_labels = sorted(set(labels.values()))

@@ -21,7 +21,7 @@ def format_number(value) -> str:
     if isinstance(value, (float, np.floating)):
         if math.isnan(value):
             return "—"
-        magnitude = abs(value)
+        magnitude = np.abs(value)  # same type as value (numpy's stubs type abs() of a scalar as object)
         if magnitude != 0 and (magnitude < 1e-2 or magnitude >= 1e5):
             return f"{value:.3g}"
         return f"{value:.3f}" if magnitude < 10 else f"{value:.1f}"
@@ -69,9 +69,9 @@ class Report:
         fig, ax = plt.subplots(figsize=(7.2, 3.6))
         for label, (t, values) in series.items():
             ax.plot(t, values, label=label, linewidth=1)
-        for label, t in (events or {}).items():
-            ax.axvline(t, color="grey", linestyle=":", linewidth=0.8)
-            ax.text(t, ax.get_ylim()[1], label, rotation=90, va="top", fontsize=7)
+        for label, at in (events or {}).items():
+            ax.axvline(at, color="grey", linestyle=":", linewidth=0.8)
+            ax.text(at, ax.get_ylim()[1], label, rotation=90, va="top", fontsize=7)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(ylabel)
         ax.set_title(title)

@@ -15,5 +15,7 @@ def registry() -> dict[str, Experiment]:
     from manipercept.experiments.rail_block import RailBlockExperiment
     from manipercept.experiments.tabletop import TabletopExperiment
 
-    experiments = [TabletopExperiment(), RailBlockExperiment(), ConveyorStereoExperiment(), PelletBinExperiment()]
+    experiments: list[Experiment] = [
+        TabletopExperiment(), RailBlockExperiment(), ConveyorStereoExperiment(), PelletBinExperiment()
+    ]
     return {experiment.name: experiment for experiment in experiments}

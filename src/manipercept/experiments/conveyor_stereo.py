@@ -147,17 +147,19 @@ class ConveyorStereoExperiment:
             stopped = cell.run_belt_until_stop()
             T_left_world_true = invert(cell.rig.T_world_left)
             truth_left = apply(T_left_world_true, world.centroid_world(cube.body_id))
-            current = {}
+            current: dict[str, np.ndarray] = {}
             oracle = OracleDetector(lambda _: (current["mask"], {cube.body_id: "cube"}), detector_rng, config.detector)
             result, captures = None, 0
             while (result is None or not result.workpieces) and captures < config.max_captures:
                 capture = cell.capture(sensor_rng)
                 captures += 1
+                assert capture.instance_mask_left is not None  # captured with segmentation
                 # The detector sees the rectified image: its truth is the rectified instance mask.
                 cube_pixels = pipeline.rectifier.rectify_mask(capture.instance_mask_left == cube.body_id)
                 current["mask"] = np.where(cube_pixels, cube.body_id, -1)
                 detections = oracle.detect(capture.frame)
                 result = pipeline.process(capture.frame, detections)
+            assert result is not None, "max_captures must be at least 1"
             estimates = result.workpieces
             # The detection with the best score is the cube (false positives score lower).
             best = max(estimates, key=lambda e: e.detection.score) if estimates else None
@@ -176,10 +178,11 @@ class ConveyorStereoExperiment:
                     "ms": None if best is None else best.times_ms[method]}
             row["class_estimated"] = "" if best is None else best.cube_class
             acting = config.pipeline.methods[0]
-            if best is None or best.positions[acting] is None:
+            acting_position = None if best is None else best.positions[acting]
+            if best is None or acting_position is None:
                 row["pick"] = {"success": False, "reason": "no estimate", "cycle_s": None}
             else:
-                centroid_world = apply(calibration.T_world_left, best.positions[acting])
+                centroid_world = apply(calibration.T_world_left, acting_position)
                 yaw_world = _yaw_world(best.face_direction_left, calibration.T_world_left)
                 outcome = cell.pick_and_place(cube, centroid_world, yaw_world, best.cube_class)
                 row["pick"] = dataclasses.asdict(outcome)

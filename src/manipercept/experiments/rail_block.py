@@ -22,7 +22,13 @@ from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.report import Report
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig, RailBlockResult
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.scenarios.rail_block import MOVING, VIEW_NAMES, RailBlockSceneConfig, simulate_rail_block
+from manipercept.sim.scenarios.rail_block import (
+    MOVING,
+    VIEW_NAMES,
+    RailBlockRecord,
+    RailBlockSceneConfig,
+    simulate_rail_block,
+)
 from manipercept.viz.recording import Recorder
 
 MATCH_RADIUS = 0.15  # metres: an estimate or track this close to a true part is that part (eval only)
@@ -93,16 +99,17 @@ class RailBlockExperiment:
         names = list(VARIANTS) if config.variants else ["default"]
         pipelines = {name: RailBlockPipeline(VARIANTS[name].config(config.pipeline)) for name in names}
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
-        current = {}
+        current: dict[str, RailBlockRecord] = {}
         oracle = OracleDetector(lambda frame: (current["record"].part_mask, current["record"].part_labels),
                                 detector_rng, config.detector)
-        frames = []
+        frames: list[dict] = []
         for record in simulate_rail_block(config.scene, config.depth_noise, config.image_noise, seed):
             current["record"] = record
             detections = oracle.detect(record.frame)
             T_base_world = invert(record.T_world_base)
+            variant_scores: dict[str, dict] = {}
             row = {"t": record.t, "phase": record.phase, "view": record.view, "detections": len(detections),
-                   "variants": {}}
+                   "variants": variant_scores}
             # Rotate the order per frame: whichever variant runs first pays for bringing the new
             # frame into the caches, which would bias the timing comparison.
             shift = len(frames) % len(names)
@@ -113,7 +120,7 @@ class RailBlockExperiment:
                 start = time.perf_counter_ns()
                 result = pipeline.process(record.frame, selected)
                 elapsed_ms = (time.perf_counter_ns() - start) / 1e6
-                row["variants"][name] = {"ms": elapsed_ms, **_score(result, record, T_base_world)}
+                variant_scores[name] = {"ms": elapsed_ms, **_score(result, record, T_base_world)}
                 if name == "default" and len(frames) % max(config.record_every, 1) == 0:
                     _record(recorder, record, detections, result)
             frames.append(row)

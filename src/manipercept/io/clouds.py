@@ -165,9 +165,12 @@ def _read_all_points(path: Path) -> tuple[np.ndarray, np.ndarray | None, CloudHe
     if header.num_points == 0:
         raise InputError(path, "cloud holds no points")
     _check_complete(path, header)
-    # Open3D's own warnings would repeat what the InputError below says.
+    # Open3D's own warnings would repeat what the InputError below says. Its stubs type file
+    # names as os.PathLike, but it takes a str (and 0.18 takes only a str).
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        cloud = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
+        cloud = o3d.io.read_point_cloud(
+            str(path), remove_nan_points=False, remove_infinite_points=False  # type: ignore[arg-type]
+        )
     points = np.asarray(cloud.points)
     if len(points) != header.num_points:
         raise InputError(path, f"corrupt data: read {len(points)} of the {header.num_points} points in the header")
@@ -233,5 +236,5 @@ def write_cloud(path: str | Path, points: np.ndarray, colors: np.ndarray | None 
             raise ValueError(f"{path}: {len(colors)} colours for {len(points)} points")
         cloud.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64).reshape(-1, 3) / 255.0)
     with atomic_path(path) as tmp:
-        if not o3d.io.write_point_cloud(str(tmp), cloud):
+        if not o3d.io.write_point_cloud(str(tmp), cloud):  # type: ignore[arg-type]  # str is right: see above
             raise OSError(f"{path}: Open3D could not write the cloud")

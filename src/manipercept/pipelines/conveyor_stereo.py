@@ -51,7 +51,7 @@ class WorkpieceEstimate:
         detection: the detection it came from (rectified left image).
         cube_class: nearest palette class of its colour, or "" without a palette.
         positions: method -> (3,) centroid in the left camera frame (metres), None if the
-            method failed; ``reasons`` says why.
+            method failed; ``reasons`` says why (None where it did not fail).
         face_direction_left: (3,) unit direction of one of the cube's top edges in the left
             camera frame (the dense method measures it), None otherwise.
         times_ms: method -> milliseconds (one thread), rectification excluded; the first
@@ -61,7 +61,7 @@ class WorkpieceEstimate:
     detection: Detection
     cube_class: str
     positions: dict[str, np.ndarray | None]
-    reasons: dict[str, str]
+    reasons: dict[str, str | None]
     face_direction_left: np.ndarray | None
     times_ms: dict[str, float]
 

@@ -69,7 +69,7 @@ def object_points(point_map: np.ndarray, detection: Detection,
     c0, r0, c1, r1 = pixels
     window = point_map[r0:r1, c0:c1]
     if detection.mask is not None and detection.mask.shape == (height, width):
-        region = detection.mask[r0:r1, c0:c1].view(np.uint8)
+        region: np.ndarray = detection.mask[r0:r1, c0:c1].view(np.uint8)
         if config.mask_erosion_px > 0:
             size = 2 * config.mask_erosion_px + 1
             region = cv2.erode(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))

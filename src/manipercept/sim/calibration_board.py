@@ -60,7 +60,7 @@ def render_board(
         (H, W) uint8 grey image.
     """
     width, height, s = intrinsics.width, intrinsics.height, supersample
-    image = np.full((height, width), float(background), dtype=np.float32)
+    image: np.ndarray = np.full((height, width), float(background), dtype=np.float32)
     R, t = T_camera_board[:3, :3], T_camera_board[:3, 3]
     camera_in_board = -R.T @ t
     if camera_in_board[2] < 0:  # the printed face is towards the camera

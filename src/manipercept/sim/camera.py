@@ -260,7 +260,10 @@ class RGBDCamera:
 
         depth = images.depth
         if self.noise is not None:
-            specular_mask = np.isin(images.instance_mask, specular_ids) if need_specular else None
+            specular_mask = None
+            if need_specular:
+                assert images.instance_mask is not None  # rendered with segmentation above
+                specular_mask = np.isin(images.instance_mask, specular_ids)
             depth = apply_depth_noise(images.depth, images.color, self.intrinsics.K, rng, self.noise, specular_mask)
         color = images.color
         if self.image_noise is not None:

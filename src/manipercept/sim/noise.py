@@ -253,7 +253,7 @@ def _surface_dropouts(z: np.ndarray, color: np.ndarray | None, K: np.ndarray, rn
     """
     keep_factors = []
     if config.dark_dropout and color is not None and config.dark_intensity_threshold > 0:
-        luma = cv2.cvtColor(np.ascontiguousarray(color, dtype=np.uint8), cv2.COLOR_RGB2GRAY)
+        luma: np.ndarray = cv2.cvtColor(np.ascontiguousarray(color, dtype=np.uint8), cv2.COLOR_RGB2GRAY)  # uint8
         ramp = np.clip(1.0 - np.arange(256) / (255.0 * config.dark_intensity_threshold), 0.0, 1.0)
         keep_of_level = (1.0 - config.dark_dropout_max_prob * ramp).astype(np.float32)
         keep_factors.append(np.take(keep_of_level, luma))

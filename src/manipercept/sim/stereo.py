@@ -281,9 +281,9 @@ def projector_light(
 def dot_pattern(width: int, height: int, density: float, sigma_px: float, seed: int) -> np.ndarray:
     """(height, width) float32 random-dot image in [0, 1], the same for the same arguments."""
     rng = np.random.default_rng(seed)
-    dots = (rng.random((height, width)) < density).astype(np.float32)
+    dots: np.ndarray = (rng.random((height, width)) < density).astype(np.float32)
     if sigma_px > 0:
         dots = cv2.GaussianBlur(dots, (0, 0), sigma_px)
-        dots /= max(float(dots.max()), 1e-6)
+        dots = dots / max(float(dots.max()), 1e-6)
     dots.flags.writeable = False
     return dots

@@ -38,7 +38,7 @@ def texture_image(
         grain_px: Gaussian blur of the noise in texels (the grain's size).
         contrast: standard deviation of the brightness factor around 1.
     """
-    noise = rng.standard_normal((size, size)).astype(np.float32)
+    noise: np.ndarray = rng.standard_normal((size, size)).astype(np.float32)
     if grain_px > 0:
         noise = cv2.GaussianBlur(noise, (0, 0), grain_px)
     noise /= max(float(noise.std()), 1e-6)

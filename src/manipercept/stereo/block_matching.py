@@ -68,7 +68,7 @@ def block_matching_disparity(left_grey: np.ndarray, right_grey: np.ndarray, box:
     """
     min_disparity, num_disparities = search_range(*disparity_range)
     pair = crop_pair(left_grey, right_grey, box, min_disparity, num_disparities, config.block_size // 2)
-    matcher = cv2.StereoBM_create(numDisparities=num_disparities, blockSize=config.block_size)
+    matcher = cv2.StereoBM.create(numDisparities=num_disparities, blockSize=config.block_size)
     matcher.setUniquenessRatio(config.uniqueness_ratio)
     matcher.setTextureThreshold(config.texture_threshold)
     matcher.setSpeckleWindowSize(0)  # the paper's disparityBM has no speckle filter

@@ -80,7 +80,7 @@ class RegionDisparity:
 def make_sgbm(config: SGBMConfig, min_disparity: int, num_disparities: int) -> cv2.StereoSGBM:
     """An OpenCV matcher for grey images; ``num_disparities`` must be a multiple of 16."""
     area = config.block_size**2
-    return cv2.StereoSGBM_create(
+    return cv2.StereoSGBM.create(
         minDisparity=int(min_disparity), numDisparities=int(num_disparities), blockSize=config.block_size,
         P1=int(config.p1 * area), P2=int(config.p2 * area), disp12MaxDiff=config.disp12_max_diff,
         preFilterCap=config.pre_filter_cap, uniquenessRatio=config.uniqueness_ratio,
@@ -292,5 +292,8 @@ def _sample(image: np.ndarray, gradient: np.ndarray, x: np.ndarray, y: np.ndarra
     size = -(-n // 4096) * 4096
     map_x = np.resize(x.astype(np.float32), size).reshape(-1, 4096)
     map_y = np.resize(y.astype(np.float32), size).reshape(-1, 4096)
-    return tuple(cv2.remap(source, map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE).ravel()[:n]
-                 .astype(np.float64) for source in (image, gradient))
+    values, gradients = (
+        cv2.remap(source, map_x, map_y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE).ravel()[:n].astype(np.float64)
+        for source in (image, gradient)
+    )
+    return values, gradients

@@ -172,9 +172,9 @@ def _detect_and_describe(grey: np.ndarray, window: tuple[int, int, int, int], co
     cx0, cy0 = max(x0 - c, 0), max(y0 - c, 0)
     crop = np.ascontiguousarray(grey[cy0:min(y1 + c, H), cx0:min(x1 + c, W)])
     xf = cv2.xfeatures2d
-    blob_points, blobs = xf.KAZE_create(threshold=config.kaze_threshold).detectAndCompute(crop, None)
-    corner_points = xf.BRISK_create(thresh=config.brisk_threshold).detect(crop, None)
-    corner_points, corners = xf.FREAK_create().compute(crop, corner_points)
+    blob_points, blobs = xf.KAZE.create(threshold=config.kaze_threshold).detectAndCompute(crop, None)
+    corner_points = xf.BRISK.create(thresh=config.brisk_threshold).detect(crop, None)
+    corner_points, corners = xf.FREAK.create().compute(crop, corner_points)
     offset = np.array([cx0, cy0], dtype=np.float64)
     return _Features(_uv(corner_points) + offset, corners, _uv(blob_points) + offset, blobs).inside(window)
 

@@ -36,6 +36,8 @@ from manipercept.stereo.features import FeatureConfig, FeatureEstimate, feature_
 from manipercept.stereo.geometry import disparity_from_depth
 
 DensePrior = Literal["geometry", "features"]
+# A method's own estimate, when it got that far.
+LocateDetail = FeatureEstimate | BlockMatchingEstimate | CubeEstimate | None
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,7 @@ class LocateResult:
     reason: str | None
     method: str
     times_ms: dict[str, float]
-    detail: FeatureEstimate | BlockMatchingEstimate | CubeEstimate | None = None
+    detail: LocateDetail = None
 
 
 @dataclass(frozen=True)
@@ -111,7 +113,7 @@ class StereoInput:
 
 # A method: (pair, detection, config, timer) -> (position or None, reason or None, detail).
 Locator = Callable[[StereoInput, Detection, LocateConfig, StageTimer],
-                   tuple[np.ndarray | None, str | None, object]]
+                   tuple[np.ndarray | None, str | None, LocateDetail]]
 
 
 def locate(left_rect: np.ndarray, right_rect: np.ndarray, intrinsics: CameraIntrinsics, baseline: float,

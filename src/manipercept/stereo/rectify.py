@@ -8,6 +8,7 @@ along its x axis, so a point at depth Z has disparity u_left - u_right = f * bas
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -103,7 +104,7 @@ class Rectifier:
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         return mapped.astype(bool) if mask_left.dtype == bool else mapped
 
-    def check_size(self, image_size: tuple[int, int], source: str) -> None:
+    def check_size(self, image_size: tuple[int, int], source: str | Path) -> None:
         """Raises InputError naming ``source`` if ``image_size`` (width, height) is not the
         calibration's."""
         width, height = self.calibration.image_size

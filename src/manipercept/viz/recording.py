@@ -58,8 +58,8 @@ class Recorder:
     def segmentation(self, entity: str, labels: np.ndarray) -> None:
         if self.stream is not None:
             labels = np.asarray(labels)
-            dtype = np.uint8 if labels.max(initial=0) < 256 else np.uint16
-            self.stream.log(entity, self.rr.SegmentationImage(labels.astype(dtype)))
+            image = labels.astype(np.uint8) if labels.max(initial=0) < 256 else labels.astype(np.uint16)
+            self.stream.log(entity, self.rr.SegmentationImage(image))
 
     def detections(self, entity: str, detections: Sequence[Detection]) -> None:
         if self.stream is None:
@@ -79,15 +79,15 @@ class Recorder:
         names = [e.label if e.track_id is None else f"{e.label} #{e.track_id}" for e in estimates]
         centroids = self.rr.Points3D([e.centroid for e in estimates], labels=names, radii=0.005)
         self.stream.log(f"{entity}/centroids", centroids)
-        boxed = [e for e in estimates if e.obb is not None]
+        boxed = [(e.label, e.obb) for e in estimates if e.obb is not None]
         if boxed:
             from scipy.spatial.transform import Rotation
 
             self.stream.log(f"{entity}/boxes", self.rr.Boxes3D(
-                centers=[e.obb.center for e in boxed],
-                half_sizes=[e.obb.extent / 2 for e in boxed],
-                quaternions=[self.rr.Quaternion(xyzw=Rotation.from_matrix(e.obb.R).as_quat()) for e in boxed],
-                labels=[e.label for e in boxed]))
+                centers=[obb.center for _, obb in boxed],
+                half_sizes=[obb.extent / 2 for _, obb in boxed],
+                quaternions=[self.rr.Quaternion(xyzw=Rotation.from_matrix(obb.R).as_quat()) for _, obb in boxed],
+                labels=[label for label, _ in boxed]))
 
     def close(self) -> None:
         if self.stream is not None:
