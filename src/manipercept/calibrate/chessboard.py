@@ -256,9 +256,10 @@ def calibrate_stereo(
     _, K_right, dist_right, _, _ = cv2.calibrateCamera(object_points, right_points, image_size, None, None,
                                                        flags=flags, criteria=CRITERIA)
     # The stubs type R and T as inputs; None asks OpenCV to allocate them (they are outputs).
-    rms, K_left, dist_left, K_right, dist_right, R, T, _, _, rvecs, tvecs, _ = cv2.stereoCalibrateExtended(  # type: ignore[call-overload]
+    joint = cv2.stereoCalibrateExtended(  # type: ignore[call-overload]
         object_points, left_points, right_points, K_left, dist_left, K_right, dist_right, image_size,
         None, None, flags=flags | STEREO_FLAGS, criteria=CRITERIA)
+    rms, K_left, dist_left, K_right, dist_right, R, T, _, _, rvecs, tvecs, _ = joint
     dist_left, dist_right, T = dist_left.ravel(), dist_right.ravel(), T.ravel()
 
     per_view = []
