@@ -16,15 +16,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from manipercept.core.se3 import apply, invert
-from manipercept.detect.oracle import OracleConfig, OracleDetector
-from manipercept.core.se3 import angle_between
+from manipercept.core.se3 import angle_between, invert
 from manipercept.core.stats import summary
+from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.report import Report
 from manipercept.experiments.base import Experiment
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig, RailBlockResult
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.scenarios.rail_block import MOVING, VIEW_NAMES, RailBlockSceneConfig, simulate_rail_block
+from manipercept.sim.scenarios.rail_block import (
+    MOVING,
+    VIEW_NAMES,
+    RailBlockRecord,
+    RailBlockSceneConfig,
+    simulate_rail_block,
+)
 from manipercept.viz.recording import Recorder
 
 MATCH_RADIUS = 0.15  # metres: an estimate or track this close to a true part is that part (eval only)
@@ -95,16 +100,17 @@ class RailBlockExperiment(Experiment):
         names = list(VARIANTS) if config.variants else ["default"]
         pipelines = {name: RailBlockPipeline(VARIANTS[name].config(config.pipeline)) for name in names}
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
-        current = {}
+        current: dict[str, RailBlockRecord] = {}
         oracle = OracleDetector(lambda frame: (current["record"].part_mask, current["record"].part_labels),
                                 detector_rng, config.detector)
-        frames = []
+        frames: list[dict] = []
         for record in simulate_rail_block(config.scene, config.depth_noise, config.image_noise, seed):
             current["record"] = record
             detections = oracle.detect(record.frame)
             T_base_world = invert(record.T_world_base)
+            variant_scores: dict[str, dict] = {}
             row = {"t": record.t, "phase": record.phase, "view": record.view, "detections": len(detections),
-                   "variants": {}}
+                   "variants": variant_scores}
             # Rotate the order per frame: whichever variant runs first pays for bringing the new
             # frame into the caches, which would bias the timing comparison.
             shift = len(frames) % len(names)
@@ -115,7 +121,7 @@ class RailBlockExperiment(Experiment):
                 start = time.perf_counter_ns()
                 result = pipeline.process(record.frame, selected)
                 elapsed_ms = (time.perf_counter_ns() - start) / 1e6
-                row["variants"][name] = {"ms": elapsed_ms, **_score(result, record, T_base_world)}
+                variant_scores[name] = {"ms": elapsed_ms, **_score(result, record, T_base_world)}
                 if name == "default" and len(frames) % max(config.record_every, 1) == 0:
                     _record(recorder, record, detections, result)
             frames.append(row)
@@ -191,12 +197,17 @@ class RailBlockExperiment(Experiment):
         t = [f["t"] for f in first]
         events = _events(first)
         report.heading("Figure 12: filtered block 3-D error over time (first episode)")
-        series = {f"{count} class{'es' if count > 1 else ''}": (t, [_norm_mm(f["variants"][name]["filt"]) for f in first])
-                  for name, count in classes}
+        series = {
+            f"{count} class{'es' if count > 1 else ''}": (t, [_norm_mm(f["variants"][name]["filt"]) for f in first])
+            for name, count in classes
+        }
         report.time_plot("fig12_block_error", series, "3-D error [mm]", "Filtered block centroid error", events)
         report.heading("Figure 15: motion direction error over time (first episode)")
-        series = {name: (t, [f["variants"][name]["direction_error"] if f["variants"][name]["direction_error"] is not None
-                             else np.nan for f in first]) for name in ("default", "paper") if name in variants}
+        series = {
+            name: (t, [np.nan if (error := f["variants"][name]["direction_error"]) is None else error for f in first])
+            for name in ("default", "paper")
+            if name in variants
+        }
         report.time_plot("fig15_direction_error", series, "angle [rad]", "Motion direction error", events)
         groups = {view: np.linalg.norm(_errors(episodes, "default", "filt", view), axis=1) * 1e3 for view in VIEW_NAMES}
         report.box_plot("block_error_by_view", groups, "3-D error [mm]", "Filtered block error per view (default)")
