@@ -37,8 +37,11 @@ def bench_rail_block(repeats: int) -> dict:
     # Every 6th frame of a short episode: all views and moves, and the Open3D chain (seconds
     # per frame: DBSCAN over a rod's whole box) still finishes in a minute.
     records = list(simulate_rail_block(scene, DepthNoiseConfig(), ImageNoiseConfig(), seed=3))[::6]
-    frames = [(r.frame, OracleDetector(lambda f, r=r: (r.part_mask, r.part_labels), rng).detect(r.frame))
-              for r in records]
+
+    def truth_of(record):
+        return lambda _: (record.part_mask, record.part_labels)
+
+    frames = [(r.frame, OracleDetector(truth_of(r), rng).detect(r.frame)) for r in records]
 
     def ours() -> float:
         timer = StageTimer()
@@ -56,9 +59,10 @@ def bench_rail_block(repeats: int) -> dict:
                 x1, y1 = min(int(np.ceil(detection.box[2])), K.width), min(int(np.ceil(detection.box[3])), K.height)
                 if x1 - x0 < 2 or y1 - y0 < 2:
                     continue
-                depth = np.ascontiguousarray(np.nan_to_num(frame.depth[y0:y1, x0:x1]), dtype=np.float32)
+                depth = np.ascontiguousarray(np.nan_to_num(frame.depth_image()[y0:y1, x0:x1]), dtype=np.float32)
                 intrinsic = o3d.camera.PinholeCameraIntrinsic(x1 - x0, y1 - y0, K.fx, K.fy, K.cx - x0, K.cy - y0)
-                cloud = o3d.geometry.PointCloud.create_from_depth_image(o3d.geometry.Image(depth), intrinsic,
+                cloud = o3d.geometry.PointCloud.create_from_depth_image(o3d.geometry.Image(depth),  # type: ignore[call-overload]  # stubs: any buffer
+                                                                        intrinsic,
                                                                         depth_scale=1.0, depth_trunc=5.0)
                 if len(cloud.points) < 10:
                     continue
@@ -67,7 +71,7 @@ def bench_rail_block(repeats: int) -> dict:
                 if labels.max() < 0:
                     continue
                 largest = np.flatnonzero(labels == np.bincount(labels[labels >= 0]).argmax())
-                part = cloud.select_by_index(largest)
+                part = cloud.select_by_index(largest)  # type: ignore[arg-type]  # stubs: int arrays are accepted
                 if len(part.points) >= 4:
                     try:
                         part.get_minimal_oriented_bounding_box()

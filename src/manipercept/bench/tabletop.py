@@ -99,6 +99,8 @@ def _tabletop_frames(scene: TabletopSceneConfig, episodes: int) -> list:
     for seed in range(episodes):
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         for _, _, frame, capture, labels in simulate_views(scene, DepthNoiseConfig(), ImageNoiseConfig(), seed):
-            frames.append((frame, OracleDetector(lambda _: (capture.instance_mask, labels),
+            mask = capture.instance_mask
+            assert mask is not None  # simulated views render segmentation
+            frames.append((frame, OracleDetector(lambda _, mask=mask, labels=labels: (mask, labels),
                                                  detector_rng).detect(frame)))
     return frames

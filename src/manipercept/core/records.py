@@ -30,6 +30,12 @@ class RGBDFrame:
     name: str = ""
     T_world_camera: np.ndarray | None = None
 
+    def depth_image(self) -> np.ndarray:
+        """The depth image; a ValueError naming the frame for a colour-only frame."""
+        if self.depth is None:
+            raise ValueError(f"frame {self.name!r} has no depth image")
+        return self.depth
+
 
 @dataclass(frozen=True)
 class StereoFrame:

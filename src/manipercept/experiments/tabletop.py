@@ -50,10 +50,12 @@ class TabletopExperiment(Experiment):
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         for view, world, frame, capture, labels in simulate_views(config.scene, config.depth_noise,
                                                                   config.image_noise, seed):
+            mask = capture.instance_mask
+            assert mask is not None and frame.T_world_camera is not None  # simulated views have both
             # One detector rng across the views: the oracle's draws follow the views' order.
-            detections = OracleDetector(lambda _: (capture.instance_mask, labels), detector_rng,
+            detections = OracleDetector(lambda _, mask=mask, labels=labels: (mask, labels), detector_rng,
                                         config.detector).detect(frame)
-            matched = match_detections(detections, capture.instance_mask, labels)
+            matched = match_detections(detections, mask, labels)
             T_camera_world = invert(frame.T_world_camera)
             visible = {b for b in labels
                        if np.count_nonzero(capture.instance_mask == b) >= config.detector.min_visible_pixels}
@@ -150,7 +152,7 @@ class TabletopExperiment(Experiment):
                      [[metrics["detection_recall"], metrics["false_positives_per_frame"],
                        metrics["label_error_rate"], metrics["skipped_detections"]]])
         report.heading("Runtime per frame (ms, detector excluded)")
-        samples = {m: np.concatenate([e["frame_ms"][m] for e in episodes]) for m in CENTROID_METHODS}
+        samples = {m: [ms for e in episodes for ms in e["frame_ms"][m]] for m in CENTROID_METHODS}
         report.table(["method", "mean", "std", "min", "max", "median"],
                      [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))] for m, v in samples.items()])
         report.timing_plot("frame_time", samples, "Perception time per frame")

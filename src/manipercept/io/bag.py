@@ -437,15 +437,16 @@ def _camera_info_message(header: Any, intrinsics: CameraIntrinsics) -> Any:
 def _frame_messages(frame: RGBDFrame, intrinsics: CameraIntrinsics, depth_encoding: str) -> dict[str, Any]:
     """The colour, depth and camera info messages of one frame, by topic."""
     size = (intrinsics.height, intrinsics.width)
-    if frame.color.shape[:2] != size or frame.depth.shape != size:
+    frame_depth = frame.depth_image()
+    if frame.color.shape[:2] != size or frame_depth.shape != size:
         raise ValueError(
             f"frame {frame.name!r}: images do not match the {intrinsics.width}x{intrinsics.height} intrinsics"
         )
     header = _header(round(frame.stamp * 1e9))
     if depth_encoding == "16UC1":
-        depth = depth_to_units(frame.depth, 1000.0).astype("<u2")
+        depth = depth_to_units(frame_depth, 1000.0).astype("<u2")
     else:
-        depth = frame.depth.astype("<f4")
+        depth = frame_depth.astype("<f4")
     return {
         COLOR_TOPIC: _image_message(header, frame.color, "rgb8"),
         DEPTH_TOPIC: _image_message(header, depth, depth_encoding),

@@ -105,7 +105,7 @@ def write_frame_folder(
         ):
             raise ValueError(f"frame {stem!r} has other intrinsics than the first frame")
         write_color(folder / "color" / f"{stem}.png", frame.color)
-        write_depth(folder / "depth" / f"{stem}.{depth_format}", frame.depth, depth_scale)
+        write_depth(folder / "depth" / f"{stem}.{depth_format}", frame.depth_image(), depth_scale)
     if intrinsics is None:
         raise ValueError("no frames to write")
     # Written last: a folder without intrinsics.json is recognisably incomplete.

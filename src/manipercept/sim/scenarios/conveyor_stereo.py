@@ -167,7 +167,10 @@ class ConveyorCell:
             self._add_bin(np.array(xy), CUBE_CLASSES[cube_class])
         self.arm = Arm(world, cfg.arm)
         self.gripper = ParallelGripper(world, self.arm, cfg.gripper)
-        self.home = self.arm.solve_ik(make_T(TOOL_DOWN, cfg.home_position), self.gripper.T_flange_tcp)
+        home = self.arm.solve_ik(make_T(TOOL_DOWN, cfg.home_position), self.gripper.T_flange_tcp)
+        if home is None:
+            raise ValueError(f"the arm cannot reach its home position {cfg.home_position}")
+        self.home = home
         self.arm.reset_joints(self.home)
         self.rig = self._build_rig(rng)
         self.stopped_at: float | None = None

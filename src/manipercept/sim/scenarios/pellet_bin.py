@@ -497,7 +497,7 @@ class PelletBinCell:
 
     def _pellets_still(self) -> bool:
         speeds = [np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self._c)[0]) for b in self._loose_pellets()]
-        return max(speeds, default=0.0) < _STILL_SPEED
+        return bool(max(speeds, default=0.0) < _STILL_SPEED)
 
     def _sleep_pellets(self) -> None:
         for body in self._loose_pellets():
@@ -603,6 +603,7 @@ class PelletBinCell:
         """
         self._teleport_arm(self.home)
         capture = self.camera.capture(self.world, rng)
+        assert capture.instance_mask is not None  # the camera renders segmentation
         return PelletPhoto(color=capture.frame.color, T_world_flange=self.arm.T_world_flange(),
                            stamp=capture.frame.stamp, instance_mask=capture.instance_mask)
 
@@ -683,6 +684,7 @@ class PelletBinCell:
                 self.settle(0.5)
                 return PickOutcome(False, f"suction: {result.cause}", suction=result, cycle_s=world.time - t0)
             body = result.body_id
+            assert body is not None  # a seal holds a body
             arm.dwell(world, 0.1)  # let the seal form before pulling
             self._follow(q_in[-2::-1], cfg.approach_speed)
             self._follow(q_place, cfg.travel_speed)

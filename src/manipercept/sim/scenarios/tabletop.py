@@ -102,6 +102,7 @@ def _free_spot(rng: np.random.Generator, area, footprint: float, placed) -> np.n
             return xy
         if clearance > best_clearance:
             best, best_clearance = xy, clearance
+    assert best is not None  # every try beats -inf
     return best
 
 
