@@ -32,7 +32,7 @@ Notes on the paper's settings, measured in tests/test_track.py:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Literal
 
 import numpy as np
@@ -275,11 +275,93 @@ def _aligned(axis: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return -axis if np.dot(axis.ravel(), reference.ravel()) < 0.0 else axis
 
 
+@dataclass
+class _TrackTable:
+    """Per-track state in columns, one row per live track, first axis = track.
+
+    Rows are added (:meth:`append`) and dropped (:meth:`keep`) in every column at once, so no
+    column can fall out of step with the others; the filter steps update columns in place.
+
+    Attributes:
+        x: (n, 6) Kalman state [x y z vx vy vz].
+        p: (n, 3) Kalman covariance per axis (p_pp, p_pv, p_vv): P0, R and Q are isotropic, so
+            the 6 x 6 covariance stays kron(p, I3) for a 2 x 2 p, three identical 1-D filters.
+        history: (n, window, 3) ring buffers of instantaneous centroids (Eq. 4).
+        num_observations: (n,) estimates associated so far.
+        last_centroid: (n, 3) latest instantaneous centroid.
+        first_seen, last_seen: (n,) stamps of the first and latest observation.
+        num_frames: (n,) frames processed since the track began.
+        extent_history: (n, extent_history, 3) recent OBB extents, sides sorted (NaN = empty slot).
+        num_extents: (n,) OBB extents seen so far.
+        extent: (n, 3) the tracked percentile of ``extent_history``.
+        track_id, label, extras: (n,) lists: identity, class, running extras.
+    """
+
+    x: np.ndarray
+    p: np.ndarray
+    history: np.ndarray
+    num_observations: np.ndarray
+    last_centroid: np.ndarray
+    first_seen: np.ndarray
+    last_seen: np.ndarray
+    num_frames: np.ndarray
+    extent_history: np.ndarray
+    num_extents: np.ndarray
+    extent: np.ndarray
+    track_id: list[int]
+    label: list[str]
+    extras: list[_RunningExtras]
+
+    @classmethod
+    def empty(cls, window: int, extent_history: int) -> _TrackTable:
+        return cls(x=np.zeros((0, 6)), p=np.zeros((0, 3)), history=np.zeros((0, window, 3)),
+                   num_observations=np.zeros(0, dtype=np.int64), last_centroid=np.zeros((0, 3)),
+                   first_seen=np.zeros(0), last_seen=np.zeros(0), num_frames=np.zeros(0, dtype=np.int64),
+                   extent_history=np.zeros((0, extent_history, 3)), num_extents=np.zeros(0, dtype=np.int64),
+                   extent=np.zeros((0, 3)), track_id=[], label=[], extras=[])
+
+    def __len__(self) -> int:
+        return len(self.track_id)
+
+    def append(self, track_id: int, label: str, centroid: np.ndarray, stamp: float,
+               initial_covariance: float) -> int:
+        """Adds a track first seen at ``centroid`` (3,) at ``stamp``, not yet observed; returns its row.
+
+        Its state starts at the centroid with zero velocity and P = P0.
+        """
+        window, history = self.history.shape[1], self.extent_history.shape[1]
+        self._add_row(x=np.concatenate([centroid, np.zeros(3)]), p=[initial_covariance, 0.0, initial_covariance],
+                      history=np.zeros((window, 3)), num_observations=0, last_centroid=centroid, first_seen=stamp,
+                      last_seen=stamp, num_frames=0, extent_history=np.full((history, 3), np.nan), num_extents=0,
+                      extent=np.zeros(3), track_id=track_id, label=label, extras=_RunningExtras())
+        return len(self) - 1
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Keeps the rows where the (n,) boolean ``mask`` is set, in every column."""
+        kept = np.flatnonzero(mask)
+        for column in fields(self):
+            values = getattr(self, column.name)
+            setattr(self, column.name, [values[i] for i in kept] if isinstance(values, list) else values[kept])
+
+    def _add_row(self, **row) -> None:
+        names = [column.name for column in fields(self)]
+        if row.keys() != set(names):
+            raise TypeError(f"a track row needs every column: missing {sorted(set(names) - row.keys())}, "
+                            f"unknown {sorted(row.keys() - set(names))}")
+        for name in names:
+            values = getattr(self, name)
+            if isinstance(values, list):
+                values.append(row[name])
+            else:
+                setattr(self, name, np.concatenate([values, np.asarray(row[name], dtype=values.dtype)[None]]))
+
+
 class CentroidTracker:
     """Tracks labelled centroids over frames; see the module docstring for the steps.
 
-    Filter states of all tracks sit in stacked arrays, so prediction and the update of every
-    associated track are a few batched numpy operations per frame.
+    Filter states of all tracks sit in the columns of one table (:class:`_TrackTable`), so
+    prediction and the update of every associated track are a few batched numpy operations
+    per frame.
 
     Attributes:
         last_track_ids: per estimate of the latest ``update``, the track id it went to, or
@@ -298,24 +380,7 @@ class CentroidTracker:
 
     def reset(self) -> None:
         """Forgets all tracks (a new episode)."""
-        window = self.config.window
-        self._x = np.zeros((0, 6))
-        # P0, R and Q are isotropic, so the 6 x 6 covariance stays kron(p, I3) for a 2 x 2 p
-        # per track: the filter is three identical 1-D filters. Kept: (p_pp, p_pv, p_vv).
-        self._p = np.zeros((0, 3))
-        self._history = np.zeros((0, window, 3))  # ring buffers of instantaneous centroids
-        self._num_obs = np.zeros(0, dtype=np.int64)
-        self._last = np.zeros((0, 3))
-        self._first_seen = np.zeros(0)
-        self._num_frames = np.zeros(0, dtype=np.int64)
-        self._last_seen = np.zeros(0)
-        self._ids: list[int] = []
-        self._labels: list[str] = []
-        self._extras: list[_RunningExtras] = []
-        # Recent OBB extents per track (NaN = empty slot) and the tracked percentile of them.
-        self._extent_history = np.zeros((0, self.config.extent_history, 3))
-        self._num_extents = np.zeros(0, dtype=np.int64)
-        self._extent = np.zeros((0, 3))
+        self._tracks = _TrackTable.empty(self.config.window, self.config.extent_history)
         self._next_id = 0
         self._stamp: float | None = None
         self._frame_dt = 0.0
@@ -344,44 +409,45 @@ class CentroidTracker:
             self._associate_greedy(estimates, accepted, track_of, stamp)
         else:
             self._associate_one_to_one(estimates, accepted, track_of, stamp)
-        observed = np.zeros(len(self._ids), dtype=bool)
+        observed = np.zeros(len(self._tracks), dtype=bool)
         observed[[t for t in track_of if t is not None]] = True
         self._damp_unobserved(~observed)
-        self._num_frames += 1
-        self.last_track_ids = [None if t is None else self._ids[t] for t in track_of]
+        self._tracks.num_frames += 1
+        self.last_track_ids = [None if t is None else self._tracks.track_id[t] for t in track_of]
         self._drop_stale(stamp)
         return self.tracks()
 
     def tracks(self) -> list[Track]:
         """All live tracks as of the latest frame, ordered by track id."""
+        table = self._tracks
         cfg = self.config
-        positions = _frozen(self._x[:, :3])
-        velocities = _frozen(self._x[:, 3:])
-        covariances = _frozen(self._p[:, 0, None, None] * np.eye(3))
-        filled = np.minimum(self._num_obs, cfg.window)[:, None]
-        averages = _frozen(self._history.sum(axis=1) / np.maximum(filled, 1))
-        lasts = _frozen(self._last)
-        extents = _frozen(self._extent)
+        positions = _frozen(table.x[:, :3])
+        velocities = _frozen(table.x[:, 3:])
+        covariances = _frozen(table.p[:, 0, None, None] * np.eye(3))
+        filled = np.minimum(table.num_observations, cfg.window)[:, None]
+        averages = _frozen(table.history.sum(axis=1) / np.maximum(filled, 1))
+        lasts = _frozen(table.last_centroid)
+        extents = _frozen(table.extent)
         outputs = positions if cfg.output == "kalman" else averages
         return [
             Track(
-                track_id=self._ids[i],
-                label=self._labels[i],
+                track_id=table.track_id[i],
+                label=table.label[i],
                 centroid=outputs[i],
                 centroid_filtered=positions[i],
                 centroid_average=averages[i],
                 last_centroid=lasts[i],
                 velocity=velocities[i],
                 position_covariance=covariances[i],
-                num_observations=int(self._num_obs[i]),
-                num_frames=int(self._num_frames[i]),
-                first_seen=float(self._first_seen[i]),
-                last_seen=float(self._last_seen[i]),
-                extent=None if self._num_extents[i] == 0 else extents[i],
-                extras=self._extras[i].means,
+                num_observations=int(table.num_observations[i]),
+                num_frames=int(table.num_frames[i]),
+                first_seen=float(table.first_seen[i]),
+                last_seen=float(table.last_seen[i]),
+                extent=None if table.num_extents[i] == 0 else extents[i],
+                extras=table.extras[i].means,
                 frame_id=self._frame_id or "world",
             )
-            for i in range(len(self._ids))
+            for i in range(len(table))
         ]
 
     # -- steps -------------------------------------------------------------------------------
@@ -407,26 +473,27 @@ class CentroidTracker:
         if dt < 0.0:
             raise ValueError(f"stamp {stamp} is earlier than the previous frame's {previous}")
         self._stamp, self._frame_dt = stamp, dt
-        if dt == 0.0 or len(self._ids) == 0:
+        if dt == 0.0 or len(self._tracks) == 0:
             return
         if dt != self._model_dt:  # frames mostly come at one rate: reuse Q
             scaled = self.config.process_noise == "scaled"
             self._q = _q_per_axis(dt, self.config.process_variance) if scaled else self._q_fixed
             self._model_dt = dt
         # x <- F x and P <- F P F^T + Q with F = [[I, dt I], [0, I]], per axis.
-        self._x[:, :3] += dt * self._x[:, 3:]
-        p = self._p  # in place, in this order: each line reads entries not yet updated
+        self._tracks.x[:, :3] += dt * self._tracks.x[:, 3:]
+        p = self._tracks.p  # in place, in this order: each line reads entries not yet updated
         p[:, 0] += 2.0 * dt * p[:, 1] + dt * dt * p[:, 2]
         p[:, 1] += dt * p[:, 2]
         p += self._q
 
     def _associate_one_to_one(self, estimates, accepted: list[int], track_of: list, stamp: float) -> None:
+        table = self._tracks
         matched: list[tuple[int, int]] = []  # (estimate index, track index)
-        if accepted and self._ids:
+        if accepted and len(table):
             centroids = np.array([estimates[i].centroid for i in accepted], dtype=np.float64)
             gates = np.array([self._gates.get(estimates[i].label, self.config.gate_default) for i in accepted])
-            same_label = np.array([estimates[i].label for i in accepted])[:, None] == np.array(self._labels)[None, :]
-            distances = np.linalg.norm(centroids[:, None, :] - self._x[None, :, :3], axis=2)
+            same_label = np.array([estimates[i].label for i in accepted])[:, None] == np.array(table.label)[None, :]
+            distances = np.linalg.norm(centroids[:, None, :] - table.x[None, :, :3], axis=2)
             feasible = same_label & (distances <= gates[:, None])
             if feasible.sum(axis=1).max() <= 1 and feasible.sum(axis=0).max() <= 1:
                 rows, cols = np.nonzero(feasible)  # no track or estimate has a rival: nothing to solve
@@ -450,10 +517,10 @@ class CentroidTracker:
         # those started earlier in this frame); a track may be updated twice in one frame.
         for i in accepted:
             estimate = estimates[i]
-            candidates = [t for t, track_label in enumerate(self._labels) if track_label == estimate.label]
+            candidates = [t for t, track_label in enumerate(self._tracks.label) if track_label == estimate.label]
             gate = self._gates.get(estimate.label, self.config.gate_default)
             if candidates:
-                distances = np.linalg.norm(self._x[candidates, :3] - np.asarray(estimate.centroid), axis=1)
+                distances = np.linalg.norm(self._tracks.x[candidates, :3] - np.asarray(estimate.centroid), axis=1)
                 nearest = int(np.argmin(distances))
                 if distances[nearest] <= gate:
                     self._observe([candidates[nearest]], [estimate], stamp)
@@ -463,16 +530,17 @@ class CentroidTracker:
 
     def _observe(self, tracks: list[int], estimates: list[ObjectEstimate], stamp: float) -> None:
         """Folds one estimate into each of ``tracks`` (distinct indices): average, then Kalman."""
+        table = self._tracks
         cfg = self.config
         index = np.asarray(tracks)
         centroids = np.array([e.centroid for e in estimates], dtype=np.float64)
-        self._history[index, self._num_obs[index] % cfg.window] = centroids
-        self._num_obs[index] += 1
-        self._last[index] = centroids
-        self._last_seen[index] = stamp
+        table.history[index, table.num_observations[index] % cfg.window] = centroids
+        table.num_observations[index] += 1
+        table.last_centroid[index] = centroids
+        table.last_seen[index] = stamp
         if cfg.kalman_measurement == "average":
-            filled = np.minimum(self._num_obs[index], cfg.window)[:, None]
-            measured = self._history[index].sum(axis=1) / filled
+            filled = np.minimum(table.num_observations[index], cfg.window)[:, None]
+            measured = table.history[index].sum(axis=1) / filled
         else:
             measured = centroids
         self._kalman_update(index, measured)
@@ -481,49 +549,36 @@ class CentroidTracker:
             self._add_extents(index[boxed], np.array([estimates[k].obb.extent for k in boxed], dtype=np.float64))
         for t, estimate in zip(tracks, estimates):
             if estimate.extras:
-                self._extras[t].add(estimate.extras, cfg.undirected_extras, cfg.axis_gate_rad)
+                table.extras[t].add(estimate.extras, cfg.undirected_extras, cfg.axis_gate_rad)
 
     def _add_extents(self, index: np.ndarray, extents: np.ndarray) -> None:
+        table = self._tracks
         # Sides sorted, because a box's axis order says nothing about the part's.
         history = self.config.extent_history
-        self._extent_history[index, self._num_extents[index] % history] = -np.sort(-extents, axis=1)
-        self._num_extents[index] += 1
-        seen = np.sort(self._extent_history[index], axis=1)  # empty (NaN) slots sort last
-        filled = np.minimum(self._num_extents[index], history)
+        table.extent_history[index, table.num_extents[index] % history] = -np.sort(-extents, axis=1)
+        table.num_extents[index] += 1
+        seen = np.sort(table.extent_history[index], axis=1)  # empty (NaN) slots sort last
+        filled = np.minimum(table.num_extents[index], history)
         rank = np.rint(self.config.extent_percentile / 100.0 * (filled - 1)).astype(np.intp)
-        self._extent[index] = seen[np.arange(len(index)), rank]
+        table.extent[index] = seen[np.arange(len(index)), rank]
 
     def _kalman_update(self, index: np.ndarray, measured: np.ndarray) -> None:
+        table = self._tracks
         # Position-only measurement (H = [I3 0]): the paper's R is 3 x 3, so its "velocity
         # (assumed zero)" can only be the initial state, not a measurement.
-        pp, pv, vv = self._p[index].T
+        pp, pv, vv = table.p[index].T
         gain_position, gain_velocity = pp / (pp + self._r), pv / (pp + self._r)  # K = [kp I3; kv I3]
-        innovation = measured - self._x[index, :3]
-        self._x[index, :3] += gain_position[:, None] * innovation
-        self._x[index, 3:] += gain_velocity[:, None] * innovation
+        innovation = measured - table.x[index, :3]
+        table.x[index, :3] += gain_position[:, None] * innovation
+        table.x[index, 3:] += gain_velocity[:, None] * innovation
         # P <- (I - K H) P
         keep = 1.0 - gain_position
-        self._p[index] = np.column_stack([keep * pp, keep * pv, vv - gain_velocity * pv])
+        table.p[index] = np.column_stack([keep * pp, keep * pv, vv - gain_velocity * pv])
 
     def _start_track(self, estimate: ObjectEstimate, stamp: float) -> int:
-        cfg = self.config
-        centroid = np.asarray(estimate.centroid, dtype=np.float64).reshape(1, 3)
-        self._x = np.vstack([self._x, np.hstack([centroid, np.zeros((1, 3))])])
-        self._p = np.vstack([self._p, [[cfg.initial_covariance, 0.0, cfg.initial_covariance]]])
-        self._history = np.concatenate([self._history, np.zeros((1, cfg.window, 3))])
-        self._num_obs = np.append(self._num_obs, 0)
-        self._last = np.vstack([self._last, centroid])
-        self._first_seen = np.append(self._first_seen, stamp)
-        self._num_frames = np.append(self._num_frames, 0)
-        self._last_seen = np.append(self._last_seen, stamp)
-        self._ids.append(self._next_id)
-        self._labels.append(estimate.label)
-        self._extras.append(_RunningExtras())
-        self._extent_history = np.concatenate([self._extent_history, np.full((1, cfg.extent_history, 3), np.nan)])
-        self._num_extents = np.append(self._num_extents, 0)
-        self._extent = np.vstack([self._extent, np.zeros((1, 3))])
+        centroid = np.asarray(estimate.centroid, dtype=np.float64).reshape(3)
+        index = self._tracks.append(self._next_id, estimate.label, centroid, stamp, self.config.initial_covariance)
         self._next_id += 1
-        index = len(self._ids) - 1
         # State starts at the first centroid with zero velocity; the first update then only
         # shrinks P from P0 (the same as filterpy started at zero, to within R / P0).
         self._observe([index], [estimate], stamp)
@@ -536,24 +591,14 @@ class CentroidTracker:
         # Each unobserved frame decays the velocity (and its covariance rows) over its dt.
         decay = 0.5 ** (self._frame_dt / half_life)
         index = np.flatnonzero(unobserved)
-        self._x[index, 3:] *= decay
-        self._p[index, 1] *= decay
-        self._p[index, 2] *= decay * decay
+        self._tracks.x[index, 3:] *= decay
+        self._tracks.p[index, 1] *= decay
+        self._tracks.p[index, 2] *= decay * decay
 
     def _drop_stale(self, stamp: float) -> None:
-        keep = (stamp - self._last_seen) <= self.config.max_unseen_time
-        if np.all(keep):
-            return
-        self._x, self._p, self._history = self._x[keep], self._p[keep], self._history[keep]
-        self._num_obs, self._last = self._num_obs[keep], self._last[keep]
-        self._first_seen, self._last_seen = self._first_seen[keep], self._last_seen[keep]
-        self._num_frames = self._num_frames[keep]
-        self._extent_history, self._num_extents = self._extent_history[keep], self._num_extents[keep]
-        self._extent = self._extent[keep]
-        kept = np.flatnonzero(keep)
-        self._ids = [self._ids[i] for i in kept]
-        self._labels = [self._labels[i] for i in kept]
-        self._extras = [self._extras[i] for i in kept]
+        keep = (stamp - self._tracks.last_seen) <= self.config.max_unseen_time
+        if not np.all(keep):
+            self._tracks.keep(keep)
 
 
 def _q_per_axis(dt: float, variance: float) -> np.ndarray:
