@@ -1,36 +1,99 @@
-"""Centroid of an object's points: the point mean, or the centre of the minimal oriented box.
+"""Centroid and box of a part from its points, by the method config names, per part shape.
 
-Both see only the surfaces that face the sensor, so both are biased toward the camera; the
-systems built on this add estimators that complete the unseen side.
+Methods (``part_estimator``):
+
+- "mean": the point mean, with the minimal oriented box;
+- "obb": the centre of the minimal oriented box (seed 000's);
+- "shape": a fit of the part's shape: a cylinder's axis (rods, bearings; estimate/cylinder.py),
+  a box upright on its support when gravity is known (estimate/box_fit.py), else the minimal box.
+
+The first two see only the surfaces that face the sensor, so both are biased toward the
+camera; the shape fits complete the unseen side.
+
+Shapes: "box", "cylinder", and "rod" (a cylinder whose axis is tracked whichever method: from
+the long side of the box when the method fits no cylinder).
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
-from manipercept.core.records import OrientedBox
+from manipercept.core.records import ObjectEstimate, OrientedBox
+from manipercept.estimate.box_fit import upright_box
+from manipercept.estimate.cylinder import fit_cylinder
 from manipercept.estimate.obb import minimal_obb
 
-CentroidEstimator = Callable[[np.ndarray], tuple[np.ndarray, OrientedBox | None]]
+CENTROID_METHODS = ("mean", "obb")
+"""The methods that use the points alone, for a part of any shape."""
+PART_METHODS = (*CENTROID_METHODS, "shape")
+SHAPES = ("box", "cylinder", "rod")
 
 
-def mean_centroid(points: np.ndarray) -> tuple[np.ndarray, OrientedBox | None]:
-    return points.mean(axis=0).astype(np.float64), None
+class PartEstimator(Protocol):
+    def __call__(self, label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
+                 up: np.ndarray | None = None) -> ObjectEstimate:
+        """One part's estimate from its (N, 3) points.
+
+        Args:
+            label: the part's class.
+            points: (N, 3) the part's points in ``frame_id`` coordinates.
+            frame_id: the frame of the points and of the estimate.
+            viewpoint: (3,) camera centre in that frame (None: its origin, a camera frame).
+            up: (3,) the vertical in that frame, when gravity is known (None: unknown).
+        """
+        ...
 
 
-def obb_centroid(points: np.ndarray) -> tuple[np.ndarray, OrientedBox | None]:
+def part_estimator(method: str, shape: str = "box") -> PartEstimator:
+    """The estimator config names (one of :data:`PART_METHODS`) for parts of ``shape``."""
+    if shape not in SHAPES:
+        raise ValueError(f"unknown part shape {shape!r}; choose from {', '.join(SHAPES)}")
+    if method == "shape":
+        return _SHAPE_FITS[shape]
+    try:
+        centroid_and_box = _CENTROID_AND_BOX[method]
+    except KeyError:
+        raise ValueError(f"unknown centroid method {method!r}; choose from {', '.join(PART_METHODS)}") from None
+    return functools.partial(_from_points, centroid_and_box, shape == "rod")
+
+
+def _mean(points: np.ndarray) -> tuple[np.ndarray, OrientedBox]:
+    return points.mean(axis=0).astype(np.float64), minimal_obb(points)
+
+
+def _obb(points: np.ndarray) -> tuple[np.ndarray, OrientedBox]:
     box = minimal_obb(points)
     return box.center, box
 
 
-CENTROID_METHODS: dict[str, CentroidEstimator] = {"mean": mean_centroid, "obb": obb_centroid}
+_CENTROID_AND_BOX: dict[str, Callable[[np.ndarray], tuple[np.ndarray, OrientedBox]]] = {"mean": _mean, "obb": _obb}
 
 
-def centroid_estimator(method: str) -> CentroidEstimator:
-    """The estimator named in config: returns (centroid (3,), box or None) for (N, 3) points."""
-    try:
-        return CENTROID_METHODS[method]
-    except KeyError:
-        raise ValueError(f"unknown centroid method {method!r}; choose from {', '.join(CENTROID_METHODS)}") from None
+def _from_points(centroid_and_box, long_axis: bool, label: str, points: np.ndarray, frame_id: str,
+                 viewpoint: np.ndarray | None = None, up: np.ndarray | None = None) -> ObjectEstimate:
+    centroid, box = centroid_and_box(points)
+    extras = {"axis": box.R[:, int(np.argmax(box.extent))]} if long_axis else {}
+    return ObjectEstimate(label, centroid, len(points), box, frame_id=frame_id, extras=extras)
+
+
+def _cylinder_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
+                  up: np.ndarray | None = None) -> ObjectEstimate:
+    cylinder = fit_cylinder(points, viewpoint)
+    # The axis is weighted by its information, ~ points x length^2: a rod half out of view or
+    # hidden by the block tells little about the rail's direction.
+    weight = len(points) * cylinder.length**2
+    return ObjectEstimate(label, cylinder.centroid, len(points), cylinder.box, frame_id=frame_id,
+                          extras={"axis": cylinder.axis * weight})
+
+
+def _box_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
+             up: np.ndarray | None = None) -> ObjectEstimate:
+    box = minimal_obb(points) if up is None else upright_box(points, up)
+    return ObjectEstimate(label, box.center, len(points), box, frame_id=frame_id)
+
+
+_SHAPE_FITS: dict[str, PartEstimator] = {"box": _box_fit, "cylinder": _cylinder_fit, "rod": _cylinder_fit}

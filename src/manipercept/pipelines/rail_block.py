@@ -19,10 +19,7 @@ import numpy as np
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
 from manipercept.core.se3 import apply, invert
-from manipercept.estimate.box_fit import upright_box
-from manipercept.estimate.centroid import CENTROID_METHODS, centroid_estimator
-from manipercept.estimate.cylinder import fit_cylinder
-from manipercept.estimate.obb import minimal_obb
+from manipercept.estimate.centroid import part_estimator
 from manipercept.core.timing import StageTimer
 from manipercept.kinematics.motion_model import (
     MotionModel,
@@ -35,9 +32,11 @@ from manipercept.segment.depth_edges import DepthEdgeConfig, segment_by_depth_ed
 from manipercept.segment.detection_points import SkipReason, object_points
 from manipercept.track.centroid_tracker import CentroidTracker, Track, TrackerConfig
 
-ROLES = ("block", "bearing", "rod")
+ROLE_SHAPES = {"block": "box", "bearing": "cylinder", "rod": "rod"}
+"""The labels the pipeline knows and the shape each is estimated as (estimate/centroid.py)."""
+ROLES = tuple(ROLE_SHAPES)
 MAX_POINTS_PER_PART = 3000
-CYLINDER_ROLES = ("bearing", "rod")
+UP_WORLD = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -48,7 +47,8 @@ class RailBlockPipelineConfig:
         valid depth) instead of grouping depth-edge surfaces by its box.
     centroid_method: "mean", "obb" (centre of the minimal box: the paper's) or "shape"
         (the default: cylinder axis fits for rods and bearings, an upright box for blocks
-        when gravity is known from the camera pose, else the minimal box).
+        when gravity is known from the camera pose, else the minimal box); the estimator of
+        each role's shape (``ROLE_SHAPES``) is ``estimate.centroid.part_estimator``'s.
     tracker: filtering stage (Eq. 4-7).
     motion: motion model (Eq. 8-10) and push plan.
     """
@@ -115,34 +115,25 @@ class RailBlockPipeline:
         self.config = config
         self.timer = timer or StageTimer()
         self.tracker = CentroidTracker(config.tracker)
-        if config.centroid_method not in ("shape", *CENTROID_METHODS):
-            raise ValueError(f"unknown centroid method {config.centroid_method!r}")
-        # "shape" picks its estimator per part in _estimate; the others are one estimator for all.
-        self._centroid = None if config.centroid_method == "shape" else centroid_estimator(config.centroid_method)
+        self._estimators = {role: part_estimator(config.centroid_method, shape) for role, shape in ROLE_SHAPES.items()}
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> RailBlockResult:
+        """Steps 2-5 on one frame's detections (step 1): segment, estimate, filter, motion model."""
         known = [i for i, d in enumerate(detections) if d.label in ROLES]
         skipped = [(i, f"unknown label {d.label!r}") for i, d in enumerate(detections) if d.label not in ROLES]
         # The robot's kinematics give the camera pose, and with it gravity; a static camera
         # without a pose is tracked in its own frame.
         posed = frame.T_world_camera is not None
         T_tracking_camera = frame.T_world_camera if posed else np.eye(4)
-        frame_id = "world" if posed else "static_camera"
         with self.timer.stage("segment"):
-            point_map = depth_to_point_map(frame.depth, frame.intrinsics)
-            object_points = self._segment(point_map, [detections[i] for i in known])
+            segments = self._segment(frame, [detections[i] for i in known])
         with self.timer.stage("centroid"):
             estimates, indices = [], []
-            for index, (points, reason) in zip(known, object_points):
+            for index, (points, reason) in zip(known, segments):
                 if reason is not None:
                     skipped.append((index, reason.value))
                     continue
-                count = len(points)
-                # A regular subsample bounds the cost per part; a few thousand points pin a
-                # box or a cylinder as well as tens of thousands (the block fills 10 % of a frame).
-                points = apply(T_tracking_camera, points[:: max(1, count // MAX_POINTS_PER_PART)])
-                estimate = self._estimate(detections[index].label, points, T_tracking_camera[:3, 3], frame_id)
-                estimates.append(dataclasses.replace(estimate, num_points=count))
+                estimates.append(self._estimate(detections[index].label, points, T_tracking_camera, posed))
                 indices.append(index)
         with self.timer.stage("filter"):
             tracks = self.tracker.update(estimates, frame.stamp)
@@ -152,30 +143,30 @@ class RailBlockPipeline:
         parts = [PartEstimate(i, e, t) for i, e, t in zip(indices, estimates, track_ids)]
         return RailBlockResult(parts, tracks, motions, sorted(skipped), invert(T_tracking_camera))
 
-    def _segment(self, point_map: np.ndarray, detections: list[Detection]) -> list[tuple[np.ndarray, SkipReason | None]]:
-        """Each detection's points: from its own mask, or from depth-edge surfaces in its box."""
+    def _segment(self, frame: RGBDFrame, detections: list[Detection]) -> list[tuple[np.ndarray, SkipReason | None]]:
+        """Each detection's points in the camera frame: from its own mask, or from depth-edge
+        surfaces in its box."""
+        point_map = depth_to_point_map(frame.depth, frame.intrinsics)
         if self.config.use_detector_masks and all(d.mask is not None for d in detections):
             return [object_points(point_map, d) for d in detections]
         return [(s.points, s.skip) for s in segment_by_depth_edges(point_map, detections, self.config.segmentation)]
 
-    def _estimate(self, label: str, points: np.ndarray, viewpoint: np.ndarray, frame_id: str) -> ObjectEstimate:
-        """One part's centroid and box from its points in the tracking frame."""
-        method = self.config.centroid_method
-        if method == "shape" and label in CYLINDER_ROLES:
-            cylinder = fit_cylinder(points, viewpoint)
-            # The axis is weighted by its information, ~ points x length^2: a rod half out of
-            # view or hidden by the block tells little about the rail's direction.
-            weight = len(points) * cylinder.length**2
-            return ObjectEstimate(label, cylinder.centroid, len(points), cylinder.box, frame_id=frame_id,
-                                  extras={"axis": cylinder.axis * weight})
-        if method == "shape":
-            box = upright_box(points) if frame_id == "world" else minimal_obb(points)
-            centroid = box.center
-        else:
-            centroid, box = self._centroid(points)
-            box = box if box is not None else minimal_obb(points)
-        extras = {"axis": box.R[:, int(np.argmax(box.extent))]} if label == "rod" else {}
-        return ObjectEstimate(label, centroid, len(points), box, frame_id=frame_id, extras=extras)
+    def _estimate(self, label: str, points_camera: np.ndarray, T_tracking_camera: np.ndarray,
+                  posed: bool) -> ObjectEstimate:
+        """One part's centroid and box in the tracking frame, by the estimator of its role.
+
+        Args:
+            points_camera: (N, 3) the part's points in the camera frame.
+            T_tracking_camera: the camera pose in the tracking frame.
+            posed: the tracking frame is the world (z up), else the static camera's frame.
+        """
+        count = len(points_camera)
+        # A regular subsample bounds the cost per part; a few thousand points pin a box or a
+        # cylinder as well as tens of thousands (the block fills 10 % of a frame).
+        points = apply(T_tracking_camera, points_camera[:: max(1, count // MAX_POINTS_PER_PART)])
+        estimate = self._estimators[label](label, points, "world" if posed else "static_camera",
+                                           viewpoint=T_tracking_camera[:3, 3], up=UP_WORLD if posed else None)
+        return dataclasses.replace(estimate, num_points=count)
 
     def _with_push_plan(self, model: MotionModel, tracks: list[Track]) -> BlockMotion:
         block = next(t for t in tracks if t.track_id == model.block_id)

@@ -7,11 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
-from manipercept.estimate.centroid import centroid_estimator, minimal_obb
+from manipercept.estimate.centroid import part_estimator
 from manipercept.core.timing import StageTimer
 from manipercept.segment.detection_points import ObjectPointsConfig, object_points
 
@@ -19,7 +17,8 @@ from manipercept.segment.detection_points import ObjectPointsConfig, object_poin
 @dataclass(frozen=True)
 class TabletopPipelineConfig:
     """Attributes:
-    centroid_method: "mean" (point mean) or "obb" (centre of the minimal oriented box).
+    centroid_method: "mean" (point mean) or "obb" (centre of the minimal oriented box), for
+        objects estimated as boxes (``estimate.centroid.part_estimator``).
     points: how an object's points are taken from its detection.
     """
 
@@ -39,7 +38,7 @@ class FrameResult:
 class TabletopPipeline:
     def __init__(self, config: TabletopPipelineConfig = TabletopPipelineConfig(), timer: StageTimer | None = None):
         self.config = config
-        self.estimate_centroid = centroid_estimator(config.centroid_method)
+        self.estimator = part_estimator(config.centroid_method, "box")
         self.timer = timer or StageTimer()
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> FrameResult:
@@ -52,8 +51,6 @@ class TabletopPipeline:
                 if reason is not None:
                     skipped.append((detection, reason.value))
                     continue
-                centroid, box = self.estimate_centroid(points)
-                estimates.append(ObjectEstimate(detection.label, centroid, len(points),
-                                                box if box is not None else minimal_obb(points)))
+                estimates.append(self.estimator(detection.label, points, "camera"))
                 indices.append(index)
         return FrameResult(estimates, indices, skipped)
