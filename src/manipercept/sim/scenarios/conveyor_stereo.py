@@ -23,7 +23,7 @@ from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig
 from manipercept.sim.grippers import ParallelGripper, ParallelGripperConfig
-from manipercept.sim.models import Conveyor, ConveyorConfig
+from manipercept.sim.models.moving import Conveyor, ConveyorConfig
 from manipercept.sim.noise import ImageNoiseConfig
 from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
 from manipercept.sim.stereo import SimStereoCapture, StereoRig

@@ -38,7 +38,8 @@ from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import invert, look_at, make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
-from manipercept.sim.models import ArticulatedModel, RailBlockConfig, parts_by_link, rail_block, rail_block_travel
+from manipercept.sim.models.articulated import ArticulatedModel, parts_by_link
+from manipercept.sim.models.rail_block import RailBlockConfig, rail_block, rail_block_travel
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
 from manipercept.sim.world import World
