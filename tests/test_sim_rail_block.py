@@ -17,7 +17,6 @@ from manipercept.core.se3 import pose_error
 from manipercept.sim.scenarios.rail_block import (
     MOVING,
     PART_NAMES,
-    VIEW_NAMES,
     RailBlockSceneConfig,
     build_rail_block_scene,
     episode_schedule,
@@ -25,6 +24,7 @@ from manipercept.sim.scenarios.rail_block import (
     run_episode,
     simulate_rail_block,
 )
+from manipercept.sim.scenarios.rail_block_views import VIEW_NAMES
 from manipercept.sim.world import World
 
 MM, DEG = 1e-3, np.radians(1.0)

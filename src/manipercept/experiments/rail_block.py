@@ -23,7 +23,8 @@ from manipercept.core.stats import summary
 from manipercept.eval.report import Report
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig, RailBlockResult
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.scenarios.rail_block import MOVING, VIEW_NAMES, RailBlockSceneConfig, simulate_rail_block
+from manipercept.sim.scenarios.rail_block import MOVING, RailBlockSceneConfig, simulate_rail_block
+from manipercept.sim.scenarios.rail_block_views import VIEW_NAMES
 from manipercept.viz.recording import Recorder
 
 MATCH_RADIUS = 0.15  # metres: an estimate or track this close to a true part is that part (eval only)

@@ -1,33 +1,21 @@
 """rail-block scene (seed 000): a block on two rods in front of a Panda with a wrist RGB-D camera.
 
-The arm visits the paper's three views of the block (Table I): positive isometric, straight,
-negative isometric, dwelling ``dwell_s`` at each and moving ``move_s`` between them, starting at
-positive isometric. Every camera frame comes with a part mask (one id per block, bearing and
-rod) and the ground truth seed 000 measures against: part centroids, rail directions and the
-motion constraint lambda of Eq. 10.
-
-Views are defined around the (first) block, not in absolute coordinates, so they follow the
-rail wherever an episode puts it. Seen from above, with ``toward_base`` the horizontal
-direction from the block to the arm base:
-
-- straight: the camera stands between the base and the block (azimuth 0), looking at the block;
-- pos_iso: the viewpoint swung by ``iso_azimuth`` about the vertical through the block, to the
-  base's +y side (the arm's left, Table I's y = +0.25);
-- neg_iso: the same to the base's -y side.
+The arm visits the paper's three views of the block (Table I; planned in rail_block_views.py):
+positive isometric, straight, negative isometric, dwelling ``dwell_s`` at each and moving
+``move_s`` between them, starting at positive isometric. Every camera frame comes with a part
+mask (one id per block, bearing and rod) and the ground truth seed 000 measures against: part
+centroids, rail directions and the motion constraint lambda of Eq. 10.
 
 The arm base stands at the world origin (x, y) on the table top, x forward; the first block is
 ``distance`` in front of it (0.62-0.72 m: nearer, the straight view puts the camera almost
 above the base and the Panda cannot fold that far; the paper's Kinova had its block at 0.915 m).
-All three look down at the block from ``elevation`` above the horizontal at ``standoff`` metres,
-image rows level. Where the IK cannot reach a view (or, for the straight view, the camera would
-not see all five parts) nearby views are tried: other elevations, standoffs and rolls about
-the optical axis; the view actually used is kept in :class:`ViewPose`.
+The views look down at the block from ``elevation`` above the horizontal at ``standoff``
+metres; the straight view must see all five parts of the first assembly.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -36,16 +24,15 @@ import pybullet as p
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import RGBDFrame
-from manipercept.core.se3 import invert, look_at, make_T, rotation_from_axis_angle
+from manipercept.core.se3 import invert, make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
 from manipercept.sim.models.articulated import ArticulatedModel, parts_by_link
 from manipercept.sim.models.rail_block import RailBlockConfig, rail_block, rail_block_travel
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
+from manipercept.sim.scenarios.rail_block_views import VIEW_NAMES, ViewPose, part_pixels, plan_views
+from manipercept.sim.robot import Arm, ArmConfig
 from manipercept.sim.world import World
 
-VIEW_NAMES = ("pos_iso", "straight", "neg_iso")
-"""The views in the order the arm visits them."""
 MOVING = "moving"
 """Phase of frames captured while the arm travels between two views."""
 PART_NAMES = ("block", "bearing_left", "bearing_right", "rod_left", "rod_right")
@@ -185,32 +172,6 @@ class ScenePart:
     assembly: int
     body_id: int
     link_index: int
-
-
-@dataclass(frozen=True)
-class ViewPose:
-    """A camera view the arm can reach.
-
-    Attributes:
-        name: one of :data:`VIEW_NAMES`.
-        T_world_camera: (4, 4) the camera pose the arm is sent to.
-        q: (7,) joint angles that reach it.
-        azimuth_rad: viewpoint about the vertical through the block, from the straight view;
-            positive towards the base's +y side.
-        elevation_rad: above the table plane.
-        standoff_m: distance to the look-at point.
-        roll_rad: rotation about the optical axis away from level image rows.
-        nominal: the view drawn for the episode was reachable (no fallback needed).
-    """
-
-    name: str
-    T_world_camera: np.ndarray
-    q: np.ndarray
-    azimuth_rad: float
-    elevation_rad: float
-    standoff_m: float
-    roll_rad: float
-    nominal: bool
 
 
 @dataclass(frozen=True)
@@ -595,86 +556,23 @@ def _add_distractors(world: World, rng: np.random.Generator, config: RailBlockSc
 
 
 # -- views ----------------------------------------------------------------------------------------
-def view_pose(target_world: np.ndarray, T_world_base: np.ndarray, azimuth_rad: float, elevation_rad: float,
-              standoff_m: float, roll_rad: float = 0.0) -> np.ndarray:
-    """T_world_camera looking at ``target_world`` from a viewpoint around it (see the module doc).
-
-    Args:
-        target_world: (3,) the look-at point (the block centroid).
-        T_world_base: robot base pose; azimuth 0 is the horizontal direction to its origin.
-        azimuth_rad: about the vertical through the target; positive towards the base's +y side.
-        elevation_rad: above the horizontal.
-        standoff_m: distance from the target.
-        roll_rad: about the optical axis, from level image rows.
-    """
-    target = np.asarray(target_world, dtype=np.float64)
-    toward_base = T_world_base[:3, 3] - target
-    toward_base[2] = 0.0
-    toward_base /= np.linalg.norm(toward_base)
-    # Seen from the base looking at the block, its +y side is on the left of the line of sight.
-    base_left = np.cross([0.0, 0.0, 1.0], -toward_base)
-    horizontal = np.cos(azimuth_rad) * toward_base + np.sin(azimuth_rad) * base_left
-    eye = target + standoff_m * (np.cos(elevation_rad) * horizontal + np.sin(elevation_rad) * np.array([0, 0, 1.0]))
-    T = look_at(eye, target)
-    return T @ make_T(rotation_from_axis_angle([0.0, 0.0, 1.0], roll_rad))
-
-
-def _fallbacks(step_deg: float = 5.0, step_m: float = 0.05, roll_deg: float = 15.0) -> list[tuple[float, float, float]]:
-    """(elevation change rad, standoff change m, roll rad), nominal first, then by distance from it."""
-    deltas = itertools.product([0, -1, 1, -2, 2], [0, 1, -1], [0, 1, -1, 2, -2])
-    ordered = sorted(deltas, key=lambda d: abs(d[0]) + abs(d[1]) + abs(d[2]))
-    return [(np.radians(e * step_deg), s * step_m, np.radians(r * roll_deg)) for e, s, r in ordered]
-
-
 def _plan_views(scene: RailBlockScene, rng: np.random.Generator) -> dict[str, ViewPose]:
-    """Draws the episode's views and finds reachable ones near them (IK seeded view to view)."""
-    config, arm = scene.config, scene.arm
+    """Draws the episode's views and finds reachable ones near them; the straight one must show
+    every part of the first assembly."""
+    config = scene.config
     standoff = rng.uniform(config.standoff_min, config.standoff_max)
     elevation = np.radians(rng.uniform(config.elevation_deg_min, config.elevation_deg_max))
     azimuth = np.radians(rng.uniform(config.iso_azimuth_deg_min, config.iso_azimuth_deg_max))
+
+    def sees_all_parts(name: str, q: np.ndarray) -> bool:
+        if name != "straight":
+            return True
+        pixels = part_pixels(scene.world, scene.arm, scene.camera, q, scene.part_mask, len(PART_NAMES))
+        return bool(np.all(pixels >= config.min_straight_pixels))
+
     target = scene.centroids_world()[0]  # part 0 is the first block
-    azimuths = {"pos_iso": azimuth, "straight": 0.0, "neg_iso": -azimuth}
-    views: dict[str, ViewPose] = {}
-    q_seed = arm.rest_pose
-    for name in VIEW_NAMES:
-        # Seeded from the view before (the IK also tries the rest pose): short joint moves, and
-        # the straight view, symmetric and folded near the base, converges far more often.
-        for d_elevation, d_standoff, roll in _fallbacks():
-            T_world_camera = view_pose(target, scene.T_world_base, azimuths[name], elevation + d_elevation,
-                                       standoff + d_standoff, roll)
-            q = arm.solve_ik(T_world_camera, scene.T_flange_camera, q_seed)
-            if q is None:
-                continue
-            if name == "straight" and not _sees_all_parts(scene, q):
-                continue
-            views[name] = ViewPose(name, T_world_camera, q, float(azimuths[name]), float(elevation + d_elevation),
-                                   float(standoff + d_standoff), float(roll),
-                                   bool(d_elevation == 0 and d_standoff == 0 and roll == 0))
-            q_seed = q
-            break
-        else:
-            raise UnreachableError(f"the arm reaches no {name} view of the block at "
-                                   f"{np.round(target, 3).tolist()}")
-    return views
-
-
-def _sees_all_parts(scene: RailBlockScene, q: np.ndarray) -> bool:
-    """Whether, with the arm at ``q``, the camera shows every part of the first assembly."""
-    saved = scene.arm.joint_positions()
-    scene.arm.reset_joints(q)
-    scene.camera.follow_mount(scene.world)
-    mask = scene.part_mask(_render_capture(scene))
-    scene.arm.reset_joints(saved)
-    counts = np.bincount(mask[mask >= 0], minlength=len(PART_NAMES))
-    return bool(np.all(counts[:len(PART_NAMES)] >= scene.config.min_straight_pixels))
-
-
-def _render_capture(scene: RailBlockScene) -> SimCapture:
-    """A noise-free capture at the camera's current pose (for planning)."""
-    images = scene.camera.render(scene.world, segmentation=True)
-    frame = RGBDFrame(images.color, images.depth, scene.camera.intrinsics, scene.world.time, "",
-                      scene.camera.T_world_camera)
-    return SimCapture(frame, images.depth, images.instance_mask, images.link_mask, {}, images.color)
+    return plan_views(scene.arm, scene.T_world_base, scene.T_flange_camera, target, standoff, elevation, azimuth,
+                      sees_all_parts)
 
 
 # -- episode --------------------------------------------------------------------------------------
