@@ -11,13 +11,12 @@ import pytest
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.se3 import apply, invert
-from manipercept.sim.models import rail_block_travel
+from manipercept.sim.models.rail_block import rail_block_travel
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.core.se3 import pose_error
 from manipercept.sim.scenarios.rail_block import (
     MOVING,
     PART_NAMES,
-    VIEW_NAMES,
     RailBlockSceneConfig,
     build_rail_block_scene,
     episode_schedule,
@@ -25,6 +24,7 @@ from manipercept.sim.scenarios.rail_block import (
     run_episode,
     simulate_rail_block,
 )
+from manipercept.sim.scenarios.rail_block_views import VIEW_NAMES
 from manipercept.sim.world import World
 
 MM, DEG = 1e-3, np.radians(1.0)

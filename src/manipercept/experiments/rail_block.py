@@ -23,13 +23,8 @@ from manipercept.eval.report import Report
 from manipercept.experiments.base import Experiment
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig, RailBlockResult
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.scenarios.rail_block import (
-    MOVING,
-    VIEW_NAMES,
-    RailBlockRecord,
-    RailBlockSceneConfig,
-    simulate_rail_block,
-)
+from manipercept.sim.scenarios.rail_block import MOVING, RailBlockRecord, RailBlockSceneConfig, simulate_rail_block
+from manipercept.sim.scenarios.rail_block_views import VIEW_NAMES
 from manipercept.viz.recording import Recorder
 
 MATCH_RADIUS = 0.15  # metres: an estimate or track this close to a true part is that part (eval only)
