@@ -48,4 +48,5 @@ def test_a_derived_key_and_those_under_it_are_refused_naming_the_source():
         assert error.value.source == f"--set {override.split('=')[0]}"
         assert "derived from the camera file" in error.value.problem and "\n" not in str(error.value)
     assert apply_overrides(Outer(), ["rate=1"], derived).rate == 1.0
-    assert apply_overrides(Outer(), ["rate=2"], {"r": "x", "rat": "y"}).rate == 2.0  # a prefix of a name is not its parent
+    # A prefix of a name is not its parent.
+    assert apply_overrides(Outer(), ["rate=2"], {"r": "x", "rat": "y"}).rate == 2.0

@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
+from pellet_clouds import HEAP_BIN, camera_over_bin, pellet_heap, placed_pellets, render_image, score_poses
 from scipy.spatial import cKDTree
 
-from pellet_clouds import HEAP_BIN, camera_over_bin, pellet_heap, placed_pellets, render_image, score_poses
 from manipercept.commands import bin_scan
 from manipercept.core.config import to_dict
 from manipercept.core.records import RangeScan, RGBDFrame
@@ -266,8 +266,8 @@ def test_bin_scan_writes_the_pick_policys_order_and_skips(tmp_path):
     heap = pellet_heap(40, seed=3)
     write_cloud(tmp_path / "scan.ply", heap.points_world)
     out = tmp_path / "poses.json"
-    assert run_bin_scan(["--cloud", str(tmp_path / "scan.ply"), "--bin", str(write_json(tmp_path / "bin.json", BIN_JSON)),
-                         "--out", str(out)]) == 0
+    bin_json = write_json(tmp_path / "bin.json", BIN_JSON)
+    assert run_bin_scan(["--cloud", str(tmp_path / "scan.ply"), "--bin", str(bin_json), "--out", str(out)]) == 0
     result = json.loads(out.read_text())
     pellets = result["pellets"]
     assert result["policy"] == to_dict(PickPolicyConfig())

@@ -5,8 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-
 from pellet_clouds import camera_over_bin
+
 from manipercept.core.records import RGBDFrame
 from manipercept.estimate.pellets import PelletEstimate
 from manipercept.manipulation.approachability import Approachability

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from manipercept.cli import main
-from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.core.se3 import angle_between
+from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.io import write_frame_folder
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
@@ -21,8 +21,8 @@ SHORT = RailBlockSceneConfig(dwell_s=0.6, move_s=1.0)
 def episode():
     records = list(simulate_rail_block(SHORT, DepthNoiseConfig(), ImageNoiseConfig(), seed=21))
     oracle_rng = np.random.default_rng(5)
-    detections = [OracleDetector(lambda f, r=r: (r.part_mask, r.part_labels), oracle_rng, OracleConfig()).detect(r.frame)
-                  for r in records]
+    detections = [OracleDetector(lambda f, r=r: (r.part_mask, r.part_labels), oracle_rng,
+                                 OracleConfig()).detect(r.frame) for r in records]
     return records, detections
 
 

@@ -10,8 +10,15 @@ from scipy.spatial.transform import Rotation
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.sim.models.articulated import parts_by_link, rigid_centroid_world
 from manipercept.sim.models.cabinets import CabinetConfig, door, drawer
-from manipercept.sim.models.moving import (Conveyor, ConveyorConfig, KinematicBody, LinearPath, TurntableConfig,
-                                           WaypointPath, turntable)
+from manipercept.sim.models.moving import (
+    Conveyor,
+    ConveyorConfig,
+    KinematicBody,
+    LinearPath,
+    TurntableConfig,
+    WaypointPath,
+    turntable,
+)
 from manipercept.sim.models.rail_block import RailBlockConfig, rail_block
 from manipercept.sim.world import World
 

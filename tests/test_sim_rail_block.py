@@ -10,10 +10,9 @@ import pybullet as p
 import pytest
 
 from manipercept.core.camera import depth_to_point_map
-from manipercept.core.se3 import apply, invert
+from manipercept.core.se3 import apply, invert, pose_error
 from manipercept.sim.models.rail_block import rail_block_travel
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.core.se3 import pose_error
 from manipercept.sim.scenarios.rail_block import (
     MOVING,
     PART_NAMES,

@@ -6,9 +6,8 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from manipercept.core.se3 import make_T, rotation_angle, rotation_from_axis_angle
+from manipercept.core.se3 import make_T, pose_error, rotation_angle, rotation_from_axis_angle
 from manipercept.sim.grippers import ParallelGripper, SuctionConfig, SuctionGripper
-from manipercept.core.se3 import pose_error
 from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
 from manipercept.sim.world import World
 

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, compose, invert, look_at, make_T, rotation_from_axis_angle
-from manipercept.sim.camera import LightingConfig, RGBDCamera, link_frame_pose, linearize_depth
+from manipercept.sim.camera import LightingConfig, RGBDCamera, linearize_depth, link_frame_pose
 from manipercept.sim.laser import LaserProfileScanner, linear_sweep
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.rays import EXACT_GROUP, MAX_RAYS_PER_BATCH, ExactRays, cast_rays

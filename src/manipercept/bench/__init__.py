@@ -56,7 +56,8 @@ def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:
         parts = {name: result} if "ours_ms" in result else {f"{name}.{key}": value for key, value in result.items()
                                                             if isinstance(value, dict) and "ours_ms" in value}
         for label, part in parts.items():
-            print(f"{label:16s} ours {part['ours_ms']['median']:9.2f} ms   baseline {part['baseline_ms']['median']:9.2f} ms"
+            print(f"{label:16s} ours {part['ours_ms']['median']:9.2f} ms   "
+                  f"baseline {part['baseline_ms']['median']:9.2f} ms"
                   f"   speedup x{part['speedup']:.2f}   ({part['what']})")
     atomic_write_json(out_dir / "bench.json", results)
     print(f"written: {out_dir / 'bench.json'}")

@@ -31,11 +31,12 @@ def time_interleaved(ours: Callable[[], object], baseline: Callable[[], object],
         (> 1: ours is faster)}.
     """
     ours(), baseline()  # warm caches and lazy initialisation
-    ours_ms, baseline_ms = [], []
+    ours_ms: list[float] = []
+    baseline_ms: list[float] = []
     for _ in range(repeats):
         for side, samples in ((ours, ours_ms), (baseline, baseline_ms)):
             if self_timed:
-                samples.append(float(side()))
+                samples.append(float(side()))  # type: ignore[arg-type]  # a self-timed side returns its ms
             else:
                 start = time.perf_counter_ns()
                 side()

@@ -99,7 +99,7 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
                                  "points_used": result.points_used, "timings_ms": result.timings_ms,
                                  "config": to_dict(config), "policy": to_dict(policy.config)})
     qualified = sum(p["status"] == "qualified" for p in pellets)
-    reachable = sum(p["approachable"] and p["graspable"] for p in pellets)
+    reachable = sum(bool(p["approachable"] and p["graspable"]) for p in pellets)
     print(f"{len(pellets)} pellets ({qualified} qualified, {reachable} pickable) from {result.patch_count} patches "
           f"in {sum(result.timings_ms.values()):.0f} ms -> {args.out}")
     return 0
@@ -144,7 +144,7 @@ def _read_bin(path: Path):
         raise InputError(path, f"inner_min {low} must be below inner_max {high} in x and y")
     if not floor[0] < top[0]:
         raise InputError(path, f"wall_top_z {top[0]} must be above floor_z {floor[0]}")
-    return BinGeometry(tuple(low), tuple(high), floor[0], top[0])
+    return BinGeometry((low[0], low[1]), (high[0], high[1]), floor[0], top[0])
 
 
 def _bin_of_cloud(points):

@@ -21,7 +21,6 @@ import numpy as np
 
 from manipercept.core.records import OrientedBox
 
-
 REFINE_POINTS = 400
 
 

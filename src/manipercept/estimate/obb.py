@@ -93,8 +93,10 @@ def _min_box_on_facets(vertices: np.ndarray, normals: np.ndarray):
             volume = (p_hi - p_lo) * (q_hi - q_lo) * height
             if volume < best:
                 best = volume
-                best_axes[0, 0], best_axes[1, 0], best_axes[2, 0] = dx * ux + dy * vx, dx * uy + dy * vy, dx * uz + dy * vz
-                best_axes[0, 1], best_axes[1, 1], best_axes[2, 1] = -dy * ux + dx * vx, -dy * uy + dx * vy, -dy * uz + dx * vz
+                best_axes[0, 0], best_axes[1, 0], best_axes[2, 0] = (dx * ux + dy * vx, dx * uy + dy * vy,
+                                                                     dx * uz + dy * vz)
+                best_axes[0, 1], best_axes[1, 1], best_axes[2, 1] = (-dy * ux + dx * vx, -dy * uy + dx * vy,
+                                                                     -dy * uz + dx * vz)
                 best_axes[0, 2], best_axes[1, 2], best_axes[2, 2] = nx, ny, nz
                 best_lo[0], best_hi[0] = p_lo, p_hi
                 best_lo[1], best_hi[1] = q_lo, q_hi

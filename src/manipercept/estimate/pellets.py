@@ -154,10 +154,10 @@ def estimate_pellets(points: np.ndarray, surface: SurfaceNormals, patches: list[
     # and made patch by patch they took most of Algorithm 1's time (~80 -> ~50 ms a scan).
     means, covariances, frames, curvature = _patch_moments(points, surface.normals, patches)
     sides = np.flatnonzero(curvature > config.cylindrical_curvature / (2.0 * pellet.radius))
-    side_starts = {}
+    side_starts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     if len(sides):
         axes, normals = _paper_axes_and_normals([patches[i] for i in sides], scene, covariances[sides])
-        side_starts = {i: (axis, normal) for i, axis, normal in zip(sides, axes, normals)}
+        side_starts = {int(i): (axis, normal) for i, axis, normal in zip(sides, axes, normals)}
     return [_side_estimate(patch, scene, *side_starts[i], pellet, config) if i in side_starts
             else _top_estimate(patch, scene, means[i], frames[i], pellet, config)
             for i, patch in enumerate(patches)]
@@ -600,7 +600,7 @@ def _image_tops(estimate: PelletEstimate, window: np.ndarray, origin: np.ndarray
     if circles is None:
         return []
     top_centre = estimate.centre + 0.5 * pellet.height_mid * normal
-    tops = []
+    tops: list[tuple[float, PelletEstimate]] = []
     for u, v, _ in circles[0]:  # strongest first
         if not mask[min(int(v), mask.shape[0] - 1), min(int(u), mask.shape[1] - 1)]:
             continue

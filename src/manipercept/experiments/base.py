@@ -147,8 +147,9 @@ def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, e
     """One episode with its recorder (``recording`` None: none)."""
     recorder = Recorder(recording)
     try:
+        prefix = f"[{experiment.name}] episode {episode + 1}/{episodes}"
         result = experiment.run_episode(config, episode_seed(seed, episode), recorder,
-                                        lambda text: log(f"[{experiment.name}] episode {episode + 1}/{episodes}: {text}"))
+                                        lambda text: log(f"{prefix}: {text}"))
     finally:
         recorder.close()
     result["episode"] = episode

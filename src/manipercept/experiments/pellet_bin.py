@@ -24,7 +24,7 @@ from manipercept.calibrate.hand_eye import calibrate_hand_eye
 from manipercept.calibrate.laser import calibrate_laser, projection_error_mm
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import RangeScan, RGBDFrame
-from manipercept.core.se3 import make_T
+from manipercept.core.se3 import angle_between, make_T
 from manipercept.eval.report import Report
 from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.manipulation.approachability import BinGeometry
@@ -160,19 +160,13 @@ def score_scan(estimates, truth) -> _Scored:
                 continue
             truth_of[i] = int(j)
             error_mm = distances[i, j] * 1e3
-            angle = np.degrees(rotation_angle_between_axes(estimates[i].axis, truth[j].axis))
+            angle = np.degrees(angle_between(estimates[i].axis, truth[j].axis, undirected=True))
             position_mm.append(float(error_mm))
             axis_deg.append(float(angle))
             if error_mm <= LOCALIZED_MM and angle <= LOCALIZED_DEG:
                 localized_truth.add(int(j))
     visible = [j for j, t in enumerate(truth) if t.visible_fraction >= VISIBLE]
     return _Scored(truth_of, position_mm, axis_deg, len(visible), sum(j in localized_truth for j in visible))
-
-
-def rotation_angle_between_axes(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle between two undirected axes, radians in [0, pi/2]."""
-    cos = abs(float(np.dot(a, b)) / (np.linalg.norm(a) * np.linalg.norm(b)))
-    return float(np.arccos(min(cos, 1.0)))
 
 
 class PelletBinExperiment(Experiment):
@@ -204,7 +198,8 @@ class PelletBinExperiment(Experiment):
         pipeline = PelletBinPipeline(config.pipeline)
         policy = PickPolicy(config.policy, config.pipeline.pellet.radius)
         rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
-        scans, picks = [], []
+        scans: list[dict] = []
+        picks: list[dict] = []
         skipped = {"collision avoided": 0, "arm near the bin": 0, "unreachable": 0, "not graspable": 0,
                    "low confidence": 0, "merged": 0, "disturbed": 0, "too steep": 0, "failed there": 0}
         with World(seed) as world:
@@ -294,7 +289,8 @@ class PelletBinExperiment(Experiment):
             "pick_success_rate": float(np.mean([p["success"] for p in picks])) if picks else float("nan"),
             "picks_attempted": len(picks),
             "picks_per_scan_mean": float(np.mean([s["picked"] for s in scans])),
-            "bin_cleared_fraction": sum(e["initial"] - e["left"] for e in episodes) / sum(e["initial"] for e in episodes),
+            "bin_cleared_fraction": (sum(e["initial"] - e["left"] for e in episodes)
+                                     / sum(e["initial"] for e in episodes)),
             "calibration_projection_error_mm": episodes[0]["calibration"]["projection_error_mm"],
             "scans": len(scans),
         }
@@ -306,7 +302,8 @@ class PelletBinExperiment(Experiment):
             ("axis_error_deg_median", "matched pellets"),
             ("false_positive_rate", "estimates matching no pellet"),
             ("scan_segmentation_ms_median", "every scan, one thread (later scans see few pellets)"),
-            ("scan_segmentation_ms_full_heap", "<= 300 ms, first scan of a bin, one thread  [paper: 300 ms per pellet]"),
+            ("scan_segmentation_ms_full_heap",
+             "<= 300 ms, first scan of a bin, one thread  [paper: 300 ms per pellet]"),
             ("pick_success_rate", ">= 0.97 over >= 1000 picks  [paper: 0.93 over 1200]"),
             ("picks_attempted", ""),
             ("picks_per_scan_mean", ">= 5"),
@@ -387,7 +384,7 @@ def _aim_errors(estimate, target) -> dict[str, float]:
     else:  # a face: the pick point's distance from the face's centre, across the axis
         aim = float(np.linalg.norm(offset - (offset @ target.axis) * target.axis))
     return {"centre_error_mm": float(np.linalg.norm(estimate.centre - target.centre) * 1e3),
-            "axis_error_deg": float(np.degrees(rotation_angle_between_axes(estimate.axis, target.axis))),
+            "axis_error_deg": float(np.degrees(angle_between(estimate.axis, target.axis, undirected=True))),
             "aim_offset_mm": aim * 1e3}
 
 

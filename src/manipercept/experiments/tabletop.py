@@ -145,7 +145,8 @@ class TabletopExperiment(Experiment):
         for method in CENTROID_METHODS:
             for shape in ("box", "cylinder", "sphere"):
                 estimates, truths = _errors(episodes, method, shape)
-                groups[f"{method}\n{shape}"] = np.linalg.norm(estimates - truths, axis=1) * 1e3 if len(estimates) else []
+                errors_mm = np.linalg.norm(estimates - truths, axis=1) * 1e3 if len(estimates) else []
+                groups[f"{method}\n{shape}"] = errors_mm
         report.box_plot("centroid_error_by_shape", groups, "3-D error [mm]", "Centroid error by method and shape")
         report.heading("Detector (oracle with realistic errors)")
         report.table(["recall", "false positives / frame", "label error rate", "skipped detections"],
@@ -154,7 +155,8 @@ class TabletopExperiment(Experiment):
         report.heading("Runtime per frame (ms, detector excluded)")
         samples = {m: [ms for e in episodes for ms in e["frame_ms"][m]] for m in CENTROID_METHODS}
         report.table(["method", "mean", "std", "min", "max", "median"],
-                     [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))] for m, v in samples.items()])
+                     [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))]
+                      for m, v in samples.items()])
         report.timing_plot("frame_time", samples, "Perception time per frame")
 
 

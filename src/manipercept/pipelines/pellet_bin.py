@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from manipercept.core.records import RangeScan, RGBDFrame
+from manipercept.core.timing import StageTimer
 from manipercept.estimate.pellets import (
     ImageRefineConfig,
     PelletEstimate,
@@ -21,8 +23,6 @@ from manipercept.estimate.pellets import (
     refine_with_image,
     suppress_duplicates,
 )
-from manipercept.core.records import RangeScan, RGBDFrame
-from manipercept.core.timing import StageTimer
 from manipercept.manipulation.approachability import Approachability, BinGeometry, check_approach
 from manipercept.segment.cloud_conditioning import condition_cloud, crop_to_bin
 from manipercept.segment.region_growing import RegionGrowingConfig, estimate_normals, grow_regions

@@ -19,8 +19,8 @@ import numpy as np
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
 from manipercept.core.se3 import apply, invert
-from manipercept.estimate.centroid import part_estimator
 from manipercept.core.timing import StageTimer
+from manipercept.estimate.centroid import part_estimator
 from manipercept.kinematics.motion_model import (
     MotionModel,
     MotionModelConfig,
@@ -124,7 +124,7 @@ class RailBlockPipeline:
         # The robot's kinematics give the camera pose, and with it gravity; a static camera
         # without a pose is tracked in its own frame.
         posed = frame.T_world_camera is not None
-        T_tracking_camera = frame.T_world_camera if posed else np.eye(4)
+        T_tracking_camera = frame.T_world_camera if frame.T_world_camera is not None else np.eye(4)
         with self.timer.stage("segment"):
             segments = self._segment(frame, [detections[i] for i in known])
         with self.timer.stage("centroid"):
@@ -139,14 +139,15 @@ class RailBlockPipeline:
             tracks = self.tracker.update(estimates, frame.stamp)
             track_ids = list(self.tracker.last_track_ids)
         with self.timer.stage("motion"):
-            motions = [self._with_push_plan(model, tracks) for model in estimate_motion_models(tracks, self.config.motion)]
+            models = estimate_motion_models(tracks, self.config.motion)
+            motions = [self._with_push_plan(model, tracks) for model in models]
         parts = [PartEstimate(i, e, t) for i, e, t in zip(indices, estimates, track_ids)]
         return RailBlockResult(parts, tracks, motions, sorted(skipped), invert(T_tracking_camera))
 
     def _segment(self, frame: RGBDFrame, detections: list[Detection]) -> list[tuple[np.ndarray, SkipReason | None]]:
         """Each detection's points in the camera frame: from its own mask, or from depth-edge
         surfaces in its box."""
-        point_map = depth_to_point_map(frame.depth, frame.intrinsics)
+        point_map = depth_to_point_map(frame.depth_image(), frame.intrinsics)
         if self.config.use_detector_masks and all(d.mask is not None for d in detections):
             return [object_points(point_map, d) for d in detections]
         return [(s.points, s.skip) for s in segment_by_depth_edges(point_map, detections, self.config.segmentation)]
@@ -183,7 +184,8 @@ def frame_record(name: str, detections: list[Detection], result: RailBlockResult
     tracks = {t.track_id: t for t in result.tracks}
     objects = []
     for part in result.parts:
-        estimate, track = part.estimate, tracks.get(part.track_id)
+        estimate = part.estimate
+        track = None if part.track_id is None else tracks.get(part.track_id)
         box = estimate.obb
         objects.append({
             "label": estimate.label,

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
-from manipercept.estimate.centroid import part_estimator
 from manipercept.core.timing import StageTimer
+from manipercept.estimate.centroid import part_estimator
 from manipercept.segment.detection_points import ObjectPointsConfig, object_points
 
 
@@ -43,7 +43,7 @@ class TabletopPipeline:
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> FrameResult:
         with self.timer.stage("point_map"):
-            point_map = depth_to_point_map(frame.depth, frame.intrinsics)
+            point_map = depth_to_point_map(frame.depth_image(), frame.intrinsics)
         estimates, indices, skipped = [], [], []
         with self.timer.stage("segment_estimate"):
             for index, detection in enumerate(detections):

@@ -167,7 +167,7 @@ class SuctionGripper:
             return SuctionResult(False, "tilt", body_id, link_index, tilt)
         if any(h is None or (h[0], h[1]) != (body_id, link_index) for h in rim):
             return SuctionResult(False, "seal", body_id, link_index, tilt)
-        seal_error = self._seal_error(hits)
+        seal_error = self._seal_error([h for h in hits if h is not None])  # the rim check above: none is None
         if seal_error > cfg.seal_tolerance:
             return SuctionResult(False, "seal", body_id, link_index, tilt, seal_error)
         mass = p.getDynamicsInfo(body_id, link_index, physicsClientId=self._c)[0]

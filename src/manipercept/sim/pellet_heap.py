@@ -81,7 +81,11 @@ def drop_pellets(count: int, rng: np.random.Generator, bin_geometry: BinGeometry
         bin is full (a pellet finds no free spot below the wall top in 50 tries).
     """
     template_caps, template_side = _surface_template()
-    centres, axes, radii, heights, samples = [], [], [], [], []
+    centres: list[np.ndarray] = []
+    axes: list[np.ndarray] = []
+    radii: list[float] = []
+    heights: list[float] = []
+    samples: list[np.ndarray] = []
     lo, hi = np.array(bin_geometry.inner_min), np.array(bin_geometry.inner_max)
     for _ in range(count):
         r = radius + rng.uniform(-radius_tolerance, radius_tolerance)

@@ -13,14 +13,14 @@ import contextlib
 import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Literal
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pybullet as p
 import pybullet_data
 
-from manipercept.core.se3 import invert, pose_error, rotation_angle
+from manipercept.core.se3 import invert, pose_error
 from manipercept.sim.world import T_to_pose, World, pose_to_T
 
 TickCallback = Callable[[float], None]

@@ -544,9 +544,9 @@ class CentroidTracker:
         else:
             measured = centroids
         self._kalman_update(index, measured)
-        boxed = [k for k, e in enumerate(estimates) if e.obb is not None]
-        if boxed:
-            self._add_extents(index[boxed], np.array([estimates[k].obb.extent for k in boxed], dtype=np.float64))
+        boxes = {k: e.obb for k, e in enumerate(estimates) if e.obb is not None}
+        if boxes:
+            self._add_extents(index[list(boxes)], np.array([box.extent for box in boxes.values()], dtype=np.float64))
         for t, estimate in zip(tracks, estimates):
             if estimate.extras:
                 table.extras[t].add(estimate.extras, cfg.undirected_extras, cfg.axis_gate_rad)

@@ -169,7 +169,8 @@ def parts_by_link(model: ArticulatedModel) -> dict[int, Part]:
 def rigid_centroid_world(model: ArticulatedModel, world: World, link: str) -> np.ndarray:
     """(3,) volumetric centroid of a link together with every link fixed to it below it.
 
-    For :func:`manipercept.sim.models.rail_block.rail_block`'s "block" this is the moving body: the block and its two bearings.
+    For :func:`manipercept.sim.models.rail_block.rail_block`'s "block" this is the moving body: the block
+    and its two bearings.
     """
     names, frontier = [link], [link]
     while frontier:

@@ -13,7 +13,6 @@ from manipercept.core.se3 import apply, make_T, rotation_from_axis_angle
 from manipercept.sim.models.articulated import table_pose
 from manipercept.sim.world import T_to_pose, World, pose_to_T
 
-
 PathFunction = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 """t -> (T_world_body, v_world of the body origin (3,), omega_world (3,))."""
 

@@ -29,8 +29,8 @@ from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
 from manipercept.sim.models.articulated import ArticulatedModel, parts_by_link
 from manipercept.sim.models.rail_block import RailBlockConfig, rail_block, rail_block_travel
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.scenarios.rail_block_views import VIEW_NAMES, ViewPose, part_pixels, plan_views
 from manipercept.sim.robot import Arm, ArmConfig
+from manipercept.sim.scenarios.rail_block_views import VIEW_NAMES, ViewPose, part_pixels, plan_views
 from manipercept.sim.world import World
 
 MOVING = "moving"
@@ -362,7 +362,8 @@ def build_rail_block_scene(world: World, config: RailBlockSceneConfig,
 
 
 def _jitter(rng: np.random.Generator, rgb: tuple[float, ...], spread: float) -> tuple[float, float, float]:
-    return tuple(float(c) for c in np.clip(np.asarray(rgb[:3]) + rng.uniform(-spread, spread, 3), 0.0, 1.0))
+    r, g, b = (float(c) for c in np.clip(np.asarray(rgb[:3]) + rng.uniform(-spread, spread, 3), 0.0, 1.0))
+    return r, g, b
 
 
 def _draw_lighting(rng: np.random.Generator, config: RailBlockSceneConfig) -> LightingConfig:
@@ -370,7 +371,8 @@ def _draw_lighting(rng: np.random.Generator, config: RailBlockSceneConfig) -> Li
     direction = np.asarray(default.direction) + rng.normal(0.0, config.light_jitter, 3) * [1, 1, 0.3]
     direction[2] = abs(direction[2]) + 0.3  # always from above the table
     level = float(rng.uniform(config.brightness_min, config.brightness_max))
-    return LightingConfig(direction=tuple(float(v) for v in direction), color=(level, level, level),
+    return LightingConfig(direction=(float(direction[0]), float(direction[1]), float(direction[2])),
+                          color=(level, level, level),
                           shadows=config.shadows)
 
 
@@ -619,7 +621,7 @@ def run_episode(scene: RailBlockScene, sensor_rng: np.random.Generator) -> Itera
     for phase, view, duration in episode_schedule(config):
         ticks: list[tuple[float, np.ndarray]] = []
 
-        def note(t: float) -> None:
+        def note(t: float, ticks: list[tuple[float, np.ndarray]] = ticks) -> None:
             ticks.append((t, arm.joint_positions()))
 
         before = scene.centroids_world()

@@ -83,7 +83,8 @@ def build_tabletop(world: World, config: TabletopSceneConfig) -> list[int]:
         elif shape == "cylinder":
             radius, height = dims[0] / 2, dims[2]
             T = make_T(yaw, [*xy, TABLE_TOP_Z + height / 2 + 0.002])
-            bodies.append(world.add_cylinder(radius, height, T, color=color, label="cylinder", name=f"cylinder_{index}"))
+            bodies.append(world.add_cylinder(radius, height, T, color=color, label="cylinder",
+                                             name=f"cylinder_{index}"))
         else:
             radius = dims[0] / 2
             T = make_T(yaw, [*xy, TABLE_TOP_Z + radius + 0.002])
