@@ -26,7 +26,7 @@ def bench_rail_block(repeats: int) -> dict:
     import open3d as o3d
 
     from manipercept.core.timing import StageTimer
-    from manipercept.detect.oracle import OracleDetector
+    from manipercept.detect.oracle import OracleDetector, fixed_truth
     from manipercept.pipelines.rail_block import RailBlockPipeline
     from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
     from manipercept.sim.scenarios.rail_block import RailBlockSceneConfig, simulate_rail_block
@@ -37,11 +37,7 @@ def bench_rail_block(repeats: int) -> dict:
     # Every 6th frame of a short episode: all views and moves, and the Open3D chain (seconds
     # per frame: DBSCAN over a rod's whole box) still finishes in a minute.
     records = list(simulate_rail_block(scene, DepthNoiseConfig(), ImageNoiseConfig(), seed=3))[::6]
-
-    def truth_of(record):
-        return lambda _: (record.part_mask, record.part_labels)
-
-    frames = [(r.frame, OracleDetector(truth_of(r), rng).detect(r.frame)) for r in records]
+    frames = [(r.frame, OracleDetector(fixed_truth(r.part_mask, r.part_labels), rng).detect(r.frame)) for r in records]
 
     def ours() -> float:
         timer = StageTimer()

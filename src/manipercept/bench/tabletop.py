@@ -91,7 +91,7 @@ def _tabletop_frames(scene: TabletopSceneConfig, episodes: int) -> list:
     The oracle is applied as the tabletop experiment applies it (the second child of
     ``SeedSequence(seed)``, one detector across the views), so the frames are the experiment's.
     """
-    from manipercept.detect.oracle import OracleDetector
+    from manipercept.detect.oracle import OracleDetector, fixed_truth
     from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
     from manipercept.sim.scenarios.tabletop import simulate_views
 
@@ -101,6 +101,5 @@ def _tabletop_frames(scene: TabletopSceneConfig, episodes: int) -> list:
         for _, _, frame, capture, labels in simulate_views(scene, DepthNoiseConfig(), ImageNoiseConfig(), seed):
             mask = capture.instance_mask
             assert mask is not None  # simulated views render segmentation
-            frames.append((frame, OracleDetector(lambda _, mask=mask, labels=labels: (mask, labels),
-                                                 detector_rng).detect(frame)))
+            frames.append((frame, OracleDetector(fixed_truth(mask, labels), detector_rng).detect(frame)))
     return frames

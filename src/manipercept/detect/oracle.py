@@ -20,6 +20,11 @@ from manipercept.core.records import Detection, RGBDFrame, StereoFrame
 TruthSource = Callable[[RGBDFrame | StereoFrame], tuple[np.ndarray, Mapping[int, str]]]
 
 
+def fixed_truth(instance_mask: np.ndarray, labels: Mapping[int, str]) -> TruthSource:
+    """The truth of one rendered frame, whatever frame the detector is given."""
+    return lambda _: (instance_mask, labels)
+
+
 @dataclass(frozen=True)
 class OracleConfig:
     """Errors of the oracle detector; set a probability or sigma to 0 to switch a part off.

@@ -600,7 +600,7 @@ def _image_tops(estimate: PelletEstimate, window: np.ndarray, origin: np.ndarray
     if circles is None:
         return []
     top_centre = estimate.centre + 0.5 * pellet.height_mid * normal
-    tops: list[tuple[float, PelletEstimate]] = []
+    tops: list[np.ndarray] = []
     for u, v, _ in circles[0]:  # strongest first
         if not mask[min(int(v), mask.shape[0] - 1), min(int(u), mask.shape[1] - 1)]:
             continue

@@ -14,7 +14,7 @@ import numpy as np
 from manipercept.core.se3 import apply, invert
 from manipercept.core.stats import summary
 from manipercept.core.timing import StageTimer
-from manipercept.detect.oracle import OracleConfig, OracleDetector
+from manipercept.detect.oracle import OracleConfig, OracleDetector, fixed_truth
 from manipercept.estimate.centroid import CENTROID_METHODS
 from manipercept.eval.matching import match_detections
 from manipercept.eval.metrics import per_axis_error
@@ -53,8 +53,7 @@ class TabletopExperiment(Experiment):
             mask = capture.instance_mask
             assert mask is not None and frame.T_world_camera is not None  # simulated views have both
             # One detector rng across the views: the oracle's draws follow the views' order.
-            detections = OracleDetector(lambda _, mask=mask, labels=labels: (mask, labels), detector_rng,
-                                        config.detector).detect(frame)
+            detections = OracleDetector(fixed_truth(mask, labels), detector_rng, config.detector).detect(frame)
             matched = match_detections(detections, mask, labels)
             T_camera_world = invert(frame.T_world_camera)
             visible = {b for b in labels
