@@ -50,6 +50,8 @@ class Experiment(Protocol):
 
 @dataclass
 class RunResult:
+    """What ``run`` returns: the metrics, how many episodes finished, whether it was interrupted, the run folder."""
+
     metrics: dict[str, float]
     episodes_done: int
     interrupted: bool

@@ -126,13 +126,19 @@ def _calibrate(scene: ConveyorStereoSceneConfig, board: BoardSpec, views: int, s
 
 
 class ConveyorStereoExperiment(Experiment):
+    """conveyor-stereo (seed 003): the cell's pair calibrated once per run, then per episode cubes located by each
+    method and sorted by the arm.
+    """
+
     name = "conveyor-stereo"
     summary = "stereo pick-and-place of cubes on a conveyor (seed 003)"
 
     def default_config(self) -> ConveyorStereoConfig:
+        """The scenario's default configuration (every field documented on its dataclass)."""
         return ConveyorStereoConfig()
 
     def run_episode(self, config: ConveyorStereoConfig, seed: int, recorder: Recorder, progress) -> dict:
+        """One simulated episode of seed ``seed`` through the pipeline; its record is a line of ``episodes.jsonl``."""
         cv2.setNumThreads(1)  # timings are one thread's
         calibration = calibrate_cell(config.scene, config.board, config.calibration_views, config.calibration_seed)
         pipeline = ConveyorStereoPipeline(calibration.stereo, config.pipeline)
@@ -193,6 +199,7 @@ class ConveyorStereoExperiment(Experiment):
         return row
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]:
+        """The flat metrics of finished episodes (``metrics.json``), with the papers' definitions."""
         methods = list(episodes[0]["methods"])
         metrics: dict[str, float] = {"episodes": len(episodes)}
         for method in methods:
@@ -214,6 +221,7 @@ class ConveyorStereoExperiment(Experiment):
         return metrics
 
     def headline(self, metrics):
+        """(metric key, target and paper figure) rows of the printed results table."""
         return [
             ("position_rmse_mm", "<= 2.0 mm, 3-D  [paper: 7.94 mm]"),
             ("position_rmse_mm_feature", "Algorithm 1 here  [paper: 7.94 mm]"),
@@ -229,6 +237,7 @@ class ConveyorStereoExperiment(Experiment):
         ]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
+        """The scenario's sections of ``report.md``: tables beside the paper's, and plots."""
         methods = list(episodes[0]["methods"])
         report.heading("Position error per method (left camera frame, mm)")
         report.text("Errors of the cube's centroid: x right, y down, z forward (depth), as Figure 16. "

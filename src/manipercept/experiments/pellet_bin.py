@@ -80,6 +80,8 @@ class PelletBinConfig:
 
 @dataclass(frozen=True)
 class HeadCalibration:
+    """The sensor head's estimated calibration and its errors against the simulated truth (mm)."""
+
     intrinsics: CameraIntrinsics
     T_flange_camera: np.ndarray
     T_flange_laser: np.ndarray
@@ -170,6 +172,8 @@ def score_scan(estimates, truth) -> _Scored:
 
 
 class PelletBinExperiment(Experiment):
+    """pellet-bin (seed 004): the head calibrated once per run, then per episode one bin emptied scan by scan."""
+
     name = "pellet-bin"
     summary = "bin picking of black pellets with laser scanner + camera fusion and a suction cup (seed 004)"
     # Config keys resolve_config sets (a --set of them is refused), and what they come from.
@@ -180,6 +184,7 @@ class PelletBinExperiment(Experiment):
     }
 
     def default_config(self) -> PelletBinConfig:
+        """The scenario's default configuration (every field documented on its dataclass)."""
         return PelletBinConfig()
 
     def resolve_config(self, config: PelletBinConfig) -> PelletBinConfig:
@@ -272,6 +277,7 @@ class PelletBinExperiment(Experiment):
                                 "camera_error_mm": head.camera_error_mm, "laser_error_mm": head.laser_error_mm}}
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]:
+        """The flat metrics of finished episodes (``metrics.json``), with the papers' definitions."""
         scans = [s for e in episodes for s in e["scans"]]
         picks = [p for e in episodes for p in e["picks"]]
         visible = sum(s["visible"] for s in scans)
@@ -296,6 +302,7 @@ class PelletBinExperiment(Experiment):
         }
 
     def headline(self, metrics):
+        """(metric key, target and paper figure) rows of the printed results table."""
         return [
             ("visible_localized_fraction", ">= 0.90 within 2 mm and 5 deg  [paper: 0.70]"),
             ("position_error_mm_median", "matched pellets, centre"),
@@ -313,6 +320,7 @@ class PelletBinExperiment(Experiment):
         ]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
+        """The scenario's sections of ``report.md``: tables beside the paper's, and plots."""
         report.heading("Localisation (every scan, against the heap at scan time)")
         scans = [s for e in episodes for s in e["scans"]]
         position = [v for s in scans for v in s["position_mm"]]

@@ -52,6 +52,8 @@ class RailBlockConfig:
 
 @dataclass(frozen=True)
 class Variant:
+    """A pipeline variant run on the same frames: what it is, its config from the default's, the classes it sees."""
+
     description: str
     config: Callable[[RailBlockPipelineConfig], RailBlockPipelineConfig]
     labels: tuple[str, ...] = ("block", "bearing", "rod")
@@ -82,13 +84,17 @@ PAPER_RUNTIME_MS = {"pos_iso": 67.6, "straight": 61.9, "neg_iso": 66.2}
 
 
 class RailBlockExperiment(Experiment):
+    """rail-block (seed 000): every frame of an episode through the pipeline variants side by side."""
+
     name = "rail-block"
     summary = "permissible motion of a block on rails from labelled parts (seed 000)"
 
     def default_config(self) -> RailBlockConfig:
+        """The scenario's default configuration (every field documented on its dataclass)."""
         return RailBlockConfig()
 
     def run_episode(self, config: RailBlockConfig, seed: int, recorder: Recorder, progress) -> dict:
+        """One simulated episode of seed ``seed`` through the pipeline; its record is a line of ``episodes.jsonl``."""
         import cv2
 
         cv2.setNumThreads(1)  # the timings are one thread's, as the issue asks
@@ -125,6 +131,7 @@ class RailBlockExperiment(Experiment):
         return {"frames": frames, "variants": names}
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]:
+        """The flat metrics of finished episodes (``metrics.json``), with the papers' definitions."""
         metrics: dict[str, float] = {"frames": sum(len(e["frames"]) for e in episodes)}
         for name, suffix in (("default", ""), ("paper", "_paper")):
             if name not in episodes[0]["variants"]:
@@ -136,6 +143,7 @@ class RailBlockExperiment(Experiment):
         return metrics
 
     def headline(self, metrics):
+        """(metric key, target and paper figure) rows of the printed results table."""
         return [("block_centroid_error_3d_mm_mean", "<= 10 mm  [paper: about 45-65 mm]"),
                 ("block_centroid_error_3d_mm_worst_view", "<= 10 mm in every view"),
                 ("motion_direction_error_rad_median", "<= 1e-3 rad  [paper: 1.23e-4 at best, straight view]"),
@@ -150,6 +158,7 @@ class RailBlockExperiment(Experiment):
                 ("frames", "")]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
+        """The scenario's sections of ``report.md``: tables beside the paper's, and plots."""
         variants = episodes[0]["variants"]
         report.text("Errors: estimate - truth in the robot base frame; per axis as absolute values like the "
                     "paper's tables; 'stationary' = the dwell phases. Runtime: steps 2-5 of one frame on one "

@@ -28,6 +28,13 @@ from manipercept.viz.recording import Recorder
 
 @dataclass(frozen=True)
 class TabletopConfig:
+    """Attributes:
+    scene: the table, objects and views.
+    depth_noise / image_noise: the RGB-D camera's noise.
+    detector: the oracle's errors.
+    pipeline: segmentation and centroid.
+    """
+
     scene: TabletopSceneConfig = field(default_factory=TabletopSceneConfig)
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
@@ -36,13 +43,18 @@ class TabletopConfig:
 
 
 class TabletopExperiment(Experiment):
+    """tabletop: centroids of primitives on a table from rendered RGB-D views, each centroid method on the same frames.
+    """
+
     name = "tabletop"
     summary = "centroids of primitives on a table from one RGB-D camera"
 
     def default_config(self) -> TabletopConfig:
+        """The scenario's default configuration (every field documented on its dataclass)."""
         return TabletopConfig()
 
     def run_episode(self, config: TabletopConfig, seed: int, recorder: Recorder, progress) -> dict:
+        """One simulated episode of seed ``seed`` through the pipeline; its record is a line of ``episodes.jsonl``."""
         pipelines = {method: TabletopPipeline(dataclasses.replace(config.pipeline, centroid_method=method))
                      for method in CENTROID_METHODS}
         rows, timer = [], StageTimer()
@@ -94,6 +106,7 @@ class TabletopExperiment(Experiment):
         recorder.estimates("camera_frame/estimates", result.estimates)
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]:
+        """The flat metrics of finished episodes (``metrics.json``), with the papers' definitions."""
         primary = episodes[0]["primary_method"]
         metrics: dict[str, float] = {"frames": sum(e["frames"] for e in episodes)}
         for method in CENTROID_METHODS:
@@ -116,6 +129,7 @@ class TabletopExperiment(Experiment):
         return metrics
 
     def headline(self, metrics):
+        """(metric key, target and paper figure) rows of the printed results table."""
         return [("centroid_error_3d_mm_mean", "mean 3-D error, primary method (camera frame)"),
                 ("centroid_error_3d_mm_max", "worst 3-D error"),
                 ("centroid_error_3d_mm_mean_mean", "point mean (surface-biased)"),
@@ -127,6 +141,7 @@ class TabletopExperiment(Experiment):
                 ("frame_time_ms_p95", "")]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
+        """The scenario's sections of ``report.md``: tables beside the paper's, and plots."""
         report.heading("Centroid error per axis (camera frame, mm)")
         report.text("Signed error estimate - truth over every matched object in every frame; z is along the "
                     "optical axis, where surface-only methods are biased toward the camera.")

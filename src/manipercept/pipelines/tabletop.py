@@ -36,12 +36,23 @@ class FrameResult:
 
 
 class TabletopPipeline:
+    """RGB-D frame + detections -> centroid and minimal box of each object; one instance serves many frames."""
+
     def __init__(self, config: TabletopPipelineConfig = TabletopPipelineConfig(), timer: StageTimer | None = None):
         self.config = config
         self.estimator = part_estimator(config.centroid_method, "box")
         self.timer = timer or StageTimer()
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> FrameResult:
+        """Centroid and minimal box of each detection's points in one frame.
+
+        Args:
+            frame: an RGB-D frame (depth needed).
+            detections: boxes (and masks) in the frame's pixels.
+
+        Returns:
+            The estimates in camera coordinates, the detections skipped with their reasons.
+        """
         with self.timer.stage("point_map"):
             point_map = depth_to_point_map(frame.depth_image(), frame.intrinsics)
         estimates, indices, skipped = [], [], []
