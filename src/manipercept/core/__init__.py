@@ -3,7 +3,6 @@
 from manipercept.core.camera import (
     CameraIntrinsics,
     depth_to_point_map,
-    point_map_to_cloud,
 )
 from manipercept.core.records import (
     Detection,
@@ -28,6 +27,5 @@ __all__ = [
     "depth_to_point_map",
     "invert",
     "make_T",
-    "point_map_to_cloud",
     "rotation_angle",
 ]

@@ -123,11 +123,3 @@ def depth_to_point_map(depth: np.ndarray, intrinsics: CameraIntrinsics) -> np.nd
     points[..., 1] = z * v[:, None]
     points[..., 2] = z
     return points
-
-
-def point_map_to_cloud(point_map: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """(N, 3) valid points of an organized point map, optionally inside a boolean mask."""
-    valid = np.isfinite(point_map[..., 2])
-    if mask is not None:
-        valid &= mask
-    return point_map[valid]
