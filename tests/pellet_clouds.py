@@ -22,14 +22,14 @@ __all__ = ["HEAP_BIN", "PelletHeap", "camera_over_bin", "pellet_heap", "placed_p
 FLOOR_GREY = 150.0
 
 
-def placed_pellets(centres, axes, radius: float = 0.006, height: float = 0.0155, seed: int = 0,
+def placed_pellets(centers, axes, radius: float = 0.006, height: float = 0.0155, seed: int = 0,
                    bin_geometry: BinGeometry = HEAP_BIN) -> PelletHeap:
     """The scan of pellets at given poses (all of one size)."""
-    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     axes = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
     axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
-    count = len(centres)
-    return scan_top_down(centres, axes, np.full(count, radius), np.full(count, height), bin_geometry,
+    count = len(centers)
+    return scan_top_down(centers, axes, np.full(count, radius), np.full(count, height), bin_geometry,
                          np.random.default_rng(seed))
 
 
@@ -53,13 +53,13 @@ def render_image(heap: PelletHeap, intrinsics: CameraIntrinsics, T_world_camera:
     nearest = (heap.bin_geometry.floor_z - origin[2]) / directions[:, 2]  # the floor plane
     shade = np.full(len(directions), FLOOR_GREY)
     T_camera_world = invert(T_world_camera)
-    for centre, axis, r, h in zip(heap.centres, heap.axes, heap.radii, heap.heights):
-        corners = centre + (0.5 * h + r) * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+    for center, axis, r, h in zip(heap.centers, heap.axes, heap.radii, heap.heights):
+        corners = center + (0.5 * h + r) * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
         pixels = intrinsics.project(apply(T_camera_world, corners))
         x0, y0 = np.clip(np.floor(pixels.min(axis=0)).astype(int), 0, [width - 1, height - 1])
         x1, y1 = np.clip(np.ceil(pixels.max(axis=0)).astype(int), 0, [width - 1, height - 1])
         cells = (np.arange(y0, y1 + 1)[:, None] * width + np.arange(x0, x1 + 1)[None, :]).ravel()
-        t, _, normals = ray_cylinder(np.tile(origin, (len(cells), 1)), directions[cells], centre, axis, r, h)
+        t, _, normals = ray_cylinder(np.tile(origin, (len(cells), 1)), directions[cells], center, axis, r, h)
         closer = t < nearest[cells]
         nearest[cells[closer]] = t[closer]
         lit = np.clip(-(normals[closer] * directions[cells[closer]]).sum(axis=1), 0.0, 1.0)

@@ -11,7 +11,7 @@ MM = 1e-3
 
 
 def visible_box_faces(size, yaw, rng, count=3000):
-    """Points on the top and front faces of an upright box centred at the origin, turned by ``yaw``."""
+    """Points on the top and front faces of an upright box centered at the origin, turned by ``yaw``."""
     half = np.asarray(size) / 2
     top = rng.uniform(-half, half, (count, 3))
     top[:, 2] = half[2]

@@ -52,6 +52,6 @@ def test_positions_are_scored_against_the_true_centroid_not_the_estimate(run):
     for episode in episodes:
         truth = np.array(episode["truth_left"])
         dense = np.array(episode["methods"]["dense"]["position"])
-        # The truth is the cube's centre, half an edge below its top face: ~0.5 m - edge / 2 deep.
+        # The truth is the cube's center, half an edge below its top face: ~0.5 m - edge / 2 deep.
         assert truth[2] == pytest.approx(0.5 - episode["edge"] / 2, abs=0.01)
         assert np.linalg.norm(dense - truth) < 0.003

@@ -23,11 +23,11 @@ from manipercept.kinematics import (
 from manipercept.track import CentroidTracker, Track
 
 
-def rig(yaw, block_position=0.05, spacing=0.1, centre=(0.6, 0.0, 0.05)):
+def rig(yaw, block_position=0.05, spacing=0.1, center=(0.6, 0.0, 0.05)):
     """Rail direction, across direction, bearing and rod centroids of a two-rod rig."""
     along = np.array([np.cos(yaw), np.sin(yaw), 0.0])
     across = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-    rods = np.array(centre) + np.outer([0.5, -0.5], spacing * across)
+    rods = np.array(center) + np.outer([0.5, -0.5], spacing * across)
     bearings = rods + block_position * along
     return along, across, bearings, rods
 
@@ -50,7 +50,7 @@ def test_direction_is_exact_along_the_rail_for_any_yaw(yaw, position, sign):
     for method in ("nearest", "pairs", "paper"):
         v = permissible_direction(bearings, rods, method)
         assert np.isclose(np.linalg.norm(v), 1.0) and undirected_error(v, along) < 1e-9
-    # "paper" keeps Eq. 9's sign: the bearings' side of the rod centres.
+    # "paper" keeps Eq. 9's sign: the bearings' side of the rod centers.
     assert permissible_direction(bearings, rods, "paper") @ along == pytest.approx(sign)
 
 
@@ -116,7 +116,7 @@ def test_several_of_both_pairs_bearings_with_their_own_rods():
 @pytest.mark.parametrize("yaw", [0.0, 0.5, -2.0])
 def test_lines_pointing_opposite_ways_defeat_eq8_but_not_the_nearest_pairing(yaw):
     along, across, bearings, rods = rig(yaw, 0.0)
-    rods = rods + np.outer([-0.10, 0.09], along)  # rod centres seen on either side of the block
+    rods = rods + np.outer([-0.10, 0.09], along)  # rod centers seen on either side of the block
     bearings = bearings + [0.0, 0.0, 0.005]  # and the bearings 5 mm high (the paper's z error)
     assert undirected_error(permissible_direction(bearings, rods, "nearest"), along) < 1e-9
     assert np.degrees(undirected_error(permissible_direction(bearings, rods, "paper"), along)) > 40
@@ -133,7 +133,7 @@ def test_lines_pointing_opposite_ways_defeat_eq8_but_not_the_nearest_pairing(yaw
 
 
 def test_no_direction_without_parts_or_when_the_lines_vanish():
-    along, across, bearings, rods = rig(0.3, 0.0)  # bearings at the rod centres
+    along, across, bearings, rods = rig(0.3, 0.0)  # bearings at the rod centers
     assert permissible_direction(bearings, rods, "nearest") is None
     assert permissible_direction(bearings, rods, "paper") is None
     # Undirected Eq. 8 takes the crossed pairing, whose lines are the rod spacing: across.
@@ -203,15 +203,15 @@ def test_rod_axis_method_uses_the_tracks_axes_and_falls_back_to_pairs():
 
 
 def test_push_plan_starts_outside_the_face_and_travels_along_the_direction():
-    centre, extent = np.array([0.6, 0.0, 0.07]), np.array([0.08, 0.14, 0.04])
-    start, goal = push_plan(centre, extent, [1, 0, 0], approach_offset=0.05, travel=0.1, block_R=np.eye(3))
+    center, extent = np.array([0.6, 0.0, 0.07]), np.array([0.08, 0.14, 0.04])
+    start, goal = push_plan(center, extent, [1, 0, 0], approach_offset=0.05, travel=0.1, block_R=np.eye(3))
     np.testing.assert_allclose(start, [0.6 - 0.04 - 0.05, 0.0, 0.07])
     np.testing.assert_allclose(goal, start + [0.1, 0, 0])
     turned = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # block turned 90 deg about z
-    start, _ = push_plan(centre, extent, [2, 0, 0], block_R=turned)
+    start, _ = push_plan(center, extent, [2, 0, 0], block_R=turned)
     np.testing.assert_allclose(start, [0.6 - 0.07 - 0.05, 0.0, 0.07])
-    start, goal = push_plan(centre, extent, [0, -1, 0])  # orientation unknown: clear the half diagonal
-    np.testing.assert_allclose(start, centre + [0, 0.5 * np.linalg.norm(extent) + 0.05, 0])
+    start, goal = push_plan(center, extent, [0, -1, 0])  # orientation unknown: clear the half diagonal
+    np.testing.assert_allclose(start, center + [0, 0.5 * np.linalg.norm(extent) + 0.05, 0])
     np.testing.assert_allclose(goal - start, [0, -0.1, 0])
 
 

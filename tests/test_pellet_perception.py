@@ -54,13 +54,13 @@ def test_heap_poses_within_2mm_and_5deg(heaps, seed):
     # Measured on seeds 0-11: 98.4-100 % found, median errors 0.15-0.34 mm and 0.21-0.31 deg.
     heap = heaps[seed]
     result = PIPELINE.process(world_scan(heap))
-    score = score_poses(heap, np.array([p.centre for p in result.pellets]), np.array([p.axis for p in result.pellets]))
+    score = score_poses(heap, np.array([p.center for p in result.pellets]), np.array([p.axis for p in result.pellets]))
     assert score["visible"] >= 55  # the paper's scans: 70-80 of 125 visible
     assert score["found"] >= 0.95
     assert np.median(score["position_mm"]) < 0.5 and np.median(score["axis_deg"]) < 1.0
     assert set(result.timings_ms) == {"crop", "condition", "normals", "region_growing", "estimate", "select"}
     assert all(0.0 <= p.confidence <= 1.0 for p in result.pellets)
-    heights = [p.centre[2] for p, a, g in zip(result.pellets, result.approach, result.graspable)
+    heights = [p.center[2] for p, a, g in zip(result.pellets, result.approach, result.graspable)
                if a.approachable and g and p.status == "qualified"]
     assert heights == sorted(heights, reverse=True)  # pick order: pickable and qualified first, highest first
 
@@ -113,7 +113,7 @@ def test_touching_tops_merge_and_the_image_splits_them():
     split = [p for p in PIPELINE.process(world_scan(heap), photo(image, intrinsics, T_world_camera)).pellets
              if p.surface == "flat"]
     assert len(split) == 2 and all(p.status == "qualified" for p in split)
-    errors = np.linalg.norm(np.array(sorted(p.centre.tolist() for p in split)) - truth, axis=1)
+    errors = np.linalg.norm(np.array(sorted(p.center.tolist() for p in split)) - truth, axis=1)
     assert errors.max() < 0.001  # measured 0.1-0.3 mm
     assert all(p.confidence > pair[0].confidence for p in split)
 
@@ -124,7 +124,7 @@ def test_image_leaves_a_heap_as_accurate():
     result = PIPELINE.process(world_scan(heap), photo(render_image(heap, intrinsics, T_world_camera), intrinsics,
                                                       T_world_camera))
     assert "image" in result.timings_ms
-    score = score_poses(heap, np.array([p.centre for p in result.pellets]), np.array([p.axis for p in result.pellets]))
+    score = score_poses(heap, np.array([p.center for p in result.pellets]), np.array([p.axis for p in result.pellets]))
     assert score["found"] >= 0.95  # measured 1.0, as without the image
 
 
@@ -178,7 +178,7 @@ def test_wall_pair_and_distance_follow_the_quadrant():
 
 
 def test_rod_sides_and_face_keep_off_the_walls():
-    # Leaning east 5 mm from the north wall: the centre line is clear, the rod's side is not.
+    # Leaning east 5 mm from the north wall: the center line is clear, the rod's side is not.
     side = check_approach([0.1, 0.145, 0.05], tilted(60.0), BIN, ROD)
     assert not side.approachable and side.gamma > np.radians(80)
     face = check_approach([0.1, 0.005, 0.05], [0, 0, 1], BIN, ROD)

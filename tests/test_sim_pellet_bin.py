@@ -41,7 +41,7 @@ def _lying(cell: PelletBinCell, xy=(0.6, 0.0)) -> int:
 
 
 def _top(cell: PelletBinCell, body: int) -> tuple[np.ndarray, np.ndarray]:
-    """(centre of the upper flat face, its normal) of an upright pellet."""
+    """(center of the upper flat face, its normal) of an upright pellet."""
     T = cell.world.pose(body)
     axis = T[:3, 2] * np.sign(T[2, 2])
     return T[:3, 3] + axis * H / 2, axis
@@ -65,7 +65,7 @@ def test_the_seed_draws_the_heap_and_the_lighting():
     def heap(seed: int):
         with World(seed=seed) as world:
             cell = PelletBinCell(world, replace(SCENE, num_pellets=10))
-            return np.array([t.centre for t in cell.truth()]), cell.camera.lighting
+            return np.array([t.center for t in cell.truth()]), cell.camera.lighting
 
     (a, light_a), (b, light_b), (c, light_c) = heap(5), heap(5), heap(6)
     np.testing.assert_array_equal(a, b)
@@ -91,9 +91,9 @@ def _points_world(cell: PelletBinCell, scan, points_laser: np.ndarray) -> np.nda
 
 
 def test_the_scan_measures_pellet_surfaces_through_the_flange_kinematics(heap_cell):
-    before = np.array([t.centre for t in heap_cell.truth()])
+    before = np.array([t.center for t in heap_cell.truth()])
     scan = heap_cell.scan(np.random.default_rng(0))
-    np.testing.assert_array_equal(before, [t.centre for t in heap_cell.truth()])  # kinematic sweep
+    np.testing.assert_array_equal(before, [t.center for t in heap_cell.truth()])  # kinematic sweep
     assert scan.T_world_flange.shape == (SCENE.scan_sweeps * SCENE.scan_profiles, 4, 4)
     # Only the scene is seen, never the arm or the rod.
     assert set(np.unique(scan.hit_body_ids)) <= {0, *heap_cell.bin_ids, *heap_cell.pellet_ids}
@@ -191,7 +191,7 @@ def test_a_side_pick_along_the_axis_seals_but_not_over_the_end(empty_cell, off_a
         assert cell.in_bin(body) and cell.gripper.held is None
 
 
-def test_a_pick_5_mm_off_the_top_centre_fails_to_seal(empty_cell):
+def test_a_pick_5_mm_off_the_top_center_fails_to_seal(empty_cell):
     cell = empty_cell
     body = _upright(cell)
     position, normal = _top(cell, body)
@@ -247,9 +247,9 @@ def test_a_deep_pick_tilted_toward_a_wall_brings_the_wrist_onto_the_rim(clearanc
 def test_shaking_moves_the_heap_and_keeps_it_in_the_bin():
     with World(seed=4) as world:
         cell = PelletBinCell(world, replace(SCENE, num_pellets=20))
-        before = {t.body_id: t.centre for t in cell.truth()}
+        before = {t.body_id: t.center for t in cell.truth()}
         cell.shake(np.random.default_rng(0))
-        after = {t.body_id: t.centre for t in cell.truth()}
+        after = {t.body_id: t.center for t in cell.truth()}
         assert after.keys() == before.keys()
         moved = [np.linalg.norm(after[b] - before[b]) for b in before]
         assert np.median(moved) > 2 * MM

@@ -220,7 +220,7 @@ def test_suction_fails_seal_over_an_edge(world):
     arm, cup = suction_setup(world)
     world.add_box([0.04, 0.04, 0.03], make_T(None, [0.5, 0.0, 0.03]), mass=0.3)
     world.settle(0.2)
-    # Cup centre 4 mm inside the box's +x edge: a good part of the rim hangs in the air.
+    # Cup center 4 mm inside the box's +x edge: a good part of the rim hangs in the air.
     approach(world, arm, cup.T_flange_tcp, make_T(DOWN, [0.536, 0.0, 0.062]))
     result = cup.activate(world)
     assert not result.success and result.cause == "seal"
@@ -289,7 +289,7 @@ def test_suction_loses_a_load_it_cannot_accelerate(world):
 
 # -- parallel gripper -----------------------------------------------------------------------------
 def grasp_and_lift(world: World, offset: np.ndarray, mass: float = 0.1) -> tuple[float, bool]:
-    """Grasps a 5 cm cube at ``offset`` from its centre (grasp frame y = closing direction)."""
+    """Grasps a 5 cm cube at ``offset`` from its center (grasp frame y = closing direction)."""
     arm = Arm(world)
     gripper = ParallelGripper(world, arm)
     cube = world.add_box([0.025] * 3, make_T(None, [0.5, 0.0, 0.025]), mass=mass)

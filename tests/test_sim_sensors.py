@@ -50,7 +50,7 @@ def mask_centroid(mask: np.ndarray) -> np.ndarray:
 
 
 # -- RGB-D camera: geometry -------------------------------------------------------------------
-@pytest.mark.parametrize("intrinsics", [CENTRED, OFF_CENTRE], ids=["centred", "off-centre"])
+@pytest.mark.parametrize("intrinsics", [CENTRED, OFF_CENTRE], ids=["centered", "off-center"])
 def test_plane_at_known_distance_reads_that_depth(world, intrinsics):
     world.add_box([3.0, 3.0, 0.05], make_T(t=[0, 0, -0.05]), mass=0.0)  # top face at z = 0
     capture = RGBDCamera(intrinsics, down_camera(0.8)).capture(world, np.random.default_rng(0))
@@ -58,7 +58,7 @@ def test_plane_at_known_distance_reads_that_depth(world, intrinsics):
     assert np.array_equal(capture.frame.depth, capture.depth_true)
 
 
-@pytest.mark.parametrize("intrinsics", [CENTRED, OFF_CENTRE], ids=["centred", "off-centre"])
+@pytest.mark.parametrize("intrinsics", [CENTRED, OFF_CENTRE], ids=["centered", "off-center"])
 def test_tilted_plane_depth_matches_ray_intersection_per_pixel(world, intrinsics):
     world.add_box([3.0, 3.0, 0.05], make_T(t=[0, 0, -0.05]), mass=0.0)
     T_world_camera = look_at([0.3, -0.6, 0.7], [0.05, 0.1, 0.0])
@@ -75,7 +75,7 @@ def test_tilted_plane_depth_matches_ray_intersection_per_pixel(world, intrinsics
 @given(fx=st.floats(60, 250), aspect=st.floats(0.7, 1.4), cx=st.floats(30, 90), cy=st.floats(20, 60),
        eye=st.tuples(st.floats(-0.4, 0.4), st.floats(-0.4, 0.4), st.floats(0.3, 1.2)))
 def test_any_pinhole_renders_the_depth_it_models(fx, aspect, cx, cy, eye):
-    """Property: for any K (fx != fy, principal point anywhere near the centre) and any pose
+    """Property: for any K (fx != fy, principal point anywhere near the center) and any pose
     looking at the floor, the rendered depth is the ray-plane intersection of every pixel."""
     intrinsics = CameraIntrinsics(np.array([[fx, 0, cx], [0, fx * aspect, cy], [0, 0, 1]]), 120, 80)
     with World() as world:
@@ -106,26 +106,26 @@ def test_background_beyond_far_plane_reads_zero(world):
     assert np.all(images.depth[images.instance_mask >= 0] > 0)
 
 
-@pytest.mark.parametrize("intrinsics", [CENTRED, OFF_CENTRE], ids=["centred", "off-centre"])
+@pytest.mark.parametrize("intrinsics", [CENTRED, OFF_CENTRE], ids=["centered", "off-center"])
 def test_known_points_project_to_their_masks(world, intrinsics):
     """Thin squares facing the camera: their image is a square whose centroid is the projected
-    centre, and whose covered pixels are exactly those with centres inside the projected edges."""
+    center, and whose covered pixels are exactly those with centers inside the projected edges."""
     world.add_plane()
     T_world_camera = look_at([0.25, -0.35, 0.55], [0.0, 0.0, 0.0])
     rng = np.random.default_rng(12)
     grid = np.array([[x, y, 0.1] for x in (-0.1, 0.0, 0.1) for y in (-0.06, 0.04)])
-    centres = grid + rng.uniform(-0.01, 0.01, grid.shape)  # random sub-pixel positions
+    centers = grid + rng.uniform(-0.01, 0.01, grid.shape)  # random sub-pixel positions
     half = 0.02
-    squares = [world.add_box([half, half, 0.0005], make_T(T_world_camera[:3, :3], c), mass=0.0) for c in centres]
+    squares = [world.add_box([half, half, 0.0005], make_T(T_world_camera[:3, :3], c), mass=0.0) for c in centers]
     spheres = {world.add_sphere(0.025, make_T(t=c), mass=0.0): c for c in ([-0.05, 0.14, 0.05], [0.15, 0.15, 0.1])}
     capture = RGBDCamera(intrinsics, T_world_camera).capture(world, np.random.default_rng(0))
     T_camera_world = invert(T_world_camera)
-    for body, centre in zip(squares, centres):
+    for body, center in zip(squares, centers):
         mask = capture.instance_mask == body
-        centre_uv = intrinsics.project(apply(T_camera_world, centre[None]))[0]
-        assert mask[int(round(centre_uv[1])), int(round(centre_uv[0]))]
-        assert np.all(np.abs(mask_centroid(mask) - centre_uv) <= 0.5 + 1e-6)
-        corners = apply(make_T(T_world_camera[:3, :3], centre),
+        center_uv = intrinsics.project(apply(T_camera_world, center[None]))[0]
+        assert mask[int(round(center_uv[1])), int(round(center_uv[0]))]
+        assert np.all(np.abs(mask_centroid(mask) - center_uv) <= 0.5 + 1e-6)
+        corners = apply(make_T(T_world_camera[:3, :3], center),
                         np.array([[sx * half, sy * half, 0.0] for sx in (-1, 1) for sy in (-1, 1)]))
         corners_uv = intrinsics.project(apply(T_camera_world, corners))
         rows, cols = np.nonzero(mask)
@@ -133,11 +133,11 @@ def test_known_points_project_to_their_masks(world, intrinsics):
         assert mask.sum() == pytest.approx(np.prod(hi - lo), rel=0.2)  # unoccluded
         assert lo[0] - 0.02 <= cols.min() <= lo[0] + 1 and hi[0] - 1 <= cols.max() <= hi[0] + 0.02
         assert lo[1] - 0.02 <= rows.min() <= lo[1] + 1 and hi[1] - 1 <= rows.max() <= hi[1] + 0.02
-    for body, centre in spheres.items():
+    for body, center in spheres.items():
         mask = capture.instance_mask == body
-        centre_uv = intrinsics.project(apply(T_camera_world, np.array([centre])))[0]
+        center_uv = intrinsics.project(apply(T_camera_world, np.array([center])))[0]
         assert mask.sum() > 40
-        assert np.linalg.norm(mask_centroid(mask) - centre_uv) < 0.5  # a tessellated sphere
+        assert np.linalg.norm(mask_centroid(mask) - center_uv) < 0.5  # a tessellated sphere
 
 
 def test_masks_hold_body_and_link_ids(world):
@@ -159,7 +159,7 @@ def test_masks_hold_body_and_link_ids(world):
     assert set(np.unique(bodies)) == {plane, box, linked}
     assert set(np.unique(links[bodies == linked])) == {-1, 0}
     assert np.all(links[bodies == box] == -1)
-    # The link's pixels are where the link is: around the centre of its top face.
+    # The link's pixels are where the link is: around the center of its top face.
     u, v = np.rint(CENTRED.project(apply(invert(capture.frame.T_world_camera), np.array([[0.2, 0.0, 0.06]])))[0])
     assert bodies[int(v), int(u)] == linked and links[int(v), int(u)] == 0
 
@@ -256,9 +256,9 @@ def test_camera_on_a_link_follows_it(world):
     assert np.allclose(second.frame.T_world_camera, compose(link_frame_pose(world, arm, 0), T_link_camera))
     assert np.allclose(second.frame.T_world_camera, compose(make_T(tilt, [0.1, -0.2, 0.3]),
                                                             make_T(t=[0.2, 0.0, 0.1]), T_link_camera))
-    centre_ray = second.frame.T_world_camera[:3, :3] @ np.array([0.0, 0.0, 1.0])
-    centre_depth = -second.frame.T_world_camera[2, 3] / centre_ray[2]
-    assert second.frame.depth[60, 80] == pytest.approx(centre_depth, abs=0.01)
+    center_ray = second.frame.T_world_camera[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    center_depth = -second.frame.T_world_camera[2, 3] / center_ray[2]
+    assert second.frame.depth[60, 80] == pytest.approx(center_depth, abs=0.01)
     camera.detach()
     world.set_pose(arm, make_T(t=[0, 0, 0.5]))
     assert np.allclose(camera.capture(world, rng, segmentation=False).frame.T_world_camera,
@@ -445,8 +445,8 @@ def test_laser_range_noise_is_along_the_beam(world):
 def rays_scene(world: World) -> tuple[ExactRays, int, int, list[int]]:
     """A floor, a static box and three cylinders at odd poses, cast on by :class:`ExactRays`."""
     floor = world.add_plane()
-    centre, half = np.array([0.15, 0.0, 0.04]), np.array([0.04, 0.06, 0.04])
-    box = world.add_box(half, make_T(t=centre), mass=0.0)
+    center, half = np.array([0.15, 0.0, 0.04]), np.array([0.04, 0.06, 0.04])
+    box = world.add_box(half, make_T(t=center), mass=0.0)
     cylinders = []
     for k, (axis, angle) in enumerate((([1, 0, 0], 0.0), ([1, 0, 0], np.pi / 2), ([1, 1, 0], 0.7))):
         body = world.add_cylinder(0.006, 0.015, make_T(rotation_from_axis_angle(np.array(axis) / np.linalg.norm(axis),
@@ -454,7 +454,7 @@ def rays_scene(world: World) -> tuple[ExactRays, int, int, list[int]]:
                                   mass=0.0)
         p.setCollisionFilterGroupMask(body, -1, EXACT_GROUP, -1, physicsClientId=world.client)
         cylinders.append(body)
-    return ExactRays(world, cylinders, floor, [(box, centre, half)]), floor, box, cylinders
+    return ExactRays(world, cylinders, floor, [(box, center, half)]), floor, box, cylinders
 
 
 def cylinder_surface_error(world: World, cylinders: list[int], body_ids: np.ndarray,

@@ -60,8 +60,8 @@ def render_cube(edge: float, xy: tuple[float, float], yaw: float, seed: int) -> 
     return CubeScene(capture.frame.left, capture.frame.right, capture.disparity_true(), detection, centroid, edge)
 
 
-# Near the image centre, and off to one side at another yaw, where two side faces show.
-POSES = {"centre": (0.040, (0.01, 0.005), 0.3, 1), "side": (0.045, (0.06, -0.04), 1.1, 2)}
+# Near the image center, and off to one side at another yaw, where two side faces show.
+POSES = {"center": (0.040, (0.01, 0.005), 0.3, 1), "side": (0.045, (0.06, -0.04), 1.1, 2)}
 
 
 @functools.cache
@@ -75,8 +75,8 @@ def scene(request) -> CubeScene:
 
 
 @pytest.fixture
-def centre_scene() -> CubeScene:
-    return posed_scene("centre")
+def center_scene() -> CubeScene:
+    return posed_scene("center")
 
 
 def error_mm(position: np.ndarray, truth: np.ndarray) -> float:
@@ -94,20 +94,20 @@ def test_dense_centroid_within_1p5_mm(scene):
     assert set(result.times_ms) == {"grey", "disparity", "cube"}
 
 
-def test_dense_centroid_from_box_alone_and_known_edge(centre_scene):
-    box_only = dataclasses.replace(centre_scene.detection, mask=None)
-    result = locate(centre_scene.left, centre_scene.right, INTRINSICS, BASELINE, box_only)
-    assert error_mm(result.position, centre_scene.centroid_camera) < 1.5  # the belt in the box is peeled off
-    known = LocateConfig(cube=CubeConfig(known_edge=centre_scene.edge))
-    result = locate(centre_scene.left, centre_scene.right, INTRINSICS, BASELINE, centre_scene.detection, config=known)
-    assert result.detail.edge == centre_scene.edge
-    assert error_mm(result.position, centre_scene.centroid_camera) < 1.5
+def test_dense_centroid_from_box_alone_and_known_edge(center_scene):
+    box_only = dataclasses.replace(center_scene.detection, mask=None)
+    result = locate(center_scene.left, center_scene.right, INTRINSICS, BASELINE, box_only)
+    assert error_mm(result.position, center_scene.centroid_camera) < 1.5  # the belt in the box is peeled off
+    known = LocateConfig(cube=CubeConfig(known_edge=center_scene.edge))
+    result = locate(center_scene.left, center_scene.right, INTRINSICS, BASELINE, center_scene.detection, config=known)
+    assert result.detail.edge == center_scene.edge
+    assert error_mm(result.position, center_scene.centroid_camera) < 1.5
 
 
-def test_region_disparity_matches_the_true_disparity(centre_scene):
-    box = centre_scene.detection.box
-    truth = centre_scene.disparity_true
-    region = region_disparity(to_grey(centre_scene.left), to_grey(centre_scene.right), box,
+def test_region_disparity_matches_the_true_disparity(center_scene):
+    box = center_scene.detection.box
+    truth = center_scene.disparity_true
+    region = region_disparity(to_grey(center_scene.left), to_grey(center_scene.right), box,
                               (FOCAL * BASELINE / 0.75, FOCAL * BASELINE / 0.38))
     h, w = region.disparity.shape
     assert (region.x0, region.y0, w, h) == (int(box[0]), int(box[1]), int(box[2] - box[0]), int(box[3] - box[1]))
@@ -118,9 +118,9 @@ def test_region_disparity_matches_the_true_disparity(centre_scene):
     assert np.median(error) < 0.25 and np.mean(error > 1.0) < 0.02
 
 
-def test_paper_methods_see_the_surface_not_the_centroid(centre_scene):
+def test_paper_methods_see_the_surface_not_the_centroid(center_scene):
     """Algorithm 1 and 2 average the visible surface: up to half an edge in front of the centroid."""
-    s = centre_scene
+    s = center_scene
     feature = locate(s.left, s.right, INTRINSICS, BASELINE, s.detection, "feature")
     assert feature.reason is None and feature.detail.matches >= 50
     assert error_mm(feature.position, s.centroid_camera) < 20.0  # measured 6-15 mm at 1024, 14-20 at 2048
@@ -147,11 +147,11 @@ def test_no_texture_gives_a_reason_not_a_position():
         assert result.position is None and result.reason
 
 
-def test_unknown_method_and_mismatched_images_are_rejected(centre_scene):
+def test_unknown_method_and_mismatched_images_are_rejected(center_scene):
     with pytest.raises(ValueError, match="dense"):
         get_locator("sgbm")
     with pytest.raises(ValueError, match="right"):
-        locate(centre_scene.left, centre_scene.right[:-1], INTRINSICS, BASELINE, centre_scene.detection)
+        locate(center_scene.left, center_scene.right[:-1], INTRINSICS, BASELINE, center_scene.detection)
 
 
 def test_disparity_plane_maps_to_the_camera_plane():
@@ -212,8 +212,8 @@ def test_garbled_pfm_is_an_input_error(tmp_path, content, problem):
 
 
 # -- the conveyor-stereo pipeline ------------------------------------------------------------------
-def test_pipeline_takes_a_stereo_frame_and_reads_the_cubes_class(tmp_path, centre_scene):
-    s = centre_scene
+def test_pipeline_takes_a_stereo_frame_and_reads_the_cubes_class(tmp_path, center_scene):
+    s = center_scene
     calibration = StereoCalibration.from_json(ideal_calibration(tmp_path / "calib.json"))
     cube_color = mean_color(s.left[s.detection.mask][None])
     palette = {"cube": tuple(cube_color / 255.0), "other": (0.1, 0.1, 0.9)}
@@ -246,9 +246,9 @@ def run_cli(argv: list[str]) -> int:
 
 
 @pytest.fixture
-def pair_files(tmp_path, centre_scene):
+def pair_files(tmp_path, center_scene):
     paths = [tmp_path / "000.png", tmp_path / "000_right.png"]
-    for path, image in zip(paths, (centre_scene.left, centre_scene.right)):
+    for path, image in zip(paths, (center_scene.left, center_scene.right)):
         cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     return paths
 
@@ -266,20 +266,20 @@ def ideal_calibration(path: Path) -> Path:
     return path
 
 
-def test_cli_disparity_without_calibration(tmp_path, pair_files, centre_scene):
+def test_cli_disparity_without_calibration(tmp_path, pair_files, center_scene):
     out = tmp_path / "disp.pfm"
     assert run_cli(["stereo", "disparity", "--left", str(pair_files[0]), "--right", str(pair_files[1]),
                     "--max-disparity", "200", "--out", str(out)]) == 0
     disparity = read_pfm(out)
-    mask = centre_scene.detection.mask & np.isfinite(disparity)
-    assert mask.sum() > 0.8 * centre_scene.detection.mask.sum()
-    assert np.median(np.abs(disparity - centre_scene.disparity_true)[mask]) < 0.2
+    mask = center_scene.detection.mask & np.isfinite(disparity)
+    assert mask.sum() > 0.8 * center_scene.detection.mask.sum()
+    assert np.median(np.abs(disparity - center_scene.disparity_true)[mask]) < 0.2
 
 
-def test_cli_locate_with_ideal_calibration(tmp_path, pair_files, centre_scene):
-    cv2.imwrite(str(tmp_path / "mask.png"), centre_scene.detection.mask.astype(np.uint8) * 255)
+def test_cli_locate_with_ideal_calibration(tmp_path, pair_files, center_scene):
+    cv2.imwrite(str(tmp_path / "mask.png"), center_scene.detection.mask.astype(np.uint8) * 255)
     dets = tmp_path / "dets.json"
-    inside = {"label": "cube", "box": centre_scene.detection.box.tolist(), "mask": "mask.png"}
+    inside = {"label": "cube", "box": center_scene.detection.box.tolist(), "mask": "mask.png"}
     dets.write_text(json.dumps({"000": [inside, {"label": "cube", "box": [2000, 2000, 2100, 2100]}]}))
     out = tmp_path / "pos.json"
     assert run_cli(["stereo", "locate", "--left", str(pair_files[0]), "--right", str(pair_files[1]),
@@ -287,7 +287,7 @@ def test_cli_locate_with_ideal_calibration(tmp_path, pair_files, centre_scene):
                     "--out", str(out)]) == 0
     found, outside = json.loads(out.read_text())["objects"]
     assert found["method"] == "dense" and found["reason"] is None
-    assert error_mm(np.array(found["position"]), centre_scene.centroid_camera) < 1.5
+    assert error_mm(np.array(found["position"]), center_scene.centroid_camera) < 1.5
     assert outside["position"] is None and outside["reason"]
 
 

@@ -18,13 +18,13 @@ from manipercept.bench.timing import time_interleaved
 from manipercept.sim.pellet_heap import PelletHeap, pellet_heap
 
 
-def score_poses(heap: PelletHeap, centres: np.ndarray, axes: np.ndarray, min_visible: float = 0.4,
+def score_poses(heap: PelletHeap, centers: np.ndarray, axes: np.ndarray, min_visible: float = 0.4,
                 max_distance: float = 0.002, max_angle_deg: float = 5.0) -> dict:
-    """Matches each well-visible truth pellet to the nearest estimated centre.
+    """Matches each well-visible truth pellet to the nearest estimated center.
 
     Args:
         heap: the truth.
-        centres: (K, 3) estimated pellet centres, world.
+        centers: (K, 3) estimated pellet centers, world.
         axes: (K, 3) estimated axes (sign ignored).
         min_visible: pellets with a smaller visible fraction are not scored (the paper: 40 %).
         max_distance: metres, and max_angle_deg: degrees, of a pose that counts as found.
@@ -34,10 +34,10 @@ def score_poses(heap: PelletHeap, centres: np.ndarray, axes: np.ndarray, min_vis
          and "axis_deg": (V,) errors to the nearest estimate}.
     """
     visible = np.flatnonzero(heap.visible_fraction >= min_visible)
-    if len(centres) == 0:
+    if len(centers) == 0:
         return {"visible": len(visible), "found": 0.0, "position_mm": np.full(len(visible), np.inf),
                 "axis_deg": np.full(len(visible), 90.0)}
-    distance, nearest = cKDTree(np.asarray(centres).reshape(-1, 3)).query(heap.centres[visible])
+    distance, nearest = cKDTree(np.asarray(centers).reshape(-1, 3)).query(heap.centers[visible])
     cosine = np.abs((np.asarray(axes).reshape(-1, 3)[nearest] * heap.axes[visible]).sum(axis=1))
     angle = np.degrees(np.arccos(np.clip(cosine, 0.0, 1.0)))
     found = (distance < max_distance) & (angle < max_angle_deg)
@@ -63,7 +63,7 @@ def bench_pellet_bin(repeats: int) -> dict:
 
     def ours() -> tuple[np.ndarray, np.ndarray]:
         pellets = pipeline.process(RangeScan(heap.points_world, np.eye(4))).pellets
-        return np.array([p.centre for p in pellets]), np.array([p.axis for p in pellets])
+        return np.array([p.center for p in pellets]), np.array([p.axis for p in pellets])
 
     def baseline() -> tuple[np.ndarray, np.ndarray]:
         points = heap.points_world[crop_to_bin(heap.points_world, config.bin_geometry, config.wall_margin,
@@ -73,21 +73,21 @@ def bench_pellet_bin(repeats: int) -> dict:
         cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(config.growing.normal_neighbours))
         labels = np.asarray(cloud.cluster_dbscan(eps=1.5 * config.voxel_size, min_points=10))
         points = np.asarray(cloud.points)
-        centres, axes = [], []
+        centers, axes = [], []
         for label in range(labels.max() + 1):
             cluster = points[labels == label]
-            centre = cluster.mean(axis=0)
-            _, vectors = np.linalg.eigh(np.cov((cluster - centre).T))
-            centres.append(centre)
+            center = cluster.mean(axis=0)
+            _, vectors = np.linalg.eigh(np.cov((cluster - center).T))
+            centers.append(center)
             axes.append(vectors[:, 2])
-        return np.array(centres), np.array(axes)
+        return np.array(centers), np.array(axes)
 
     result = time_interleaved(ours, baseline, repeats)
     result["accuracy"] = {}
     for name, run in (("ours", ours), ("baseline", baseline)):
-        centres, axes = run()
-        score = score_poses(heap, centres, axes)
-        result["accuracy"][name] = {"found": score["found"], "estimates": len(centres),
+        centers, axes = run()
+        score = score_poses(heap, centers, axes)
+        result["accuracy"][name] = {"found": score["found"], "estimates": len(centers),
                                     "median_position_mm": float(np.median(score["position_mm"])),
                                     "median_axis_deg": float(np.median(score["axis_deg"]))}
     result["visible_pellets"] = score["visible"]

@@ -75,8 +75,8 @@ def _cube_pair():
     from manipercept.sim.textures import textured_cube_on_belt
     from manipercept.sim.world import World
 
-    centre = (RESOLUTION - 1) / 2.0
-    intrinsics = CameraIntrinsics(np.array([[FOCAL_2048, 0, centre], [0, FOCAL_2048, centre], [0, 0, 1.0]]),
+    center = (RESOLUTION - 1) / 2.0
+    intrinsics = CameraIntrinsics(np.array([[FOCAL_2048, 0, center], [0, FOCAL_2048, center], [0, 0, 1.0]]),
                                   RESOLUTION, RESOLUTION)
     with World(seed=0) as world:
         _, cube = textured_cube_on_belt(world, np.random.default_rng(0), 0.04, (0.02, 0.01), yaw=0.4)

@@ -143,7 +143,7 @@ class StereoCalibration:
 
     @property
     def baseline(self) -> float:
-        """Distance between the two optical centres, metres."""
+        """Distance between the two optical centers, metres."""
         return float(np.linalg.norm(self.T))
 
     @property
@@ -381,13 +381,13 @@ def _align_corner_order(corners: np.ndarray, reference: np.ndarray, board: Board
     A board that maps onto itself under a half turn (both square counts odd or both even) or a
     quarter turn (square) lets the detector start its numbering at a different corner in each
     image. The two views of a near-parallel rig differ by little more than a shift, so of the
-    numberings the board allows, the one whose centred corners lie closest to the reference's
+    numberings the board allows, the one whose centered corners lie closest to the reference's
     is the true one.
     """
     cols, rows = board.inner_corners
     grid = np.arange(cols * rows).reshape(rows, cols)
     turns = (0, 1, 2, 3) if cols == rows else (0, 2)
-    centred_reference = reference - reference.mean(axis=0)
+    centered_reference = reference - reference.mean(axis=0)
     candidates = [corners[np.rot90(grid, k).ravel()] for k in turns]
-    residuals = [np.abs(c - c.mean(axis=0) - centred_reference).sum() for c in candidates]
+    residuals = [np.abs(c - c.mean(axis=0) - centered_reference).sum() for c in candidates]
     return candidates[int(np.argmin(residuals))]

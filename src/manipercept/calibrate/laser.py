@@ -130,11 +130,11 @@ def profile_features(profile: np.ndarray, plane_tolerance_m: float = 1e-3) -> tu
     for _ in range(2):  # refit on the inliers, then take the inliers of the refit
         if np.count_nonzero(keep) < 2 * MIN_TOP_RUN:
             return empty, empty
-        centre, normal = _fit_line(xz[keep])
-        keep = np.abs((xz - centre) @ normal) < plane_tolerance_m
+        center, normal = _fit_line(xz[keep])
+        keep = np.abs((xz - center) @ normal) < plane_tolerance_m
     if np.count_nonzero(keep) < 2 * MIN_TOP_RUN:
         return empty, empty
-    centre, normal = _fit_line(xz[keep])
+    center, normal = _fit_line(xz[keep])
     top = np.zeros(len(profile), dtype=bool)
     top[valid[keep]] = True
 
@@ -152,7 +152,7 @@ def profile_features(profile: np.ndarray, plane_tolerance_m: float = 1e-3) -> tu
             continue
         beams = intercept + slope * np.array([b - 1, b])
         directions = np.column_stack([np.sin(beams), np.cos(beams)])
-        on_line = directions * ((centre @ normal) / (directions @ normal))[:, None]
+        on_line = directions * ((center @ normal) / (directions @ normal))[:, None]
         crossings.append(on_line.mean(axis=0))
     return _from_profile_plane(xz[keep]), _from_profile_plane(np.array(crossings).reshape(-1, 2))
 
@@ -295,9 +295,9 @@ def _front_line_inliers(xz: np.ndarray, tolerance: float, max_samples: int = 48)
 
 def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total least-squares line of (N, 2) points: a point on it and its unit normal."""
-    centre = points.mean(axis=0)
-    normal = np.linalg.svd(points - centre, full_matrices=False)[2][1]
-    return centre, normal
+    center = points.mean(axis=0)
+    normal = np.linalg.svd(points - center, full_matrices=False)[2][1]
+    return center, normal
 
 
 def _from_profile_plane(xz: np.ndarray) -> np.ndarray:

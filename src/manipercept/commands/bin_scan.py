@@ -28,7 +28,7 @@ Output ``--out POSES.json``, pellets in the pipeline's order::
      "pick_order": [i, ...],
      "patches": n, "points_used": n, "timings_ms": {stage: ms}, "config": {...}, "policy": {...}}
 
-``position`` is the pellet's centre, ``pick_point`` where the suction cup lands, and
+``position`` is the pellet's center, ``pick_point`` where the suction cup lands, and
 ``adjusted_normal`` the approach direction to use (re-routed away from a wall if needed).
 ``skip`` is why the pick policy (``manipulation/pick_policy.py``, its default thresholds in
 ``policy``) would not pick the pellet from this scan, null if it would; ``pick_order`` lists
@@ -89,7 +89,7 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     result = PelletBinPipeline(config).process(RangeScan(points, np.eye(4)), image)  # the cloud is in the world frame
     policy = PickPolicy(pellet_radius=args.radius)
     candidates = list(policy.candidates(result))
-    pellets = [{"position": p.centre, "axis": p.axis, "approach_normal": p.approach_normal,
+    pellets = [{"position": p.center, "axis": p.axis, "approach_normal": p.approach_normal,
                 "pick_point": p.surface_point, "surface": p.surface, "status": p.status,
                 "confidence": round(p.confidence, 4), "graspable": graspable, "approachable": a.approachable,
                 "adjusted_normal": a.adjusted_normal, "reason": a.reason, "skip": candidate.skip}

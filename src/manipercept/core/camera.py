@@ -1,7 +1,7 @@
 """Pinhole camera with OpenCV distortion; depth image to organized point map and cloud.
 
 Camera axes are OpenCV's: x right, y down, z forward. Pixel (u, v) = (column, row), with
-integer coordinates at pixel centres.
+integer coordinates at pixel centers.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ class CameraIntrinsics:
 
     @classmethod
     def from_fov(cls, width: int, height: int, fov_y_rad: float) -> CameraIntrinsics:
-        """Square pixels, principal point at the image centre, vertical field of view."""
+        """Square pixels, principal point at the image center, vertical field of view."""
         f = height / (2.0 * np.tan(fov_y_rad / 2.0))
         K = np.array([[f, 0, (width - 1) / 2.0], [0, f, (height - 1) / 2.0], [0, 0, 1]])
         return cls(K, width, height)
@@ -86,7 +86,7 @@ class CameraIntrinsics:
         """(N, 3) rays (x/z, y/z, 1) through the pixels, with distortion removed."""
         pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
         if self.has_distortion:
-            # undistortPoints stops after 5 iterations, too few far from the centre of wide lenses.
+            # undistortPoints stops after 5 iterations, too few far from the center of wide lenses.
             xy = cv2.undistortPoints(pixels.reshape(-1, 1, 2), self.K, self.distortion,
                                      criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
         else:
@@ -98,7 +98,7 @@ class CameraIntrinsics:
         K = self.K.copy()
         K[0, 0] *= factor
         K[1, 1] *= factor
-        # Pixel centres: u' + 0.5 = factor * (u + 0.5).
+        # Pixel centers: u' + 0.5 = factor * (u + 0.5).
         K[0, 2] = factor * (K[0, 2] + 0.5) - 0.5
         K[1, 2] = factor * (K[1, 2] + 0.5) - 0.5
         return CameraIntrinsics(K, round(self.width * factor), round(self.height * factor), self.distortion)

@@ -98,7 +98,7 @@ class Detection:
 
 @dataclass(frozen=True)
 class OrientedBox:
-    """Box with centre, full side lengths and rotation (columns = box axes) in some frame."""
+    """Box with center, full side lengths and rotation (columns = box axes) in some frame."""
 
     center: np.ndarray
     extent: np.ndarray

@@ -144,7 +144,7 @@ class OracleDetector:
         mask = None
         if self.config.masks:
             mask = np.zeros((height, width), dtype=np.uint8)
-            centre = (int(x0 + box_w / 2), int(y0 + box_h / 2))
-            cv2.ellipse(mask, centre, (int(box_w / 2), int(box_h / 2)), 0, 0, 360, 1, -1)
+            center = (int(x0 + box_w / 2), int(y0 + box_h / 2))
+            cv2.ellipse(mask, center, (int(box_w / 2), int(box_h / 2)), 0, 0, 360, 1, -1)
             mask = mask.astype(bool)
         return Detection(box, str(self.rng.choice(known_labels)), self._score(self.config.score_false), mask)

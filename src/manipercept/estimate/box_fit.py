@@ -2,7 +2,7 @@
 
 The minimal oriented box of a box's visible surface is ambiguous: the hull of two visible
 faces (top and front) is a right-triangle prism, and a box tilted onto its hypotenuse has the
-same volume as the true one, so the minimal box often comes out tilted with its centre
+same volume as the true one, so the minimal box often comes out tilted with its center
 several centimetres off (seed 000's centroids are 40-60 mm off in z). An object lying on a
 table or riding on rails is upright: with gravity known from the robot's kinematics, one
 axis is vertical, the yaw is the minimal-area rectangle of the points seen from above

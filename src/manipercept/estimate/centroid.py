@@ -3,7 +3,7 @@
 Methods (``part_estimator``):
 
 - "mean": the point mean, with the minimal oriented box;
-- "obb": the centre of the minimal oriented box (seed 000's);
+- "obb": the center of the minimal oriented box (seed 000's);
 - "shape": a fit of the part's shape: a cylinder's axis (rods, bearings; estimate/cylinder.py),
   a box upright on its support when gravity is known (estimate/box_fit.py), else the minimal box.
 
@@ -42,7 +42,7 @@ class PartEstimator(Protocol):
             label: the part's class.
             points: (N, 3) the part's points in ``frame_id`` coordinates.
             frame_id: the frame of the points and of the estimate.
-            viewpoint: (3,) camera centre in that frame (None: its origin, a camera frame).
+            viewpoint: (3,) camera center in that frame (None: its origin, a camera frame).
             up: (3,) the vertical in that frame, when gravity is known (None: unknown).
         """
         ...

@@ -46,7 +46,7 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
 
     Args:
         points: (N, 3) points of one cylinder, N >= 3.
-        viewpoint: (3,) camera centre in the points' frame (origin for camera-frame points).
+        viewpoint: (3,) camera center in the points' frame (origin for camera-frame points).
         iterations: Gauss-Newton steps of the surface fit after the moment estimate (0 = none).
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
@@ -105,13 +105,13 @@ def _moment_estimate(points: np.ndarray, viewpoint: np.ndarray):
 
 
 @numba.njit(cache=True)
-def _refine(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, radius: float, iterations: int):
+def _refine(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: float, iterations: int):
     """Gauss-Newton on r_i = |(p_i - c) x a| - radius over (tilt of a: 2, shift of c: 2, radius: 1).
 
     Analytic Jacobian, normal equations (5 x 5); numba because this runs for every rod and
     bearing of every frame (0.05 ms here against 1.7 ms for the same steps in numpy).
     """
-    c = centre.copy()
+    c = center.copy()
     a = axis.copy()
     n = len(points)
     residual = np.empty(n)

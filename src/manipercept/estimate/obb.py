@@ -111,24 +111,24 @@ def minimal_obb(points: np.ndarray) -> OrientedBox:
     minimal rectangle in its PCA plane and zero thickness.
     """
     points = np.asarray(points, dtype=np.float64)
-    centre = points.mean(axis=0)
-    _, singular, pca_axes = np.linalg.svd(points - centre, full_matrices=False)
+    center = points.mean(axis=0)
+    _, singular, pca_axes = np.linalg.svd(points - center, full_matrices=False)
     if len(points) < 4 or singular[2] < FLAT_RATIO * singular[0]:
-        return _flat_obb(points - centre, pca_axes, centre)
+        return _flat_obb(points - center, pca_axes, center)
     try:
-        hull = ConvexHull(points - centre)
+        hull = ConvexHull(points - center)
     except QhullError:
-        return _flat_obb(points - centre, pca_axes, centre)
+        return _flat_obb(points - center, pca_axes, center)
     vertices = hull.points[hull.vertices]
     axes, lo, hi = _min_box_on_facets(np.ascontiguousarray(vertices), np.ascontiguousarray(hull.equations[:, :3]))
-    return OrientedBox(centre + axes @ ((lo + hi) / 2), hi - lo, axes)
+    return OrientedBox(center + axes @ ((lo + hi) / 2), hi - lo, axes)
 
 
-def _flat_obb(centred: np.ndarray, pca_axes: np.ndarray, centre: np.ndarray) -> OrientedBox:
+def _flat_obb(centered: np.ndarray, pca_axes: np.ndarray, center: np.ndarray) -> OrientedBox:
     normal = np.cross(pca_axes[0], pca_axes[1])
     u = pca_axes[0]
     v = np.cross(normal, u)
-    a, b, c = centred @ u, centred @ v, centred @ normal
+    a, b, c = centered @ u, centered @ v, centered @ normal
     axes, lo, hi = np.column_stack([u, v, normal]), np.zeros(3), np.zeros(3)
     hull = _hull_2d(a, b)
     best = np.inf
@@ -143,4 +143,4 @@ def _flat_obb(centred: np.ndarray, pca_axes: np.ndarray, centre: np.ndarray) -> 
             best = area
             axes = np.column_stack([d[0] * u + d[1] * v, -d[1] * u + d[0] * v, normal])
             lo, hi = np.array([p.min(), q.min(), c.min()]), np.array([p.max(), q.max(), c.max()])
-    return OrientedBox(centre + axes @ ((lo + hi) / 2), hi - lo, axes)
+    return OrientedBox(center + axes @ ((lo + hi) / 2), hi - lo, axes)

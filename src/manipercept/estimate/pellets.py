@@ -15,17 +15,17 @@ What we add to make it accurate, and why:
   at the same scale (~0.004). Regressing the normals' tangential part on position over the
   whole patch gives the shape operator S; H = trace(S) / 2 is 0 on a top and 1 / (2 r) =
   83 m^-1 on a side, and the patch's hundreds of points average the noise away.
-- The surface centroid lies on the surface, not at the pellet's centre, and a partly hidden
+- The surface centroid lies on the surface, not at the pellet's center, and a partly hidden
   face shifts it. Tops: the least-squares plane, the patch grown back onto that plane over
   the rim band that region growing leaves out (its normals mix top and side), and a circle
   of the known radius fitted to the convex hull of the face; hull vertices on an occluder's
-  chord lie inside the circle and are dropped. The centre is half a nominal height below.
+  chord lie inside the circle and are dropped. The center is half a nominal height below.
   Sides: a Gauss-Newton cylinder fit (axis direction and position, radius with a prior of
-  the known radius) started from the paper's axis and approach normal; the centre lies on
+  the known radius) started from the paper's axis and approach normal; the center lies on
   the axis, halfway between the ends, and an end hidden under a higher surface is replaced
   by the visible end minus the nominal height.
 - Both faces of a tilted pellet become patches; :func:`suppress_duplicates` keeps the more
-  confident estimate of centres closer than a radius.
+  confident estimate of centers closer than a radius.
 
 Directions: ``approach_normal`` points out of the surface toward the sensor (``toward``);
 ``axis`` is the pellet's axis, turned the same way. Confidence is a heuristic score, not
@@ -104,9 +104,9 @@ class PelletEstimate:
     """One pellet, world frame.
 
     Attributes:
-        centre: (3,) the pellet's centre (on its axis, halfway between the faces), metres.
+        center: (3,) the pellet's center (on its axis, halfway between the faces), metres.
         surface_point: (3,) the pick point on the visible surface, metres: a qualified top's
-            fitted circle centre, else the patch's centroid on the fitted surface.
+            fitted circle center, else the patch's centroid on the fitted surface.
         axis: (3,) unit pellet axis, pointing toward the sensor's side.
         approach_normal: (3,) unit surface normal at ``surface_point``, out of the surface
             toward the sensor.
@@ -117,7 +117,7 @@ class PelletEstimate:
         num_points: points of the patch.
     """
 
-    centre: np.ndarray
+    center: np.ndarray
     surface_point: np.ndarray
     axis: np.ndarray
     approach_normal: np.ndarray
@@ -202,16 +202,16 @@ def _patch_moments(points: np.ndarray, normals: np.ndarray, patches: list[np.nda
 
 
 def suppress_duplicates(estimates: list[PelletEstimate], min_distance: float) -> list[PelletEstimate]:
-    """Keeps the most confident of estimates whose centres lie closer than ``min_distance``.
+    """Keeps the most confident of estimates whose centers lie closer than ``min_distance``.
 
-    The top and the side of one pellet give two patches and two estimates of one centre.
+    The top and the side of one pellet give two patches and two estimates of one center.
     Returns the kept estimates, most confident first.
     """
     ranked = sorted(estimates, key=lambda e: -e.confidence)
     if not ranked:
         return []
-    centres = np.array([e.centre for e in ranked])
-    close = np.linalg.norm(centres[:, None] - centres[None], axis=2) < min_distance
+    centers = np.array([e.center for e in ranked])
+    close = np.linalg.norm(centers[:, None] - centers[None], axis=2) < min_distance
     kept = np.zeros(len(ranked), dtype=bool)
     for i in range(len(ranked)):  # greedy in rank order: a few hundred estimates at most
         kept[i] = not (close[i, :i] & kept[:i]).any()
@@ -254,20 +254,20 @@ def _top_estimate(patch: np.ndarray, scene: _Scene, centroid: np.ndarray, vector
     residual = (face_points - centroid) @ normal
     in_plane = vectors[:, 1:][:, ::-1]  # (3, 2): largest direction first
     coords = (face_points - centroid) @ in_plane
-    centre_2d = _face_circle(coords, pellet.radius)
-    top_centre = centroid + in_plane @ centre_2d
+    center_2d = _face_circle(coords, pellet.radius)
+    top_center = centroid + in_plane @ center_2d
     extent = np.ptp(coords, axis=0)
     diameter = 2.0 * pellet.radius
     status = _status(extent[0] > diameter * (1 + config.size_tolerance),
                      extent[1] < diameter * config.occluded_fraction)
     if status == "merged":  # a circle over two faces means nothing: keep the centroid
-        top_centre = centroid
+        top_center = centroid
     confidence = _confidence(extent, np.array([diameter, diameter]), float(np.sqrt(np.mean(residual ** 2))),
                              float(normal @ scene.toward), status)
-    # The cup seals with the most margin on the face's centre; on a face seen only in part
+    # The cup seals with the most margin on the face's center; on a face seen only in part
     # (occluded), the centroid keeps it on what was seen.
-    pick_point = top_centre if status == "qualified" else centroid
-    return PelletEstimate(top_centre - 0.5 * pellet.height_mid * normal, pick_point, normal, normal, "flat",
+    pick_point = top_center if status == "qualified" else centroid
+    return PelletEstimate(top_center - 0.5 * pellet.height_mid * normal, pick_point, normal, normal, "flat",
                           status, confidence, extent, len(face))
 
 
@@ -289,9 +289,9 @@ def _grow_onto_surface(patch: np.ndarray, scene: _Scene, off_surface, tolerance:
 
 
 def _face_circle(coords: np.ndarray, radius: float) -> np.ndarray:
-    """Centre (2,) of the known-radius circle through the face's convex hull.
+    """Center (2,) of the known-radius circle through the face's convex hull.
 
-    Hull vertices on the rim lie at the radius from the centre; those on the chord an
+    Hull vertices on the rim lie at the radius from the center; those on the chord an
     occluder cuts lie inside, those on a touching neighbour's face outside: after the first
     fits, vertices off the circle by more than 0.7 mm are dropped.
     """
@@ -300,8 +300,8 @@ def _face_circle(coords: np.ndarray, radius: float) -> np.ndarray:
         vertices = np.ascontiguousarray(coords[ConvexHull(coords).vertices])
     except QhullError:  # a degenerate face (a line of points): its mean is all there is
         return start
-    centre = _fit_circle(vertices, start, radius, 0.0007)
-    return centre if np.linalg.norm(centre - start) < radius else start
+    center = _fit_circle(vertices, start, radius, 0.0007)
+    return center if np.linalg.norm(center - start) < radius else start
 
 
 @numba.njit(cache=True)
@@ -386,8 +386,8 @@ def _side_estimate(patch: np.ndarray, scene: _Scene, axis: np.ndarray, approach:
                      or extent[1] < 2 * pellet.radius * config.occluded_fraction)
     confidence = _confidence(extent, np.array([pellet.height_mid, 2 * pellet.radius]), rms,
                              float(approach @ scene.toward), status)
-    centre = on_axis + 0.5 * (t_low + t_high) * axis
-    return PelletEstimate(centre, surface_point, axis, approach, "cylindrical", status, confidence, extent, len(grown))
+    center = on_axis + 0.5 * (t_low + t_high) * axis
+    return PelletEstimate(center, surface_point, axis, approach, "cylindrical", status, confidence, extent, len(grown))
 
 
 def _paper_axes_and_normals(patches: list[np.ndarray], scene: _Scene,
@@ -441,7 +441,7 @@ def _confidence(extent: np.ndarray, expected: np.ndarray, rms: float, facing: fl
 
     ``facing`` is the cosine between the face's normal and the view: the scanner samples a
     face tilted by theta cos(theta) times as densely across its tilt, so a steep face's
-    edges, where its centre is found, are known that much more coarsely.
+    edges, where its center is found, are known that much more coarsely.
     """
     coverage = float(np.clip(np.prod(np.minimum(extent / expected, 1.0)), 0.0, 1.0))
     quality = 1.0 / (1.0 + (rms / FIT_RMS_SCALE) ** 2)
@@ -449,7 +449,7 @@ def _confidence(extent: np.ndarray, expected: np.ndarray, rms: float, facing: fl
 
 
 @numba.njit(cache=True)
-def _fit_side(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, prior_radius: float, prior_sigma: float,
+def _fit_side(points: np.ndarray, center: np.ndarray, axis: np.ndarray, prior_radius: float, prior_sigma: float,
               iterations: int):
     """Gauss-Newton on r_i = |(p_i - c) x a| - radius, with a prior on the radius.
 
@@ -463,7 +463,7 @@ def _fit_side(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, prior_ra
     Returns:
         A point on the axis (3,), the unit axis (3,), the radius and the inliers' RMS.
     """
-    c = centre.copy()
+    c = center.copy()
     a = axis.copy()
     radius = prior_radius
     n = len(points)
@@ -492,7 +492,7 @@ class ImageRefineConfig:
     roi_margin: the ROI is the patch's projection grown by this share of the projected radius.
     canny_high: upper Canny threshold of the circle search (HoughCircles' param1).
     circle_votes: accumulator votes a circle needs, as a share of its circumference in pixels.
-    agreement: the image's centre must lie within this share of the radius of the 3-D one.
+    agreement: the image's center must lie within this share of the radius of the 3-D one.
     edge_share: edges across a side must reach this share of the profile's strongest edge.
     """
 
@@ -511,9 +511,9 @@ def refine_with_image(estimate: PelletEstimate, patch_points_world: np.ndarray, 
 
     The patch projected into the image masks a ROI; its histogram is equalised (a black
     pellet's few grey levels spread over the full range, whatever the lighting). A top's
-    circle (HoughCircles, radius from the known one at the patch's depth) gives its centre,
+    circle (HoughCircles, radius from the known one at the patch's depth) gives its center,
     back-projected onto the top's plane; a side's two edges across the projected axis, one
-    pellet length apart, give the centre halfway between them on the axis. A merged patch
+    pellet length apart, give the center halfway between them on the axis. A merged patch
     splits into the pellets the image shows. Where the image agrees, the estimate becomes
     qualified and more confident; where it finds nothing, the 3-D estimate stays as it was.
 
@@ -583,7 +583,7 @@ def _ray_plane(pixel: np.ndarray, point: np.ndarray, normal: np.ndarray, camera)
 
 def _image_tops(estimate: PelletEstimate, window: np.ndarray, origin: np.ndarray, mask: np.ndarray,
                 radius_px: float, camera, pellet: PelletGeometry, config: ImageRefineConfig) -> list[PelletEstimate]:
-    """Circles on a flat top: the one that agrees with the 3-D centre, or those of a merged patch."""
+    """Circles on a flat top: the one that agrees with the 3-D center, or those of a merged patch."""
     intrinsics, _, T_camera_world = camera
     normal = estimate.axis
     view = apply(T_camera_world, estimate.surface_point)
@@ -599,21 +599,21 @@ def _image_tops(estimate: PelletEstimate, window: np.ndarray, origin: np.ndarray
                                minRadius=min_radius, maxRadius=max_radius)
     if circles is None:
         return []
-    top_centre = estimate.centre + 0.5 * pellet.height_mid * normal
+    top_center = estimate.center + 0.5 * pellet.height_mid * normal
     tops: list[np.ndarray] = []
     for u, v, _ in circles[0]:  # strongest first
         if not mask[min(int(v), mask.shape[0] - 1), min(int(u), mask.shape[1] - 1)]:
             continue
-        centre = _ray_plane(np.array([u, v]) + origin, estimate.surface_point, normal, camera)
-        if centre is not None and all(np.linalg.norm(centre - other) > 1.6 * pellet.radius for other in tops):
-            tops.append(centre)
+        center = _ray_plane(np.array([u, v]) + origin, estimate.surface_point, normal, camera)
+        if center is not None and all(np.linalg.norm(center - other) > 1.6 * pellet.radius for other in tops):
+            tops.append(center)
     if estimate.status == "merged":
         if len(tops) < 2:
             return []
         count = min(len(tops), max(2, int(round(estimate.extent[0] / (2 * pellet.radius)))))
         return [_from_image(estimate, top - 0.5 * pellet.height_mid * normal, top, np.full(2, 2 * pellet.radius),
                             estimate.num_points // count) for top in tops[:count]]
-    agreeing = [top for top in tops if np.linalg.norm(top - top_centre) < config.agreement * pellet.radius]
+    agreeing = [top for top in tops if np.linalg.norm(top - top_center) < config.agreement * pellet.radius]
     if not agreeing:
         return []
     return [_from_image(estimate, agreeing[0] - 0.5 * pellet.height_mid * normal, estimate.surface_point,
@@ -652,9 +652,9 @@ def _image_sides(estimate: PelletEstimate, patch_points_world: np.ndarray, windo
              if low <= t[j] - t[i] <= high]
     pairs.sort(reverse=True)
     if estimate.status != "merged":
-        centre_t = (estimate.centre - estimate.surface_point) @ axis
+        center_t = (estimate.center - estimate.surface_point) @ axis
         pairs = [p for p in pairs if p[1] <= visible.min() + margin and p[2] >= visible.max() - margin
-                 and abs(0.5 * (p[1] + p[2]) - centre_t) < config.agreement * pellet.radius]
+                 and abs(0.5 * (p[1] + p[2]) - center_t) < config.agreement * pellet.radius]
         if not pairs:
             return []
         pairs = pairs[:1]
@@ -664,7 +664,7 @@ def _image_sides(estimate: PelletEstimate, patch_points_world: np.ndarray, windo
             chosen.append(pair)
     if estimate.status == "merged" and len(chosen) < 2:
         return []
-    on_axis = estimate.centre - ((estimate.centre - estimate.surface_point) @ axis) * axis
+    on_axis = estimate.center - ((estimate.center - estimate.surface_point) @ axis) * axis
     # A merged patch's pellets get their own pick points; a single one keeps its visible centroid.
     split = estimate.status == "merged"
     return [_from_image(estimate, on_axis + 0.5 * (t0 + t1) * axis,
@@ -673,9 +673,9 @@ def _image_sides(estimate: PelletEstimate, patch_points_world: np.ndarray, windo
             for _, t0, t1 in chosen]
 
 
-def _from_image(estimate: PelletEstimate, centre: np.ndarray, surface_point: np.ndarray, extent: np.ndarray,
+def _from_image(estimate: PelletEstimate, center: np.ndarray, surface_point: np.ndarray, extent: np.ndarray,
                 num_points: int) -> PelletEstimate:
-    """The estimate with the image's centre: qualified, and halfway to certainty."""
-    return dataclasses.replace(estimate, centre=centre, surface_point=surface_point, extent=extent,
+    """The estimate with the image's center: qualified, and halfway to certainty."""
+    return dataclasses.replace(estimate, center=center, surface_point=surface_point, extent=extent,
                                num_points=num_points, status="qualified",
                                confidence=1.0 - 0.5 * (1.0 - estimate.confidence))

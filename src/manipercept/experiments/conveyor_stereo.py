@@ -98,7 +98,7 @@ def _calibrate(scene: ConveyorStereoSceneConfig, board: BoardSpec, views: int, s
         pairs.append((f"view_{index:02d}", render_board(left, T_left_board, board, rng),
                       render_board(right, T_right_left @ T_left_board, board, rng)))
     stereo = calibrate_stereo(pairs, board)
-    # The fixture: the board flat on the belt, centred under the cameras, at a known pose.
+    # The fixture: the board flat on the belt, centered under the cameras, at a known pose.
     T_world_left_true = rig_pose(scene)  # the simulator puts the rig exactly where the drawing says
     # The board's z axis points away from the camera that sees it (OpenCV's convention): down.
     face_down = np.diag([1.0, -1.0, -1.0])

@@ -109,8 +109,8 @@ def _calibrate(config: PelletBinConfig) -> HeadCalibration:
         drawing = SensorHead(intrinsics, sensor_mount(scene.camera_offset, scene.camera_squint_deg), scanner,
                              sensor_mount(scene.laser_offset, scene.laser_squint_deg))
         face_up = np.diag([1.0, -1.0, -1.0])
-        board_centre = np.array([*config.scene.bin_center_xy, cell.rim_z + 0.02])
-        T_world_board = make_T(face_up, board_centre - face_up @ board.outline().mean(axis=0))
+        board_center = np.array([*config.scene.bin_center_xy, cell.rim_z + 0.02])
+        T_world_board = make_T(face_up, board_center - face_up @ board.outline().mean(axis=0))
         target = CalibrationTarget(world, board, T_world_board)
         poses = calibration_poses(rng, 3 * config.calibration_views, drawing, board, T_world_board, margin_px=40.0)
         truth = SensorHead(intrinsics, truth_camera, scanner, truth_laser)
@@ -147,7 +147,7 @@ class _Scored:
 
 
 def score_scan(estimates, truth) -> _Scored:
-    """One-to-one matching of estimated to true centres (Hungarian, 5 mm gate); a visible pellet
+    """One-to-one matching of estimated to true centers (Hungarian, 5 mm gate); a visible pellet
     (>= 40 % of its camera-facing surface) is localized when its estimate is within 2 mm and 5 deg."""
     from scipy.optimize import linear_sum_assignment
 
@@ -155,8 +155,8 @@ def score_scan(estimates, truth) -> _Scored:
     position_mm, axis_deg = [], []
     localized_truth = set()
     if estimates and truth:
-        distances = np.linalg.norm(np.array([e.centre for e in estimates])[:, None]
-                                   - np.array([t.centre for t in truth])[None], axis=2)
+        distances = np.linalg.norm(np.array([e.center for e in estimates])[:, None]
+                                   - np.array([t.center for t in truth])[None], axis=2)
         for i, j in zip(*linear_sum_assignment(distances)):
             if distances[i, j] > 0.005:
                 continue
@@ -223,7 +223,7 @@ class PelletBinExperiment(Experiment):
                 result = pipeline.process(scan, image)
                 segmentation_ms = (time.perf_counter_ns() - start) / 1e6
                 scored = score_scan(result.pellets, truth)
-                poses_at_scan = {t.body_id: t.centre for t in truth}
+                poses_at_scan = {t.body_id: t.center for t in truth}
                 disturbance.start_scan()
                 yield_before = len([p for p in picks if p["success"]])
                 for candidate in policy.candidates(result, disturbance):
@@ -305,7 +305,7 @@ class PelletBinExperiment(Experiment):
         """(metric key, target and paper figure) rows of the printed results table."""
         return [
             ("visible_localized_fraction", ">= 0.90 within 2 mm and 5 deg  [paper: 0.70]"),
-            ("position_error_mm_median", "matched pellets, centre"),
+            ("position_error_mm_median", "matched pellets, center"),
             ("axis_error_deg_median", "matched pellets"),
             ("false_positive_rate", "estimates matching no pellet"),
             ("scan_segmentation_ms_median", "every scan, one thread (later scans see few pellets)"),
@@ -380,18 +380,18 @@ def _camera_frame(photo, head: HeadCalibration) -> RGBDFrame:
 
 def _aim_errors(estimate, target) -> dict[str, float]:
     """The estimate against the truth at scan time (the report's diagnostics, not the robot's):
-    centre and axis errors, and how far the pick line passes from the true axis (a side's seal
+    center and axis errors, and how far the pick line passes from the true axis (a side's seal
     and tilt depend on it)."""
     if target is None:
-        return {"centre_error_mm": float("nan"), "axis_error_deg": float("nan"), "aim_offset_mm": float("nan")}
-    offset = estimate.surface_point - target.centre
+        return {"center_error_mm": float("nan"), "axis_error_deg": float("nan"), "aim_offset_mm": float("nan")}
+    offset = estimate.surface_point - target.center
     normal = estimate.approach_normal / np.linalg.norm(estimate.approach_normal)
     across = np.cross(normal, target.axis)
     if np.linalg.norm(across) > 0.5:  # a side: the pick line's closest approach to the true axis
         aim = abs(float(offset @ across)) / float(np.linalg.norm(across))
-    else:  # a face: the pick point's distance from the face's centre, across the axis
+    else:  # a face: the pick point's distance from the face's center, across the axis
         aim = float(np.linalg.norm(offset - (offset @ target.axis) * target.axis))
-    return {"centre_error_mm": float(np.linalg.norm(estimate.centre - target.centre) * 1e3),
+    return {"center_error_mm": float(np.linalg.norm(estimate.center - target.center) * 1e3),
             "axis_error_deg": float(np.degrees(angle_between(estimate.axis, target.axis, undirected=True))),
             "aim_offset_mm": aim * 1e3}
 

@@ -71,7 +71,7 @@ VARIANTS: dict[str, Variant] = {
                             lambda c: dataclasses.replace(c, use_detector_masks=False,
                                                           segmentation=dataclasses.replace(c.segmentation,
                                                                                            depth_jump=False))),
-    "centroid_obb": Variant("default with minimal-OBB centres for every part (the paper's centroid)",
+    "centroid_obb": Variant("default with minimal-OBB centers for every part (the paper's centroid)",
                             lambda c: dataclasses.replace(c, centroid_method="obb")),
     "centroid_mean": Variant("default with point means for every part",
                              lambda c: dataclasses.replace(c, centroid_method="mean")),

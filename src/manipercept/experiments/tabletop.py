@@ -133,7 +133,7 @@ class TabletopExperiment(Experiment):
         return [("centroid_error_3d_mm_mean", "mean 3-D error, primary method (camera frame)"),
                 ("centroid_error_3d_mm_max", "worst 3-D error"),
                 ("centroid_error_3d_mm_mean_mean", "point mean (surface-biased)"),
-                ("centroid_error_3d_mm_mean_obb", "minimal-OBB centre (seed 000's method)"),
+                ("centroid_error_3d_mm_mean_obb", "minimal-OBB center (seed 000's method)"),
                 ("detection_recall", "oracle detector with misses"),
                 ("false_positives_per_frame", "oracle false positives"),
                 ("frames", ""), ("estimates", ""),

@@ -1,11 +1,11 @@
 """Permissible motion of a block from its tracked bearings and rods (seed 000, Sec. III-D).
 
 A block riding on rods through bearings can only slide along the rods. The paper takes the
-direction from bearing-to-rod-centre lines b - r: with several of both it pairs bearings with
+direction from bearing-to-rod-center lines b - r: with several of both it pairs bearings with
 rods so that the summed angles between the pairs' lines are least (Eq. 8), averages the
 lines (Eq. 9) and writes lambda = diag(1 - |v|, 1, 1, 1) (Eq. 10).
 
-b - r runs along the rail, but its sign says which side of its rod's centre the bearing sits
+b - r runs along the rail, but its sign says which side of its rod's center the bearing sits
 on, and rod centroids seen in part shift along the rod. Four ways to get the direction:
 
 - "paper": Eq. 8 and Eq. 9 with the raw signs; lines of opposite sign cancel in Eq. 9.
@@ -13,7 +13,7 @@ on, and rod centroids seen in part shift along the rod. Four ways to get the dir
   crossed pairing is as good as the right one: with bearings b_i = r_i + p_i u, the crossed
   lines of two rods are (r_1 - r_2) + p_1 u and (r_2 - r_1) + p_2 u, antiparallel exactly
   when p_1 = -p_2, the case undirected lines are meant for, and parallel-ish whenever the
-  bearings are near their rods' centres. It then returns a direction across the rail.
+  bearings are near their rods' centers. It then returns a direction across the rail.
 - "nearest" (default): the pairing that minimises the summed squared bearing-rod distances
   (each bearing a distinct rod when m >= n), signs aligned before Eq. 9. The bearings of a
   rigid block share one position along the rail, so the along-rail terms of that sum are
@@ -40,7 +40,7 @@ from manipercept.track.centroid_tracker import Track
 
 DirectionMethod = Literal["nearest", "pairs", "paper", "rod_axis"]
 
-# Lines shorter than this (bearing at its rod's centre) have no direction.
+# Lines shorter than this (bearing at its rod's center) have no direction.
 _MIN_LENGTH = 1e-9
 # The assignment search is exhaustive (as the paper's); spurious tracks could make it
 # explode, so it considers at most this many bearings and rods, the first observed.
@@ -128,7 +128,7 @@ def permissible_direction(
         rod_weights: (m,) weights of the axes (e.g. observation counts); default equal.
     Returns:
         (3,) unit direction, or None without a bearing and a rod or when the lines vanish
-        (every bearing at its rod's centre, or "paper" lines that cancel). Undirected methods
+        (every bearing at its rod's center, or "paper" lines that cancel). Undirected methods
         return the sign whose largest-magnitude component is positive; "paper" keeps Eq. 9's.
     """
     bearings = np.asarray(bearings, dtype=np.float64).reshape(-1, 3)
@@ -333,7 +333,7 @@ def push_plan(
     both senses: pass ``-direction`` to push the other way.
 
     Args:
-        block_centroid: (3,) block centre.
+        block_centroid: (3,) block center.
         block_extent: (3,) full side lengths of the block.
         direction: (3,) direction to push (normalised here).
         approach_offset: metres between the face and the start.
@@ -351,7 +351,7 @@ def push_plan(
     if block_R is None:
         half_depth = 0.5 * float(np.linalg.norm(extent))
     else:
-        # Support function of the box: distance from its centre to its face plane normal to d.
+        # Support function of the box: distance from its center to its face plane normal to d.
         half_depth = 0.5 * float(np.sum(extent * np.abs(np.asarray(block_R).T @ d)))
     start = centroid - (half_depth + approach_offset) * d
     return start, start + travel * d

@@ -1,6 +1,6 @@
 """Approachability of a pick against the bin walls (seed 004, Section IV-B, Eq. 1-2).
 
-The gripper rod is a cylinder of radius r whose face is centred on the pick point p (the
+The gripper rod is a cylinder of radius r whose face is centered on the pick point p (the
 patch's surface centroid) and whose axis runs along the approach normal n. The bin's walls
 are four finite vertical planes over the inner rectangle of the bin, up to the wall top h_b.
 Seen from above, the rod leans toward the walls of the quadrant of (n_x, n_y) (f), and the
@@ -20,7 +20,7 @@ grows toward 90 degrees in both cases. All angles are elevations above the bin's
 The rod's sides: the paper repeats the analysis on lines shifted sideways by the rod radius.
 In a vertical plane shifted by delta = r sin(phi) across the approach direction, the rod's
 lower boundary lies r cos(phi) below its axis, so each shifted line is the same problem with
-that radius; we take the largest gamma over phi in [-90, 90] degrees (the paper's centre and
+that radius; we take the largest gamma over phi in [-90, 90] degrees (the paper's center and
 two side lines, and five between, which matter when the rod meets a wall obliquely). The face:
 the rod's face (a disk of radius r normal to n) projects onto the floor plane as an ellipse;
 its extent toward each wall must stay below the pick point's distance to that wall.

@@ -144,7 +144,7 @@ class PelletBinPipeline:
         """Pickable (approachable and graspable) first, then qualified, then highest first."""
         return sorted(range(len(pellets)), key=lambda i: (not (approach[i].approachable and graspable[i]),
                                                           pellets[i].status != "qualified",
-                                                          -float(pellets[i].centre @ self.toward)))
+                                                          -float(pellets[i].center @ self.toward)))
 
     def _timings(self, start: dict[str, int]) -> dict[str, float]:
         """Milliseconds of the stages this call ran (the timer keeps every call's samples)."""

@@ -45,7 +45,7 @@ class RailBlockPipelineConfig:
     segmentation: depth-edge instance segmentation (Algorithm 1-2).
     use_detector_masks: take a detection's own instance mask when it has one (eroded, on
         valid depth) instead of grouping depth-edge surfaces by its box.
-    centroid_method: "mean", "obb" (centre of the minimal box: the paper's) or "shape"
+    centroid_method: "mean", "obb" (center of the minimal box: the paper's) or "shape"
         (the default: cylinder axis fits for rods and bearings, an upright box for blocks
         when gravity is known from the camera pose, else the minimal box); the estimator of
         each role's shape (``ROLE_SHAPES``) is ``estimate.centroid.part_estimator``'s.
@@ -64,7 +64,7 @@ class RailBlockPipelineConfig:
 
     @classmethod
     def paper(cls) -> RailBlockPipelineConfig:
-        """The paper's method: normal-only edges, minimal-OBB centres, greedy association, Eq. 8-9."""
+        """The paper's method: normal-only edges, minimal-OBB centers, greedy association, Eq. 8-9."""
         return cls(segmentation=DepthEdgeConfig.paper(), use_detector_masks=False, centroid_method="obb",
                    tracker=TrackerConfig(association="greedy", process_noise="fixed",
                                          coast_velocity_half_life=float("inf")),

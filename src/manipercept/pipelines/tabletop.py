@@ -17,7 +17,7 @@ from manipercept.segment.detection_points import ObjectPointsConfig, object_poin
 @dataclass(frozen=True)
 class TabletopPipelineConfig:
     """Attributes:
-    centroid_method: "mean" (point mean) or "obb" (centre of the minimal oriented box), for
+    centroid_method: "mean" (point mean) or "obb" (center of the minimal oriented box), for
         objects estimated as boxes (``estimate.centroid.part_estimator``).
     points: how an object's points are taken from its detection.
     """

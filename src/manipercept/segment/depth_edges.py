@@ -13,9 +13,9 @@ at edges; "sim") and under its axial part alone ("axial"). The defaults score 0.
 sim, 0.98 (0.92) axial; :meth:`DepthEdgeConfig.paper` 0.01 (0.00) and 0.11 (0.04).
 
 - Normals (Eq. 1) are the cross product of two tangents. ``"central"`` spans them between the
-  neighbours ``normal_offset_px`` left/right and above/below, so the normal is centred on its
+  neighbours ``normal_offset_px`` left/right and above/below, so the normal is centered on its
   pixel and, for the same offset, the tangents are twice as long as with KinectFusion's
-  one-sided stencil (centre, right, below: ``"forward"``, Eq. 1 read literally). The offset is
+  one-sided stencil (center, right, below: ``"forward"``, Eq. 1 read literally). The offset is
   2 px, not 1: at 1 m neighbouring points are 1.9 mm apart (f = 525 px), no farther than the
   noise, so one-pixel tangents tilt by ~30 degrees from noise alone and Eq. 3 shreds every
   surface (sim 0.09 at 1 px, 0.93 at 2 px, 0.91 (0.44) at 3 px, where folds blur).
@@ -82,9 +82,9 @@ class DepthEdgeConfig:
     :meth:`paper` is the paper's.
 
     Attributes:
-        normal_offset_px: pixels between the centre and the points spanning its tangents (Eq. 1).
-        normal_stencil: "central" (tangents between opposite neighbours, centred on the pixel)
-            or "forward" (centre, right and lower neighbours, KinectFusion's Eq. 1).
+        normal_offset_px: pixels between the center and the points spanning its tangents (Eq. 1).
+        normal_stencil: "central" (tangents between opposite neighbours, centered on the pixel)
+            or "forward" (center, right and lower neighbours, KinectFusion's Eq. 1).
         edge_step_px: pixels between the 3 neighbours compared in each direction (Eq. 2).
         min_normal_dot: Eq. 3's threshold: a pixel is a surface where its edge value e > this.
         depth_jump: also mark depth discontinuities as edges (the variant; off in the paper).
@@ -233,7 +233,7 @@ def _normal_planes(planar, offset, central):
             vx, vy, vz = ex[j] - dx[j], ey[j] - dy[j], ez[j] - dz[j]
             nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
             norm = np.sqrt(nx * nx + ny * ny + nz * nz)
-            # toward the camera at the origin; no normal where the centre or a stencil point has
+            # toward the camera at the origin; no normal where the center or a stencil point has
             # no depth (NaN fails every comparison)
             scale = np.float32(1.0) / norm
             scale = -scale if nx * cx[j] + ny * cy[j] + nz * cz[j] > zero else scale

@@ -102,7 +102,7 @@ def random_board_poses(
 ) -> list[np.ndarray]:
     """Board poses T_left_board in which the whole board is in view of both cameras.
 
-    Each pose puts the board's centre on the ray of a random left pixel at a random distance,
+    Each pose puts the board's center on the ray of a random left pixel at a random distance,
     rolls it by any angle and tilts it about a random in-plane axis; poses whose outline
     (border included) comes closer than ``margin_px`` to either image's edge are redrawn.
 
@@ -113,7 +113,7 @@ def random_board_poses(
         intrinsics_right: the right camera.
         T_left_right: (4, 4) pose of the right camera in the left camera frame.
         board: the checkerboard.
-        distance_range: distance of the board's centre from the left camera, metres.
+        distance_range: distance of the board's center from the left camera, metres.
         max_tilt_rad: largest angle between the board's normal and the optical axis.
         margin_px: smallest distance of the outline from an image edge, pixels.
 
@@ -124,7 +124,7 @@ def random_board_poses(
         ValueError: the board does not fit into both views at these distances.
     """
     T_right_left = invert(T_left_right)
-    centre_board = board.outline().mean(axis=0)
+    center_board = board.outline().mean(axis=0)
     z_axis = np.array([0.0, 0.0, 1.0])
     poses: list[np.ndarray] = []
     attempts = 0
@@ -135,12 +135,12 @@ def random_board_poses(
         attempts += 1
         pixel = rng.uniform([0, 0], [intrinsics_left.width, intrinsics_left.height])
         ray = intrinsics_left.normalized_rays(pixel)[0]
-        centre_left = rng.uniform(*distance_range) * ray / np.linalg.norm(ray)
+        center_left = rng.uniform(*distance_range) * ray / np.linalg.norm(ray)
         roll = rotation_from_axis_angle(z_axis, rng.uniform(-np.pi, np.pi))
         azimuth = rng.uniform(0, 2 * np.pi)
         tilt_axis = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
         R = rotation_from_axis_angle(tilt_axis, rng.uniform(0, max_tilt_rad)) @ roll
-        T_left_board = make_T(R, centre_left - R @ centre_board)
+        T_left_board = make_T(R, center_left - R @ center_board)
         if (_in_view(intrinsics_left, T_left_board, board, margin_px)
                 and _in_view(intrinsics_right, T_right_left @ T_left_board, board, margin_px)):
             poses.append(T_left_board)

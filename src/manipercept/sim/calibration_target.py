@@ -209,7 +209,7 @@ def calibration_poses(
 ) -> list[np.ndarray]:
     """Flange poses above the target for calibrating ``head``'s camera and laser together.
 
-    The camera looks at a point near the board's centre from ``distance_range``, its axis tilted
+    The camera looks at a point near the board's center from ``distance_range``, its axis tilted
     from the board's normal by ``tilt_range_rad`` towards a random azimuth and rolled about
     itself by ``roll_range_rad`` (hand-eye calibration needs rotations about several axes). A
     pose is kept when the whole board, border included, is ``margin_px`` inside the image and
@@ -230,7 +230,7 @@ def calibration_poses(
         tilt_range_rad: angle between the camera axis and the board's normal.
         roll_range_rad: rotation of the camera about its axis; 0 has the image x along the
             board's x.
-        aim_jitter_m: largest offset of the aim point from the board's centre along x and y.
+        aim_jitter_m: largest offset of the aim point from the board's center along x and y.
         margin_px: smallest distance of the board's outline from an image edge, pixels.
         min_edges: fewest edges the laser line must cross.
 
@@ -240,11 +240,11 @@ def calibration_poses(
     Raises:
         ValueError: no such poses found in ``200 * count`` draws.
     """
-    centre = board.outline().mean(axis=0)
+    center = board.outline().mean(axis=0)
     T_flange_camera_inv = invert(head.T_flange_camera)
     poses: list[np.ndarray] = []
     for _ in range(200 * count):
-        aim = centre + np.r_[rng.uniform(-aim_jitter_m, aim_jitter_m, 2), 0.0]
+        aim = center + np.r_[rng.uniform(-aim_jitter_m, aim_jitter_m, 2), 0.0]
         azimuth = rng.uniform(0.0, 2.0 * np.pi)
         tilt = rng.uniform(*tilt_range_rad)
         # In the board frame the camera sits on the -z side (the side the white faces look to).

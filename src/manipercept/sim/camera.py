@@ -4,7 +4,7 @@ The OpenCV camera (x right, y down, z forward, K with any fx, fy, cx, cy) is tur
 PyBullet's OpenGL view and projection matrices here and nowhere else. TinyRenderer samples
 column u at NDC x = 2u/W - 1 and row v at NDC y = 1 - 2(v + 1)/H (measured: the rasterizer
 samples at integer viewport coordinates and flips rows with H - 1 - y), so the projection
-matrix carries cx and cy + 1 rather than the usual pixel-centre half offsets; with it a point
+matrix carries cx and cy + 1 rather than the usual pixel-center half offsets; with it a point
 projects by ``CameraIntrinsics.project`` to the pixel that renders it.
 """
 

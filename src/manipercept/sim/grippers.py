@@ -4,7 +4,7 @@
 seals on one gently curved surface, approached within its tilt limit, with a load the vacuum
 can carry; it lets go when the load pulls harder than the vacuum. :class:`ParallelGripper`
 closes the Panda's own fingers under a force limit and holds by friction alone, so an
-off-centre grasp slips or misses.
+off-center grasp slips or misses.
 """
 
 from __future__ import annotations
@@ -35,14 +35,14 @@ class SuctionConfig:
         cup_radius: rim radius in metres.
         cup_length: length of the cup body along its axis in metres.
         max_tilt_rad: largest angle between the cup axis and the surface normal that seals.
-        seal_tolerance: largest deviation in metres of the rim (and centre) from a plane that
+        seal_tolerance: largest deviation in metres of the rim (and center) from a plane that
             the bellows absorb; rough, edged or strongly curved surfaces exceed it.
         contact_distance: a ray hit this close to the cup face (metres) counts as touching.
         vacuum_force_N: holding force; heavier objects fail with "load", and a held object is
             lost when the cup must pull harder than this.
         rim_rays: number of rays cast along the axis from the rim.
         mass: mass of the cup body in kg.
-        mount_offset: (x, y, z) of the cup's face centre in the flange frame, cup axis along
+        mount_offset: (x, y, z) of the cup's face center in the flange frame, cup axis along
             the flange z; None puts it on the flange z axis just past the arm's own clearance
             (the Panda's fingers).
     """
@@ -65,12 +65,12 @@ class SuctionResult:
     Attributes:
         success: the cup now holds ``body_id``.
         cause: "ok", "no_contact" (nothing within ``contact_distance``), "tilt", "seal" (rim
-            not on one surface within ``seal_tolerance``, or the centre ray missed), "static"
+            not on one surface within ``seal_tolerance``, or the center ray missed), "static"
             (a fixed body such as the table), "load" (weight above the vacuum force) or
             "busy" (already holding).
-        body_id, link_index: the surface hit at the cup centre (None, -1 if none).
-        tilt_rad: angle between the cup axis and the surface normal at the centre (NaN if none).
-        seal_error_m: largest deviation of rim and centre hits from their fitted plane (NaN if none).
+        body_id, link_index: the surface hit at the cup center (None, -1 if none).
+        tilt_rad: angle between the cup axis and the surface normal at the center (NaN if none).
+        seal_error_m: largest deviation of rim and center hits from their fitted plane (NaN if none).
         load_N: weight of the hit link in newtons (NaN if not reached).
     """
 
@@ -95,7 +95,7 @@ class SuctionGripper:
             distance), too coarse for a small cup on a small cylinder.
 
     Attributes:
-        T_flange_tcp: the cup face centre (tool centre point) on the flange, z along the cup
+        T_flange_tcp: the cup face center (tool center point) on the flange, z along the cup
             axis out of the face; pass it to ``Arm.move_to`` as ``T_flange_tool``.
         body_id: the cup's body.
         held: (body_id, link_index) of the held object, or None.
@@ -120,7 +120,7 @@ class SuctionGripper:
         p.setCollisionFilterGroupMask(self.body_id, -1, _CUP_GROUP, -1, **kwargs)
         for link in range(-1, p.getNumJoints(arm.body_id, **kwargs)):
             p.setCollisionFilterPair(self.body_id, arm.body_id, -1, link, 0, **kwargs)
-        # Constraint frames are given relative to the parent link's centre of mass.
+        # Constraint frames are given relative to the parent link's center of mass.
         T_com_cup = invert(_T_world_com(arm.body_id, arm.flange_link, self._c)) @ arm.T_world_flange() @ T_flange_cup
         mount_position, mount_quat = T_to_pose(T_com_cup)
         self._mount = p.createConstraint(arm.body_id, arm.flange_link, self.body_id, -1, p.JOINT_FIXED, [0, 0, 0],
@@ -132,7 +132,7 @@ class SuctionGripper:
         self._world: World | None = None
 
     def T_world_tcp(self) -> np.ndarray:
-        """Pose of the cup face centre, z along the cup axis out of the face."""
+        """Pose of the cup face center, z along the cup axis out of the face."""
         return self.arm.T_world_flange() @ self.T_flange_tcp
 
     def reset_to_mount(self) -> None:
@@ -155,13 +155,13 @@ class SuctionGripper:
             return SuctionResult(False, "busy", *self.held)
         T_world_tcp = self.T_world_tcp()
         hits = self._cast_rays(T_world_tcp)
-        centre, rim = hits[0], hits[1:]
+        center, rim = hits[0], hits[1:]
         touching = [h for h in hits if h is not None and h[2] <= cfg.contact_distance]
         if not touching:
             return SuctionResult(False, "no_contact")
-        if centre is None:
+        if center is None:
             return SuctionResult(False, "seal")
-        body_id, link_index, _, normal_world = centre
+        body_id, link_index, _, normal_world = center
         tilt = float(np.arccos(np.clip(-normal_world @ T_world_tcp[:3, 2], -1.0, 1.0)))
         if tilt > cfg.max_tilt_rad:
             return SuctionResult(False, "tilt", body_id, link_index, tilt)
@@ -193,7 +193,7 @@ class SuctionGripper:
 
     # -- internals ----------------------------------------------------------------------------
     def _ray_grid(self) -> np.ndarray:
-        """(1 + rim_rays, 2) ray positions in the cup face: the centre, then the rim."""
+        """(1 + rim_rays, 2) ray positions in the cup face: the center, then the rim."""
         angles = np.linspace(0.0, 2 * np.pi, self.config.rim_rays, endpoint=False)
         rim = self.config.cup_radius * np.column_stack([np.cos(angles), np.sin(angles)])
         return np.vstack([[0.0, 0.0], rim])
@@ -209,15 +209,15 @@ class SuctionGripper:
         The rays start inside the cup so a face pressed slightly into the surface still sees it.
         A rim ray runs along the cup's wall, so its first hit can also be a body resting against
         the wall above the face (the solver lets it overlap the wall by a hair): a rim ray whose
-        first hit is another body than the centre's, behind the face plane, is cast again from
+        first hit is another body than the center's, behind the face plane, is cast again from
         the face, where the rim meets the surface. A body reaching past the face under the rim
         is still hit and still breaks the seal.
         """
         grid = self._ray_grid()
         hits = self._cast_from(T_world_tcp, grid, -self.config.cup_length / 2)
-        centre = hits[0]
-        beside = [] if centre is None else [i for i, hit in enumerate(hits) if i > 0 and hit is not None
-                                            and hit[:2] != centre[:2] and hit[2] < 0.0]
+        center = hits[0]
+        beside = [] if center is None else [i for i, hit in enumerate(hits) if i > 0 and hit is not None
+                                            and hit[:2] != center[:2] and hit[2] < 0.0]
         if beside:
             for i, hit in zip(beside, self._cast_from(T_world_tcp, grid[beside], 0.0)):
                 hits[i] = hit
@@ -305,7 +305,7 @@ class ParallelGripper:
         config: force and friction.
 
     Attributes:
-        T_flange_tcp: the grasp centre between the fingertips on the flange, fingers closing
+        T_flange_tcp: the grasp center between the fingertips on the flange, fingers closing
             along its y axis, z along the approach; pass it to ``Arm.move_to``.
         finger_joints: the two finger joint indices (9, 10 on the Panda).
     """
@@ -325,7 +325,7 @@ class ParallelGripper:
         self._drive(cfg.open_width / 2, cfg.force_N)
 
     def T_world_tcp(self) -> np.ndarray:
-        """Pose of the grasp centre between the fingertips."""
+        """Pose of the grasp center between the fingertips."""
         return self.arm.T_world_flange() @ self.T_flange_tcp
 
     def width(self) -> float:
@@ -368,7 +368,7 @@ class ParallelGripper:
 
 
 def _T_world_com(body_id: int, link_index: int, client: int) -> np.ndarray:
-    """Pose of a link's (or the base's, -1) centre-of-mass frame, the frame constraints use."""
+    """Pose of a link's (or the base's, -1) center-of-mass frame, the frame constraints use."""
     if link_index == -1:
         return pose_to_T(*p.getBasePositionAndOrientation(body_id, physicsClientId=client))
     state = p.getLinkState(body_id, link_index, computeForwardKinematics=True, physicsClientId=client)

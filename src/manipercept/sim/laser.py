@@ -1,7 +1,7 @@
 """Simulated laser line profile scanner (a triangulation sensor) swept along a path of poses.
 
 Sensor frame: the laser emitter is at the origin and fans its line in the x-z plane (z is the
-centre of the fan, x runs along the profile), as in the scanner frame of seed 004. The receiver
+center of the fan, x runs along the profile), as in the scanner frame of seed 004. The receiver
 (the triangulation camera) sits at (0, triangulation_baseline, 0): off the laser plane, along
 its normal, which is the usual sweep direction. A point is measured only when the laser reaches
 it and the receiver sees it, so steps cast two kinds of shadow: the laser's (beside an object,

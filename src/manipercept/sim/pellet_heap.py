@@ -33,7 +33,7 @@ class PelletHeap:
         points_world: (N, 3) scan points, world frame (z up, the scanner above).
         point_pellet: (N,) index of the pellet each point lies on, -1 for floor, walls, table.
         point_on_cap: (N,) True where the point lies on a pellet's flat end.
-        centres: (P, 3) pellet centres, world.
+        centers: (P, 3) pellet centers, world.
         axes: (P, 3) unit pellet axes (z >= 0).
         radii: (P,) metres.
         heights: (P,) metres.
@@ -44,7 +44,7 @@ class PelletHeap:
     points_world: np.ndarray
     point_pellet: np.ndarray
     point_on_cap: np.ndarray
-    centres: np.ndarray
+    centers: np.ndarray
     axes: np.ndarray
     radii: np.ndarray
     heights: np.ndarray
@@ -68,8 +68,8 @@ def pellet_heap(count: int = 125, seed: int = 0, bin_geometry: BinGeometry = HEA
         height_range: (min, max) pellet height, metres.
     """
     rng = np.random.default_rng(seed)
-    centres, axes, radii, heights = drop_pellets(count, rng, bin_geometry, radius, radius_tolerance, height_range)
-    return scan_top_down(centres, axes, radii, heights, bin_geometry, rng, spacing, range_noise)
+    centers, axes, radii, heights = drop_pellets(count, rng, bin_geometry, radius, radius_tolerance, height_range)
+    return scan_top_down(centers, axes, radii, heights, bin_geometry, rng, spacing, range_noise)
 
 
 def drop_pellets(count: int, rng: np.random.Generator, bin_geometry: BinGeometry, radius: float,
@@ -77,11 +77,11 @@ def drop_pellets(count: int, rng: np.random.Generator, bin_geometry: BinGeometry
     """Places pellets one by one at the lowest free height over a random spot.
 
     Returns:
-        centres (P, 3), unit axes (P, 3), radii (P,), heights (P,); P < ``count`` when the
+        centers (P, 3), unit axes (P, 3), radii (P,), heights (P,); P < ``count`` when the
         bin is full (a pellet finds no free spot below the wall top in 50 tries).
     """
     template_caps, template_side = _surface_template()
-    centres: list[np.ndarray] = []
+    centers: list[np.ndarray] = []
     axes: list[np.ndarray] = []
     radii: list[float] = []
     heights: list[float] = []
@@ -94,20 +94,20 @@ def drop_pellets(count: int, rng: np.random.Generator, bin_geometry: BinGeometry
         axis = axis / np.linalg.norm(axis) * np.sign(axis[2] or 1.0)
         # Half extents of the pellet along x, y, z: its bounding box.
         half = 0.5 * h * np.abs(axis) + r * np.sqrt(np.clip(1.0 - axis ** 2, 0.0, 1.0))
-        local = _posed_template(template_caps, template_side, axis, r, h)  # (S, 3) about the centre
+        local = _posed_template(template_caps, template_side, axis, r, h)  # (S, 3) about the center
         for _ in range(50):
             xy = rng.uniform(lo + half[:2], hi - half[:2])
-            z = _lowest_free_z(xy, local, (axis, r, h), half, bin_geometry, centres, axes, radii, heights, samples)
+            z = _lowest_free_z(xy, local, (axis, r, h), half, bin_geometry, centers, axes, radii, heights, samples)
             if z is not None:
                 break
         else:
             break
-        centres.append(np.array([xy[0], xy[1], z]))
+        centers.append(np.array([xy[0], xy[1], z]))
         axes.append(axis)
         radii.append(r)
         heights.append(h)
-        samples.append(local + centres[-1])
-    return np.array(centres).reshape(-1, 3), np.array(axes).reshape(-1, 3), np.array(radii), np.array(heights)
+        samples.append(local + centers[-1])
+    return np.array(centers).reshape(-1, 3), np.array(axes).reshape(-1, 3), np.array(radii), np.array(heights)
 
 
 def _surface_template() -> tuple[np.ndarray, np.ndarray]:
@@ -128,17 +128,17 @@ def _posed_template(caps: np.ndarray, side: np.ndarray, axis: np.ndarray, r: flo
     return t[:, None] * axis + (rho * np.cos(phi))[:, None] * u + (rho * np.sin(phi))[:, None] * v
 
 
-def _lowest_free_z(xy, local, shape, half, bin_geometry, centres, axes, radii, heights, samples) -> float | None:
-    """Lowest centre height where the pellet touches neither the floor nor the pellets near it.
+def _lowest_free_z(xy, local, shape, half, bin_geometry, centers, axes, radii, heights, samples) -> float | None:
+    """Lowest center height where the pellet touches neither the floor nor the pellets near it.
 
     A vertical line meets a cylinder in one interval of z, so each sample of the candidate
     over another pellet, and each sample of that pellet under the candidate, forbids one
     interval of the candidate's height; the answer is the lowest height in none of them.
-    ``local``: the candidate's surface samples about its centre; ``shape``: its (axis, r, h).
+    ``local``: the candidate's surface samples about its center; ``shape``: its (axis, r, h).
     """
     lowest = bin_geometry.floor_z + half[2]
     starts, ends = [], []
-    for j, c in enumerate(centres):
+    for j, c in enumerate(centers):
         if np.linalg.norm(c[:2] - xy) > 0.03:  # farther than two pellet diagonals
             continue
         low, high = _vertical_extent(xy + local[:, :2], c, axes[j], radii[j], heights[j])
@@ -160,10 +160,10 @@ def _lowest_free_z(xy, local, shape, half, bin_geometry, centres, axes, radii, h
     return None if lowest > bin_geometry.wall_top_z - half[2] else float(lowest)
 
 
-def _vertical_extent(points_xy: np.ndarray, centre: np.ndarray, axis: np.ndarray, r: float, h: float):
+def _vertical_extent(points_xy: np.ndarray, center: np.ndarray, axis: np.ndarray, r: float, h: float):
     """(M,) z interval [low, high] of each vertical line through ``points_xy`` inside a cylinder; low >= high: none."""
-    wx, wy = points_xy[:, 0] - centre[0], points_xy[:, 1] - centre[1]
-    s0 = wx * axis[0] + wy * axis[1]  # (w . a) at z = centre z
+    wx, wy = points_xy[:, 0] - center[0], points_xy[:, 1] - center[1]
+    s0 = wx * axis[0] + wy * axis[1]  # (w . a) at z = center z
     az = axis[2]
     # Infinite cylinder: (1 - az^2) dz^2 - 2 s0 az dz + (wx^2 + wy^2 - s0^2 - r^2) <= 0.
     a, b, c = 1.0 - az * az, -s0 * az, wx * wx + wy * wy - s0 * s0 - r * r
@@ -179,22 +179,22 @@ def _vertical_extent(points_xy: np.ndarray, centre: np.ndarray, axis: np.ndarray
     else:
         outside = np.abs(s0) > 0.5 * h
         low, high = np.where(outside, np.inf, low), np.where(outside, -np.inf, high)
-    return low + centre[2], high + centre[2]
+    return low + center[2], high + center[2]
 
 
-def ray_cylinder(origins: np.ndarray, directions: np.ndarray, centre: np.ndarray, axis: np.ndarray,
+def ray_cylinder(origins: np.ndarray, directions: np.ndarray, center: np.ndarray, axis: np.ndarray,
                  r: float, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First hits of rays on a closed cylinder.
 
     Args:
         origins: (M, 3) ray origins.
         directions: (M, 3) unit ray directions.
-        centre, axis, r, h: the cylinder (unit axis, radius, full height).
+        center, axis, r, h: the cylinder (unit axis, radius, full height).
 
     Returns:
         t (M,) distances (inf = miss), on_cap (M,) bool, normals (M, 3) outward at the hit.
     """
-    w = origins - centre
+    w = origins - center
     w_along, d_along = w @ axis, directions @ axis
     w_perp, d_perp = w - w_along[:, None] * axis, directions - d_along[:, None] * axis
     a = (d_perp ** 2).sum(axis=1)
@@ -219,13 +219,13 @@ def ray_cylinder(origins: np.ndarray, directions: np.ndarray, centre: np.ndarray
     return t, on_cap, normals
 
 
-def scan_top_down(centres: np.ndarray, axes: np.ndarray, radii: np.ndarray, heights: np.ndarray,
+def scan_top_down(centers: np.ndarray, axes: np.ndarray, radii: np.ndarray, heights: np.ndarray,
                   bin_geometry: BinGeometry, rng: np.random.Generator, spacing: float = 0.0006,
                   range_noise: float = 0.0002) -> PelletHeap:
     """A top-down scanner's points of the pellets, the bin floor, the wall tops and the table.
 
     Args:
-        centres, axes, radii, heights: the pellets (P, 3), (P, 3), (P,), (P,).
+        centers, axes, radii, heights: the pellets (P, 3), (P, 3), (P,), (P,).
         bin_geometry: the bin; walls are ``WALL_THICKNESS`` thick, the table 10 mm below the floor.
         rng: for the noise.
         spacing: scan grid, metres.
@@ -245,9 +245,9 @@ def scan_top_down(centres: np.ndarray, axes: np.ndarray, radii: np.ndarray, heig
                                                          bin_geometry.floor_z - TABLE_BELOW_FLOOR)).ravel()
     owner = np.full(top.shape, -1)
     on_cap = np.zeros(top.shape, dtype=bool)
-    footprint = np.zeros(len(centres), dtype=np.int64)
+    footprint = np.zeros(len(centers), dtype=np.int64)
     sky = bin_geometry.wall_top_z + 1.0
-    for p, (c, a, r, h) in enumerate(zip(centres, axes, radii, heights)):
+    for p, (c, a, r, h) in enumerate(zip(centers, axes, radii, heights)):
         half = 0.5 * h * np.abs(a[:2]) + r * np.sqrt(np.clip(1.0 - a[:2] ** 2, 0.0, 1.0))
         ix = np.flatnonzero((xs >= c[0] - half[0]) & (xs <= c[0] + half[0]))
         iy = np.flatnonzero((ys >= c[1] - half[1]) & (ys <= c[1] + half[1]))
@@ -262,8 +262,8 @@ def scan_top_down(centres: np.ndarray, axes: np.ndarray, radii: np.ndarray, heig
         top[cells[higher]] = z[higher]
         owner[cells[higher]] = p
         on_cap[cells[higher]] = cap[higher]
-    visible = np.bincount(owner[owner >= 0], minlength=len(centres)) / np.maximum(footprint, 1)
+    visible = np.bincount(owner[owner >= 0], minlength=len(centers)) / np.maximum(footprint, 1)
     jitter = rng.normal(0.0, 0.05 * spacing, (top.size, 2))
     points = np.column_stack([gx.ravel() + jitter[:, 0], gy.ravel() + jitter[:, 1],
                               top + rng.normal(0.0, range_noise, top.size)])
-    return PelletHeap(points, owner, on_cap, centres, axes, radii, heights, visible, bin_geometry)
+    return PelletHeap(points, owner, on_cap, centers, axes, radii, heights, visible, bin_geometry)

@@ -77,7 +77,7 @@ class ExactRays:
         cylinder_ids: the cylinders (the list may grow); they carry collision group
             :data:`EXACT_GROUP` so that PyBullet's part of :meth:`ray_test` can drop them.
         floor_id: the ground plane (z = 0).
-        boxes: (body id, centre (3,), half extents (3,)) of each static, axis-aligned box.
+        boxes: (body id, center (3,), half extents (3,)) of each static, axis-aligned box.
     """
 
     def __init__(self, world: World, cylinder_ids: list[int], floor_id: int,
@@ -155,7 +155,7 @@ class ExactRays:
         poses = np.array([world.pose(b) for b in self.cylinder_ids])
         radius = np.array([world.objects[b].size["radius"] for b in self.cylinder_ids])
         half = np.array([world.objects[b].size["height"] / 2 for b in self.cylinder_ids])
-        centres, R = poses[:, :3, 3], poses[:, :3, :3]
+        centers, R = poses[:, :3, 3], poses[:, :3, :3]
         bound = np.hypot(radius, half)
         # Candidate pairs: the cylinder's bounding sphere meets the ray segment. Chunks of
         # neighbouring rays (a sensor's rays come in fans) look only at the cylinders near them.
@@ -164,8 +164,8 @@ class ExactRays:
             chunk = slice(start, start + 1024)
             ends = o[chunk] + u[chunk] * length[chunk, None]
             low, high = np.minimum(o[chunk], ends).min(axis=0), np.maximum(o[chunk], ends).max(axis=0)
-            nearby = np.nonzero(np.all((centres > low - bound[:, None]) & (centres < high + bound[:, None]), axis=1))[0]
-            w = centres[nearby][None] - o[chunk][:, None]  # (rays, cylinders, 3)
+            nearby = np.nonzero(np.all((centers > low - bound[:, None]) & (centers < high + bound[:, None]), axis=1))[0]
+            w = centers[nearby][None] - o[chunk][:, None]  # (rays, cylinders, 3)
             along = np.einsum("nmk,nk->nm", w, u[chunk])
             reach = bound[nearby]
             near = ((np.einsum("nmk,nmk->nm", w, w) - along**2 < reach**2) & (along > -reach)
@@ -175,7 +175,7 @@ class ExactRays:
             cylinders.append(nearby[k])
         i, j = np.concatenate(rays), np.concatenate(cylinders)
         # Exact entry in each candidate's frame (axis z): the side's nearer root or a cap.
-        o_local = np.einsum("nkl,nk->nl", R[j], o[i] - centres[j])
+        o_local = np.einsum("nkl,nk->nl", R[j], o[i] - centers[j])
         d = np.einsum("nkl,nk->nl", R[j], u[i])
         r, h = radius[j], half[j]
         a = d[:, 0] ** 2 + d[:, 1] ** 2

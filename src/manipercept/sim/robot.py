@@ -36,7 +36,7 @@ class ArmModel:
         flange_link: name of the end-effector (flange) link; tools are mounted on its frame.
         rest_pose: arm joint angles in radians the IK's null space pulls towards (flange down).
         finger_joints: names of gripper finger joints in the URDF (not arm joints).
-        grasp_link: name of a link marking the fingers' grasp centre, or "" if none.
+        grasp_link: name of a link marking the fingers' grasp center, or "" if none.
         tool_clearance_m: how far along the flange z the arm's own hardware (the Panda's hand
             and fingers) reaches; a tool mounted on the flange z axis must start beyond it.
         edit_urdf: rewrites the URDF's text before loading (adds a gripper), or None.
@@ -57,7 +57,7 @@ def _with_parallel_jaws(urdf: str, flange_link: str = "link6", finger_length: fl
 
     pybullet_data's xArm6 comes either bare or with the xArm gripper, whose fingers are a
     four-bar linkage that an URDF tree (and PyBullet) cannot close. These fingers are sliding
-    pads, like a Robotiq Hand-E's; the finger joint value is the pad's distance from the centre.
+    pads, like a Robotiq Hand-E's; the finger joint value is the pad's distance from the center.
     The grasp link sits between the pads, 12 mm above their tips.
     """
     mesh_root = Path(pybullet_data.getDataPath()) / "xarm"
@@ -241,7 +241,7 @@ class Arm:
         return self._joint_by_name[name]
 
     def T_world_link(self, link_index: int) -> np.ndarray:
-        """Pose of a link's URDF frame (not its centre of mass); -1 is the base."""
+        """Pose of a link's URDF frame (not its center of mass); -1 is the base."""
         if link_index == -1:
             # The base's reported pose is its inertial frame; undo the inertial offset.
             position, quat = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self._c)

@@ -201,7 +201,7 @@ class StereoRig:
 
     # -- projector -------------------------------------------------------------------------
     def projector_intrinsics(self) -> CameraIntrinsics:
-        """Pinhole model of the projector (principal point at its image centre)."""
+        """Pinhole model of the projector (principal point at its image center)."""
         cfg = self.projector_config
         scale = cfg.pattern_scale
         width = int(np.ceil(self.intrinsics.width * cfg.fov_margin * scale))

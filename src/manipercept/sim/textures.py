@@ -75,7 +75,7 @@ def textured_cube_on_belt(
         world: the scene to add to.
         rng: draws both textures.
         edge: cube edge in metres.
-        position_xy: cube centre in world x, y.
+        position_xy: cube center in world x, y.
         yaw: cube rotation about world z, radians.
         belt_size: side of the square belt surface, metres (0.45 m fills the view of the
             2048 px, f = 2472 px camera from 0.5 m).

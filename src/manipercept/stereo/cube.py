@@ -3,8 +3,8 @@
 A stereo pair sees the cube's surface, whose mean lies up to half an edge in front of the
 centroid. The top face is found as a plane in disparity space, d = a u + b v + c, which is
 exact for a plane under a rectified pair and has pixel-uniform noise (a 3-D fit would weigh
-far points' larger depth noise). Its pixels, lifted onto the plane, give the square's centre,
-edge and yaw; the centroid is half an edge behind the centre along the normal.
+far points' larger depth noise). Its pixels, lifted onto the plane, give the square's center,
+edge and yaw; the centroid is half an edge behind the center along the normal.
 
 Frames: pixels (u, v) of the rectified left image; points in the rectified left camera frame
 (OpenCV axes, metres). Disparity d: x_right = x_left - d.
@@ -59,7 +59,7 @@ class CubeEstimate:
     Attributes:
         centroid: (3,) float64 metres.
         top_normal: (3,) unit normal of the top face, pointing away from the camera (into the cube).
-        top_centre: (3,) centre of the top face, metres.
+        top_center: (3,) center of the top face, metres.
         edge: edge length in metres (measured, or the configured one).
         yaw: in-plane angle of an edge from the camera's x axis projected into the plane,
             radians in [0, pi/2).
@@ -68,7 +68,7 @@ class CubeEstimate:
 
     centroid: np.ndarray
     top_normal: np.ndarray
-    top_centre: np.ndarray
+    top_center: np.ndarray
     edge: float
     yaw: float
     inliers: int
@@ -127,9 +127,9 @@ def fit_cube(region: RegionDisparity, mask: np.ndarray | None, intrinsics: Camer
     e2 = np.cross(normal, e1)
     in_plane = np.column_stack([points @ e1, points @ e2])
     (cx, cy), (width, height), angle_deg = cv2.minAreaRect(in_plane.astype(np.float32))
-    top_centre = cx * e1 + cy * e2 + distance * normal
+    top_center = cx * e1 + cy * e2 + distance * normal
     edge = config.known_edge if config.known_edge is not None else (width + height) / 2.0
-    return CubeEstimate(top_centre + 0.5 * edge * normal, normal, top_centre, float(edge),
+    return CubeEstimate(top_center + 0.5 * edge * normal, normal, top_center, float(edge),
                         float(np.radians(angle_deg) % (np.pi / 2)), int(len(u)))
 
 
@@ -166,7 +166,7 @@ def plane_in_camera(plane: np.ndarray, intrinsics: CameraIntrinsics, baseline: f
 
     Substituting u = fx X / Z + cx, v = fy Y / Z + cy, d = fx B / Z gives
     a fx X + b fy Y + (a cx + b cy + c) Z = fx B. The unit normal ``n`` points away from the
-    camera (n . P > 0 on the plane); ``distance`` is the plane's distance from the camera centre.
+    camera (n . P > 0 on the plane); ``distance`` is the plane's distance from the camera center.
     """
     a, b, c = plane
     n = np.array([a * intrinsics.fx, b * intrinsics.fy, a * intrinsics.cx + b * intrinsics.cy + c])
@@ -186,10 +186,10 @@ def _ransac_plane(u: np.ndarray, v: np.ndarray, d: np.ndarray, intrinsics: Camer
         return None
     planes = np.linalg.solve(A[good], d[samples[good]][..., None])[..., 0]
     # Facing the camera: normal within max_tilt of the ray through the region's mean pixel.
-    centre_ray = np.array([(u.mean() - intrinsics.cx) / intrinsics.fx, (v.mean() - intrinsics.cy) / intrinsics.fy, 1.0])
+    center_ray = np.array([(u.mean() - intrinsics.cx) / intrinsics.fx, (v.mean() - intrinsics.cy) / intrinsics.fy, 1.0])
     normals = np.column_stack([planes[:, 0] * intrinsics.fx, planes[:, 1] * intrinsics.fy,
                                planes[:, 0] * intrinsics.cx + planes[:, 1] * intrinsics.cy + planes[:, 2]])
-    cosine = normals @ centre_ray / (np.linalg.norm(normals, axis=1) * np.linalg.norm(centre_ray))
+    cosine = normals @ center_ray / (np.linalg.norm(normals, axis=1) * np.linalg.norm(center_ray))
     facing = cosine > np.cos(np.radians(config.max_tilt_deg))
     if not facing.any():
         return None

@@ -259,7 +259,7 @@ def refine_disparity_plane(left_grey: np.ndarray, right_grey: np.ndarray, u: np.
         return plane
     u0, v0 = float(u.mean()), float(v.mean())
     du, dv = u - u0, v - v0
-    # Centred coordinates keep the normal equations well conditioned: d = a du + b dv + c0.
+    # Centered coordinates keep the normal equations well conditioned: d = a du + b dv + c0.
     p = np.array([plane[0], plane[1], plane[0] * u0 + plane[1] * v0 + plane[2], 1.0, 0.0])
     # Only the right-image window the patch maps into (a few pixels of slack for the steps).
     H, W = right_grey.shape

@@ -26,7 +26,7 @@ class FeatureConfig:
     """Algorithm 1's parameters.
 
     Attributes:
-        box_scale: the detection box is scaled by this about its centre before detecting.
+        box_scale: the detection box is scaled by this about its center before detecting.
         freak_max_ratio: ratio test of FREAK matches (the paper raised it to 0.7).
         kaze_max_ratio: ratio test of KAZE matches (MATLAB ``matchFeatures``' default 0.6).
         max_row_difference_px: largest |y_L - y_R| of a kept match.
@@ -86,10 +86,10 @@ class _Features:
 
 
 def scaled_box(box: np.ndarray, scale: float, width: int, height: int) -> tuple[int, int, int, int]:
-    """Integer window (x0, y0, x1, y1) of ``box`` scaled about its centre, clipped to the image."""
-    centre, half = (box[:2] + box[2:]) / 2.0, (box[2:] - box[:2]) * scale / 2.0
-    x0, y0 = np.floor(centre - half).astype(int)
-    x1, y1 = np.ceil(centre + half).astype(int)
+    """Integer window (x0, y0, x1, y1) of ``box`` scaled about its center, clipped to the image."""
+    center, half = (box[:2] + box[2:]) / 2.0, (box[2:] - box[:2]) * scale / 2.0
+    x0, y0 = np.floor(center - half).astype(int)
+    x1, y1 = np.ceil(center + half).astype(int)
     return max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
 
 

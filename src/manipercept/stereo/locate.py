@@ -7,7 +7,7 @@ Methods, chosen by name through ``get_locator``:
 - ``block_matching``: seed 003's Algorithm 2, StereoBM over Algorithm 1's disparity range,
   mean disparity over the mask.
 - ``dense`` (default): region-restricted SGBM over a prior disparity range, then the cube's
-  top face, centre and edge give its centroid (``cube.fit_cube``).
+  top face, center and edge give its centroid (``cube.fit_cube``).
 
 Positions are in the rectified left camera frame (OpenCV axes, metres).
 """

@@ -1,6 +1,6 @@
 """Rectification of a calibrated stereo pair: rows of the two images become epipolar lines.
 
-The rectified left camera shares the original left camera's centre and is rotated by R1
+The rectified left camera shares the original left camera's center and is rotated by R1
 (x_rectleft = R1 x_left); its pinhole has no distortion and the right one sits at +baseline
 along its x axis, so a point at depth Z has disparity u_left - u_right = f * baseline / Z.
 """

@@ -42,8 +42,8 @@ class PartTruth:
     Attributes:
         name, label: as in :class:`Part`.
         link: name of the link the part belongs to.
-        T_world_part: pose of the part's centre.
-        centroid_world: (3,) volumetric centroid (the centre of the primitive).
+        T_world_part: pose of the part's center.
+        centroid_world: (3,) volumetric centroid (the center of the primitive).
     """
 
     name: str
@@ -76,7 +76,7 @@ class ArticulatedModel:
     urdf: str
 
     def T_world_link(self, world: World, link: str) -> np.ndarray:
-        """Pose of a link's frame (the URDF link frame, not its centre of mass)."""
+        """Pose of a link's frame (the URDF link frame, not its center of mass)."""
         index = self.link_index[link]
         if index == -1:  # the base's inertial frame is made to coincide with its link frame
             return pose_to_T(*p.getBasePositionAndOrientation(self.body_id, physicsClientId=world.client))
@@ -178,13 +178,13 @@ def rigid_centroid_world(model: ArticulatedModel, world: World, link: str) -> np
         children = [j.child for j in model.joints.values() if j.parent == parent and j.kind == "fixed"]
         names += children
         frontier += children
-    volumes, centres = [], []
+    volumes, centers = [], []
     for name in names:
         T_world_link = model.T_world_link(world, name)
         for part in model.links[name].parts:
             volumes.append(part.volume)
-            centres.append(apply(T_world_link, part.T_link_part[:3, 3]))
-    return np.asarray(volumes) @ np.asarray(centres) / np.sum(volumes)
+            centers.append(apply(T_world_link, part.T_link_part[:3, 3]))
+    return np.asarray(volumes) @ np.asarray(centers) / np.sum(volumes)
 
 
 def table_pose(position: tuple[float, float, float], yaw_rad: float) -> np.ndarray:

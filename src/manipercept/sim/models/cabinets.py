@@ -16,7 +16,7 @@ from manipercept.sim.world import World
 class CabinetConfig:
     """A cabinet carcass with one front (drawer or door). Lengths in metres.
 
-    The cabinet frame has x out of the front, z up, origin on the floor below the carcass centre.
+    The cabinet frame has x out of the front, z up, origin on the floor below the carcass center.
 
     Attributes:
         position: cabinet frame origin in the world.
@@ -79,7 +79,7 @@ def drawer(world: World, config: CabinetConfig | None = None, name: str = "drawe
     t, gap = cfg.panel_thickness, 0.003
     inner_width, inner_height = width - 2 * t - 2 * gap, height - 2 * t - 2 * gap
     box_depth, box_height = depth - 2 * t - gap, inner_height * 0.7
-    # Drawer frame: centre of the front panel's back face when closed, flush with the carcass.
+    # Drawer frame: center of the front panel's back face when closed, flush with the carcass.
     box_floor = -inner_height / 2
     parts = (
         Part("drawer_front", "front", "box", (t, inner_width, inner_height), make_T(None, [t / 2, 0, 0]), _FRONT),

@@ -44,12 +44,12 @@ class RotationPath:
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         axis = np.asarray(self.axis, dtype=np.float64) / np.linalg.norm(self.axis)
-        centre = np.asarray(self.axis_point, dtype=np.float64)
+        center = np.asarray(self.axis_point, dtype=np.float64)
         R = rotation_from_axis_angle(axis, self.angular_speed * (t - self.t0))
-        T_rotation = make_T(R, centre - R @ centre)  # rotation about the axis line
+        T_rotation = make_T(R, center - R @ center)  # rotation about the axis line
         T = T_rotation @ self.T_world_start
         omega = self.angular_speed * axis
-        return T, np.cross(omega, T[:3, 3] - centre), omega
+        return T, np.cross(omega, T[:3, 3] - center), omega
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ class KinematicBody:
         gravity = p.getPhysicsEngineParameters(physicsClientId=self._c)
         self._gravity = np.array([gravity[f"gravityAcceleration{axis}"] for axis in "XYZ"])
         self._seen_bodies: set[int] = {body_id}
-        # The path moves the link frame; PyBullet places and moves the centre of mass.
+        # The path moves the link frame; PyBullet places and moves the center of mass.
         self._T_body_com = pose_to_T(dynamics[3], dynamics[4])
         if auto_update:
             world.add_before_step(self.update)
@@ -148,7 +148,7 @@ class TurntableConfig:
     """A disc rotating about its vertical axis.
 
     Attributes:
-        position: centre of the disc's top face in the world.
+        position: center of the disc's top face in the world.
         radius, thickness: disc size in metres.
         angular_speed: rad/s, positive counter-clockwise seen from above.
         mass: kg (heavy, so objects on it do not disturb it).
@@ -166,10 +166,10 @@ class TurntableConfig:
 def turntable(world: World, config: TurntableConfig | None = None) -> KinematicBody:
     """Creates a turntable that carries objects placed on it round its axis."""
     cfg = config or TurntableConfig()
-    centre = np.asarray(cfg.position, dtype=np.float64) - [0.0, 0.0, cfg.thickness / 2]
+    center = np.asarray(cfg.position, dtype=np.float64) - [0.0, 0.0, cfg.thickness / 2]
     body_id = _dynamic_primitive(world, p.GEOM_CYLINDER, {"radius": cfg.radius, "height": cfg.thickness}, cfg.mass,
-                                 cfg.rgba, make_T(None, centre))
-    path = RotationPath(make_T(None, centre), centre, np.array([0.0, 0.0, 1.0]), cfg.angular_speed, world.time)
+                                 cfg.rgba, make_T(None, center))
+    path = RotationPath(make_T(None, center), center, np.array([0.0, 0.0, 1.0]), cfg.angular_speed, world.time)
     return KinematicBody(world, body_id, path)
 
 
@@ -178,7 +178,7 @@ class ConveyorConfig:
     """A belt conveyor: a fixed slab whose top surface moves.
 
     Attributes:
-        position: centre of the belt's top surface in the world.
+        position: center of the belt's top surface in the world.
         yaw_rad: running direction in the table plane, from the world x axis.
         length, width, thickness: slab size in metres.
         speed: belt speed in m/s along the running direction (may be negative or 0).
@@ -217,7 +217,7 @@ class Conveyor:
 
     Attributes:
         body_id: the slab.
-        T_world_belt: belt frame: origin at the top surface centre, x the running direction, z up.
+        T_world_belt: belt frame: origin at the top surface center, x the running direction, z up.
     """
 
     def __init__(self, world: World, config: ConveyorConfig | None = None) -> None:

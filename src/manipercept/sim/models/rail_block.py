@@ -29,7 +29,7 @@ class RailBlockConfig:
             upper halves are inside the block, the lower halves show below it (and, when longer
             than the block, their ends stick out in front of and behind it).
         block_mass: kg of the block and its bearings together.
-        block_position: initial joint position (block centre from the rail middle, metres).
+        block_position: initial joint position (block center from the rail middle, metres).
         friction: force in N that holds the block in place.
         block_rgba, bearing_rgba, rod_rgba, support_rgba: colours.
     """
@@ -86,12 +86,12 @@ def rail_block(world: World, config: RailBlockConfig | None = None, name: str = 
     bearing_mass = cfg.block_mass * bearing_volume / (block_volume + 2 * bearing_volume)
     links, joints = [base], []
     for side, y in (("left", half_spacing), ("right", -half_spacing)):
-        # Link frames sit at the part centres, axes as the base's (x along the rail).
+        # Link frames sit at the part centers, axes as the base's (x along the rail).
         links.append(LinkSpec(f"rod_{side}", (
             Part(f"rod_{side}", "rod", "cylinder", (cfg.rod_radius, cfg.rod_length), make_T(Z_TO_X), cfg.rod_rgba),
         ), mass=0.1))
         joints.append(JointSpec(f"rod_{side}_mount", "fixed", "rails", f"rod_{side}", make_T(None, [0, y, h])))
-    # Block link frame: on the rail centre line at rod-axis height.
+    # Block link frame: on the rail center line at rod-axis height.
     links.append(LinkSpec("block", (
         Part("block", "block", "box", cfg.block_size, make_T(None, [0, 0, height / 2]), cfg.block_rgba),
     ), mass=cfg.block_mass - 2 * bearing_mass))

@@ -30,7 +30,7 @@ class Part:
         label: class a detector should report ("rod", "bearing", "block", "handle", ...).
         kind: "box" or "cylinder".
         size: box: full extents (x, y, z); cylinder: (radius, length), axis along the part's z.
-        T_link_part: pose of the part's centre in its link frame (4x4).
+        T_link_part: pose of the part's center in its link frame (4x4).
         rgba: colour.
     """
 
@@ -48,8 +48,8 @@ class Part:
         radius, length = self.size
         return float(np.pi * radius**2 * length)
 
-    def inertia_about_centre(self, mass: float) -> np.ndarray:
-        """3x3 inertia tensor of the solid part about its centre, in the link frame."""
+    def inertia_about_center(self, mass: float) -> np.ndarray:
+        """3x3 inertia tensor of the solid part about its center, in the link frame."""
         if self.kind == "box":
             x, y, z = self.size
             diagonal = mass / 12.0 * np.array([y * y + z * z, x * x + z * z, x * x + y * y])
@@ -100,8 +100,8 @@ class JointSpec:
 def link_centroid(parts: tuple[Part, ...]) -> np.ndarray:
     """(3,) volumetric centroid of a link's parts, in the link frame."""
     volumes = np.array([part.volume for part in parts])
-    centres = np.array([part.T_link_part[:3, 3] for part in parts])
-    return volumes @ centres / volumes.sum()
+    centers = np.array([part.T_link_part[:3, 3] for part in parts])
+    return volumes @ centers / volumes.sum()
 
 
 def _origin(T: np.ndarray) -> str:
@@ -125,17 +125,17 @@ def _inertial(link: LinkSpec, is_base: bool) -> str:
     masses = link.mass * volumes / volumes.sum()
     # The base's inertial frame stays on its link frame so that the base pose PyBullet reports
     # is the model's pose (a fixed base does not care where its mass is).
-    centre = np.zeros(3) if is_base else link_centroid(link.parts)
+    center = np.zeros(3) if is_base else link_centroid(link.parts)
     inertia = np.zeros((3, 3))
     for part, mass in zip(link.parts, masses):
-        offset = part.T_link_part[:3, 3] - centre
-        inertia += part.inertia_about_centre(mass) + mass * (offset @ offset * np.eye(3) - np.outer(offset, offset))
+        offset = part.T_link_part[:3, 3] - center
+        inertia += part.inertia_about_center(mass) + mass * (offset @ offset * np.eye(3) - np.outer(offset, offset))
     # URDF readers use the diagonal; put the principal axes into the inertial frame instead.
     principal, axes = np.linalg.eigh(inertia)
     if np.linalg.det(axes) < 0:
         axes[:, 0] *= -1
     ixx, iyy, izz = np.maximum(principal, 1e-9)
-    return (f"<inertial>{_origin(make_T(axes, centre))}<mass value=\"{link.mass:.9g}\"/>"
+    return (f"<inertial>{_origin(make_T(axes, center))}<mass value=\"{link.mass:.9g}\"/>"
             f'<inertia ixx="{ixx:.9g}" ixy="0" ixz="0" iyy="{iyy:.9g}" iyz="0" izz="{izz:.9g}"/></inertial>')
 
 

@@ -49,7 +49,7 @@ class RigConfig:
         focal_px_2048: left focal length at 2048 px (Appendix A: 2472); scaled with the size.
         baseline: metres (Appendix A: 63.5 mm).
         right_focal_ratio: right focal length over the left's.
-        principal_offset_px: principal points off the image centre (left +, right -), at 2048 px.
+        principal_offset_px: principal points off the image center (left +, right -), at 2048 px.
         misalignment_deg: the right camera's rotation off parallel (about a tilted axis).
         camera_height: metres from the belt's top to the cameras.
         image_noise: shot and read noise of both imagers.
@@ -67,12 +67,12 @@ class RigConfig:
     def intrinsics(self) -> tuple[CameraIntrinsics, CameraIntrinsics]:
         """(left, right) true pinhole models."""
         scale = self.image_size / 2048.0
-        centre = (self.image_size - 1) / 2.0
+        center = (self.image_size - 1) / 2.0
         models = []
         for ratio, sign in ((1.0, 1.0), (self.right_focal_ratio, -1.0)):
             f = self.focal_px_2048 * scale * ratio
-            cx = centre + sign * self.principal_offset_px[0] * scale
-            cy = centre + sign * self.principal_offset_px[1] * scale
+            cx = center + sign * self.principal_offset_px[0] * scale
+            cy = center + sign * self.principal_offset_px[1] * scale
             models.append(CameraIntrinsics(np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]]), self.image_size,
                                            self.image_size))
         return models[0], models[1]
@@ -86,14 +86,14 @@ class RigConfig:
 class ConveyorStereoSceneConfig:
     """Attributes:
     rig: the stereo pair.
-    belt_x, belt_z: the belt's centre line and top height in the world.
+    belt_x, belt_z: the belt's center line and top height in the world.
     belt_speed: m/s while running.
     spawn_distance: how far upstream of the sensor a cube is put on the belt.
-    lateral_range: cubes land within +- this of the belt's centre line.
+    lateral_range: cubes land within +- this of the belt's center line.
     cube_edges: (min, max) cube edge, metres.
     cube_mass: kg.
     sensor_height: the beam's height above the belt (below the smallest cube's top).
-    bins: class -> (x, y) of its bin's centre on the floor.
+    bins: class -> (x, y) of its bin's center on the floor.
     bin_size, bin_wall_height: inner side and wall height of the bins.
     light_elevation_deg: (min, max) elevation of the light per episode.
     ambient: (min, max) ambient coefficient per episode.
@@ -191,16 +191,16 @@ class ConveyorCell:
                          image_noise=rig_cfg.image_noise, lighting=lighting, intrinsics_right=right,
                          R_left_right=rig_cfg.R_left_right())
 
-    def _add_bin(self, centre_xy: np.ndarray, rgb: tuple[float, float, float]) -> None:
+    def _add_bin(self, center_xy: np.ndarray, rgb: tuple[float, float, float]) -> None:
         cfg, world = self.config, self.world
         half, wall, height = cfg.bin_size / 2, 0.006, cfg.bin_wall_height
         color = (*rgb, 1.0)
-        world.add_box([half + wall, half + wall, wall / 2], make_T(None, [*centre_xy, wall / 2]), mass=0.0,
+        world.add_box([half + wall, half + wall, wall / 2], make_T(None, [*center_xy, wall / 2]), mass=0.0,
                       color=color, label="bin")
         for dx, dy, sx, sy in ((1, 0, wall / 2, half + wall), (-1, 0, wall / 2, half + wall),
                                (0, 1, half + wall, wall / 2), (0, -1, half + wall, wall / 2)):
-            centre = [centre_xy[0] + dx * (half + wall / 2), centre_xy[1] + dy * (half + wall / 2), height / 2]
-            world.add_box([sx, sy, height / 2], make_T(None, centre), mass=0.0, color=color, label="bin")
+            center = [center_xy[0] + dx * (half + wall / 2), center_xy[1] + dy * (half + wall / 2), height / 2]
+            world.add_box([sx, sy, height / 2], make_T(None, center), mass=0.0, color=color, label="bin")
         for body in [b for b, o in world.objects.items() if o.label == "bin"]:
             del world.objects[body]  # scenery, not something to detect
 

@@ -2,7 +2,7 @@
 KUKA iiwa carrying a laser profile scanner, a camera and a suction rod, an output tray.
 
 Layout (world frame, metres): the arm's base at the origin; the bin stands on the floor in
-front of it, centred at ``bin_center_xy``, its long inner side along x (far enough that the arm can still
+front of it, centered at ``bin_center_xy``, its long inner side along x (far enough that the arm can still
 lean the rod towards itself over the middle of the bin); the tray stands on the
 floor to the arm's left (+y). The sensors ride on the flange (eye in hand), both looking along
 the flange z like the suction rod between them: the scanner ``laser_offset`` to one side, the
@@ -74,13 +74,13 @@ class PelletBinSceneConfig:
         creeps (solver jitter, 0.42 mm mean and 3.9 mm at most in 0.5 s): the rod's approach
         wakes the pellets near it and the target slides 1 mm or more from under the cup. 100
         cut that to 0.10 / 0.60 mm, for 37 % more time per step of an awake heap.
-    bin_center_xy: centre of the bin on the floor.
+    bin_center_xy: center of the bin on the floor.
     bin_inner_size: inner (x, y) size of the bin.
     bin_wall_height: wall height above the bin's inner floor.
     bin_wall_thickness, bin_floor_thickness: sheet thicknesses (thick enough that falling
         pellets do not tunnel through in one 1/240 s step).
-    drop_radius: pellets are dropped within this radius of the drop centre, so they heap.
-    drop_center_jitter: the drop centre lies within +- this of the bin centre (per episode).
+    drop_radius: pellets are dropped within this radius of the drop center, so they heap.
+    drop_center_jitter: the drop center lies within +- this of the bin center (per episode).
     drop_gap: each layer is released this far above the heap's top.
     pellets_per_layer: pellets dropped together before the heap settles briefly.
     camera_width, camera_height: image size in pixels (the paper's Basler: 2448 x 2048).
@@ -120,9 +120,9 @@ class PelletBinSceneConfig:
     approach_speed: m/s along the approach and retreat lines.
     travel_speed: m/s of the flange between bin, tray and home.
     transfer_height: the cup above the floor while moving between bin and tray.
-    tray_center_xy: centre of the tray on the floor; its slots are laid out along its x (world x).
+    tray_center_xy: center of the tray on the floor; its slots are laid out along its x (world x).
     tray_slots: (rows along y, columns along x) of slots.
-    tray_pitch: (x, y) distance between slot centres.
+    tray_pitch: (x, y) distance between slot centers.
     tray_rim_height: rim above the tray's floor.
     release_height: the pellet's lowest point above the tray floor when released.
     """
@@ -187,7 +187,7 @@ def default_suction() -> SuctionConfig:
 
     A 4 mm rim seals on a 5.5-6.5 mm top face with 1.5-2.5 mm to spare and on the side with a
     plane-fit residual of 0.76-0.97 mm (the rim dips below the cylinder's crown), under the
-    1.2 mm the bellows absorb; 5 mm off the top's centre the rim hangs over the edge. The paper
+    1.2 mm the bellows absorb; 5 mm off the top's center the rim hangs over the edge. The paper
     adjusts approaches by at most 15 deg before the cup fails. 0.6 bar over the cup's area
     holds 3 N, far above a 2 g pellet, so a pellet is lost only when knocked off.
     """
@@ -243,14 +243,14 @@ class PelletTruth:
 
     Attributes:
         body_id: PyBullet body id.
-        centre: (3,) world centre (the centroid).
+        center: (3,) world center (the centroid).
         axis: (3,) unit axis in the world (sign arbitrary: the pellet is symmetric).
         radius, height: size in metres.
         visible_fraction: fraction of the surface facing the photo camera that is not hidden.
     """
 
     body_id: int
-    centre: np.ndarray
+    center: np.ndarray
     axis: np.ndarray
     radius: float
     height: float
@@ -370,7 +370,7 @@ class PelletBinCell:
 
         self.arm = Arm(world, cfg.arm)
         self.gripper = SuctionGripper(world, self.arm, cfg.suction, ray_test=self.rays.ray_test)
-        # Home: the camera centred above the bin, image x along the bin's long side.
+        # Home: the camera centered above the bin, image x along the bin's long side.
         T_world_camera = make_T(TOOL_DOWN, [*cfg.bin_center_xy, self.floor_z + cfg.photo_height])
         home = self.arm.solve_ik(T_world_camera, self.T_flange_camera)
         if home is None:
@@ -415,8 +415,8 @@ class PelletBinCell:
         # (TinyRenderer ignores a shape's specular colour).
         steel = texture_image(rng, STEEL_RGB, size=256, grain_px=0.8, contrast=0.08)
         ids = []
-        for half_extents, centre in boxes:
-            body = self._add_static_box(half_extents, centre, (1.0, 1.0, 1.0, 1.0), "bin")
+        for half_extents, center in boxes:
+            body = self._add_static_box(half_extents, center, (1.0, 1.0, 1.0, 1.0), "bin")
             apply_texture(world, body, steel)
             ids.append(body)
         return ids
@@ -432,15 +432,15 @@ class PelletBinCell:
         for dx, dy, sx, sy in ((1, 0, t / 2, hy + t), (-1, 0, t / 2, hy + t), (0, 1, hx + t, t / 2),
                                (0, -1, hx + t, t / 2)):
             boxes.append(([sx, sy, rim_top / 2], [cx + dx * (hx + t / 2), cy + dy * (hy + t / 2), rim_top / 2]))
-        ids = [self._add_static_box(half_extents, centre, TRAY_RGBA, "tray") for half_extents, centre in boxes]
+        ids = [self._add_static_box(half_extents, center, TRAY_RGBA, "tray") for half_extents, center in boxes]
         self._tray_floor_z, self._tray_rim_z, self._tray_half = floor, rim_top, np.array([hx, hy])
         return ids
 
-    def _add_static_box(self, half_extents: list[float], centre: list[float], rgba: tuple[float, ...],
+    def _add_static_box(self, half_extents: list[float], center: list[float], rgba: tuple[float, ...],
                         label: str) -> int:
-        body = self.world.add_box(half_extents, make_T(None, centre), mass=0.0, color=rgba, label=label)
+        body = self.world.add_box(half_extents, make_T(None, center), mass=0.0, color=rgba, label=label)
         del self.world.objects[body]  # scenery, not something to detect
-        self._boxes.append((body, np.asarray(centre, dtype=np.float64), np.asarray(half_extents, dtype=np.float64)))
+        self._boxes.append((body, np.asarray(center, dtype=np.float64), np.asarray(half_extents, dtype=np.float64)))
         return body
 
     def add_pellet(self, T_world_pellet: np.ndarray, radius: float, height: float) -> int:
@@ -465,13 +465,13 @@ class PelletBinCell:
     def _drop_heap(self, rng: np.random.Generator) -> None:
         """Drops the pellets layer after layer over one spot, so they heap, and settles them."""
         cfg = self.config
-        centre = np.asarray(cfg.bin_center_xy) + rng.uniform(-cfg.drop_center_jitter, cfg.drop_center_jitter, 2)
+        center = np.asarray(cfg.bin_center_xy) + rng.uniform(-cfg.drop_center_jitter, cfg.drop_center_jitter, 2)
         top = self.floor_z
         for start in range(0, cfg.num_pellets, cfg.pellets_per_layer):
             count = min(cfg.pellets_per_layer, cfg.num_pellets - start)
             for i in range(count):
                 distance, angle = cfg.drop_radius * np.sqrt(rng.uniform()), rng.uniform(0.0, 2 * np.pi)
-                xy = centre + distance * np.array([np.cos(angle), np.sin(angle)])
+                xy = center + distance * np.array([np.cos(angle), np.sin(angle)])
                 # Staggered in height; pellets that start touching are pushed apart gently (none
                 # moves faster than its fall, about 1 m/s).
                 z = top + cfg.drop_gap + cfg.drop_gap * i / count
@@ -515,14 +515,14 @@ class PelletBinCell:
                 self._sleep_pellets()
 
     def in_bin(self, body_id: int) -> bool:
-        """The body's centre lies inside the bin's walls and below its rim."""
+        """The body's center lies inside the bin's walls and below its rim."""
         cfg = self.config
         position = self.world.pose(body_id)[:3, 3]
         inside = np.abs(position[:2] - np.asarray(cfg.bin_center_xy)) < np.asarray(cfg.bin_inner_size) / 2
         return bool(np.all(inside) and self.floor_z <= position[2] <= self.rim_z)
 
     def in_tray(self, body_id: int) -> bool:
-        """The body's centre lies inside the tray's rims and below their top."""
+        """The body's center lies inside the tray's rims and below their top."""
         position = self.world.pose(body_id)[:3, 3]
         inside = np.abs(position[:2] - np.asarray(self.config.tray_center_xy)) < self._tray_half
         return bool(np.all(inside) and self._tray_floor_z <= position[2] <= self._tray_rim_z + 0.01)
@@ -611,7 +611,7 @@ class PelletBinCell:
         """Pose, size and visible fraction of every pellet in the bin.
 
         The visible fraction: of ~200 fixed sample points on the pellet's surface, those whose
-        normal faces the photo camera, the share whose ray from the camera centre first hits
+        normal faces the photo camera, the share whose ray from the camera center first hits
         this pellet within 1 mm of the point (on :attr:`rays`: the arm stays behind the camera).
         """
         bodies = self.bin_pellets()
@@ -636,7 +636,7 @@ class PelletBinCell:
         seen = (hits.body == np.asarray(bodies)[owner]) & (np.linalg.norm(hits.point - points_all, axis=1) <= 0.001)
         facing_count = np.bincount(owner, minlength=len(bodies))
         seen_count = np.bincount(owner, weights=seen.astype(np.float64), minlength=len(bodies))
-        return [PelletTruth(body_id=b, centre=T[:3, 3].copy(), axis=T[:3, 2].copy(), radius=size["radius"],
+        return [PelletTruth(body_id=b, center=T[:3, 3].copy(), axis=T[:3, 2].copy(), radius=size["radius"],
                             height=size["height"], visible_fraction=float(seen_count[i] / max(facing_count[i], 1)))
                 for i, (b, T, size) in enumerate(zip(bodies, poses, sizes))]
 

@@ -89,7 +89,7 @@ class RailBlockSceneConfig:
     camera_forward_m: ... and this far along the gripper axis from the flange.
     table_height: table top above the floor; the arm base stands on it.
     table_size: (x, y) extent of the table top.
-    table_center_x: x of the table centre in the arm base frame.
+    table_center_x: x of the table center in the arm base frame.
     """
 
     num_assemblies: int = 1
@@ -393,7 +393,7 @@ def _camera_mount(arm: Arm, config: RailBlockSceneConfig) -> np.ndarray:
 # -- layout ---------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class _Footprint:
-    """A rectangle on the table: centre (2,), yaw, half extents (2,)."""
+    """A rectangle on the table: center (2,), yaw, half extents (2,)."""
 
     center: np.ndarray
     yaw: float
@@ -439,7 +439,7 @@ def _sight_corridor(block_xy: np.ndarray, width: float = 0.24) -> _Footprint:
 
 def _draw_rig(rng: np.random.Generator, config: RailBlockSceneConfig, block_xy: np.ndarray | None,
               table_z: float) -> RailBlockConfig:
-    """One rig with drawn sizes, colours and yaw; centred so the block is at ``block_xy``
+    """One rig with drawn sizes, colours and yaw; centered so the block is at ``block_xy``
     (or at the table origin when None, for the caller to move)."""
     c = config
     rod_length = rng.uniform(c.rod_length_min, c.rod_length_max)
