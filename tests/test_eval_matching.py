@@ -3,7 +3,7 @@
 import numpy as np
 
 from manipercept.core.records import Detection
-from manipercept.eval.matching import box_iou, match_detections, truth_boxes
+from manipercept.eval.matching import box_iou, match_detections, match_poses, truth_boxes
 
 
 def _mask_with(bodies: dict[int, tuple[int, int, int, int]], shape=(60, 80)) -> np.ndarray:
@@ -47,3 +47,21 @@ def test_low_overlap_is_not_a_match_and_labels_need_not_agree():
     assert match_detections([_detection([12, 10, 30, 30], "box")], mask, labels) == [3]
     assert match_detections([_detection([25, 25, 45, 45])], mask, labels, min_iou=0.01) == [3]
     assert match_detections([], mask, labels) == []
+
+
+def test_poses_match_one_to_one_within_the_gate():
+    true_centers = np.array([[0.0, 0.0, 0.0], [0.010, 0.0, 0.0], [0.1, 0.1, 0.0]])
+    true_axes = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    centers = np.array([[0.004, 0.0, 0.0],     # nearest to both 0 and 1: the assignment gives it 0
+                        [0.0105, 0.0, 0.0],    # pellet 1, 0.5 mm off
+                        [0.3, 0.3, 0.0]])      # nothing within 5 mm: a false positive
+    axes = np.array([[0.0, 0.0, -1.0],         # the same axis, the other way round
+                     [np.cos(0.1), np.sin(0.1), 0.0], [1.0, 0.0, 0.0]])
+    match = match_poses(centers, axes, true_centers, true_axes, gate_m=0.005)
+    assert match.truth_of.tolist() == [0, 1, -1]
+    assert np.allclose(match.position_mm[:2], [4.0, 0.5]) and np.isnan(match.position_mm[2])
+    assert np.isclose(match.axis_deg[0], 0.0, atol=1e-9) and np.isclose(match.axis_deg[1], np.degrees(0.1))
+    # Localized: within 2 mm and 5 deg (pellet 1 is 5.7 deg off); pellet 2 has no estimate.
+    assert match.localized(2.0, 5.0).tolist() == [False, False, False]
+    assert match.localized(5.0, 6.0).tolist() == [True, True, False]
+    assert match_poses(np.zeros((0, 3)), np.zeros((0, 3)), true_centers, true_axes).localized(2, 5).sum() == 0

@@ -12,15 +12,16 @@ Each side's poses are scored against the heap's truth (:func:`score_poses`).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from manipercept.bench.timing import time_interleaved
+from manipercept.eval.matching import match_poses
 from manipercept.sim.pellet_heap import PelletHeap, pellet_heap
 
 
 def score_poses(heap: PelletHeap, centers: np.ndarray, axes: np.ndarray, min_visible: float = 0.4,
                 max_distance: float = 0.002, max_angle_deg: float = 5.0) -> dict:
-    """Matches each well-visible truth pellet to the nearest estimated center.
+    """Scores estimated poses against the heap as the pellet-bin experiment does
+    (:func:`manipercept.eval.matching.match_poses`: one to one, 5 mm gate).
 
     Args:
         heap: the truth.
@@ -30,18 +31,18 @@ def score_poses(heap: PelletHeap, centers: np.ndarray, axes: np.ndarray, min_vis
         max_distance: metres, and max_angle_deg: degrees, of a pose that counts as found.
 
     Returns:
-        {"visible": pellets scored, "found": share within both limits, "position_mm": (V,)
-         and "axis_deg": (V,) errors to the nearest estimate}.
+        {"visible": pellets scored, "found": share localized within both limits, "position_mm": (V,)
+         and "axis_deg": (V,) errors of each scored pellet's estimate (inf and 90 where none matched)}.
     """
     visible = np.flatnonzero(heap.visible_fraction >= min_visible)
-    if len(centers) == 0:
-        return {"visible": len(visible), "found": 0.0, "position_mm": np.full(len(visible), np.inf),
-                "axis_deg": np.full(len(visible), 90.0)}
-    distance, nearest = cKDTree(np.asarray(centers).reshape(-1, 3)).query(heap.centers[visible])
-    cosine = np.abs((np.asarray(axes).reshape(-1, 3)[nearest] * heap.axes[visible]).sum(axis=1))
-    angle = np.degrees(np.arccos(np.clip(cosine, 0.0, 1.0)))
-    found = (distance < max_distance) & (angle < max_angle_deg)
-    return {"visible": len(visible), "found": float(found.mean()), "position_mm": 1e3 * distance, "axis_deg": angle}
+    match = match_poses(centers, axes, heap.centers, heap.axes)
+    position_mm, axis_deg = np.full(len(heap.centers), np.inf), np.full(len(heap.centers), 90.0)
+    matched = match.truth_of >= 0
+    position_mm[match.truth_of[matched]] = match.position_mm[matched]
+    axis_deg[match.truth_of[matched]] = match.axis_deg[matched]
+    found = match.localized(max_distance * 1e3, max_angle_deg)[visible]
+    return {"visible": len(visible), "found": float(found.mean()) if len(visible) else 0.0,
+            "position_mm": position_mm[visible], "axis_deg": axis_deg[visible]}
 
 
 def bench_pellet_bin(repeats: int) -> dict:

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from manipercept.core.records import Detection
+from manipercept.core.se3 import angle_between
 from manipercept.detect.oracle import mask_box
 
 
@@ -48,3 +51,52 @@ def match_detections(detections: list[Detection], instance_mask: np.ndarray, lab
             matched[index] = body
             used.add(body)
     return matched
+
+
+
+@dataclass(frozen=True)
+class PoseMatch:
+    """Estimated poses of axially symmetric parts (pellets) matched one to one to the true ones.
+
+    Attributes:
+        truth_of: (K,) index of each estimate's true part, -1 for an estimate that matches none.
+        position_mm: (K,) center error of each matched estimate, NaN where unmatched.
+        axis_deg: (K,) angle between the estimate's and the truth's undirected axes, NaN where unmatched.
+        true_count: P, the true parts.
+    """
+
+    truth_of: np.ndarray
+    position_mm: np.ndarray
+    axis_deg: np.ndarray
+    true_count: int
+
+    def localized(self, max_mm: float, max_deg: float) -> np.ndarray:
+        """(P,) bool: the true parts whose estimate is within ``max_mm`` and ``max_deg``."""
+        ok = (self.truth_of >= 0) & (self.position_mm <= max_mm) & (self.axis_deg <= max_deg)
+        localized = np.zeros(self.true_count, dtype=bool)
+        localized[self.truth_of[ok]] = True
+        return localized
+
+
+def match_poses(centers: np.ndarray, axes: np.ndarray, true_centers: np.ndarray, true_axes: np.ndarray,
+                gate_m: float = 0.005) -> PoseMatch:
+    """One-to-one matching of estimated to true centers (Hungarian on the distances), pairs
+    farther apart than ``gate_m`` left unmatched; the pellet bin's localisation measure.
+
+    Args:
+        centers, axes: (K, 3) estimated centers and axes (sign ignored).
+        true_centers, true_axes: (P, 3) the truth, same frame.
+    """
+    centers, axes = np.asarray(centers, dtype=np.float64).reshape(-1, 3), np.asarray(axes).reshape(-1, 3)
+    true_centers = np.asarray(true_centers, dtype=np.float64).reshape(-1, 3)
+    truth_of = np.full(len(centers), -1)
+    position_mm, axis_deg = np.full(len(centers), np.nan), np.full(len(centers), np.nan)
+    if len(centers) and len(true_centers):
+        distances = np.linalg.norm(centers[:, None] - true_centers[None], axis=2)
+        for i, j in zip(*linear_sum_assignment(distances)):
+            if distances[i, j] > gate_m:
+                continue
+            truth_of[i] = j
+            position_mm[i] = distances[i, j] * 1e3
+            axis_deg[i] = np.degrees(angle_between(axes[i], true_axes[j], undirected=True))
+    return PoseMatch(truth_of, position_mm, axis_deg, len(true_centers))

@@ -25,6 +25,7 @@ from manipercept.calibrate.laser import calibrate_laser, projection_error_mm
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import angle_between, make_T
+from manipercept.eval.matching import match_poses
 from manipercept.eval.report import Report
 from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.manipulation.approachability import BinGeometry
@@ -147,28 +148,16 @@ class _Scored:
 
 
 def score_scan(estimates, truth) -> _Scored:
-    """One-to-one matching of estimated to true centers (Hungarian, 5 mm gate); a visible pellet
-    (>= 40 % of its camera-facing surface) is localized when its estimate is within 2 mm and 5 deg."""
-    from scipy.optimize import linear_sum_assignment
-
-    truth_of: list[int | None] = [None] * len(estimates)
-    position_mm, axis_deg = [], []
-    localized_truth = set()
-    if estimates and truth:
-        distances = np.linalg.norm(np.array([e.center for e in estimates])[:, None]
-                                   - np.array([t.center for t in truth])[None], axis=2)
-        for i, j in zip(*linear_sum_assignment(distances)):
-            if distances[i, j] > 0.005:
-                continue
-            truth_of[i] = int(j)
-            error_mm = distances[i, j] * 1e3
-            angle = np.degrees(angle_between(estimates[i].axis, truth[j].axis, undirected=True))
-            position_mm.append(float(error_mm))
-            axis_deg.append(float(angle))
-            if error_mm <= LOCALIZED_MM and angle <= LOCALIZED_DEG:
-                localized_truth.add(int(j))
+    """One-to-one matching of estimated to true centers (``match_poses``: Hungarian, 5 mm gate); a
+    visible pellet (>= 40 % of its camera-facing surface) is localized when its estimate is
+    within 2 mm and 5 deg."""
+    match = match_poses(np.array([e.center for e in estimates]), np.array([e.axis for e in estimates]),
+                        np.array([t.center for t in truth]), np.array([t.axis for t in truth]), gate_m=0.005)
+    matched = match.truth_of >= 0
+    localized = match.localized(LOCALIZED_MM, LOCALIZED_DEG)
     visible = [j for j, t in enumerate(truth) if t.visible_fraction >= VISIBLE]
-    return _Scored(truth_of, position_mm, axis_deg, len(visible), sum(j in localized_truth for j in visible))
+    return _Scored([int(j) if j >= 0 else None for j in match.truth_of], match.position_mm[matched].tolist(),
+                   match.axis_deg[matched].tolist(), len(visible), int(sum(localized[j] for j in visible)))
 
 
 class PelletBinExperiment(Experiment):
