@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from manipercept.manipulation.approachability import BinGeometry
+from manipercept.sim.rays import cylinder_entry
 
 HEAP_BIN = BinGeometry(inner_min=(-0.075, -0.06), inner_max=(0.075, 0.06), floor_z=0.0, wall_top_z=0.08)
 WALL_THICKNESS = 0.003
@@ -194,29 +195,12 @@ def ray_cylinder(origins: np.ndarray, directions: np.ndarray, center: np.ndarray
     Returns:
         t (M,) distances (inf = miss), on_cap (M,) bool, normals (M, 3) outward at the hit.
     """
-    w = origins - center
-    w_along, d_along = w @ axis, directions @ axis
-    w_perp, d_perp = w - w_along[:, None] * axis, directions - d_along[:, None] * axis
-    a = (d_perp ** 2).sum(axis=1)
-    b = (w_perp * d_perp).sum(axis=1)
-    c = (w_perp ** 2).sum(axis=1) - r * r
-    disc = b * b - a * c
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t_side = (-b - np.sqrt(np.where(disc > 0, disc, np.nan))) / a
-        t_side[~(np.abs(w_along + t_side * d_along) <= 0.5 * h) | ~(t_side > 0)] = np.inf
-        t_caps = []
-        for end in (0.5 * h, -0.5 * h):
-            t_cap = (end - w_along) / d_along
-            radial = w_perp + t_cap[:, None] * d_perp
-            t_cap[~((radial ** 2).sum(axis=1) <= r * r) | ~(t_cap > 0)] = np.inf
-            t_caps.append(t_cap)
-    t_cap = np.minimum(*t_caps)
-    on_cap = t_cap < t_side
-    t = np.where(on_cap, t_cap, t_side)
-    normals = np.where(on_cap[:, None], np.where((t_caps[0] <= t_caps[1])[:, None], axis, -axis),
-                       w_perp + np.where(np.isfinite(t), t, 0.0)[:, None] * d_perp)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    return t, on_cap, normals
+    # The cylinder's frame: axis as z; the entry is sim.rays' exact one.
+    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    R = np.column_stack([u, np.cross(axis, u), axis])
+    t, normal_local, on_cap = cylinder_entry((origins - center) @ R, directions @ R, r, 0.5 * h)
+    return t, on_cap, normal_local @ R.T
 
 
 def scan_top_down(centers: np.ndarray, axes: np.ndarray, radii: np.ndarray, heights: np.ndarray,

@@ -67,6 +67,42 @@ def cast_rays(world: World, ray_from: np.ndarray, ray_to: np.ndarray) -> RayHits
     return RayHits(body=body, link=link, fraction=fraction, point=point, normal=normal)
 
 
+def cylinder_entry(origins: np.ndarray, directions: np.ndarray, radius: np.ndarray | float,
+                   half_height: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where rays enter closed cylinders, each given in its cylinder's frame (axis z, center at 0).
+
+    Args:
+        origins: (N, 3) ray origins, outside the cylinders.
+        directions: (N, 3) unit directions.
+        radius, half_height: (N,) or scalars.
+
+    Returns:
+        t (N,) distance along the ray (inf: a miss), normal (N, 3) outward at the entry (in the
+        cylinder's frame), on_cap (N,) bool: entered through a flat end.
+    """
+    o, d = origins, directions
+    r = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(o),))
+    h = np.broadcast_to(np.asarray(half_height, dtype=np.float64), (len(o),))
+    a = d[:, 0] ** 2 + d[:, 1] ** 2
+    b = o[:, 0] * d[:, 0] + o[:, 1] * d[:, 1]
+    c = o[:, 0] ** 2 + o[:, 1] ** 2 - r**2
+    disc = b**2 - a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # The side's nearer root, or the cap facing the origin: z = -sign(d_z) h.
+        t_side = (-b - np.sqrt(disc)) / a
+        t_cap = (-np.sign(d[:, 2]) * h - o[:, 2]) / d[:, 2]
+        xy = o[:, :2] + t_cap[:, None] * d[:, :2]
+        side_ok = (disc >= 0) & (a > 1e-12) & (t_side >= 0) & (np.abs(o[:, 2] + t_side * d[:, 2]) <= h)
+        cap_ok = np.isfinite(t_cap) & (t_cap >= 0) & (np.einsum("nk,nk->n", xy, xy) <= r**2)
+    t_side = np.where(side_ok, t_side, np.inf)
+    on_cap = cap_ok & (t_cap < t_side)
+    t = np.where(on_cap, t_cap, t_side)
+    local = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
+    normal = np.where(on_cap[:, None], np.column_stack([np.zeros((len(t), 2)), -np.sign(d[:, 2])]),
+                      np.column_stack([local[:, :2] / r[:, None], np.zeros(len(t))]))
+    return t, normal, on_cap
+
+
 class ExactRays:
     """Exact ray casts on a world's cylinders (analytic), static axis-aligned boxes and the
     floor (planes); PyBullet in :meth:`ray_test` only for the rest (an arm, a tool).
@@ -174,29 +210,12 @@ class ExactRays:
             rays.append(i + start)
             cylinders.append(nearby[k])
         i, j = np.concatenate(rays), np.concatenate(cylinders)
-        # Exact entry in each candidate's frame (axis z): the side's nearer root or a cap.
+        # Exact entry in each candidate's frame (axis z).
         o_local = np.einsum("nkl,nk->nl", R[j], o[i] - centers[j])
         d = np.einsum("nkl,nk->nl", R[j], u[i])
-        r, h = radius[j], half[j]
-        a = d[:, 0] ** 2 + d[:, 1] ** 2
-        b = o_local[:, 0] * d[:, 0] + o_local[:, 1] * d[:, 1]
-        c = o_local[:, 0] ** 2 + o_local[:, 1] ** 2 - r**2
-        disc = b**2 - a * c
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_side = (-b - np.sqrt(disc)) / a
-            # The cap a ray can enter through faces its origin: z = -sign(d_z) h.
-            t_cap = (-np.sign(d[:, 2]) * h - o_local[:, 2]) / d[:, 2]
-            xy = o_local[:, :2] + t_cap[:, None] * d[:, :2]
-            side_ok = (disc >= 0) & (a > 1e-12) & (t_side >= 0) & (np.abs(o_local[:, 2] + t_side * d[:, 2]) <= h)
-            cap_ok = np.isfinite(t_cap) & (t_cap >= 0) & (np.einsum("nk,nk->n", xy, xy) <= r**2)
-        t_side = np.where(side_ok, t_side, np.inf)
-        on_cap = cap_ok & (t_cap < t_side)
-        t = np.where(on_cap, t_cap, t_side)
+        t, normal_local, _ = cylinder_entry(o_local, d, radius[j], half[j])
         hit = t <= length[i]
-        i, j, t, o_local, d, r, on_cap = i[hit], j[hit], t[hit], o_local[hit], d[hit], r[hit], on_cap[hit]
-        local = o_local + t[:, None] * d
-        normal_local = np.where(on_cap[:, None], np.column_stack([np.zeros((len(t), 2)), -np.sign(d[:, 2])]),
-                                np.column_stack([local[:, :2] / r[:, None], np.zeros(len(t))]))
+        i, j, t, normal_local = i[hit], j[hit], t[hit], normal_local[hit]
         normal = np.einsum("nkl,nl->nk", R[j], normal_local)
         # Keep each ray's nearest cylinder.
         order = np.lexsort((t, i))
