@@ -35,7 +35,7 @@ def test_perfect_sensing_shows_the_surface_bias_and_nothing_else():
     assert np.abs(errors[:, :2].mean(axis=0)).max() < 0.004
     obb_estimates, obb_truths = _errors(episodes, "obb")
     obb_error = np.linalg.norm(obb_estimates - obb_truths, axis=1)
-    # Measured: the box centre's mean error 0.40 of the point mean's, at most 30 mm.
+    # Measured: the box center's mean error 0.40 of the point mean's, at most 30 mm.
     assert obb_error.mean() < 0.45 * np.linalg.norm(errors, axis=1).mean()
     assert obb_error.max() < 0.035
 
@@ -46,7 +46,7 @@ def test_realistic_noise_and_detector_errors_stay_bounded():
     episodes = run_episodes(["scene.views=3"], seeds=(3, 4))
     metrics = experiment.metrics(episodes)
     assert metrics["frames"] == 6
-    # Measured: 17.6 mm (the box centre) against 34.1 mm for the point mean; recall 1.0.
+    # Measured: 17.6 mm (the box center) against 34.1 mm for the point mean; recall 1.0.
     assert 5.0 < metrics["centroid_error_3d_mm_mean"] < 20.0  # noisy, so never zero
     assert metrics["centroid_error_3d_mm_mean_obb"] < 0.6 * metrics["centroid_error_3d_mm_mean_mean"]
     assert metrics["detection_recall"] >= 0.9
