@@ -50,7 +50,8 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
         iterations: Gauss-Newton steps of the surface fit after the moment estimate (0 = none).
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
-    viewpoint = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    # Contiguous inputs: one compiled signature of the kernel, not one per memory layout.
+    viewpoint = np.zeros(3) if viewpoint is None else np.ascontiguousarray(viewpoint, dtype=np.float64)
     centroid, rotation, radius, length = _fit(points, viewpoint, iterations)
     box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]), rotation)
     return CylinderEstimate(centroid, rotation[:, 0], radius, length, box)
