@@ -49,6 +49,7 @@ def heaps():
     return {seed: pellet_heap(125, seed=seed) for seed in (0, 1, 2)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_heap_poses_within_2mm_and_5deg(heaps, seed):
     # Measured on seeds 0-11: 98.4-100 % found, median errors 0.15-0.34 mm and 0.21-0.31 deg.

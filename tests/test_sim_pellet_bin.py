@@ -90,6 +90,7 @@ def _points_world(cell: PelletBinCell, scan, points_laser: np.ndarray) -> np.nda
     return np.einsum("nij,nj->ni", T[:, :3, :3], points_laser) + T[:, :3, 3]
 
 
+@pytest.mark.slow
 def test_the_scan_measures_pellet_surfaces_through_the_flange_kinematics(heap_cell):
     before = np.array([t.center for t in heap_cell.truth()])
     scan = heap_cell.scan(np.random.default_rng(0))
@@ -115,6 +116,7 @@ def test_the_scan_measures_pellet_surfaces_through_the_flange_kinematics(heap_ce
     assert 0.05 * MM < np.sqrt(np.mean(noise**2)) < 0.2 * MM
 
 
+@pytest.mark.slow
 def test_the_receiver_shadows_some_pellet_surface(heap_cell):
     rng = np.random.default_rng(1)
     with_shadows = heap_cell.scan(rng)
