@@ -1,7 +1,9 @@
-"""tabletop: primitives on a table, oracle detections, centroids by point mean and minimal OBB.
+"""tabletop: objects on a table, oracle detections, centroids by point mean and minimal OBB.
 
 Errors are per axis in the camera frame (x right, y down, z forward), as seed 000's tables
-give them, and in 3-D; both centroid methods run on the same frames and detections.
+give them, and in 3-D; both centroid methods run on the same frames and detections. The
+primary method also runs on the same detections with their masks stripped (boxes only, as a
+box detector gives them): ``box_only_*`` metrics (see ``docs/tabletop.md``).
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ from manipercept.pipelines.tabletop import TabletopPipeline, TabletopPipelineCon
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.scenarios.tabletop import TabletopSceneConfig, simulate_views
 from manipercept.viz.recording import Recorder
+
+RECALL_RADIUS_M = 0.05
+"""An estimate within this 3-D distance of its object's true centroid counts as recalled."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +63,9 @@ class TabletopExperiment(Experiment):
         pipelines = {method: TabletopPipeline(dataclasses.replace(config.pipeline, centroid_method=method))
                      for method in CENTROID_METHODS}
         rows, timer = [], StageTimer()
-        counts = dict.fromkeys(("visible", "detections", "found", "false_positives", "label_errors", "skipped"), 0)
+        counts = dict.fromkeys(("visible", "detections", "found", "false_positives", "label_errors", "skipped",
+                                "box_only_skipped"), 0)
+        box_only_rows: list[dict] = []
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         for view, world, frame, capture, labels in simulate_views(config.scene, config.depth_noise,
                                                                   config.image_noise, seed):
@@ -81,18 +88,18 @@ class TabletopExperiment(Experiment):
                 if method == config.pipeline.centroid_method:
                     counts["skipped"] += len(result.skipped)
                     self._record(recorder, world.time + view, frame, capture, detections, result)
-                for estimate, index in zip(result.estimates, result.estimate_detection):
-                    body = matched[index]
-                    if body is None:
-                        continue
-                    truth = apply(T_camera_world, world.centroid_world(body))
-                    rows.append({"view": view, "method": method, "shape": world.objects[body].shape,
-                                 "estimate": estimate.centroid.tolist(), "truth": truth.tolist(),
-                                 "num_points": estimate.num_points, "depth": float(truth[2])})
+                rows += _rows(result, matched, visible, world, T_camera_world, view, method)
+            # The same detections without their masks: the boxes (and their jitter) are the same.
+            boxes_only = [dataclasses.replace(detection, mask=None) for detection in detections]
+            with timer.stage("box_only"):
+                result = pipelines[config.pipeline.centroid_method].process(frame, boxes_only)
+            counts["box_only_skipped"] += len(result.skipped)
+            box_only_rows += _rows(result, matched, visible, world, T_camera_world, view,
+                                   config.pipeline.centroid_method)
             progress(f"view {view + 1}/{config.scene.views}, {len(detections)} detections")
-        frame_ms = {method: timer.samples_ms[method] for method in pipelines}
-        return {"rows": rows, "frame_ms": frame_ms, "counts": counts, "frames": config.scene.views,
-                "primary_method": config.pipeline.centroid_method}
+        frame_ms = {method: timer.samples_ms[method] for method in [*pipelines, "box_only"]}
+        return {"rows": rows, "box_only_rows": box_only_rows, "frame_ms": frame_ms, "counts": counts,
+                "frames": config.scene.views, "primary_method": config.pipeline.centroid_method}
 
     @staticmethod
     def _record(recorder: Recorder, t: float, frame, capture, detections, result) -> None:
@@ -126,6 +133,22 @@ class TabletopExperiment(Experiment):
         metrics["false_positives_per_frame"] = counts["false_positives"] / max(metrics["frames"], 1)
         metrics["label_error_rate"] = counts["label_errors"] / max(counts["detections"], 1)
         metrics["skipped_detections"] = counts["skipped"]
+        # Recall of estimates: of the visible objects the detector found, the share whose
+        # estimate lies within RECALL_RADIUS_M of the true centroid (detector misses excluded:
+        # detection_recall counts those).
+        for prefix, key in (("mask_", "rows"), ("box_only_", "box_only_rows")):
+            rows = [r for e in episodes for r in e.get(key, []) if r["method"] == primary]
+            errors_mm = np.array([np.linalg.norm(np.subtract(r["estimate"], r["truth"])) * 1e3 for r in rows])
+            recalled = sum(bool(r.get("visible", True)) and e <= RECALL_RADIUS_M * 1e3 for r, e in zip(rows, errors_mm))
+            metrics[f"{prefix}recall"] = recalled / max(counts["found"], 1)
+            if prefix == "box_only_":
+                metrics["box_only_estimates"] = len(rows)
+                metrics["box_only_skipped_detections"] = counts.get("box_only_skipped", 0)
+                for stat in ("mean", "median", "max"):
+                    value = float(getattr(np, stat)(errors_mm)) if len(errors_mm) else float("nan")
+                    metrics[f"box_only_centroid_error_3d_mm_{stat}"] = value
+        box_times = [ms for e in episodes for ms in e["frame_ms"].get("box_only", [])]
+        metrics["box_only_frame_time_ms_median"] = float(np.median(box_times)) if box_times else float("nan")
         return metrics
 
     def headline(self, metrics):
@@ -135,6 +158,9 @@ class TabletopExperiment(Experiment):
                 ("centroid_error_3d_mm_mean_mean", "point mean (surface-biased)"),
                 ("centroid_error_3d_mm_mean_obb", "minimal-OBB center (seed 000's method)"),
                 ("detection_recall", "oracle detector with misses"),
+                ("mask_recall", f"found objects estimated within {RECALL_RADIUS_M * 1e3:.0f} mm, masks"),
+                ("box_only_recall", "... boxes only (target >= 0.97)"),
+                ("box_only_centroid_error_3d_mm_median", "median 3-D error, boxes only (target <= 15)"),
                 ("false_positives_per_frame", "oracle false positives"),
                 ("frames", ""), ("estimates", ""),
                 ("frame_time_ms_median", "perception per frame, detector excluded"),
@@ -157,11 +183,23 @@ class TabletopExperiment(Experiment):
         report.table(["method", "axis", "mean", "std", "min", "max"], rows)
         groups = {}
         for method in CENTROID_METHODS:
-            for shape in ("box", "cylinder", "sphere"):
+            for shape in ("box", "cylinder", "sphere", "mesh"):
                 estimates, truths = _errors(episodes, method, shape)
                 errors_mm = np.linalg.norm(estimates - truths, axis=1) * 1e3 if len(estimates) else []
-                groups[f"{method}\n{shape}"] = errors_mm
+                if len(errors_mm):
+                    groups[f"{method}\n{shape}"] = errors_mm
         report.box_plot("centroid_error_by_shape", groups, "3-D error [mm]", "Centroid error by method and shape")
+        report.heading("Masks against boxes only (primary method, the same detections)")
+        report.text(f"Recall: of the visible objects the detector found, the share estimated within "
+                    f"{RECALL_RADIUS_M * 1e3:.0f} mm of the true centroid. Errors over every estimate matched "
+                    "to an object (3-D, mm).")
+        report.table(["input", "estimates", "skipped", "recall", "median", "mean", "max"],
+                     [["masks", metrics["estimates"], metrics["skipped_detections"], metrics["mask_recall"],
+                       metrics["centroid_error_3d_mm_median"], metrics["centroid_error_3d_mm_mean"],
+                       metrics["centroid_error_3d_mm_max"]],
+                      ["boxes only", metrics["box_only_estimates"], metrics["box_only_skipped_detections"],
+                       metrics["box_only_recall"], metrics["box_only_centroid_error_3d_mm_median"],
+                       metrics["box_only_centroid_error_3d_mm_mean"], metrics["box_only_centroid_error_3d_mm_max"]]])
         report.heading("Detector (oracle with realistic errors)")
         report.table(["recall", "false positives / frame", "label error rate", "skipped detections"],
                      [[metrics["detection_recall"], metrics["false_positives_per_frame"],
@@ -172,6 +210,21 @@ class TabletopExperiment(Experiment):
                      [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))]
                       for m, v in samples.items()])
         report.timing_plot("frame_time", samples, "Perception time per frame")
+
+
+def _rows(result, matched: list[int | None], visible: set[int], world, T_camera_world: np.ndarray, view: int,
+          method: str) -> list[dict]:
+    """One row per estimate matched to a true object: estimate and truth in the camera frame."""
+    rows = []
+    for estimate, index in zip(result.estimates, result.estimate_detection):
+        body = matched[index]
+        if body is None:
+            continue
+        truth = apply(T_camera_world, world.centroid_world(body))
+        rows.append({"view": view, "method": method, "shape": world.objects[body].shape,
+                     "estimate": estimate.centroid.tolist(), "truth": truth.tolist(),
+                     "num_points": estimate.num_points, "depth": float(truth[2]), "visible": body in visible})
+    return rows
 
 
 def _errors(episodes: list[dict], method: str, shape: str | None = None) -> tuple[np.ndarray, np.ndarray]:

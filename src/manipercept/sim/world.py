@@ -6,8 +6,11 @@ PyBullet's xyzw quaternions stay inside.
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -68,6 +71,7 @@ class World:
         self.time = 0.0
         self.objects: dict[int, SimObject] = {}
         self._before_step: list[Callable[[World], None]] = []
+        self._mesh_dir: Path | None = None  # OBJ files of generated meshes, removed on close
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         p.setTimeStep(time_step, physicsClientId=self.client)
         p.setGravity(0, 0, gravity, physicsClientId=self.client)
@@ -108,6 +112,45 @@ class World:
 
     def add_sphere(self, radius, T_world_body, mass=0.2, color=(0.3, 0.8, 0.3, 1), label="sphere", name=None) -> int:
         return self._add_primitive("sphere", {"radius": float(radius)}, T_world_body, mass, color, label, name)
+
+    def add_mesh(self, vertices, faces, T_world_body, mass=0.2, color=(0.6, 0.6, 0.6, 1), label="mesh",
+                 name=None) -> int:
+        """A body of a closed triangle mesh, written as an OBJ file that PyBullet loads.
+
+        PyBullet collides a moving mesh as the convex hull of its vertices; the visual shape is
+        the mesh itself, flat-shaded. The truth is the mesh's volumetric centroid
+        (``T_body_centroid``), which is also the body's center of mass.
+
+        Args:
+            vertices: (V, 3) vertices in the body frame, metres.
+            faces: (F, 3) vertex indices of each triangle, counter-clockwise seen from outside.
+            T_world_body: 4x4 pose of the body frame.
+            mass: kg (0 = static).
+            color: RGBA in [0, 1].
+            label / name: as for the primitives.
+        """
+        vertices = np.asarray(vertices, dtype=np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        centroid = mesh_centroid(vertices, faces)
+        if self._mesh_dir is None:
+            self._mesh_dir = Path(tempfile.mkdtemp(prefix="manipercept_meshes_"))
+        # A fresh name per mesh: PyBullet may cache meshes by file name.
+        path = self._mesh_dir / f"mesh_{len(list(self._mesh_dir.iterdir()))}.obj"
+        path.write_text(_obj_text(vertices, faces))
+        kwargs = {"physicsClientId": self.client}
+        col = p.createCollisionShape(p.GEOM_MESH, fileName=str(path), **kwargs)
+        vis = p.createVisualShape(p.GEOM_MESH, fileName=str(path), rgbaColor=color, **kwargs)
+        position, quat = T_to_pose(T_world_body)
+        body = p.createMultiBody(mass, col, vis, position, quat, baseInertialFramePosition=centroid.tolist(),
+                                 **kwargs)
+        size = {"vertices": vertices.tolist(), "faces": faces.tolist()}
+        return self.register(body, label, "mesh", size, name, make_T(None, centroid))
+
+    def distance(self, body_a: int, body_b: int, max_distance: float = 1.0) -> float:
+        """Smallest distance between two bodies' collision shapes in metres (negative when they
+        overlap; ``inf`` when farther apart than ``max_distance``)."""
+        points = p.getClosestPoints(body_a, body_b, max_distance, physicsClientId=self.client)
+        return min((float(point[8]) for point in points), default=float("inf"))
 
     def register(self, body_id: int, label: str, shape: str, size: dict | None = None, name: str | None = None,
                  T_body_centroid: np.ndarray | None = None) -> int:
@@ -153,9 +196,34 @@ class World:
     def close(self) -> None:
         if p.isConnected(self.client):
             p.disconnect(self.client)
+        if self._mesh_dir is not None:
+            shutil.rmtree(self._mesh_dir, ignore_errors=True)
+            self._mesh_dir = None
 
     def __enter__(self) -> World:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def mesh_centroid(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(3,) volumetric centroid of a closed, outward-oriented (V, 3) / (F, 3) triangle mesh.
+
+    The signed tetrahedra from the origin to each face sum to the volume; their centroids,
+    weighted by volume, to the solid's centroid.
+    """
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    volumes = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+    return ((a + b + c) / 4.0 * volumes[:, None]).sum(axis=0) / volumes.sum()
+
+
+def _obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """Wavefront OBJ of a triangle mesh with one normal per face (flat shading)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    normals = np.cross(b - a, c - a)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in normals]
+    lines += [f"f {i + 1}//{n + 1} {j + 1}//{n + 1} {k + 1}//{n + 1}" for n, (i, j, k) in enumerate(faces)]
+    return "\n".join(lines) + "\n"

@@ -1,5 +1,8 @@
-"""Tabletop scene: a few primitives of random size and pose on a table, seen by an RGB-D camera.
+"""Tabletop scene: a few objects of random size and pose on a table, seen by an RGB-D camera.
 
+The objects are primitives (box, cylinder, sphere) and irregular generated meshes (the convex
+hull of random points); some stand in contact with a neighbour, and walls and shelves stand
+1-3 m behind the table, as in real table-top frames (see ``docs/tabletop.md``).
 :func:`simulate_views` renders one episode's views; the episode seed draws the scene, the
 camera poses and the sensor noise. Detections are left to the caller (the oracle detector).
 """
@@ -11,6 +14,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.camera import CameraIntrinsics
@@ -18,7 +22,8 @@ from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import look_at, make_T
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
-from manipercept.sim.world import World
+from manipercept.sim.scenarios.background import add_background
+from manipercept.sim.world import World, mesh_centroid
 
 TABLE_TOP_Z = 0.4  # a table standing on the ground plane
 
@@ -35,6 +40,17 @@ class TabletopSceneConfig:
     width / height / fov_y_deg: camera image size and vertical field of view.
     light_jitter: random spread of the light direction per episode (0 = fixed).
     brightness_min / brightness_max: range of the light's intensity per episode.
+    background_walls: four walls around the table, each ``background_distance_min`` to
+        ``background_distance_max`` metres from its center (so every view sees one behind the
+        table, 1-3 m from the camera), drawn per wall.
+    background_shelves: shelves with boxes on their boards, standing against distinct walls
+        (0-4; only with ``background_walls``).
+    touching_fraction: chance that an object is placed in contact with an earlier one (0.5 mm
+        apart before the scene settles) instead of clear of the others; spheres, which roll
+        apart at the least push, never touch.
+    mesh_fraction: chance that an object is an irregular generated mesh (the convex hull of
+        random points inside its size) instead of a primitive.
+    Each of the last four set to False / 0 leaves the episode exactly as without it (no draws).
     """
 
     num_objects_min: int = 2
@@ -53,44 +69,143 @@ class TabletopSceneConfig:
     light_jitter: float = 0.5
     brightness_min: float = 0.7
     brightness_max: float = 1.0
+    background_walls: bool = True
+    background_distance_min: float = 1.0
+    background_distance_max: float = 2.5
+    background_shelves: int = 2
+    touching_fraction: float = 0.3
+    mesh_fraction: float = 0.25
 
 
 SHAPES = ("box", "cylinder", "sphere")
+CONTACT_GAP = 0.0005  # touching objects start this far apart: in contact, not overlapping
 
 
-def build_tabletop(world: World, config: TabletopSceneConfig) -> list[int]:
-    """Adds a table and drops random primitives on it; returns the labelled body ids."""
+@dataclass(frozen=True)
+class TabletopScene:
+    """Body ids of a built tabletop scene.
+
+    Attributes:
+        objects: the labelled objects on the table.
+        background: walls, shelves and their boxes (scenery).
+        touching: (object, neighbour) pairs placed in contact.
+    """
+
+    objects: list[int]
+    background: list[int]
+    touching: list[tuple[int, int]]
+
+
+def build_tabletop(world: World, config: TabletopSceneConfig) -> TabletopScene:
+    """Adds a table, drops random objects on it (some touching) and the background behind it."""
     rng = world.rng
     world.add_plane()
-    world.add_box([0.6, 0.45, TABLE_TOP_Z / 2], make_T(t=[0, 0, TABLE_TOP_Z / 2]), mass=0.0,
+    table_half = (0.6, 0.45)
+    world.add_box([*table_half, TABLE_TOP_Z / 2], make_T(t=[0, 0, TABLE_TOP_Z / 2]), mass=0.0,
                   color=(0.55, 0.45, 0.35, 1), label="table")
     table_id = max(world.objects)
     del world.objects[table_id]  # the table is scenery, not an object to detect
-    bodies = []
+    bodies: list[int] = []
+    touching: list[tuple[int, int]] = []
     count = int(rng.integers(config.num_objects_min, config.num_objects_max + 1))
     placed: list[tuple[np.ndarray, float]] = []
     for index in range(count):
-        shape = SHAPES[int(rng.integers(len(SHAPES)))]
+        # Draws for the optional cases only when they are on: off, the episode is as before.
+        mesh = config.mesh_fraction > 0 and rng.random() < config.mesh_fraction
+        shape = "mesh" if mesh else SHAPES[int(rng.integers(len(SHAPES)))]
         dims = rng.uniform(config.size_min, config.size_max, 3)
         footprint = float(np.linalg.norm(dims[:2])) / 2
-        xy = _free_spot(rng, config.area, footprint, placed)
-        placed.append((xy, footprint))
+        # Spheres neither touch nor are touched: the least push and they roll apart.
+        candidates = [k for k, body in enumerate(bodies) if world.objects[body].shape != "sphere"]
+        touch = (config.touching_fraction > 0 and shape != "sphere" and bool(candidates)
+                 and rng.random() < config.touching_fraction)
+        neighbour = candidates[int(rng.integers(len(candidates)))] if touch else -1  # index into placed, bodies
+        xy = placed[neighbour][0] if touch else _free_spot(rng, config.area, footprint, placed)
         color = (*rng.uniform(0.15, 0.95, 3), 1.0)
         yaw = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi)).as_matrix()
+        name = f"{shape}_{index}"
         if shape == "box":
             T = make_T(yaw, [*xy, TABLE_TOP_Z + dims[2] / 2 + 0.002])
-            bodies.append(world.add_box(dims / 2, T, color=color, label="box", name=f"box_{index}"))
+            body = world.add_box(dims / 2, T, color=color, label="box", name=name)
         elif shape == "cylinder":
             radius, height = dims[0] / 2, dims[2]
             T = make_T(yaw, [*xy, TABLE_TOP_Z + height / 2 + 0.002])
-            bodies.append(world.add_cylinder(radius, height, T, color=color, label="cylinder",
-                                             name=f"cylinder_{index}"))
-        else:
+            body = world.add_cylinder(radius, height, T, color=color, label="cylinder", name=name)
+        elif shape == "sphere":
             radius = dims[0] / 2
             T = make_T(yaw, [*xy, TABLE_TOP_Z + radius + 0.002])
-            bodies.append(world.add_sphere(radius, T, color=color, label="sphere", name=f"sphere_{index}"))
+            body = world.add_sphere(radius, T, color=color, label="sphere", name=name)
+        else:
+            vertices, faces = irregular_mesh(rng, dims)
+            T = make_T(yaw, [*xy, TABLE_TOP_Z - vertices[:, 2].min() + 0.002])
+            body = world.add_mesh(vertices, faces, T, color=color, label="irregular", name=name)
+        if touch:
+            contact = _place_in_contact(world, rng, body, bodies[neighbour], bodies, footprint + placed[neighbour][1])
+            if contact is None:  # no contact spot clear of the others: stand it apart
+                xy = _free_spot(rng, config.area, footprint, placed)
+                world.set_pose(body, make_T(T[:3, :3], [*xy, T[2, 3]]))
+            else:
+                xy = contact
+                touching.append((body, bodies[neighbour]))
+        placed.append((np.asarray(xy, dtype=np.float64), footprint))
+        bodies.append(body)
     world.settle(0.5)
-    return bodies
+    background: list[int] = []
+    if config.background_walls:
+        background = add_background(world, rng, (0.0, 0.0), table_half, config.background_distance_min,
+                                    config.background_distance_max, config.background_shelves)
+    return TabletopScene(bodies, background, touching)
+
+
+def irregular_mesh(rng: np.random.Generator, dims: np.ndarray, points: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """An irregular solid: the convex hull of random points inside the ellipsoid of ``dims``,
+    cut flat at the bottom.
+
+    Args:
+        rng: draws the points.
+        dims: (3,) extents of the ellipsoid the points lie in, metres.
+        points: points drawn (the hull keeps those on its surface).
+
+    Returns:
+        (V, 3) vertices centered on the solid's volumetric centroid and (F, 3) triangles,
+        counter-clockwise seen from outside.
+    """
+    directions = rng.normal(size=(points, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    cloud = directions * rng.uniform(0.6, 1.0, (points, 1)) * np.asarray(dims) / 2
+    # A flat base, as most things on a table have: a hull of random points alone rocks and rolls.
+    base = -0.2 * dims[2]
+    cloud[:, 2] = np.maximum(cloud[:, 2], base)
+    hull = ConvexHull(cloud)
+    used, faces = np.unique(hull.simplices, return_inverse=True)
+    faces = faces.reshape(-1, 3)
+    vertices = cloud[used]
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), hull.equations[:, :3]) < 0
+    faces[inward] = faces[inward][:, ::-1]
+    return vertices - mesh_centroid(vertices, faces), faces
+
+
+def _place_in_contact(world: World, rng: np.random.Generator, body: int, neighbour: int, others: list[int],
+                      reach: float, tries: int = 6) -> np.ndarray | None:
+    """Slides ``body`` toward ``neighbour`` from a random side until they are CONTACT_GAP apart,
+    clear of every other object; returns its (x, y), or None when no side gives that."""
+    T = world.pose(body)
+    center = world.pose(neighbour)[:2, 3]
+    for _ in range(tries):
+        angle = rng.uniform(-np.pi, np.pi)
+        direction = np.array([np.cos(angle), np.sin(angle)])
+        T[:2, 3] = center + (reach + 0.02) * direction
+        for _ in range(8):  # the gap shrinks about as the body moves on a convex pair
+            world.set_pose(body, T)
+            gap = world.distance(body, neighbour)
+            if abs(gap - CONTACT_GAP) < 2e-4:
+                break
+            T[:2, 3] -= (gap - CONTACT_GAP) * direction
+        clear = all(world.distance(body, other) > CONTACT_GAP for other in others if other != neighbour)
+        if abs(gap - CONTACT_GAP) < 2e-4 and clear:
+            return T[:2, 3].copy()
+    return None
 
 
 def _free_spot(rng: np.random.Generator, area, footprint: float, placed) -> np.ndarray:
@@ -147,7 +262,7 @@ def simulate_views(scene: TabletopSceneConfig, depth_noise: DepthNoiseConfig | N
     sensor_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
     intrinsics = CameraIntrinsics.from_fov(scene.width, scene.height, np.radians(scene.fov_y_deg))
     with World(seed) as world:
-        bodies = build_tabletop(world, scene)
+        bodies = build_tabletop(world, scene).objects
         labels = {body: world.objects[body].label for body in bodies}
         lighting = sample_lighting(world.rng, scene)
         for view in range(scene.views):
