@@ -30,6 +30,7 @@ from manipercept.sim.models.articulated import ArticulatedModel, parts_by_link
 from manipercept.sim.models.rail_block import RailBlockConfig, rail_block, rail_block_travel
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.robot import Arm, ArmConfig
+from manipercept.sim.scenarios.background import add_background
 from manipercept.sim.scenarios.rail_block_views import VIEW_NAMES, ViewPose, part_pixels, plan_views
 from manipercept.sim.world import World
 
@@ -90,6 +91,11 @@ class RailBlockSceneConfig:
     table_height: table top above the floor; the arm base stands on it.
     table_size: (x, y) extent of the table top.
     table_center_x: x of the table center in the arm base frame.
+    background_walls: four walls around the table, each ``background_distance_min`` to
+        ``background_distance_max`` metres from its center (never nearer than the table's edge
+        plus a shelf), and ``background_shelves`` shelves with boxes against them (see
+        ``sim/scenarios/background.py``). Off by default: drawn after everything else, so on
+        or off the rest of an episode is the same.
     """
 
     num_assemblies: int = 1
@@ -151,6 +157,10 @@ class RailBlockSceneConfig:
     table_height: float = 0.4
     table_size: tuple[float, ...] = (1.5, 1.6)
     table_center_x: float = 0.4
+    background_walls: bool = False
+    background_distance_min: float = 1.0
+    background_distance_max: float = 2.0
+    background_shelves: int = 2
 
 
 # -- records ------------------------------------------------------------------------------------
@@ -248,6 +258,7 @@ class RailBlockScene:
         parts: every part with an id, by id.
         views: the three views by name.
         distractors: body ids of the distractor primitives.
+        background: body ids of the walls, shelves and their boxes (``background_walls``).
     """
 
     world: World
@@ -261,6 +272,7 @@ class RailBlockScene:
     parts: dict[int, ScenePart]
     views: dict[str, ViewPose] = field(default_factory=dict)
     distractors: list[int] = field(default_factory=list)
+    background: list[int] = field(default_factory=list)
 
     @property
     def part_labels(self) -> dict[int, str]:
@@ -358,6 +370,9 @@ def build_rail_block_scene(world: World, config: RailBlockSceneConfig,
                            distractors=distractors)
     scene.views = _plan_views(scene, rng)
     arm.reset_joints(scene.views[VIEW_NAMES[0]].q)
+    if config.background_walls:  # last, from the same rng: the scene before it is unchanged
+        scene.background = add_background(world, rng, table_center, half_table, config.background_distance_min,
+                                          config.background_distance_max, config.background_shelves)
     return scene
 
 

@@ -40,6 +40,9 @@ class TabletopSceneConfig:
     width / height / fov_y_deg: camera image size and vertical field of view.
     light_jitter: random spread of the light direction per episode (0 = fixed).
     brightness_min / brightness_max: range of the light's intensity per episode.
+    table_half_extents: (x, y) half extents of the table top; the default is small enough that
+        objects near its edge show the floor and the background past their silhouettes
+        ((0.6, 0.45) is the table of the scene before the background cases).
     background_walls: four walls around the table, each ``background_distance_min`` to
         ``background_distance_max`` metres from its center (so every view sees one behind the
         table, 1-3 m from the camera), drawn per wall.
@@ -50,7 +53,8 @@ class TabletopSceneConfig:
         apart at the least push, never touch.
     mesh_fraction: chance that an object is an irregular generated mesh (the convex hull of
         random points inside its size) instead of a primitive.
-    Each of the last four set to False / 0 leaves the episode exactly as without it (no draws).
+    With ``table_half_extents=(0.6, 0.45)`` and each of the last four set to False / 0, an
+    episode is exactly the scene before these cases (no extra draws).
     """
 
     num_objects_min: int = 2
@@ -69,9 +73,10 @@ class TabletopSceneConfig:
     light_jitter: float = 0.5
     brightness_min: float = 0.7
     brightness_max: float = 1.0
+    table_half_extents: tuple[float, float] = (0.4, 0.3)
     background_walls: bool = True
     background_distance_min: float = 1.0
-    background_distance_max: float = 2.5
+    background_distance_max: float = 2.0
     background_shelves: int = 2
     touching_fraction: float = 0.3
     mesh_fraction: float = 0.25
@@ -100,7 +105,7 @@ def build_tabletop(world: World, config: TabletopSceneConfig) -> TabletopScene:
     """Adds a table, drops random objects on it (some touching) and the background behind it."""
     rng = world.rng
     world.add_plane()
-    table_half = (0.6, 0.45)
+    table_half = config.table_half_extents
     world.add_box([*table_half, TABLE_TOP_Z / 2], make_T(t=[0, 0, TABLE_TOP_Z / 2]), mass=0.0,
                   color=(0.55, 0.45, 0.35, 1), label="table")
     table_id = max(world.objects)
@@ -140,7 +145,9 @@ def build_tabletop(world: World, config: TabletopSceneConfig) -> TabletopScene:
             T = make_T(yaw, [*xy, TABLE_TOP_Z - vertices[:, 2].min() + 0.002])
             body = world.add_mesh(vertices, faces, T, color=color, label="irregular", name=name)
         if touch:
-            contact = _place_in_contact(world, rng, body, bodies[neighbour], bodies, footprint + placed[neighbour][1])
+            room = np.asarray(table_half) - footprint  # the object's center stays this far inside
+            contact = _place_in_contact(world, rng, body, bodies[neighbour], bodies, footprint + placed[neighbour][1],
+                                        room)
             if contact is None:  # no contact spot clear of the others: stand it apart
                 xy = _free_spot(rng, config.area, footprint, placed)
                 world.set_pose(body, make_T(T[:3, :3], [*xy, T[2, 3]]))
@@ -187,9 +194,10 @@ def irregular_mesh(rng: np.random.Generator, dims: np.ndarray, points: int = 24)
 
 
 def _place_in_contact(world: World, rng: np.random.Generator, body: int, neighbour: int, others: list[int],
-                      reach: float, tries: int = 6) -> np.ndarray | None:
+                      reach: float, room: np.ndarray, tries: int = 6) -> np.ndarray | None:
     """Slides ``body`` toward ``neighbour`` from a random side until they are CONTACT_GAP apart,
-    clear of every other object; returns its (x, y), or None when no side gives that."""
+    clear of every other object and with its (x, y) within +-``room``; returns that (x, y), or
+    None when no side gives it."""
     T = world.pose(body)
     center = world.pose(neighbour)[:2, 3]
     for _ in range(tries):
@@ -203,7 +211,7 @@ def _place_in_contact(world: World, rng: np.random.Generator, body: int, neighbo
                 break
             T[:2, 3] -= (gap - CONTACT_GAP) * direction
         clear = all(world.distance(body, other) > CONTACT_GAP for other in others if other != neighbour)
-        if abs(gap - CONTACT_GAP) < 2e-4 and clear:
+        if abs(gap - CONTACT_GAP) < 2e-4 and clear and bool(np.all(np.abs(T[:2, 3]) <= room)):
             return T[:2, 3].copy()
     return None
 
