@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import numpy as np
@@ -83,3 +84,17 @@ def test_thin_objects_are_missed_more_often():
     oracle = OracleDetector(lambda f: (mask, labels), np.random.default_rng(4), config)
     thin = sum(any(d.box[3] - d.box[1] < 10 for d in oracle.detect(frame)) for _ in range(300))
     assert 0.6 * 300 < thin < 0.8 * 300
+
+
+def test_box_only_mode_gives_the_same_boxes_without_masks():
+    frame, mask, labels = scene()
+    config = OracleConfig(false_positives_per_frame=2.0, label_confusion_probability=0.3)
+    with_masks = OracleDetector(lambda f: (mask, labels), np.random.default_rng(5), config)
+    boxes_only = OracleDetector(lambda f: (mask, labels), np.random.default_rng(5),
+                                dataclasses.replace(config, masks=False))
+    runs = [(with_masks.detect(frame), boxes_only.detect(frame)) for _ in range(20)]
+    assert sum(len(b) for _, b in runs) > 40  # true and false detections alike
+    for a, b in runs:
+        assert all(d.mask is None for d in b) and all(d.mask is not None for d in a)
+        assert [(d.label, d.score) for d in a] == [(d.label, d.score) for d in b]
+        np.testing.assert_array_equal([d.box for d in a], [d.box for d in b])

@@ -58,12 +58,14 @@ def test_eval_command_writes_the_run_folder(tmp_path, capsys):
     assert main(["eval", "tabletop", "--episodes", "2", "--seed", "3", "--out", str(out),
                  "--set", "scene.views=2"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    for key in ("centroid_error_3d_mm_mean", "centroid_error_3d_mm_max", "frames", "frame_time_ms_median"):
+    for key in ("centroid_error_3d_mm_mean", "centroid_error_3d_mm_max", "frames", "frame_time_ms_median",
+                "box_only_recall", "box_only_centroid_error_3d_mm_median"):
         assert np.isfinite(metrics[key])
     assert metrics["frames"] == 4 and metrics["episodes"] == 2
     config = json.loads((out / "config.json").read_text())
     assert config["scene"]["views"] == 2 and config["seed"] == 3
     report = (out / "report.md").read_text()
+    assert "| boxes only |" in report and "| masks |" in report
     assert "| obb | z |" in report and (out / "plots" / "centroid_error_by_shape.png").stat().st_size > 1000
     assert (out / "recording.rrd").stat().st_size > 10_000
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 2
@@ -115,3 +117,22 @@ def test_episodes_in_worker_processes_give_the_same_results(tmp_path):
     for key in ("centroid_error_3d_mm_mean", "detection_recall", "frames"):
         assert results[1][key] == results[2][key]
     assert main(["eval", "tabletop", "--out", str(tmp_path / "x"), "--jobs", "0"]) == 2
+
+
+def test_box_only_metrics_count_found_objects_within_50_mm():
+    def row(error_mm, visible=True, method="obb"):
+        return {"view": 0, "method": method, "shape": "box", "estimate": [error_mm / 1e3, 0.0, 1.0],
+                "truth": [0.0, 0.0, 1.0], "num_points": 100, "depth": 1.0, "visible": visible}
+
+    counts = dict.fromkeys(("visible", "detections", "false_positives", "label_errors", "skipped"), 0)
+    episode = {"rows": [row(e) for e in (4, 6, 8, 30)] + [row(e, method="mean") for e in (90, 90, 90, 90)],
+               # 80 mm is too far to count, and an object too little visible never counts.
+               "box_only_rows": [row(10), row(20), row(80), row(5, visible=False)],
+               "frame_ms": {"mean": [1.0], "obb": [2.0], "box_only": [3.0]}, "frames": 1, "primary_method": "obb",
+               "counts": {**counts, "found": 4, "visible": 5, "box_only_skipped": 1}}
+    metrics = TabletopExperiment().metrics([episode])
+    assert metrics["mask_recall"] == 1.0 and metrics["box_only_recall"] == 0.5
+    assert metrics["box_only_centroid_error_3d_mm_median"] == pytest.approx(15.0)
+    assert metrics["box_only_centroid_error_3d_mm_max"] == pytest.approx(80.0)
+    assert metrics["box_only_estimates"] == 4 and metrics["box_only_skipped_detections"] == 1
+    assert metrics["box_only_frame_time_ms_median"] == 3.0 and metrics["frame_time_ms_median"] == 2.0

@@ -40,7 +40,9 @@ class OracleConfig:
         thin_miss_probability: miss chance of thin objects.
         false_positives_per_frame: mean of the Poisson number of spurious boxes.
         label_confusion_probability: chance a detection carries another known label.
-        masks: whether detections carry instance masks.
+        masks: whether detections carry instance masks; False gives boxes only, as a box
+            detector does: the same boxes, labels and scores as with masks from the same rng
+            (the mask's draws are made and unused).
         mask_edge_px: masks are eroded or dilated by up to this many pixels.
         score_true: (mean, sigma) of the confidence of true detections.
         score_false: (mean, sigma) of the confidence of false positives.
@@ -97,8 +99,9 @@ class OracleDetector:
             if self.rng.random() < self._miss_chance(visible, mean_width):
                 continue
             box = self._jitter(tight, width, height)
-            detections.append(Detection(box, self._confuse(label, known_labels), self._score(self.config.score_true),
-                                        self._ragged(mask) if self.config.masks else None))
+            reported, score = self._confuse(label, known_labels), self._score(self.config.score_true)
+            edge_px = int(self.rng.integers(-self.config.mask_edge_px, self.config.mask_edge_px + 1))
+            detections.append(Detection(box, reported, score, _ragged(mask, edge_px) if self.config.masks else None))
         for _ in range(self.rng.poisson(self.config.false_positives_per_frame)):
             if known_labels:
                 detections.append(self._false_positive(known_labels, width, height))
@@ -126,15 +129,6 @@ class OracleDetector:
     def _score(self, mean_sigma: tuple[float, float]) -> float:
         return float(np.clip(self.rng.normal(*mean_sigma), 0.01, 1.0))
 
-    def _ragged(self, mask: np.ndarray) -> np.ndarray:
-        """Erodes or dilates the mask by a random amount, as learned masks are off at the edges."""
-        radius = int(self.rng.integers(-self.config.mask_edge_px, self.config.mask_edge_px + 1))
-        if radius == 0:
-            return mask.copy()
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(radius) + 1,) * 2)
-        operation = cv2.dilate if radius > 0 else cv2.erode
-        return operation(mask.astype(np.uint8), kernel).astype(bool)
-
     def _false_positive(self, known_labels: list[str], width: int, height: int) -> Detection:
         box_w = self.rng.uniform(0.05, 0.25) * width
         box_h = self.rng.uniform(0.05, 0.25) * height
@@ -148,3 +142,13 @@ class OracleDetector:
             cv2.ellipse(mask, center, (int(box_w / 2), int(box_h / 2)), 0, 0, 360, 1, -1)
             mask = mask.astype(bool)
         return Detection(box, str(self.rng.choice(known_labels)), self._score(self.config.score_false), mask)
+
+
+def _ragged(mask: np.ndarray, radius: int) -> np.ndarray:
+    """The (H, W) bool mask dilated (radius > 0) or eroded (< 0) by |radius| pixels, as learned
+    masks are off at the edges."""
+    if radius == 0:
+        return mask.copy()
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(radius) + 1,) * 2)
+    operation = cv2.dilate if radius > 0 else cv2.erode
+    return operation(mask.astype(np.uint8), kernel).astype(bool)
