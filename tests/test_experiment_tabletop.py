@@ -10,8 +10,12 @@ from manipercept.core.config import apply_overrides
 from manipercept.experiments import base
 from manipercept.experiments.tabletop import TabletopExperiment, _errors
 
+# The primitives-only scene these tests measured (before the background, touching and mesh
+# cases of issue 12, which docs/tabletop.md measures).
+PRIMITIVES_ONLY = ["scene.table_half_extents=0.6,0.45", "scene.background_walls=false", "scene.touching_fraction=0",
+                   "scene.mesh_fraction=0"]
 PERFECT_SENSING = [
-    "depth_noise.enabled=false", "image_noise.enabled=false", "detector.box_jitter_frac=0",
+    *PRIMITIVES_ONLY, "depth_noise.enabled=false", "image_noise.enabled=false", "detector.box_jitter_frac=0",
     "detector.box_jitter_px=0", "detector.miss_probability=0", "detector.false_positives_per_frame=0",
     "detector.label_confusion_probability=0", "detector.mask_edge_px=0", "scene.views=3",
 ]
@@ -43,7 +47,7 @@ def test_perfect_sensing_shows_the_surface_bias_and_nothing_else():
 @pytest.mark.slow
 def test_realistic_noise_and_detector_errors_stay_bounded():
     experiment = TabletopExperiment()
-    episodes = run_episodes(["scene.views=3"], seeds=(3, 4))
+    episodes = run_episodes(["scene.views=3", *PRIMITIVES_ONLY], seeds=(3, 4))
     metrics = experiment.metrics(episodes)
     assert metrics["frames"] == 6
     # Measured: 17.6 mm (the box center) against 34.1 mm for the point mean; recall 1.0.
