@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from manipercept.commands.frame_options import add_depth_options, depth_options
+
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     """Adds ``centroids`` to the CLI's subcommands."""
@@ -17,6 +19,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                            help="ROLE=LABEL pairs naming your detector's label for each role")
     centroids.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                            help="override a pipeline config field, e.g. --set centroid_method=obb")
+    add_depth_options(centroids)
     centroids.set_defaults(command=cmd_centroids)
 
 
@@ -36,7 +39,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
         if role not in ROLES or not label:
             raise InputError("--labels", f"expected ROLE=LABEL with ROLE one of {', '.join(ROLES)}, got {pair!r}")
         role_of[label] = role
-    frames = open_frames(args.frames)
+    frames = open_frames(args.frames, **depth_options(args))
     detections = detections_from_json(args.detections)
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
     records, matched = [], 0

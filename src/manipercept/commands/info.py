@@ -3,20 +3,29 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+
+from manipercept.commands.frame_options import add_depth_options, depth_options
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     """Adds ``info`` to the CLI's subcommands."""
     info = commands.add_parser("info", help="what a frame folder, TUM folder, bag or cloud file holds")
     info.add_argument("path", type=Path)
-    info.add_argument("--check", action="store_true", help="decode every frame; exit 2 at the first bad one")
+    info.add_argument("--check", action="store_true",
+                      help="decode every frame and judge its depth; exit 2 at the first bad one, warn on stderr "
+                           "when the depth looks mis-scaled")
+    add_depth_options(info)
     info.set_defaults(command=cmd_info)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from manipercept.io.inspect import info_lines
+    from manipercept.io.inspect import inspect_path
 
-    for line in info_lines(args.path, check=args.check):
+    inspection = inspect_path(args.path, check=args.check, **depth_options(args))
+    for line in inspection.lines:
         print(line)
+    for warning in inspection.warnings:
+        print(f"manipercept: warning: {warning}", file=sys.stderr)
     return 0

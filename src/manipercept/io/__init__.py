@@ -30,6 +30,7 @@ from manipercept.io.clouds import (
     read_organized_pcd,
     write_cloud,
 )
+from manipercept.io.depth import DEPTH_ENCODINGS, DepthEncoding, DepthFinding, check_depth
 from manipercept.io.frames import read_frame_folder, write_frame_folder
 from manipercept.io.images import read_color, read_depth, write_color, write_depth
 from manipercept.io.intrinsics import read_intrinsics_json, read_pcl_grabber_xml, write_intrinsics_json
@@ -57,11 +58,16 @@ _LAYOUTS: tuple[tuple[str, Callable[[Path], bool], Callable[..., FrameSequence]]
 )
 
 
-def open_frames(path: str | Path, **options) -> FrameSequence:
+def open_frames(
+    path: str | Path, depth_scale: float | None = None, depth_encoding: str | None = None, **options
+) -> FrameSequence:
     """Opens RGB-D frames in whichever layout ``path`` has; frames decode lazily.
 
     Args:
         path: frame folder, TUM folder, PCL grabber folder, rosbag2 folder or .mcap/.db3 file.
+        depth_scale: units per metre of 16-bit depth files, over what the layout says
+            (not for bags, whose 16UC1 / 32FC1 encodings fix the unit).
+        depth_encoding: ``mm``, ``tum`` or ``sun_bitshift`` (see ``io/depth.py``), likewise.
         **options: passed to the layout's reader, e.g. ``max_difference`` (TUM, bags) or
             ``color_topic``, ``depth_topic``, ``camera_info_topic`` (bags).
 
@@ -71,19 +77,28 @@ def open_frames(path: str | Path, **options) -> FrameSequence:
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no such file or folder")
+    depth_options = {} if depth_scale is None and depth_encoding is None else {
+        "depth_scale": depth_scale, "depth_encoding_name": depth_encoding}
     for _, recognise, open_layout in _LAYOUTS:
         if recognise(path):
-            return open_layout(path, **options)
+            if depth_options and open_layout is BagFrames:
+                raise InputError("--depth-scale/--depth-encoding", f"{path} is a bag: its 16UC1 (mm) and 32FC1 "
+                                 "(m) depth messages carry their unit")
+            return open_layout(path, **depth_options, **options)
     expected = "; ".join(description for description, _, _ in _LAYOUTS)
     raise InputError(path, f"unknown layout, expected {expected}")
 
 
 __all__ = [
     "BagFrames",
+    "DEPTH_ENCODINGS",
     "CloudHeader",
+    "DepthEncoding",
+    "DepthFinding",
     "FileFrameSequence",
     "FrameSequence",
     "associate",
+    "check_depth",
     "decode_camera_info",
     "decode_color",
     "decode_depth",

@@ -32,6 +32,7 @@ from rosbags.typesys.store import Typestore
 from manipercept.core import CameraIntrinsics, RGBDFrame
 from manipercept.errors import InputError
 from manipercept.io.associate import associate
+from manipercept.io.depth import DepthEncoding
 from manipercept.io.images import depth_to_units
 from manipercept.io.sequence import check_sizes, intrinsics_summary
 
@@ -320,6 +321,15 @@ class BagFrames:
                 self.path, f"no {self.color_topic} message has a {self.depth_topic} message within {max_difference} s"
             )
         self._stamps = [float(color_stamps[c]) for c, _ in self._pairs]
+
+    @property
+    def depth_units(self) -> DepthEncoding | None:
+        """How the depth messages store metres: millimetres (16UC1, mono16), None for float metres."""
+        return None if _DEPTH_ENCODINGS[self._depth_encoding][0] == "f4" else DepthEncoding(1000.0)
+
+    def depth_source(self, index: int) -> str:
+        """The depth message of frame ``index``, as errors name it."""
+        return _source(self.path, self.depth_topic, self._pairs[index][1])
 
     def __len__(self) -> int:
         return len(self._pairs)

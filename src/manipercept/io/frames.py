@@ -2,7 +2,9 @@
 
 ::
 
-    DIR/intrinsics.json          Open3D PinholeCameraIntrinsic + depth_scale (units per metre)
+    DIR/intrinsics.json          Open3D PinholeCameraIntrinsic + depth_scale (units per metre,
+                                 1000 when absent) and optional depth_encoding (mm, tum,
+                                 sun_bitshift; see io/depth.py)
     DIR/color/<stem>.png|jpg     8-bit RGB
     DIR/depth/<stem>.png         16-bit, depth_scale units per metre (0 = no reading)
     DIR/depth/<stem>.npy         or float32 metres
@@ -21,8 +23,9 @@ import numpy as np
 
 from manipercept.core import RGBDFrame
 from manipercept.errors import InputError
+from manipercept.io.depth import DepthEncoding, depth_encoding
 from manipercept.io.images import write_color, write_depth
-from manipercept.io.intrinsics import read_intrinsics_json, write_intrinsics_json
+from manipercept.io.intrinsics import read_camera_json, write_intrinsics_json
 from manipercept.io.sequence import FileFrameSequence, FrameFiles
 
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -43,15 +46,23 @@ def _files_by_stem(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
     return files
 
 
-def read_frame_folder(folder: str | Path) -> FileFrameSequence:
+def read_frame_folder(
+    folder: str | Path, depth_scale: float | None = None, depth_encoding_name: str | None = None
+) -> FileFrameSequence:
     """Opens a frame folder; frames are decoded when iterated.
+
+    Args:
+        folder: the frame folder.
+        depth_scale: units per metre of the depth PNGs, over what intrinsics.json says.
+        depth_encoding_name: ``mm``, ``tum`` or ``sun_bitshift``, over intrinsics.json.
 
     Raises:
         InputError: intrinsics.json missing or invalid, a colour image without depth (or
             the other way round), or no frames. Decoding errors are raised while iterating.
     """
     folder = Path(folder)
-    intrinsics, depth_scale = read_intrinsics_json(folder / "intrinsics.json")
+    intrinsics, encoding = read_camera_json(folder / "intrinsics.json")
+    encoding = depth_encoding("--depth-encoding/--depth-scale", encoding, depth_encoding_name, depth_scale)
     colors = _files_by_stem(folder / "color", COLOR_SUFFIXES)
     depths = _files_by_stem(folder / "depth", DEPTH_SUFFIXES)
     for stem in sorted(colors.keys() ^ depths.keys()):
@@ -65,13 +76,13 @@ def read_frame_folder(folder: str | Path) -> FileFrameSequence:
         {"name": "color/", "type": ",".join(sorted({f.color.suffix.lower() for f in files})), "count": len(files)},
         {"name": "depth/", "type": ",".join(suffixes), "count": len(files)},
     ]
-    return FileFrameSequence("frame-folder", folder, intrinsics, depth_scale, files, streams, has_stamps=False)
+    return FileFrameSequence("frame-folder", folder, intrinsics, encoding, files, streams, has_stamps=False)
 
 
 def write_frame_folder(
     folder: str | Path,
     frames: Iterable[RGBDFrame],
-    depth_scale: float = 1000.0,
+    depth_scale: DepthEncoding | float = 1000.0,
     depth_format: Literal["png", "npy"] = "png",
 ) -> None:
     """Writes frames as a frame folder, each file atomically; intrinsics.json comes last.
@@ -82,8 +93,8 @@ def write_frame_folder(
     Args:
         folder: created if needed.
         frames: frames sharing one camera model.
-        depth_scale: units per metre of 16-bit depth PNGs (1000 = millimetres); depths
-            beyond the 16-bit range are written as 0 (no reading).
+        depth_scale: units per metre of 16-bit depth PNGs (1000 = millimetres), or a whole
+            ``DepthEncoding``; depths beyond the 16-bit range are written as 0 (no reading).
         depth_format: "png" (16-bit) or "npy" (float32 metres, exact).
 
     Raises:

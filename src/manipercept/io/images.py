@@ -1,8 +1,8 @@
 """Single colour and depth image files: decode with checks, encode atomically.
 
 Colour in memory is (H, W, 3) uint8 RGB; depth is (H, W) float32 metres, 0 or NaN = no
-reading. On disk depth is a 16-bit PNG or TIFF in ``depth_scale`` units per metre, or a
-float32 ``.npy`` in metres.
+reading. On disk depth is a 16-bit PNG or TIFF that a ``DepthEncoding`` turns into metres
+(``depth_scale`` units per metre, possibly bit-rotated), or a float32 ``.npy`` in metres.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import numpy as np
 
 from manipercept.core.files import atomic_path
 from manipercept.errors import InputError
+from manipercept.io.depth import DepthEncoding
 
 DEPTH_SUFFIXES = (".png", ".tif", ".tiff", ".npy")
 
@@ -52,13 +53,18 @@ def read_color(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(image, conversions[image.shape[2]])
 
 
-def read_depth(path: str | Path, depth_scale: float) -> np.ndarray:
+def _encoding(encoding: DepthEncoding | float) -> DepthEncoding:
+    return encoding if isinstance(encoding, DepthEncoding) else DepthEncoding(float(encoding))
+
+
+def read_depth(path: str | Path, encoding: DepthEncoding | float = DepthEncoding()) -> np.ndarray:
     """Reads a depth image as (H, W) float32 metres.
 
     Args:
-        path: 16-bit single-channel PNG/TIFF (``depth_scale`` units per metre) or float32
-            ``.npy`` (metres).
-        depth_scale: units per metre of the integer formats (1000 = millimetres).
+        path: 16-bit single-channel PNG/TIFF (decoded by ``encoding``) or float32 ``.npy``
+            (metres).
+        encoding: how the 16-bit formats store metres; a number is a plain ``depth_scale``
+            (units per metre, 1000 = millimetres).
 
     Raises:
         InputError: the file is missing, truncated, corrupt, or of the wrong type or shape.
@@ -78,7 +84,7 @@ def read_depth(path: str | Path, depth_scale: float) -> np.ndarray:
         raw = _decode(path)
         if raw.dtype != np.uint16:
             raise InputError(path, f"depth image must be 16-bit, got {raw.dtype}")
-        depth = raw.astype(np.float32) / np.float32(depth_scale)
+        depth = _encoding(encoding).decode(raw)
     else:
         raise InputError(path, f"unsupported depth file type {suffix!r} (expected {', '.join(DEPTH_SUFFIXES)})")
     if depth.ndim != 2:
@@ -95,17 +101,15 @@ def write_color(path: str | Path, color: np.ndarray) -> None:
 
 def depth_to_units(depth: np.ndarray, depth_scale: float) -> np.ndarray:
     """(H, W) float32 metres to uint16 units; NaN and depths beyond the uint16 range become 0."""
-    units = np.nan_to_num(depth.astype(np.float64) * depth_scale, nan=0.0)
-    units = np.round(units)
-    units[(units < 0) | (units > np.iinfo(np.uint16).max)] = 0
-    return units.astype(np.uint16)
+    return DepthEncoding(depth_scale).encode(depth)
 
 
-def write_depth(path: str | Path, depth: np.ndarray, depth_scale: float = 1000.0) -> None:
-    """Writes (H, W) metres as a 16-bit PNG/TIFF in ``depth_scale`` units, or a float32 ``.npy``."""
+def write_depth(path: str | Path, depth: np.ndarray, depth_scale: DepthEncoding | float = 1000.0) -> None:
+    """Writes (H, W) metres as a 16-bit PNG/TIFF (``depth_scale``: units per metre, or a whole
+    ``DepthEncoding``), or a float32 ``.npy``."""
     path = Path(path)
     with atomic_path(path) as tmp:
         if path.suffix.lower() == ".npy":
             np.save(tmp, depth.astype(np.float32))
-        elif not cv2.imwrite(str(tmp), depth_to_units(depth, depth_scale)):
+        elif not cv2.imwrite(str(tmp), _encoding(depth_scale).encode(depth)):
             raise OSError(f"{path}: OpenCV could not write the image")

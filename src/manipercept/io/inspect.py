@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from manipercept.errors import InputError
-from manipercept.io import describe_bag, is_bag, open_frames
+from manipercept.io import BagFrames, FileFrameSequence, FrameSequence, describe_bag, is_bag, open_frames
 from manipercept.io.clouds import CLOUD_SUFFIXES, read_cloud, read_cloud_header
+from manipercept.io.depth import DepthEncoding, check_depth
 
 _FORMATS = {
     "resolution": lambda v: f"{v[0]}x{v[1]}",
@@ -56,29 +59,81 @@ def _cloud_lines(path: Path) -> list[str]:
     return lines
 
 
-def info_lines(path: str | Path, check: bool = False) -> list[str]:
-    """Lines describing what a frame folder, TUM / PCL folder, bag or PLY / PCD file holds.
+@dataclass(frozen=True)
+class Inspection:
+    """What ``info`` prints: ``lines`` on stdout, ``warnings`` (one line each) on stderr."""
+
+    lines: list[str]
+    warnings: list[str]
+
+
+def _decoded_depths(sequence: FrameSequence) -> Iterator[tuple[str, np.ndarray, DepthEncoding | None]]:
+    """(the depth's file or message, (H, W) metres, how its 16-bit values were decoded) per frame."""
+    if isinstance(sequence, FileFrameSequence):
+        for files in sequence.files:
+            encoding = None if files.depth.suffix.lower() == ".npy" else sequence.depth_encoding
+            yield str(files.depth), sequence.load(files).depth_image(), encoding
+    elif isinstance(sequence, BagFrames):
+        for index, frame in enumerate(sequence):
+            yield sequence.depth_source(index), frame.depth_image(), sequence.depth_units
+    else:
+        for frame in sequence:
+            yield frame.name, frame.depth_image(), None
+
+
+def check_frames(sequence: FrameSequence) -> tuple[str, list[str]]:
+    """Decodes every frame and judges its depth (``io/depth.py: check_depth``).
+
+    Returns:
+        The summary line and at most one warning line (the first frame that warned, and how
+        many more did).
+
+    Raises:
+        InputError: the first frame that cannot be decoded, does not match the intrinsics,
+            or whose depth cannot be metric as decoded.
+    """
+    count, warned = 0, []
+    for source, depth, encoding in _decoded_depths(sequence):
+        count += 1
+        finding = check_depth(depth, encoding)
+        if finding is not None and finding.severity == "error":
+            raise InputError(source, finding.problem)
+        if finding is not None:
+            warned.append(f"{source}: {finding.problem}")
+    warnings = [warned[0] + (f" (and {len(warned) - 1} more frames)" if len(warned) > 1 else "")] if warned else []
+    return f"check: all {count} frames decode and match the intrinsics", warnings
+
+
+def inspect_path(path: str | Path, check: bool = False, **options) -> Inspection:
+    """What a frame folder, TUM / PCL folder, bag or PLY / PCD file holds.
 
     Args:
         path: anything ``open_frames`` opens, or a ``.ply`` / ``.pcd`` file.
-        check: decode every frame; a cloud is always read in full.
+        check: decode every frame and judge its depth; a cloud is always read in full.
+        **options: passed to ``open_frames`` (``depth_scale``, ``depth_encoding``, ...).
 
     Raises:
         InputError: the path cannot be read; with ``check``, the first frame file (or bag
-            topic and message index) that cannot be decoded or does not match the others.
+            topic and message index) that cannot be decoded, does not match the others, or
+            whose depth is implausible.
     """
     path = Path(path)
     if path.suffix.lower() in CLOUD_SUFFIXES:
-        return _cloud_lines(path)
+        return Inspection(_cloud_lines(path), [])
     try:
-        sequence = open_frames(path)
+        sequence = open_frames(path, **options)
     except InputError as error:
         # A bag without usable RGB-D frames (a laser recording, say) still has topics to show.
         if check or not is_bag(path):
             raise
-        return description_lines(describe_bag(path)) + [f"frames: none ({error.problem})"]
+        return Inspection(description_lines(describe_bag(path)) + [f"frames: none ({error.problem})"], [])
     lines = description_lines(sequence.describe())
-    if check:
-        count = sum(1 for _ in sequence)
-        lines.append(f"check: all {count} frames decode and match the intrinsics")
-    return lines
+    if not check:
+        return Inspection(lines, [])
+    summary, warnings = check_frames(sequence)
+    return Inspection([*lines, summary], warnings)
+
+
+def info_lines(path: str | Path, check: bool = False, **options) -> list[str]:
+    """The stdout lines of ``inspect_path`` (warnings left out)."""
+    return inspect_path(path, check, **options).lines

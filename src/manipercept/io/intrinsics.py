@@ -12,6 +12,7 @@ import numpy as np
 from manipercept.core import CameraIntrinsics
 from manipercept.core.files import atomic_write_text, read_json_object
 from manipercept.errors import InputError
+from manipercept.io.depth import DepthEncoding, depth_encoding
 
 
 def _number(value: object, path: Path, key: str) -> float:
@@ -37,20 +38,34 @@ def _size(value: object, path: Path, key: str) -> int:
 def read_intrinsics_json(path: str | Path, default_depth_scale: float = 1000.0) -> tuple[CameraIntrinsics, float]:
     """Reads Open3D's ``PinholeCameraIntrinsic`` JSON with an optional ``depth_scale`` key.
 
-    The file holds ``width``, ``height`` and ``intrinsic_matrix``: the 9 entries of K in
-    column-major order (``[fx, 0, 0, 0, fy, 0, cx, cy, 1]``), as Open3D writes them. Optional
-    keys: ``depth_scale`` (depth image units per metre) and ``distortion`` (OpenCV k1, k2,
-    p1, p2, k3).
-
-    Args:
-        path: the JSON file.
-        default_depth_scale: depth scale when the file has no ``depth_scale`` key.
+    The depth scale only; ``read_camera_json`` also gives the ``depth_encoding``.
 
     Returns:
         The intrinsics and the depth scale in units per metre.
+    """
+    intrinsics, encoding = read_camera_json(path, DepthEncoding(default_depth_scale))
+    return intrinsics, encoding.depth_scale
+
+
+def read_camera_json(path: str | Path, default_encoding: DepthEncoding = DepthEncoding()
+                     ) -> tuple[CameraIntrinsics, DepthEncoding]:
+    """Reads Open3D's ``PinholeCameraIntrinsic`` JSON with optional depth keys.
+
+    The file holds ``width``, ``height`` and ``intrinsic_matrix``: the 9 entries of K in
+    column-major order (``[fx, 0, 0, 0, fy, 0, cx, cy, 1]``), as Open3D writes them. Optional
+    keys: ``depth_scale`` (depth image units per metre), ``depth_encoding`` (``mm``, ``tum``
+    or ``sun_bitshift``; see ``io/depth.py``) and ``distortion`` (OpenCV k1, k2, p1, p2, k3).
+
+    Args:
+        path: the JSON file.
+        default_encoding: the depth encoding when the file has neither depth key.
+
+    Returns:
+        The intrinsics and the depth encoding.
 
     Raises:
-        InputError: the file is missing, not JSON, or a key is missing or not numeric.
+        InputError: the file is missing, not JSON, a key is missing or not numeric, or the
+            depth keys contradict each other.
     """
     path = Path(path)
     data = read_json_object(path, "a JSON object with width, height and intrinsic_matrix")
@@ -59,25 +74,29 @@ def read_intrinsics_json(path: str | Path, default_depth_scale: float = 1000.0) 
         raise InputError(path, f"missing key(s) {', '.join(missing)}")
     K = _numbers(data["intrinsic_matrix"], path, "intrinsic_matrix", 9).reshape(3, 3, order="F")
     distortion = _numbers(data.get("distortion", [0.0] * 5), path, "distortion")
-    depth_scale = _number(data.get("depth_scale", default_depth_scale), path, "depth_scale")
-    if depth_scale <= 0:
-        raise InputError(path, f"depth_scale must be positive, got {depth_scale}")
+    encoding = depth_encoding(path, default_encoding, data.get("depth_encoding"), data.get("depth_scale"))
     width, height = _size(data["width"], path, "width"), _size(data["height"], path, "height")
     intrinsics = CameraIntrinsics(K, width, height, distortion)
-    return intrinsics, depth_scale
+    return intrinsics, encoding
 
 
-def write_intrinsics_json(path: str | Path, intrinsics: CameraIntrinsics, depth_scale: float = 1000.0) -> None:
+def write_intrinsics_json(
+    path: str | Path, intrinsics: CameraIntrinsics, depth_scale: DepthEncoding | float = 1000.0
+) -> None:
     """Writes intrinsics as Open3D JSON (K column-major) plus ``depth_scale``, atomically.
 
-    ``distortion`` is written only when the model has distortion (Open3D ignores the key).
+    ``distortion`` is written only when the model has distortion (Open3D ignores the key),
+    ``depth_encoding`` only for a bit-rotated encoding.
     """
-    data = {
+    encoding = depth_scale if isinstance(depth_scale, DepthEncoding) else DepthEncoding(float(depth_scale))
+    data: dict[str, object] = {
         "width": intrinsics.width,
         "height": intrinsics.height,
         "intrinsic_matrix": intrinsics.K.ravel(order="F").tolist(),
-        "depth_scale": float(depth_scale),
+        "depth_scale": encoding.depth_scale,
     }
+    if encoding.layout == "sun_bitshift":
+        data["depth_encoding"] = "sun_bitshift"
     if intrinsics.has_distortion:
         data["distortion"] = intrinsics.distortion.tolist()
     atomic_write_text(path, json.dumps(data, indent=2) + "\n")

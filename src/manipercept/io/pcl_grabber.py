@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from manipercept.errors import InputError
+from manipercept.io.depth import DepthEncoding, depth_encoding
 from manipercept.io.images import read_color
 from manipercept.io.intrinsics import read_pcl_grabber_xml
 from manipercept.io.sequence import FileFrameSequence, FrameFiles
@@ -33,11 +34,18 @@ def stamp_from_stem(stem: str) -> float:
     return moment.replace(tzinfo=UTC).timestamp()
 
 
-def read_pcl_grabber_folder(folder: str | Path) -> FileFrameSequence:
+def read_pcl_grabber_folder(
+    folder: str | Path, depth_scale: float | None = None, depth_encoding_name: str | None = None
+) -> FileFrameSequence:
     """Opens a PCL ImageGrabber recording; frames are decoded when iterated.
 
     Every ``intrinsics/*.xml`` must give the same model, since a sequence has one camera.
     The first colour image is decoded here, because the XML has no image size.
+
+    Args:
+        folder: the recording.
+        depth_scale: units per metre of the depth TIFFs, over the XML's z_multiplication_factor.
+        depth_encoding_name: ``mm``, ``tum`` or ``sun_bitshift``, over the XML.
 
     Raises:
         InputError: no frames, a colour image without depth (or the other way round), no
@@ -57,10 +65,10 @@ def read_pcl_grabber_folder(folder: str | Path) -> FileFrameSequence:
     if not xml_files:
         raise InputError(folder / "intrinsics", "no intrinsics XML (expected intrinsics/<stem>.xml)")
     height, width = read_color(next(iter(colors.values()))).shape[:2]
-    intrinsics, depth_scale = read_pcl_grabber_xml(xml_files[0], width, height)
+    intrinsics, xml_scale = read_pcl_grabber_xml(xml_files[0], width, height)
     for path in xml_files[1:]:
         other, other_scale = read_pcl_grabber_xml(path, width, height)
-        if not np.array_equal(other.K, intrinsics.K) or other_scale != depth_scale:
+        if not np.array_equal(other.K, intrinsics.K) or other_scale != xml_scale:
             raise InputError(path, f"intrinsics differ from {xml_files[0].name}; one camera model per sequence")
 
     files = [FrameFiles(stem, colors[stem], depths[stem], stamp_from_stem(stem)) for stem in sorted(colors)]
@@ -70,4 +78,6 @@ def read_pcl_grabber_folder(folder: str | Path) -> FileFrameSequence:
         {"name": "intrinsics/*.xml", "type": "PCL intrinsics", "count": len(xml_files)},
         {"name": "pcd/*.pcd", "type": "organised cloud", "count": len(list((folder / "pcd").glob("*.pcd")))},
     ]
-    return FileFrameSequence("pcl-grabber", folder, intrinsics, depth_scale, files, streams, has_stamps=True)
+    encoding = depth_encoding("--depth-encoding/--depth-scale", DepthEncoding(xml_scale), depth_encoding_name,
+                              depth_scale)
+    return FileFrameSequence("pcl-grabber", folder, intrinsics, encoding, files, streams, has_stamps=True)

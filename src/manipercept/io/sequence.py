@@ -11,6 +11,7 @@ import numpy as np
 
 from manipercept.core import CameraIntrinsics, RGBDFrame
 from manipercept.errors import InputError
+from manipercept.io.depth import DepthEncoding
 from manipercept.io.images import read_color, read_depth
 
 
@@ -73,7 +74,7 @@ class FileFrameSequence:
         kind: layout name, e.g. "frame-folder".
         root: the folder.
         intrinsics: camera model of every frame.
-        depth_scale: units per metre of integer depth images.
+        depth_encoding: how the 16-bit depth images store metres (``.npy`` depth is metres).
         files: the frames' files in order.
         streams: per-stream summaries for ``describe`` (name, type, count).
         has_stamps: whether the layout records time stamps.
@@ -84,7 +85,7 @@ class FileFrameSequence:
         kind: str,
         root: Path,
         intrinsics: CameraIntrinsics,
-        depth_scale: float,
+        depth_encoding: DepthEncoding,
         files: list[FrameFiles],
         streams: list[dict],
         has_stamps: bool,
@@ -92,10 +93,15 @@ class FileFrameSequence:
         self.kind = kind
         self.root = root
         self.intrinsics = intrinsics
-        self.depth_scale = depth_scale
+        self.depth_encoding = depth_encoding
         self.files = files
         self.streams = streams
         self.has_stamps = has_stamps
+
+    @property
+    def depth_scale(self) -> float:
+        """Units per metre of the 16-bit depth images."""
+        return self.depth_encoding.depth_scale
 
     def __len__(self) -> int:
         return len(self.files)
@@ -106,7 +112,7 @@ class FileFrameSequence:
     def load(self, files: FrameFiles) -> RGBDFrame:
         """Decodes one frame; raises InputError naming the file that is wrong."""
         color = read_color(files.color)
-        depth = read_depth(files.depth, self.depth_scale)
+        depth = read_depth(files.depth, self.depth_encoding)
         check_sizes(color, depth, self.intrinsics, files.color, files.depth)
         return RGBDFrame(color, depth, self.intrinsics, files.stamp, files.name)
 
@@ -119,6 +125,7 @@ class FileFrameSequence:
             "resolution": [self.intrinsics.width, self.intrinsics.height],
             "intrinsics": intrinsics_summary(self.intrinsics),
             "depth_scale": self.depth_scale,
+            "depth_encoding": None if self.depth_encoding.layout == "plain" else self.depth_encoding.layout,
             "time_span": [min(stamps), max(stamps)] if self.has_stamps and stamps else None,
             "streams": self.streams,
         }

@@ -20,7 +20,8 @@ import numpy as np
 from manipercept.core import CameraIntrinsics
 from manipercept.errors import InputError
 from manipercept.io.associate import associate
-from manipercept.io.intrinsics import read_intrinsics_json
+from manipercept.io.depth import DEPTH_ENCODINGS, depth_encoding
+from manipercept.io.intrinsics import read_camera_json
 from manipercept.io.sequence import FileFrameSequence, FrameFiles
 
 TUM_DEPTH_SCALE = 5000.0
@@ -54,12 +55,19 @@ def read_tum_list(path: Path) -> tuple[np.ndarray, list[Path]]:
     return np.array(stamps, dtype=np.float64), files
 
 
-def read_tum_folder(folder: str | Path, max_difference: float = 0.02) -> FileFrameSequence:
+def read_tum_folder(
+    folder: str | Path,
+    max_difference: float = 0.02,
+    depth_scale: float | None = None,
+    depth_encoding_name: str | None = None,
+) -> FileFrameSequence:
     """Opens a TUM RGB-D folder; frames are decoded when iterated.
 
     Args:
         folder: holds rgb.txt and depth.txt.
         max_difference: largest colour-depth stamp difference of a pair, in seconds.
+        depth_scale: units per metre of the depth PNGs, over intrinsics.json and TUM's 5000.
+        depth_encoding_name: ``mm``, ``tum`` or ``sun_bitshift``, over intrinsics.json.
 
     Raises:
         InputError: a list is missing or malformed, intrinsics.json is invalid, or no
@@ -70,9 +78,10 @@ def read_tum_folder(folder: str | Path, max_difference: float = 0.02) -> FileFra
     depth_stamps, depth_files = read_tum_list(folder / "depth.txt")
     intrinsics_path = folder / "intrinsics.json"
     if intrinsics_path.exists():
-        intrinsics, depth_scale = read_intrinsics_json(intrinsics_path, default_depth_scale=TUM_DEPTH_SCALE)
+        intrinsics, encoding = read_camera_json(intrinsics_path, DEPTH_ENCODINGS["tum"])
     else:
-        intrinsics, depth_scale = TUM_DEFAULT_INTRINSICS, TUM_DEPTH_SCALE
+        intrinsics, encoding = TUM_DEFAULT_INTRINSICS, DEPTH_ENCODINGS["tum"]
+    encoding = depth_encoding("--depth-encoding/--depth-scale", encoding, depth_encoding_name, depth_scale)
     pairs = associate(rgb_stamps, depth_stamps, max_difference)
     if not pairs:
         raise InputError(
@@ -85,4 +94,4 @@ def read_tum_folder(folder: str | Path, max_difference: float = 0.02) -> FileFra
         {"name": "rgb.txt", "type": "colour images", "count": len(rgb_files)},
         {"name": "depth.txt", "type": "depth images", "count": len(depth_files)},
     ]
-    return FileFrameSequence("tum", folder, intrinsics, depth_scale, files, streams, has_stamps=True)
+    return FileFrameSequence("tum", folder, intrinsics, encoding, files, streams, has_stamps=True)
