@@ -3,6 +3,7 @@ image, approachability against the walls (Eq. 1-2), disturbance detection, the b
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import apply
 from manipercept.errors import InputError
 from manipercept.estimate.pellets import estimate_pellets, patch_mean_curvature
-from manipercept.io.clouds import write_cloud
+from manipercept.io.clouds import read_cloud, write_cloud
 from manipercept.io.intrinsics import write_intrinsics_json
 from manipercept.manipulation.approachability import (
     BinGeometry,
@@ -348,3 +349,86 @@ def test_bin_scan_input_errors(scan_files):
         with pytest.raises(InputError) as error:
             run_bin_scan(argv + base)
         assert source in error.value.source and problem in error.value.problem, (argv, str(error.value))
+
+
+def write_organised_pcd(path, points, width):
+    """A binary PCD grid of ``width`` columns: the points, then NaN rows to fill it (a sensor's no-reading)."""
+    height = -(-len(points) // width) + 3
+    grid = np.full((width * height, 3), np.nan, np.float32)
+    grid[:len(points)] = points
+    header = (f"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {width}\nHEIGHT {height}\n"
+              f"VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {width * height}\nDATA binary\n")
+    path.write_bytes(header.encode() + grid.tobytes())
+    return width * height - len(points)
+
+
+def test_bin_scan_drops_the_nan_points_of_an_organised_cloud(tmp_path, capsys):
+    heap = pellet_heap(40, seed=3)
+    nan_count = write_organised_pcd(tmp_path / "scan.pcd", heap.points_world, width=640)
+    out = tmp_path / "poses.json"
+    bin_json = write_json(tmp_path / "bin.json", BIN_JSON)
+    assert run_bin_scan(["--cloud", str(tmp_path / "scan.pcd"), "--bin", str(bin_json), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert f"dropped {nan_count} non-finite points of the organised cloud" in captured.out
+    assert captured.err == ""  # a bin of pellets: no warning
+    result = json.loads(out.read_text())
+    assert result["dropped_non_finite"] == nan_count and result["warnings"] == []
+    pellets = result["pellets"]
+    score = score_poses(heap, np.array([p["position"] for p in pellets]), np.array([p["axis"] for p in pellets]))
+    assert score["found"] >= 0.95
+
+
+def tilted_table(tilt_deg=50.0, spacing=0.004):
+    """A table top 0.6 m x 0.6 m, 1 m in front of a camera, in the camera's frame (z forward), with a box on it."""
+    u, v = np.meshgrid(np.arange(-0.3, 0.3, spacing), np.arange(-0.3, 0.3, spacing))
+    tilt = np.radians(tilt_deg)
+    table = np.stack([u.ravel(), v.ravel() * np.cos(tilt), 1.0 + v.ravel() * np.sin(tilt)], axis=1)
+    box = table[(np.abs(u.ravel()) < 0.05) & (np.abs(v.ravel()) < 0.05)] - [0.0, 0.1 * np.sin(tilt), 0.1 * np.cos(tilt)]
+    return np.vstack([table, box])
+
+
+def test_bin_scan_warns_on_a_table_scene_in_a_camera_frame(tmp_path, capsys):
+    write_cloud(tmp_path / "table.ply", tilted_table())
+    out = tmp_path / "poses.json"
+    assert run_bin_scan(["--cloud", str(tmp_path / "table.ply"), "--out", str(out)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "table.ply" in err[0] and "no bin found" in err[0] and "tilted 50 deg" in err[0]
+    assert json.loads(out.read_text())["warnings"] == [err[0].split("table.ply: ", 1)[1]]
+
+
+def test_bin_scan_warns_when_the_bin_holds_little_of_the_cloud(tmp_path, capsys):
+    heap = pellet_heap(40, seed=3)
+    write_cloud(tmp_path / "scan.ply", heap.points_world)
+    corner = write_json(tmp_path / "corner.json", {**BIN_JSON, "inner_min": [0.06, 0.045], "inner_max": [0.3, 0.3]})
+    assert run_bin_scan(["--cloud", str(tmp_path / "scan.ply"), "--bin", str(corner),
+                         "--out", str(tmp_path / "poses.json")]) == 0
+    err = capsys.readouterr().err
+    assert "lie inside the bin: no bin found" in err
+
+
+def test_bin_scan_warns_when_few_patches_fit_the_pellet(tmp_path, capsys):
+    heap = pellet_heap(40, seed=3)  # 6 mm pellets, scanned as 12 mm ones
+    write_cloud(tmp_path / "scan.ply", heap.points_world)
+    out = tmp_path / "poses.json"
+    bin_json = write_json(tmp_path / "bin.json", BIN_JSON)
+    assert run_bin_scan(["--cloud", str(tmp_path / "scan.ply"), "--bin", str(bin_json), "--radius", "0.012",
+                         "--height", "0.028:0.034", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "estimates fit a pellet of radius 12 mm: no bin of such pellets found" in err
+    assert len(json.loads(out.read_text())["warnings"]) == 1
+
+
+REAL_SCENES = Path(__file__).parents[1] / ".." / "shared" / "realdata" / "pcl_real_scenes"
+
+
+@pytest.mark.parametrize("name", ["milk_cartoon_all_small_clorox", "table_scene_mug_stereo_textured"])
+def test_real_camera_frame_scenes_are_no_bin(name):
+    path = REAL_SCENES / f"{name}.pcd"
+    if not path.is_file():
+        pytest.skip(f"real data not found at {path.resolve()}")
+    points, _ = read_cloud(path)
+    bin_geometry = bin_scan._bin_of_cloud(points)
+    inside = crop_to_bin(points, bin_geometry, PelletBinPipelineConfig().wall_margin,
+                         PelletBinPipelineConfig().floor_margin)
+    warnings = bin_scan.scene_warnings(points, inside)
+    assert len(warnings) == 1 and "no bin found" in warnings[0] and "tilted" in warnings[0]

@@ -2,7 +2,9 @@
 
 Inputs (metres, world frame: z up, the scanner above the bin):
 
-- ``--cloud SCAN.ply|.pcd``: the scan's points in the world frame.
+- ``--cloud SCAN.ply|.pcd``: the scan's points in the world frame. The NaN / infinite points
+  of an organised cloud (a PCD grid, NaN where the sensor had no reading) are dropped and
+  counted; an unorganised cloud with such points is refused.
 - ``--image IMG --camera CAM.json --calib CALIB.json`` (optional, all three): the camera
   image for Algorithm 2. CAM.json is Open3D's ``PinholeCameraIntrinsic`` JSON (``width``,
   ``height``, ``intrinsic_matrix`` column-major, optional ``distortion``; see
@@ -26,7 +28,8 @@ Output ``--out POSES.json``, pellets in the pipeline's order::
                   "skip": null | "collision avoided" | "not graspable" | "low confidence"
                           | "merged" | "too steep"}],
      "pick_order": [i, ...],
-     "patches": n, "points_used": n, "timings_ms": {stage: ms}, "config": {...}, "policy": {...}}
+     "patches": n, "points_used": n, "dropped_non_finite": n, "warnings": ["...", ...],
+     "timings_ms": {stage: ms}, "config": {...}, "policy": {...}}
 
 ``position`` is the pellet's center, ``pick_point`` where the suction cup lands, and
 ``adjusted_normal`` the approach direction to use (re-routed away from a wall if needed).
@@ -34,13 +37,38 @@ Output ``--out POSES.json``, pellets in the pipeline's order::
 ``policy``) would not pick the pellet from this scan, null if it would; ``pick_order`` lists
 the indices into ``pellets`` it would pick, in order. One scan has no picks yet, so the
 policy's "disturbed" and "failed there" never show here.
+
+Warnings (one line each on stderr, and in ``warnings``; the scan still runs) say that the
+cloud does not look like a bin of these pellets (``scene_warnings``, ``pellet_warnings``):
+few points inside the bin, a dominant plane that is not horizontal (a camera-frame scene,
+not a z-up world frame), or few patches that fit the pellet's size.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from manipercept.pipelines.pellet_bin import PelletScanResult
+
+# A bin scan keeps at least this many points, and this share of the cloud, inside the bin.
+MIN_POINTS_IN_BIN = 1000
+MIN_SHARE_IN_BIN = 0.1
+# A plane holding this share of the bin's points, tilted this far from the world z axis, is
+# a scene seen by a camera in its own frame (z forward), not a bin seen from above.
+DOMINANT_PLANE_SHARE = 0.5
+MAX_FLOOR_TILT_DEG = 30.0
+PLANE_DISTANCE = 0.005  # metres: RANSAC inlier distance (sensor noise at 1-2 m)
+PLANE_SAMPLE = 20000  # points the plane is fitted to
+# Fewer qualified pellets than this share of at least MIN_ESTIMATES estimates: not these pellets.
+MIN_QUALIFIED_SHARE = 0.25
+MIN_ESTIMATES = 20
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -76,17 +104,29 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
         raise InputError("--radius", f"must be a positive number of metres, got {args.radius}")
     height_min, height_max = _height_range(args.height)
     points, _ = read_cloud(args.cloud)
-    missing = read_cloud_header(args.cloud).num_points - len(points)
-    if missing:
-        raise InputError(args.cloud, f"{missing} points have NaN or infinite coordinates")
+    header = read_cloud_header(args.cloud)
+    dropped = header.num_points - len(points)
+    if dropped and header.height == 1:
+        raise InputError(args.cloud, f"{dropped} points have NaN or infinite coordinates (in an unorganised cloud, "
+                                     "where no grid needs them as place holders)")
+    if dropped:
+        print(f"dropped {dropped} non-finite points of the organised cloud ({header.width}x{header.height})")
+    if not len(points):
+        raise InputError(args.cloud, "no finite points")
     bin_geometry = _read_bin(args.bin) if args.bin is not None else _bin_of_cloud(points)
     image = _read_camera(args)
     config = PelletBinPipelineConfig(bin_geometry=bin_geometry,
                                      pellet=PelletGeometry(radius=args.radius, height_min=height_min,
                                                            height_max=height_max))
-    if not crop_to_bin(points, bin_geometry, config.wall_margin, config.floor_margin).any():
+    inside = crop_to_bin(points, bin_geometry, config.wall_margin, config.floor_margin)
+    if not inside.any():
         raise InputError(args.cloud, f"no points inside the bin ({args.bin or 'the cloud bounds'})")
+    warnings = scene_warnings(points, inside)
+    _warn(args.cloud, warnings)  # before the run: on a scene that is no bin it can take a minute
     result = PelletBinPipeline(config).process(RangeScan(points, np.eye(4)), image)  # the cloud is in the world frame
+    late_warnings = pellet_warnings(result, config.pellet.radius)
+    _warn(args.cloud, late_warnings)
+    warnings += late_warnings
     policy = PickPolicy(pellet_radius=args.radius)
     candidates = list(policy.candidates(result))
     pellets = [{"position": p.center, "axis": p.axis, "approach_normal": p.approach_normal,
@@ -96,13 +136,71 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
                for p, a, graspable, candidate in zip(result.pellets, result.approach, result.graspable, candidates)]
     pick_order = [candidate.index for candidate in candidates if candidate.skip is None]
     atomic_write_json(args.out, {"pellets": pellets, "pick_order": pick_order, "patches": result.patch_count,
-                                 "points_used": result.points_used, "timings_ms": result.timings_ms,
+                                 "points_used": result.points_used, "dropped_non_finite": dropped,
+                                 "warnings": warnings, "timings_ms": result.timings_ms,
                                  "config": to_dict(config), "policy": to_dict(policy.config)})
     qualified = sum(p["status"] == "qualified" for p in pellets)
     reachable = sum(bool(p["approachable"] and p["graspable"]) for p in pellets)
     print(f"{len(pellets)} pellets ({qualified} qualified, {reachable} pickable) from {result.patch_count} patches "
           f"in {sum(result.timings_ms.values()):.0f} ms -> {args.out}")
     return 0
+
+
+def scene_warnings(points: np.ndarray, inside: np.ndarray) -> list[str]:
+    """Why a cloud does not look like a bin seen from above, in a z-up world frame.
+
+    Args:
+        points: (N, 3) finite points, the frame the bin is given in.
+        inside: (N,) bool, the points inside the bin (``crop_to_bin``).
+
+    Returns:
+        One sentence per finding: too few points inside the bin (fewer than
+        ``MIN_POINTS_IN_BIN`` or ``MIN_SHARE_IN_BIN`` of the cloud), or a dominant plane
+        (``DOMINANT_PLANE_SHARE`` of the bin's points within ``PLANE_DISTANCE``, Open3D's
+        RANSAC on ``PLANE_SAMPLE`` of them, seeded) tilted more than ``MAX_FLOOR_TILT_DEG``
+        from z.
+    """
+    import numpy as np
+    import open3d as o3d
+
+    warnings = []
+    count = int(inside.sum())
+    if count < MIN_POINTS_IN_BIN or count < MIN_SHARE_IN_BIN * len(points):
+        warnings.append(f"only {count} of its {len(points)} points ({100 * count / len(points):.1f} %) lie inside "
+                        "the bin: no bin found (is the cloud in the bin's world frame, z up?)")
+    in_bin = points[inside]
+    if len(in_bin) >= 3:
+        rng = np.random.default_rng(0)
+        sample = in_bin[rng.choice(len(in_bin), PLANE_SAMPLE, replace=False)] if len(in_bin) > PLANE_SAMPLE else in_bin
+        o3d.utility.random.seed(0)
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample.astype(np.float64)))
+        plane, inliers = cloud.segment_plane(PLANE_DISTANCE, 3, 500)
+        share = len(inliers) / len(sample)
+        tilt = float(np.degrees(np.arccos(min(1.0, abs(plane[2]) / np.linalg.norm(plane[:3])))))
+        if share >= DOMINANT_PLANE_SHARE and tilt > MAX_FLOOR_TILT_DEG:
+            warnings.append(f"its largest plane holds {100 * share:.0f} % of the points in the bin and is tilted "
+                            f"{tilt:.0f} deg from z: no bin found (this looks like a scene in a camera's frame, "
+                            "not a bin seen from above in a z-up world frame)")
+    return warnings
+
+
+def pellet_warnings(result: PelletScanResult, radius: float) -> list[str]:
+    """A warning when few of the scan's patches fit the pellet's size: not a bin of these pellets.
+
+    Returns:
+        One sentence when at least ``MIN_ESTIMATES`` pellets were estimated and fewer than
+        ``MIN_QUALIFIED_SHARE`` of them passed the size check ("qualified"), else nothing.
+    """
+    qualified = sum(p.status == "qualified" for p in result.pellets)
+    if len(result.pellets) < MIN_ESTIMATES or qualified >= MIN_QUALIFIED_SHARE * len(result.pellets):
+        return []
+    return [f"only {qualified} of {len(result.pellets)} estimates fit a pellet of radius {1000 * radius:g} mm: no bin "
+            "of such pellets found (the other 'pellets' are patches of something else)"]
+
+
+def _warn(source: Path, warnings: list[str]) -> None:
+    for warning in warnings:
+        print(f"manipercept: warning: {source}: {warning}", file=sys.stderr, flush=True)
 
 
 def _height_range(text: str) -> tuple[float, float]:
