@@ -190,3 +190,16 @@ def test_real_recordings_check_clean(capsys, name):
         pytest.skip(f"real data not found at {(REALDATA / name).resolve()}")
     code, out, err = info_check(capsys, REALDATA / name)
     assert code == 0 and err == [] and "check: all" in out
+
+
+def test_info_and_centroids_share_the_depth_options():
+    from manipercept.cli import build_parser
+    from manipercept.commands.frame_options import depth_options
+
+    parser = build_parser()
+    centroids = parser.parse_args(["centroids", "--frames", "F", "--detections", "D", "--out", "O",
+                                   "--depth-encoding", "sun_bitshift", "--depth-scale", "4000"])
+    info = parser.parse_args(["info", "F", "--depth-encoding", "sun_bitshift", "--depth-scale", "4000"])
+    assert depth_options(centroids) == depth_options(info) == {"depth_scale": 4000.0, "depth_encoding": "sun_bitshift"}
+    with pytest.raises(InputError, match="--depth-scale"):
+        depth_options(parser.parse_args(["info", "F", "--depth-scale", "0"]))
