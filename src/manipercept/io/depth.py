@@ -183,7 +183,8 @@ def check_depth(depth: np.ndarray, encoding: DepthEncoding | None) -> DepthFindi
             return DepthFinding("error", (
                 f"values 0-{int(stored.max())} with {100 * share_invalid:.0f} % of the pixels at 2047: this looks "
                 "like raw Kinect 11-bit disparity (2047 = no reading), not depth; convert it to depth in mm first"))
-        rotated = encoding.layout == "plain" and len(np.unique(stored)) >= 16 and not np.any(stored & 7)
+        distinct = np.count_nonzero(np.bincount(stored))  # a histogram: sorting for np.unique is 10x slower
+        rotated = bool(encoding.layout == "plain" and distinct >= 16 and not np.any(stored & 7))
         for name, other in DEPTH_ENCODINGS.items():
             if other == encoding or (other.layout == "sun_bitshift" and not rotated):
                 continue  # un-rotating values without the pattern gives noise
