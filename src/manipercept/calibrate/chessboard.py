@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -16,12 +17,28 @@ import numpy as np
 from manipercept.core.files import atomic_path, atomic_write_json, read_json_object
 from manipercept.errors import InputError
 
-# Measured on rendered boards (1024 px, the test rig): findChessboardCornersSB with its accuracy
-# refinement finds corners 0.021 px from the truth on average, without it 0.033 px, and
-# findChessboardCorners + cornerSubPix (11 x 11 window) 0.047 px; calibrated from 24 views, the
-# stereo RMS is 0.032 against 0.050 px and the rotation error 0.005 against 0.012 deg. It costs
-# 0.28 s a 1024 px image against 3 ms; EXHAUSTIVE adds nothing measurable to that.
-CORNER_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+# Corner detectors, tried in this order on every image until one finds the whole board. The
+# classic detector with a 2x-upsampled cornerSubPix is the fast path; the SB detector finds
+# boards it misses (strong blur, uneven light), EXHAUSTIVE only where SB alone fails. Measured
+# on OpenCV's 13 real pairs (640 x 480, 26 images, one thread): classic 26 found in 0.3 s, SB
+# with ACCURACY 26 in 7.7 s, SB with EXHAUSTIVE | ACCURACY 25 in 13.7 s, SB without flags 22.
+Detector = Literal["classic", "sb", "sb-exhaustive"]
+DETECTORS: tuple[Detector, ...] = ("classic", "sb", "sb-exhaustive")
+SB_FLAGS = {"sb": cv2.CALIB_CB_ACCURACY, "sb-exhaustive": cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY}
+# FAST_CHECK rejects an image without a board in a few milliseconds.
+CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+
+# cornerSubPix's half window, as a fraction of the view's smallest corner spacing, on the image
+# upsampled 2x (bilinear). Mean corner error on rendered boards (16 views, against the truth):
+# 0.043 px at 512 px (SB with ACCURACY 0.072, the tutorials' fixed 11 px half window 0.064) and
+# 0.022 px at 1024 px (SB 0.022, 11 px 0.034); stereo RMS on the 13 real pairs 0.204 px (SB 0.260,
+# 11 px 0.452). Past 0.4 real corners start to slide onto a neighbouring edge (0.5: some move
+# 4-11 px and the RMS is 1.2 px): lens distortion bends the edges inside a large window.
+SUBPIX_WINDOW_FRACTION = 0.35
+SUBPIX_UPSAMPLE = 2
+SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-4)
+# Long side of the image the board-size check reads (BoardSizeError).
+SIZE_CHECK_PX = 1024
 
 # The radial/tangential terms each model estimates; "k1k2" is the paper's (two radial terms).
 DISTORTION_MODELS = {
@@ -110,6 +127,8 @@ class StereoCalibration:
             cameras, pixels (the paper's measure).
         per_view_px: that mean for each used view, in ``used_views`` order.
         used_views: names of the pairs the calibration used.
+        view_detectors: (left, right) name of the detector (one of ``DETECTORS``) that found
+            the board in each used pair's images, in ``used_views`` order.
         rejected_views: (name, reason) of the pairs it could not use.
         R1: (3, 3) rotation of the left camera frame into the rectified left frame.
         R2: (3, 3) the same for the right camera.
@@ -132,6 +151,7 @@ class StereoCalibration:
     mean_reprojection_px: float
     per_view_px: list[float]
     used_views: list[str]
+    view_detectors: list[tuple[str, str]]
     rejected_views: list[tuple[str, str]]
     R1: np.ndarray
     R2: np.ndarray
@@ -169,6 +189,7 @@ class StereoCalibration:
             "mean_reprojection_px": self.mean_reprojection_px,
             "per_view_px": self.per_view_px,
             "used_views": self.used_views,
+            "view_detectors": [list(pair) for pair in self.view_detectors],
             "rejected_views": [list(view) for view in self.rejected_views],
             "baseline_m": self.baseline,
             "focal_px": self.focal_px,
@@ -195,6 +216,9 @@ class StereoCalibration:
             mean_reprojection_px = float(data["mean_reprojection_px"])
             per_view_px = [float(value) for value in data["per_view_px"]]
             used_views = [str(name) for name in data["used_views"]]
+            # Written since the detectors became a cascade; older files did not record them.
+            view_detectors = [(str(left), str(right)) for left, right in
+                              data.get("view_detectors", [("unknown", "unknown")] * len(used_views))]
             rejected_views = [(str(name), str(reason)) for name, reason in data["rejected_views"]]
         except (TypeError, ValueError) as error:
             raise InputError(path, f"malformed calibration value ({error})") from None
@@ -204,19 +228,65 @@ class StereoCalibration:
         else:
             maps_left, maps_right = _rectification_maps(arrays, (width, height))
         return cls(image_size=(width, height), **arrays, rms_px=rms_px, mean_reprojection_px=mean_reprojection_px,
-                   per_view_px=per_view_px, used_views=used_views, rejected_views=rejected_views,
+                   per_view_px=per_view_px, used_views=used_views, view_detectors=view_detectors,
+                   rejected_views=rejected_views,
                    maps_left=maps_left, maps_right=maps_right)
 
 
-def find_corners(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
-    """Inner corners of ``board`` in a grey (H, W) or BGR (H, W, 3) image.
+class BoardSizeError(InputError):
+    """No image shows the board given, but one shows a board with one more square each way.
+
+    Attributes:
+        given: the board asked for.
+        found: the board seen: ``given``'s counts were its inner corners.
+        image: name of the image it was seen in.
+    """
+
+    def __init__(self, given: BoardSpec, found: BoardSpec, image: str) -> None:
+        self.given, self.found, self.image = given, found, image
+        super().__init__("board", f"found a {found.columns}x{found.rows}-square board in {image}: a board is "
+                         f"counted in squares, not inner corners (given {given.columns}x{given.rows})")
+
+
+def detect_corners(image: np.ndarray, board: BoardSpec, detector: Detector) -> np.ndarray | None:
+    """Inner corners of ``board`` found by one detector.
+
+    Args:
+        image: grey (H, W) or BGR (H, W, 3).
+        board: the checkerboard.
+        detector: "classic" (findChessboardCorners, then cornerSubPix on the image upsampled
+            2x), "sb" (findChessboardCornersSB with ACCURACY) or "sb-exhaustive" (and
+            EXHAUSTIVE).
 
     Returns:
-        (N, 1, 2) float32 pixels in ``board.object_points()`` order (on a symmetric board, up to
-        its symmetry), or None if the whole board is not found.
+        (N, 1, 2) float32 pixels in ``board.object_points()`` order, numbered alike by every
+        detector (on a symmetric board, up to its symmetry), or None if the whole board is not
+        found.
     """
-    found, corners = cv2.findChessboardCornersSB(_grey(image), board.inner_corners, flags=CORNER_FLAGS)
-    return corners.astype(np.float32).reshape(-1, 1, 2) if found else None
+    grey = _grey(image)
+    if detector == "classic":
+        found, corners = cv2.findChessboardCorners(grey, board.inner_corners, flags=CLASSIC_FLAGS)
+        if not found:
+            return None
+        corners = _refine_corners(grey, corners.reshape(-1, 2), board)
+    else:
+        found, corners = cv2.findChessboardCornersSB(grey, board.inner_corners, flags=SB_FLAGS[detector])
+        if not found:
+            return None
+    return _number_from_white(grey, corners.reshape(-1, 2).astype(np.float32), board).reshape(-1, 1, 2)
+
+
+def find_corners(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
+    """Inner corners of ``board`` by the first of ``DETECTORS`` that finds it.
+
+    Returns:
+        (N, 1, 2) float32 pixels as ``detect_corners``, or None if no detector finds the board.
+    """
+    for detector in DETECTORS:
+        corners = detect_corners(image, board, detector)
+        if corners is not None:
+            return corners
+    return None
 
 
 def calibrate_stereo(
@@ -238,11 +308,13 @@ def calibrate_stereo(
     Raises:
         InputError: unknown distortion model, images of different sizes, or the board found in
             both images of fewer than ``MIN_VIEWS`` pairs.
+        BoardSizeError: no image shows ``board`` but one shows a board with one more square
+            each way (its inner corners were given as its squares).
     """
     if distortion not in DISTORTION_MODELS:
         raise InputError("distortion", f"unknown model '{distortion}'; choose from {', '.join(DISTORTION_MODELS)}")
     image_size = _common_size(pairs)
-    used, rejected, left_points, right_points = _corners_of_pairs(pairs, board)
+    used, detectors, rejected, left_points, right_points = _corners_of_pairs(pairs, board)
     if len(used) < MIN_VIEWS:
         raise InputError("calibration images", f"board of {board.columns}x{board.rows} squares found in both "
                          f"images of {len(used)} of {len(pairs)} pairs; need at least {MIN_VIEWS}")
@@ -284,7 +356,7 @@ def calibrate_stereo(
         # Every view has the same number of corners, so the mean of the view means is the
         # mean over all corners.
         mean_reprojection_px=float(np.mean(per_view)), per_view_px=per_view,
-        used_views=used, rejected_views=rejected, maps_left=maps_left, maps_right=maps_right)
+        used_views=used, view_detectors=detectors, rejected_views=rejected, maps_left=maps_left, maps_right=maps_right)
 
 
 _ARRAY_SHAPES = {
@@ -358,21 +430,109 @@ def _common_size(pairs: list[tuple[str, np.ndarray, np.ndarray]]) -> tuple[int, 
 
 def _corners_of_pairs(
     pairs: list[tuple[str, np.ndarray, np.ndarray]], board: BoardSpec
-) -> tuple[list, list, list, list]:
-    """Names of the pairs with the board in both images, (name, reason) of the others, and
-    the (N, 1, 2) corners of the used pairs in the left and right images, numbered alike."""
-    used, rejected, left_points, right_points = [], [], [], []
-    for name, left, right in pairs:
-        corners_left, corners_right = find_corners(left, board), find_corners(right, board)
-        if corners_left is None or corners_right is None:
-            unseen = [side for side, corners in (("left", corners_left), ("right", corners_right)) if corners is None]
-            images = "image" if len(unseen) == 1 else "images"
-            rejected.append((name, f"board not found in the {' and '.join(unseen)} {images}"))
+) -> tuple[list, list, list, list, list]:
+    """Names of the pairs with the board in both images, the (left, right) detectors that
+    found it, (name, reason) of the other pairs, and the (N, 1, 2) corners of the used pairs in
+    the left and right images, numbered alike.
+
+    Each detector of ``DETECTORS`` runs on every image the ones before it missed: the slow SB
+    detector only sees the few images the classic one cannot read. While the classic detector
+    has found the board in no image yet, each image it misses is checked for the board with
+    one more square each way (``BoardSizeError``), before any slow detector runs: given a
+    10 x 7-square board as 9 x 6, the SB detector would spend seconds an image and find 8 x 5
+    sub-grids of the real board in some, a calibration of the wrong board.
+    """
+    images = [((name, side), _grey(image)) for name, left, right in pairs
+              for side, image in (("left", left), ("right", right))]
+    found: dict[tuple[str, str], tuple[np.ndarray, str]] = {}
+    for detector in DETECTORS:
+        for key, grey in images:
+            if key in found:
+                continue
+            corners = detect_corners(grey, board, detector)
+            if corners is not None:
+                found[key] = (corners, detector)
+            elif detector == "classic" and not found:
+                _refuse_inner_corner_count(grey, board, key[0])
+
+    used, detectors, rejected, left_points, right_points = [], [], [], [], []
+    for name, _, _ in pairs:
+        left, right = found.get((name, "left")), found.get((name, "right"))
+        if left is None or right is None:
+            unseen = [side for side, seen in (("left", left), ("right", right)) if seen is None]
+            images_word = "image" if len(unseen) == 1 else "images"
+            rejected.append((name, f"board not found in the {' and '.join(unseen)} {images_word}"))
             continue
         used.append(name)
-        left_points.append(corners_left)
-        right_points.append(_align_corner_order(corners_right, corners_left, board))
-    return used, rejected, left_points, right_points
+        detectors.append((left[1], right[1]))
+        left_points.append(left[0])
+        right_points.append(_align_corner_order(right[0], left[0], board))
+    return used, detectors, rejected, left_points, right_points
+
+
+def _refuse_inner_corner_count(grey: np.ndarray, board: BoardSpec, name: str) -> None:
+    """Raises ``BoardSizeError`` if ``grey`` shows a board one square larger each way.
+
+    Refused rather than accepted: a board with one more square each way may be another board
+    in view, and the square size given was measured for the board the user meant; a calibration
+    of a board other than the one asked for would also be recorded under a wrong command line.
+    The error names the exact fix. The check runs on the image downscaled to at most
+    ``SIZE_CHECK_PX`` on its long side, where the classic detector takes milliseconds.
+    """
+    scale = max(1, int(np.ceil(max(grey.shape) / SIZE_CHECK_PX)))
+    small = cv2.resize(grey, None, fx=1 / scale, fy=1 / scale, interpolation=cv2.INTER_AREA) if scale > 1 else grey
+    larger = BoardSpec(board.columns + 1, board.rows + 1, board.square, board.margin_squares)
+    if cv2.findChessboardCorners(small, larger.inner_corners, flags=CLASSIC_FLAGS)[0]:
+        raise BoardSizeError(board, larger, name)
+
+
+def _refine_corners(grey: np.ndarray, corners: np.ndarray, board: BoardSpec) -> np.ndarray:
+    """(N, 2) corners refined by cornerSubPix on the board's region upsampled 2x.
+
+    The half window is ``SUBPIX_WINDOW_FRACTION`` of the smallest spacing of neighbouring
+    corners in this view, so it never reaches the next corner, however near or slanted the
+    board. Only the region the windows cover is upsampled.
+    """
+    cols, rows = board.inner_corners
+    grid = corners.reshape(rows, cols, 2)
+    spacing = min(np.linalg.norm(np.diff(grid, axis=axis), axis=2).min() for axis in (0, 1))
+    half = max(2, int(SUBPIX_WINDOW_FRACTION * spacing))
+    height, width = grey.shape
+    margin = half + 2
+    x0, y0 = (max(0, int(np.floor(v)) - margin) for v in corners.min(axis=0))
+    x1, y1 = (min(limit, int(np.ceil(v)) + margin + 1) for v, limit in zip(corners.max(axis=0), (width, height)))
+    up = SUBPIX_UPSAMPLE
+    region = cv2.resize(grey[y0:y1, x0:x1], None, fx=up, fy=up, interpolation=cv2.INTER_LINEAR)
+    # cv2.resize maps source pixel center x to up * x + (up - 1) / 2.
+    offset = np.array([x0, y0], np.float32)
+    start = ((corners - offset) * up + (up - 1) / 2).astype(np.float32).reshape(-1, 1, 2)
+    refined = cv2.cornerSubPix(region, start, (half * up, half * up), (-1, -1), SUBPIX_CRITERIA)
+    return (refined.reshape(-1, 2) - (up - 1) / 2) / up + offset
+
+
+def _number_from_white(grey: np.ndarray, corners: np.ndarray, board: BoardSpec) -> np.ndarray:
+    """(N, 2) corners renumbered as findChessboardCornersSB numbers them.
+
+    SB numbers so that the board's x axis (along a row) turned to its y axis (down the
+    columns) is clockwise in the image (z away from the camera) and the square between the
+    first four corners is white; the classic detector numbers from a black square. A mirrored
+    numbering is reversed along the rows; then a board without half-turn symmetry is turned by
+    half a turn if its first square is the darker kind (the mean grey of all squares of each
+    color, read at their centers, decides).
+    """
+    cols, rows = board.inner_corners
+    grid = corners.reshape(rows, cols, 2)
+    along_row, down_column = grid[0, -1] - grid[0, 0], grid[-1, 0] - grid[0, 0]
+    if along_row[0] * down_column[1] - along_row[1] * down_column[0] < 0:
+        grid = grid[:, ::-1]
+    if (cols + rows) % 2 == 1:
+        centers = (grid[:-1, :-1] + grid[1:, :-1] + grid[:-1, 1:] + grid[1:, 1:]) / 4
+        levels = cv2.remap(grey.astype(np.float32), np.ascontiguousarray(centers[..., 0]),
+                           np.ascontiguousarray(centers[..., 1]), cv2.INTER_LINEAR)
+        first_color = (np.add.outer(np.arange(rows - 1), np.arange(cols - 1)) % 2) == 0
+        if levels[first_color].mean() < levels[~first_color].mean():
+            grid = grid[::-1, ::-1]
+    return np.ascontiguousarray(grid.reshape(-1, 2))
 
 
 def _align_corner_order(corners: np.ndarray, reference: np.ndarray, board: BoardSpec) -> np.ndarray:
