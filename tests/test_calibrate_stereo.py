@@ -1,15 +1,18 @@
 """Stereo calibration and rectification (seed 003, Sec. 4.1.1, 5.2): a simulated rig with known
-intrinsics, distortion and extrinsics is calibrated from rendered checkerboard views."""
+intrinsics, distortion and extrinsics is calibrated from rendered checkerboard views; OpenCV's
+13 real pairs (../shared/realdata) against OpenCV's tutorial calibration."""
 
 import argparse
 import json
 import re
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from manipercept.calibrate import BoardSpec, StereoCalibration, calibrate_stereo, find_corners
+from manipercept.calibrate.chessboard import BoardSizeError, detect_corners
 from manipercept.commands.calibrate import add_parser
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle, rotation_from_axis_angle
@@ -23,6 +26,9 @@ SIZE = 1024
 BASELINE = 0.0635
 BOARD = BoardSpec(columns=8, rows=8, square=0.03)
 VIEWS = 20
+REAL_PAIRS = Path(__file__).parents[1] / ".." / "shared" / "realdata" / "opencv_stereo_chessboard"
+needs_real_pairs = pytest.mark.skipif(not REAL_PAIRS.is_dir(), reason="OpenCV's chessboard pairs not present "
+                                      "(../shared/realdata)")
 
 
 def _camera(f_full: float, cx_offset: float, cy_offset: float, k1: float, size: int = SIZE) -> CameraIntrinsics:
@@ -123,14 +129,104 @@ def test_a_symmetric_board_numbered_from_another_corner_in_one_image_still_pairs
     pairs = _render_pairs(np.random.default_rng(8), left, right, T_left_right, BOARD, 6)
     turned_images = {id(image) for _, _, image in pairs[::2]}
     quarter_turn = np.rot90(np.arange(49).reshape(7, 7)).ravel()
+    calls = []
 
-    def numbered_from_another_corner(image, board):
-        corners = find_corners(image, board)
+    def numbered_from_another_corner(image, board, detector):
+        calls.append(detector)
+        corners = detect_corners(image, board, detector)
         return corners[quarter_turn] if id(image) in turned_images else corners
 
-    monkeypatch.setattr("manipercept.calibrate.chessboard.find_corners", numbered_from_another_corner)
+    monkeypatch.setattr("manipercept.calibrate.chessboard.detect_corners", numbered_from_another_corner)
     calibration = calibrate_stereo(pairs, BOARD)
+    assert len(calls) == 12  # the patch is in the path: one classic detection per image
     assert calibration.rms_px < 0.1 and abs(calibration.baseline - BASELINE) < 0.5e-3
+
+
+def test_every_detector_numbers_the_corners_alike():
+    # 9 x 6 squares: no half-turn symmetry, so the numbering is tied to the board; the classic
+    # detector starts from a black square and is renumbered to SB's white one.
+    pairs, board = _small_rig_pairs(3)
+    for _, image, _ in pairs:
+        classic, sb = (detect_corners(image, board, detector) for detector in ("classic", "sb"))
+        assert np.linalg.norm(classic - sb, axis=2).max() < 0.3
+
+
+def test_a_view_the_classic_detector_misses_is_found_by_the_next_and_named(monkeypatch):
+    pairs, board = _small_rig_pairs(4)
+    hard_image = id(pairs[2][2])
+    calls = []
+
+    def classic_misses_one(image, board, detector):
+        calls.append(detector)
+        if detector == "classic" and id(image) == hard_image:
+            return None
+        return detect_corners(image, board, detector)
+
+    monkeypatch.setattr("manipercept.calibrate.chessboard.detect_corners", classic_misses_one)
+    calibration = calibrate_stereo(pairs, board)
+    assert calibration.used_views == [name for name, _, _ in pairs]
+    assert calibration.view_detectors == [("classic", "classic")] * 2 + [("classic", "sb")] + [("classic", "classic")]
+    assert calls.count("sb") == 1 and "sb-exhaustive" not in calls  # SB only where classic failed
+
+
+def test_a_board_given_as_its_inner_corners_is_refused_at_the_first_image(monkeypatch):
+    # A 10 x 7-square board (9 x 6 inner corners) given as 9 x 6 squares.
+    left, right, T_left_right = _rig(512)
+    real_board = BoardSpec(columns=10, rows=7, square=0.02)
+    pairs = _render_pairs(np.random.default_rng(2), left, right, T_left_right, real_board, 4)
+    calls = []
+
+    def counted(image, board, detector):
+        calls.append(detector)
+        return detect_corners(image, board, detector)
+
+    monkeypatch.setattr("manipercept.calibrate.chessboard.detect_corners", counted)
+    with pytest.raises(BoardSizeError, match=r"found a 10x7-square board in view_00: .*squares, not inner corners "
+                       r"\(given 9x6\)") as error:
+        calibrate_stereo(pairs, BoardSpec(columns=9, rows=6, square=0.02))
+    assert (error.value.found.columns, error.value.found.rows) == (10, 7)
+    # Refused after one classic detection: no slow detector, no other image, no calibration.
+    assert calls == ["classic"]
+
+
+def _real_pairs() -> list:
+    return [(left.name, cv2.imread(str(left), cv2.IMREAD_GRAYSCALE), cv2.imread(str(right), cv2.IMREAD_GRAYSCALE))
+            for left, right in zip(sorted(REAL_PAIRS.glob("left*.jpg")), sorted(REAL_PAIRS.glob("right*.jpg")))]
+
+
+@needs_real_pairs
+def test_real_pairs_use_every_view_the_classic_detector_finds_at_no_worse_rms():
+    pairs = _real_pairs()
+    board = BoardSpec(columns=10, rows=7, square=1.0)  # the square size is not recorded
+    calibration = calibrate_stereo(pairs, board)
+    # OpenCV's tutorial calibration: classic detector, cornerSubPix 11 x 11, stereoCalibrate.
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
+    names, left_points, right_points = [], [], []
+    for name, left, right in pairs:
+        found = [cv2.findChessboardCorners(image, board.inner_corners) for image in (left, right)]
+        if found[0][0] and found[1][0]:
+            names.append(name)
+            left_points.append(cv2.cornerSubPix(left, found[0][1], (11, 11), (-1, -1), criteria))
+            right_points.append(cv2.cornerSubPix(right, found[1][1], (11, 11), (-1, -1), criteria))
+    reference_rms = cv2.stereoCalibrate([board.object_points()] * len(names), left_points, right_points, None, None,
+                                        None, None, (640, 480), flags=cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST)[0]
+    assert len(names) == 13 and set(names) <= set(calibration.used_views)
+    assert calibration.rms_px <= reference_rms  # measured: 0.204 against 0.452 px
+    # The third-party calibration of these pairs: T = (-3.343, 0.047, 0.002) squares.
+    np.testing.assert_allclose(calibration.T, [-3.343, 0.047, 0.002], atol=0.05)
+    assert len(calibration.view_detectors) == 13
+    assert all(detector in ("classic", "sb", "sb-exhaustive") for pair in calibration.view_detectors
+               for detector in pair)
+
+
+@needs_real_pairs
+def test_cli_refuses_real_pairs_given_as_inner_corners(tmp_path):
+    args = _parser().parse_args(["calibrate", "stereo", "--left", str(REAL_PAIRS / "left*.jpg"), "--right",
+                                 str(REAL_PAIRS / "right*.jpg"), "--board", "9x6", "--square", "0.025",
+                                 "--out", str(tmp_path / "CALIB.json")])
+    with pytest.raises(InputError, match=r"^--board: found a 10x7-square board \(left01.jpg\): --board counts "
+                       r"squares, not inner corners \(you gave 9x6\)$"):
+        args.command(args)
 
 
 def test_images_of_different_sizes_are_refused():
@@ -184,14 +280,17 @@ def test_cli_writes_a_calibration_that_round_trips(tmp_path, capsys):
     assert _cli(tmp_path) == 0
     printed = capsys.readouterr().out
     assert re.search(r"rejected L05.png: +board not found in the right image", printed)
+    assert re.search(r"corners found by: +classic 10 images\n", printed)
     assert re.search(r"mean reprojection: +0\.0\d+ px", printed) and "CALIB.json" in printed
 
     path = tmp_path / "out" / "CALIB.json"
     data = json.loads(path.read_text())
     assert data["maps"] == "CALIB.maps.npz" and (tmp_path / "out" / "CALIB.maps.npz").is_file()
+    assert data["view_detectors"] == [["classic", "classic"]] * 5
     calibration = StereoCalibration.from_json(path)
     assert calibration.image_size == (512, 512) and calibration.used_views == [f"L{i:02d}.png" for i in range(5)]
     assert calibration.rejected_views == [("L05.png", "board not found in the right image")]
+    assert calibration.view_detectors == [("classic", "classic")] * 5
     np.testing.assert_array_equal(calibration.P2, data["P2"])
     # Five views at 512 px test the plumbing, not the accuracy.
     assert calibration.baseline == pytest.approx(data["baseline_m"]) and abs(calibration.baseline - BASELINE) < 2e-3

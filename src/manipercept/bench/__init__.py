@@ -14,6 +14,7 @@ import platform
 from collections.abc import Callable
 from pathlib import Path
 
+from manipercept.bench.calibration import bench_calibration
 from manipercept.bench.pellet_bin import bench_pellet_bin
 from manipercept.bench.rail_block import bench_rail_block
 from manipercept.bench.stereo import bench_stereo
@@ -25,7 +26,7 @@ __all__ = ["BENCHMARKS", "run_benchmarks"]
 
 BENCHMARKS: dict[str, Callable[[int], dict]] = {"tabletop": bench_tabletop, "obb": bench_obb,
                                                 "rail-block": bench_rail_block, "stereo": bench_stereo,
-                                                "pellet-bin": bench_pellet_bin}
+                                                "pellet-bin": bench_pellet_bin, "calibration": bench_calibration}
 
 
 def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:

@@ -25,8 +25,10 @@ from manipercept.errors import InputError
 Detector = Literal["classic", "sb", "sb-exhaustive"]
 DETECTORS: tuple[Detector, ...] = ("classic", "sb", "sb-exhaustive")
 SB_FLAGS = {"sb": cv2.CALIB_CB_ACCURACY, "sb-exhaustive": cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY}
-# FAST_CHECK rejects an image without a board in a few milliseconds.
-CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+# OpenCV's defaults. Without FAST_CHECK: on the 26 real images (all with the board) it doubles
+# the detector's time (0.80 s against 0.43 s), and an image that shows a board of another size
+# takes 0.19-0.20 s with or without it; a blank image is rejected at once either way.
+CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 
 # cornerSubPix's half window, as a fraction of the view's smallest corner spacing, on the image
 # upsampled 2x (bilinear). Mean corner error on rendered boards (16 views, against the truth):

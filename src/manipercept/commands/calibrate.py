@@ -25,7 +25,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
     import cv2
 
-    from manipercept.calibrate import BoardSpec, calibrate_stereo
+    from manipercept.calibrate.chessboard import BoardSizeError, BoardSpec, calibrate_stereo
     from manipercept.errors import InputError
     from manipercept.io.images import read_color
 
@@ -51,11 +51,17 @@ def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
                              f"its left image {left_path} is {left.shape[1]}x{left.shape[0]}")
         pairs.append((Path(left_path).name, left, right))
 
-    calibration = calibrate_stereo(pairs, board)
+    try:
+        calibration = calibrate_stereo(pairs, board)
+    except BoardSizeError as error:
+        found = error.found
+        raise InputError("--board", f"found a {found.columns}x{found.rows}-square board ({error.image}): --board "
+                         f"counts squares, not inner corners (you gave {args.board})") from None
     path = calibration.to_json(args.out)
     rows = [
         ("views used", f"{len(calibration.used_views)} of {len(pairs)}"),
         *((f"  rejected {name}", reason) for name, reason in calibration.rejected_views),
+        ("corners found by", _detector_summary(calibration.used_views, calibration.view_detectors)),
         ("RMS (stereoCalibrate)", f"{calibration.rms_px:.4f} px"),
         ("mean reprojection", f"{calibration.mean_reprojection_px:.4f} px (over every corner of both cameras)"),
         ("baseline", f"{calibration.baseline * 1e3:.2f} mm"),
@@ -66,3 +72,17 @@ def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
     for label, value in rows:
         print(f"{label + ':':<23} {value}")
     return 0
+
+
+def _detector_summary(names: list[str], detectors: list[tuple[str, str]]) -> str:
+    """Images per detector, and the views whose images the first detector did not read, e.g.
+    'classic 25 images, sb 1 (left05.jpg left)'."""
+    counts: dict[str, list[str]] = {}
+    for name, pair in zip(names, detectors):
+        for side, detector in zip(("left", "right"), pair):
+            counts.setdefault(detector, []).append(f"{name} {side}")
+    parts = []
+    for index, (detector, images) in enumerate(sorted(counts.items(), key=lambda item: -len(item[1]))):
+        listed = "" if index == 0 else f" ({', '.join(images)})"
+        parts.append(f"{detector} {len(images)} image{'s' if len(images) > 1 else ''}{listed}")
+    return ", ".join(parts)
