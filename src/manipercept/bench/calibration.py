@@ -33,9 +33,8 @@ def bench_calibration(repeats: int) -> dict:
         print(f"calibration      skipped: {DATA} not present")
         return {"skipped": f"{DATA} not present"}
     cv2.setNumThreads(1)
-    left_paths, right_paths = sorted(DATA.glob("left*.jpg")), sorted(DATA.glob("right*.jpg"))
-    pairs = [(left.name, cv2.imread(str(left), cv2.IMREAD_GRAYSCALE), cv2.imread(str(right), cv2.IMREAD_GRAYSCALE))
-             for left, right in zip(left_paths, right_paths)]
+    pairs = [(left.name, _grey(left), _grey(right))
+             for left, right in zip(sorted(DATA.glob("left*.jpg")), sorted(DATA.glob("right*.jpg")))]
     board = BoardSpec(COLUMNS, ROWS, square=1.0)
     height, width = pairs[0][1].shape
     subpix_criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
@@ -78,3 +77,14 @@ def bench_calibration(repeats: int) -> dict:
           f"{len(pairs)}; RMS ours {calibration.rms_px:.4f} px, reference {reference_rms:.4f} px; "
           f"time ratio {time_ratio:.2f} (target <= {MAX_TIME_RATIO:g})")
     return result
+
+
+def _grey(path: Path):
+    import cv2
+
+    from manipercept.errors import InputError
+
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise InputError(path, "cannot decode image")
+    return image

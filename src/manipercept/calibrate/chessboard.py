@@ -32,10 +32,11 @@ CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 
 # cornerSubPix's half window, as a fraction of the view's smallest corner spacing, on the image
 # upsampled 2x (bilinear). Mean corner error on rendered boards (16 views, against the truth):
-# 0.043 px at 512 px (SB with ACCURACY 0.072, the tutorials' fixed 11 px half window 0.064) and
-# 0.022 px at 1024 px (SB 0.022, 11 px 0.034); stereo RMS on the 13 real pairs 0.204 px (SB 0.260,
-# 11 px 0.452). Past 0.4 real corners start to slide onto a neighbouring edge (0.5: some move
-# 4-11 px and the RMS is 1.2 px): lens distortion bends the edges inside a large window.
+# 0.043 px at 512 px (SB with ACCURACY 0.072, the tutorials' fixed 11 px half window 0.064),
+# 0.022 px at 1024 px (SB 0.022, 11 px 0.034) and, 9 x 7 squares, 0.016 px at 2048 px (SB 0.022,
+# 9.4 s an image against 74 ms); without the upsampling 0.047 and 0.033 px at 512 and 1024 px.
+# Stereo RMS on the 13 real pairs 0.204 px (SB 0.260, 11 px 0.452); there larger windows fail:
+# 0.4 gives 0.237 px, 0.5 moves some corners 4-11 px (RMS 1.2 px), so 0.35 keeps a margin.
 SUBPIX_WINDOW_FRACTION = 0.35
 SUBPIX_UPSAMPLE = 2
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-4)
