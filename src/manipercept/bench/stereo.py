@@ -6,12 +6,26 @@
 (b) Dense matching: ``dense.region_disparity`` (box rows, shifted search range, left-right
     pass included) against OpenCV's full-frame StereoSGBM with the same parameters and the
     same disparity range (minDisparity = the prior's smallest), which has no second pass.
+(c) Real pairs (Middlebury 2001 Tsukuba and Venus, when ``../shared/realdata/middlebury_2001``
+    lies beside the project; skipped with a note otherwise): ``dense.dense_disparity`` (what
+    ``stereo disparity`` runs) against StereoSGBM as a user writes it, bad-2 beside time.
+    Both get the RGB pair and return float32 pixels; both search the same range, 0..15
+    (Tsukuba) and 0..31 (Venus): Middlebury's published ranges (0-15, 0-19) rounded up to
+    the matcher's multiple of 16. The baseline is ``cv2.StereoSGBM_create(0, 16 or 32,
+    blockSize=3, P1=8*3*3, P2=32*3*3, mode=STEREO_SGBM_MODE_SGBM_3WAY)`` (our block size and
+    penalties, OpenCV's defaults otherwise: no uniqueness test, no speckle filter, no
+    left-right check) on ``cvtColor(RGB2GRAY)`` images, fixed point / 16. bad-2: percent of
+    ALL pixels with ground truth (Tsukuba: value > 0, which leaves out its 18-px border;
+    Venus: every pixel) whose |d - d_true| > 2 px; an invalid pixel counts as wrong.
 
 One thread, inputs rendered once before timing (``World(seed=0)``, the cube and the sensor
 noise from ``default_rng(0)``), the two sides interleaved (``bench.timing``).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -20,6 +34,23 @@ from manipercept.bench.timing import time_interleaved
 RESOLUTION = 2048
 FOCAL_2048 = 2472.0
 BASELINE = 0.0635
+MIDDLEBURY = Path(__file__).resolve().parents[3] / ".." / "shared" / "realdata" / "middlebury_2001"
+
+
+@dataclass(frozen=True)
+class MiddleburyScene:
+    """One Middlebury 2001 pair as its folder holds it (see the folder's SOURCE.txt)."""
+
+    name: str
+    left: str
+    right: str
+    truth: str
+    truth_scale: float  # ground-truth disparity = value / scale; 0 = unknown
+    max_disparity: int  # searched: 0 .. this, ours and the baseline
+
+
+MIDDLEBURY_SCENES = (MiddleburyScene("tsukuba", "im3.png", "im4.png", "disp3.pgm", 16.0, 15),
+                     MiddleburyScene("venus", "im2.png", "im6.png", "disp2.pgm", 8.0, 31))
 
 
 def bench_stereo(repeats: int) -> dict:
@@ -58,8 +89,55 @@ def bench_stereo(repeats: int) -> dict:
     dense["what"] = (f"SGBM ({config.sgbm.mode}, block {config.sgbm.block_size}) of the cube's box vs the "
                      f"full {RESOLUTION}x{RESOLUTION} frame, disparities {disparity_range[0]:.0f}-"
                      f"{disparity_range[1]:.0f} px")
-    return {"position": position, "dense": dense, "resolution": RESOLUTION,
-            "box_px": [int(v) for v in detection.box]}
+    results = {"position": position, "dense": dense, "resolution": RESOLUTION,
+               "box_px": [int(v) for v in detection.box]}
+    if MIDDLEBURY.is_dir():
+        for scene in MIDDLEBURY_SCENES:
+            results[f"middlebury_{scene.name}"] = bench_middlebury(MIDDLEBURY / scene.name, scene, repeats)
+    else:
+        results["middlebury"] = f"skipped: {MIDDLEBURY} not found"
+        print(f"stereo: Middlebury part skipped, {MIDDLEBURY} not found")
+    return results
+
+
+def bench_middlebury(folder: Path, scene: MiddleburyScene, repeats: int) -> dict:
+    """bad-2 and time of ``dense_disparity`` against plain StereoSGBM on one pair (module docstring)."""
+    import cv2
+
+    from manipercept.stereo.dense import DenseConfig, dense_disparity
+
+    left, right = (cv2.cvtColor(cv2.imread(str(folder / name), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+                   for name in (scene.left, scene.right))
+    truth = cv2.imread(str(folder / scene.truth), cv2.IMREAD_UNCHANGED).astype(np.float32) / np.float32(scene.truth_scale)
+    sgbm = DenseConfig().sgbm
+    area = sgbm.block_size**2
+    matcher = cv2.StereoSGBM_create(minDisparity=0, numDisparities=scene.max_disparity + 1, blockSize=sgbm.block_size,
+                                    P1=int(sgbm.p1 * area), P2=int(sgbm.p2 * area),
+                                    mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+    def ours():
+        return dense_disparity(left, right, scene.max_disparity)
+
+    def baseline():
+        fixed = matcher.compute(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), cv2.cvtColor(right, cv2.COLOR_RGB2GRAY))
+        return np.where(fixed < 0, np.float32(np.inf), fixed.astype(np.float32) / np.float32(16.0))
+
+    result = time_interleaved(ours, baseline, repeats)
+    known = truth > 0
+    for key, disparity in (("ours", ours()), ("baseline", baseline())):
+        finite = np.isfinite(disparity[known])
+        wrong = ~finite | (np.abs(np.where(np.isfinite(disparity), disparity, 0.0) - truth)[known] > 2.0)
+        result.setdefault("bad2_pct", {})[key] = float(100.0 * wrong.mean())
+        result.setdefault("invalid_pct", {})[key] = float(100.0 * (~finite).mean())
+    result["bad2_ratio"] = result["bad2_pct"]["ours"] / result["bad2_pct"]["baseline"]
+    result["time_ratio"] = 1.0 / result["speedup"]
+    result["pixels"] = int(known.sum())
+    result["max_disparity"] = scene.max_disparity
+    result["what"] = (f"{scene.name} 0..{scene.max_disparity} px, {known.sum()} GT px: bad-2 "
+                      f"{result['bad2_pct']['ours']:.2f} % vs SGBM {result['bad2_pct']['baseline']:.2f} % "
+                      f"(x{result['bad2_ratio']:.2f}), invalid {result['invalid_pct']['ours']:.2f} vs "
+                      f"{result['invalid_pct']['baseline']:.2f} %")
+    return result
 
 
 def _cube_pair():

@@ -8,15 +8,18 @@ enough to run per object on 2048 x 2048 frames.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import typing
+from dataclasses import dataclass, field
 from typing import Literal
 
 import cv2
+import numba
 import numpy as np
 
 _SGBM_MODES = {"sgbm": cv2.StereoSGBM_MODE_SGBM, "3way": cv2.StereoSGBM_MODE_SGBM_3WAY,
                "hh": cv2.StereoSGBM_MODE_HH, "hh4": cv2.StereoSGBM_MODE_HH4}
 SGBMMode = Literal["sgbm", "3way", "hh", "hh4"]
+DenseFill = Literal["wls", "none"]
 
 
 @dataclass(frozen=True)
@@ -128,17 +131,158 @@ def left_right_consistent(disparity_left: np.ndarray, disparity_right: np.ndarra
     return np.where(agree, disparity_left, np.float32(np.nan)).astype(np.float32)
 
 
+@dataclass(frozen=True)
+class DenseConfig:
+    """The full-frame matcher and the filter that fills its invalid pixels.
+
+    Attributes:
+        sgbm: the matcher. Its own left-right check (``disp12_max_diff``, from the same cost
+            volume) is used; the mirrored second pass (``left_right_check``) and the speckle
+            filter are off: the confidence below does their work, and the second pass would
+            double the time.
+        fill: "wls": SGBM's disparities are spread over the image by confidence-weighted
+            fast global smoothing (OpenCV ``ximgproc``, the solver of its
+            ``DisparityWLSFilter``) guided by the left image, and kept where they are
+            confident; "none": SGBM's disparities as they are, invalid left invalid.
+        wls_lambda: the smoother's regularization on its grid (OpenCV's sample value 8000 at
+            full resolution; a quarter of it on the half-size grid).
+        wls_sigma_color: its sensitivity to the guide's colour edges (OpenCV's sample value).
+        wls_iterations: its passes (OpenCV's default is 3; 2 as accurate on Middlebury).
+        smoothing_scale: the smoothing runs on a grid this many times coarser, then is
+            resized back: a quarter of the time (it would cost as much as the matching on
+            small disparity ranges) and, on Middlebury, fewer bad-2 pixels, not more.
+        confidence_radius_px: half side of the window whose disparity spread is read.
+        confidence_spread_px: confidence = exp(-(spread / this)^2), spread = largest minus
+            smallest valid disparity in the window (0 where invalid): SGBM's errors sit at
+            depth discontinuities, where blocks straddle two surfaces.
+        keep_confidence: a pixel at least this confident keeps SGBM's own (sub-pixel)
+            disparity instead of the smoothed one.
+    """
+
+    sgbm: SGBMConfig = field(default_factory=lambda: SGBMConfig(left_right_check=False, speckle_window_px=0))
+    fill: DenseFill = "wls"
+    wls_lambda: float = 2000.0
+    wls_sigma_color: float = 1.5
+    wls_iterations: int = 2
+    smoothing_scale: int = 2
+    confidence_radius_px: int = 2
+    confidence_spread_px: float = 1.0
+    keep_confidence: float = 0.9
+
+    def __post_init__(self) -> None:
+        if self.fill not in typing.get_args(DenseFill):
+            raise ValueError(f"fill must be one of {typing.get_args(DenseFill)}, got {self.fill!r}")
+        if self.smoothing_scale < 1:
+            raise ValueError(f"smoothing_scale must be at least 1, got {self.smoothing_scale}")
+
+
 def dense_disparity(left: np.ndarray, right: np.ndarray, max_disparity: int,
-                    config: SGBMConfig = SGBMConfig()) -> np.ndarray:
+                    config: DenseConfig = DenseConfig()) -> np.ndarray:
     """(H, W) float32 left-image disparity of a whole rectified pair, inf where invalid.
+
+    Exactly 0 .. ``max_disparity`` is searched, at every pixel: OpenCV's matcher searches a
+    multiple of 16 disparities and leaves that many columns at the left edge invalid, so the
+    pair is padded on the left by that many (repeated edge) columns, and a disparity found
+    above ``max_disparity`` (by more than SGBM's half-pixel interpolation) is dropped before
+    the fill.
 
     Args:
         left, right: (H, W, 3) uint8 RGB or (H, W) uint8 grey, the same size.
-        max_disparity: largest disparity searched, pixels (rounded up to the matcher's 16).
-        config: matcher and filters.
+        max_disparity: largest disparity searched, pixels (>= 1).
+        config: matcher and fill.
     """
-    disparity = sgbm_disparity(to_grey(left), to_grey(right), round_up_16(max_disparity + 1), config)
+    if max_disparity < 1:
+        raise ValueError(f"max_disparity must be at least 1, got {max_disparity}")
+    num_disparities = round_up_16(max_disparity + 1)
+    pad = num_disparities  # SGBM's blind band; half a block more lies inside it
+
+    def padded(image: np.ndarray) -> np.ndarray:
+        return cv2.copyMakeBorder(to_grey(image), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+
+    disparity = sgbm_disparity(padded(left), padded(right), num_disparities, config.sgbm)[:, pad:]
+    disparity[disparity > max_disparity + 0.5] = np.nan  # outside the range asked for
+    np.minimum(disparity, np.float32(max_disparity), out=disparity)
+    if config.fill == "wls":
+        disparity = background_fill(confidence_smoothing(disparity, left, config))
     return np.where(np.isnan(disparity), np.float32(np.inf), disparity)
+
+
+def confidence_smoothing(disparity: np.ndarray, guide: np.ndarray, config: DenseConfig) -> np.ndarray:
+    """Confidence-weighted fast global smoothing of a disparity map, guided by an image.
+
+    smooth(c d) / smooth(c), the form of OpenCV's ``DisparityWLSFilter``, with a confidence c
+    from the disparity map alone (see :class:`DenseConfig`), on a grid ``smoothing_scale``
+    times coarser; pixels of confidence >= ``keep_confidence`` keep their own disparity.
+
+    Args:
+        disparity: (H, W) float32 pixels, NaN invalid.
+        guide: (H, W, 3) or (H, W) uint8, the left image.
+        config: the smoother and the confidence.
+
+    Returns:
+        (H, W) float32 pixels, NaN where the smoother's weight is too small to trust (pixels
+        walled off by colour edges from every confident one).
+    """
+    H, W = disparity.shape
+    valid = ~np.isnan(disparity)
+    window = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * config.confidence_radius_px + 1,) * 2)
+    # Invalid pixels may neither raise the window's largest disparity nor lower its smallest.
+    largest = cv2.dilate(np.where(valid, disparity, np.float32(-1.0e4)), window)
+    smallest = cv2.erode(np.where(valid, disparity, np.float32(1.0e4)), window)
+    spread = (largest - smallest) * np.float32(1.0 / config.confidence_spread_px)
+    # Beyond 3 s the weight is cut to 0, not left as denormals that slow every later step.
+    confidence = np.where(valid & (spread < 3.0), np.exp(-spread * spread), np.float32(0.0))
+    weighted = np.where(valid, disparity, np.float32(0.0)) * confidence
+    grid = (max(W // config.smoothing_scale, 1), max(H // config.smoothing_scale, 1))
+
+    def coarse(image: np.ndarray) -> np.ndarray:
+        return image if grid == (W, H) else cv2.resize(image, grid, interpolation=cv2.INTER_AREA)
+
+    def fine(image: np.ndarray) -> np.ndarray:
+        return image if grid == (W, H) else cv2.resize(image, (W, H), interpolation=cv2.INTER_LINEAR)
+
+    smoother = cv2.ximgproc.createFastGlobalSmootherFilter(coarse(guide), config.wls_lambda, config.wls_sigma_color,
+                                                           0.25, config.wls_iterations)
+    weight = fine(smoother.filter(coarse(confidence)))
+    smoothed = fine(smoother.filter(coarse(weighted))) / np.maximum(weight, np.float32(1.0e-3))
+    smoothed[weight <= 1.0e-3] = np.nan
+    return np.where(confidence >= config.keep_confidence, disparity, smoothed)
+
+
+def background_fill(disparity: np.ndarray) -> np.ndarray:
+    """Each invalid pixel takes the smaller of the nearest valid disparities left and right of it.
+
+    The smaller one is the farther surface: what a matcher cannot match is mostly background
+    that a nearer surface hides from one of the two views.
+
+    Args:
+        disparity: (H, W) float32 pixels, NaN invalid.
+
+    Returns:
+        (H, W) float32; NaN only on rows with no valid pixel.
+    """
+    return _background_fill_rows(np.ascontiguousarray(disparity, dtype=np.float32))
+
+
+@numba.njit(cache=True)
+def _background_fill_rows(disparity: np.ndarray) -> np.ndarray:
+    H, W = disparity.shape
+    filled = disparity.copy()
+    nearest_right = np.empty(W, np.float32)
+    for row in range(H):
+        value = np.inf
+        for col in range(W - 1, -1, -1):
+            if not np.isnan(disparity[row, col]):
+                value = disparity[row, col]
+            nearest_right[col] = value
+        value = np.inf
+        for col in range(W):
+            if np.isnan(disparity[row, col]):
+                best = min(value, nearest_right[col])
+                filled[row, col] = best if best < np.inf else np.nan
+            else:
+                value = disparity[row, col]
+    return filled
 
 
 def region_disparity(left_grey: np.ndarray, right_grey: np.ndarray, box: np.ndarray,
