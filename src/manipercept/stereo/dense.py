@@ -136,25 +136,28 @@ class DenseConfig:
     """The full-frame matcher and the filter that fills its invalid pixels.
 
     Attributes:
-        sgbm: the matcher. Its own left-right check (``disp12_max_diff``, from the same cost
-            volume) is used; the mirrored second pass (``left_right_check``) and the speckle
-            filter are off: the confidence below does their work, and the second pass would
-            double the time.
+        sgbm: the matcher. Its own left-right check (``disp12_max_diff``, read from the same
+            cost volume) is the one used; the mirrored second pass (``left_right_check``)
+            must be off, since it would double the time, and the speckle filter is off by
+            default: the confidence below weighs isolated blobs down instead.
         fill: "wls": SGBM's disparities are spread over the image by confidence-weighted
             fast global smoothing (OpenCV ``ximgproc``, the solver of its
-            ``DisparityWLSFilter``) guided by the left image, and kept where they are
-            confident; "none": SGBM's disparities as they are, invalid left invalid.
+            ``DisparityWLSFilter``) guided by the left image, kept where they are
+            confident, and what the smoothing does not reach takes the background
+            disparity of its row (the smaller of its nearest valid neighbours); "none": SGBM's disparities as
+            they are, invalid left invalid.
         wls_lambda: the smoother's regularization on its grid (OpenCV's sample value 8000 at
             full resolution; a quarter of it on the half-size grid).
         wls_sigma_color: its sensitivity to the guide's colour edges (OpenCV's sample value).
         wls_iterations: its passes (OpenCV's default is 3; 2 as accurate on Middlebury).
-        smoothing_scale: the smoothing runs on a grid this many times coarser, then is
-            resized back: a quarter of the time (it would cost as much as the matching on
-            small disparity ranges) and, on Middlebury, fewer bad-2 pixels, not more.
+        smoothing_scale: the smoothing runs on a grid this many times coarser and is resized
+            back: on Middlebury as accurate (fewer bad-2 pixels, not more), and a quarter of
+            the smoothing's time, which on small ranges costs as much as the matching.
         confidence_radius_px: half side of the window whose disparity spread is read.
         confidence_spread_px: confidence = exp(-(spread / this)^2), spread = largest minus
-            smallest valid disparity in the window (0 where invalid): SGBM's errors sit at
-            depth discontinuities, where blocks straddle two surfaces.
+            smallest valid disparity in the window (0 where invalid, and beyond 3 times
+            this): SGBM's errors sit at depth discontinuities, where blocks straddle two
+            surfaces.
         keep_confidence: a pixel at least this confident keeps SGBM's own (sub-pixel)
             disparity instead of the smoothed one.
     """
@@ -172,6 +175,9 @@ class DenseConfig:
     def __post_init__(self) -> None:
         if self.fill not in typing.get_args(DenseFill):
             raise ValueError(f"fill must be one of {typing.get_args(DenseFill)}, got {self.fill!r}")
+        if self.sgbm.left_right_check:
+            raise ValueError("the full-frame matcher uses SGBM's own left-right check (disp12_max_diff); "
+                             "set sgbm.left_right_check=False")
         if self.smoothing_scale < 1:
             raise ValueError(f"smoothing_scale must be at least 1, got {self.smoothing_scale}")
 
@@ -184,7 +190,7 @@ def dense_disparity(left: np.ndarray, right: np.ndarray, max_disparity: int,
     multiple of 16 disparities and leaves that many columns at the left edge invalid, so the
     pair is padded on the left by that many (repeated edge) columns, and a disparity found
     above ``max_disparity`` (by more than SGBM's half-pixel interpolation) is dropped before
-    the fill.
+    the fill; one within that half pixel is clipped to ``max_disparity``.
 
     Args:
         left, right: (H, W, 3) uint8 RGB or (H, W) uint8 grey, the same size.
@@ -199,40 +205,60 @@ def dense_disparity(left: np.ndarray, right: np.ndarray, max_disparity: int,
     def padded(image: np.ndarray) -> np.ndarray:
         return cv2.copyMakeBorder(to_grey(image), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
 
-    disparity = sgbm_disparity(padded(left), padded(right), num_disparities, config.sgbm)[:, pad:]
-    disparity[disparity > max_disparity + 0.5] = np.nan  # outside the range asked for
-    np.minimum(disparity, np.float32(max_disparity), out=disparity)
-    if config.fill == "wls":
-        disparity = background_fill(confidence_smoothing(disparity, left, config))
-    return np.where(np.isnan(disparity), np.float32(np.inf), disparity)
+    matcher = make_sgbm(config.sgbm, 0, num_disparities)
+    # 1/16 px fixed point, negative = invalid (OpenCV's -16).
+    fixed = np.ascontiguousarray(matcher.compute(padded(left), padded(right))[:, pad:])
+    largest_fixed = 16 * max_disparity + 8  # SGBM's interpolation reaches half a pixel past
+    if config.fill == "none":
+        return _fixed_to_pixels(fixed, largest_fixed)
+    confidence, weighted = _confidence(fixed, config, largest_fixed)
+    weight, smoothed = smooth_weighted(confidence, weighted, left, config)
+    return _filled_disparity(fixed, largest_fixed, confidence, weight, smoothed, np.float32(config.keep_confidence))
 
 
-def confidence_smoothing(disparity: np.ndarray, guide: np.ndarray, config: DenseConfig) -> np.ndarray:
-    """Confidence-weighted fast global smoothing of a disparity map, guided by an image.
+def _confidence(fixed: np.ndarray, config: DenseConfig, largest_fixed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) float32 confidence and confidence * disparity (pixels) of SGBM's fixed point output."""
+    window = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * config.confidence_radius_px + 1,) * 2)
+    # Invalid pixels (-16) can raise no window's largest value, nor, read as unsigned
+    # (65520), lower its smallest: no masked copies needed.
+    largest = cv2.dilate(fixed, window)
+    smallest = cv2.erode(fixed.view(np.uint16), window)
+    return _confidence_kernel(fixed, largest, smallest, largest_fixed, np.float32(1.0 / (16.0 * config.confidence_spread_px)))
 
-    smooth(c d) / smooth(c), the form of OpenCV's ``DisparityWLSFilter``, with a confidence c
-    from the disparity map alone (see :class:`DenseConfig`), on a grid ``smoothing_scale``
-    times coarser; pixels of confidence >= ``keep_confidence`` keep their own disparity.
+
+@numba.njit(cache=True)
+def _confidence_kernel(fixed, largest, smallest, largest_fixed, inverse_spread):  # pragma: no cover - numba
+    H, W = fixed.shape
+    confidence = np.zeros((H, W), np.float32)
+    weighted = np.zeros((H, W), np.float32)
+    for row in range(H):
+        for col in range(W):
+            value = fixed[row, col]
+            if value < 0 or value > largest_fixed:
+                continue
+            spread = (np.float32(largest[row, col]) - np.float32(smallest[row, col])) * inverse_spread
+            if spread < 3.0:  # beyond, 0: no denormals to slow the steps after
+                confidence[row, col] = np.exp(-spread * spread)
+                weighted[row, col] = confidence[row, col] * min(value, largest_fixed - 8) * np.float32(1.0 / 16.0)
+    return confidence, weighted
+
+
+def smooth_weighted(confidence: np.ndarray, weighted: np.ndarray, guide: np.ndarray,
+                    config: DenseConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Fast global smoothing of a confidence map and of confidence * disparity, guided by an image.
+
+    smooth(c d) / smooth(c) is the disparity OpenCV's ``DisparityWLSFilter`` returns; here
+    both run on a grid ``smoothing_scale`` times coarser and are resized back.
 
     Args:
-        disparity: (H, W) float32 pixels, NaN invalid.
+        confidence, weighted: (H, W) float32.
         guide: (H, W, 3) or (H, W) uint8, the left image.
-        config: the smoother and the confidence.
+        config: the smoother.
 
     Returns:
-        (H, W) float32 pixels, NaN where the smoother's weight is too small to trust (pixels
-        walled off by colour edges from every confident one).
+        (H, W) float32 smoothed confidence and smoothed confidence * disparity.
     """
-    H, W = disparity.shape
-    valid = ~np.isnan(disparity)
-    window = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * config.confidence_radius_px + 1,) * 2)
-    # Invalid pixels may neither raise the window's largest disparity nor lower its smallest.
-    largest = cv2.dilate(np.where(valid, disparity, np.float32(-1.0e4)), window)
-    smallest = cv2.erode(np.where(valid, disparity, np.float32(1.0e4)), window)
-    spread = (largest - smallest) * np.float32(1.0 / config.confidence_spread_px)
-    # Beyond 3 s the weight is cut to 0, not left as denormals that slow every later step.
-    confidence = np.where(valid & (spread < 3.0), np.exp(-spread * spread), np.float32(0.0))
-    weighted = np.where(valid, disparity, np.float32(0.0)) * confidence
+    H, W = confidence.shape
     grid = (max(W // config.smoothing_scale, 1), max(H // config.smoothing_scale, 1))
 
     def coarse(image: np.ndarray) -> np.ndarray:
@@ -243,43 +269,52 @@ def confidence_smoothing(disparity: np.ndarray, guide: np.ndarray, config: Dense
 
     smoother = cv2.ximgproc.createFastGlobalSmootherFilter(coarse(guide), config.wls_lambda, config.wls_sigma_color,
                                                            0.25, config.wls_iterations)
-    weight = fine(smoother.filter(coarse(confidence)))
-    smoothed = fine(smoother.filter(coarse(weighted))) / np.maximum(weight, np.float32(1.0e-3))
-    smoothed[weight <= 1.0e-3] = np.nan
-    return np.where(confidence >= config.keep_confidence, disparity, smoothed)
-
-
-def background_fill(disparity: np.ndarray) -> np.ndarray:
-    """Each invalid pixel takes the smaller of the nearest valid disparities left and right of it.
-
-    The smaller one is the farther surface: what a matcher cannot match is mostly background
-    that a nearer surface hides from one of the two views.
-
-    Args:
-        disparity: (H, W) float32 pixels, NaN invalid.
-
-    Returns:
-        (H, W) float32; NaN only on rows with no valid pixel.
-    """
-    return _background_fill_rows(np.ascontiguousarray(disparity, dtype=np.float32))
+    return fine(smoother.filter(coarse(confidence))), fine(smoother.filter(coarse(weighted)))
 
 
 @numba.njit(cache=True)
-def _background_fill_rows(disparity: np.ndarray) -> np.ndarray:
+def _filled_disparity(fixed, largest_fixed, confidence, weight, smoothed, keep_confidence):  # pragma: no cover
+    """Confident SGBM disparities, else smoothed ones where the weight is trusted, else the row's background."""
+    H, W = fixed.shape
+    disparity = np.empty((H, W), np.float32)
+    for row in range(H):
+        for col in range(W):
+            if confidence[row, col] >= keep_confidence:
+                disparity[row, col] = min(fixed[row, col], largest_fixed - 8) * np.float32(1.0 / 16.0)
+            elif weight[row, col] > 1.0e-3:  # less is the smoother's leak across colour edges
+                disparity[row, col] = smoothed[row, col] / weight[row, col]
+            else:
+                disparity[row, col] = np.nan
+    return _background_fill_rows(disparity)
+
+
+def _fixed_to_pixels(fixed: np.ndarray, largest_fixed: int) -> np.ndarray:
+    """SGBM's 1/16 px to float32 pixels, inf where invalid or beyond the range."""
+    disparity = np.minimum(fixed, largest_fixed - 8).astype(np.float32) / np.float32(16.0)
+    disparity[(fixed < 0) | (fixed > largest_fixed)] = np.inf
+    return disparity
+
+
+@numba.njit(cache=True)
+def _background_fill_rows(disparity: np.ndarray) -> np.ndarray:  # pragma: no cover - numba
+    """Each NaN takes the smaller of the nearest valid disparities left and right of it in its row.
+
+    The smaller one is the farther surface: what a matcher cannot match is mostly background
+    that a nearer surface hides from one of the two views. inf where a row has no valid pixel.
+    """
     H, W = disparity.shape
     filled = disparity.copy()
     nearest_right = np.empty(W, np.float32)
     for row in range(H):
-        value = np.inf
+        value = np.float32(np.inf)
         for col in range(W - 1, -1, -1):
             if not np.isnan(disparity[row, col]):
                 value = disparity[row, col]
             nearest_right[col] = value
-        value = np.inf
+        value = np.float32(np.inf)
         for col in range(W):
             if np.isnan(disparity[row, col]):
-                best = min(value, nearest_right[col])
-                filled[row, col] = best if best < np.inf else np.nan
+                filled[row, col] = min(value, nearest_right[col])
             else:
                 value = disparity[row, col]
     return filled
