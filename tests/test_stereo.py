@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
+from manipercept.bench.stereo import MIDDLEBURY_SCENES, bench_middlebury
 from manipercept.calibrate import StereoCalibration
 from manipercept.commands.stereo import add_parser
 from manipercept.core.camera import CameraIntrinsics
@@ -27,7 +28,7 @@ from manipercept.sim.stereo import StereoRig
 from manipercept.sim.textures import textured_cube_on_belt
 from manipercept.sim.world import World
 from manipercept.stereo.cube import CubeConfig, mean_position, plane_in_camera
-from manipercept.stereo.dense import dense_disparity, region_disparity, to_grey
+from manipercept.stereo.dense import DenseConfig, SGBMConfig, dense_disparity, region_disparity, to_grey
 from manipercept.stereo.locate import LocateConfig, get_locator, locate
 
 SIZE, FOCAL, BASELINE, HEIGHT = 1024, 1236.0, 0.0635, 0.5
@@ -169,24 +170,71 @@ def test_disparity_plane_maps_to_the_camera_plane():
         assert np.allclose(fitted_normal, normal, atol=1e-9) and fitted_distance == pytest.approx(distance)
 
 
+# -- full-frame disparity ---------------------------------------------------------------------------
+def shifted_pair(shift: int, flat_box: tuple[int, int, int, int] | None = None,
+                 size: tuple[int, int] = (64, 160)) -> tuple[np.ndarray, np.ndarray]:
+    """A grey texture seen at disparity ``shift`` everywhere: left(x) = right(x - shift).
+
+    The left image's first ``shift`` columns are not in the right view. ``flat_box`` (x0, y0,
+    x1, y1 in the left image) is painted one flat grey in both views, at the same disparity.
+    """
+    H, W = size
+    texture = cv2.GaussianBlur(np.random.default_rng(3).uniform(0, 255, (H, W + shift)), (0, 0), 0.8)
+    left, right = texture[:, :W].copy(), texture[:, shift:W + shift].copy()
+    if flat_box is not None:
+        x0, y0, x1, y1 = flat_box
+        left[y0:y1, x0:x1] = right[y0:y1, x0 - shift:x1 - shift] = 128.0
+    return left.astype(np.uint8), right.astype(np.uint8)
+
+
+def test_max_disparity_16_searches_16_at_every_pixel_the_range_covers():
+    left, right = shifted_pair(16)
+    disparity = dense_disparity(left, right, max_disparity=16, config=DenseConfig(fill="none"))
+    # Every left pixel whose match lies in the right image (x >= 16, half a block in),
+    # the left edge included, where OpenCV's matcher alone is blind.
+    covered = disparity[2:-2, 16 + 2:-2]
+    assert np.mean(np.abs(covered - 16.0) < 0.25) > 0.99
+    assert np.all(disparity[np.isfinite(disparity)] <= 16.0)
+
+
+def test_max_disparity_16_does_not_search_17():
+    left, right = shifted_pair(17)
+    raw = dense_disparity(left, right, max_disparity=16, config=DenseConfig(fill="none"))
+    assert not np.any(np.abs(raw - 17.0) < 0.5)  # the match exists but lies outside 0..16
+    assert np.isfinite(raw).mean() < 0.05
+    filled = dense_disparity(left, right, max_disparity=16)
+    assert np.all(filled[np.isfinite(filled)] <= 16.0)
+    # Reference: asked for 17, the same pair is found.
+    assert np.mean(np.abs(dense_disparity(left, right, max_disparity=17)[2:-2, 19:-2] - 17.0) < 0.25) > 0.99
+
+
+def test_fill_leaves_fewer_invalid_pixels_and_fills_them_right():
+    flat = (60, 20, 90, 44)
+    left, right = shifted_pair(12, flat_box=flat)
+    raw = dense_disparity(left, right, max_disparity=31, config=DenseConfig(fill="none"))
+    filled = dense_disparity(left, right, max_disparity=31)
+    assert np.mean(~np.isfinite(raw)) > 0.05  # the flat patch and the band the right view lacks
+    assert np.mean(~np.isfinite(filled)) < 0.1 * np.mean(~np.isfinite(raw))
+    patch = filled[flat[1]:flat[3], flat[0]:flat[2]]
+    assert np.median(np.abs(patch - 12.0)) < 0.5
+
+
+def test_full_frame_config_refuses_the_second_pass():
+    with pytest.raises(ValueError, match="left_right_check"):
+        DenseConfig(sgbm=SGBMConfig(left_right_check=True))
+
+
 # -- real pairs -----------------------------------------------------------------------------------
 @pytest.mark.skipif(not MIDDLEBURY.is_dir(), reason="Middlebury 2001 pairs not present (../shared/realdata)")
-@pytest.mark.parametrize("name, left, right, truth, scale, limit", [
-    ("tsukuba", "im3.png", "im4.png", "disp3.pgm", 16, 15.0),  # measured 12.7 %
-    ("venus", "im2.png", "im6.png", "disp2.pgm", 8, 8.5),  # measured 6.7 %
+@pytest.mark.parametrize("scene, limit", [
+    (MIDDLEBURY_SCENES[0], 0.70),  # tsukuba: measured 2.64 % against SGBM's 4.61 % (x0.57)
+    (MIDDLEBURY_SCENES[1], 0.25),  # venus: measured 1.20 % against 9.02 % (x0.13)
 ])
-def test_middlebury_bad2(name, left, right, truth, scale, limit):
-    folder = MIDDLEBURY / name
-    images = [cv2.cvtColor(cv2.imread(str(folder / f)), cv2.COLOR_BGR2RGB) for f in (left, right)]
-    gt = cv2.imread(str(folder / truth), cv2.IMREAD_UNCHANGED).astype(np.float32) / scale
-    disparity = dense_disparity(*images, max_disparity=int(np.ceil(gt.max())) + 2)
-    assert disparity.dtype == np.float32 and disparity.shape == gt.shape
-    known = gt > 0
-    border = 18  # Tsukuba's unknown border; the same for both
-    known[:border], known[-border:], known[:, :border], known[:, -border:] = False, False, False, False
-    # Invalid (inf) pixels count as wrong.
-    bad = np.abs(np.where(np.isfinite(disparity), disparity, 1e6) - gt)[known] > 2.0
-    assert 100.0 * bad.mean() < limit
+def test_middlebury_bad2_below_plain_sgbm(scene, limit):
+    """All ground-truth pixels, invalid counted wrong, the same range for both (bench stereo's protocol)."""
+    result = bench_middlebury(MIDDLEBURY / scene.name, scene, repeats=1)
+    assert result["bad2_ratio"] < limit
+    assert result["invalid_pct"]["ours"] < 0.1
 
 
 # -- PFM --------------------------------------------------------------------------------------------

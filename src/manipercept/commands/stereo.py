@@ -13,10 +13,14 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     stereo = commands.add_parser("stereo", help="disparity maps and object positions from a stereo pair")
     tasks = stereo.add_subparsers(metavar="TASK")
 
-    disparity = tasks.add_parser("disparity", help="dense disparity of the left image (SGBM) -> PFM or NPY")
+    disparity = tasks.add_parser("disparity", help="dense disparity of the left image (SGBM, filled) -> PFM or NPY")
     _add_pair_arguments(disparity, calib_required=False)
     disparity.add_argument("--max-disparity", type=int, default=64, metavar="N",
-                           help="largest disparity searched, pixels (default 64)")
+                           help="disparities 0..N pixels are searched, exactly and at every pixel, the left edge "
+                                "included; a match beyond N is dropped, never reported (default 64)")
+    disparity.add_argument("--no-fill", action="store_true",
+                           help="SGBM's disparities only (left-right checked), invalid pixels left inf; by default "
+                                "they are filled by confidence-weighted smoothing guided by the left image")
     disparity.add_argument("--out", required=True, type=Path,
                            help="DISP.pfm or DISP.npy: float32 pixels of the (rectified) left image, inf = invalid")
     disparity.set_defaults(command=cmd_stereo_disparity)
@@ -46,7 +50,7 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
 
     from manipercept.errors import InputError
     from manipercept.io.pfm import write_pfm
-    from manipercept.stereo.dense import dense_disparity
+    from manipercept.stereo.dense import DenseConfig, dense_disparity
 
     suffix = args.out.suffix.lower()
     if suffix not in DISPARITY_SUFFIXES:
@@ -56,7 +60,7 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
     left, right = _read_pair(args.left, args.right)
     if args.calib is not None:
         left, right = _rectifier(args.calib, left).rectify(left, right)
-    disparity = dense_disparity(left, right, args.max_disparity)
+    disparity = dense_disparity(left, right, args.max_disparity, DenseConfig(fill="none" if args.no_fill else "wls"))
     if suffix == ".pfm":
         write_pfm(args.out, disparity)
     else:
