@@ -104,14 +104,15 @@ def bench_middlebury(folder: Path, scene: MiddleburyScene, repeats: int) -> dict
     """bad-2 and time of ``dense_disparity`` against plain StereoSGBM on one pair (module docstring)."""
     import cv2
 
+    from manipercept.io.images import read_color
     from manipercept.stereo.dense import DenseConfig, dense_disparity
 
-    left, right = (cv2.cvtColor(cv2.imread(str(folder / name), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-                   for name in (scene.left, scene.right))
-    truth = cv2.imread(str(folder / scene.truth), cv2.IMREAD_UNCHANGED).astype(np.float32) / np.float32(scene.truth_scale)
+    left, right = read_color(folder / scene.left), read_color(folder / scene.right)
+    truth = _read_truth(folder / scene.truth) / np.float32(scene.truth_scale)
     sgbm = DenseConfig().sgbm
     area = sgbm.block_size**2
-    matcher = cv2.StereoSGBM_create(minDisparity=0, numDisparities=scene.max_disparity + 1, blockSize=sgbm.block_size,
+    # As OpenCV's documentation writes it (StereoSGBM_create is the same constructor).
+    matcher = cv2.StereoSGBM.create(minDisparity=0, numDisparities=scene.max_disparity + 1, blockSize=sgbm.block_size,
                                     P1=int(sgbm.p1 * area), P2=int(sgbm.p2 * area),
                                     mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
 
@@ -138,6 +139,18 @@ def bench_middlebury(folder: Path, scene: MiddleburyScene, repeats: int) -> dict
                       f"(x{result['bad2_ratio']:.2f}), invalid {result['invalid_pct']['ours']:.2f} vs "
                       f"{result['invalid_pct']['baseline']:.2f} %")
     return result
+
+
+def _read_truth(path: Path) -> np.ndarray:
+    """A Middlebury ground-truth PGM as float32 values; InputError when it cannot be read."""
+    import cv2
+
+    from manipercept.errors import InputError
+
+    truth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if truth is None or truth.ndim != 2:
+        raise InputError(path, "is not a single-channel ground-truth disparity image")
+    return truth.astype(np.float32)
 
 
 def _cube_pair():

@@ -223,7 +223,8 @@ def _confidence(fixed: np.ndarray, config: DenseConfig, largest_fixed: int) -> t
     # (65520), lower its smallest: no masked copies needed.
     largest = cv2.dilate(fixed, window)
     smallest = cv2.erode(fixed.view(np.uint16), window)
-    return _confidence_kernel(fixed, largest, smallest, largest_fixed, np.float32(1.0 / (16.0 * config.confidence_spread_px)))
+    inverse_spread = np.float32(1.0 / (16.0 * config.confidence_spread_px))  # per 1/16 px
+    return _confidence_kernel(fixed, largest, smallest, largest_fixed, inverse_spread)
 
 
 @numba.njit(cache=True)
