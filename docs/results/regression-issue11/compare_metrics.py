@@ -1,17 +1,39 @@
-"""compare_metrics.py BEFORE.json AFTER.json: accuracy keys equal (rel 1e-6), timing keys reported."""
-import json, math, sys
-a, b = (json.load(open(p)) for p in sys.argv[1:3])
-norm = lambda k: k.replace("centre", "center")
-a = {norm(k): v for k, v in a.items()}; b = {norm(k): v for k, v in b.items()}
-timing = lambda k: any(t in k for t in ("_ms", "ms_", "time", "seconds", "_s_", "cycle_s", "fps", "hz"))
-bad = 0
-for k in sorted(set(a) | set(b)):
-    va, vb = a.get(k), b.get(k)
-    if k not in a or k not in b:
-        print(f"KEY ONLY IN {'after' if k in b else 'before'}: {k}"); bad += 1; continue
-    same = va == vb or (isinstance(va, float) and isinstance(vb, float) and (math.isclose(va, vb, rel_tol=1e-6, abs_tol=1e-9) or (math.isnan(va) and math.isnan(vb))))
-    if timing(k):
-        print(f"timing {k}: {va} -> {vb}")
-    elif not same:
-        print(f"DIFF {k}: {va} -> {vb}"); bad += 1
-print("RESULT:", "identical accuracy" if not bad else f"{bad} accuracy differences")
+"""compare_metrics.py BEFORE.json AFTER.json: accuracy figures equal (relative 1e-6), timings listed.
+
+Keys are compared after the spelling change centre -> center; a key counts as a timing when its
+name says so (_ms, time, seconds, cycle_s). Exit 1 when an accuracy figure differs.
+"""
+
+import json
+import math
+import sys
+
+
+def load(path: str) -> dict:
+    with open(path) as file:
+        return {key.replace("centre", "center"): value for key, value in json.load(file).items()}
+
+
+def is_timing(key: str) -> bool:
+    return any(part in key for part in ("_ms", "ms_", "time", "seconds", "cycle_s"))
+
+
+def same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-9) or (math.isnan(a) and math.isnan(b))
+    return a == b
+
+
+before, after = load(sys.argv[1]), load(sys.argv[2])
+differences = 0
+for key in sorted(set(before) | set(after)):
+    if key not in before or key not in after:
+        print(f"only {'after' if key in after else 'before'}: {key}")
+        differences += 1
+    elif is_timing(key):
+        print(f"timing {key}: {before[key]} -> {after[key]}")
+    elif not same(before[key], after[key]):
+        print(f"DIFFERS {key}: {before[key]} -> {after[key]}")
+        differences += 1
+print("identical accuracy" if not differences else f"{differences} accuracy figures differ")
+sys.exit(1 if differences else 0)
