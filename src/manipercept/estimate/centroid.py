@@ -10,12 +10,18 @@ Methods (``part_estimator``):
 The first two see only the surfaces that face the sensor, so both are biased toward the
 camera; the shape fits complete the unseen side.
 
+A cylinder fit whose radius exceeds ``max_radius`` (what the detection's box allows at its
+depth, estimate/box_check.py) or is not finite falls back to the box estimator, the fit's
+radius in ``extras["fallback"]``: on real cans and tubes the fit can diverge (radius 0.2 m
+for a can of 35 mm).
+
 Shapes: "box", "cylinder", and "rod" (a cylinder whose axis is tracked whichever method: from
 the long side of the box when the method fits no cylinder).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from typing import Protocol
@@ -35,7 +41,7 @@ SHAPES = ("box", "cylinder", "rod")
 
 class PartEstimator(Protocol):
     def __call__(self, label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
-                 up: np.ndarray | None = None) -> ObjectEstimate:
+                 up: np.ndarray | None = None, max_radius: float | None = None) -> ObjectEstimate:
         """One part's estimate from its (N, 3) points.
 
         Args:
@@ -44,6 +50,7 @@ class PartEstimator(Protocol):
             frame_id: the frame of the points and of the estimate.
             viewpoint: (3,) camera center in that frame (None: its origin, a camera frame).
             up: (3,) the vertical in that frame, when gravity is known (None: unknown).
+            max_radius: the largest cylinder radius the detection allows (None: no bound).
         """
         ...
 
@@ -74,15 +81,26 @@ _CENTROID_AND_BOX: dict[str, Callable[[np.ndarray], tuple[np.ndarray, OrientedBo
 
 
 def _from_points(centroid_and_box, long_axis: bool, label: str, points: np.ndarray, frame_id: str,
-                 viewpoint: np.ndarray | None = None, up: np.ndarray | None = None) -> ObjectEstimate:
+                 viewpoint: np.ndarray | None = None, up: np.ndarray | None = None,
+                 max_radius: float | None = None) -> ObjectEstimate:
     centroid, box = centroid_and_box(points)
     extras = {"axis": box.R[:, int(np.argmax(box.extent))]} if long_axis else {}
     return ObjectEstimate(label, centroid, len(points), box, frame_id=frame_id, extras=extras)
 
 
 def _cylinder_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
-                  up: np.ndarray | None = None) -> ObjectEstimate:
+                  up: np.ndarray | None = None, max_radius: float | None = None) -> ObjectEstimate:
     cylinder = fit_cylinder(points, viewpoint)
+    if not (np.isfinite(cylinder.radius) and np.all(np.isfinite(cylinder.centroid))) or (
+            max_radius is not None and cylinder.radius > max_radius):
+        # The box estimator's box, its long side as the axis, weighted as a fit's would be.
+        estimate = _box_fit(label, points, frame_id, viewpoint, up)
+        box = estimate.obb
+        assert box is not None
+        long_side = int(np.argmax(box.extent))
+        return dataclasses.replace(estimate, extras={
+            "axis": box.R[:, long_side] * len(points) * box.extent[long_side] ** 2,
+            "fallback": np.array([cylinder.radius])})
     # The axis is weighted by its information, ~ points x length^2: a rod half out of view or
     # hidden by the block tells little about the rail's direction.
     weight = len(points) * cylinder.length**2
@@ -91,7 +109,7 @@ def _cylinder_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.n
 
 
 def _box_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
-             up: np.ndarray | None = None) -> ObjectEstimate:
+             up: np.ndarray | None = None, max_radius: float | None = None) -> ObjectEstimate:
     box = minimal_obb(points) if up is None else upright_box(points, up)
     return ObjectEstimate(label, box.center, len(points), box, frame_id=frame_id)
 

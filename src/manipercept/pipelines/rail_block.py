@@ -13,13 +13,16 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
 from manipercept.core.se3 import apply, invert
+from manipercept.core.records import OrientedBox
 from manipercept.core.timing import StageTimer
+from manipercept.estimate.box_check import BoxCheckConfig, box_allowance, check_against_box
 from manipercept.estimate.centroid import part_estimator
 from manipercept.kinematics.motion_model import (
     MotionModel,
@@ -29,7 +32,7 @@ from manipercept.kinematics.motion_model import (
     push_plan,
 )
 from manipercept.segment.depth_edges import DepthEdgeConfig, segment_by_depth_edges
-from manipercept.segment.detection_points import SkipReason, object_points
+from manipercept.segment.detection_points import ObjectPointsConfig, SkipReason, object_points
 from manipercept.track.centroid_tracker import CentroidTracker, Track, TrackerConfig
 
 ROLE_SHAPES = {"block": "box", "bearing": "cylinder", "rod": "rod"}
@@ -44,7 +47,12 @@ class RailBlockPipelineConfig:
     """Attributes:
     segmentation: depth-edge instance segmentation (Algorithm 1-2).
     use_detector_masks: take a detection's own instance mask when it has one (eroded, on
-        valid depth) instead of grouping depth-edge surfaces by its box.
+        valid depth); False: group depth-edge surfaces by every box (Algorithm 1-2).
+    box_points: with ``use_detector_masks``, how a detection without a mask is segmented:
+        "support_and_depth" (segment/box_points.py: support plane, depth discontinuities,
+        the framed surface) or "depth_edges" (Algorithm 1-2 for the frame's detections).
+    points: mask erosion and the box-only segmentation's settings.
+    box_check: how an estimate is checked against its detection's box before it is kept.
     centroid_method: "mean", "obb" (center of the minimal box: the paper's) or "shape"
         (the default: cylinder axis fits for rods and bearings, an upright box for blocks
         when gravity is known from the camera pose, else the minimal box); the estimator of
@@ -55,6 +63,9 @@ class RailBlockPipelineConfig:
 
     segmentation: DepthEdgeConfig = field(default_factory=DepthEdgeConfig)
     use_detector_masks: bool = True
+    box_points: Literal["support_and_depth", "depth_edges"] = "support_and_depth"
+    points: ObjectPointsConfig = field(default_factory=ObjectPointsConfig)
+    box_check: BoxCheckConfig = field(default_factory=BoxCheckConfig)
     centroid_method: str = "shape"
     tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",),
                                                                          axis_gate_rad=0.05))
@@ -133,7 +144,11 @@ class RailBlockPipeline:
                 if reason is not None:
                     skipped.append((index, reason.value))
                     continue
-                estimates.append(self._estimate(detections[index].label, points, T_tracking_camera, posed))
+                estimate = self._estimate(detections[index], points, frame, T_tracking_camera, posed)
+                if isinstance(estimate, SkipReason):
+                    skipped.append((index, estimate.value))
+                    continue
+                estimates.append(estimate)
                 indices.append(index)
         with self.timer.stage("filter"):
             tracks = self.tracker.update(estimates, frame.stamp)
@@ -148,26 +163,40 @@ class RailBlockPipeline:
         """Each detection's points in the camera frame: from its own mask, or from depth-edge
         surfaces in its box."""
         point_map = depth_to_point_map(frame.depth_image(), frame.intrinsics)
-        if self.config.use_detector_masks and all(d.mask is not None for d in detections):
-            return [object_points(point_map, d) for d in detections]
+        masked = all(d.mask is not None for d in detections)
+        if self.config.use_detector_masks and (masked or self.config.box_points == "support_and_depth"):
+            # A mask where the detector gave one; the box alone (segment/box_points.py) elsewhere.
+            return [object_points(point_map, d, self.config.points) for d in detections]
         return [(s.points, s.skip) for s in segment_by_depth_edges(point_map, detections, self.config.segmentation)]
 
-    def _estimate(self, label: str, points_camera: np.ndarray, T_tracking_camera: np.ndarray,
-                  posed: bool) -> ObjectEstimate:
-        """One part's centroid and box in the tracking frame, by the estimator of its role.
+    def _estimate(self, detection: Detection, points_camera: np.ndarray, frame: RGBDFrame,
+                  T_tracking_camera: np.ndarray, posed: bool) -> ObjectEstimate | SkipReason:
+        """One part's centroid and box in the tracking frame, by the estimator of its role,
+        or why it does not fit its detection's box.
 
         Args:
+            detection: the part's detection (label, box).
             points_camera: (N, 3) the part's points in the camera frame.
+            frame: the frame (its intrinsics).
             T_tracking_camera: the camera pose in the tracking frame.
             posed: the tracking frame is the world (z up), else the static camera's frame.
         """
         count = len(points_camera)
         # A regular subsample bounds the cost per part; a few thousand points pin a box or a
         # cylinder as well as tens of thousands (the block fills 10 % of a frame).
-        points = apply(T_tracking_camera, points_camera[:: max(1, count // MAX_POINTS_PER_PART)])
-        estimate = self._estimators[label](label, points, "world" if posed else "static_camera",
-                                           viewpoint=T_tracking_camera[:3, 3], up=UP_WORLD if posed else None)
-        return dataclasses.replace(estimate, num_points=count)
+        sample = points_camera[:: max(1, count // MAX_POINTS_PER_PART)]
+        allowance = box_allowance(detection.box, sample, frame.intrinsics, self.config.box_check)
+        estimate = self._estimators[detection.label](
+            detection.label, apply(T_tracking_camera, sample), "world" if posed else "static_camera",
+            viewpoint=T_tracking_camera[:3, 3], up=UP_WORLD if posed else None, max_radius=allowance.max_radius)
+        # Checked in the camera frame against its box before it is kept.
+        T_camera_tracking = invert(T_tracking_camera)
+        box = estimate.obb
+        box_camera = None if box is None else OrientedBox(apply(T_camera_tracking, box.center), box.extent,
+                                                          T_camera_tracking[:3, :3] @ box.R)
+        reason = check_against_box(apply(T_camera_tracking, estimate.centroid), box_camera, allowance,
+                                   frame.intrinsics, self.config.box_check)
+        return reason if reason is not None else dataclasses.replace(estimate, num_points=count)
 
     def _with_push_plan(self, model: MotionModel, tracks: list[Track]) -> BlockMotion:
         block = next(t for t in tracks if t.track_id == model.block_id)

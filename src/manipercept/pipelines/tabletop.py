@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
 from manipercept.core.timing import StageTimer
+from manipercept.estimate.box_check import BoxCheckConfig, box_allowance, check_against_box
 from manipercept.estimate.centroid import part_estimator
 from manipercept.segment.detection_points import ObjectPointsConfig, object_points
 
@@ -20,10 +21,12 @@ class TabletopPipelineConfig:
     centroid_method: "mean" (point mean) or "obb" (center of the minimal oriented box), for
         objects estimated as boxes (``estimate.centroid.part_estimator``).
     points: how an object's points are taken from its detection.
+    box_check: how an estimate is checked against its detection's box before it is kept.
     """
 
     centroid_method: str = "obb"
     points: ObjectPointsConfig = field(default_factory=ObjectPointsConfig)
+    box_check: BoxCheckConfig = field(default_factory=BoxCheckConfig)
 
 
 @dataclass(frozen=True)
@@ -62,6 +65,14 @@ class TabletopPipeline:
                 if reason is not None:
                     skipped.append((detection, reason.value))
                     continue
-                estimates.append(self.estimator(detection.label, points, "camera"))
+                allowance = box_allowance(detection.box, points, frame.intrinsics, self.config.box_check)
+                estimate = self.estimator(detection.label, points, "camera", max_radius=allowance.max_radius)
+                # Checked against its box before it is kept: a leak or a diverged fit is skipped.
+                reason = check_against_box(estimate.centroid, estimate.obb, allowance, frame.intrinsics,
+                                           self.config.box_check)
+                if reason is not None:
+                    skipped.append((detection, reason.value))
+                    continue
+                estimates.append(estimate)
                 indices.append(index)
         return FrameResult(estimates, indices, skipped)

@@ -1,13 +1,14 @@
 """An object's points from its detection: the mask (or the box) on the organized point map.
 
 Mask edges carry the depth sensor's worst errors (flying pixels, mixed foreground and
-background), so the mask is eroded first. A box without a mask also holds the background;
-there the points nearest the camera are kept, up to the deepest an object may be.
+background), so the mask is eroded first. A box without a mask also frames the object's
+support, the background and its neighbours; ``segment/box_points.py`` separates the object
+from them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 
 import cv2
@@ -15,6 +16,7 @@ import numba
 import numpy as np
 
 from manipercept.core.records import Detection
+from manipercept.segment.box_points import BoxPointsConfig, box_object_points
 
 
 class SkipReason(StrEnum):
@@ -24,18 +26,22 @@ class SkipReason(StrEnum):
     EMPTY_BOX = "empty box"
     NO_DEPTH = "no valid depth in the box"
     TOO_FEW_POINTS = "too few points"
+    # An estimate checked against its box (estimate/box_check.py):
+    CENTROID_OUTSIDE_BOX = "centroid reprojects outside the box"
+    CENTROID_DEPTH_OUTSIDE_RANGE = "centroid depth outside the object's depth range"
+    BOX_TOO_LARGE = "oriented box larger than the box allows at its depth"
 
 
 @dataclass(frozen=True)
 class ObjectPointsConfig:
     """Attributes:
     mask_erosion_px: pixels removed from the mask's edge before taking points.
-    max_object_depth: for box-only detections, metres kept behind the nearest surface.
+    box: how the object is found in a box without a mask (segment/box_points.py).
     min_points: fewer valid points than this and the detection is skipped.
     """
 
     mask_erosion_px: int = 2
-    max_object_depth: float = 0.3
+    box: BoxPointsConfig = field(default_factory=BoxPointsConfig)
     min_points: int = 20
 
 
@@ -80,9 +86,7 @@ def object_points(point_map: np.ndarray, detection: Detection,
         valid = np.isfinite(window[..., 2])
         if not valid.any():
             return np.empty((0, 3), np.float32), SkipReason.NO_DEPTH
-        points = window[valid]
-        nearest = np.percentile(points[:, 2], 2)
-        points = points[points[:, 2] <= nearest + config.max_object_depth]
+        points = box_object_points(point_map, pixels, config.box).points
     if len(points) < config.min_points:
         return np.empty((0, 3), np.float32), SkipReason.TOO_FEW_POINTS
     return points, None

@@ -1,0 +1,190 @@
+"""An object's points from its box alone (no mask), on real clutter.
+
+A box drawn around an object also frames what is not the object: its support (table,
+floor), what lies behind it (walls, the far room, seen past the silhouette) and neighbours
+that share the box. Per box, on the organized point map of the box and a ring around it:
+
+1. the support: a plane fitted by RANSAC to the ring's points (the ring holds the support
+   and the background, not the object); its inliers inside the box are dropped;
+2. surfaces: 4-connected components of what is left, broken at depth discontinuities (the
+   farther pixel of a jump is dropped, which also drops flying pixels at the silhouette);
+3. the object: among the components the box frames (mostly inside it: what extends well past
+   the box is background or a neighbour), the largest one that reaches the box's central
+   region; smaller framed pieces at the object's own depth join it (a hole or a dark patch
+   in the depth splits a surface).
+
+The plane fit is Open3D's ``segment_plane``: on 10k ring points, 100 hypotheses, it took
+3.8-7 ms against 24 ms for a vectorised numpy RANSAC scoring every point (2.4-6 ms scoring a
+2000-point subsample), whose matrix products and SVD wait on BLAS threads on a loaded machine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BoxPointsConfig:
+    """Attributes:
+    ring_fraction: width of the ring around the box, as a fraction of the box's larger side.
+    ring_min_px: the ring is at least this wide (pixels).
+    plane_distance_m: RANSAC inlier distance of the support plane at 1 m; it grows with
+        depth squared, as a depth camera's axial noise does (floor 4 mm).
+    plane_iterations: RANSAC hypotheses.
+    plane_min_inlier_fraction: the best plane must hold this share of the ring's points, or
+        no support is removed.
+    depth_jump_rel: a depth step between neighbouring pixels above this fraction of the
+        depth breaks a surface.
+    center_fraction: the central region is this fraction of the box's width and height.
+    min_framed_fraction: a component is framed by the box when at least this share of its
+        pixels (box + ring) lies inside the box.
+    join_depth_margin_m: a framed piece joins the object when its median depth lies within
+        the object's depth range widened by this.
+    min_component_px: components smaller than this are noise.
+    seed: RANSAC's random seed (a box's points are the same on every run).
+    """
+
+    ring_fraction: float = 0.15
+    ring_min_px: int = 8
+    plane_distance_m: float = 0.008
+    plane_iterations: int = 100
+    plane_min_inlier_fraction: float = 0.3
+    depth_jump_rel: float = 0.03
+    center_fraction: float = 0.5
+    min_framed_fraction: float = 0.6
+    join_depth_margin_m: float = 0.02
+    min_component_px: int = 20
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class BoxPoints:
+    """The object's pixels and points in one box.
+
+    Attributes:
+        points: (N, 3) float32 camera-frame points of the object (N = 0 when none is found).
+        mask: (h, w) bool object pixels inside ``window``.
+        window: (c0, r0, c1, r1) pixels of the box and its ring that ``mask`` covers.
+        plane: (4,) support plane n . p + d = 0 in the camera frame (n toward the camera),
+            or None when the ring held no dominant plane.
+    """
+
+    points: np.ndarray
+    mask: np.ndarray
+    window: tuple[int, int, int, int]
+    plane: np.ndarray | None
+
+
+def plane_distance(z: np.ndarray, config: BoxPointsConfig) -> np.ndarray:
+    """Inlier distance (metres) at depths ``z``: ``plane_distance_m`` at 1 m, x depth squared."""
+    return np.maximum(config.plane_distance_m * z * z, 0.004)
+
+
+def fit_support_plane(points: np.ndarray, config: BoxPointsConfig) -> np.ndarray | None:
+    """RANSAC plane (4,) n . p + d = 0 with n toward the camera, or None when none dominates.
+
+    Open3D's ``segment_plane`` (seeded), with the inlier distance at the ring's median depth.
+
+    Args:
+        points: (N, 3) camera-frame points of the ring around a box.
+        config: inlier distance, hypotheses, the share of inliers a support must hold.
+    """
+    if len(points) < 3:
+        return None
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    o3d.utility.random.seed(config.seed)
+    distance = float(plane_distance(np.median(points[:, 2]), config))
+    plane, inliers = cloud.segment_plane(distance, 3, config.plane_iterations)
+    if len(inliers) < max(config.plane_min_inlier_fraction * len(points), 3):
+        return None
+    plane = np.asarray(plane, dtype=np.float64) / np.linalg.norm(plane[:3])
+    return -plane if plane[3] < 0 else plane  # n . 0 + d > 0: the camera is on the normal's side
+
+
+def _far_side_of_jumps(z: np.ndarray, jump_rel: float) -> np.ndarray:
+    """(h, w) bool: pixels that are the farther side of a depth step with a 4-neighbour."""
+    far = np.zeros(z.shape, dtype=bool)
+    for axis in (0, 1):
+        a = z[:-1, :] if axis == 0 else z[:, :-1]
+        b = z[1:, :] if axis == 0 else z[:, 1:]
+        with np.errstate(invalid="ignore"):
+            jump = np.abs(a - b) > jump_rel * np.fmin(a, b)
+        a_far, b_far = jump & (a > b), jump & (b > a)
+        if axis == 0:
+            far[:-1, :] |= a_far
+            far[1:, :] |= b_far
+        else:
+            far[:, :-1] |= a_far
+            far[:, 1:] |= b_far
+    return far
+
+
+def box_object_points(point_map: np.ndarray, box: tuple[int, int, int, int],
+                      config: BoxPointsConfig = BoxPointsConfig()) -> BoxPoints:
+    """The object a box frames, apart from its support, the background and its neighbours.
+
+    Args:
+        point_map: (H, W, 3) float32 camera-frame points, NaN without depth.
+        box: (c0, r0, c1, r1) integer pixels of the box inside the image (``box_pixels``).
+        config: ring, plane, discontinuity and selection settings.
+
+    Returns:
+        The object's points and mask (empty when no surface is framed by the box).
+    """
+    height, width = point_map.shape[:2]
+    c0, r0, c1, r1 = box
+    ring = max(config.ring_min_px, int(round(config.ring_fraction * max(c1 - c0, r1 - r0))))
+    e0, f0, e1, f1 = max(c0 - ring, 0), max(r0 - ring, 0), min(c1 + ring, width), min(r1 + ring, height)
+    window = point_map[f0:f1, e0:e1]
+    z = window[..., 2]
+    valid = np.isfinite(z)
+    inside = np.zeros(z.shape, dtype=bool)
+    inside[r0 - f0:r1 - f0, c0 - e0:c1 - e0] = True
+
+    # 1. The support: a plane through the ring, its inliers dropped everywhere in the window.
+    plane = fit_support_plane(window[valid & ~inside], config)
+    keep = valid.copy()
+    if plane is not None:
+        with np.errstate(invalid="ignore"):
+            distance = window @ plane[:3] + plane[3]
+            keep &= ~(np.abs(distance) <= plane_distance(z, config))
+
+    # 2. Surfaces: components of what is left, broken at depth steps.
+    keep &= ~_far_side_of_jumps(z, config.depth_jump_rel)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(keep.view(np.uint8), connectivity=4)
+    in_box = np.bincount(labels[inside], minlength=count)
+    total = stats[:, cv2.CC_STAT_AREA]
+    h, w = r1 - r0, c1 - c0
+    ch, cw = max(1, int(h * config.center_fraction)), max(1, int(w * config.center_fraction))
+    center = np.zeros(z.shape, dtype=bool)
+    center[r0 - f0 + (h - ch) // 2:r0 - f0 + (h + ch) // 2, c0 - e0 + (w - cw) // 2:c0 - e0 + (w + cw) // 2] = True
+    in_center = np.bincount(labels[center], minlength=count)
+    in_box[0] = in_center[0] = 0  # label 0: what was dropped
+
+    # 3. The object: the largest framed surface reaching the center, else the largest framed
+    #    one, else the one covering most of the center (nearest first on ties).
+    framed = (in_box >= config.min_component_px) & (in_box >= config.min_framed_fraction * total)
+    candidates = np.flatnonzero(framed & (in_center > 0))
+    if not len(candidates):
+        candidates = np.flatnonzero(framed)
+    if len(candidates):
+        chosen = int(candidates[np.argmax(in_box[candidates])])
+    elif in_center.max() >= config.min_component_px:
+        chosen = int(np.argmax(in_center))
+    else:
+        return BoxPoints(np.empty((0, 3), np.float32), np.zeros(z.shape, dtype=bool), (e0, f0, e1, f1), plane)
+    mask = (labels == chosen) & inside
+    lo, hi = np.percentile(z[mask], [2, 98])
+    # Framed pieces at the object's own depth are the same object split by a hole in the depth.
+    for label in np.flatnonzero(framed):
+        if label != chosen:
+            piece = (labels == label) & inside
+            depth = float(np.median(z[piece]))
+            if lo - config.join_depth_margin_m <= depth <= hi + config.join_depth_margin_m:
+                mask |= piece
+    return BoxPoints(window[mask], mask, (e0, f0, e1, f1), plane)
