@@ -7,12 +7,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.box_check import BoxCheckConfig, box_allowance, check_against_box
 from manipercept.estimate.centroid import part_estimator
-from manipercept.segment.detection_points import ObjectPointsConfig, object_points
+from manipercept.estimate.obb import minimal_obb
+from manipercept.segment.detection_points import ObjectPointsConfig, object_points_and_support
 
 
 @dataclass(frozen=True)
@@ -21,11 +24,19 @@ class TabletopPipelineConfig:
     centroid_method: "mean" (point mean) or "obb" (center of the minimal oriented box), for
         objects estimated as boxes (``estimate.centroid.part_estimator``).
     points: how an object's points are taken from its detection.
+    upright_on_support: a box-only detection whose support plane was found is estimated as
+        a box upright on that plane (estimate/box_fit.py) when that box is at most
+        ``upright_volume_ratio`` times the minimal box's volume: the minimal box of a box's two
+        visible faces tilts onto their diagonal with the same volume, while an object that does
+        not stand upright (a laptop's tilted lid) has a far larger upright box.
+    upright_volume_ratio: see ``upright_on_support``.
     box_check: how an estimate is checked against its detection's box before it is kept.
     """
 
     centroid_method: str = "obb"
     points: ObjectPointsConfig = field(default_factory=ObjectPointsConfig)
+    upright_on_support: bool = True
+    upright_volume_ratio: float = 1.3
     box_check: BoxCheckConfig = field(default_factory=BoxCheckConfig)
 
 
@@ -44,6 +55,7 @@ class TabletopPipeline:
     def __init__(self, config: TabletopPipelineConfig = TabletopPipelineConfig(), timer: StageTimer | None = None):
         self.config = config
         self.estimator = part_estimator(config.centroid_method, "box")
+        self.upright_estimator = part_estimator("shape", "box")
         self.timer = timer or StageTimer()
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> FrameResult:
@@ -61,12 +73,16 @@ class TabletopPipeline:
         estimates, indices, skipped = [], [], []
         with self.timer.stage("segment_estimate"):
             for index, detection in enumerate(detections):
-                points, reason = object_points(point_map, detection, self.config.points)
+                points, reason, up = object_points_and_support(point_map, detection, self.config.points)
                 if reason is not None:
                     skipped.append((detection, reason.value))
                     continue
                 allowance = box_allowance(detection.box, points, frame.intrinsics, self.config.box_check)
                 estimate = self.estimator(detection.label, points, "camera", max_radius=allowance.max_radius)
+                if up is not None and self.config.upright_on_support:
+                    upright = self.upright_estimator(detection.label, points, "camera", up=up)
+                    if _volume(upright) <= self.config.upright_volume_ratio * _minimal_volume(points):
+                        estimate = upright
                 # Checked against its box before it is kept: a leak or a diverged fit is skipped.
                 reason = check_against_box(estimate.centroid, estimate.obb, allowance, frame.intrinsics,
                                            self.config.box_check)
@@ -76,3 +92,11 @@ class TabletopPipeline:
                 estimates.append(estimate)
                 indices.append(index)
         return FrameResult(estimates, indices, skipped)
+
+
+def _volume(estimate: ObjectEstimate) -> float:
+    return float(np.prod(estimate.obb.extent)) if estimate.obb is not None else float("inf")
+
+
+def _minimal_volume(points: np.ndarray) -> float:
+    return float(np.prod(minimal_obb(points).extent))

@@ -68,12 +68,22 @@ def object_points(point_map: np.ndarray, detection: Detection,
         detection: box in pixels and optional (H, W) mask.
         config: erosion and limits.
     """
+    points, reason, _ = object_points_and_support(point_map, detection, config)
+    return points, reason
+
+
+def object_points_and_support(point_map: np.ndarray, detection: Detection,
+                              config: ObjectPointsConfig = ObjectPointsConfig(),
+                              ) -> tuple[np.ndarray, SkipReason | None, np.ndarray | None]:
+    """As :func:`object_points`, with the (3,) camera-frame normal of the support the object
+    stands on (toward the camera) when a box without a mask found one, else None."""
     height, width = point_map.shape[:2]
     pixels = box_pixels(detection.box, height, width)
     if isinstance(pixels, SkipReason):
-        return np.empty((0, 3), np.float32), pixels
+        return np.empty((0, 3), np.float32), pixels, None
     c0, r0, c1, r1 = pixels
     window = point_map[r0:r1, c0:c1]
+    up = None
     if detection.mask is not None and detection.mask.shape == (height, width):
         region: np.ndarray = detection.mask[r0:r1, c0:c1].view(np.uint8)
         if config.mask_erosion_px > 0:
@@ -81,15 +91,16 @@ def object_points(point_map: np.ndarray, detection: Detection,
             region = cv2.erode(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
         points = _masked_points(window, region)
         if len(points) == 0 and not np.isfinite(window[..., 2]).any():
-            return points, SkipReason.NO_DEPTH
+            return points, SkipReason.NO_DEPTH, None
     else:
-        valid = np.isfinite(window[..., 2])
-        if not valid.any():
-            return np.empty((0, 3), np.float32), SkipReason.NO_DEPTH
-        points = box_object_points(point_map, pixels, config.box).points
+        if not np.isfinite(window[..., 2]).any():
+            return np.empty((0, 3), np.float32), SkipReason.NO_DEPTH, None
+        found = box_object_points(point_map, pixels, config.box)
+        points = found.points
+        up = None if found.plane is None else found.plane[:3]
     if len(points) < config.min_points:
-        return np.empty((0, 3), np.float32), SkipReason.TOO_FEW_POINTS
-    return points, None
+        return np.empty((0, 3), np.float32), SkipReason.TOO_FEW_POINTS, None
+    return points, None, up
 
 
 @numba.njit(cache=True)
