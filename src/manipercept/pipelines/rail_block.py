@@ -18,9 +18,8 @@ from typing import Literal
 import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
-from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
+from manipercept.core.records import Detection, ObjectEstimate, OrientedBox, RGBDFrame
 from manipercept.core.se3 import apply, invert
-from manipercept.core.records import OrientedBox
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.box_check import BoxCheckConfig, box_allowance, check_against_box
 from manipercept.estimate.centroid import part_estimator
