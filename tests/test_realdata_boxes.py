@@ -17,7 +17,6 @@ from manipercept.core.records import Detection
 from manipercept.io import open_frames, read_organized_pcd
 from manipercept.io.frames import write_frame_folder
 from manipercept.pipelines.tabletop import TabletopPipeline
-from manipercept.segment.detection_points import SkipReason
 
 REALDATA = Path(__file__).parents[1] / ".." / "shared" / "realdata"
 BOXES = json.loads((Path(__file__).parent / "data" / "realdata_boxes.json").read_text())
@@ -95,21 +94,18 @@ def test_object_depth_range_holds_the_centroid(tmp_path):
 
 
 def test_realsense_tabletop_boxes_smoke():
-    """uois_lab_tabletop (no ground truth): every estimate lies inside its hand-drawn box at a
-    table-top depth (the tables lie at 0.6-1.2 m). Spread-out objects (image_0000) are all
-    estimated; of the touching and stacked ones (image_0002: soup can on a tin, drill against a
-    mug, can in a bowl) neighbours merge and the box check skips 3 of 7, never writing them."""
+    """uois_lab_tabletop (no ground truth): every hand-drawn box gives an estimate inside it at a
+    table-top depth (the tables lie at 0.6-1.2 m), no side longer than the largest object (the
+    drill, ~0.2 m) plus a touching neighbour's part: in image_0002 (soup can on a tin, drill
+    against a mug, can in a bowl) touching neighbours merge, e.g. the drill's longest side is
+    0.29 m and the teal bowl's 0.21 m."""
     smoke = BOXES["smoke"]
     frames = {frame.name: frame for frame in open_frames(REALDATA / smoke["source"])}
     pipeline = TabletopPipeline()
-    box_check_reasons = {r.value for r in (SkipReason.BOX_TOO_LARGE, SkipReason.CENTROID_OUTSIDE_BOX,
-                                           SkipReason.CENTROID_DEPTH_OUTSIDE_RANGE)}
     for name, objects in smoke["frames"].items():
         items = detections(objects)
         result = pipeline.process(frames[name], items)
-        if name == "image_0000":
-            assert result.skipped == []
-        assert len(result.estimates) >= 4 and {reason for _, reason in result.skipped} <= box_check_reasons
+        assert result.skipped == [], name
         for estimate, index in zip(result.estimates, result.estimate_detection):
             assert_inside_box(frames[name], items[index], estimate.centroid)
             assert 0.5 <= estimate.centroid[2] <= 1.3, (name, items[index].label, estimate.centroid)

@@ -3,7 +3,9 @@
 A detection's box bounds its object: the centroid must reproject inside the box, lie at the
 depth of the object's own points, and the oriented box can be no larger than the box allows
 at that depth (the box's width and height in pixels x depth / f, with a margin, and a depth
-extent no more than a multiple of that). A background surface leaking into a box, or a shape
+extent no more than a multiple of that): its longest side fits the diagonal of the box's
+larger side and that depth extent, its middle side the box's own diagonal, and its extent
+along the view ray the depth extent. A background surface leaking into a box, or a shape
 fit that diverged, breaks one of these; the estimate is then skipped with the reason.
 """
 
@@ -93,9 +95,12 @@ def check_against_box(centroid_camera: np.ndarray, obb_camera: OrientedBox | Non
     if not (x0 <= u <= x1 and y0 <= v <= y1):
         return SkipReason.CENTROID_OUTSIDE_BOX
     if obb_camera is not None:
-        # The box's extent along the camera axes: |R| @ extent.
-        spans = np.abs(obb_camera.R) @ obb_camera.extent
-        if not (np.all(np.isfinite(spans)) and spans[0] <= allowance.width and spans[1] <= allowance.height
-                and spans[2] <= allowance.depth_extent):
+        # Sides, not spans along the image axes: a minimal box turned in the image plane spans
+        # up to 1.4x its sides (a bottle's box tilted 45 degrees), and is still right.
+        longest, middle, _ = np.sort(obb_camera.extent)[::-1]
+        wide, narrow = max(allowance.width, allowance.height), min(allowance.width, allowance.height)
+        depth_span = float(np.abs(obb_camera.R[2]) @ obb_camera.extent)  # along the view ray
+        if not (np.all(np.isfinite(obb_camera.extent)) and longest <= np.hypot(wide, allowance.depth_extent)
+                and middle <= np.hypot(wide, narrow) and depth_span <= allowance.depth_extent):
             return SkipReason.BOX_TOO_LARGE
     return None
