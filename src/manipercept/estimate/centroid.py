@@ -23,6 +23,7 @@ from typing import Protocol
 import numpy as np
 
 from manipercept.core.records import ObjectEstimate, OrientedBox
+from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.estimate.box_fit import upright_box
 from manipercept.estimate.cylinder import fit_cylinder
 from manipercept.estimate.obb import minimal_obb
@@ -48,12 +49,14 @@ class PartEstimator(Protocol):
         ...
 
 
-def part_estimator(method: str, shape: str = "box") -> PartEstimator:
-    """The estimator config names (one of :data:`PART_METHODS`) for parts of ``shape``."""
+def part_estimator(method: str, shape: str = "box", noise: DepthNoiseModel | None = None) -> PartEstimator:
+    """The estimator config names (one of :data:`PART_METHODS`) for parts of ``shape``; the
+    cylinder fits weight their points by the sensor's ``noise`` (None: equally)."""
     if shape not in SHAPES:
         raise ValueError(f"unknown part shape {shape!r}; choose from {', '.join(SHAPES)}")
     if method == "shape":
-        return _SHAPE_FITS[shape]
+        fit = _SHAPE_FITS[shape]
+        return functools.partial(_cylinder_fit, noise=noise) if fit is _cylinder_fit else fit
     try:
         centroid_and_box = _CENTROID_AND_BOX[method]
     except KeyError:
@@ -81,8 +84,8 @@ def _from_points(centroid_and_box, long_axis: bool, label: str, points: np.ndarr
 
 
 def _cylinder_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
-                  up: np.ndarray | None = None) -> ObjectEstimate:
-    cylinder = fit_cylinder(points, viewpoint)
+                  up: np.ndarray | None = None, noise: DepthNoiseModel | None = None) -> ObjectEstimate:
+    cylinder = fit_cylinder(points, viewpoint, noise=noise)
     # The axis is weighted by its information, ~ points x length^2: a rod half out of view or
     # hidden by the block tells little about the rail's direction.
     weight = len(points) * cylinder.length**2

@@ -10,6 +10,12 @@ That start is biased for long cylinders: perspective changes the viewing directi
 the cylinder, and with it which half is visible, which tilts the principal axis (5-10 mrad
 for a 0.3 m rod seen from 0.4 m). A few Gauss-Newton steps on the distances of the points
 to the cylinder surface remove the bias.
+
+Given the sensor's noise (``core/sensor_noise.py: DepthNoiseModel``), each point's distance
+to the surface is weighted by its inverse variance: a depth camera's error is mostly along
+the viewing ray and grows with depth, so the far end of a receding rod and the points seen
+head-on are noisier along the surface normal than the near end and the points near the
+silhouette. ``noise=None`` keeps the equally weighted fit.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import numba
 import numpy as np
 
 from manipercept.core.records import OrientedBox
+from manipercept.core.sensor_noise import DepthNoiseModel
 
 REFINE_POINTS = 400
 
@@ -41,30 +48,48 @@ class CylinderEstimate:
     box: OrientedBox
 
 
-def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterations: int = 6) -> CylinderEstimate:
+def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterations: int = 6,
+                 noise: DepthNoiseModel | None = None) -> CylinderEstimate:
     """Cylinder axis and centroid from (N, 3) visible-side points seen from ``viewpoint``.
 
     Args:
         points: (N, 3) points of one cylinder, N >= 3.
         viewpoint: (3,) camera center in the points' frame (origin for camera-frame points).
         iterations: Gauss-Newton steps of the surface fit after the moment estimate (0 = none).
+        noise: the depth camera's noise; the surface fit weights each point by the inverse
+            variance of its distance to the surface (:func:`whiten_by_ray_noise`). None:
+            every point weighs the same.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     # Contiguous inputs: one compiled signature of the kernel, not one per memory layout.
     viewpoint = np.zeros(3) if viewpoint is None else np.ascontiguousarray(viewpoint, dtype=np.float64)
-    centroid, rotation, radius, length = _fit(points, viewpoint, iterations)
+    if noise is None:
+        axial_variance = lateral_variance = np.empty(0)
+    else:
+        # The range stands for the depth: the points may be in any frame, and the two differ
+        # by 1 - cos(angle off the optical axis), < 8 % inside a 45-degree field of view.
+        depth = np.sqrt(((points - viewpoint) ** 2).sum(axis=1))
+        axial_variance, lateral_variance = noise.axial_variance(depth), noise.lateral_variance(depth)
+    centroid, rotation, radius, length = _fit(points, viewpoint, iterations, axial_variance, lateral_variance)
     box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]), rotation)
     return CylinderEstimate(centroid, rotation[:, 0], radius, length, box)
 
 
 @numba.njit(cache=True)
-def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int):
-    """The whole fit in one compiled call: per-part Python overhead is most of its cost."""
+def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int, axial_variance: np.ndarray,
+         lateral_variance: np.ndarray):
+    """The whole fit in one compiled call: per-part Python overhead is most of its cost.
+    Empty variance arrays: an equally weighted surface fit."""
     centroid, axis, radius, lateral = _moment_estimate(points, viewpoint)
     if iterations > 0 and len(points) >= 20:
         # A regular subsample keeps the fit's cost flat; a few hundred points pin 5 unknowns.
-        sample = np.ascontiguousarray(points[:: -(-len(points) // REFINE_POINTS)])  # at most REFINE_POINTS
-        centroid, axis, radius = _refine(sample, centroid, axis, radius, iterations)
+        stride = -(-len(points) // REFINE_POINTS)  # at most REFINE_POINTS
+        sample = np.ascontiguousarray(points[::stride])
+        if len(axial_variance) > 0:
+            axial_variance = np.ascontiguousarray(axial_variance[::stride])
+            lateral_variance = np.ascontiguousarray(lateral_variance[::stride])
+        centroid, axis, radius = _refine(sample, centroid, axis, radius, iterations, viewpoint, axial_variance,
+                                         lateral_variance)
         lateral = lateral - (lateral @ axis) * axis
         lateral /= np.sqrt(lateral @ lateral)
     lo, hi = np.inf, -np.inf
@@ -106,8 +131,10 @@ def _moment_estimate(points: np.ndarray, viewpoint: np.ndarray):
 
 
 @numba.njit(cache=True)
-def _refine(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: float, iterations: int):
-    """Gauss-Newton on r_i = |(p_i - c) x a| - radius over (tilt of a: 2, shift of c: 2, radius: 1).
+def _refine(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: float, iterations: int,
+            viewpoint: np.ndarray, axial_variance: np.ndarray, lateral_variance: np.ndarray):
+    """Gauss-Newton on r_i = |(p_i - c) x a| - radius over (tilt of a: 2, shift of c: 2, radius: 1),
+    each r_i weighted by its sensor noise when variances are given (empty: equal weights).
 
     Analytic Jacobian, normal equations (5 x 5); numba because this runs for every rod and
     bearing of every frame (0.05 ms here against 1.7 ms for the same steps in numpy).
@@ -120,6 +147,8 @@ def _refine(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: fl
     limit = np.inf
     for iteration in range(iterations):
         u, v = surface_residuals(points, c, a, radius, residual, jacobian)
+        if len(axial_variance) > 0:
+            whiten_by_ray_noise(points, c, a, viewpoint, axial_variance, lateral_variance, residual, jacobian)
         # Masks bleed onto neighbouring surfaces: points off the surface by more than 2.5
         # robust sigmas (at least 1 mm) are outliers and leave the step.
         if iteration == 0:
@@ -163,6 +192,42 @@ def surface_residuals(points: np.ndarray, c: np.ndarray, a: np.ndarray, radius: 
         jacobian[i, 3] = -(px * v[0] + py * v[1] + pz * v[2]) / rho
         jacobian[i, 4] = -1.0
     return u, v
+
+
+@numba.njit(cache=True)
+def whiten_by_ray_noise(points: np.ndarray, c: np.ndarray, a: np.ndarray, viewpoint: np.ndarray,
+                        axial_variance: np.ndarray, lateral_variance: np.ndarray, residual: np.ndarray,
+                        jacobian: np.ndarray) -> None:
+    """Divides each row of :func:`surface_residuals`' ``residual`` (n,) and ``jacobian`` (n, 5) by
+    its noise's standard deviation along the surface normal, relative to the median one (so
+    the residuals keep their metric scale and the fit's gates their meaning).
+
+    A point's error is e = eps d + l: eps (variance ``axial_variance``) along its unit viewing
+    ray d, l across it (``lateral_variance`` per direction). Its distance to the surface moves
+    by n . e to first order (n the outward normal), of variance
+    axial (n . d)^2 + lateral |n - (n . d) d|^2 = axial cos^2 + lateral (1 - cos^2):
+    the axial error counts fully where the surface is seen head-on, not at the silhouette.
+    """
+    n = len(points)
+    variance = np.empty(n)
+    for i in range(n):
+        dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+        along = dx * a[0] + dy * a[1] + dz * a[2]
+        nx, ny, nz = dx - along * a[0], dy - along * a[1], dz - along * a[2]  # radial: the normal
+        rx, ry, rz = points[i, 0] - viewpoint[0], points[i, 1] - viewpoint[1], points[i, 2] - viewpoint[2]
+        norms = max(np.sqrt((nx * nx + ny * ny + nz * nz) * (rx * rx + ry * ry + rz * rz)), 1e-300)
+        cos = (nx * rx + ny * ry + nz * rz) / norms
+        variance[i] = axial_variance[i] * cos * cos + lateral_variance[i] * (1.0 - cos * cos)
+    reference = np.median(variance)
+    if not reference > 0.0:  # a noiseless model: nothing to weight by
+        return
+    for i in range(n):
+        # At most 10x the median point's weight: a model without lateral noise would give the
+        # silhouette's points (cos -> 0) an unbounded one.
+        scale = np.sqrt(reference / max(variance[i], 1e-2 * reference))
+        residual[i] *= scale
+        for j in range(5):
+            jacobian[i, j] *= scale
 
 
 @numba.njit(cache=True)

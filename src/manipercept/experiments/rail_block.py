@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from manipercept.core.se3 import angle_between, invert
+from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.core.stats import summary
 from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.report import Report
@@ -36,7 +37,8 @@ class RailBlockConfig:
     scene: world, robot views and schedule.
     depth_noise / image_noise: wrist camera noise.
     detector: the oracle's errors.
-    pipeline: the default pipeline (the targets apply to it).
+    pipeline: the default pipeline (the targets apply to it). Its ``depth_noise`` is derived
+        from ``depth_noise`` and the camera (:func:`depth_noise_model`).
     variants: also run the comparison variants (paper, class counts, stage variants).
     record_every: frames between two frames written to the recording (images are large).
     """
@@ -83,15 +85,35 @@ PAPER_FILTERED_MM = {"pos_iso": (13.0, 21.1, 59.2), "straight": (23.0, 13.7, 42.
 PAPER_RUNTIME_MS = {"pos_iso": 67.6, "straight": 61.9, "neg_iso": 66.2}
 
 
+def depth_noise_model(noise: DepthNoiseConfig, focal_px: float) -> DepthNoiseModel:
+    """The simulated camera's noise as the pipeline's fits weight by it (zero where a part is off)."""
+    on = noise.enabled
+    return DepthNoiseModel(
+        axial_sigma_base_m=noise.axial_sigma_base_m if on and noise.axial else 0.0,
+        axial_sigma_quadratic=noise.axial_sigma_quadratic if on and noise.axial else 0.0,
+        axial_sigma_center_m=noise.axial_sigma_center_m,
+        quantization_step_per_m=(1.0 / (focal_px * noise.baseline_m * noise.subpixel_steps)
+                                 if on and noise.quantization and noise.subpixel_steps > 0 else 0.0),
+        lateral_sigma_rad=noise.lateral_sigma_px / focal_px if on and noise.lateral else 0.0)
+
+
 class RailBlockExperiment(Experiment):
     """rail-block (seed 000): every frame of an episode through the pipeline variants side by side."""
 
     name = "rail-block"
     summary = "permissible motion of a block on rails from labelled parts (seed 000)"
+    # Config keys resolve_config sets (a --set of them is refused), and what they come from.
+    derived_keys = {"pipeline.depth_noise": "depth_noise and the camera's focal length (scene.height, scene.fov_y_deg)"}
 
     def default_config(self) -> RailBlockConfig:
         """The scenario's default configuration (every field documented on its dataclass)."""
         return RailBlockConfig()
+
+    def resolve_config(self, config: RailBlockConfig) -> RailBlockConfig:
+        """The configuration that runs: the pipeline weights its fits by the simulated camera's noise."""
+        focal_px = float(config.scene.height / (2.0 * np.tan(np.radians(config.scene.fov_y_deg) / 2.0)))
+        return dataclasses.replace(config, pipeline=dataclasses.replace(
+            config.pipeline, depth_noise=depth_noise_model(config.depth_noise, focal_px)))
 
     def run_episode(self, config: RailBlockConfig, seed: int, recorder: Recorder, progress) -> dict:
         """One simulated episode of seed ``seed`` through the pipeline; its record is a line of ``episodes.jsonl``."""

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
+from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.core.se3 import apply, invert
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.centroid import part_estimator
@@ -49,6 +51,11 @@ class RailBlockPipelineConfig:
         (the default: cylinder axis fits for rods and bearings, an upright box for blocks
         when gravity is known from the camera pose, else the minimal box); the estimator of
         each role's shape (``ROLE_SHAPES``) is ``estimate.centroid.part_estimator``'s.
+    depth_noise: the depth camera's noise (defaults: a Kinect-class sensor; ``eval
+        rail-block`` sets the simulated camera's).
+    fit_weights: "sensor_noise" (the rod and bearing fits weight each point by the inverse
+        variance of its error along the surface normal, from ``depth_noise``) or "uniform"
+        (every point weighs the same).
     tracker: filtering stage (Eq. 4-7).
     motion: motion model (Eq. 8-10) and push plan.
     """
@@ -56,6 +63,8 @@ class RailBlockPipelineConfig:
     segmentation: DepthEdgeConfig = field(default_factory=DepthEdgeConfig)
     use_detector_masks: bool = True
     centroid_method: str = "shape"
+    depth_noise: DepthNoiseModel = field(default_factory=DepthNoiseModel)
+    fit_weights: Literal["sensor_noise", "uniform"] = "sensor_noise"
     tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",),
                                                                          axis_gate_rad=0.05))
     # Spurious detections make short-lived or rarely-hit tracks; real parts are seen often.
@@ -115,7 +124,9 @@ class RailBlockPipeline:
         self.config = config
         self.timer = timer or StageTimer()
         self.tracker = CentroidTracker(config.tracker)
-        self._estimators = {role: part_estimator(config.centroid_method, shape) for role, shape in ROLE_SHAPES.items()}
+        noise = config.depth_noise if config.fit_weights == "sensor_noise" else None
+        self._estimators = {role: part_estimator(config.centroid_method, shape, noise)
+                            for role, shape in ROLE_SHAPES.items()}
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> RailBlockResult:
         """Steps 2-5 on one frame's detections (step 1): segment, estimate, filter, motion model."""
