@@ -1,7 +1,10 @@
+from dataclasses import replace as dataclasses_replace
+
 import numpy as np
 import pytest
 
 from manipercept.core import CameraIntrinsics
+from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.estimate.cylinder import fit_cylinder
 
 
@@ -41,3 +44,56 @@ def test_noise_costs_about_its_sigma():
     noisy = points + np.random.default_rng(1).normal(0, 0.001, points.shape)
     estimate = fit_cylinder(noisy)
     assert np.linalg.norm(estimate.centroid - center) < 0.002
+
+
+# A rod receding from 0.43 m to 0.67 m, seen by a Kinect-class camera's axial noise
+# (sigma = 1.2 mm + 1.9 mm/m^2 (z - 0.4 m)^2, along each pixel's ray), no quantization or
+# lateral noise.
+RECEDING_AXIS = np.array([0.15, 0.25, 0.4]) / np.linalg.norm([0.15, 0.25, 0.4])
+RECEDING_CENTER = np.array([-0.03, -0.025, 0.55])
+AXIAL_NOISE = DepthNoiseModel(quantization_step_per_m=0.0, lateral_sigma_rad=0.0)
+
+
+def _axis_error(estimate) -> float:
+    return float(np.arccos(min(1.0, abs(estimate.axis @ RECEDING_AXIS))))
+
+
+def test_weighting_by_axial_noise_shrinks_the_axis_error_of_a_receding_rod():
+    points = visible_cylinder_points(RECEDING_AXIS, RECEDING_CENTER, 0.005, 0.3)
+    depth = points[:, 2]
+    errors: dict[str, list[float]] = {"uniform": [], "weighted": []}
+    for seed in range(12):
+        draw = np.random.default_rng(seed).standard_normal(len(depth))
+        noisy = points * (1 + np.sqrt(AXIAL_NOISE.axial_variance(depth)) * draw / depth)[:, None]  # along the rays
+        errors["uniform"].append(_axis_error(fit_cylinder(noisy)))
+        errors["weighted"].append(_axis_error(fit_cylinder(noisy, noise=AXIAL_NOISE)))
+    uniform, weighted = np.median(errors["uniform"]), np.median(errors["weighted"])
+    # Measured: median 9.9e-4 rad equally weighted, 5.1e-4 rad weighted (ratio 0.52).
+    assert weighted < 0.7 * uniform
+    assert weighted < 7e-4
+
+
+def test_without_noise_the_weighted_and_the_equal_fit_agree():
+    points = visible_cylinder_points(RECEDING_AXIS, RECEDING_CENTER, 0.005, 0.3)
+    uniform, weighted = fit_cylinder(points), fit_cylinder(points, noise=AXIAL_NOISE)
+    assert _axis_error(uniform) < 2e-5 and _axis_error(weighted) < 2e-5
+    assert np.arccos(min(1.0, abs(uniform.axis @ weighted.axis))) < 1e-5
+    assert np.linalg.norm(uniform.centroid - weighted.centroid) < 1e-5
+    silent = DepthNoiseModel(0.0, 0.0, 0.0, 0.0, 0.0)  # a noiseless sensor weighs every point the same
+    same = fit_cylinder(points, noise=silent)
+    assert np.array_equal(same.axis, uniform.axis) and np.array_equal(same.centroid, uniform.centroid)
+
+
+def test_the_noise_model_of_the_simulated_camera_is_the_simulators():
+    from manipercept.experiments.rail_block import depth_noise_model
+    from manipercept.sim.noise import DepthNoiseConfig, axial_sigma
+
+    config = DepthNoiseConfig()
+    model = depth_noise_model(dataclasses_replace(config, quantization=False), 579.4)
+    depth = np.array([0.3, 0.6, 1.2])
+    np.testing.assert_allclose(np.sqrt(model.axial_variance(depth)), axial_sigma(depth, config), rtol=1e-6)
+    np.testing.assert_allclose(np.sqrt(model.lateral_variance(depth)), 0.8 * depth / 579.4)
+    quantized = depth_noise_model(config, 579.4)  # adds a uniform step of z^2 / (f b s)
+    step = depth**2 / (579.4 * config.baseline_m * config.subpixel_steps)
+    np.testing.assert_allclose(quantized.axial_variance(depth) - model.axial_variance(depth), step**2 / 12)
+    assert depth_noise_model(dataclasses_replace(config, enabled=False), 579.4).axial_variance(depth).max() == 0.0

@@ -19,8 +19,8 @@ import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
-from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.core.se3 import apply, invert
+from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.centroid import part_estimator
 from manipercept.kinematics.motion_model import (
