@@ -53,9 +53,10 @@ class RailBlockPipelineConfig:
         each role's shape (``ROLE_SHAPES``) is ``estimate.centroid.part_estimator``'s.
     depth_noise: the depth camera's noise (defaults: a Kinect-class sensor; ``eval
         rail-block`` sets the simulated camera's).
-    fit_weights: "sensor_noise" (the rod and bearing fits weight each point by the inverse
-        variance of its error along the surface normal, from ``depth_noise``) or "uniform"
-        (every point weighs the same).
+    fit_weights: "uniform" (the default: every point weighs the same) or "sensor_noise" (the
+        rod and bearing fits weight each point by the inverse variance of its error along the
+        surface normal, from ``depth_noise``; better on a synthetic rod seen whole, not on the
+        simulated rail-block episodes: see docs/rail-block.md).
     tracker: filtering stage (Eq. 4-7).
     motion: motion model (Eq. 8-10) and push plan.
     """
@@ -64,7 +65,7 @@ class RailBlockPipelineConfig:
     use_detector_masks: bool = True
     centroid_method: str = "shape"
     depth_noise: DepthNoiseModel = field(default_factory=DepthNoiseModel)
-    fit_weights: Literal["sensor_noise", "uniform"] = "sensor_noise"
+    fit_weights: Literal["uniform", "sensor_noise"] = "uniform"
     tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",),
                                                                          axis_gate_rad=0.05))
     # Spurious detections make short-lived or rarely-hit tracks; real parts are seen often.
