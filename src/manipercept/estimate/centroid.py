@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from manipercept.core.records import ObjectEstimate, OrientedBox
+from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.estimate.box_fit import upright_box
 from manipercept.estimate.cylinder import fit_cylinder
 from manipercept.estimate.obb import minimal_obb
@@ -55,12 +56,14 @@ class PartEstimator(Protocol):
         ...
 
 
-def part_estimator(method: str, shape: str = "box") -> PartEstimator:
-    """The estimator config names (one of :data:`PART_METHODS`) for parts of ``shape``."""
+def part_estimator(method: str, shape: str = "box", noise: DepthNoiseModel | None = None) -> PartEstimator:
+    """The estimator config names (one of :data:`PART_METHODS`) for parts of ``shape``; the
+    cylinder fits weight their points by the sensor's ``noise`` (None: equally)."""
     if shape not in SHAPES:
         raise ValueError(f"unknown part shape {shape!r}; choose from {', '.join(SHAPES)}")
     if method == "shape":
-        return _SHAPE_FITS[shape]
+        fit = _SHAPE_FITS[shape]
+        return functools.partial(_cylinder_fit, noise=noise) if fit is _cylinder_fit else fit
     try:
         centroid_and_box = _CENTROID_AND_BOX[method]
     except KeyError:
@@ -89,8 +92,9 @@ def _from_points(centroid_and_box, long_axis: bool, label: str, points: np.ndarr
 
 
 def _cylinder_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
-                  up: np.ndarray | None = None, max_radius: float | None = None) -> ObjectEstimate:
-    cylinder = fit_cylinder(points, viewpoint)
+                  up: np.ndarray | None = None, max_radius: float | None = None,
+                  noise: DepthNoiseModel | None = None) -> ObjectEstimate:
+    cylinder = fit_cylinder(points, viewpoint, noise=noise)
     if not (np.isfinite(cylinder.radius) and np.all(np.isfinite(cylinder.centroid))) or (
             max_radius is not None and cylinder.radius > max_radius):
         # The box estimator's box, its long side as the axis, weighted as a fit's would be.

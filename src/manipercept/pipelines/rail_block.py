@@ -20,6 +20,7 @@ import numpy as np
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection, ObjectEstimate, OrientedBox, RGBDFrame
 from manipercept.core.se3 import apply, invert
+from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.box_check import BoxCheckConfig, box_allowance, check_against_box
 from manipercept.estimate.centroid import part_estimator
@@ -56,6 +57,12 @@ class RailBlockPipelineConfig:
         (the default: cylinder axis fits for rods and bearings, an upright box for blocks
         when gravity is known from the camera pose, else the minimal box); the estimator of
         each role's shape (``ROLE_SHAPES``) is ``estimate.centroid.part_estimator``'s.
+    depth_noise: the depth camera's noise (defaults: a Kinect-class sensor; ``eval
+        rail-block`` sets the simulated camera's).
+    fit_weights: "uniform" (the default: every point weighs the same) or "sensor_noise" (the
+        rod and bearing fits weight each point by the inverse variance of its error along the
+        surface normal, from ``depth_noise``; better on a synthetic rod seen whole, not on the
+        simulated rail-block episodes: see docs/rail-block.md).
     tracker: filtering stage (Eq. 4-7).
     motion: motion model (Eq. 8-10) and push plan.
     """
@@ -66,6 +73,8 @@ class RailBlockPipelineConfig:
     points: ObjectPointsConfig = field(default_factory=ObjectPointsConfig)
     box_check: BoxCheckConfig = field(default_factory=BoxCheckConfig)
     centroid_method: str = "shape"
+    depth_noise: DepthNoiseModel = field(default_factory=DepthNoiseModel)
+    fit_weights: Literal["uniform", "sensor_noise"] = "uniform"
     tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",),
                                                                          axis_gate_rad=0.05))
     # Spurious detections make short-lived or rarely-hit tracks; real parts are seen often.
@@ -125,7 +134,9 @@ class RailBlockPipeline:
         self.config = config
         self.timer = timer or StageTimer()
         self.tracker = CentroidTracker(config.tracker)
-        self._estimators = {role: part_estimator(config.centroid_method, shape) for role, shape in ROLE_SHAPES.items()}
+        noise = config.depth_noise if config.fit_weights == "sensor_noise" else None
+        self._estimators = {role: part_estimator(config.centroid_method, shape, noise)
+                            for role, shape in ROLE_SHAPES.items()}
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> RailBlockResult:
         """Steps 2-5 on one frame's detections (step 1): segment, estimate, filter, motion model."""
