@@ -196,9 +196,14 @@ class RailBlockPipeline:
         # cylinder as well as tens of thousands (the block fills 10 % of a frame).
         sample = points_camera[:: max(1, count // MAX_POINTS_PER_PART)]
         allowance = box_allowance(detection.box, sample, frame.intrinsics, self.config.box_check)
+        # A fit's radius is bounded by the box only for box-only points, where background or a
+        # neighbour can make it diverge. With a mask the points are the part's own, and a short
+        # rod stub's fitted axis beats its box's long side even when the radius is off (seed 1:
+        # the fallback on masked rods doubled the direction p95, 1.75e-3 -> 3.3e-3 rad).
+        max_radius = allowance.max_radius if detection.mask is None else None
         estimate = self._estimators[detection.label](
             detection.label, apply(T_tracking_camera, sample), "world" if posed else "static_camera",
-            viewpoint=T_tracking_camera[:3, 3], up=UP_WORLD if posed else None, max_radius=allowance.max_radius)
+            viewpoint=T_tracking_camera[:3, 3], up=UP_WORLD if posed else None, max_radius=max_radius)
         # Checked in the camera frame against its box before it is kept.
         T_camera_tracking = invert(T_tracking_camera)
         box = estimate.obb
