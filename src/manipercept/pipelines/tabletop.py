@@ -14,7 +14,6 @@ from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.box_check import BoxCheckConfig, box_allowance, check_against_box
 from manipercept.estimate.centroid import part_estimator
-from manipercept.estimate.obb import minimal_obb
 from manipercept.segment.detection_points import ObjectPointsConfig, object_points_and_support
 
 
@@ -81,7 +80,8 @@ class TabletopPipeline:
                 estimate = self.estimator(detection.label, points, "camera", max_radius=allowance.max_radius)
                 if up is not None and self.config.upright_on_support:
                     upright = self.upright_estimator(detection.label, points, "camera", up=up)
-                    if _volume(upright) <= self.config.upright_volume_ratio * _minimal_volume(points):
+                    # ``estimate``'s box is the points' minimal box, whichever centroid method.
+                    if _volume(upright) <= self.config.upright_volume_ratio * _volume(estimate):
                         estimate = upright
                 # Checked against its box before it is kept: a leak or a diverged fit is skipped.
                 reason = check_against_box(estimate.centroid, estimate.obb, allowance, frame.intrinsics,
@@ -96,7 +96,3 @@ class TabletopPipeline:
 
 def _volume(estimate: ObjectEstimate) -> float:
     return float(np.prod(estimate.obb.extent)) if estimate.obb is not None else float("inf")
-
-
-def _minimal_volume(points: np.ndarray) -> float:
-    return float(np.prod(minimal_obb(points).extent))
