@@ -62,6 +62,17 @@ def angle_between(u: npt.ArrayLike, v: npt.ArrayLike, undirected: bool = False) 
     return float(np.arctan2(sin, cos))
 
 
+def basis_across(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (u, v) across a unit ``direction``: (u, v, direction) is right-handed.
+
+    u is ``direction`` x (the x axis, or the y axis when ``direction`` is near x), so the
+    basis is the same for the same direction on every call.
+    """
+    u = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    return u, np.cross(direction, u)
+
+
 def rotation_from_axis_angle(axis: npt.ArrayLike, angle: float) -> np.ndarray:
     """Rodrigues' formula for a unit (or non-unit) axis and an angle in radians."""
     a = np.asarray(axis, dtype=np.float64)

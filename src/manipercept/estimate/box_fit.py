@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.records import OrientedBox
+from manipercept.core.se3 import basis_across
 
 TRIM_PERCENT = 1.0  # per side: depth noise and flying pixels at the silhouette
 
@@ -28,10 +29,7 @@ def upright_box(points: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) 
     """
     points = np.asarray(points, dtype=np.float64)
     up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
-    seed = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(up, seed)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(up, e1)
+    e1, e2 = basis_across(up)
     plane = np.column_stack([points @ e1, points @ e2]).astype(np.float32)
     heights = points @ up
     # The yaw needs the footprint's outline, not every point: a regular subsample of 4000.

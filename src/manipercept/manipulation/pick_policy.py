@@ -29,6 +29,7 @@ from typing import Protocol
 
 import numpy as np
 
+from manipercept.core.se3 import basis_across
 from manipercept.estimate.pellets import PelletEstimate
 from manipercept.manipulation.approachability import Approachability
 from manipercept.manipulation.disturbance import DisturbanceMonitor
@@ -157,9 +158,7 @@ def pick_footprint(pellet: PelletEstimate, radius: float) -> np.ndarray:
     checked for disturbance, not the pick point alone.
     """
     normal = pellet.approach_normal / np.linalg.norm(pellet.approach_normal)
-    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(normal, u)
+    u, v = basis_across(normal)
     angles = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
     ring = pellet.surface_point + radius * (np.cos(angles)[:, None] * u + np.sin(angles)[:, None] * v)
     return np.vstack([pellet.surface_point, ring])

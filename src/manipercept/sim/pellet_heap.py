@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from manipercept.core.se3 import basis_across
 from manipercept.manipulation.approachability import BinGeometry
 from manipercept.sim.rays import cylinder_entry
 
@@ -120,9 +121,7 @@ def _surface_template() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _posed_template(caps: np.ndarray, side: np.ndarray, axis: np.ndarray, r: float, h: float) -> np.ndarray:
-    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(axis, u)
+    u, v = basis_across(axis)
     rho = np.concatenate([caps[:, 0], caps[:, 0], np.ones(len(side))]) * r
     phi = np.concatenate([caps[:, 1], caps[:, 1], side[:, 1]])
     t = np.concatenate([np.full(len(caps), 0.5), np.full(len(caps), -0.5), side[:, 0]]) * h
@@ -196,9 +195,7 @@ def ray_cylinder(origins: np.ndarray, directions: np.ndarray, center: np.ndarray
         t (M,) distances (inf = miss), on_cap (M,) bool, normals (M, 3) outward at the hit.
     """
     # The cylinder's frame: axis as z; the entry is sim.rays' exact one.
-    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    R = np.column_stack([u, np.cross(axis, u), axis])
+    R = np.column_stack([*basis_across(axis), axis])
     t, normal_local, on_cap = cylinder_entry((origins - center) @ R, directions @ R, r, 0.5 * h)
     return t, on_cap, normal_local @ R.T
 
