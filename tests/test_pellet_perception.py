@@ -28,7 +28,7 @@ from manipercept.manipulation.approachability import (
 from manipercept.manipulation.disturbance import delete_disturbed_points, disturbed_mask, noise_threshold
 from manipercept.manipulation.pick_policy import PickPolicyConfig
 from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
-from manipercept.segment.cloud_conditioning import condition_cloud, crop_to_bin
+from manipercept.segment.cloud_conditioning import condition_cloud, crop_to_bin, scene_warnings
 from manipercept.segment.region_growing import estimate_normals, grow_regions
 
 PIPELINE = PelletBinPipeline(PelletBinPipelineConfig(bin_geometry=HEAP_BIN))
@@ -430,5 +430,5 @@ def test_real_camera_frame_scenes_are_no_bin(name):
     bin_geometry = bin_scan._bin_of_cloud(points)
     inside = crop_to_bin(points, bin_geometry, PelletBinPipelineConfig().wall_margin,
                          PelletBinPipelineConfig().floor_margin)
-    warnings = bin_scan.scene_warnings(points, inside)
+    warnings = scene_warnings(points, inside)
     assert len(warnings) == 1 and "no bin found" in warnings[0] and "tilted" in warnings[0]

@@ -39,7 +39,8 @@ the indices into ``pellets`` it would pick, in order. One scan has no picks yet,
 policy's "disturbed" and "failed there" never show here.
 
 Warnings (one line each on stderr, and in ``warnings``; the scan still runs) say that the
-cloud does not look like a bin of these pellets (``scene_warnings``, ``pellet_warnings``):
+cloud does not look like a bin of these pellets (``segment.cloud_conditioning.scene_warnings``,
+``pipelines.pellet_bin.pellet_warnings``):
 few points inside the bin, a dominant plane that is not horizontal (a camera-frame scene,
 not a z-up world frame), or few patches that fit the pellet's size.
 """
@@ -50,25 +51,6 @@ import argparse
 import math
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    import numpy as np
-
-    from manipercept.pipelines.pellet_bin import PelletScanResult
-
-# A bin scan keeps at least this many points, and this share of the cloud, inside the bin.
-MIN_POINTS_IN_BIN = 1000
-MIN_SHARE_IN_BIN = 0.1
-# A plane holding this share of the bin's points, tilted this far from the world z axis, is
-# a scene seen by a camera in its own frame (z forward), not a bin seen from above.
-DOMINANT_PLANE_SHARE = 0.5
-MAX_FLOOR_TILT_DEG = 30.0
-PLANE_DISTANCE = 0.005  # metres: RANSAC inlier distance (sensor noise at 1-2 m)
-PLANE_SAMPLE = 20000  # points the plane is fitted to
-# Fewer qualified pellets than this share of at least MIN_ESTIMATES estimates: not these pellets.
-MIN_QUALIFIED_SHARE = 0.25
-MIN_ESTIMATES = 20
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -97,8 +79,8 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     from manipercept.estimate.pellets import PelletGeometry
     from manipercept.io.clouds import read_cloud, read_cloud_header
     from manipercept.manipulation.pick_policy import PickPolicy
-    from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig
-    from manipercept.segment.cloud_conditioning import crop_to_bin
+    from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, pellet_warnings
+    from manipercept.segment.cloud_conditioning import crop_to_bin, scene_warnings
 
     if not (math.isfinite(args.radius) and args.radius > 0):
         raise InputError("--radius", f"must be a positive number of metres, got {args.radius}")
@@ -144,58 +126,6 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     print(f"{len(pellets)} pellets ({qualified} qualified, {reachable} pickable) from {result.patch_count} patches "
           f"in {sum(result.timings_ms.values()):.0f} ms -> {args.out}")
     return 0
-
-
-def scene_warnings(points: np.ndarray, inside: np.ndarray) -> list[str]:
-    """Why a cloud does not look like a bin seen from above, in a z-up world frame.
-
-    Args:
-        points: (N, 3) finite points, the frame the bin is given in.
-        inside: (N,) bool, the points inside the bin (``crop_to_bin``).
-
-    Returns:
-        One sentence per finding: too few points inside the bin (fewer than
-        ``MIN_POINTS_IN_BIN`` or ``MIN_SHARE_IN_BIN`` of the cloud), or a dominant plane
-        (``DOMINANT_PLANE_SHARE`` of the bin's points within ``PLANE_DISTANCE``, Open3D's
-        RANSAC on ``PLANE_SAMPLE`` of them, seeded) tilted more than ``MAX_FLOOR_TILT_DEG``
-        from z.
-    """
-    import numpy as np
-    import open3d as o3d
-
-    warnings = []
-    count = int(inside.sum())
-    if count < MIN_POINTS_IN_BIN or count < MIN_SHARE_IN_BIN * len(points):
-        warnings.append(f"only {count} of its {len(points)} points ({100 * count / len(points):.1f} %) lie inside "
-                        "the bin: no bin found (is the cloud in the bin's world frame, z up?)")
-    in_bin = points[inside]
-    if len(in_bin) >= 3:
-        rng = np.random.default_rng(0)
-        sample = in_bin[rng.choice(len(in_bin), PLANE_SAMPLE, replace=False)] if len(in_bin) > PLANE_SAMPLE else in_bin
-        o3d.utility.random.seed(0)
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample.astype(np.float64)))
-        plane, inliers = cloud.segment_plane(PLANE_DISTANCE, 3, 500)
-        share = len(inliers) / len(sample)
-        tilt = float(np.degrees(np.arccos(min(1.0, abs(plane[2]) / np.linalg.norm(plane[:3])))))
-        if share >= DOMINANT_PLANE_SHARE and tilt > MAX_FLOOR_TILT_DEG:
-            warnings.append(f"its largest plane holds {100 * share:.0f} % of the points in the bin and is tilted "
-                            f"{tilt:.0f} deg from z: no bin found (this looks like a scene in a camera's frame, "
-                            "not a bin seen from above in a z-up world frame)")
-    return warnings
-
-
-def pellet_warnings(result: PelletScanResult, radius: float) -> list[str]:
-    """A warning when few of the scan's patches fit the pellet's size: not a bin of these pellets.
-
-    Returns:
-        One sentence when at least ``MIN_ESTIMATES`` pellets were estimated and fewer than
-        ``MIN_QUALIFIED_SHARE`` of them passed the size check ("qualified"), else nothing.
-    """
-    qualified = sum(p.status == "qualified" for p in result.pellets)
-    if len(result.pellets) < MIN_ESTIMATES or qualified >= MIN_QUALIFIED_SHARE * len(result.pellets):
-        return []
-    return [f"only {qualified} of {len(result.pellets)} estimates fit a pellet of radius {1000 * radius:g} mm: no bin "
-            "of such pellets found (the other 'pellets' are patches of something else)"]
 
 
 def _warn(source: Path, warnings: list[str]) -> None:

@@ -27,6 +27,10 @@ from manipercept.manipulation.approachability import Approachability, BinGeometr
 from manipercept.segment.cloud_conditioning import condition_cloud, crop_to_bin
 from manipercept.segment.region_growing import RegionGrowingConfig, estimate_normals, grow_regions
 
+# Fewer qualified pellets than this share of at least MIN_ESTIMATES estimates: not these pellets.
+MIN_QUALIFIED_SHARE = 0.25
+MIN_ESTIMATES = 20
+
 
 @dataclass(frozen=True)
 class PelletBinPipelineConfig:
@@ -150,3 +154,17 @@ class PelletBinPipeline:
         """Milliseconds of the stages this call ran (the timer keeps every call's samples)."""
         return {name: float(sum(samples[start.get(name, 0):])) for name, samples in self.timer.samples_ms.items()
                 if len(samples) > start.get(name, 0)}
+
+
+def pellet_warnings(result: PelletScanResult, radius: float) -> list[str]:
+    """A warning when few of the scan's patches fit the pellet's size: not a bin of these pellets.
+
+    Returns:
+        One sentence when at least ``MIN_ESTIMATES`` pellets were estimated and fewer than
+        ``MIN_QUALIFIED_SHARE`` of them passed the size check ("qualified"), else nothing.
+    """
+    qualified = sum(p.status == "qualified" for p in result.pellets)
+    if len(result.pellets) < MIN_ESTIMATES or qualified >= MIN_QUALIFIED_SHARE * len(result.pellets):
+        return []
+    return [f"only {qualified} of {len(result.pellets)} estimates fit a pellet of radius {1000 * radius:g} mm: no bin "
+            "of such pellets found (the other 'pellets' are patches of something else)"]
