@@ -97,19 +97,22 @@ def _cylinder_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.n
     cylinder = fit_cylinder(points, viewpoint, noise=noise)
     if not (np.isfinite(cylinder.radius) and np.all(np.isfinite(cylinder.centroid))) or (
             max_radius is not None and cylinder.radius > max_radius):
-        # The box estimator's box, its long side as the axis, weighted as a fit's would be.
+        # The box estimator's box, its long side as the axis.
         estimate = _box_fit(label, points, frame_id, viewpoint, up)
         box = estimate.obb
         assert box is not None
         long_side = int(np.argmax(box.extent))
         return dataclasses.replace(estimate, extras={
-            "axis": box.R[:, long_side] * len(points) * box.extent[long_side] ** 2,
+            "axis": _weighted_axis(box.R[:, long_side], len(points), box.extent[long_side]),
             "fallback": np.array([cylinder.radius])})
-    # The axis is weighted by its information, ~ points x length^2: a rod half out of view or
-    # hidden by the block tells little about the rail's direction.
-    weight = len(points) * cylinder.length**2
     return ObjectEstimate(label, cylinder.centroid, len(points), cylinder.box, frame_id=frame_id,
-                          extras={"axis": cylinder.axis * weight})
+                          extras={"axis": _weighted_axis(cylinder.axis, len(points), cylinder.length)})
+
+
+def _weighted_axis(axis: np.ndarray, count: int, length: float) -> np.ndarray:
+    """The axis weighted by its information, ~ points x length^2: a rod half out of view or
+    hidden by the block tells little about the rail's direction."""
+    return axis * (count * length**2)
 
 
 def _box_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
