@@ -76,7 +76,7 @@ class TabletopExperiment(Experiment):
             matched = match_detections(detections, mask, labels)
             T_camera_world = invert(frame.T_world_camera)
             visible = {b for b in labels
-                       if np.count_nonzero(capture.instance_mask == b) >= config.detector.min_visible_pixels}
+                       if np.count_nonzero(mask == b) >= config.detector.min_visible_pixels}
             counts["visible"] += len(visible)
             counts["detections"] += len(detections)
             counts["found"] += len({m for m in matched if m is not None} & visible)
