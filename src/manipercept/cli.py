@@ -7,8 +7,56 @@ import sys
 
 from manipercept.commands import bin_scan, calibrate, centroids, info, run, stereo
 
-DESCRIPTION = ("Perception for robot manipulation: RGB-D frames, stereo pairs and laser scans to centroids, "
-               "boxes, axes, motions and grasps; a PyBullet harness measures every claim against ground truth.")
+DESCRIPTION = """\
+manipercept turns what a robot's sensors see (RGB-D frames, stereo pairs, laser scans) into
+estimates a manipulator can act on: 3-D centroids, oriented boxes, axes, permissible motions,
+pellet poses and approach directions. Units are metres, radians and seconds; poses are 4x4
+T_a_b matrices.
+
+info, centroids, calibrate, stereo and bin-scan work on your recordings and files; demo, eval
+and bench run simulated scenarios, whose ground truth measures every estimate."""
+
+EPILOG = """\
+Every input file and every JSON a command writes: docs/inputs.md (a worked example folder is
+tests/data/example_frames). Bad input ends with one line 'manipercept: error: SOURCE: PROBLEM'
+and exit code 2.
+
+example:
+  manipercept info tests/data/example_frames --check
+  manipercept COMMAND --help"""
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Wraps paragraphs but keeps indented lines (examples, listings) as written, and appends each
+    option's default to its help."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        lines: list[str] = []
+        paragraph: list[str] = []
+        for line in [*text.splitlines(), ""]:
+            if line and not line.startswith(" "):
+                paragraph.append(line)
+                continue
+            if paragraph:
+                lines.append(super()._fill_text(" ".join(paragraph), width, indent))
+                paragraph = []
+            lines.append(indent + line)
+        return "\n".join(lines[:-1])
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "%(default)" in text or action.default is None or action.default is argparse.SUPPRESS \
+                or action.nargs == 0 or action.default == []:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` with :class:`HelpFormatter`; subcommand parsers inherit the class."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,15 +77,43 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
+class VersionAction(argparse.Action):
+    """``--version``: prints the version and exits; looked up only then (importlib.metadata takes
+    longer to import than the whole parser takes to build)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="print the version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        print(f"{parser.prog} {version()}")
+        parser.exit()
+
+
+def version() -> str:
+    """The installed distribution's version, else the package's own (running from a source tree)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed_version
+
+    try:
+        return installed_version("manipercept")
+    except PackageNotFoundError:
+        from manipercept import __version__
+
+        return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="manipercept", description=DESCRIPTION)
-    commands = parser.add_subparsers(metavar="COMMAND")
-    run.add_parsers(commands)
-    centroids.add_parser(commands)
+    parser = Parser(prog="manipercept", description=DESCRIPTION, epilog=EPILOG)
+    parser.add_argument("--version", action=VersionAction)
+    commands = parser.add_subparsers(title="commands", metavar="COMMAND")
     info.add_parser(commands)
+    centroids.add_parser(commands)
     calibrate.add_parser(commands)
     stereo.add_parser(commands)
     bin_scan.add_parser(commands)
+    run.add_parsers(commands)
     return parser
 
 

@@ -55,17 +55,28 @@ from pathlib import Path
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     """Adds ``bin-scan`` to the CLI's subcommands."""
-    scan = commands.add_parser("bin-scan", help="pellet poses + approachability from a bin scan -> POSES.json")
-    scan.add_argument("--cloud", required=True, type=Path, help="SCAN.ply or .pcd: points in the world frame, metres")
-    scan.add_argument("--image", type=Path, help="camera image for the image refinement (needs --camera, --calib)")
-    scan.add_argument("--camera", type=Path, help="CAM.json: Open3D intrinsics of the image's camera")
-    scan.add_argument("--calib", type=Path, help='CALIB.json: {"T_world_camera": 4x4}, the camera pose')
-    scan.add_argument("--radius", type=float, default=0.006, metavar="R", help="pellet radius, metres (default 0.006)")
-    scan.add_argument("--height", default="0.014:0.017", metavar="MIN:MAX",
-                      help="pellet height range, metres (default 0.014:0.017)")
-    scan.add_argument("--bin", type=Path,
-                      help="BIN.json: inner_min, inner_max, floor_z, wall_top_z (default: the cloud's bounds)")
-    scan.add_argument("--out", required=True, type=Path, help="POSES.json")
+    scan = commands.add_parser(
+        "bin-scan", help="pellet poses + approachability from a bin scan -> POSES.json",
+        description="Pellet poses, approach directions and a pick order from a laser scan of a bin (seed 004), "
+                    "refined with a camera image when one is given -> POSES.json, world frame, metres "
+                    "(docs/inputs.md).",
+        epilog="examples:\n  manipercept bin-scan --cloud scan.ply --bin bin.json --out POSES.json\n"
+               "  manipercept bin-scan --cloud scan.pcd --image cam.png --camera cam.json --calib calib.json \\\n"
+               "      --radius 0.006 --height 0.014:0.017 --out POSES.json")
+    scan.add_argument("--cloud", required=True, type=Path, metavar="SCAN.ply|SCAN.pcd",
+                      help="SCAN.ply or SCAN.pcd: the scan's points in the world frame (z up), metres")
+    scan.add_argument("--image", type=Path, metavar="IMAGE",
+                      help="camera image for the image refinement (needs --camera, --calib)")
+    scan.add_argument("--camera", type=Path, metavar="CAM.json",
+                      help="CAM.json: Open3D intrinsics of the image's camera, pixels")
+    scan.add_argument("--calib", type=Path, metavar="CALIB.json",
+                      help='CALIB.json: {"T_world_camera": 4x4}, the camera pose in the world frame, metres')
+    scan.add_argument("--radius", type=float, default=0.006, metavar="R", help="pellet radius, metres")
+    scan.add_argument("--height", default="0.014:0.017", metavar="MIN:MAX", help="pellet height range, metres")
+    scan.add_argument("--bin", type=Path, metavar="BIN.json",
+                      help="BIN.json: inner_min, inner_max [x, y], floor_z, wall_top_z, metres (default: the "
+                           "cloud's xy bounds, floor at its lowest point, no walls)")
+    scan.add_argument("--out", required=True, type=Path, metavar="POSES.json", help="POSES.json to write")
     scan.set_defaults(command=cmd_bin_scan)
 
 

@@ -10,15 +10,26 @@ from pathlib import Path
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     """Adds ``calibrate`` (with subcommand ``stereo``) to the CLI's subcommands."""
-    calibrate = commands.add_parser("calibrate", help="calibrate cameras from checkerboard images")
+    example = ("example:\n  manipercept calibrate stereo --left 'left*.jpg' --right 'right*.jpg' \\\n"
+               "      --board 9x7 --square 0.025 --out CALIB.json")
+    calibrate = commands.add_parser("calibrate", help="calibrate cameras from checkerboard images",
+                                    description="Calibrates cameras from checkerboard images.", epilog=example)
     targets = calibrate.add_subparsers(metavar="TARGET", required=True)
-    stereo = targets.add_parser("stereo", help="stereo pair: intrinsics, extrinsics, rectification -> CALIB.json")
-    stereo.add_argument("--left", required=True, metavar="GLOB", help="left images, e.g. 'L*.png' (quoted)")
-    stereo.add_argument("--right", required=True, metavar="GLOB",
-                        help="right images, paired with --left in sorted order")
-    stereo.add_argument("--board", required=True, metavar="COLSxROWS", help="squares (not inner corners), e.g. 9x7")
-    stereo.add_argument("--square", required=True, type=float, metavar="METRES", help="side of one square")
-    stereo.add_argument("--out", required=True, type=Path, help="CALIB.json; the rectification maps go beside it")
+    stereo = targets.add_parser(
+        "stereo", help="stereo pair: intrinsics, extrinsics, rectification -> CALIB.json",
+        description="Calibrates a stereo pair from checkerboard image pairs: each camera's matrix and "
+                    "distortion, the pose between them and the rectification -> CALIB.json (docs/inputs.md), "
+                    "with the rectification maps beside it; prints the reprojection errors (px) and the "
+                    "baseline (mm).", epilog=example)
+    stereo.add_argument("--left", required=True, metavar="GLOB",
+                        help="left images, a quoted glob, e.g. 'L*.png'; sorted, then paired in order with --right")
+    stereo.add_argument("--right", required=True, metavar="GLOB", help="right images, as many as --left")
+    stereo.add_argument("--board", required=True, metavar="COLSxROWS",
+                        help="the board's squares (not inner corners), e.g. 9x7")
+    stereo.add_argument("--square", required=True, type=float, metavar="METRES",
+                        help="side of one square, metres, e.g. 0.025")
+    stereo.add_argument("--out", required=True, type=Path, metavar="CALIB.json",
+                        help="CALIB.json to write; the rectification maps go beside it (CALIB.maps.npz)")
     stereo.set_defaults(command=cmd_calibrate_stereo)
 
 

@@ -11,14 +11,25 @@ from manipercept.commands.frame_options import add_depth_options, depth_options
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     """Adds ``centroids`` to the CLI's subcommands."""
-    centroids = commands.add_parser("centroids", help="rail-block perception (seed 000) on recorded frames")
-    centroids.add_argument("--frames", type=Path, required=True, help="frame folder, TUM folder, rosbag2 or .mcap")
-    centroids.add_argument("--detections", type=Path, required=True, help="DETS.json: stem -> list of detections")
-    centroids.add_argument("--out", type=Path, required=True, help="OUT.json")
-    centroids.add_argument("--labels", default="block=block,bearing=bearing,rod=rod",
-                           help="ROLE=LABEL pairs naming your detector's label for each role")
+    centroids = commands.add_parser(
+        "centroids", help="rail-block perception (seed 000) on recorded frames -> OUT.json",
+        description="Rail-block perception (seed 000) on recorded RGB-D frames: each detected part's centroid, "
+                    "oriented box and track, and the block's permissible motion, in the camera frame (metres) "
+                    "-> OUT.json (docs/inputs.md).",
+        epilog="example (the worked example of docs/inputs.md):\n"
+               "  manipercept centroids --frames tests/data/example_frames \\\n"
+               "      --detections tests/data/example_frames/detections.json --out OUT.json")
+    centroids.add_argument("--frames", type=Path, required=True, metavar="PATH",
+                           help="frame folder, TUM folder, PCL grabber folder, rosbag2 folder or .mcap / .db3 file")
+    centroids.add_argument("--detections", type=Path, required=True, metavar="DETS.json",
+                           help="DETS.json: frame stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}]")
+    centroids.add_argument("--out", type=Path, required=True, metavar="OUT.json",
+                           help="OUT.json to write: each frame's objects in its camera frame, metres")
+    centroids.add_argument("--labels", default="block=block,bearing=bearing,rod=rod", metavar="ROLE=LABEL,...",
+                           help="comma-separated ROLE=LABEL pairs: your detector's label for each role "
+                                "(block, bearing, rod)")
     centroids.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                           help="override a pipeline config field, e.g. --set centroid_method=obb")
+                           help="override a pipeline config field, e.g. --set centroid_method=obb (repeatable)")
     add_depth_options(centroids)
     centroids.set_defaults(command=cmd_centroids)
 

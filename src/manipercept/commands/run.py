@@ -12,31 +12,55 @@ DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1, "conveyor-stereo": 2}
 
 def add_parsers(commands: argparse._SubParsersAction) -> None:
     """Adds ``demo``, ``eval`` and ``bench`` to the CLI's subcommands."""
-    demo = commands.add_parser("demo", help="run a simulated scenario end to end and print its results")
-    demo.add_argument("scenario", nargs="?", help="scenario name (default: a tour of every scenario)")
-    demo.add_argument("--episodes", type=int, help="episodes per scenario (default: the tour's)")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--out", type=Path, default=Path("runs/demo"))
+    tour = ", ".join(f"{name} {episodes}" for name, episodes in DEMO_SCENARIOS.items())
+    demo = commands.add_parser(
+        "demo", help="run simulated scenarios end to end and print their results",
+        description="Runs a simulated scenario end to end (by default a tour of several), prints its results "
+                    "table and writes a run folder per scenario: report.md, metrics.json, config.json, "
+                    "episodes.jsonl, recording.rrd.",
+        epilog="example:\n  manipercept demo tabletop --episodes 1 --out runs/demo")
+    demo.add_argument("scenario", nargs="?",
+                      help=f"scenario name, see `manipercept eval --list` (default: a tour, episodes each: {tour})")
+    demo.add_argument("--episodes", type=int, metavar="N", help="episodes per scenario (default: the tour's count)")
+    demo.add_argument("--seed", type=int, default=0, metavar="S", help="random seed; the same seed reproduces the run")
+    demo.add_argument("--out", type=Path, default=Path("runs/demo"), metavar="DIR",
+                      help="parent folder: one run folder DIR/SCENARIO")
     demo.set_defaults(command=cmd_demo)
 
-    evaluate = commands.add_parser("eval", help="evaluate a scenario over episodes; writes metrics.json and report.md")
-    evaluate.add_argument("scenario", nargs="?")
-    evaluate.add_argument("--list", action="store_true", help="name the scenarios and exit")
-    evaluate.add_argument("--episodes", type=int, default=5)
-    evaluate.add_argument("--seed", type=int, default=0)
-    evaluate.add_argument("--out", type=Path)
+    evaluate = commands.add_parser(
+        "eval", help="evaluate a scenario over episodes; writes metrics.json and report.md",
+        description="Evaluates a simulated scenario over episodes against its ground truth, prints the metrics "
+                    "table and writes a run folder: config.json, episodes.jsonl, metrics.json, report.md with "
+                    "plots, recording.rrd (docs/inputs.md). Without a scenario it lists them.",
+        epilog="examples:\n"
+               "  manipercept eval --list\n"
+               "  manipercept eval tabletop --print-config\n"
+               "  manipercept eval tabletop --episodes 5 --seed 3 --out runs/tt --set scene.views=2")
+    evaluate.add_argument("scenario", nargs="?", help="scenario name (without one: list the scenarios, exit 2)")
+    evaluate.add_argument("--list", action="store_true", help="name the scenarios with their summaries and exit")
+    evaluate.add_argument("--episodes", type=int, default=5, metavar="N", help="number of episodes")
+    evaluate.add_argument("--seed", type=int, default=0, metavar="S",
+                          help="random seed; the same seed reproduces the run")
+    evaluate.add_argument("--out", type=Path, metavar="DIR",
+                          help="run folder to write (needed unless --list or --print-config)")
     evaluate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                          help="override a config field, e.g. --set scene.views=2 (repeatable)")
+                          help="override a config field, e.g. --set scene.views=2 (repeatable; --print-config "
+                               "shows the fields)")
     evaluate.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
-    evaluate.add_argument("--no-record", action="store_true", help="skip the rerun recording")
-    evaluate.add_argument("--jobs", type=int, default=1,
-                          help="episodes run at once, one process each (same results; timings share the cores)")
+    evaluate.add_argument("--no-record", action="store_true", help="skip the rerun recording (recording.rrd)")
+    evaluate.add_argument("--jobs", type=int, default=1, metavar="N",
+                          help="episodes run at once, one process each; the results are the same, the timings "
+                               "share the cores")
     evaluate.set_defaults(command=cmd_eval)
 
-    bench = commands.add_parser("bench", help="time stages against baseline implementations, same run")
-    bench.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
-    bench.add_argument("--out", type=Path, default=Path("runs/bench"))
-    bench.add_argument("--repeats", type=int, default=5)
+    bench = commands.add_parser(
+        "bench", help="time stages against baseline implementations, same run",
+        description="Times our stages against the OpenCV / Open3D chains a user would write, interleaved in "
+                    "the same run; prints each median in ms with the speed ratio and writes DIR/bench.json.",
+        epilog="example:\n  manipercept bench --repeats 3 --out runs/bench")
+    bench.add_argument("names", nargs="*", help="benchmarks to run (default: all; an unknown name lists them)")
+    bench.add_argument("--out", type=Path, default=Path("runs/bench"), metavar="DIR", help="folder for bench.json")
+    bench.add_argument("--repeats", type=int, default=5, metavar="N", help="timed calls of each side of a benchmark")
     bench.set_defaults(command=cmd_bench)
 
 
@@ -58,10 +82,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from manipercept.experiments import registry
     from manipercept.experiments.base import headline_table, run
 
-    if args.list:
-        for name, experiment in registry().items():
+    if args.list or args.scenario is None:
+        experiments = registry()
+        for name, experiment in experiments.items():
             print(f"{name:20s} {experiment.summary}")
-        return 0
+        if args.list:
+            return 0
+        raise InputError("scenario", f"missing; choose one of {', '.join(experiments)}")
     experiment = _experiment(args.scenario)
     config = apply_overrides(experiment.default_config(), args.set, experiment.derived_keys)
     if args.print_config:

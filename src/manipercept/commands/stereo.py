@@ -10,39 +10,55 @@ DISPARITY_SUFFIXES = (".pfm", ".npy")
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     """Adds ``stereo`` (subcommands ``disparity`` and ``locate``) to the CLI's subcommands."""
-    stereo = commands.add_parser("stereo", help="disparity maps and object positions from a stereo pair")
+    stereo = commands.add_parser(
+        "stereo", help="disparity maps and object positions from a stereo pair",
+        description="Disparity maps and object positions from a stereo pair.",
+        epilog="examples:\n  manipercept stereo disparity --left L.png --right R.png --out DISP.pfm\n"
+               "  manipercept stereo locate --left L.png --right R.png --calib CALIB.json \\\n"
+               "      --detections DETS.json --out POS.json")
     tasks = stereo.add_subparsers(metavar="TASK")
 
-    disparity = tasks.add_parser("disparity", help="dense disparity of the left image (SGBM, filled) -> PFM or NPY")
+    disparity = tasks.add_parser(
+        "disparity", help="dense disparity of the left image (SGBM, filled) -> PFM or NPY",
+        description="Dense disparity of the left image (SGBM with a left-right check, holes filled), rectified "
+                    "first with --calib -> DISP.pfm or DISP.npy, float32 pixels (docs/inputs.md).",
+        epilog="example:\n  manipercept stereo disparity --left L.png --right R.png --max-disparity 128 --out DISP.pfm")
     _add_pair_arguments(disparity, calib_required=False)
     disparity.add_argument("--max-disparity", type=int, default=64, metavar="N",
-                           help="disparities 0..N pixels are searched, exactly and at every pixel, the left edge "
-                                "included; a match beyond N is dropped, never reported (default 64)")
+                           help="largest disparity searched, pixels: 0..N exactly, at every pixel, the left edge "
+                                "included; a match beyond N is dropped, never reported")
     disparity.add_argument("--no-fill", action="store_true",
-                           help="SGBM's disparities only (left-right checked), invalid pixels left inf; by default "
-                                "they are filled by confidence-weighted smoothing guided by the left image")
-    disparity.add_argument("--out", required=True, type=Path,
+                           help="SGBM's disparities only (left-right checked), invalid pixels left inf (default: "
+                                "filled by confidence-weighted smoothing guided by the left image)")
+    disparity.add_argument("--out", required=True, type=Path, metavar="DISP.pfm|DISP.npy",
                            help="DISP.pfm or DISP.npy: float32 pixels of the (rectified) left image, inf = invalid")
     disparity.set_defaults(command=cmd_stereo_disparity)
 
-    locate = tasks.add_parser("locate", help="3-D position of each detected object -> POS.json")
+    locate = tasks.add_parser(
+        "locate", help="3-D position of each detected object -> POS.json",
+        description="3-D position of each detected object from a calibrated stereo pair (seed 003) -> POS.json, "
+                    "in the original left camera frame, metres (docs/inputs.md).",
+        epilog="example:\n  manipercept stereo locate --left L.png --right R.png --calib CALIB.json \\\n"
+               "      --detections DETS.json --method feature --out POS.json")
     _add_pair_arguments(locate, calib_required=True)
-    locate.add_argument("--detections", required=True, type=Path,
-                        help="DETS.json: {left image stem: [{label, box, mask}]} in the original left image")
+    locate.add_argument("--detections", required=True, type=Path, metavar="DETS.json",
+                        help="DETS.json: left image stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}] "
+                             "in the original left image")
     locate.add_argument("--method", choices=("dense", "feature", "block_matching"), default="dense",
-                        help="dense: SGBM + cube top face (centroid, default); feature / block_matching: "
-                             "seed 003's Algorithms 1 / 2 (visible surface)")
-    locate.add_argument("--out", required=True, type=Path,
-                        help="POS.json: positions in the original left camera frame, metres")
+                        help="dense: SGBM + the cube's top face (its centroid); feature / block_matching: "
+                             "seed 003's Algorithms 1 / 2 (the visible surface)")
+    locate.add_argument("--out", required=True, type=Path, metavar="POS.json",
+                        help="POS.json to write: positions in the original left camera frame, metres")
     locate.set_defaults(command=cmd_stereo_locate)
 
 
 def _add_pair_arguments(parser: argparse.ArgumentParser, calib_required: bool) -> None:
-    parser.add_argument("--left", required=True, type=Path, help="left image")
-    parser.add_argument("--right", required=True, type=Path, help="right image")
-    parser.add_argument("--calib", required=calib_required, type=Path,
+    parser.add_argument("--left", required=True, type=Path, metavar="IMAGE", help="left image (PNG, JPEG, ...)")
+    parser.add_argument("--right", required=True, type=Path, metavar="IMAGE",
+                        help="right image, the size of the left one")
+    parser.add_argument("--calib", required=calib_required, type=Path, metavar="CALIB.json",
                         help="CALIB.json of `manipercept calibrate stereo`: rectify first"
-                             + ("" if calib_required else " (without it the pair is taken as rectified)"))
+                             + ("" if calib_required else " (default: the pair is taken as rectified)"))
 
 
 def cmd_stereo_disparity(args: argparse.Namespace) -> int:
