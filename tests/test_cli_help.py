@@ -70,6 +70,15 @@ def test_help_states_defaults(path, shown, capsys):
     assert "(default: None)" not in text and "(default: False)" not in text and "(default: [])" not in text
 
 
+@pytest.mark.parametrize("group, metavar", [("calibrate", "TARGET"), ("stereo", "TASK")])
+def test_a_group_without_its_subcommand_names_it(group, metavar, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main([group])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"manipercept {group}: error: the following arguments are required: {metavar}")
+
+
 def test_help_builds_without_heavy_imports():
     code = ("import sys\nfrom manipercept.cli import main\ntry:\n    main(['centroids', '--help'])\n"
             "except SystemExit:\n    pass\n"

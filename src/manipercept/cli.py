@@ -45,9 +45,8 @@ class HelpFormatter(argparse.HelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if "%(default)" in text or action.default is None or action.default is argparse.SUPPRESS \
-                or action.nargs == 0 or action.default == []:
-            return text
+        if action.nargs == 0 or action.default in (None, argparse.SUPPRESS, []) or "%(default)" in text:
+            return text  # a flag, or no default to state
         return f"{text} (default: %(default)s)"
 
 

@@ -16,7 +16,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         epilog="examples:\n  manipercept stereo disparity --left L.png --right R.png --out DISP.pfm\n"
                "  manipercept stereo locate --left L.png --right R.png --calib CALIB.json \\\n"
                "      --detections DETS.json --out POS.json")
-    tasks = stereo.add_subparsers(metavar="TASK")
+    tasks = stereo.add_subparsers(metavar="TASK", required=True)
 
     disparity = tasks.add_parser(
         "disparity", help="dense disparity of the left image (SGBM, filled) -> PFM or NPY",
