@@ -75,8 +75,9 @@ def test_a_group_without_its_subcommand_names_it(group, metavar, capsys):
     with pytest.raises(SystemExit) as exit_:
         main([group])
     assert exit_.value.code == 2
-    assert capsys.readouterr().err.splitlines()[-1] == (
-        f"manipercept {group}: error: the following arguments are required: {metavar}")
+    assert capsys.readouterr().err.splitlines() == [
+        f"manipercept: error: {group}: the following arguments are required: {metavar} "
+        f"(see manipercept {group} --help)"]
 
 
 def test_help_builds_without_heavy_imports():

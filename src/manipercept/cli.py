@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import NoReturn
 
 from manipercept.commands import bin_scan, calibrate, centroids, info, run, stereo
 
@@ -56,6 +57,12 @@ class Parser(argparse.ArgumentParser):
     def __init__(self, *args, **kwargs) -> None:
         kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        """A usage error on one line, in the form of every other error (argparse prints the usage first)."""
+        command = self.prog.removeprefix("manipercept").strip()
+        where = f"{command}: " if command else ""
+        self.exit(2, f"manipercept: error: {where}{message} (see {self.prog} --help)\n")
 
 
 def main(argv: list[str] | None = None) -> int:
