@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from manipercept.commands import bin_scan, calibrate, centroids, info, run, stereo
+from manipercept.commands import bin_scan, calibrate, centroids, info, report, run, stereo
 
 DESCRIPTION = ("Perception for robot manipulation: RGB-D frames, stereo pairs and laser scans to centroids, "
                "boxes, axes, motions and grasps; a PyBullet harness measures every claim against ground truth.")
@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_parser(commands)
     stereo.add_parser(commands)
     bin_scan.add_parser(commands)
+    report.add_parser(commands)
     return parser
 
 

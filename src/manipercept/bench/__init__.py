@@ -19,7 +19,7 @@ from manipercept.bench.pellet_bin import bench_pellet_bin
 from manipercept.bench.rail_block import bench_rail_block
 from manipercept.bench.stereo import bench_stereo
 from manipercept.bench.tabletop import bench_obb, bench_tabletop
-from manipercept.core.files import atomic_write_json
+from manipercept.core.files import atomic_write_json, check_output_folder
 from manipercept.errors import InputError
 
 __all__ = ["BENCHMARKS", "run_benchmarks"]
@@ -41,11 +41,16 @@ def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:
         What ``bench.json`` holds.
 
     Raises:
-        InputError: a name is not a benchmark.
+        InputError: a name is not a benchmark, ``repeats`` is below 1, or ``out_dir`` cannot
+            be written; before any benchmark runs.
     """
     unknown = [name for name in names if name not in BENCHMARKS]
     if unknown:
-        raise InputError("bench", f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHMARKS)}")
+        raise InputError("bench", f"unknown benchmark{'s' if len(unknown) > 1 else ''} "
+                                  f"{', '.join(map(repr, unknown))}; choose from {', '.join(BENCHMARKS)}")
+    if repeats < 1:
+        raise InputError("--repeats", f"must be at least 1, got {repeats}")
+    check_output_folder(out_dir, "--out")
     import open3d as o3d
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # baselines warn on degenerate boxes

@@ -73,7 +73,7 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     import numpy as np
 
     from manipercept.core.config import to_dict
-    from manipercept.core.files import atomic_write_json
+    from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.core.records import RangeScan
     from manipercept.errors import InputError
     from manipercept.estimate.pellets import PelletGeometry
@@ -85,6 +85,7 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.radius) and args.radius > 0):
         raise InputError("--radius", f"must be a positive number of metres, got {args.radius}")
     height_min, height_max = _height_range(args.height)
+    check_output_file(args.out, "--out")
     points, _ = read_cloud(args.cloud)
     header = read_cloud_header(args.cloud)
     dropped = header.num_points - len(points)

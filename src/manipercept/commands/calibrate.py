@@ -26,6 +26,7 @@ def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
     import cv2
 
     from manipercept.calibrate.chessboard import BoardSizeError, BoardSpec, calibrate_stereo
+    from manipercept.core.files import check_output_file
     from manipercept.errors import InputError
     from manipercept.io.images import read_color
 
@@ -35,6 +36,7 @@ def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
     if not args.square > 0:
         raise InputError("--square", f"must be a positive length in metres, got {args.square}")
     board = BoardSpec(int(match[1]), int(match[2]), args.square)
+    check_output_file(args.out, "--out")
 
     left_paths, right_paths = sorted(glob.glob(args.left)), sorted(glob.glob(args.right))
     for option, pattern, paths in (("--left", args.left, left_paths), ("--right", args.right, right_paths)):

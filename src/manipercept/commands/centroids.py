@@ -27,7 +27,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     import dataclasses
 
     from manipercept.core.config import apply_overrides
-    from manipercept.core.files import atomic_write_json
+    from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.detect.base import detections_from_json
     from manipercept.errors import InputError
     from manipercept.io import open_frames
@@ -39,6 +39,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
         if role not in ROLES or not label:
             raise InputError("--labels", f"expected ROLE=LABEL with ROLE one of {', '.join(ROLES)}, got {pair!r}")
         role_of[label] = role
+    check_output_file(args.out, "--out")
     frames = open_frames(args.frames, **depth_options(args))
     detections = detections_from_json(args.detections)
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))

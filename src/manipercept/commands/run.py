@@ -14,9 +14,11 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     """Adds ``demo``, ``eval`` and ``bench`` to the CLI's subcommands."""
     demo = commands.add_parser("demo", help="run a simulated scenario end to end and print its results")
     demo.add_argument("scenario", nargs="?", help="scenario name (default: a tour of every scenario)")
-    demo.add_argument("--episodes", type=int, help="episodes per scenario (default: the tour's)")
+    demo.add_argument("--episodes", type=int, help="episodes per scenario, at least 1 (default: the tour's)")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--out", type=Path, default=Path("runs/demo"))
+    demo.add_argument("--out", type=Path, default=Path("runs/demo"),
+                      help="folder of the run folders, one per scenario; a demo's earlier run there is replaced "
+                           "(default runs/demo)")
     demo.set_defaults(command=cmd_demo)
 
     evaluate = commands.add_parser("eval", help="evaluate a scenario over episodes; writes metrics.json and report.md")
@@ -25,6 +27,10 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--episodes", type=int, default=5)
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--out", type=Path)
+    existing = evaluate.add_mutually_exclusive_group()
+    existing.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
+    existing.add_argument("--resume", action="store_true",
+                          help="continue the run in --out: keep its finished episodes, run the others")
     evaluate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                           help="override a config field, e.g. --set scene.views=2 (repeatable)")
     evaluate.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
@@ -36,7 +42,7 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     bench = commands.add_parser("bench", help="time stages against baseline implementations, same run")
     bench.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
     bench.add_argument("--out", type=Path, default=Path("runs/bench"))
-    bench.add_argument("--repeats", type=int, default=5)
+    bench.add_argument("--repeats", type=int, default=5, help="timed calls of each side, at least 1 (default 5)")
     bench.set_defaults(command=cmd_bench)
 
 
@@ -73,25 +79,31 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise InputError("--episodes", "must be at least 1")
     if args.jobs < 1:
         raise InputError("--jobs", "must be at least 1")
-    result = run(experiment, config, args.episodes, args.seed, args.out, record=not args.no_record, jobs=args.jobs)
+    mode = "overwrite" if args.overwrite else "resume" if args.resume else "new"
+    result = run(experiment, config, args.episodes, args.seed, args.out, record=not args.no_record, jobs=args.jobs,
+                 mode=mode)
     print(headline_table(experiment, result.metrics))
     print(f"\nrun folder: {result.out_dir}")
-    return 130 if result.interrupted else 0
+    return result.exit_code
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from manipercept.experiments.base import headline_table, run
+    from manipercept.errors import InputError
+    from manipercept.experiments.base import check_run_folder, headline_table, run
 
-    names = [args.scenario] if args.scenario else list(DEMO_SCENARIOS)
-    for name in names:
-        experiment = _experiment(name)
+    if args.episodes is not None and args.episodes < 1:
+        raise InputError("--episodes", f"must be at least 1, got {args.episodes}")
+    experiments = {name: _experiment(name) for name in ([args.scenario] if args.scenario else DEMO_SCENARIOS)}
+    for name in experiments:  # every run folder of the tour, before the first episode
+        check_run_folder(args.out / name, "overwrite")
+    for name, experiment in experiments.items():
         episodes = args.episodes or DEMO_SCENARIOS.get(name, 1)
-        result = run(experiment, experiment.default_config(), episodes, args.seed, args.out / name)
+        result = run(experiment, experiment.default_config(), episodes, args.seed, args.out / name, mode="overwrite")
         print(f"\n== {name}: {experiment.summary} ({result.episodes_done} episodes, seed {args.seed})")
         print(headline_table(experiment, result.metrics))
         print(f"run folder: {result.out_dir} (report.md, metrics.json, config.json, recording.rrd)")
         if result.interrupted:
-            return 130
+            return result.exit_code
     return 0
 
 

@@ -48,6 +48,7 @@ def _add_pair_arguments(parser: argparse.ArgumentParser, calib_required: bool) -
 def cmd_stereo_disparity(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from manipercept.core.files import check_output_file
     from manipercept.errors import InputError
     from manipercept.io.pfm import write_pfm
     from manipercept.stereo.dense import DenseConfig, dense_disparity
@@ -57,6 +58,7 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
         raise InputError("--out", f"expected a .pfm or .npy file, got '{args.out.name}'")
     if args.max_disparity < 1:
         raise InputError("--max-disparity", f"must be a positive number of pixels, got {args.max_disparity}")
+    check_output_file(args.out, "--out")
     left, right = _read_pair(args.left, args.right)
     if args.calib is not None:
         left, right = _rectifier(args.calib, left).rectify(left, right)
@@ -76,12 +78,13 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
 
 
 def cmd_stereo_locate(args: argparse.Namespace) -> int:
-    from manipercept.core.files import atomic_write_json
+    from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.core.se3 import apply
     from manipercept.detect.base import detections_from_json
     from manipercept.errors import InputError
     from manipercept.stereo.locate import locate
 
+    check_output_file(args.out, "--out")
     left, right = _read_pair(args.left, args.right)
     rectifier = _rectifier(args.calib, left)
     detections = detections_from_json(args.detections)

@@ -1,14 +1,66 @@
-"""Atomic file writes (write beside the target, then rename, so nothing is left half-written),
-and reading a JSON object with the one-line errors."""
+"""Output files: paths checked before the work, atomic writes (write beside the target, then
+rename, so nothing is left half-written), JSON that is always valid JSON, and reading a JSON
+object with the one-line errors."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
+
+
+def check_output_file(path: str | Path, option: str) -> Path:
+    """``path`` as a file a command can write, checked before the work starts.
+
+    Args:
+        path: the file to write (it may exist: it is replaced).
+        option: the option that named it, the error's source (e.g. ``--out``).
+
+    Raises:
+        InputError: ``path`` is a folder, or its folder cannot be created or written in.
+    """
+    from manipercept.errors import InputError
+
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(option, f"'{path}' is a folder; expected a file name")
+    _check_writable_parent(path, option)
+    return path
+
+
+def check_output_folder(path: str | Path, option: str) -> Path:
+    """``path`` as a folder a command can write (and replace), checked before the work starts.
+
+    Raises:
+        InputError: ``path`` is a file, or it or its parent cannot be created or written in.
+    """
+    from manipercept.errors import InputError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(option, f"'{path}' is a file; expected a folder")
+    _check_writable_parent(path, option)
+    if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
+        raise InputError(option, f"cannot write in '{path}': permission denied")
+    return path
+
+
+def _check_writable_parent(path: Path, option: str) -> None:
+    """The nearest existing folder above ``path`` is a folder this process may write in."""
+    from manipercept.errors import InputError
+
+    above = path.absolute().parent
+    while not above.exists():
+        above = above.parent
+    if not above.is_dir():
+        raise InputError(option, f"cannot create '{path}': '{above}' is a file")
+    if not os.access(above, os.W_OK | os.X_OK):
+        raise InputError(option, f"cannot write in '{above}': permission denied")
 
 
 @contextmanager
@@ -36,14 +88,35 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return Path(path)
 
 
-def atomic_write_json(path: str | Path, data) -> Path:
-    return atomic_write_text(path, json.dumps(data, indent=2, default=_jsonable) + "\n")
+def atomic_write_json(path: str | Path, data: Any) -> Path:
+    """Writes ``data`` as :func:`json_text` (NaN and infinities as ``null``), atomically."""
+    return atomic_write_text(path, json_text(data) + "\n")
 
 
-def _jsonable(value):
-    """numpy scalars and arrays to plain JSON values."""
-    if hasattr(value, "tolist"):
-        return value.tolist()
+def json_text(data: Any, indent: int | None = 2) -> str:
+    """``data`` as strict JSON: numpy scalars and arrays as numbers and lists, NaN and
+    infinities as ``null`` (JSON has no such numbers), tuples as lists.
+
+    Args:
+        indent: as :func:`json.dumps`; None writes one line (a line of ``episodes.jsonl``).
+
+    Raises:
+        TypeError: a value that is none of these, a string, a bool or None.
+    """
+    return json.dumps(_plain_json(data), indent=indent, allow_nan=False)
+
+
+def _plain_json(value: Any) -> Any:
+    if hasattr(value, "tolist"):  # numpy arrays and scalars
+        value = value.tolist()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {key: _plain_json(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain_json(item) for item in value]
+    if value is None or isinstance(value, (str, int)):
+        return value
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
@@ -62,4 +135,3 @@ def read_json_object(path: str | Path, expected: str) -> dict:
     if not isinstance(data, dict):
         raise InputError(path, f"expected {expected}")
     return data
-

@@ -1,20 +1,38 @@
-"""The experiment protocol and the episode loop that writes a run folder."""
+"""The experiment protocol and the episode loop that writes a run folder.
+
+A run is written into a hidden sibling folder (``.NAME.partial-XXXXXXXX``) that replaces the
+run folder only when the run ends, finished or interrupted; a run that fails leaves the old
+folder as it was. SIGINT and SIGTERM end a run cleanly: the finished episodes are kept and
+reported, and the command exits with 128 + the signal's number (130, 143).
+"""
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import signal
 import sys
-from collections.abc import Callable, Mapping
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 from manipercept.core.config import to_dict
-from manipercept.core.files import atomic_write_json
+from manipercept.core.files import atomic_write_json, check_output_folder, json_text, read_json_object
+from manipercept.errors import InputError
 from manipercept.eval.report import Report, format_number
 from manipercept.viz.recording import Recorder
 
 T = TypeVar("T")
+
+# What ``run`` does with a run folder that already holds files.
+RUN_MODES = ("new", "overwrite", "resume")
+INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class Experiment(Protocol):
@@ -50,12 +68,22 @@ class Experiment(Protocol):
 
 @dataclass
 class RunResult:
-    """What ``run`` returns: the metrics, how many episodes finished, whether it was interrupted, the run folder."""
+    """What ``run`` returns: the metrics, how many episodes finished, the run folder, and the
+    signal that interrupted the run (None: it ran to its end)."""
 
     metrics: dict[str, float]
     episodes_done: int
-    interrupted: bool
     out_dir: Path
+    interrupted_by: int | None = None
+
+    @property
+    def interrupted(self) -> bool:
+        return self.interrupted_by is not None
+
+    @property
+    def exit_code(self) -> int:
+        """0, or the shell's code for the signal that ended the run (130 SIGINT, 143 SIGTERM)."""
+        return 0 if self.interrupted_by is None else 128 + self.interrupted_by
 
 
 _PER_PROCESS: dict[str, Any] = {}
@@ -80,68 +108,276 @@ def log_to_stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
+def check_run_folder(out_dir: Path, mode: str = "new") -> None:
+    """Refuses a run folder that cannot be written, or that holds files ``mode`` must not touch.
+
+    Args:
+        mode: one of :data:`RUN_MODES`. ``new`` takes only a missing or empty folder;
+            ``overwrite`` and ``resume`` also take a folder holding a run (its ``config.json``),
+            never one holding something else.
+
+    Raises:
+        InputError: (source ``--out``) the folder is a file, not writable, not empty for a
+            new run, or not a run folder.
+    """
+    check_output_folder(out_dir, "--out")
+    if not out_dir.is_dir() or not any(out_dir.iterdir()):
+        return
+    if mode == "new":
+        raise InputError("--out", f"'{out_dir}' is not empty; give --overwrite to replace it or --resume to "
+                                  "continue its episodes")
+    if not (out_dir / "config.json").is_file():
+        raise InputError("--out", f"'{out_dir}' holds no run (no config.json); refusing to {mode} it")
+
+
+def read_episodes(path: Path) -> tuple[list[dict], bool]:
+    """The episodes of an ``episodes.jsonl``, sorted by episode, and whether its last line was
+    cut short (a run killed while writing it; the complete lines are kept).
+
+    Raises:
+        InputError: the file is missing, or a complete line is not an episode's JSON object.
+    """
+    if not path.is_file():
+        raise InputError(path, "file is missing")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise InputError(path, "not text (expected one JSON object per line)") from None
+    lines = text.split("\n")
+    truncated = lines[-1] != ""  # every complete line ends with a newline
+    episodes = []
+    for number, line in enumerate(lines[:-1], start=1):
+        try:
+            episode = json.loads(line)
+        except json.JSONDecodeError as error:
+            raise InputError(path, f"line {number} is not valid JSON ({error})") from None
+        if not isinstance(episode, dict) or not isinstance(episode.get("episode"), int):
+            raise InputError(path, f"line {number} is not an episode (a JSON object with an integer 'episode')")
+        episodes.append(episode)
+    return sorted(episodes, key=lambda episode: episode["episode"]), truncated
+
+
 def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: Path, record: bool = True,
-        log: Callable[[str], None] = log_to_stderr, jobs: int = 1) -> RunResult:
-    """Runs episodes, keeping each finished one; Ctrl-C ends the run with the episodes done.
+        log: Callable[[str], None] = log_to_stderr, jobs: int = 1, mode: str = "new") -> RunResult:
+    """Runs episodes into the run folder ``out_dir``, keeping each finished one; SIGINT or
+    SIGTERM ends the run with the episodes done.
 
     Resolves ``config`` (:func:`resolve_config`) and writes that to ``config.json`` first, then
     ``episodes.jsonl`` as episodes finish, then ``metrics.json``, ``report.md`` and plots, and
-    ``recording.rrd`` (the first episode).
+    ``recording.rrd`` (the first episode); all into a hidden sibling folder that replaces
+    ``out_dir`` at the end. Metrics are computed from the episodes as ``episodes.jsonl`` holds
+    them, so that ``manipercept report`` rebuilds the same figures.
 
     Args:
         jobs: episodes run at once, each in its own process (``spawn``: PyBullet and the
             thread pools start clean). The results do not depend on it: each episode has its
             own seed and world; a per-run cache (a calibration) is rebuilt once per process.
             Workers write their progress to stderr, not to ``log``.
+        mode: see :func:`check_run_folder`; ``resume`` keeps the finished episodes of the
+            run in ``out_dir`` (its configuration must be this one) and runs the others.
+
+    Raises:
+        InputError: ``out_dir`` is refused (:func:`check_run_folder`), or ``resume`` finds a
+            run of another configuration.
     """
+    check_run_folder(out_dir, mode)
     config = experiment.resolve_config(config)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out_dir / "config.json", {"scenario": experiment.name, "episodes": episodes, "seed": seed,
-                                                **to_dict(config)})
-    results: list[dict] = []
-    interrupted = False
-    episodes_log = out_dir / "episodes.jsonl"
-    episodes_log.unlink(missing_ok=True)
-
-    def keep(result: dict) -> None:
-        results.append(result)
-        with episodes_log.open("a") as stream:
-            stream.write(json.dumps(result, default=_plain) + "\n")
-        log(f"[{experiment.name}] episode {result['episode'] + 1}/{episodes} done")
-
-    recording = [out_dir / "recording.rrd" if record and episode == 0 else None for episode in range(episodes)]
+    header = json.loads(json_text({"scenario": experiment.name, "episodes": episodes, "seed": seed,
+                                   **to_dict(config)}))
+    kept = _resumable_episodes(out_dir, header) if mode == "resume" else []
+    partial = out_dir.absolute().parent / f".{out_dir.name}.partial-{uuid.uuid4().hex[:8]}"
+    partial.mkdir(parents=True)
     try:
-        if jobs <= 1:
-            for episode in range(episodes):
-                keep(_run_episode(experiment, config, seed, episode, episodes, recording[episode], log))
-        else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor, as_completed
+        atomic_write_json(partial / "config.json", header)
+        episodes_log = partial / "episodes.jsonl"
+        episodes_log.write_text("".join(json_text(episode, indent=None) + "\n" for episode in kept))
+        results = list(kept)
+        if kept and kept[0]["episode"] == 0 and (out_dir / "recording.rrd").is_file():
+            shutil.copy2(out_dir / "recording.rrd", partial / "recording.rrd")
+        todo = sorted(set(range(episodes)) - {episode["episode"] for episode in kept})
+        if kept:
+            log(f"[{experiment.name}] resuming: {len(kept)} finished episode(s) kept, {len(todo)} to run")
+        started, run_here = time.perf_counter(), 0
 
-            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(_run_episode, experiment, config, seed, episode, episodes, recording[episode],
-                                       log_to_stderr) for episode in range(episodes)]
-                try:
-                    for future in as_completed(futures):
-                        keep(future.result())
-                except KeyboardInterrupt:
-                    for future in futures:
-                        future.cancel()
+        def keep(result: dict) -> None:
+            nonlocal run_here
+            line = json_text(result, indent=None)
+            with episodes_log.open("a") as stream:
+                stream.write(line + "\n")
+            results.append(json.loads(line))  # as the file holds it: NaN is null there
+            run_here += 1
+            left = (time.perf_counter() - started) / run_here * (episodes - len(results))
+            eta = f", about {_duration(left)} left" if len(results) < episodes else ""
+            log(f"[{experiment.name}] episode {result['episode'] + 1}/{episodes} done "
+                f"({len(results)}/{episodes} finished{eta})")
+
+        recording = {episode: partial / "recording.rrd" if record and episode == 0 else None for episode in todo}
+        interrupted_by = None
+        with _interrupts() as caught:
+            try:
+                if jobs <= 1:
+                    for episode in todo:
+                        keep(_run_episode(experiment, config, seed, episode, episodes, recording[episode], log))
+                        if caught.signal is not None:  # an interrupt some library caught and swallowed
+                            raise KeyboardInterrupt
+                else:
+                    _run_in_workers(experiment, config, seed, todo, episodes, recording, jobs, keep)
+            except (KeyboardInterrupt, SystemError) as error:
+                if not _is_interrupt(error):
                     raise
-    except KeyboardInterrupt:
-        interrupted = True
-        log(f"[{experiment.name}] interrupted: keeping {len(results)} finished episode(s)")
-    results.sort(key=lambda result: result["episode"])
+                interrupted_by = caught.signal or signal.SIGINT
+                log(f"[{experiment.name}] interrupted ({signal.Signals(interrupted_by).name}): keeping "
+                    f"{len(results)} finished episode(s)")
+        metrics = write_results(experiment, partial, sorted(results, key=lambda result: result["episode"]),
+                                seed, episodes)
+        _replace_folder(partial, out_dir)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    return RunResult(metrics, len(results), out_dir, interrupted_by)
+
+
+def write_results(experiment: Experiment, out_dir: Path, results: list[dict], seed: int,
+                  planned: int) -> dict[str, float]:
+    """Writes ``metrics.json`` and ``report.md`` (with plots) of the finished episodes
+    ``results`` (sorted by episode) of a run of ``planned`` episodes; returns the metrics."""
     metrics = experiment.metrics(results) if results else {}
     metrics["episodes"] = len(results)
     atomic_write_json(out_dir / "metrics.json", metrics)
     report = Report(out_dir, f"{experiment.name}: {experiment.summary}")
-    report.text(f"{len(results)} episode(s), seed {seed}{' (interrupted)' if interrupted else ''}. "
-                "Configuration in `config.json`, metrics in `metrics.json`.")
+    report.text(f"{len(results)} of {planned} episode(s) finished, seed {seed}. "
+                "Configuration in `config.json`, metrics in `metrics.json` (`null`: no value).")
     if results:
         experiment.write_report(report, results, metrics)
     report.write()
-    return RunResult(metrics, len(results), interrupted, out_dir)
+    return metrics
+
+
+def rebuild_results(experiment: Experiment, run_dir: Path, log: Callable[[str], None] = log_to_stderr) -> RunResult:
+    """Rewrites ``metrics.json`` and ``report.md`` of the run folder ``run_dir`` from its
+    ``config.json`` and ``episodes.jsonl`` (what ``manipercept report`` does).
+
+    Raises:
+        InputError: ``config.json`` or ``episodes.jsonl`` is missing or corrupt, or holds no episode.
+    """
+    config = read_json_object(run_dir / "config.json", "a run's configuration (a JSON object)")
+    planned, seed = config.get("episodes"), config.get("seed")
+    if not isinstance(planned, int) or not isinstance(seed, int):
+        raise InputError(run_dir / "config.json", "needs the integers 'episodes' and 'seed' of the run")
+    path = run_dir / "episodes.jsonl"
+    results, truncated = read_episodes(path)
+    if truncated:
+        log(f"manipercept: warning: {path}: last line is cut short; kept the {len(results)} complete episode(s)")
+    if not results:
+        raise InputError(path, "holds no finished episode")
+    return RunResult(write_results(experiment, run_dir, results, seed, planned), len(results), run_dir)
+
+
+def _resumable_episodes(out_dir: Path, header: dict) -> list[dict]:
+    """The finished episodes (indices below ``header['episodes']``) of the run in ``out_dir``,
+    whose configuration must be ``header``'s but for the episode count; none without a run."""
+    config_path = out_dir / "config.json"
+    if not config_path.is_file():
+        return []
+    old = read_json_object(config_path, "a run's configuration (a JSON object)")
+    differ = sorted(key for key in _flat(header).keys() | _flat(old).keys()
+                    if key != "episodes" and _flat(header).get(key) != _flat(old).get(key))
+    if differ:
+        raise InputError("--resume", f"the run in '{out_dir}' has another configuration "
+                                     f"({', '.join(differ[:5])}{' ...' if len(differ) > 5 else ''})")
+    episodes, _ = read_episodes(out_dir / "episodes.jsonl") if (out_dir / "episodes.jsonl").exists() else ([], False)
+    return [episode for episode in episodes if episode["episode"] < header["episodes"]]
+
+
+def _flat(data: Mapping, prefix: str = "") -> dict[str, Any]:
+    """Nested dicts as dotted keys."""
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _run_in_workers(experiment: Experiment, config: Any, seed: int, todo: list[int], episodes: int,
+                    recording: dict[int, Path | None], jobs: int, keep: Callable[[dict], None]) -> None:
+    """The episodes ``todo`` in ``jobs`` worker processes, each finished one handed to ``keep``;
+    on an interrupt the workers are stopped at once (a SIGTERM reaches only this process)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(_run_episode, experiment, config, seed, episode, episodes, recording[episode],
+                               log_to_stderr) for episode in todo]
+        try:
+            for future in as_completed(futures):
+                keep(future.result())
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            for child in multiprocessing.active_children():
+                child.terminate()
+            raise
+
+
+@dataclass
+class _Caught:
+    signal: int | None = None
+
+
+@contextmanager
+def _interrupts() -> Iterator[_Caught]:
+    """While open, SIGINT and SIGTERM raise KeyboardInterrupt (the clean end of a run) and are
+    remembered; outside the main thread (no handlers can be set there) only SIGINT does."""
+    caught = _Caught()
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        caught.signal = signum
+        raise KeyboardInterrupt
+
+    previous = {signum: signal.signal(signum, interrupt) for signum in INTERRUPT_SIGNALS}
+    try:
+        yield caught
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _is_interrupt(error: BaseException | None) -> bool:
+    """Whether ``error`` is a KeyboardInterrupt or was raised while handling one (numba turns
+    a KeyboardInterrupt that lands inside a compiled kernel into a SystemError)."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False
+
+
+def _replace_folder(partial: Path, out_dir: Path) -> None:
+    """Moves the finished run ``partial`` to ``out_dir``; an old run there is removed only
+    once the new one is in its place."""
+    if not out_dir.exists():
+        os.replace(partial, out_dir)
+        return
+    old = partial.with_name(f".{out_dir.name}.old-{uuid.uuid4().hex[:8]}")
+    os.replace(out_dir, old)
+    os.replace(partial, out_dir)
+    shutil.rmtree(old)
+
+
+def _duration(seconds: float) -> str:
+    """A time left as people say it: '40 s', '3 min 20 s', '2 h 5 min'."""
+    seconds = round(seconds)
+    if seconds < 90:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60} s"
+    return f"{seconds // 3600} h {seconds % 3600 // 60} min"
 
 
 def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, episodes: int,
@@ -169,8 +405,3 @@ def headline_table(experiment: Experiment, metrics: dict[str, float]) -> str:
     lines += [f"{k.ljust(width_key)}  {v.rjust(width_value)}  {ref}" for k, v, ref in rows]
     return "\n".join(lines)
 
-
-def _plain(value):
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    raise TypeError(type(value).__name__)
