@@ -230,6 +230,19 @@ def test_resume_runs_only_the_missing_episodes_of_the_same_configuration(tmp_pat
     assert "3 of 3 episode(s) finished, seed 4" in (out / "report.md").read_text()
 
 
+def test_resume_runs_again_the_episode_whose_line_was_cut_short(tmp_path, monkeypatch, capsys):
+    fake_episodes(monkeypatch)
+    out = tmp_path / "run"
+    assert main(["eval", "tabletop", "--episodes", "3", "--out", str(out), "--no-record"]) == 0
+    episodes = out / "episodes.jsonl"
+    episodes.write_text(episodes.read_text()[:-40])
+    capsys.readouterr()
+    resumed = fake_episodes(monkeypatch)
+    assert main(["eval", "tabletop", "--episodes", "3", "--out", str(out), "--no-record", "--resume"]) == 0
+    assert "last line is cut short; its episode runs again" in capsys.readouterr().err and len(resumed) == 1
+    assert [json.loads(line)["episode"] for line in episodes.read_text().splitlines()] == [0, 1, 2]
+
+
 def test_demo_replaces_its_own_earlier_run(tmp_path, monkeypatch, capsys):
     calls = fake_episodes(monkeypatch)
     for _ in range(2):

@@ -184,7 +184,7 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
     config = experiment.resolve_config(config)
     header = json.loads(json_text({"scenario": experiment.name, "episodes": episodes, "seed": seed,
                                    **to_dict(config)}))
-    kept = _resumable_episodes(out_dir, header) if mode == "resume" else []
+    kept = _resumable_episodes(out_dir, header, log) if mode == "resume" else []
     partial = out_dir.absolute().parent / f".{out_dir.name}.partial-{uuid.uuid4().hex[:8]}"
     partial.mkdir(parents=True)
     try:
@@ -273,9 +273,10 @@ def rebuild_results(experiment: Experiment, run_dir: Path, log: Callable[[str], 
     return RunResult(write_results(experiment, run_dir, results, seed, planned), len(results), run_dir)
 
 
-def _resumable_episodes(out_dir: Path, header: dict) -> list[dict]:
+def _resumable_episodes(out_dir: Path, header: dict, log: Callable[[str], None]) -> list[dict]:
     """The finished episodes (indices below ``header['episodes']``) of the run in ``out_dir``,
-    whose configuration must be ``header``'s but for the episode count; none without a run."""
+    whose configuration must be ``header``'s but for the episode count; none without a run.
+    A last line cut short (an episode being written when the run was killed) is run again."""
     config_path = out_dir / "config.json"
     if not config_path.is_file():
         return []
@@ -285,7 +286,10 @@ def _resumable_episodes(out_dir: Path, header: dict) -> list[dict]:
     if differ:
         raise InputError("--resume", f"the run in '{out_dir}' has another configuration "
                                      f"({', '.join(differ[:5])}{' ...' if len(differ) > 5 else ''})")
-    episodes, _ = read_episodes(out_dir / "episodes.jsonl") if (out_dir / "episodes.jsonl").exists() else ([], False)
+    path = out_dir / "episodes.jsonl"
+    episodes, truncated = read_episodes(path) if path.exists() else ([], False)
+    if truncated:
+        log(f"manipercept: warning: {path}: last line is cut short; its episode runs again")
     return [episode for episode in episodes if episode["episode"] < header["episodes"]]
 
 
@@ -343,7 +347,7 @@ def _interrupts() -> Iterator[_Caught]:
         yield caught
     finally:
         for signum, handler in previous.items():
-            signal.signal(signum, handler)
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)  # None: set outside Python
 
 
 def _is_interrupt(error: BaseException | None) -> bool:
