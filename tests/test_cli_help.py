@@ -35,7 +35,7 @@ SUBCOMMANDS = dict(subcommands(build_parser()))
 def test_every_command_is_walked():
     assert {" ".join(path) for path in SUBCOMMANDS} == {
         "info", "centroids", "calibrate", "calibrate stereo", "stereo", "stereo disparity", "stereo locate",
-        "bin-scan", "demo", "eval", "bench"}
+        "bin-scan", "demo", "eval", "bench", "report"}
 
 
 @pytest.mark.parametrize("path", list(SUBCOMMANDS), ids=" ".join)
