@@ -11,7 +11,7 @@ from typing import Any, Protocol, TypeVar
 
 from manipercept.core.config import to_dict
 from manipercept.core.files import atomic_write_json
-from manipercept.eval.report import Report, format_number
+from manipercept.eval.report import Headline, Report, format_number
 from manipercept.viz.recording import Recorder
 
 T = TypeVar("T")
@@ -41,8 +41,8 @@ class Experiment(Protocol):
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]: ...
 
-    def headline(self, metrics: dict[str, float]) -> list[tuple[str, str]]:
-        """(metric key, reference text such as the paper's figure) rows of the printed table."""
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
+        """(metric key, target or None, reference text such as the paper's figure) rows of the printed table."""
         ...
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None: ...
@@ -159,14 +159,20 @@ def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, e
 
 
 def headline_table(experiment: Experiment, metrics: dict[str, float]) -> str:
-    """The table printed at the end of eval and demo."""
-    rows = [(key, format_number(metrics.get(key, float("nan"))), reference)
-            for key, reference in experiment.headline(metrics)]
-    width_key = max(len(r[0]) for r in rows)
-    width_value = max(len(r[1]) for r in rows)
-    lines = [f"{'metric'.ljust(width_key)}  {'value'.rjust(width_value)}  reference",
-             f"{'-' * width_key}  {'-' * width_value}  ---------"]
-    lines += [f"{k.ljust(width_key)}  {v.rjust(width_value)}  {ref}" for k, v, ref in rows]
+    """The table printed at the end of eval and demo: each headline figure, its target and
+    whether it meets it ("ok", "MISS"; "—" where the row has no target or the run did not
+    measure the figure, a NaN value misses), and the reference text."""
+    rows = []
+    for key, target, reference in experiment.headline(metrics):
+        value = metrics.get(key)
+        check = "—" if target is None or value is None else "ok" if target.met(value) else "MISS"
+        rows.append((key, format_number(float("nan") if value is None else value),
+                     "" if target is None else str(target), check, reference))
+    headers = ("metric", "value", "target", "check", "reference")
+    widths = [max(len(text) for text in column) for column in zip(headers, *rows)]
+    lines = ["  ".join(cell.rjust(width) if column == 1 else cell.ljust(width)
+                       for column, (cell, width) in enumerate(zip(line, widths))).rstrip()
+             for line in (headers, tuple("-" * width for width in widths), *rows)]
     return "\n".join(lines)
 
 

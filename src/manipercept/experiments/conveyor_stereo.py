@@ -22,7 +22,7 @@ from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.core.stats import summary
 from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.metrics import per_axis_error, rmse
-from manipercept.eval.report import Report
+from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.pipelines.conveyor_stereo import ConveyorStereoPipeline, ConveyorStereoPipelineConfig
 from manipercept.sim.calibration_board import BoardSpec, random_board_poses, render_board
@@ -220,20 +220,20 @@ class ConveyorStereoExperiment(Experiment):
         metrics["class_accuracy"] = float(np.mean([e["class_estimated"] == e["class_true"] for e in episodes]))
         return metrics
 
-    def headline(self, metrics):
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
         return [
-            ("position_rmse_mm", "<= 2.0 mm, 3-D  [paper: 7.94 mm]"),
-            ("position_rmse_mm_feature", "Algorithm 1 here  [paper: 7.94 mm]"),
-            ("position_rmse_mm_block_matching", "Algorithm 2 here  [paper: no plausible result]"),
-            ("estimation_rate", "= 1.0  [paper: 0.99]"),
-            ("estimate_ms_median", "<= 150 ms at 2048x2048, one thread  [paper: 6174 ms]"),
-            ("calibration_reprojection_px", "<= 0.1 px  [paper: 0.0463 px]"),
-            ("baseline_error_mm", "estimated vs true baseline  [paper: 63.5032 +- 0.009 mm]"),
-            ("pick_success_rate", ">= 0.99  [paper: 100/100]"),
-            ("cycle_time_s_mean", "<= 15 s simulated  [paper: 221 s]"),
-            ("class_accuracy", "bins chosen by colour"),
-            ("episodes", ""),
+            ("position_rmse_mm", Target("<=", 2.0, "mm"), "3-D  [paper: 7.94 mm]"),
+            ("position_rmse_mm_feature", None, "Algorithm 1 here  [paper: 7.94 mm]"),
+            ("position_rmse_mm_block_matching", None, "Algorithm 2 here  [paper: no plausible result]"),
+            ("estimation_rate", Target(">=", 1.0), "every cube  [paper: 0.99]"),
+            ("estimate_ms_median", Target("<=", 150, "ms"), "at 2048x2048, one thread  [paper: 6174 ms]"),
+            ("calibration_reprojection_px", Target("<=", 0.1, "px"), "[paper: 0.0463 px]"),
+            ("baseline_error_mm", None, "estimated vs true baseline  [paper: 63.5032 +- 0.009 mm]"),
+            ("pick_success_rate", Target(">=", 0.99), "[paper: 100/100]"),
+            ("cycle_time_s_mean", Target("<=", 15, "s"), "simulated  [paper: 221 s]"),
+            ("class_accuracy", None, "bins chosen by colour"),
+            ("episodes", None, ""),
         ]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:

@@ -26,7 +26,7 @@ from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import angle_between, make_T
 from manipercept.eval.matching import match_poses
-from manipercept.eval.report import Report
+from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.manipulation.approachability import BinGeometry
 from manipercept.manipulation.disturbance import DisturbanceConfig, DisturbanceMonitor
@@ -290,22 +290,22 @@ class PelletBinExperiment(Experiment):
             "scans": len(scans),
         }
 
-    def headline(self, metrics):
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
         return [
-            ("visible_localized_fraction", ">= 0.90 within 2 mm and 5 deg  [paper: 0.70]"),
-            ("position_error_mm_median", "matched pellets, center"),
-            ("axis_error_deg_median", "matched pellets"),
-            ("false_positive_rate", "estimates matching no pellet"),
-            ("scan_segmentation_ms_median", "every scan, one thread (later scans see few pellets)"),
-            ("scan_segmentation_ms_full_heap",
-             "<= 300 ms, first scan of a bin, one thread  [paper: 300 ms per pellet]"),
-            ("pick_success_rate", ">= 0.97 over >= 1000 picks  [paper: 0.93 over 1200]"),
-            ("picks_attempted", ""),
-            ("picks_per_scan_mean", ">= 5"),
-            ("bin_cleared_fraction", ">= 0.98"),
-            ("calibration_projection_error_mm", "<= 1.2 mm  [paper: 1.2 mm]"),
-            ("scans", ""),
+            ("visible_localized_fraction", Target(">=", 0.90), "within 2 mm and 5 deg  [paper: 0.70]"),
+            ("position_error_mm_median", None, "matched pellets, center"),
+            ("axis_error_deg_median", None, "matched pellets"),
+            ("false_positive_rate", None, "estimates matching no pellet"),
+            ("scan_segmentation_ms_median", None, "every scan, one thread (later scans see few pellets)"),
+            ("scan_segmentation_ms_full_heap", Target("<=", 300, "ms"),
+             "first scan of a bin, one thread  [paper: 300 ms per pellet]"),
+            ("pick_success_rate", Target(">=", 0.97), "over >= 1000 picks  [paper: 0.93 over 1200]"),
+            ("picks_attempted", None, ""),
+            ("picks_per_scan_mean", Target(">=", 5), ""),
+            ("bin_cleared_fraction", Target(">=", 0.98), ""),
+            ("calibration_projection_error_mm", Target("<=", 1.2, "mm"), "[paper: 1.2 mm]"),
+            ("scans", None, ""),
         ]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:

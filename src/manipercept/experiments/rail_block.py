@@ -20,7 +20,7 @@ from manipercept.core.se3 import angle_between, invert
 from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.core.stats import summary
 from manipercept.detect.oracle import OracleConfig, OracleDetector
-from manipercept.eval.report import Report
+from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment
 from manipercept.pipelines.rail_block import RailBlockPipeline, RailBlockPipelineConfig, RailBlockResult
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
@@ -164,20 +164,21 @@ class RailBlockExperiment(Experiment):
                                                     / np.median(_times(episodes, "1_class")))
         return metrics
 
-    def headline(self, metrics):
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
-        return [("block_centroid_error_3d_mm_mean", "<= 10 mm  [paper: about 45-65 mm]"),
-                ("block_centroid_error_3d_mm_worst_view", "<= 10 mm in every view"),
-                ("motion_direction_error_rad_median", "<= 1e-3 rad  [paper: 1.23e-4 at best, straight view]"),
-                ("motion_direction_error_rad_p95", "<= 5e-3 rad"),
-                ("motion_direction_error_rad_median_moving", "while the arm moves"),
-                ("motion_model_available_fraction", "frames with a motion model"),
-                ("frame_time_ms_median", "<= 12 ms, steps 2-5, one thread  [paper: 62-87 ms]"),
-                ("frame_time_ms_p95", ""),
-                ("time_ratio_3_vs_1_classes", "<= 1.5  [paper: 1.29]"),
-                ("block_centroid_error_3d_mm_mean_paper", "the paper's method, same frames"),
-                ("motion_direction_error_rad_median_paper", "the paper's method, same frames"),
-                ("frames", "")]
+        return [("block_centroid_error_3d_mm_mean", Target("<=", 10, "mm"), "[paper: about 45-65 mm]"),
+                ("block_centroid_error_3d_mm_worst_view", Target("<=", 10, "mm"), "in every view"),
+                ("motion_direction_error_rad_median", Target("<=", 1e-3, "rad"),
+                 "[paper: 1.23e-4 at best, straight view]"),
+                ("motion_direction_error_rad_p95", Target("<=", 5e-3, "rad"), ""),
+                ("motion_direction_error_rad_median_moving", None, "while the arm moves"),
+                ("motion_model_available_fraction", None, "frames with a motion model"),
+                ("frame_time_ms_median", Target("<=", 12, "ms"), "steps 2-5, one thread  [paper: 62-87 ms]"),
+                ("frame_time_ms_p95", None, ""),
+                ("time_ratio_3_vs_1_classes", Target("<=", 1.5), "[paper: 1.29]"),
+                ("block_centroid_error_3d_mm_mean_paper", None, "the paper's method, same frames"),
+                ("motion_direction_error_rad_median_paper", None, "the paper's method, same frames"),
+                ("frames", None, "")]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
         """The scenario's sections of ``report.md``: tables beside the paper's, and plots."""

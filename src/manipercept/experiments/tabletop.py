@@ -20,7 +20,7 @@ from manipercept.detect.oracle import OracleConfig, OracleDetector, fixed_truth
 from manipercept.estimate.centroid import CENTROID_METHODS
 from manipercept.eval.matching import match_detections
 from manipercept.eval.metrics import per_axis_error
-from manipercept.eval.report import Report
+from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment
 from manipercept.pipelines.tabletop import TabletopPipeline, TabletopPipelineConfig
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
@@ -151,20 +151,20 @@ class TabletopExperiment(Experiment):
         metrics["box_only_frame_time_ms_median"] = float(np.median(box_times)) if box_times else float("nan")
         return metrics
 
-    def headline(self, metrics):
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
-        return [("centroid_error_3d_mm_mean", "mean 3-D error, primary method (camera frame)"),
-                ("centroid_error_3d_mm_max", "worst 3-D error"),
-                ("centroid_error_3d_mm_mean_mean", "point mean (surface-biased)"),
-                ("centroid_error_3d_mm_mean_obb", "minimal-OBB center (seed 000's method)"),
-                ("detection_recall", "oracle detector with misses"),
-                ("mask_recall", f"found objects estimated within {RECALL_RADIUS_M * 1e3:.0f} mm, masks"),
-                ("box_only_recall", "... boxes only (target >= 0.97)"),
-                ("box_only_centroid_error_3d_mm_median", "median 3-D error, boxes only (target <= 15)"),
-                ("false_positives_per_frame", "oracle false positives"),
-                ("frames", ""), ("estimates", ""),
-                ("frame_time_ms_median", "perception per frame, detector excluded"),
-                ("frame_time_ms_p95", "")]
+        return [("centroid_error_3d_mm_mean", None, "mean 3-D error, primary method (camera frame)"),
+                ("centroid_error_3d_mm_max", None, "worst 3-D error"),
+                ("centroid_error_3d_mm_mean_mean", None, "point mean (surface-biased)"),
+                ("centroid_error_3d_mm_mean_obb", None, "minimal-OBB center (seed 000's method)"),
+                ("detection_recall", None, "oracle detector with misses"),
+                ("mask_recall", None, f"found objects estimated within {RECALL_RADIUS_M * 1e3:.0f} mm, masks"),
+                ("box_only_recall", Target(">=", 0.97), "... boxes only"),
+                ("box_only_centroid_error_3d_mm_median", Target("<=", 15, "mm"), "median 3-D error, boxes only"),
+                ("false_positives_per_frame", None, "oracle false positives"),
+                ("frames", None, ""), ("estimates", None, ""),
+                ("frame_time_ms_median", None, "perception per frame, detector excluded"),
+                ("frame_time_ms_p95", None, "")]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
         """The scenario's sections of ``report.md``: tables beside the paper's, and plots."""
