@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from manipercept.calibrate import StereoCalibration, calibrate_stereo, find_corners
+from manipercept.core.records import OrientedBox
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.core.stats import summary
 from manipercept.detect.oracle import OracleConfig, OracleDetector
@@ -34,7 +35,7 @@ from manipercept.sim.scenarios.conveyor_stereo import (
 )
 from manipercept.sim.world import World
 from manipercept.stereo.locate import LocateConfig
-from manipercept.viz.recording import Recorder
+from manipercept.viz.recording import TRUTH_COLOR, Recorder
 
 PAPER = {"position_rmse_mm": 7.94, "estimation_rate": 0.99, "estimate_ms_median": 6174.0,
          "calibration_reprojection_px": 0.0463, "pick_success_rate": 1.0, "cycle_time_s_mean": 221.0}
@@ -166,10 +167,8 @@ class ConveyorStereoExperiment(Experiment):
             # The detection with the best score is the cube (false positives score lower).
             best = max(estimates, key=lambda e: e.detection.score) if estimates else None
             if recorder.enabled and best is not None:
-                recorder.set_time(world.time)
-                recorder.image("stereo/left_rectified", pipeline.rectifier.rectify(capture.frame.left,
-                                                                                   capture.frame.right)[0])
-                recorder.detections("stereo/left_rectified/detections", [e.detection for e in estimates])
+                _record(recorder, world, cube, calibration.T_world_left, pipeline.rectifier, capture.frame, best,
+                        estimates)
             row = {"stopped": stopped, "captures": captures, "class_true": cube.cube_class, "edge": cube.edge,
                    "truth_left": truth_left.tolist(), "rectify_ms": result.rectify_ms, "methods": {}}
             for method in config.pipeline.methods:
@@ -292,7 +291,8 @@ class ConveyorStereoExperiment(Experiment):
             if not len(estimates):
                 continue
             for axis, ax in enumerate(axes):
-                ax.scatter(truths[:, axis] * 1e3, estimates[:, axis] * 1e3, s=8, label=METHOD_NAMES[method])
+                ax.scatter(truths[:, axis] * 1e3, estimates[:, axis] * 1e3, s=8,
+                           label=f"{METHOD_NAMES[method]} (n={len(estimates)})")
                 if len(estimates) > 1:
                     slope, intercept = np.polyfit(truths[:, axis], estimates[:, axis], 1)
                     span = np.array([truths[:, axis].min(), truths[:, axis].max()])
@@ -302,6 +302,24 @@ class ConveyorStereoExperiment(Experiment):
             ax.set_ylabel(f"estimated {'XYZ'[axis]} (mm)")
         axes[0].legend(fontsize=7)
         report.figure("regression", fig, "Estimated against true position (the paper's Figure 16)")
+
+
+def _record(recorder: Recorder, world: World, cube, T_world_left: np.ndarray, rectifier, frame, best,
+            estimates) -> None:
+    """The rectified left image with its camera model as calibrated, the cube's position by
+    each method (world frame, through the calibration) and its true centroid and box."""
+    recorder.set_time(world.time)
+    T_world_rectified = T_world_left @ rectifier.T_left_rectleft
+    recorder.camera("world/left_rectified", rectifier.intrinsics, T_world_rectified)
+    recorder.image("world/left_rectified/image/rgb", rectifier.rectify(frame.left, frame.right)[0])
+    recorder.detections("world/left_rectified/image/detections", [e.detection for e in estimates])
+    found = {method: position for method, position in best.positions.items() if position is not None}
+    recorder.points("world/estimate/cube", apply(T_world_left, np.array(list(found.values())).reshape(-1, 3)),
+                    radius=0.004, labels=[METHOD_NAMES[method] for method in found])
+    T_world_cube = world.pose(cube.body_id)
+    recorder.truth_points("world/truth/cube", world.centroid_world(cube.body_id)[None], [cube.cube_class])
+    recorder.boxes("world/truth/cube_box", [OrientedBox(T_world_cube[:3, 3], np.full(3, cube.edge),
+                                                        T_world_cube[:3, :3])], [cube.cube_class], colors=TRUTH_COLOR)
 
 
 def _yaw_world(face_direction_left: np.ndarray | None, T_world_left: np.ndarray) -> float:

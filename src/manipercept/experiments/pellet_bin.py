@@ -211,6 +211,7 @@ class PelletBinExperiment(Experiment):
                 start = time.perf_counter_ns()
                 result = pipeline.process(scan, image)
                 segmentation_ms = (time.perf_counter_ns() - start) / 1e6
+                _record(recorder, world.time, len(scans), image, scan, result.pellets, truth)
                 scored = score_scan(result.pellets, truth)
                 poses_at_scan = {t.body_id: t.center for t in truth}
                 disturbance.start_scan()
@@ -328,7 +329,9 @@ class PelletBinExperiment(Experiment):
         for scan in scans:
             for stage, ms in scan["timings_ms"].items():
                 stages.setdefault(stage, []).append(ms)
-        report.timing_plot("stages", stages, "Per-scan stage times (one thread)")
+        report.timing_plot("stages", stages, "Per-scan stage times (one thread)", warmup=0,
+                           warmup_note="An untimed run of each bin's first scan loads numba's and Open3D's code "
+                                       "before it is timed.")
         report.heading("Picking (Section V-B)")
         picks = [p for e in episodes for p in e["picks"]]
         causes: dict[str, int] = {}
@@ -352,6 +355,25 @@ class PelletBinExperiment(Experiment):
              float(np.mean([p["cycle_s"] for p in picks])) if picks else "-", "-"],
             ["calibration projection error (mm)", metrics["calibration_projection_error_mm"],
              PAPER["calibration_projection_error_mm"]]])
+
+
+# A scan holds some 10^5 points; every k-th of them keeps a recording of a bin small.
+RECORDED_SCAN_POINTS = 20000
+
+
+def _record(recorder: Recorder, seconds: float, scan_index: int, photo: RGBDFrame, scan: RangeScan, pellets,
+            truth) -> None:
+    """A scan: the photo with its camera model, the scan's points (world frame, thinned to
+    about :data:`RECORDED_SCAN_POINTS`), the pellets' estimated and true centers."""
+    if not recorder.enabled:
+        return
+    recorder.set_time(seconds, frame=scan_index)
+    recorder.rgbd("world/camera", photo)
+    points = scan.points_world()
+    recorder.points("world/scan", points[::max(1, len(points) // RECORDED_SCAN_POINTS)], radius=0.0005)
+    recorder.points("world/estimate/pellets", np.array([p.center for p in pellets]), radius=0.003,
+                    labels=[f"{p.surface} {p.status}" for p in pellets])
+    recorder.truth_points("world/truth/pellets", np.array([p.center for p in truth]), ["pellet"] * len(truth))
 
 
 def _range_scan(scan, head: HeadCalibration) -> RangeScan:

@@ -269,17 +269,20 @@ def _nearest(points: list[np.ndarray], truth: np.ndarray) -> np.ndarray | None:
 
 
 def _record(recorder: Recorder, record, detections, result: RailBlockResult) -> None:
+    """The frame with its camera model, the parts and pushes estimated, and the parts' true centroids."""
     if not recorder.enabled:
         return
     recorder.set_time(record.t, frame=int(record.frame.name))
-    recorder.image("camera/rgb", record.frame.color)
-    recorder.depth("camera/depth", record.frame.depth)
-    recorder.segmentation("camera/parts", record.part_mask + 1)
-    recorder.detections("camera/rgb/detections", detections)
-    recorder.estimates("world/parts", [p.estimate for p in result.parts])
+    recorder.rgbd("world/camera", record.frame)
+    recorder.segmentation("world/camera/image/parts", record.part_mask + 1)
+    recorder.detections("world/camera/image/detections", detections)
+    recorder.estimates("world/estimate/parts", [p.estimate for p in result.parts])
     for motion in result.motions:
-        recorder.points(f"world/push/{motion.model.block_id}", np.stack([motion.push_start, motion.push_goal]),
-                        radius=0.004)
+        recorder.points(f"world/estimate/push/{motion.model.block_id}",
+                        np.stack([motion.push_start, motion.push_goal]), radius=0.004)
+    parts = list(record.centroids_world)
+    recorder.truth_points("world/truth/parts", np.array([record.centroids_world[p] for p in parts]),
+                          [record.part_labels[p] for p in parts])
 
 
 def _stationary(frame: dict, view: str | None) -> bool:

@@ -87,7 +87,7 @@ class TabletopExperiment(Experiment):
                     result = pipeline.process(frame, detections)
                 if method == config.pipeline.centroid_method:
                     counts["skipped"] += len(result.skipped)
-                    self._record(recorder, world.time + view, frame, capture, detections, result)
+                    self._record(recorder, world.time + view, frame, capture, detections, result, world, labels)
                 rows += _rows(result, matched, visible, world, T_camera_world, view, method)
             # The same detections without their masks: the boxes (and their jitter) are the same.
             boxes_only = [dataclasses.replace(detection, mask=None) for detection in detections]
@@ -102,15 +102,17 @@ class TabletopExperiment(Experiment):
                 "frames": config.scene.views, "primary_method": config.pipeline.centroid_method}
 
     @staticmethod
-    def _record(recorder: Recorder, t: float, frame, capture, detections, result) -> None:
+    def _record(recorder: Recorder, t: float, frame, capture, detections, result, world, labels) -> None:
+        """The view with its camera model; estimates in the camera frame, the true centroids in the world's."""
         if not recorder.enabled:
             return
         recorder.set_time(t, frame=int(frame.name))
-        recorder.image("camera/rgb", frame.color)
-        recorder.depth("camera/depth", frame.depth)
-        recorder.segmentation("camera/instances", capture.instance_mask + 1)
-        recorder.detections("camera/rgb/detections", detections)
-        recorder.estimates("camera_frame/estimates", result.estimates)
+        recorder.rgbd("world/camera", frame)
+        recorder.segmentation("world/camera/image/instances", capture.instance_mask + 1)
+        recorder.detections("world/camera/image/detections", detections)
+        recorder.estimates("world/camera/estimate", result.estimates)
+        recorder.truth_points("world/truth/centroids", np.array([world.centroid_world(b) for b in labels]),
+                              [labels[b] for b in labels])
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]:
         """The flat metrics of finished episodes (``metrics.json``), with the papers' definitions."""
@@ -209,7 +211,9 @@ class TabletopExperiment(Experiment):
         report.table(["method", "mean", "std", "min", "max", "median"],
                      [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))]
                       for m, v in samples.items()])
-        report.timing_plot("frame_time", samples, "Perception time per frame")
+        report.timing_plot("frame_time", samples, "Perception time per frame", warmup=1,
+                           warmup_note="That is the first episode's first frame, which also loads numba's and "
+                                       "Open3D's code; the table above keeps it.")
 
 
 def _rows(result, matched: list[int | None], visible: set[int], world, T_camera_world: np.ndarray, view: int,
