@@ -34,12 +34,12 @@ def table_rows(metrics):
 
 
 def test_headline_table_marks_a_miss_and_an_ok():
-    rows = table_rows({"error_mm": 2.5, "rate": 0.95, "empty_rate": float("nan"), "frames": 10})
+    rows = table_rows({"error_mm": 2.5, "rate": 0.95, "empty_rate": None, "frames": 10})
     assert rows["error_mm"].split()[1:5] == ["2.500", "<=", "2", "mm"]
     assert rows["error_mm"].split()[5] == "MISS"
     assert rows["error_mm"].endswith("[paper: 7.9 mm]")  # the reference text stays
     assert rows["rate"].split()[1:5] == ["0.950", ">=", "0.9", "ok"]
-    assert rows["empty_rate"].split()[4] == "MISS"  # a NaN measured nothing: it misses
+    assert rows["empty_rate"].split()[1:5] == ["—", ">=", "0.9", "MISS"]  # null (NaN) measured nothing: a miss
     assert rows["not_run"].split()[1:5] == ["—", "<=", "1.5", "—"]  # not measured in this run
     assert rows["frames"].split() == ["frames", "10", "—"]  # no target
 
@@ -49,6 +49,7 @@ def test_headline_table_flips_at_the_bound():
     assert table_rows({"error_mm": 2.0, "rate": 0.9})["rate"].split()[4] == "ok"
     assert table_rows({"error_mm": 2.0001, "rate": 0.8999})["rate"].split()[4] == "MISS"
     assert table_rows({"error_mm": float("inf"), "rate": 1.0})["error_mm"].split()[5] == "MISS"
+    assert table_rows({"error_mm": float("nan"), "rate": 1.0})["error_mm"].split()[5] == "MISS"
 
 
 def test_every_scenario_headline_gives_each_row_a_target_or_none():
@@ -134,7 +135,7 @@ def test_timing_plot_leaves_out_the_warm_up_and_says_so(tmp_path):
     ax = report.axes[0]
     assert tick_labels(ax) == ["mean\nn=3", "obb\nn=2"]
     assert ax.get_ylim()[1] < 100  # the 900 ms warm-up is not drawn
-    assert report.notes[0] == ["The first 1 sample(s) of each stage are left out (warm-up). It compiles the kernels."]
+    assert report.notes[0] == ["Left out: the first sample of each series (warm-up). It compiles the kernels."]
     report.timing_plot("no_warmup", {"scan": [5.0, 6.0]}, "Per scan", warmup=0, warmup_note="Timed after a run.")
     assert tick_labels(report.axes[1]) == ["scan\nn=2"]
     assert report.notes[1] == ["No sample is left out. Timed after a run."]

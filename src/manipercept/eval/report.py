@@ -141,8 +141,8 @@ class Report:
             warmup_note: what the dropped samples are, or why none are dropped.
         """
         kept = {stage: list(samples)[warmup:] for stage, samples in stage_samples_ms.items()}
-        dropped = (f"The first {warmup} sample(s) of each stage are left out (warm-up)." if warmup
-                   else "No sample is left out.")
+        first = "sample" if warmup == 1 else f"{warmup} samples"
+        dropped = f"Left out: the first {first} of each series (warm-up)." if warmup else "No sample is left out."
         self.box_plot(name, kept, "time [ms]", title, [f"{dropped} {warmup_note}".strip()])
 
     def figure(self, name: str, fig, title: str, notes: Sequence[str] = ()) -> None:

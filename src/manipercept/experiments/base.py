@@ -160,14 +160,13 @@ def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, e
 
 def headline_table(experiment: Experiment, metrics: dict[str, float]) -> str:
     """The table printed at the end of eval and demo: each headline figure, its target and
-    whether it meets it ("ok", "MISS"; "—" where the row has no target or the run did not
-    measure the figure, a NaN value misses), and the reference text."""
+    whether it meets it ("ok", "MISS"; "—" where the row has no target or the run has no such
+    metric), and the reference text. A NaN or None value (JSON's null) measured nothing: a miss."""
     rows = []
     for key, target, reference in experiment.headline(metrics):
-        value = metrics.get(key)
-        check = "—" if target is None or value is None else "ok" if target.met(value) else "MISS"
-        rows.append((key, format_number(float("nan") if value is None else value),
-                     "" if target is None else str(target), check, reference))
+        value = float("nan") if metrics.get(key) is None else metrics[key]
+        check = "—" if target is None or key not in metrics else "ok" if target.met(value) else "MISS"
+        rows.append((key, format_number(value), "" if target is None else str(target), check, reference))
     headers = ("metric", "value", "target", "check", "reference")
     widths = [max(len(text) for text in column) for column in zip(headers, *rows)]
     lines = ["  ".join(cell.rjust(width) if column == 1 else cell.ljust(width)

@@ -30,6 +30,9 @@ from manipercept.viz.recording import Recorder
 RECALL_RADIUS_M = 0.05
 """An estimate within this 3-D distance of its object's true centroid counts as recalled."""
 
+WARMUP_FRAMES = 1
+"""Frames of each method left out of the report's runtime table and plot: the first also compiles numba's kernels."""
+
 
 @dataclass(frozen=True)
 class TabletopConfig:
@@ -208,12 +211,14 @@ class TabletopExperiment(Experiment):
                        metrics["label_error_rate"], metrics["skipped_detections"]]])
         report.heading("Runtime per frame (ms, detector excluded)")
         samples = {m: [ms for e in episodes for ms in e["frame_ms"][m]] for m in CENTROID_METHODS}
-        report.table(["method", "mean", "std", "min", "max", "median"],
-                     [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))]
-                      for m, v in samples.items()])
-        report.timing_plot("frame_time", samples, "Perception time per frame", warmup=1,
+        report.table(["method", "frames", "mean", "std", "min", "max", "median"],
+                     [[m, len(v) - WARMUP_FRAMES, *(summary(v[WARMUP_FRAMES:])[k]
+                                                    for k in ("mean", "std", "min", "max", "median"))]
+                      for m, v in samples.items() if len(v) > WARMUP_FRAMES])
+        report.timing_plot("frame_time", samples, "Perception time per frame", warmup=WARMUP_FRAMES,
                            warmup_note="That is the first episode's first frame, which also loads numba's and "
-                                       "Open3D's code; the table above keeps it.")
+                                       "Open3D's code (seconds); the table leaves it out too, `metrics.json`'s "
+                                       "frame times keep it.")
 
 
 def _rows(result, matched: list[int | None], visible: set[int], world, T_camera_world: np.ndarray, view: int,
