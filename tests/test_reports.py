@@ -128,6 +128,21 @@ def test_identical_series_are_drawn_once_under_both_names(tmp_path):
     assert tick_labels(report.axes[1]) == ["a = b\nn=2"]
 
 
+def test_series_without_values_are_left_out_and_named(tmp_path):
+    report = CapturingReport(tmp_path)
+    t = np.arange(3.0)
+    report.time_plot("direction", {"default": (t, [1.0, 2.0, 3.0]), "paper": (t, [np.nan] * 3)}, "rad", "Direction")
+    assert legend_labels(report.axes[0]) == ["default (n=3)"]
+    assert report.notes[0] == ["No values: 'paper'."]
+    report.box_plot("views", {"straight": [1.0, np.inf, np.nan, 2.0], "neg_iso": []}, "mm", "Per view")
+    assert tick_labels(report.axes[1]) == ["straight\nn=2"]
+    assert report.notes[1] == ["No values: 'neg_iso'."]
+    report.time_plot("nothing", {"paper": (t, [np.nan] * 3)}, "rad", "Nothing")
+    report.write()
+    assert "*Nothing: no data.*" in (tmp_path / "report.md").read_text()
+    assert not (tmp_path / "plots" / "nothing.png").exists()
+
+
 def test_timing_plot_leaves_out_the_warm_up_and_says_so(tmp_path):
     report = CapturingReport(tmp_path)
     report.timing_plot("frame_time", {"mean": [900.0, 5.0, 6.0, 5.5], "obb": [800.0, 7.0, 8.0]}, "Per frame",

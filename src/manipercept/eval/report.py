@@ -93,12 +93,14 @@ class Report:
 
     def box_plot(self, name: str, groups: Mapping[str, Sequence[float]], ylabel: str, title: str,
                  notes: Sequence[str] = ()) -> None:
-        """One box per condition (view, method, class count ...), its sample count under its label.
+        """One box per condition (view, method, class count ...) of its finite values, their count under its label.
 
         Args:
             notes: sentences for the caption (what was left out, and why).
         """
-        kept = {label: np.asarray(values, dtype=float) for label, values in groups.items() if len(values)}
+        arrays = {label: np.asarray(values, dtype=float) for label, values in groups.items()}
+        kept, empty_notes = drop_empty({label: values[np.isfinite(values)] for label, values in arrays.items()},
+                                       lambda values: values)
         if not kept:
             self.text(f"*{title}: no data.*")
             return
@@ -109,14 +111,19 @@ class Report:
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
         scale_notes = fit_y_scale(ax, merged.values())
-        self.figure(name, fig, title, [*notes, *merge_notes, *scale_notes])
+        self.figure(name, fig, title, [*notes, *empty_notes, *merge_notes, *scale_notes])
 
     def time_plot(self, name: str, series: Mapping[str, tuple[Sequence[float], Sequence[float]]], ylabel: str,
                   title: str, events: Mapping[str, float] | None = None) -> None:
         """Values over time, one line per series (n = its finite values), with vertical lines at named events."""
         arrays = {label: (np.asarray(t, dtype=float), np.asarray(values, dtype=float))
                   for label, (t, values) in series.items()}
-        merged, notes = merge_identical(arrays, np.concatenate)
+        kept, notes = drop_empty(arrays, lambda item: item[1])
+        if not kept:
+            self.text(f"*{title}: no data.*")
+            return
+        merged, merge_notes = merge_identical(kept, np.concatenate)
+        notes += merge_notes
         fig, ax = plt.subplots(figsize=(7.2, 3.6))
         for label, (t, values) in merged.items():
             ax.plot(t, values, label=f"{label} (n={np.count_nonzero(np.isfinite(values))})", linewidth=1)
@@ -158,6 +165,13 @@ class Report:
 
     def write(self) -> Path:
         return atomic_write_text(self.out_dir / "report.md", "\n".join(self.parts))
+
+
+def drop_empty(series: Mapping[str, T], values_of: Callable[[T], np.ndarray]) -> tuple[dict[str, T], list[str]]:
+    """``series`` without those that have no finite value, and a caption note naming them."""
+    kept = {label: item for label, item in series.items() if np.isfinite(values_of(item)).any()}
+    empty = [repr(label) for label in series if label not in kept]
+    return kept, [f"No values: {', '.join(empty)}."] if empty else []
 
 
 def merge_identical(series: Mapping[str, T], values_of: Callable[[T], object]) -> tuple[dict[str, T], list[str]]:
