@@ -223,3 +223,37 @@ def test_a_recorder_without_a_path_records_nothing(tmp_path, monkeypatch):
     recorder.boxes("world/truth/boxes", [OrientedBox(np.zeros(3), np.ones(3), np.eye(3))], ["a"])
     recorder.close()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_rail_block_conveyor_and_pellet_bin_recordings_hold_the_camera_model_and_the_truth(tmp_path):
+    from manipercept.core.records import RangeScan
+    from manipercept.experiments import conveyor_stereo, pellet_bin, rail_block
+
+    frame = small_frame()
+    recorder = Recorder(tmp_path / "recording.rrd")
+    record = SimpleNamespace(t=0.5, frame=frame, part_mask=np.full((6, 8), -1), part_labels={0: "block", 1: "rail"},
+                             centroids_world={0: np.array([0.6, 0.0, 0.1]), 1: np.array([0.6, 0.1, 0.1])})
+    rail_block._record(recorder, record, [], SimpleNamespace(parts=[], motions=[]))
+    cube = SimpleNamespace(body_id=3, edge=0.03, cube_class="red")
+    world = SimpleNamespace(time=2.0, pose=lambda body: make_T(np.eye(3), [0.4, 0.0, 0.1]),
+                            centroid_world=lambda body: np.array([0.4, 0.0, 0.1]))
+    rectifier = SimpleNamespace(intrinsics=frame.intrinsics, T_left_rectleft=np.eye(4),
+                                rectify=lambda left, right: (left, right))
+    best = SimpleNamespace(positions={"dense": np.array([0.0, 0.0, 0.5]), "feature": None})
+    conveyor_stereo._record(recorder, world, cube, frame.T_world_camera, rectifier,
+                            SimpleNamespace(left=frame.color, right=frame.color), best, [])
+    photo = RGBDFrame(frame.color, None, frame.intrinsics, T_world_camera=frame.T_world_camera)
+    scan = RangeScan(np.random.default_rng(0).normal(size=(50, 3)), np.eye(4))
+    pellets = [SimpleNamespace(center=np.zeros(3), surface="flat", status="qualified")]
+    pellet_bin._record(recorder, 3.0, 0, photo, scan, pellets, [SimpleNamespace(center=np.ones(3))])
+    recorder.close()
+    columns = read_recording(tmp_path / "recording.rrd")
+    for camera in ("/world/camera", "/world/left_rectified"):
+        assert "Transform3D:translation" in columns[camera]
+        assert "Pinhole:image_from_camera" in columns[f"{camera}/image"]
+    for truth in ("/world/truth/parts", "/world/truth/cube", "/world/truth/pellets"):
+        assert "Points3D:positions" in columns[truth]
+    assert "Boxes3D:half_sizes" in columns["/world/truth/cube_box"]
+    for estimate in ("/world/estimate/cube", "/world/estimate/pellets"):
+        assert "Points3D:positions" in columns[estimate]
+    assert "Points3D:positions" in columns["/world/scan"]
