@@ -105,7 +105,7 @@ class Report:
             self.text(f"*{title}: no data.*")
             return
         merged, merge_notes = merge_identical(kept, lambda values: values)
-        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+        fig, ax = plt.subplots(figsize=(max(6.4, 1.1 * len(merged)), 3.6))  # room for each group's label
         ax.boxplot(list(merged.values()), tick_labels=[f"{label}\nn={len(values)}" for label, values in merged.items()])
         ax.set_ylabel(ylabel)
         ax.set_title(title)
