@@ -149,7 +149,10 @@ class Report:
         """
         kept = {stage: list(samples)[warmup:] for stage, samples in stage_samples_ms.items()}
         first = "sample" if warmup == 1 else f"{warmup} samples"
-        dropped = f"Left out: the first {first} of each series (warm-up)." if warmup else "No sample is left out."
+        took = ", ".join(f"{stage} {format_number(float(np.max(samples[:warmup])))} ms"
+                         for stage, samples in stage_samples_ms.items() if len(samples) and warmup)
+        dropped = (f"Left out: the first {first} of each series (warm-up, up to: {took})." if took
+                   else "No sample is left out.")
         self.box_plot(name, kept, "time [ms]", title, [f"{dropped} {warmup_note}".strip()])
 
     def figure(self, name: str, fig, title: str, notes: Sequence[str] = ()) -> None:

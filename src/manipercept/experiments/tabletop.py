@@ -217,8 +217,8 @@ class TabletopExperiment(Experiment):
                       for m, v in samples.items() if len(v) > WARMUP_FRAMES])
         report.timing_plot("frame_time", samples, "Perception time per frame", warmup=WARMUP_FRAMES,
                            warmup_note="That is the first episode's first frame, which also loads numba's and "
-                                       "Open3D's code (0.8 to 19 s seen); the table leaves it out too, "
-                                       "`metrics.json`'s frame times keep it.")
+                                       "Open3D's code; the table leaves it out too, `metrics.json`'s frame times "
+                                       "keep it.")
 
 
 def _rows(result, matched: list[int | None], visible: set[int], world, T_camera_world: np.ndarray, view: int,
