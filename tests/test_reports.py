@@ -150,8 +150,8 @@ def test_timing_plot_leaves_out_the_warm_up_and_says_so(tmp_path):
     ax = report.axes[0]
     assert tick_labels(ax) == ["mean\nn=3", "obb\nn=2"]
     assert ax.get_ylim()[1] < 100  # the 900 ms warm-up is not drawn
-    assert report.notes[0] == ["Left out: the first sample of each series (warm-up, up to: mean 900.0 ms, obb 800.0 ms). "
-                               "It compiles the kernels."]
+    assert report.notes[0] == ["Left out: the first sample of each series (warm-up, up to: mean 900.0 ms, "
+                               "obb 800.0 ms). It compiles the kernels."]
     report.timing_plot("no_warmup", {"scan": [5.0, 6.0]}, "Per scan", warmup=0, warmup_note="Timed after a run.")
     assert tick_labels(report.axes[1]) == ["scan\nn=2"]
     assert report.notes[1] == ["No sample is left out. Timed after a run."]
