@@ -25,7 +25,7 @@ from typing import Any, Protocol, TypeVar
 from manipercept.core.config import to_dict
 from manipercept.core.files import atomic_write_json, check_output_folder, json_text, read_json_object
 from manipercept.errors import InputError
-from manipercept.eval.report import Report, format_number
+from manipercept.eval.report import Headline, Report, format_number
 from manipercept.viz.recording import Recorder
 
 T = TypeVar("T")
@@ -59,8 +59,8 @@ class Experiment(Protocol):
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]: ...
 
-    def headline(self, metrics: dict[str, float]) -> list[tuple[str, str]]:
-        """(metric key, reference text such as the paper's figure) rows of the printed table."""
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
+        """(metric key, target or None, reference text such as the paper's figure) rows of the printed table."""
         ...
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None: ...
@@ -247,6 +247,7 @@ def write_results(experiment: Experiment, out_dir: Path, results: list[dict], se
     report = Report(out_dir, f"{experiment.name}: {experiment.summary}")
     report.text(f"{len(results)} of {planned} episode(s) finished, seed {seed}. "
                 "Configuration in `config.json`, metrics in `metrics.json` (`null`: no value).")
+    report.text("Headline figures against their targets:\n\n```\n" + headline_table(experiment, metrics) + "\n```")
     if results:
         experiment.write_report(report, results, metrics)
     report.write()
@@ -399,13 +400,18 @@ def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, e
 
 
 def headline_table(experiment: Experiment, metrics: dict[str, float]) -> str:
-    """The table printed at the end of eval and demo."""
-    rows = [(key, format_number(metrics.get(key, float("nan"))), reference)
-            for key, reference in experiment.headline(metrics)]
-    width_key = max(len(r[0]) for r in rows)
-    width_value = max(len(r[1]) for r in rows)
-    lines = [f"{'metric'.ljust(width_key)}  {'value'.rjust(width_value)}  reference",
-             f"{'-' * width_key}  {'-' * width_value}  ---------"]
-    lines += [f"{k.ljust(width_key)}  {v.rjust(width_value)}  {ref}" for k, v, ref in rows]
+    """The table printed at the end of eval and demo: each headline figure, its target and
+    whether it meets it ("ok", "MISS"; "—" where the row has no target or the run has no such
+    metric), and the reference text. A NaN or None value (JSON's null) measured nothing: a miss."""
+    rows = []
+    for key, target, reference in experiment.headline(metrics):
+        value = float("nan") if metrics.get(key) is None else metrics[key]
+        check = "—" if target is None or key not in metrics else "ok" if target.met(value) else "MISS"
+        rows.append((key, format_number(value), "" if target is None else str(target), check, reference))
+    headers = ("metric", "value", "target", "check", "reference")
+    widths = [max(len(text) for text in column) for column in zip(headers, *rows)]
+    lines = ["  ".join(cell.rjust(width) if column == 1 else cell.ljust(width)
+                       for column, (cell, width) in enumerate(zip(line, widths))).rstrip()
+             for line in (headers, tuple("-" * width for width in widths), *rows)]
     return "\n".join(lines)
 

@@ -26,7 +26,7 @@ from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import angle_between, make_T
 from manipercept.eval.matching import match_poses
-from manipercept.eval.report import Report
+from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.manipulation.approachability import BinGeometry
 from manipercept.manipulation.disturbance import DisturbanceConfig, DisturbanceMonitor
@@ -211,6 +211,7 @@ class PelletBinExperiment(Experiment):
                 start = time.perf_counter_ns()
                 result = pipeline.process(scan, image)
                 segmentation_ms = (time.perf_counter_ns() - start) / 1e6
+                _record(recorder, world.time, len(scans), image, scan, result.pellets, truth)
                 scored = score_scan(result.pellets, truth)
                 poses_at_scan = {t.body_id: t.center for t in truth}
                 disturbance.start_scan()
@@ -290,22 +291,22 @@ class PelletBinExperiment(Experiment):
             "scans": len(scans),
         }
 
-    def headline(self, metrics):
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
         return [
-            ("visible_localized_fraction", ">= 0.90 within 2 mm and 5 deg  [paper: 0.70]"),
-            ("position_error_mm_median", "matched pellets, center"),
-            ("axis_error_deg_median", "matched pellets"),
-            ("false_positive_rate", "estimates matching no pellet"),
-            ("scan_segmentation_ms_median", "every scan, one thread (later scans see few pellets)"),
-            ("scan_segmentation_ms_full_heap",
-             "<= 300 ms, first scan of a bin, one thread  [paper: 300 ms per pellet]"),
-            ("pick_success_rate", ">= 0.97 over >= 1000 picks  [paper: 0.93 over 1200]"),
-            ("picks_attempted", ""),
-            ("picks_per_scan_mean", ">= 5"),
-            ("bin_cleared_fraction", ">= 0.98"),
-            ("calibration_projection_error_mm", "<= 1.2 mm  [paper: 1.2 mm]"),
-            ("scans", ""),
+            ("visible_localized_fraction", Target(">=", 0.90), "within 2 mm and 5 deg  [paper: 0.70]"),
+            ("position_error_mm_median", None, "matched pellets, center"),
+            ("axis_error_deg_median", None, "matched pellets"),
+            ("false_positive_rate", None, "estimates matching no pellet"),
+            ("scan_segmentation_ms_median", None, "every scan, one thread (later scans see few pellets)"),
+            ("scan_segmentation_ms_full_heap", Target("<=", 300, "ms"),
+             "first scan of a bin, one thread  [paper: 300 ms per pellet]"),
+            ("pick_success_rate", Target(">=", 0.97), "over >= 1000 picks  [paper: 0.93 over 1200]"),
+            ("picks_attempted", None, ""),
+            ("picks_per_scan_mean", Target(">=", 5), ""),
+            ("bin_cleared_fraction", Target(">=", 0.98), ""),
+            ("calibration_projection_error_mm", Target("<=", 1.2, "mm"), "[paper: 1.2 mm]"),
+            ("scans", None, ""),
         ]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
@@ -328,7 +329,9 @@ class PelletBinExperiment(Experiment):
         for scan in scans:
             for stage, ms in scan["timings_ms"].items():
                 stages.setdefault(stage, []).append(ms)
-        report.timing_plot("stages", stages, "Per-scan stage times (one thread)")
+        report.timing_plot("stages", stages, "Per-scan stage times (one thread)", warmup=0,
+                           warmup_note="An untimed run of each bin's first scan loads numba's and Open3D's code "
+                                       "before it is timed.")
         report.heading("Picking (Section V-B)")
         picks = [p for e in episodes for p in e["picks"]]
         causes: dict[str, int] = {}
@@ -352,6 +355,25 @@ class PelletBinExperiment(Experiment):
              float(np.mean([p["cycle_s"] for p in picks])) if picks else "-", "-"],
             ["calibration projection error (mm)", metrics["calibration_projection_error_mm"],
              PAPER["calibration_projection_error_mm"]]])
+
+
+# A scan holds some 10^5 points; every k-th of them keeps a recording of a bin small.
+RECORDED_SCAN_POINTS = 20000
+
+
+def _record(recorder: Recorder, seconds: float, scan_index: int, photo: RGBDFrame, scan: RangeScan, pellets,
+            truth) -> None:
+    """A scan: the photo with its camera model, the scan's points (world frame, thinned to
+    about :data:`RECORDED_SCAN_POINTS`), the pellets' estimated and true centers."""
+    if not recorder.enabled:
+        return
+    recorder.set_time(seconds, frame=scan_index)
+    recorder.rgbd("world/camera", photo)
+    points = scan.points_world()
+    recorder.points("world/scan", points[::max(1, len(points) // RECORDED_SCAN_POINTS)], radius=0.0005)
+    recorder.points("world/estimate/pellets", np.array([p.center for p in pellets]), radius=0.003,
+                    labels=[f"{p.surface} {p.status}" for p in pellets])
+    recorder.truth_points("world/truth/pellets", np.array([p.center for p in truth]), ["pellet"] * len(truth))
 
 
 def _range_scan(scan, head: HeadCalibration) -> RangeScan:

@@ -20,7 +20,7 @@ from manipercept.detect.oracle import OracleConfig, OracleDetector, fixed_truth
 from manipercept.estimate.centroid import CENTROID_METHODS
 from manipercept.eval.matching import match_detections
 from manipercept.eval.metrics import per_axis_error
-from manipercept.eval.report import Report
+from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment
 from manipercept.pipelines.tabletop import TabletopPipeline, TabletopPipelineConfig
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
@@ -29,6 +29,9 @@ from manipercept.viz.recording import Recorder
 
 RECALL_RADIUS_M = 0.05
 """An estimate within this 3-D distance of its object's true centroid counts as recalled."""
+
+WARMUP_FRAMES = 1
+"""Frames of each method left out of the report's runtime table and plot: the first also compiles numba's kernels."""
 
 
 @dataclass(frozen=True)
@@ -87,7 +90,7 @@ class TabletopExperiment(Experiment):
                     result = pipeline.process(frame, detections)
                 if method == config.pipeline.centroid_method:
                     counts["skipped"] += len(result.skipped)
-                    self._record(recorder, world.time + view, frame, capture, detections, result)
+                    self._record(recorder, world.time + view, frame, capture, detections, result, world, labels)
                 rows += _rows(result, matched, visible, world, T_camera_world, view, method)
             # The same detections without their masks: the boxes (and their jitter) are the same.
             boxes_only = [dataclasses.replace(detection, mask=None) for detection in detections]
@@ -102,15 +105,17 @@ class TabletopExperiment(Experiment):
                 "frames": config.scene.views, "primary_method": config.pipeline.centroid_method}
 
     @staticmethod
-    def _record(recorder: Recorder, t: float, frame, capture, detections, result) -> None:
+    def _record(recorder: Recorder, t: float, frame, capture, detections, result, world, labels) -> None:
+        """The view with its camera model; estimates in the camera frame, the true centroids in the world's."""
         if not recorder.enabled:
             return
         recorder.set_time(t, frame=int(frame.name))
-        recorder.image("camera/rgb", frame.color)
-        recorder.depth("camera/depth", frame.depth)
-        recorder.segmentation("camera/instances", capture.instance_mask + 1)
-        recorder.detections("camera/rgb/detections", detections)
-        recorder.estimates("camera_frame/estimates", result.estimates)
+        recorder.rgbd("world/camera", frame)
+        recorder.segmentation("world/camera/image/instances", capture.instance_mask + 1)
+        recorder.detections("world/camera/image/detections", detections)
+        recorder.estimates("world/camera/estimate", result.estimates)
+        recorder.truth_points("world/truth/centroids", np.array([world.centroid_world(b) for b in labels]),
+                              [labels[b] for b in labels])
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]:
         """The flat metrics of finished episodes (``metrics.json``), with the papers' definitions."""
@@ -151,20 +156,20 @@ class TabletopExperiment(Experiment):
         metrics["box_only_frame_time_ms_median"] = float(np.median(box_times)) if box_times else float("nan")
         return metrics
 
-    def headline(self, metrics):
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
-        return [("centroid_error_3d_mm_mean", "mean 3-D error, primary method (camera frame)"),
-                ("centroid_error_3d_mm_max", "worst 3-D error"),
-                ("centroid_error_3d_mm_mean_mean", "point mean (surface-biased)"),
-                ("centroid_error_3d_mm_mean_obb", "minimal-OBB center (seed 000's method)"),
-                ("detection_recall", "oracle detector with misses"),
-                ("mask_recall", f"found objects estimated within {RECALL_RADIUS_M * 1e3:.0f} mm, masks"),
-                ("box_only_recall", "... boxes only (target >= 0.97)"),
-                ("box_only_centroid_error_3d_mm_median", "median 3-D error, boxes only (target <= 15)"),
-                ("false_positives_per_frame", "oracle false positives"),
-                ("frames", ""), ("estimates", ""),
-                ("frame_time_ms_median", "perception per frame, detector excluded"),
-                ("frame_time_ms_p95", "")]
+        return [("centroid_error_3d_mm_mean", None, "mean 3-D error, primary method (camera frame)"),
+                ("centroid_error_3d_mm_max", None, "worst 3-D error"),
+                ("centroid_error_3d_mm_mean_mean", None, "point mean (surface-biased)"),
+                ("centroid_error_3d_mm_mean_obb", None, "minimal-OBB center (seed 000's method)"),
+                ("detection_recall", None, "oracle detector with misses"),
+                ("mask_recall", None, f"found objects estimated within {RECALL_RADIUS_M * 1e3:.0f} mm, masks"),
+                ("box_only_recall", Target(">=", 0.97), "... boxes only"),
+                ("box_only_centroid_error_3d_mm_median", Target("<=", 15, "mm"), "median 3-D error, boxes only"),
+                ("false_positives_per_frame", None, "oracle false positives"),
+                ("frames", None, ""), ("estimates", None, ""),
+                ("frame_time_ms_median", None, "perception per frame, detector excluded"),
+                ("frame_time_ms_p95", None, "")]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
         """The scenario's sections of ``report.md``: tables beside the paper's, and plots."""
@@ -206,10 +211,14 @@ class TabletopExperiment(Experiment):
                        metrics["label_error_rate"], metrics["skipped_detections"]]])
         report.heading("Runtime per frame (ms, detector excluded)")
         samples = {m: [ms for e in episodes for ms in e["frame_ms"][m]] for m in CENTROID_METHODS}
-        report.table(["method", "mean", "std", "min", "max", "median"],
-                     [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))]
-                      for m, v in samples.items()])
-        report.timing_plot("frame_time", samples, "Perception time per frame")
+        report.table(["method", "frames", "mean", "std", "min", "max", "median"],
+                     [[m, len(v) - WARMUP_FRAMES, *(summary(v[WARMUP_FRAMES:])[k]
+                                                    for k in ("mean", "std", "min", "max", "median"))]
+                      for m, v in samples.items() if len(v) > WARMUP_FRAMES])
+        report.timing_plot("frame_time", samples, "Perception time per frame", warmup=WARMUP_FRAMES,
+                           warmup_note="That is the first episode's first frame, which also loads numba's and "
+                                       "Open3D's code; the table leaves it out too, `metrics.json`'s frame times "
+                                       "keep it.")
 
 
 def _rows(result, matched: list[int | None], visible: set[int], world, T_camera_world: np.ndarray, view: int,
