@@ -270,3 +270,17 @@ def test_ambiguous_topics_need_an_argument(tmp_path):
     assert sequence.describe()["camera_info_topic"] == "/right/camera_info"
     (frame,) = list(sequence)
     np.testing.assert_array_equal(frame.color, np.full((48, 64, 3), 9, np.uint8))
+    # The CLI chooses the same way; the error names the option.
+    from manipercept.cli import main
+
+    with pytest.raises(InputError, match="choose one with --color-topic"):
+        open_frames(path)
+    assert main(["info", str(path), "--color-topic", "/right/image_raw"]) == 0
+
+
+def test_topic_options_are_for_bags_only(tmp_path, capsys):
+    from manipercept.cli import main
+
+    assert main(["info", "tests/data/example_frames", "--color-topic", "/rgb"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "manipercept: error: tests/data/example_frames: is not a bag: color_topic only apply to bags"]

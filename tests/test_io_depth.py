@@ -170,7 +170,7 @@ def test_millimetres_in_a_float_npy_fail(tmp_path, capsys, kinect_mm):
     assert finding is not None and finding.severity == "error" and "millimetres" in finding.problem
 
 
-def test_depth_options_are_refused_for_bags_and_must_be_positive(tmp_path, capsys):
+def test_frame_options_are_refused_for_bags_and_must_be_positive(tmp_path, capsys):
     from manipercept.core import RGBDFrame
 
     small = CameraIntrinsics(np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]]), 64, 48)
@@ -192,14 +192,14 @@ def test_real_recordings_check_clean(capsys, name):
     assert code == 0 and err == [] and "check: all" in out
 
 
-def test_info_and_centroids_share_the_depth_options():
+def test_info_and_centroids_share_the_frame_options():
     from manipercept.cli import build_parser
-    from manipercept.commands.frame_options import depth_options
+    from manipercept.commands.frame_options import frame_options
 
     parser = build_parser()
     centroids = parser.parse_args(["centroids", "--frames", "F", "--detections", "D", "--out", "O",
                                    "--depth-encoding", "sun_bitshift", "--depth-scale", "4000"])
     info = parser.parse_args(["info", "F", "--depth-encoding", "sun_bitshift", "--depth-scale", "4000"])
-    assert depth_options(centroids) == depth_options(info) == {"depth_scale": 4000.0, "depth_encoding": "sun_bitshift"}
+    assert frame_options(centroids) == frame_options(info) == {"depth_scale": 4000.0, "depth_encoding": "sun_bitshift"}
     with pytest.raises(InputError, match="--depth-scale"):
-        depth_options(parser.parse_args(["info", "F", "--depth-scale", "0"]))
+        frame_options(parser.parse_args(["info", "F", "--depth-scale", "0"]))

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from manipercept.commands.frame_options import add_depth_options, depth_options
+from manipercept.commands.frame_options import add_frame_options, frame_options
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -30,7 +30,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                                 "(block, bearing, rod)")
     centroids.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                            help="override a pipeline config field, e.g. --set centroid_method=obb (repeatable)")
-    add_depth_options(centroids)
+    add_frame_options(centroids)
     centroids.set_defaults(command=cmd_centroids)
 
 
@@ -51,7 +51,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
             raise InputError("--labels", f"expected ROLE=LABEL with ROLE one of {', '.join(ROLES)}, got {pair!r}")
         role_of[label] = role
     check_output_file(args.out, "--out")
-    frames = open_frames(args.frames, **depth_options(args))
+    frames = open_frames(args.frames, **frame_options(args))
     detections = detections_from_json(args.detections)
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
     records, matched = [], 0

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from manipercept.commands.frame_options import add_depth_options, depth_options
+from manipercept.commands.frame_options import add_frame_options, frame_options
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -25,14 +25,14 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     info.add_argument("--check", action="store_true",
                       help="decode every frame and judge its depth; exit 2 at the first bad one, warn on stderr "
                            "when the depth looks mis-scaled")
-    add_depth_options(info)
+    add_frame_options(info)
     info.set_defaults(command=cmd_info)
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     from manipercept.io.inspect import inspect_path
 
-    inspection = inspect_path(args.path, check=args.check, **depth_options(args))
+    inspection = inspect_path(args.path, check=args.check, **frame_options(args))
     for line in inspection.lines:
         print(line)
     for warning in inspection.warnings:

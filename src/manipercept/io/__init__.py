@@ -84,6 +84,9 @@ def open_frames(
             if depth_options and open_layout is BagFrames:
                 raise InputError("--depth-scale/--depth-encoding", f"{path} is a bag: its 16UC1 (mm) and 32FC1 "
                                  "(m) depth messages carry their unit")
+            topics = sorted(key for key in options if key.endswith("_topic"))
+            if topics and open_layout is not BagFrames:
+                raise InputError(path, f"is not a bag: {', '.join(topics)} only apply to bags")
             return open_layout(path, **depth_options, **options)
     expected = "; ".join(description for description, _, _ in _LAYOUTS)
     raise InputError(path, f"unknown layout, expected {expected}")

@@ -235,7 +235,9 @@ def _choose(
         return candidates[0]
     if not candidates:
         raise InputError(path, f"no {what} topic; available: {listing}")
-    raise InputError(path, f"several {what} topics ({', '.join(candidates)}); choose one with {option}=")
+    flag = "--" + option.replace("_", "-")
+    raise InputError(path, f"several {what} topics ({', '.join(candidates)}); choose one with {flag} "
+                           f"(open_frames: {option}=)")
 
 
 @dataclass
