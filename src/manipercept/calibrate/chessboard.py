@@ -9,11 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.files import atomic_path, atomic_write_json, read_json_object
 from manipercept.errors import InputError
 
@@ -83,10 +84,10 @@ class BoardSpec:
         margin_squares: width of the white border around the squares, in squares.
     """
 
-    columns: int
-    rows: int
-    square: float
-    margin_squares: float = 1.0
+    columns: Annotated[int, Range(3, 100)]
+    rows: Annotated[int, Range(3, 100)]
+    square: Annotated[float, Range(0.001, 1.0)]
+    margin_squares: Annotated[float, Range(0.0, 10.0)] = 1.0
 
     def __post_init__(self) -> None:
         if self.columns < 3 or self.rows < 3 or self.square <= 0:

@@ -18,8 +18,11 @@ build this record from it (estimators may not import the simulator); a user sets
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+
+from manipercept.core.config import Range
 
 
 @dataclass(frozen=True)
@@ -36,11 +39,11 @@ class DepthNoiseModel:
         lateral_sigma_rad: theta in sigma_lateral(z) = theta z, radians (pixels / f).
     """
 
-    axial_sigma_base_m: float = 0.0012
-    axial_sigma_quadratic: float = 0.0019
-    axial_sigma_center_m: float = 0.4
-    quantization_step_per_m: float = 1.0 / (580.0 * 0.075 * 8)
-    lateral_sigma_rad: float = 0.8 / 580.0
+    axial_sigma_base_m: Annotated[float, Range(0.0, 0.1)] = 0.0012
+    axial_sigma_quadratic: Annotated[float, Range(0.0, 1.0)] = 0.0019
+    axial_sigma_center_m: Annotated[float, Range(0.0, 10.0)] = 0.4
+    quantization_step_per_m: Annotated[float, Range(0.0, 1.0)] = 1.0 / (580.0 * 0.075 * 8)
+    lateral_sigma_rad: Annotated[float, Range(0.0, 1.0)] = 0.8 / 580.0
 
     def axial_variance(self, depth: np.ndarray) -> np.ndarray:
         """Variance (m^2) of the error along the viewing ray at depth ``depth`` (any shape, metres)."""

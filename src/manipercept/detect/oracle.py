@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.records import Detection, RGBDFrame, StereoFrame
 
 # Returns the instance mask (H, W) int32 of body ids (-1 = none) behind a frame, and the
@@ -48,19 +50,19 @@ class OracleConfig:
         score_false: (mean, sigma) of the confidence of false positives.
     """
 
-    box_jitter_frac: float = 0.03
-    box_jitter_px: float = 1.5
-    miss_probability: float = 0.03
-    min_visible_pixels: int = 30
-    occlusion_miss_pixels: int = 400
-    thin_width_px: float = 14.0
-    thin_miss_probability: float = 0.2
-    false_positives_per_frame: float = 0.1
-    label_confusion_probability: float = 0.02
+    box_jitter_frac: Annotated[float, Range(0.0, 1.0)] = 0.03
+    box_jitter_px: Annotated[float, Range(0.0, 100.0)] = 1.5
+    miss_probability: Annotated[float, Range(0.0, 1.0)] = 0.03
+    min_visible_pixels: Annotated[int, Range(0)] = 30
+    occlusion_miss_pixels: Annotated[int, Range(0)] = 400
+    thin_width_px: Annotated[float, Range(0.0, 10000.0)] = 14.0
+    thin_miss_probability: Annotated[float, Range(0.0, 1.0)] = 0.2
+    false_positives_per_frame: Annotated[float, Range(0.0, 100.0)] = 0.1
+    label_confusion_probability: Annotated[float, Range(0.0, 1.0)] = 0.02
     masks: bool = True
-    mask_edge_px: int = 2
-    score_true: tuple[float, float] = (0.85, 0.08)
-    score_false: tuple[float, float] = (0.45, 0.12)
+    mask_edge_px: Annotated[int, Range(0, 50)] = 2
+    score_true: Annotated[tuple[float, float], Range(0.0, 1.0)] = (0.85, 0.08)
+    score_false: Annotated[tuple[float, float], Range(0.0, 1.0)] = (0.45, 0.12)
 
 
 def mask_box(mask: np.ndarray) -> np.ndarray:

@@ -12,10 +12,12 @@ fit that diverged, breaks one of these; the estimate is then skipped with the re
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.records import OrientedBox
 from manipercept.segment.detection_points import SkipReason
 
@@ -32,11 +34,11 @@ class BoxCheckConfig:
         the larger side the box allows.
     """
 
-    depth_percentiles: tuple[float, float] = (1.0, 99.0)
-    depth_margin_m: float = 0.02
-    size_margin: float = 0.25
-    size_margin_px: float = 4.0
-    depth_extent_ratio: float = 1.5
+    depth_percentiles: Annotated[tuple[float, float], Range(0.0, 100.0)] = (1.0, 99.0)
+    depth_margin_m: Annotated[float, Range(0.0, 1.0)] = 0.02
+    size_margin: Annotated[float, Range(0.0, 10.0)] = 0.25
+    size_margin_px: Annotated[float, Range(0.0, 1000.0)] = 4.0
+    depth_extent_ratio: Annotated[float, Range(0.01, 100.0)] = 1.5
 
 
 @dataclass(frozen=True)

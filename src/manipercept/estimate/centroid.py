@@ -24,7 +24,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable
-from typing import Protocol
+import typing
+from typing import Literal, Protocol
 
 import numpy as np
 
@@ -34,9 +35,11 @@ from manipercept.estimate.box_fit import upright_box
 from manipercept.estimate.cylinder import fit_cylinder
 from manipercept.estimate.obb import minimal_obb
 
-CENTROID_METHODS = ("mean", "obb")
+CentroidMethod = Literal["mean", "obb"]
 """The methods that use the points alone, for a part of any shape."""
-PART_METHODS = (*CENTROID_METHODS, "shape")
+PartMethod = Literal[CentroidMethod, "shape"]
+CENTROID_METHODS: tuple[CentroidMethod, ...] = typing.get_args(CentroidMethod)
+PART_METHODS: tuple[PartMethod, ...] = typing.get_args(PartMethod)
 SHAPES = ("box", "cylinder", "rod")
 
 

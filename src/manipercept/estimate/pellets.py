@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import numba
@@ -45,6 +45,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.se3 import apply, invert
 from manipercept.estimate.cylinder import gated_normal_equations, surface_residuals, surface_step
 from manipercept.segment.region_growing import SurfaceNormals
@@ -67,10 +68,10 @@ class PelletGeometry:
     height_max: longest pellet, metres.
     """
 
-    radius: float = 0.006
-    radius_tolerance: float = 0.0005
-    height_min: float = 0.014
-    height_max: float = 0.017
+    radius: Annotated[float, Range(0.0005, 0.1)] = 0.006
+    radius_tolerance: Annotated[float, Range(0.0, 0.01)] = 0.0005
+    height_min: Annotated[float, Range(0.001, 0.5)] = 0.014
+    height_max: Annotated[float, Range(0.001, 0.5)] = 0.017
 
     @property
     def height_mid(self) -> float:
@@ -91,12 +92,12 @@ class PelletEstimateConfig:
     fit_iterations: Gauss-Newton steps of the cylinder fit.
     """
 
-    cylindrical_curvature: float = 0.5
-    size_tolerance: float = 0.2
-    occluded_fraction: float = 0.75
-    plane_tolerance: float = 0.0006
-    occluder_height: float = 0.001
-    fit_iterations: int = 10
+    cylindrical_curvature: Annotated[float, Range(0.0, 10.0)] = 0.5
+    size_tolerance: Annotated[float, Range(0.0, 10.0)] = 0.2
+    occluded_fraction: Annotated[float, Range(0.0, 1.0)] = 0.75
+    plane_tolerance: Annotated[float, Range(0.0, 0.1)] = 0.0006
+    occluder_height: Annotated[float, Range(0.0, 0.1)] = 0.001
+    fit_iterations: Annotated[int, Range(1, 1000)] = 10
 
 
 @dataclass(frozen=True)
@@ -496,11 +497,11 @@ class ImageRefineConfig:
     edge_share: edges across a side must reach this share of the profile's strongest edge.
     """
 
-    roi_margin: float = 0.6
-    canny_high: float = 80.0
-    circle_votes: float = 0.3
-    agreement: float = 0.25
-    edge_share: float = 0.3
+    roi_margin: Annotated[float, Range(0.0, 10.0)] = 0.6
+    canny_high: Annotated[float, Range(1.0, 1000.0)] = 80.0
+    circle_votes: Annotated[float, Range(0.01, 1.0)] = 0.3
+    agreement: Annotated[float, Range(0.0, 10.0)] = 0.25
+    edge_share: Annotated[float, Range(0.0, 1.0)] = 0.3
 
 
 def refine_with_image(estimate: PelletEstimate, patch_points_world: np.ndarray, image: np.ndarray,

@@ -13,11 +13,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import cv2
 import numpy as np
 
 from manipercept.calibrate import StereoCalibration, calibrate_stereo, find_corners
+from manipercept.core.config import Range
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.core.stats import summary
 from manipercept.detect.oracle import OracleConfig, OracleDetector
@@ -62,9 +64,9 @@ class ConveyorStereoConfig:
         default_factory=lambda: ConveyorStereoPipelineConfig(palette=dict(CUBE_CLASSES),
                                                              locate=LocateConfig(depth_range_m=(0.40, 0.60))))
     board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=9, rows=7, square=0.025))
-    calibration_views: int = 24
-    calibration_seed: int = 11
-    max_captures: int = 3
+    calibration_views: Annotated[int, Range(3, 200)] = 24
+    calibration_seed: Annotated[int, Range(0)] = 11
+    max_captures: Annotated[int, Range(1, 100)] = 3
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from manipercept.calibrate import BoardSpec
 from manipercept.calibrate.hand_eye import calibrate_hand_eye
 from manipercept.calibrate.laser import calibrate_laser, projection_error_mm
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import angle_between, make_T
 from manipercept.eval.matching import match_poses
@@ -73,10 +75,10 @@ class PelletBinConfig:
     policy: PickPolicyConfig = field(default_factory=PickPolicyConfig)
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=10, rows=7, square=0.015))
-    calibration_views: int = 20
-    calibration_seed: int = 5
-    noise_frames: int = 3
-    max_scans: int = 60
+    calibration_views: Annotated[int, Range(3, 200)] = 20
+    calibration_seed: Annotated[int, Range(0)] = 5
+    noise_frames: Annotated[int, Range(1, 100)] = 3
+    max_scans: Annotated[int, Range(1, 10000)] = 60
 
 
 @dataclass(frozen=True)

@@ -13,9 +13,11 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.se3 import angle_between, invert
 from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.core.stats import summary
@@ -49,7 +51,7 @@ class RailBlockConfig:
     detector: OracleConfig = field(default_factory=OracleConfig)
     pipeline: RailBlockPipelineConfig = field(default_factory=RailBlockPipelineConfig)
     variants: bool = True
-    record_every: int = 5
+    record_every: Annotated[int, Range(1, 100000)] = 5
 
 
 @dataclass(frozen=True)

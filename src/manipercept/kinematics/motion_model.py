@@ -32,10 +32,11 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.track.centroid_tracker import Track
 
 DirectionMethod = Literal["nearest", "pairs", "paper", "rod_axis"]
@@ -73,11 +74,11 @@ class MotionModelConfig:
     block_label: str = "block"
     bearing_label: str = "bearing"
     rod_label: str = "rod"
-    max_assignment_distance: float = 0.5
-    min_observations: int = 1
-    min_hit_rate: float = 0.0
-    approach_offset: float = 0.05
-    travel: float = 0.1
+    max_assignment_distance: Annotated[float, Range(0.0, 100.0)] = 0.5
+    min_observations: Annotated[int, Range(1)] = 1
+    min_hit_rate: Annotated[float, Range(0.0, 1.0)] = 0.0
+    approach_offset: Annotated[float, Range(0.0, 1.0)] = 0.05
+    travel: Annotated[float, Range(0.0, 2.0)] = 0.1
 
 
 @dataclass(frozen=True)

@@ -21,11 +21,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import apply, invert
 
@@ -43,9 +45,9 @@ class DisturbanceConfig:
         grow_px: dilation of the disturbed pixels, so a moved pellet's soft rim is covered.
     """
 
-    blur_sigma_px: float = 2.0
-    open_px: int = 5
-    grow_px: int = 6
+    blur_sigma_px: Annotated[float, Range(0.0, 100.0)] = 2.0
+    open_px: Annotated[int, Range(0, 101)] = 5
+    grow_px: Annotated[int, Range(0, 200)] = 6
 
     def scaled(self, factor: float) -> DisturbanceConfig:
         """The same sizes on the heap for a camera ``factor`` times as many pixels across (the

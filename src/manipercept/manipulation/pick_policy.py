@@ -25,10 +25,11 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Annotated, Protocol
 
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.se3 import basis_across
 from manipercept.estimate.pellets import PelletEstimate
 from manipercept.manipulation.approachability import Approachability
@@ -52,10 +53,10 @@ class PickPolicyConfig:
     low_yield: a scan that clears fewer pellets than this is followed by a shake.
     """
 
-    max_approach_tilt_deg: float = 25.0
-    min_confidence: float = 0.8
-    failed_radius: float = 0.003
-    low_yield: int = 2
+    max_approach_tilt_deg: Annotated[float, Range(0.0, 90.0)] = 25.0
+    min_confidence: Annotated[float, Range(0.0, 1.0)] = 0.8
+    failed_radius: Annotated[float, Range(0.0, 1.0)] = 0.003
+    low_yield: Annotated[int, Range(0, 1000)] = 2
 
 
 class ScanEstimates(Protocol):

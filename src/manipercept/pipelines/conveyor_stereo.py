@@ -11,10 +11,13 @@ its top face) -> class from the cube's colour. Positions are in the ORIGINAL lef
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import typing
+from typing import Annotated, Literal
 
 import numpy as np
 
 from manipercept.calibrate import StereoCalibration
+from manipercept.core.config import Range
 from manipercept.core.records import Detection, StereoFrame
 from manipercept.core.se3 import apply
 from manipercept.core.timing import StageTimer
@@ -24,7 +27,8 @@ from manipercept.stereo.dense import to_grey
 from manipercept.stereo.locate import LocateConfig, LocateResult, locate
 from manipercept.stereo.rectify import Rectifier
 
-METHODS = ("dense", "feature", "block_matching")
+PositionMethod = Literal["dense", "feature", "block_matching"]
+METHODS: tuple[PositionMethod, ...] = typing.get_args(PositionMethod)
 ROW_MARGIN_PX = 64  # rows kept beyond a detection's (scaled) box: feature scale space, blocks
 
 
@@ -37,10 +41,10 @@ class ConveyorStereoPipelineConfig:
     palette: class -> mean RGB in [0, 1] of its cubes (the sorting classes).
     """
 
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[PositionMethod, ...] = METHODS
     locate: LocateConfig = field(default_factory=LocateConfig)
     label: str = "cube"
-    palette: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    palette: Annotated[dict[str, tuple[float, float, float]], Range(0.0, 1.0)] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

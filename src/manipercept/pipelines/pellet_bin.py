@@ -8,10 +8,12 @@ check did not qualify, one estimate per pellet, graspability, approachability, p
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.pellets import (
@@ -55,20 +57,20 @@ class PelletBinPipelineConfig:
     """
 
     bin_geometry: BinGeometry = field(default_factory=BinGeometry)
-    wall_margin: float = 0.002
-    floor_margin: float = 0.0015
-    voxel_size: float = 0.001
-    outlier_neighbours: int = 16
-    outlier_std_ratio: float = 2.0
+    wall_margin: Annotated[float, Range(0.0, 0.1)] = 0.002
+    floor_margin: Annotated[float, Range(0.0, 0.1)] = 0.0015
+    voxel_size: Annotated[float, Range(0.0001, 0.1)] = 0.001
+    outlier_neighbours: Annotated[int, Range(1, 1000)] = 16
+    outlier_std_ratio: Annotated[float, Range(0.1, 100.0)] = 2.0
     growing: RegionGrowingConfig = field(default_factory=RegionGrowingConfig)
     pellet: PelletGeometry = field(default_factory=PelletGeometry)
     estimate: PelletEstimateConfig = field(default_factory=PelletEstimateConfig)
     image: ImageRefineConfig = field(default_factory=ImageRefineConfig)
     image_refinement: bool = True
-    cup_radius: float = 0.004
-    rod_radius: float = 0.008
-    max_reroute: float = float(np.radians(15.0))
-    toward_sensor: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    cup_radius: Annotated[float, Range(0.0005, 0.1)] = 0.004
+    rod_radius: Annotated[float, Range(0.0, 0.1)] = 0.008
+    max_reroute: Annotated[float, Range(0.0, 1.5708)] = float(np.radians(15.0))
+    toward_sensor: Annotated[tuple[float, float, float], Range(-1.0, 1.0)] = (0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from manipercept.core.se3 import apply, invert
 from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.box_check import BoxCheckConfig, box_allowance, check_against_box
-from manipercept.estimate.centroid import part_estimator
+from manipercept.estimate.centroid import PartMethod, part_estimator
 from manipercept.kinematics.motion_model import (
     MotionModel,
     MotionModelConfig,
@@ -72,7 +72,7 @@ class RailBlockPipelineConfig:
     box_points: Literal["support_and_depth", "depth_edges"] = "support_and_depth"
     points: ObjectPointsConfig = field(default_factory=ObjectPointsConfig)
     box_check: BoxCheckConfig = field(default_factory=BoxCheckConfig)
-    centroid_method: str = "shape"
+    centroid_method: PartMethod = "shape"
     depth_noise: DepthNoiseModel = field(default_factory=DepthNoiseModel)
     fit_weights: Literal["uniform", "sensor_noise"] = "uniform"
     tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",),

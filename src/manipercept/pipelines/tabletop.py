@@ -6,14 +6,16 @@ The smallest system on the shared stages; it proves the chain from sensor to est
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
+from manipercept.core.config import Range
 from manipercept.core.records import Detection, ObjectEstimate, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.box_check import BoxCheckConfig, box_allowance, check_against_box
-from manipercept.estimate.centroid import part_estimator
+from manipercept.estimate.centroid import CentroidMethod, part_estimator
 from manipercept.segment.detection_points import ObjectPointsConfig, object_points_and_support
 
 
@@ -32,10 +34,10 @@ class TabletopPipelineConfig:
     box_check: how an estimate is checked against its detection's box before it is kept.
     """
 
-    centroid_method: str = "obb"
+    centroid_method: CentroidMethod = "obb"
     points: ObjectPointsConfig = field(default_factory=ObjectPointsConfig)
     upright_on_support: bool = True
-    upright_volume_ratio: float = 1.3
+    upright_volume_ratio: Annotated[float, Range(1.0, 100.0)] = 1.3
     box_check: BoxCheckConfig = field(default_factory=BoxCheckConfig)
 
 

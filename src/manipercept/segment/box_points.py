@@ -21,9 +21,12 @@ The plane fit is Open3D's ``segment_plane``: on 10k ring points, 100 hypotheses,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
+
+from manipercept.core.config import Range
 
 
 @dataclass(frozen=True)
@@ -47,17 +50,17 @@ class BoxPointsConfig:
     seed: RANSAC's random seed (a box's points are the same on every run).
     """
 
-    ring_fraction: float = 0.15
-    ring_min_px: int = 8
-    plane_distance_m: float = 0.008
-    plane_iterations: int = 100
-    plane_min_inlier_fraction: float = 0.3
-    depth_jump_rel: float = 0.03
-    center_fraction: float = 0.5
-    min_framed_fraction: float = 0.6
-    join_depth_margin_m: float = 0.02
-    min_component_px: int = 20
-    seed: int = 0
+    ring_fraction: Annotated[float, Range(0.0, 2.0)] = 0.15
+    ring_min_px: Annotated[int, Range(1, 1000)] = 8
+    plane_distance_m: Annotated[float, Range(0.0, 1.0)] = 0.008
+    plane_iterations: Annotated[int, Range(1, 100000)] = 100
+    plane_min_inlier_fraction: Annotated[float, Range(0.0, 1.0)] = 0.3
+    depth_jump_rel: Annotated[float, Range(0.0, 10.0)] = 0.03
+    center_fraction: Annotated[float, Range(0.01, 1.0)] = 0.5
+    min_framed_fraction: Annotated[float, Range(0.0, 1.0)] = 0.6
+    join_depth_margin_m: Annotated[float, Range(0.0, 1.0)] = 0.02
+    min_component_px: Annotated[int, Range(0)] = 20
+    seed: Annotated[int, Range(0)] = 0
 
 
 @dataclass(frozen=True)

@@ -62,12 +62,13 @@ sim, 0.98 (0.92) axial; :meth:`DepthEdgeConfig.paper` 0.01 (0.00) and 0.11 (0.04
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import numba
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.records import Detection
 from manipercept.segment.detection_points import SkipReason, box_pixels
 
@@ -103,18 +104,18 @@ class DepthEdgeConfig:
         min_points: fewer object points than this and the detection is skipped.
     """
 
-    normal_offset_px: int = 2
+    normal_offset_px: Annotated[int, Range(1, 50)] = 2
     normal_stencil: Literal["central", "forward"] = "central"
-    edge_step_px: int = 2
-    min_normal_dot: float = 0.5
+    edge_step_px: Annotated[int, Range(1, 50)] = 2
+    min_normal_dot: Annotated[float, Range(-1.0, 1.0)] = 0.5
     depth_jump: bool = True
-    depth_jump_rel: float = 0.02
-    surface_open_px: int = 1
-    min_patch_pixels: int = 10
-    expand_ratio: float = 0.2
-    min_inside_fraction: float = 0.9
-    reclaim_edge_px: int = 10
-    min_points: int = 20
+    depth_jump_rel: Annotated[float, Range(0.0, 10.0)] = 0.02
+    surface_open_px: Annotated[int, Range(0, 50)] = 1
+    min_patch_pixels: Annotated[int, Range(0)] = 10
+    expand_ratio: Annotated[float, Range(0.0, 10.0)] = 0.2
+    min_inside_fraction: Annotated[float, Range(0.0, 1.0)] = 0.9
+    reclaim_edge_px: Annotated[int, Range(0, 1000)] = 10
+    min_points: Annotated[int, Range(4)] = 20
 
     @classmethod
     def paper(cls) -> DepthEdgeConfig:

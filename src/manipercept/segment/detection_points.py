@@ -10,11 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Annotated
 
 import cv2
 import numba
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.records import Detection
 from manipercept.segment.box_points import BoxPointsConfig, box_object_points
 
@@ -40,9 +42,9 @@ class ObjectPointsConfig:
     min_points: fewer valid points than this and the detection is skipped.
     """
 
-    mask_erosion_px: int = 2
+    mask_erosion_px: Annotated[int, Range(0, 50)] = 2
     box: BoxPointsConfig = field(default_factory=BoxPointsConfig)
-    min_points: int = 20
+    min_points: Annotated[int, Range(4)] = 20
 
 
 def box_pixels(box: np.ndarray, height: int, width: int) -> tuple[int, int, int, int] | SkipReason:

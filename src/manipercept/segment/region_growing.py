@@ -19,10 +19,13 @@ the growth, so the two faces become two patches.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numba
 import numpy as np
 from scipy.spatial import cKDTree
+
+from manipercept.core.config import Range
 
 
 @dataclass(frozen=True)
@@ -35,11 +38,11 @@ class RegionGrowingConfig:
     min_patch_points: smaller patches are dropped.
     """
 
-    normal_neighbours: int = 16
-    max_neighbour_distance: float = 0.0018
-    max_normal_angle: float = float(np.radians(12.0))
-    max_seed_curvature: float = 0.04
-    min_patch_points: int = 25
+    normal_neighbours: Annotated[int, Range(3, 1000)] = 16
+    max_neighbour_distance: Annotated[float, Range(0.0, 1.0)] = 0.0018
+    max_normal_angle: Annotated[float, Range(0.0, 3.1416)] = float(np.radians(12.0))
+    max_seed_curvature: Annotated[float, Range(0.0, 1.0)] = 0.04
+    min_patch_points: Annotated[int, Range(1)] = 25
 
 
 @dataclass(frozen=True)

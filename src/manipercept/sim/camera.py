@@ -11,11 +11,13 @@ projects by ``CameraIntrinsics.project`` to the pixel that renders it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import pybullet as p
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import invert
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig, apply_depth_noise, apply_image_noise
@@ -41,11 +43,11 @@ class LightingConfig:
     """
 
     direction: tuple[float, float, float] = (0.4, -0.3, 1.0)
-    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    distance: float = 4.0
-    ambient: float = 0.6
-    diffuse: float = 0.35
-    specular: float = 0.05
+    color: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (1.0, 1.0, 1.0)
+    distance: Annotated[float, Range(0.01)] = 4.0
+    ambient: Annotated[float, Range(0.0, 1.0)] = 0.6
+    diffuse: Annotated[float, Range(0.0, 1.0)] = 0.35
+    specular: Annotated[float, Range(0.0, 1.0)] = 0.05
     shadows: bool = False
 
 

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import pybullet as p
 
+from manipercept.core.config import Range
 from manipercept.core.se3 import apply, invert, make_T
 from manipercept.sim.robot import Arm
 from manipercept.sim.world import T_to_pose, World, pose_to_T
@@ -47,15 +49,15 @@ class SuctionConfig:
             (the Panda's fingers).
     """
 
-    cup_radius: float = 0.01
-    cup_length: float = 0.03
-    max_tilt_rad: float = float(np.radians(20.0))
-    seal_tolerance: float = 0.002
-    contact_distance: float = 0.004
-    vacuum_force_N: float = 15.0
-    rim_rays: int = 12
-    mass: float = 0.05
-    mount_offset: tuple[float, float, float] | None = None
+    cup_radius: Annotated[float, Range(0.0005, 0.1)] = 0.01
+    cup_length: Annotated[float, Range(0.001, 1.0)] = 0.03
+    max_tilt_rad: Annotated[float, Range(0.0, 1.5708)] = float(np.radians(20.0))
+    seal_tolerance: Annotated[float, Range(0.0, 0.1)] = 0.002
+    contact_distance: Annotated[float, Range(0.0, 0.1)] = 0.004
+    vacuum_force_N: Annotated[float, Range(0.0, 10000.0)] = 15.0
+    rim_rays: Annotated[int, Range(3, 360)] = 12
+    mass: Annotated[float, Range(0.001, 100.0)] = 0.05
+    mount_offset: Annotated[tuple[float, float, float] | None, Range(-1.0, 1.0)] = None
 
 
 @dataclass(frozen=True)
@@ -289,11 +291,11 @@ class ParallelGripperConfig:
         max_motion_s: longest a close or open waits for the fingers to stop.
     """
 
-    force_N: float = 20.0
-    finger_friction: float = 1.0
-    spinning_friction: float = 0.1
-    open_width: float = 0.08
-    max_motion_s: float = 1.0
+    force_N: Annotated[float, Range(0.0, 1000.0)] = 20.0
+    finger_friction: Annotated[float, Range(0.0, 10.0)] = 1.0
+    spinning_friction: Annotated[float, Range(0.0, 10.0)] = 0.1
+    open_width: Annotated[float, Range(0.0, 0.5)] = 0.08
+    max_motion_s: Annotated[float, Range(0.01, 60.0)] = 1.0
 
 
 class ParallelGripper:

@@ -15,9 +15,11 @@ one of :class:`~manipercept.sim.rays.ExactRays`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.records import RangeScan
 from manipercept.sim.noise import standard_normal
 from manipercept.sim.rays import RayCaster, cast_rays
@@ -64,14 +66,14 @@ class LaserProfileScanner:
         visibility_tolerance_m: the receiver's first hit must lie within this of the laser spot.
     """
 
-    num_points_per_profile: int = 256
-    fov_rad: float = 0.6
-    max_range: float = 1.0
-    triangulation_baseline: float = 0.1
-    range_noise_sigma: float = 0.0002
-    min_range: float = 0.0
+    num_points_per_profile: Annotated[int, Range(1, 100000)] = 256
+    fov_rad: Annotated[float, Range(0.001, 3.1416)] = 0.6
+    max_range: Annotated[float, Range(0.001, 100.0)] = 1.0
+    triangulation_baseline: Annotated[float, Range(-1.0, 1.0)] = 0.1
+    range_noise_sigma: Annotated[float, Range(0.0, 1.0)] = 0.0002
+    min_range: Annotated[float, Range(0.0, 100.0)] = 0.0
     receiver_check: bool = True
-    visibility_tolerance_m: float = 0.001
+    visibility_tolerance_m: Annotated[float, Range(0.0, 1.0)] = 0.001
 
     def beam_directions(self) -> np.ndarray:
         """(P, 3) unit beam directions in the sensor frame, in the x-z plane."""

@@ -24,9 +24,12 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
+
+from manipercept.core.config import Range
 
 
 @dataclass(frozen=True)
@@ -70,30 +73,30 @@ class DepthNoiseConfig:
 
     enabled: bool = True
     axial: bool = True
-    axial_sigma_base_m: float = 0.0012
-    axial_sigma_quadratic: float = 0.0019
-    axial_sigma_center_m: float = 0.4
+    axial_sigma_base_m: Annotated[float, Range(0.0, 0.1)] = 0.0012
+    axial_sigma_quadratic: Annotated[float, Range(0.0, 1.0)] = 0.0019
+    axial_sigma_center_m: Annotated[float, Range(0.0, 10.0)] = 0.4
     lateral: bool = True
-    lateral_sigma_px: float = 0.8
+    lateral_sigma_px: Annotated[float, Range(0.0, 10.0)] = 0.8
     quantization: bool = True
-    baseline_m: float = 0.075
-    subpixel_steps: int = 8
+    baseline_m: Annotated[float, Range(0.001, 1.0)] = 0.075
+    subpixel_steps: Annotated[int, Range(1, 256)] = 8
     edge_dropout: bool = True
-    edge_jump_rel: float = 0.02
-    edge_width_px: int = 1
-    edge_dropout_prob: float = 0.5
+    edge_jump_rel: Annotated[float, Range(0.0, 10.0)] = 0.02
+    edge_width_px: Annotated[int, Range(1, 20)] = 1
+    edge_dropout_prob: Annotated[float, Range(0.0, 1.0)] = 0.5
     flying_pixels: bool = True
-    flying_pixel_prob: float = 0.2
+    flying_pixel_prob: Annotated[float, Range(0.0, 1.0)] = 0.2
     dark_dropout: bool = True
-    dark_intensity_threshold: float = 0.12
-    dark_dropout_max_prob: float = 0.9
+    dark_intensity_threshold: Annotated[float, Range(0.0, 1.0)] = 0.12
+    dark_dropout_max_prob: Annotated[float, Range(0.0, 1.0)] = 0.9
     grazing_dropout: bool = True
-    grazing_start_rad: float = 1.22  # 70 degrees
-    grazing_dropout_max_prob: float = 1.0
+    grazing_start_rad: Annotated[float, Range(0.0, 1.5708)] = 1.22  # 70 degrees
+    grazing_dropout_max_prob: Annotated[float, Range(0.0, 1.0)] = 1.0
     specular_dropout: bool = True
-    specular_dropout_prob: float = 0.6
-    min_depth_m: float = 0.0
-    max_depth_m: float = 100.0
+    specular_dropout_prob: Annotated[float, Range(0.0, 1.0)] = 0.6
+    min_depth_m: Annotated[float, Range(0.0, 1000.0)] = 0.0
+    max_depth_m: Annotated[float, Range(0.01, 1000.0)] = 100.0
 
 
 @dataclass(frozen=True)
@@ -109,8 +112,8 @@ class ImageNoiseConfig:
     """
 
     enabled: bool = True
-    shot_gain: float = 0.3
-    read_sigma: float = 1.5
+    shot_gain: Annotated[float, Range(0.0, 100.0)] = 0.3
+    read_sigma: Annotated[float, Range(0.0, 255.0)] = 1.5
 
 
 def axial_sigma(depth: np.ndarray, config: DepthNoiseConfig) -> np.ndarray:

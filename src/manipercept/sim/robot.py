@@ -14,12 +14,13 @@ import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import pybullet as p
 import pybullet_data
 
+from manipercept.core.config import Range
 from manipercept.core.se3 import invert, pose_error
 from manipercept.sim.world import T_to_pose, World, pose_to_T
 
@@ -124,13 +125,13 @@ class ArmConfig:
     """
 
     model: ArmModelName = "panda"
-    ik_position_tolerance_m: float = 1e-3
-    ik_orientation_tolerance_rad: float = float(np.radians(1.0))
-    ik_rounds: int = 40
-    motor_force_scale: float = 1.0
-    position_gain: float = 0.3
-    velocity_gain: float = 1.0
-    settle_s: float = 1.0
+    ik_position_tolerance_m: Annotated[float, Range(0.00001, 0.1)] = 1e-3
+    ik_orientation_tolerance_rad: Annotated[float, Range(0.00001, 3.1416)] = float(np.radians(1.0))
+    ik_rounds: Annotated[int, Range(1, 1000)] = 40
+    motor_force_scale: Annotated[float, Range(0.01, 100.0)] = 1.0
+    position_gain: Annotated[float, Range(0.0, 1.0)] = 0.3
+    velocity_gain: Annotated[float, Range(0.0, 1.0)] = 1.0
+    settle_s: Annotated[float, Range(0.0, 60.0)] = 1.0
 
 
 @dataclass(frozen=True)

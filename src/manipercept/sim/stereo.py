@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.records import StereoFrame
 from manipercept.core.se3 import invert, make_T
 from manipercept.sim.camera import (
@@ -57,16 +59,16 @@ class ProjectorConfig:
         shadow_tolerance_m: depth tolerance of that visibility test, metres.
     """
 
-    position: float = 0.5
-    fov_margin: float = 1.2
-    pattern_scale: float = 1.0
-    dot_density: float = 0.1
-    dot_sigma_px: float = 0.8
-    strength: float = 0.6
-    seed: int = 7
+    position: Annotated[float, Range(0.0, 1.0)] = 0.5
+    fov_margin: Annotated[float, Range(1.0, 10.0)] = 1.2
+    pattern_scale: Annotated[float, Range(0.01, 100.0)] = 1.0
+    dot_density: Annotated[float, Range(0.0, 1.0)] = 0.1
+    dot_sigma_px: Annotated[float, Range(0.0, 100.0)] = 0.8
+    strength: Annotated[float, Range(0.0, 1.0)] = 0.6
+    seed: Annotated[int, Range(0)] = 7
     shadows: bool = False
-    shadow_scale: float = 0.5
-    shadow_tolerance_m: float = 0.01
+    shadow_scale: Annotated[float, Range(0.01, 10.0)] = 0.5
+    shadow_tolerance_m: Annotated[float, Range(0.0, 1.0)] = 0.01
 
 
 @dataclass(frozen=True)

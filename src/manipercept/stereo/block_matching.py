@@ -9,11 +9,13 @@ and X, Y follow from Eq. 9 at the mask's centroid pixel. Rectified left camera f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.stereo.dense import RegionDisparity, crop_pair
 from manipercept.stereo.geometry import points_from_disparity
 
@@ -28,9 +30,9 @@ class BlockMatchingConfig:
         texture_threshold: minimum texture of a block (OpenCV's default).
     """
 
-    block_size: int = 11
-    uniqueness_ratio: int = 25
-    texture_threshold: int = 10
+    block_size: Annotated[int, Range(5, 255)] = 11
+    uniqueness_ratio: Annotated[int, Range(0, 100)] = 25
+    texture_threshold: Annotated[int, Range(0)] = 10
 
 
 @dataclass(frozen=True)

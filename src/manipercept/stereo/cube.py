@@ -13,11 +13,13 @@ Frames: pixels (u, v) of the rectified left image; points in the rectified left 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.stereo.dense import RegionDisparity, refine_disparity_plane
 from manipercept.stereo.geometry import points_from_disparity
 
@@ -41,15 +43,15 @@ class CubeConfig:
         seed: seeds the hypothesis draws, so results repeat.
     """
 
-    known_edge: float | None = None
-    inlier_px: float = 0.6
-    ransac_hypotheses: int = 128
-    ransac_sample: int = 4000
-    max_tilt_deg: float = 35.0
-    nearer_fraction: float = 0.15
+    known_edge: Annotated[float | None, Range(0.001, 1.0)] = None
+    inlier_px: Annotated[float, Range(0.01, 100.0)] = 0.6
+    ransac_hypotheses: Annotated[int, Range(1, 100000)] = 128
+    ransac_sample: Annotated[int, Range(3, 10000000)] = 4000
+    max_tilt_deg: Annotated[float, Range(0.0, 90.0)] = 35.0
+    nearer_fraction: Annotated[float, Range(0.0, 1.0)] = 0.15
     refine_subpixel: bool = True
-    refine_inset_px: int = 3
-    seed: int = 0
+    refine_inset_px: Annotated[int, Range(0, 100)] = 3
+    seed: Annotated[int, Range(0)] = 0
 
 
 @dataclass(frozen=True)

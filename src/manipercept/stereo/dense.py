@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import typing
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import numba
 import numpy as np
+
+from manipercept.core.config import Range
 
 _SGBM_MODES = {"sgbm": cv2.StereoSGBM_MODE_SGBM, "3way": cv2.StereoSGBM_MODE_SGBM_3WAY,
                "hh": cv2.StereoSGBM_MODE_HH, "hh4": cv2.StereoSGBM_MODE_HH4}
@@ -47,17 +49,17 @@ class SGBMConfig:
         left_right_tolerance_px: that tolerance.
     """
 
-    block_size: int = 3
+    block_size: Annotated[int, Range(1, 255)] = 3
     mode: SGBMMode = "3way"
-    p1: float = 8.0
-    p2: float = 32.0
-    uniqueness_ratio: int = 10
-    disp12_max_diff: int = 1
-    pre_filter_cap: int = 63
-    speckle_window_px: int = 100
-    speckle_range_px: int = 2
+    p1: Annotated[float, Range(0.0, 1000.0)] = 8.0
+    p2: Annotated[float, Range(0.0, 10000.0)] = 32.0
+    uniqueness_ratio: Annotated[int, Range(0, 100)] = 10
+    disp12_max_diff: Annotated[int, Range(-1, 1000)] = 1
+    pre_filter_cap: Annotated[int, Range(1, 63)] = 63
+    speckle_window_px: Annotated[int, Range(0, 100000)] = 100
+    speckle_range_px: Annotated[int, Range(0, 1000)] = 2
     left_right_check: bool = True
-    left_right_tolerance_px: float = 1.0
+    left_right_tolerance_px: Annotated[float, Range(0.0, 100.0)] = 1.0
 
     def __post_init__(self) -> None:
         if self.block_size < 1 or self.block_size % 2 == 0:
@@ -164,13 +166,13 @@ class DenseConfig:
 
     sgbm: SGBMConfig = field(default_factory=lambda: SGBMConfig(left_right_check=False, speckle_window_px=0))
     fill: DenseFill = "wls"
-    wls_lambda: float = 2000.0
-    wls_sigma_color: float = 1.5
-    wls_iterations: int = 2
-    smoothing_scale: int = 2
-    confidence_radius_px: int = 2
-    confidence_spread_px: float = 1.0
-    keep_confidence: float = 0.9
+    wls_lambda: Annotated[float, Range(0.0, 1000000.0)] = 2000.0
+    wls_sigma_color: Annotated[float, Range(0.01, 100.0)] = 1.5
+    wls_iterations: Annotated[int, Range(1, 100)] = 2
+    smoothing_scale: Annotated[int, Range(1, 16)] = 2
+    confidence_radius_px: Annotated[int, Range(0, 50)] = 2
+    confidence_spread_px: Annotated[float, Range(0.01, 100.0)] = 1.0
+    keep_confidence: Annotated[float, Range(0.0, 1.0)] = 0.9
 
     def __post_init__(self) -> None:
         if self.fill not in typing.get_args(DenseFill):

@@ -13,11 +13,13 @@ Coordinates are the rectified left camera's (OpenCV axes, metres); x_right = x_l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.stereo.geometry import points_from_disparity
 
 
@@ -37,13 +39,13 @@ class FeatureConfig:
             patterns near the window's edge see real pixels.
     """
 
-    box_scale: float = 1.2
-    freak_max_ratio: float = 0.7
-    kaze_max_ratio: float = 0.6
-    max_row_difference_px: float = 1.0
-    kaze_threshold: float = 0.001
-    brisk_threshold: int = 30
-    context_px: int = 32
+    box_scale: Annotated[float, Range(0.1, 10.0)] = 1.2
+    freak_max_ratio: Annotated[float, Range(0.0, 1.0)] = 0.7
+    kaze_max_ratio: Annotated[float, Range(0.0, 1.0)] = 0.6
+    max_row_difference_px: Annotated[float, Range(0.0, 100.0)] = 1.0
+    kaze_threshold: Annotated[float, Range(0.0, 1.0)] = 0.001
+    brisk_threshold: Annotated[int, Range(0, 255)] = 30
+    context_px: Annotated[int, Range(0, 1000)] = 32
 
 
 @dataclass(frozen=True)

@@ -17,11 +17,12 @@ from __future__ import annotations
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.records import Detection
 from manipercept.core.timing import StageTimer
 from manipercept.stereo.block_matching import (
@@ -61,10 +62,10 @@ class LocateConfig:
         cube: the top face and the centroid (``cube.known_edge`` for known workpieces).
     """
 
-    depth_range_m: tuple[float, float] = (0.38, 0.75)
+    depth_range_m: Annotated[tuple[float, float], Range(0.01, 100.0)] = (0.38, 0.75)
     dense_prior: DensePrior = "geometry"
-    prior_margin_px: float = 4.0
-    dense_box_margin_px: int = 4
+    prior_margin_px: Annotated[float, Range(0.0, 1000.0)] = 4.0
+    dense_box_margin_px: Annotated[int, Range(0, 1000)] = 4
     features: FeatureConfig = field(default_factory=FeatureConfig)
     block_matching: BlockMatchingConfig = field(default_factory=BlockMatchingConfig)
     sgbm: SGBMConfig = field(default_factory=SGBMConfig)

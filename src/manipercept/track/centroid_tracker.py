@@ -33,11 +33,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from manipercept.core.config import Range
 from manipercept.core.records import ObjectEstimate
 
 # Cost given to gated-out pairs: far above any real distance sum, so the assignment first
@@ -117,28 +118,28 @@ class TrackerConfig:
         extent_history: most recent OBB extents kept per track for that percentile.
     """
 
-    max_box_side: float = 0.3
+    max_box_side: Annotated[float, Range(0.0, 100.0)] = 0.3
     box_check_exempt_labels: tuple[str, ...] = ()
-    gate_block: float = 5.0
-    gate_bearing: float = 0.3
-    gate_rod: float = 0.5
-    gate_default: float = 0.5
+    gate_block: Annotated[float, Range(0.0, 100.0)] = 5.0
+    gate_bearing: Annotated[float, Range(0.0, 100.0)] = 0.3
+    gate_rod: Annotated[float, Range(0.0, 100.0)] = 0.5
+    gate_default: Annotated[float, Range(0.0, 100.0)] = 0.5
     label_gates: tuple[str, ...] = ()
     association: Literal["assignment", "greedy"] = "assignment"
-    window: int = 10
-    initial_covariance: float = 1000.0
-    measurement_sigma: float = 0.25
-    process_variance: float = 1.0
+    window: Annotated[int, Range(1, 10000)] = 10
+    initial_covariance: Annotated[float, Range(0.000001, 1e9)] = 1000.0
+    measurement_sigma: Annotated[float, Range(0.000001, 100.0)] = 0.25
+    process_variance: Annotated[float, Range(0.0, 1e6)] = 1.0
     process_noise: Literal["scaled", "fixed"] = "scaled"
-    process_noise_dt: float = 0.1
+    process_noise_dt: Annotated[float, Range(0.000001, 100.0)] = 0.1
     kalman_measurement: Literal["instantaneous", "average"] = "instantaneous"
     output: Literal["kalman", "average"] = "kalman"
-    coast_velocity_half_life: float = 0.5
-    max_unseen_time: float = math.inf
+    coast_velocity_half_life: Annotated[float, Range(0.001, math.inf)] = 0.5
+    max_unseen_time: Annotated[float, Range(0.0, math.inf)] = math.inf
     undirected_extras: tuple[str, ...] = ("axis",)
-    axis_gate_rad: float = math.inf
-    extent_percentile: float = 90.0
-    extent_history: int = 100
+    axis_gate_rad: Annotated[float, Range(0.0, math.inf)] = math.inf
+    extent_percentile: Annotated[float, Range(0.0, 100.0)] = 90.0
+    extent_history: Annotated[int, Range(1, 100000)] = 100
 
     def gates(self) -> dict[str, float]:
         """Association threshold per label (metres); labels not named use ``gate_default``."""

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.se3 import make_T
 from manipercept.sim.models.articulated import ArticulatedModel, articulated_model, table_pose
 from manipercept.sim.models.urdf import Z_TO_Y, JointSpec, LinkSpec, Part
@@ -35,17 +37,17 @@ class CabinetConfig:
 
     position: tuple[float, float, float] = (0.8, 0.0, 0.0)
     yaw_rad: float = float(np.pi)
-    size: tuple[float, float, float] = (0.40, 0.45, 0.35)
-    panel_thickness: float = 0.018
-    handle_length: float = 0.14
-    handle_radius: float = 0.008
-    handle_standoff: float = 0.03
-    front_mass: float = 1.5
+    size: Annotated[tuple[float, float, float], Range(0.01, 10.0)] = (0.40, 0.45, 0.35)
+    panel_thickness: Annotated[float, Range(0.001, 1.0)] = 0.018
+    handle_length: Annotated[float, Range(0.001, 2.0)] = 0.14
+    handle_radius: Annotated[float, Range(0.001, 0.1)] = 0.008
+    handle_standoff: Annotated[float, Range(0.0, 1.0)] = 0.03
+    front_mass: Annotated[float, Range(0.001, 1000.0)] = 1.5
     opening: float = 0.0
-    drawer_travel: float = 0.30
-    door_max_angle: float = float(np.radians(110.0))
-    hinge_side: str = "left"
-    friction: float = 2.0
+    drawer_travel: Annotated[float, Range(0.0, 2.0)] = 0.30
+    door_max_angle: Annotated[float, Range(0.0, 3.1416)] = float(np.radians(110.0))
+    hinge_side: Literal["left", "right"] = "left"
+    friction: Annotated[float, Range(0.0, 1000.0)] = 2.0
 
 
 _CARCASS = (0.85, 0.85, 0.8, 1.0)

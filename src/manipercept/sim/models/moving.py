@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation, Slerp
 
+from manipercept.core.config import Range
 from manipercept.core.se3 import apply, make_T, rotation_from_axis_angle
 from manipercept.sim.models.articulated import table_pose
 from manipercept.sim.world import T_to_pose, World, pose_to_T
@@ -156,11 +158,11 @@ class TurntableConfig:
     """
 
     position: tuple[float, float, float] = (0.6, 0.0, 0.05)
-    radius: float = 0.15
-    thickness: float = 0.02
+    radius: Annotated[float, Range(0.01, 10.0)] = 0.15
+    thickness: Annotated[float, Range(0.001, 1.0)] = 0.02
     angular_speed: float = 0.5
-    mass: float = 50.0
-    rgba: tuple[float, float, float, float] = (0.3, 0.3, 0.35, 1.0)
+    mass: Annotated[float, Range(0.001, 100000.0)] = 50.0
+    rgba: Annotated[tuple[float, float, float, float], Range(0.0, 1.0)] = (0.3, 0.3, 0.35, 1.0)
 
 
 def turntable(world: World, config: TurntableConfig | None = None) -> KinematicBody:
@@ -189,13 +191,13 @@ class ConveyorConfig:
 
     position: tuple[float, float, float] = (0.5, 0.0, 0.1)
     yaw_rad: float = 0.0
-    length: float = 1.5
-    width: float = 0.3
-    thickness: float = 0.05
+    length: Annotated[float, Range(0.01, 100.0)] = 1.5
+    width: Annotated[float, Range(0.01, 10.0)] = 0.3
+    thickness: Annotated[float, Range(0.001, 1.0)] = 0.05
     speed: float = 0.1
-    friction: float = 1.0
-    mass: float = 100.0
-    rgba: tuple[float, float, float, float] = (0.15, 0.15, 0.15, 1.0)
+    friction: Annotated[float, Range(0.0, 10.0)] = 1.0
+    mass: Annotated[float, Range(0.001, 100000.0)] = 100.0
+    rgba: Annotated[tuple[float, float, float, float], Range(0.0, 1.0)] = (0.15, 0.15, 0.15, 1.0)
 
 
 class _BeltPath:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.se3 import make_T
 from manipercept.sim.models.articulated import ArticulatedModel, articulated_model, table_pose
 from manipercept.sim.models.urdf import Z_TO_X, JointSpec, LinkSpec, Part
@@ -36,21 +38,21 @@ class RailBlockConfig:
 
     position: tuple[float, float, float] = (0.6, 0.0, 0.0)
     rail_yaw_rad: float = 0.0
-    rod_length: float = 0.40
-    rod_spacing: float = 0.10
-    rod_radius: float = 0.006
-    rod_height: float = 0.05
-    support_thickness: float = 0.02
-    block_size: tuple[float, float, float] = (0.08, 0.14, 0.04)
-    bearing_radius: float = 0.014
-    bearing_length: float = 0.06
-    block_mass: float = 0.5
+    rod_length: Annotated[float, Range(0.01, 10.0)] = 0.40
+    rod_spacing: Annotated[float, Range(0.001, 10.0)] = 0.10
+    rod_radius: Annotated[float, Range(0.0005, 1.0)] = 0.006
+    rod_height: Annotated[float, Range(0.0, 1.0)] = 0.05
+    support_thickness: Annotated[float, Range(0.001, 1.0)] = 0.02
+    block_size: Annotated[tuple[float, float, float], Range(0.001, 10.0)] = (0.08, 0.14, 0.04)
+    bearing_radius: Annotated[float, Range(0.0005, 1.0)] = 0.014
+    bearing_length: Annotated[float, Range(0.001, 10.0)] = 0.06
+    block_mass: Annotated[float, Range(0.001, 1000.0)] = 0.5
     block_position: float = 0.05
-    friction: float = 2.0
-    block_rgba: tuple[float, float, float, float] = (0.8, 0.55, 0.3, 1.0)
-    bearing_rgba: tuple[float, float, float, float] = (0.25, 0.25, 0.3, 1.0)
-    rod_rgba: tuple[float, float, float, float] = (0.75, 0.75, 0.78, 1.0)
-    support_rgba: tuple[float, float, float, float] = (0.25, 0.25, 0.3, 1.0)
+    friction: Annotated[float, Range(0.0, 10000.0)] = 2.0
+    block_rgba: Annotated[tuple[float, float, float, float], Range(0.0, 1.0)] = (0.8, 0.55, 0.3, 1.0)
+    bearing_rgba: Annotated[tuple[float, float, float, float], Range(0.0, 1.0)] = (0.25, 0.25, 0.3, 1.0)
+    rod_rgba: Annotated[tuple[float, float, float, float], Range(0.0, 1.0)] = (0.75, 0.75, 0.78, 1.0)
+    support_rgba: Annotated[tuple[float, float, float, float], Range(0.0, 1.0)] = (0.25, 0.25, 0.3, 1.0)
 
 
 def rail_block_travel(config: RailBlockConfig) -> float:

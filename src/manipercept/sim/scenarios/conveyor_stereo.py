@@ -15,11 +15,13 @@ reads these numbers.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 import pybullet as p
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.se3 import make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig
 from manipercept.sim.grippers import ParallelGripper, ParallelGripperConfig
@@ -55,13 +57,13 @@ class RigConfig:
         image_noise: shot and read noise of both imagers.
     """
 
-    image_size: int = 2048
-    focal_px_2048: float = 2472.0
-    baseline: float = 0.0635
-    right_focal_ratio: float = 1.0015
-    principal_offset_px: tuple[float, float] = (3.0, -2.0)
-    misalignment_deg: float = 0.3
-    camera_height: float = 0.5
+    image_size: Annotated[int, Range(64, 8192)] = 2048
+    focal_px_2048: Annotated[float, Range(100.0, 100000.0)] = 2472.0
+    baseline: Annotated[float, Range(0.001, 10.0)] = 0.0635
+    right_focal_ratio: Annotated[float, Range(0.5, 2.0)] = 1.0015
+    principal_offset_px: Annotated[tuple[float, float], Range(-500.0, 500.0)] = (3.0, -2.0)
+    misalignment_deg: Annotated[float, Range(-10.0, 10.0)] = 0.3
+    camera_height: Annotated[float, Range(0.05, 10.0)] = 0.5
     image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
 
     def intrinsics(self) -> tuple[CameraIntrinsics, CameraIntrinsics]:
@@ -105,18 +107,18 @@ class ConveyorStereoSceneConfig:
     rig: RigConfig = field(default_factory=RigConfig)
     belt_x: float = 0.40
     belt_z: float = 0.08
-    belt_speed: float = 0.15
-    spawn_distance: float = 0.30
-    lateral_range: float = 0.04
-    cube_edges: tuple[float, float] = (0.03, 0.05)
-    cube_mass: float = 0.06
-    sensor_height: float = 0.012
+    belt_speed: Annotated[float, Range(0.0, 10.0)] = 0.15
+    spawn_distance: Annotated[float, Range(0.0, 10.0)] = 0.30
+    lateral_range: Annotated[float, Range(0.0, 1.0)] = 0.04
+    cube_edges: Annotated[tuple[float, float], Range(0.005, 0.5)] = (0.03, 0.05)
+    cube_mass: Annotated[float, Range(0.001, 100.0)] = 0.06
+    sensor_height: Annotated[float, Range(0.0, 1.0)] = 0.012
     bins: dict[str, tuple[float, float]] = field(default_factory=lambda: {
         "red": (0.08, 0.34), "green": (-0.16, 0.28), "blue": (0.08, -0.34)})
-    bin_size: float = 0.16
-    bin_wall_height: float = 0.07
-    light_elevation_deg: tuple[float, float] = (50.0, 85.0)
-    ambient: tuple[float, float] = (0.45, 0.65)
+    bin_size: Annotated[float, Range(0.01, 1.0)] = 0.16
+    bin_wall_height: Annotated[float, Range(0.001, 1.0)] = 0.07
+    light_elevation_deg: Annotated[tuple[float, float], Range(0.0, 90.0)] = (50.0, 85.0)
+    ambient: Annotated[tuple[float, float], Range(0.0, 1.0)] = (0.45, 0.65)
     home_position: tuple[float, float, float] = (0.12, -0.2, 0.32)
     arm: ArmConfig = field(default_factory=lambda: ArmConfig(model="xarm6_jaws"))
     gripper: ParallelGripperConfig = field(default_factory=lambda: ParallelGripperConfig(force_N=20.0))

@@ -32,12 +32,14 @@ anything that touches a sleeping pellet wakes it.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.se3 import apply, invert, make_T
 from manipercept.sim.camera import LightingConfig, RGBDCamera
 from manipercept.sim.grippers import SuctionConfig, SuctionGripper, SuctionResult
@@ -127,59 +129,59 @@ class PelletBinSceneConfig:
     release_height: the pellet's lowest point above the tray floor when released.
     """
 
-    num_pellets: int = 125
-    pellet_radius: float = 0.006
-    pellet_radius_spread: float = 0.0005
-    pellet_height: tuple[float, float] = (0.014, 0.017)
-    pellet_density: float = 1200.0
-    pellet_friction: float = 1.0
-    pellet_rolling_friction: float = 0.002
-    solver_iterations: int = 100
+    num_pellets: Annotated[int, Range(1, 2000)] = 125
+    pellet_radius: Annotated[float, Range(0.001, 0.1)] = 0.006
+    pellet_radius_spread: Annotated[float, Range(0.0, 0.01)] = 0.0005
+    pellet_height: Annotated[tuple[float, float], Range(0.001, 0.5)] = (0.014, 0.017)
+    pellet_density: Annotated[float, Range(1.0, 100000.0)] = 1200.0
+    pellet_friction: Annotated[float, Range(0.0, 10.0)] = 1.0
+    pellet_rolling_friction: Annotated[float, Range(0.0, 10.0)] = 0.002
+    solver_iterations: Annotated[int, Range(1, 10000)] = 100
     bin_center_xy: tuple[float, float] = (0.6, 0.0)
-    bin_inner_size: tuple[float, float] = (0.22, 0.18)
-    bin_wall_height: float = 0.10
-    bin_wall_thickness: float = 0.008
-    bin_floor_thickness: float = 0.01
-    drop_radius: float = 0.03
-    drop_center_jitter: float = 0.02
-    drop_gap: float = 0.02
-    pellets_per_layer: int = 25
-    camera_width: int = 2448
-    camera_height: int = 2048
-    camera_focal_px_2448: float = 2800.0
-    photo_height: float = 0.40
-    light_elevation_deg: tuple[float, float] = (40.0, 85.0)
-    light_level: tuple[float, float] = (0.7, 1.0)
-    ambient: tuple[float, float] = (0.3, 0.5)
-    specular: tuple[float, float] = (0.3, 0.6)
+    bin_inner_size: Annotated[tuple[float, float], Range(0.01, 2.0)] = (0.22, 0.18)
+    bin_wall_height: Annotated[float, Range(0.005, 1.0)] = 0.10
+    bin_wall_thickness: Annotated[float, Range(0.001, 0.1)] = 0.008
+    bin_floor_thickness: Annotated[float, Range(0.001, 0.1)] = 0.01
+    drop_radius: Annotated[float, Range(0.0, 1.0)] = 0.03
+    drop_center_jitter: Annotated[float, Range(0.0, 1.0)] = 0.02
+    drop_gap: Annotated[float, Range(0.0, 1.0)] = 0.02
+    pellets_per_layer: Annotated[int, Range(1, 10000)] = 25
+    camera_width: Annotated[int, Range(16, 8192)] = 2448
+    camera_height: Annotated[int, Range(16, 8192)] = 2048
+    camera_focal_px_2448: Annotated[float, Range(10.0, 100000.0)] = 2800.0
+    photo_height: Annotated[float, Range(0.05, 5.0)] = 0.40
+    light_elevation_deg: Annotated[tuple[float, float], Range(0.0, 90.0)] = (40.0, 85.0)
+    light_level: Annotated[tuple[float, float], Range(0.0, 1.0)] = (0.7, 1.0)
+    ambient: Annotated[tuple[float, float], Range(0.0, 1.0)] = (0.3, 0.5)
+    specular: Annotated[tuple[float, float], Range(0.0, 1.0)] = (0.3, 0.6)
     image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
     scanner: LaserProfileScanner = field(default_factory=lambda: LaserProfileScanner(
         num_points_per_profile=256, fov_rad=0.7, max_range=0.6, triangulation_baseline=0.1,
         range_noise_sigma=0.0001))
-    scan_profiles: int = 300
-    scan_height: float = 0.25
-    scan_margin: float = 0.02
-    scan_sweeps: int = 2
-    laser_offset: tuple[float, float, float] = (0.0, 0.08, 0.03)
-    laser_squint_deg: float = 20.0
-    laser_misalignment_deg: tuple[float, float, float] = (0.8, -0.5, 1.2)
-    camera_offset: tuple[float, float, float] = (0.0, -0.08, 0.02)
-    camera_squint_deg: float = 0.0
-    camera_misalignment_deg: tuple[float, float, float] = (-0.6, 0.9, 0.4)
+    scan_profiles: Annotated[int, Range(2, 100000)] = 300
+    scan_height: Annotated[float, Range(0.01, 2.0)] = 0.25
+    scan_margin: Annotated[float, Range(0.0, 1.0)] = 0.02
+    scan_sweeps: Annotated[int, Range(1, 2)] = 2
+    laser_offset: Annotated[tuple[float, float, float], Range(-1.0, 1.0)] = (0.0, 0.08, 0.03)
+    laser_squint_deg: Annotated[float, Range(-90.0, 90.0)] = 20.0
+    laser_misalignment_deg: Annotated[tuple[float, float, float], Range(-90.0, 90.0)] = (0.8, -0.5, 1.2)
+    camera_offset: Annotated[tuple[float, float, float], Range(-1.0, 1.0)] = (0.0, -0.08, 0.02)
+    camera_squint_deg: Annotated[float, Range(-90.0, 90.0)] = 0.0
+    camera_misalignment_deg: Annotated[tuple[float, float, float], Range(-90.0, 90.0)] = (-0.6, 0.9, 0.4)
     arm: ArmConfig = field(default_factory=lambda: ArmConfig(model="iiwa"))
     suction: SuctionConfig = field(default_factory=lambda: default_suction())
-    approach_distance: float = 0.05
-    touch_standoff: float = 0.001
-    rim_clearance: float = 0.03
-    plan_clearance: float | None = 0.005
-    approach_speed: float = 0.1
-    travel_speed: float = 0.5
-    transfer_height: float = 0.25
+    approach_distance: Annotated[float, Range(0.0, 1.0)] = 0.05
+    touch_standoff: Annotated[float, Range(0.0, 0.1)] = 0.001
+    rim_clearance: Annotated[float, Range(0.0, 1.0)] = 0.03
+    plan_clearance: Annotated[float | None, Range(0.0, 1.0)] = 0.005
+    approach_speed: Annotated[float, Range(0.001, 10.0)] = 0.1
+    travel_speed: Annotated[float, Range(0.001, 10.0)] = 0.5
+    transfer_height: Annotated[float, Range(0.0, 2.0)] = 0.25
     tray_center_xy: tuple[float, float] = (0.1, 0.45)
-    tray_slots: tuple[int, int] = (5, 8)
-    tray_pitch: tuple[float, float] = (0.03, 0.025)
-    tray_rim_height: float = 0.015
-    release_height: float = 0.005
+    tray_slots: Annotated[tuple[int, int], Range(1, 100)] = (5, 8)
+    tray_pitch: Annotated[tuple[float, float], Range(0.001, 1.0)] = (0.03, 0.025)
+    tray_rim_height: Annotated[float, Range(0.0, 1.0)] = 0.015
+    release_height: Annotated[float, Range(0.0, 1.0)] = 0.005
 
 
 def default_suction() -> SuctionConfig:

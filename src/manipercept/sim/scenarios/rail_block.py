@@ -18,11 +18,13 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 import pybullet as p
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import invert, make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
@@ -76,7 +78,7 @@ class RailBlockSceneConfig:
         many pixels in the straight view (else a nearby view is used).
     colour_jitter: each colour channel is drawn within +-this of its base value.
     block_rgb, bearing_rgb, rod_rgb, support_rgb, table_rgb: base colours (RGB in [0, 1]).
-    light_jitter: spread of the light direction per episode (0 = fixed).
+    light_jitter: Annotated[float, Range(0.0, 10.0)] = fixed).
     brightness_min / brightness_max: light intensity per episode.
     shadows: render shadows (slower).
     camera_hz: frame rate of the wrist camera.
@@ -98,69 +100,69 @@ class RailBlockSceneConfig:
         or off the rest of an episode is the same.
     """
 
-    num_assemblies: int = 1
-    neighbour_gap_max: float = 0.15
-    num_distractors: int = 0
+    num_assemblies: Annotated[int, Range(1, 2)] = 1
+    neighbour_gap_max: Annotated[float, Range(0.0, 2.0)] = 0.15
+    num_distractors: Annotated[int, Range(0, 20)] = 0
     label_distractors: bool = True
-    distance_min: float = 0.62
-    distance_max: float = 0.72
-    bearing_deg_max: float = 12.0
-    rail_yaw_deg_min: float = -180.0
-    rail_yaw_deg_max: float = 180.0
-    rod_length_min: float = 0.30
-    rod_length_max: float = 0.42
-    rod_spacing_min: float = 0.08
-    rod_spacing_max: float = 0.12
-    rod_radius_min: float = 0.004
-    rod_radius_max: float = 0.006
-    rod_height_min: float = 0.04
-    rod_height_max: float = 0.06
-    block_length_min: float = 0.06
-    block_length_max: float = 0.10
-    block_height_min: float = 0.03
-    block_height_max: float = 0.05
-    block_margin_min: float = 0.005
-    block_margin_max: float = 0.02
-    bearing_radius_min: float = 0.011
-    bearing_radius_max: float = 0.015
-    bearing_overhang_min: float = 0.012
-    bearing_overhang_max: float = 0.025
-    travel_fraction_min: float = 0.25
-    travel_fraction_max: float = 0.85
-    standoff_min: float = 0.35
-    standoff_max: float = 0.43
-    elevation_deg_min: float = 35.0
-    elevation_deg_max: float = 50.0
-    iso_azimuth_deg_min: float = 25.0
-    iso_azimuth_deg_max: float = 35.0
-    min_straight_pixels: int = 400
-    colour_jitter: float = 0.08
-    block_rgb: tuple[float, ...] = (0.80, 0.55, 0.30)
-    bearing_rgb: tuple[float, ...] = (0.30, 0.30, 0.34)
-    rod_rgb: tuple[float, ...] = (0.75, 0.75, 0.78)
-    support_rgb: tuple[float, ...] = (0.20, 0.22, 0.45)
-    table_rgb: tuple[float, ...] = (0.55, 0.52, 0.48)
+    distance_min: Annotated[float, Range(0.1, 2.0)] = 0.62
+    distance_max: Annotated[float, Range(0.1, 2.0)] = 0.72
+    bearing_deg_max: Annotated[float, Range(0.0, 180.0)] = 12.0
+    rail_yaw_deg_min: Annotated[float, Range(-360.0, 360.0)] = -180.0
+    rail_yaw_deg_max: Annotated[float, Range(-360.0, 360.0)] = 180.0
+    rod_length_min: Annotated[float, Range(0.01, 2.0)] = 0.30
+    rod_length_max: Annotated[float, Range(0.01, 2.0)] = 0.42
+    rod_spacing_min: Annotated[float, Range(0.005, 1.0)] = 0.08
+    rod_spacing_max: Annotated[float, Range(0.005, 1.0)] = 0.12
+    rod_radius_min: Annotated[float, Range(0.0005, 0.1)] = 0.004
+    rod_radius_max: Annotated[float, Range(0.0005, 0.1)] = 0.006
+    rod_height_min: Annotated[float, Range(0.0, 1.0)] = 0.04
+    rod_height_max: Annotated[float, Range(0.0, 1.0)] = 0.06
+    block_length_min: Annotated[float, Range(0.005, 1.0)] = 0.06
+    block_length_max: Annotated[float, Range(0.005, 1.0)] = 0.10
+    block_height_min: Annotated[float, Range(0.005, 1.0)] = 0.03
+    block_height_max: Annotated[float, Range(0.005, 1.0)] = 0.05
+    block_margin_min: Annotated[float, Range(0.0, 0.5)] = 0.005
+    block_margin_max: Annotated[float, Range(0.0, 0.5)] = 0.02
+    bearing_radius_min: Annotated[float, Range(0.0005, 0.1)] = 0.011
+    bearing_radius_max: Annotated[float, Range(0.0005, 0.1)] = 0.015
+    bearing_overhang_min: Annotated[float, Range(0.0, 0.5)] = 0.012
+    bearing_overhang_max: Annotated[float, Range(0.0, 0.5)] = 0.025
+    travel_fraction_min: Annotated[float, Range(0.0, 1.0)] = 0.25
+    travel_fraction_max: Annotated[float, Range(0.0, 1.0)] = 0.85
+    standoff_min: Annotated[float, Range(0.05, 5.0)] = 0.35
+    standoff_max: Annotated[float, Range(0.05, 5.0)] = 0.43
+    elevation_deg_min: Annotated[float, Range(0.0, 90.0)] = 35.0
+    elevation_deg_max: Annotated[float, Range(0.0, 90.0)] = 50.0
+    iso_azimuth_deg_min: Annotated[float, Range(-180.0, 180.0)] = 25.0
+    iso_azimuth_deg_max: Annotated[float, Range(-180.0, 180.0)] = 35.0
+    min_straight_pixels: Annotated[int, Range(0)] = 400
+    colour_jitter: Annotated[float, Range(0.0, 1.0)] = 0.08
+    block_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.80, 0.55, 0.30)
+    bearing_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.30, 0.30, 0.34)
+    rod_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.75, 0.75, 0.78)
+    support_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.20, 0.22, 0.45)
+    table_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.55, 0.52, 0.48)
     light_jitter: float = 0.4
-    brightness_min: float = 0.75
-    brightness_max: float = 1.0
+    brightness_min: Annotated[float, Range(0.0, 2.0)] = 0.75
+    brightness_max: Annotated[float, Range(0.0, 2.0)] = 1.0
     shadows: bool = False
-    camera_hz: float = 15.0
-    dwell_s: float = 4.0
-    move_s: float = 10.0
-    width: int = 640
-    height: int = 480
-    fov_y_deg: float = 45.0
-    near_m: float = 0.05
-    far_m: float = 3.0
-    camera_offset_m: float = 0.06
-    camera_forward_m: float = 0.07
-    table_height: float = 0.4
-    table_size: tuple[float, ...] = (1.5, 1.6)
-    table_center_x: float = 0.4
+    camera_hz: Annotated[float, Range(0.1, 1000.0)] = 15.0
+    dwell_s: Annotated[float, Range(0.0, 3600.0)] = 4.0
+    move_s: Annotated[float, Range(0.01, 3600.0)] = 10.0
+    width: Annotated[int, Range(16, 8192)] = 640
+    height: Annotated[int, Range(16, 8192)] = 480
+    fov_y_deg: Annotated[float, Range(10.0, 170.0)] = 45.0
+    near_m: Annotated[float, Range(0.001, 10.0)] = 0.05
+    far_m: Annotated[float, Range(0.01, 1000.0)] = 3.0
+    camera_offset_m: Annotated[float, Range(-1.0, 1.0)] = 0.06
+    camera_forward_m: Annotated[float, Range(-1.0, 1.0)] = 0.07
+    table_height: Annotated[float, Range(0.0, 2.0)] = 0.4
+    table_size: Annotated[tuple[float, float], Range(0.1, 10.0)] = (1.5, 1.6)
+    table_center_x: Annotated[float, Range(-5.0, 5.0)] = 0.4
     background_walls: bool = False
-    background_distance_min: float = 1.0
-    background_distance_max: float = 2.0
-    background_shelves: int = 2
+    background_distance_min: Annotated[float, Range(0.1, 20.0)] = 1.0
+    background_distance_max: Annotated[float, Range(0.1, 20.0)] = 2.0
+    background_shelves: Annotated[int, Range(0, 4)] = 2
 
 
 # -- records ------------------------------------------------------------------------------------

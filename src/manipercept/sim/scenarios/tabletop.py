@@ -12,12 +12,14 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import look_at, make_T
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
@@ -38,7 +40,7 @@ class TabletopSceneConfig:
     elevation_deg_min / elevation_deg_max: camera elevation above the table plane.
     views: camera poses per episode (each a frame).
     width / height / fov_y_deg: camera image size and vertical field of view.
-    light_jitter: random spread of the light direction per episode (0 = fixed).
+    light_jitter: Annotated[float, Range(0.0, 10.0)] = fixed).
     brightness_min / brightness_max: range of the light's intensity per episode.
     table_half_extents: (x, y) half extents of the table top; the default is small enough that
         objects near its edge show the floor and the background past their silhouettes
@@ -57,29 +59,29 @@ class TabletopSceneConfig:
     episode is exactly the scene before these cases (no extra draws).
     """
 
-    num_objects_min: int = 2
-    num_objects_max: int = 5
-    size_min: float = 0.04
-    size_max: float = 0.12
-    area: tuple[float, float] = (0.22, 0.16)
-    standoff_min: float = 0.6
-    standoff_max: float = 1.1
-    elevation_deg_min: float = 35.0
-    elevation_deg_max: float = 75.0
-    views: int = 4
-    width: int = 640
-    height: int = 480
-    fov_y_deg: float = 45.0
+    num_objects_min: Annotated[int, Range(1, 20)] = 2
+    num_objects_max: Annotated[int, Range(1, 20)] = 5
+    size_min: Annotated[float, Range(0.005, 1.0)] = 0.04
+    size_max: Annotated[float, Range(0.005, 1.0)] = 0.12
+    area: Annotated[tuple[float, float], Range(0.01, 2.0)] = (0.22, 0.16)
+    standoff_min: Annotated[float, Range(0.1, 5.0)] = 0.6
+    standoff_max: Annotated[float, Range(0.1, 5.0)] = 1.1
+    elevation_deg_min: Annotated[float, Range(0.0, 90.0)] = 35.0
+    elevation_deg_max: Annotated[float, Range(0.0, 90.0)] = 75.0
+    views: Annotated[int, Range(1, 64)] = 4
+    width: Annotated[int, Range(16, 8192)] = 640
+    height: Annotated[int, Range(16, 8192)] = 480
+    fov_y_deg: Annotated[float, Range(10.0, 170.0)] = 45.0
     light_jitter: float = 0.5
-    brightness_min: float = 0.7
-    brightness_max: float = 1.0
-    table_half_extents: tuple[float, float] = (0.4, 0.3)
+    brightness_min: Annotated[float, Range(0.0, 2.0)] = 0.7
+    brightness_max: Annotated[float, Range(0.0, 2.0)] = 1.0
+    table_half_extents: Annotated[tuple[float, float], Range(0.05, 5.0)] = (0.4, 0.3)
     background_walls: bool = True
-    background_distance_min: float = 1.0
-    background_distance_max: float = 2.0
-    background_shelves: int = 2
-    touching_fraction: float = 0.3
-    mesh_fraction: float = 0.25
+    background_distance_min: Annotated[float, Range(0.1, 20.0)] = 1.0
+    background_distance_max: Annotated[float, Range(0.1, 20.0)] = 2.0
+    background_shelves: Annotated[int, Range(0, 4)] = 2
+    touching_fraction: Annotated[float, Range(0.0, 1.0)] = 0.3
+    mesh_fraction: Annotated[float, Range(0.0, 1.0)] = 0.25
 
 
 SHAPES = ("box", "cylinder", "sphere")
