@@ -10,7 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from manipercept.core import CameraIntrinsics, Detection, depth_to_point_map
+from manipercept.core.config import validate
 from manipercept.core.se3 import look_at
+from manipercept.errors import InputError
 from manipercept.segment import (
     DepthEdgeConfig,
     SkipReason,
@@ -299,10 +301,10 @@ def test_config_validation_and_paper_setting():
     assert (paper.normal_offset_px, paper.normal_stencil, paper.edge_step_px) == (1, "forward", 1)
     assert not paper.depth_jump and paper.reclaim_edge_px == 0 and paper.surface_open_px == 0
     assert (paper.min_normal_dot, paper.expand_ratio, paper.min_inside_fraction) == (0.5, 0.2, 0.9)
-    with pytest.raises(ValueError):
-        DepthEdgeConfig(normal_offset_px=0)
-    with pytest.raises(ValueError):
-        DepthEdgeConfig(normal_stencil="sobel")
+    with pytest.raises(InputError, match="normal_offset_px"):
+        validate(DepthEdgeConfig(normal_offset_px=0))
+    with pytest.raises(InputError, match="normal_stencil"):
+        validate(DepthEdgeConfig(normal_stencil="sobel"))
 
 
 SMALL = _camera(160, 120)

@@ -60,12 +60,17 @@ class ConfigRule(ValueError):
         super().__init__(problem)
 
 
-def require_order(config: Any, *pairs: tuple[str, str]) -> None:
-    """Raises :class:`ConfigRule` unless ``low <= high`` for each ``(low, high)`` pair of fields."""
-    for low, high in pairs:
-        if getattr(config, low) > getattr(config, high):
-            raise ConfigRule((low, high), f"{low} ({getattr(config, low)}) must not exceed "
-                                          f"{high} ({getattr(config, high)})")
+def require_order(config: Any, *pairs: str | tuple[str, str]) -> None:
+    """Raises :class:`ConfigRule` unless each pair is ordered: a ``(low, high)`` pair of field
+    names needs ``low <= high``; a single name, a ``(min, max)`` tuple field, ``min <= max``."""
+    for pair in pairs:
+        if isinstance(pair, str):
+            low, high = getattr(config, pair)
+            if low > high:
+                raise ConfigRule((pair,), f"{pair} is (min, max): {low} must not exceed {high}")
+        elif getattr(config, pair[0]) > getattr(config, pair[1]):
+            raise ConfigRule(pair, f"{pair[0]} ({getattr(config, pair[0])}) must not exceed "
+                                   f"{pair[1]} ({getattr(config, pair[1])})")
 
 
 @dataclasses.dataclass(frozen=True)

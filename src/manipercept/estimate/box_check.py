@@ -17,7 +17,7 @@ from typing import Annotated
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import Range, require_order
 from manipercept.core.records import OrientedBox
 from manipercept.segment.detection_points import SkipReason
 
@@ -39,6 +39,9 @@ class BoxCheckConfig:
     size_margin: Annotated[float, Range(0.0, 10.0)] = 0.25
     size_margin_px: Annotated[float, Range(0.0, 1000.0)] = 4.0
     depth_extent_ratio: Annotated[float, Range(0.01, 100.0)] = 1.5
+
+    def __post_init__(self) -> None:
+        require_order(self, "depth_percentiles")
 
 
 @dataclass(frozen=True)

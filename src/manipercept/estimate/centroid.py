@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
 import typing
+from collections.abc import Callable
 from typing import Literal, Protocol
 
 import numpy as np

@@ -45,7 +45,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import Range, require_order
 from manipercept.core.se3 import apply, invert
 from manipercept.estimate.cylinder import gated_normal_equations, surface_residuals, surface_step
 from manipercept.segment.region_growing import SurfaceNormals
@@ -72,6 +72,10 @@ class PelletGeometry:
     radius_tolerance: Annotated[float, Range(0.0, 0.01)] = 0.0005
     height_min: Annotated[float, Range(0.001, 0.5)] = 0.014
     height_max: Annotated[float, Range(0.001, 0.5)] = 0.017
+
+    def __post_init__(self) -> None:
+        require_order(self, ("height_min", "height_max"))
+
 
     @property
     def height_mid(self) -> float:

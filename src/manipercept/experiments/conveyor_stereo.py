@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from manipercept.calibrate import StereoCalibration, calibrate_stereo, find_corners
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.core.stats import summary
 from manipercept.detect.oracle import OracleConfig, OracleDetector
@@ -67,6 +67,11 @@ class ConveyorStereoConfig:
     calibration_views: Annotated[int, Range(3, 200)] = 24
     calibration_seed: Annotated[int, Range(0)] = 11
     max_captures: Annotated[int, Range(1, 100)] = 3
+
+    def __post_init__(self) -> None:
+        if not set(self.pipeline.palette) <= set(self.scene.bins):
+            raise ConfigRule(("pipeline.palette", "scene.bins"), "every class of pipeline.palette needs a bin "
+                             f"in scene.bins, got {', '.join(self.pipeline.palette)} and {', '.join(self.scene.bins)}")
 
 
 @dataclass(frozen=True)

@@ -205,7 +205,8 @@ class TabletopExperiment(Experiment):
                      [[metrics["detection_recall"], metrics["false_positives_per_frame"],
                        metrics["label_error_rate"], metrics["skipped_detections"]]])
         report.heading("Runtime per frame (ms, detector excluded)")
-        samples = {m: [ms for e in episodes for ms in e["frame_ms"][m]] for m in CENTROID_METHODS}
+        samples: dict[str, list[float]] = {m: [ms for e in episodes for ms in e["frame_ms"][m]]
+                                           for m in CENTROID_METHODS}
         report.table(["method", "mean", "std", "min", "max", "median"],
                      [[m, *(summary(v)[k] for k in ("mean", "std", "min", "max", "median"))]
                       for m, v in samples.items()])

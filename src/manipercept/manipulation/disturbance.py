@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import apply, invert
 
@@ -48,6 +48,11 @@ class DisturbanceConfig:
     blur_sigma_px: Annotated[float, Range(0.0, 100.0)] = 2.0
     open_px: Annotated[int, Range(0, 101)] = 5
     grow_px: Annotated[int, Range(0, 200)] = 6
+
+    def __post_init__(self) -> None:
+        if self.open_px > 1 and self.open_px % 2 == 0:
+            raise ConfigRule(("open_px",), f"open_px must be odd (or 0: no opening), got {self.open_px}")
+
 
     def scaled(self, factor: float) -> DisturbanceConfig:
         """The same sizes on the heap for a camera ``factor`` times as many pixels across (the

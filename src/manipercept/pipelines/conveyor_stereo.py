@@ -10,8 +10,8 @@ its top face) -> class from the cube's colour. Positions are in the ORIGINAL lef
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 import typing
+from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
 import numpy as np
@@ -110,7 +110,7 @@ class ConveyorStereoPipeline:
             left_rect, right_rect = self._rectify_rows(frame, detections)
         workpieces = []
         for detection in detections:
-            results = {}
+            results: dict[str, LocateResult] = {}
             for method in self.config.methods:
                 with self.timer.stage(method):
                     results[method] = locate(left_rect, right_rect, self.rectifier.intrinsics,

@@ -13,7 +13,7 @@ from typing import Annotated
 import cv2
 import numpy as np
 
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.pellets import (
@@ -71,6 +71,10 @@ class PelletBinPipelineConfig:
     rod_radius: Annotated[float, Range(0.0, 0.1)] = 0.008
     max_reroute: Annotated[float, Range(0.0, 1.5708)] = float(np.radians(15.0))
     toward_sensor: Annotated[tuple[float, float, float], Range(-1.0, 1.0)] = (0.0, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if abs(float(np.linalg.norm(self.toward_sensor)) - 1.0) > 1e-6:
+            raise ConfigRule(("toward_sensor",), f"toward_sensor must be a unit vector, got {self.toward_sensor}")
 
 
 @dataclass(frozen=True)

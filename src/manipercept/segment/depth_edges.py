@@ -123,16 +123,6 @@ class DepthEdgeConfig:
         return cls(normal_offset_px=1, normal_stencil="forward", edge_step_px=1, depth_jump=False,
                    surface_open_px=0, min_patch_pixels=1, reclaim_edge_px=0)
 
-    def __post_init__(self) -> None:
-        for name in ("normal_offset_px", "edge_step_px"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("surface_open_px", "reclaim_edge_px", "expand_ratio"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.normal_stencil not in ("central", "forward"):
-            raise ValueError(f"normal_stencil must be 'central' or 'forward', got {self.normal_stencil!r}")
-
 
 @dataclass(frozen=True)
 class SurfaceMaps:

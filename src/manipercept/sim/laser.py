@@ -19,7 +19,7 @@ from typing import Annotated
 
 import numpy as np
 
-from manipercept.core.config import Range
+from manipercept.core.config import Range, require_order
 from manipercept.core.records import RangeScan
 from manipercept.sim.noise import standard_normal
 from manipercept.sim.rays import RayCaster, cast_rays
@@ -74,6 +74,10 @@ class LaserProfileScanner:
     min_range: Annotated[float, Range(0.0, 100.0)] = 0.0
     receiver_check: bool = True
     visibility_tolerance_m: Annotated[float, Range(0.0, 1.0)] = 0.001
+
+    def __post_init__(self) -> None:
+        require_order(self, ("min_range", "max_range"))
+
 
     def beam_directions(self) -> np.ndarray:
         """(P, 3) unit beam directions in the sensor frame, in the x-z plane."""

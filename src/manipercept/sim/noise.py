@@ -29,7 +29,7 @@ from typing import Annotated
 import cv2
 import numpy as np
 
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range, require_order
 
 
 @dataclass(frozen=True)
@@ -97,6 +97,12 @@ class DepthNoiseConfig:
     specular_dropout_prob: Annotated[float, Range(0.0, 1.0)] = 0.6
     min_depth_m: Annotated[float, Range(0.0, 1000.0)] = 0.0
     max_depth_m: Annotated[float, Range(0.01, 1000.0)] = 100.0
+
+    def __post_init__(self) -> None:
+        require_order(self, ("min_depth_m", "max_depth_m"))
+        if self.edge_dropout_prob + self.flying_pixel_prob > 1:
+            raise ConfigRule(("edge_dropout_prob", "flying_pixel_prob"), "edge_dropout_prob + flying_pixel_prob "
+                             f"({self.edge_dropout_prob} + {self.flying_pixel_prob}) must be at most 1")
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range
 from manipercept.stereo.dense import RegionDisparity, crop_pair
 from manipercept.stereo.geometry import points_from_disparity
 
@@ -33,6 +33,10 @@ class BlockMatchingConfig:
     block_size: Annotated[int, Range(5, 255)] = 11
     uniqueness_ratio: Annotated[int, Range(0, 100)] = 25
     texture_threshold: Annotated[int, Range(0)] = 10
+
+    def __post_init__(self) -> None:
+        if self.block_size % 2 == 0:
+            raise ConfigRule(("block_size",), f"block_size must be odd, got {self.block_size}")
 
 
 @dataclass(frozen=True)

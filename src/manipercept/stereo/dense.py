@@ -8,7 +8,6 @@ enough to run per object on 2048 x 2048 frames.
 
 from __future__ import annotations
 
-import typing
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
@@ -16,7 +15,7 @@ import cv2
 import numba
 import numpy as np
 
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range
 
 _SGBM_MODES = {"sgbm": cv2.StereoSGBM_MODE_SGBM, "3way": cv2.StereoSGBM_MODE_SGBM_3WAY,
                "hh": cv2.StereoSGBM_MODE_HH, "hh4": cv2.StereoSGBM_MODE_HH4}
@@ -62,10 +61,8 @@ class SGBMConfig:
     left_right_tolerance_px: Annotated[float, Range(0.0, 100.0)] = 1.0
 
     def __post_init__(self) -> None:
-        if self.block_size < 1 or self.block_size % 2 == 0:
-            raise ValueError(f"block_size must be odd and positive, got {self.block_size}")
-        if self.mode not in _SGBM_MODES:
-            raise ValueError(f"unknown SGBM mode {self.mode!r}; choose one of {', '.join(_SGBM_MODES)}")
+        if self.block_size % 2 == 0:
+            raise ConfigRule(("block_size",), f"block_size must be odd, got {self.block_size}")
 
 
 @dataclass(frozen=True)
@@ -175,13 +172,9 @@ class DenseConfig:
     keep_confidence: Annotated[float, Range(0.0, 1.0)] = 0.9
 
     def __post_init__(self) -> None:
-        if self.fill not in typing.get_args(DenseFill):
-            raise ValueError(f"fill must be one of {typing.get_args(DenseFill)}, got {self.fill!r}")
         if self.sgbm.left_right_check:
-            raise ValueError("the full-frame matcher uses SGBM's own left-right check (disp12_max_diff); "
-                             "set sgbm.left_right_check=False")
-        if self.smoothing_scale < 1:
-            raise ValueError(f"smoothing_scale must be at least 1, got {self.smoothing_scale}")
+            raise ConfigRule(("sgbm.left_right_check",), "the full-frame matcher uses SGBM's own left-right check "
+                             "(disp12_max_diff); set sgbm.left_right_check=False")
 
 
 def dense_disparity(left: np.ndarray, right: np.ndarray, max_disparity: int,

@@ -14,7 +14,6 @@ Positions are in the rectified left camera frame (OpenCV axes, metres).
 
 from __future__ import annotations
 
-import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
@@ -22,7 +21,7 @@ from typing import Annotated, Literal
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range
 from manipercept.core.records import Detection
 from manipercept.core.timing import StageTimer
 from manipercept.stereo.block_matching import (
@@ -72,11 +71,9 @@ class LocateConfig:
     cube: CubeConfig = field(default_factory=CubeConfig)
 
     def __post_init__(self) -> None:
-        if self.dense_prior not in typing.get_args(DensePrior):
-            raise ValueError(f"dense_prior must be one of {typing.get_args(DensePrior)}, got {self.dense_prior!r}")
         near, far = self.depth_range_m
-        if not 0 < near < far:
-            raise ValueError(f"depth_range_m must be 0 < near < far, got {self.depth_range_m}")
+        if not near < far:
+            raise ConfigRule(("depth_range_m",), f"depth_range_m is (near, far): {near} must be below {far}")
 
 
 @dataclass(frozen=True)

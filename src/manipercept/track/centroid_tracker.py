@@ -38,7 +38,7 @@ from typing import Annotated, Literal
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range
 from manipercept.core.records import ObjectEstimate
 
 # Cost given to gated-out pairs: far above any real distance sum, so the assignment first
@@ -141,6 +141,10 @@ class TrackerConfig:
     extent_percentile: Annotated[float, Range(0.0, 100.0)] = 90.0
     extent_history: Annotated[int, Range(1, 100000)] = 100
 
+    def __post_init__(self) -> None:
+        self.gates()
+
+
     def gates(self) -> dict[str, float]:
         """Association threshold per label (metres); labels not named use ``gate_default``."""
         gates = {"block": self.gate_block, "bearing": self.gate_bearing, "rod": self.gate_rod}
@@ -150,8 +154,8 @@ class TrackerConfig:
                 metres = float(value)
             except ValueError:
                 label = ""
-            if not label:
-                raise ValueError(f"label_gates item {item!r}: expected 'label:metres'")
+            if not label or not 0 <= metres < math.inf:
+                raise ConfigRule(("label_gates",), f"item {item!r}: expected 'label:metres', metres finite and >= 0")
             gates[label] = metres
         return gates
 

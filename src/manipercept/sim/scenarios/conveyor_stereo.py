@@ -21,7 +21,7 @@ import numpy as np
 import pybullet as p
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range, require_order
 from manipercept.core.se3 import make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig
 from manipercept.sim.grippers import ParallelGripper, ParallelGripperConfig
@@ -122,6 +122,15 @@ class ConveyorStereoSceneConfig:
     home_position: tuple[float, float, float] = (0.12, -0.2, 0.32)
     arm: ArmConfig = field(default_factory=lambda: ArmConfig(model="xarm6_jaws"))
     gripper: ParallelGripperConfig = field(default_factory=lambda: ParallelGripperConfig(force_N=20.0))
+
+    def __post_init__(self) -> None:
+        require_order(self, "cube_edges", "light_elevation_deg", "ambient")
+        if self.sensor_height >= self.cube_edges[0]:
+            raise ConfigRule(("sensor_height", "cube_edges"), f"sensor_height ({self.sensor_height}) must lie "
+                             f"below the smallest cube's top (cube_edges {self.cube_edges})")
+        if set(self.bins) != set(CUBE_CLASSES):
+            raise ConfigRule(("bins",), f"bins must name one bin per cube class ({', '.join(CUBE_CLASSES)}), "
+                             f"got {', '.join(self.bins) or 'none'}")
 
 
 @dataclass(frozen=True)

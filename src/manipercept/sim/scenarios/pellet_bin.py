@@ -39,7 +39,7 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import Range, require_order
 from manipercept.core.se3 import apply, invert, make_T
 from manipercept.sim.camera import LightingConfig, RGBDCamera
 from manipercept.sim.grippers import SuctionConfig, SuctionGripper, SuctionResult
@@ -182,6 +182,10 @@ class PelletBinSceneConfig:
     tray_pitch: Annotated[tuple[float, float], Range(0.001, 1.0)] = (0.03, 0.025)
     tray_rim_height: Annotated[float, Range(0.0, 1.0)] = 0.015
     release_height: Annotated[float, Range(0.0, 1.0)] = 0.005
+
+    def __post_init__(self) -> None:
+        require_order(self, ("pellet_radius_spread", "pellet_radius"), "pellet_height", "light_elevation_deg",
+                      "light_level", "ambient", "specular")
 
 
 def default_suction() -> SuctionConfig:

@@ -24,7 +24,7 @@ import numpy as np
 import pybullet as p
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import Range, require_order
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import invert, make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
@@ -163,6 +163,12 @@ class RailBlockSceneConfig:
     background_distance_min: Annotated[float, Range(0.1, 20.0)] = 1.0
     background_distance_max: Annotated[float, Range(0.1, 20.0)] = 2.0
     background_shelves: Annotated[int, Range(0, 4)] = 2
+
+    def __post_init__(self) -> None:
+        require_order(self, *((f"{name}_min", f"{name}_max") for name in (
+            "distance", "rail_yaw_deg", "rod_length", "rod_spacing", "rod_radius", "rod_height", "block_length",
+            "block_height", "block_margin", "bearing_radius", "bearing_overhang", "travel_fraction", "standoff",
+            "elevation_deg", "iso_azimuth_deg", "brightness", "background_distance")), ("near_m", "far_m"))
 
 
 # -- records ------------------------------------------------------------------------------------

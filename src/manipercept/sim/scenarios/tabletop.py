@@ -19,7 +19,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range, require_order
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import look_at, make_T
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
@@ -82,6 +82,14 @@ class TabletopSceneConfig:
     background_shelves: Annotated[int, Range(0, 4)] = 2
     touching_fraction: Annotated[float, Range(0.0, 1.0)] = 0.3
     mesh_fraction: Annotated[float, Range(0.0, 1.0)] = 0.25
+
+    def __post_init__(self) -> None:
+        require_order(self, ("num_objects_min", "num_objects_max"), ("size_min", "size_max"),
+                      ("standoff_min", "standoff_max"), ("elevation_deg_min", "elevation_deg_max"),
+                      ("brightness_min", "brightness_max"), ("background_distance_min", "background_distance_max"))
+        if any(a > t for a, t in zip(self.area, self.table_half_extents)):
+            raise ConfigRule(("area", "table_half_extents"), f"the drop area {self.area} must lie on the table "
+                             f"{self.table_half_extents} (both half extents)")
 
 
 SHAPES = ("box", "cylinder", "sphere")
