@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import json
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from manipercept.core.config import ConfigField
 
 # The demo's tour: scenario -> episodes (a rail-block episode is 480 frames, about 3 minutes;
 # conveyor-stereo calibrates its 2048 px pair first, about 2 minutes, then ~7 s an episode).
@@ -28,6 +34,9 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                           help="override a config field, e.g. --set scene.views=2 (repeatable)")
     evaluate.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
+    evaluate.add_argument("--fields", action="store_true",
+                          help="list every --set key with its type, default and allowed range or choices, and exit "
+                               "(also with --print-config)")
     evaluate.add_argument("--no-record", action="store_true", help="skip the rerun recording")
     evaluate.add_argument("--jobs", type=int, default=1,
                           help="episodes run at once, one process each (same results; timings share the cores)")
@@ -51,9 +60,7 @@ def _experiment(name: str | None):
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    import json
-
-    from manipercept.core.config import apply_overrides, to_dict
+    from manipercept.core.config import apply_overrides, config_fields, to_dict
     from manipercept.errors import InputError
     from manipercept.experiments import registry
     from manipercept.experiments.base import headline_table, run
@@ -64,6 +71,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 0
     experiment = _experiment(args.scenario)
     config = apply_overrides(experiment.default_config(), args.set, experiment.derived_keys)
+    if args.fields:
+        print(_fields_table(config_fields(config), experiment.derived_keys))
+        return 0
     if args.print_config:
         print(json.dumps(to_dict(experiment.resolve_config(config)), indent=2))
         return 0
@@ -77,6 +87,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(headline_table(experiment, result.metrics))
     print(f"\nrun folder: {result.out_dir}")
     return 130 if result.interrupted else 0
+
+
+def _fields_table(fields: list[ConfigField], derived_keys: Mapping[str, str]) -> str:
+    """One row per config field: key, type, default (JSON) and what it may hold."""
+    rows = [("key", "type", "default", "allowed")]
+    for f in fields:
+        source = next((source for key, source in derived_keys.items()
+                       if f.key == key or f.key.startswith(key + ".")), None)
+        allowed = f.allowed() if source is None else f"derived from {source}, cannot be set"
+        rows.append((f.key, f.type, json.dumps(f.default), allowed))
+    widths = [max(len(row[i]) for row in rows) for i in range(3)]
+    return "\n".join("  ".join(cell.ljust(width) for cell, width in zip(row[:3], widths)) + "  " + row[3]
+                     for row in rows)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -15,6 +15,7 @@ unless its range's maximum is ``math.inf``. Rules between fields live in the dat
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import types
@@ -93,6 +94,16 @@ class ConfigField:
     minimum: float | None
     maximum: float | None
     choices: tuple[str, ...] | None
+
+    def allowed(self) -> str:
+        """What the field may hold, as a phrase (``in [1, 64]``, ``one of mean, obb``)."""
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.minimum is not None or self.maximum is not None:
+            return Range(self.minimum, self.maximum).text()
+        if "float" in self.type or "int" in self.type:
+            return "any finite number"
+        return "true or false" if self.type == "bool" else "any text" if "str" in self.type else ""
 
 
 def to_dict(config: Any) -> dict:
@@ -175,7 +186,7 @@ def apply_overrides(config: Any, overrides: list[str], derived: Mapping[str, str
 
 def _rebuild(node: Any, tree: dict[str, Any], prefix: str, root: Any) -> Any:
     """``node`` with the texts in ``tree`` (field name -> text, or -> subtree) set, built once."""
-    hints = typing.get_type_hints(type(node), include_extras=True)
+    hints = _hints(type(node))
     names = {f.name for f in dataclasses.fields(node)}
     changes = {}
     for name, item in tree.items():
@@ -195,13 +206,19 @@ def _rebuild(node: Any, tree: dict[str, Any], prefix: str, root: Any) -> Any:
         raise InputError("--set " + (prefix.rstrip(".") or ", ".join(changes)), str(error)) from None
 
 
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    """The field annotations of a dataclass, ``Annotated`` kept (evaluated once per class)."""
+    return typing.get_type_hints(cls, include_extras=True)
+
+
 def _unknown(key: str, root: Any) -> InputError:
     return InputError(f"--set {key}", "unknown key; valid keys: " + ", ".join(valid_keys(root)))
 
 
 def _leaves(config: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
     """(dotted key, annotation, value) of every field that is not itself a dataclass."""
-    hints = typing.get_type_hints(type(config), include_extras=True)
+    hints = _hints(type(config))
     leaves = []
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
-from manipercept.core.config import to_dict
+from manipercept.core.config import to_dict, validate
 from manipercept.core.files import atomic_write_json
 from manipercept.eval.report import Report, format_number
 from manipercept.viz.recording import Recorder
@@ -94,6 +94,7 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
             own seed and world; a per-run cache (a calibration) is rebuilt once per process.
             Workers write their progress to stderr, not to ``log``.
     """
+    validate(config)
     config = experiment.resolve_config(config)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out_dir / "config.json", {"scenario": experiment.name, "episodes": episodes, "seed": seed,

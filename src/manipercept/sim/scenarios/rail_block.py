@@ -78,7 +78,7 @@ class RailBlockSceneConfig:
         many pixels in the straight view (else a nearby view is used).
     colour_jitter: each colour channel is drawn within +-this of its base value.
     block_rgb, bearing_rgb, rod_rgb, support_rgb, table_rgb: base colours (RGB in [0, 1]).
-    light_jitter: Annotated[float, Range(0.0, 10.0)] = fixed).
+    light_jitter: spread of the light direction per episode (0 = fixed).
     brightness_min / brightness_max: light intensity per episode.
     shadows: render shadows (slower).
     camera_hz: frame rate of the wrist camera.
@@ -142,7 +142,7 @@ class RailBlockSceneConfig:
     rod_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.75, 0.75, 0.78)
     support_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.20, 0.22, 0.45)
     table_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.55, 0.52, 0.48)
-    light_jitter: float = 0.4
+    light_jitter: Annotated[float, Range(0.0, 10.0)] = 0.4
     brightness_min: Annotated[float, Range(0.0, 2.0)] = 0.75
     brightness_max: Annotated[float, Range(0.0, 2.0)] = 1.0
     shadows: bool = False

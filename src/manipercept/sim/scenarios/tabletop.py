@@ -40,7 +40,7 @@ class TabletopSceneConfig:
     elevation_deg_min / elevation_deg_max: camera elevation above the table plane.
     views: camera poses per episode (each a frame).
     width / height / fov_y_deg: camera image size and vertical field of view.
-    light_jitter: Annotated[float, Range(0.0, 10.0)] = fixed).
+    light_jitter: random spread of the light direction per episode (0 = fixed).
     brightness_min / brightness_max: range of the light's intensity per episode.
     table_half_extents: (x, y) half extents of the table top; the default is small enough that
         objects near its edge show the floor and the background past their silhouettes
@@ -72,7 +72,7 @@ class TabletopSceneConfig:
     width: Annotated[int, Range(16, 8192)] = 640
     height: Annotated[int, Range(16, 8192)] = 480
     fov_y_deg: Annotated[float, Range(10.0, 170.0)] = 45.0
-    light_jitter: float = 0.5
+    light_jitter: Annotated[float, Range(0.0, 10.0)] = 0.5
     brightness_min: Annotated[float, Range(0.0, 2.0)] = 0.7
     brightness_max: Annotated[float, Range(0.0, 2.0)] = 1.0
     table_half_extents: Annotated[tuple[float, float], Range(0.05, 5.0)] = (0.4, 0.3)
