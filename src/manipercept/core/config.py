@@ -15,7 +15,6 @@ unless its range's maximum is ``math.inf``. Rules between fields live in the dat
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import types
@@ -163,6 +162,7 @@ def apply_overrides(config: Any, overrides: list[str], derived: Mapping[str, str
             as the field's type or lies outside its range or choices, or a broken rule between
             fields (the message names them).
     """
+    keys = valid_keys(config)
     tree: dict[str, Any] = {}
     for override in overrides:
         if "=" not in override:
@@ -172,29 +172,26 @@ def apply_overrides(config: Any, overrides: list[str], derived: Mapping[str, str
         for derived_key, source in (derived or {}).items():
             if key == derived_key or key.startswith(derived_key + "."):
                 raise InputError(f"--set {key}", f"{derived_key} is derived from {source}, so it cannot be set")
+        if key not in keys:
+            raise InputError(f"--set {key}", "unknown key; valid keys: " + ", ".join(keys))
         *sections, name = key.split(".")
         node = tree
         for section in sections:
             node = node.setdefault(section, {})
-            if not isinstance(node, dict):
-                raise _unknown(key, config)
         node[name] = text.strip()
-    config = _rebuild(config, tree, "", config)
+    config = _rebuild(config, tree, "")
     validate(config, "--set")
     return config
 
 
-def _rebuild(node: Any, tree: dict[str, Any], prefix: str, root: Any) -> Any:
+def _rebuild(node: Any, tree: dict[str, Any], prefix: str) -> Any:
     """``node`` with the texts in ``tree`` (field name -> text, or -> subtree) set, built once."""
     hints = _hints(type(node))
-    names = {f.name for f in dataclasses.fields(node)}
     changes = {}
     for name, item in tree.items():
         key = prefix + name
-        if name not in names or isinstance(item, dict) != dataclasses.is_dataclass(getattr(node, name)):
-            raise _unknown(key, root)
         if isinstance(item, dict):
-            changes[name] = _rebuild(getattr(node, name), item, key + ".", root)
+            changes[name] = _rebuild(getattr(node, name), item, key + ".")
         else:
             changes[name] = _parse(item, hints[name], key)
             _check(changes[name], hints[name], key, "--set")
@@ -206,14 +203,14 @@ def _rebuild(node: Any, tree: dict[str, Any], prefix: str, root: Any) -> Any:
         raise InputError("--set " + (prefix.rstrip(".") or ", ".join(changes)), str(error)) from None
 
 
-@functools.cache
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
 def _hints(cls: type) -> dict[str, Any]:
     """The field annotations of a dataclass, ``Annotated`` kept (evaluated once per class)."""
-    return typing.get_type_hints(cls, include_extras=True)
-
-
-def _unknown(key: str, root: Any) -> InputError:
-    return InputError(f"--set {key}", "unknown key; valid keys: " + ", ".join(valid_keys(root)))
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls, include_extras=True)
+    return _HINTS[cls]
 
 
 def _leaves(config: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
