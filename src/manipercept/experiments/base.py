@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
-from manipercept.core.config import to_dict
+from manipercept.core.config import to_dict, validate
 from manipercept.core.files import atomic_write_json, check_output_folder, json_text, read_json_object
 from manipercept.errors import InputError
 from manipercept.eval.report import Headline, Report, format_number
@@ -180,6 +180,7 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
         InputError: ``out_dir`` is refused (:func:`check_run_folder`), or ``resume`` finds a
             run of another configuration.
     """
+    validate(config)
     check_run_folder(out_dir, mode)
     config = experiment.resolve_config(config)
     header = json.loads(json_text({"scenario": experiment.name, "episodes": episodes, "seed": seed,

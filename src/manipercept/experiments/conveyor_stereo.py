@@ -13,11 +13,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import cv2
 import numpy as np
 
 from manipercept.calibrate import StereoCalibration, calibrate_stereo, find_corners
+from manipercept.core.config import ConfigRule, Range
 from manipercept.core.records import OrientedBox
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.core.stats import summary
@@ -63,9 +65,14 @@ class ConveyorStereoConfig:
         default_factory=lambda: ConveyorStereoPipelineConfig(palette=dict(CUBE_CLASSES),
                                                              locate=LocateConfig(depth_range_m=(0.40, 0.60))))
     board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=9, rows=7, square=0.025))
-    calibration_views: int = 24
-    calibration_seed: int = 11
-    max_captures: int = 3
+    calibration_views: Annotated[int, Range(3, 200)] = 24
+    calibration_seed: Annotated[int, Range(0)] = 11
+    max_captures: Annotated[int, Range(1, 100)] = 3
+
+    def __post_init__(self) -> None:
+        if not set(self.pipeline.palette) <= set(self.scene.bins):
+            raise ConfigRule(("pipeline.palette", "scene.bins"), "every class of pipeline.palette needs a bin "
+                             f"in scene.bins, got {', '.join(self.pipeline.palette)} and {', '.join(self.scene.bins)}")
 
 
 @dataclass(frozen=True)

@@ -210,7 +210,8 @@ class TabletopExperiment(Experiment):
                      [[metrics["detection_recall"], metrics["false_positives_per_frame"],
                        metrics["label_error_rate"], metrics["skipped_detections"]]])
         report.heading("Runtime per frame (ms, detector excluded)")
-        samples = {m: [ms for e in episodes for ms in e["frame_ms"][m]] for m in CENTROID_METHODS}
+        samples: dict[str, list[float]] = {m: [ms for e in episodes for ms in e["frame_ms"][m]]
+                                           for m in CENTROID_METHODS}
         report.table(["method", "frames", "mean", "std", "min", "max", "median"],
                      [[m, len(v) - WARMUP_FRAMES, *(summary(v[WARMUP_FRAMES:])[k]
                                                     for k in ("mean", "std", "min", "max", "median"))]

@@ -62,12 +62,13 @@ sim, 0.98 (0.92) axial; :meth:`DepthEdgeConfig.paper` 0.01 (0.00) and 0.11 (0.04
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import cv2
 import numba
 import numpy as np
 
+from manipercept.core.config import Range
 from manipercept.core.records import Detection
 from manipercept.segment.detection_points import SkipReason, box_pixels
 
@@ -103,34 +104,24 @@ class DepthEdgeConfig:
         min_points: fewer object points than this and the detection is skipped.
     """
 
-    normal_offset_px: int = 2
+    normal_offset_px: Annotated[int, Range(1, 50)] = 2
     normal_stencil: Literal["central", "forward"] = "central"
-    edge_step_px: int = 2
-    min_normal_dot: float = 0.5
+    edge_step_px: Annotated[int, Range(1, 50)] = 2
+    min_normal_dot: Annotated[float, Range(-1.0, 1.0)] = 0.5
     depth_jump: bool = True
-    depth_jump_rel: float = 0.02
-    surface_open_px: int = 1
-    min_patch_pixels: int = 10
-    expand_ratio: float = 0.2
-    min_inside_fraction: float = 0.9
-    reclaim_edge_px: int = 10
-    min_points: int = 20
+    depth_jump_rel: Annotated[float, Range(0.0, 10.0)] = 0.02
+    surface_open_px: Annotated[int, Range(0, 50)] = 1
+    min_patch_pixels: Annotated[int, Range(0)] = 10
+    expand_ratio: Annotated[float, Range(0.0, 10.0)] = 0.2
+    min_inside_fraction: Annotated[float, Range(0.0, 1.0)] = 0.9
+    reclaim_edge_px: Annotated[int, Range(0, 1000)] = 10
+    min_points: Annotated[int, Range(4)] = 20
 
     @classmethod
     def paper(cls) -> DepthEdgeConfig:
         """The paper's setting: KinectFusion normals from adjacent pixels, normal edges only."""
         return cls(normal_offset_px=1, normal_stencil="forward", edge_step_px=1, depth_jump=False,
                    surface_open_px=0, min_patch_pixels=1, reclaim_edge_px=0)
-
-    def __post_init__(self) -> None:
-        for name in ("normal_offset_px", "edge_step_px"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("surface_open_px", "reclaim_edge_px", "expand_ratio"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.normal_stencil not in ("central", "forward"):
-            raise ValueError(f"normal_stencil must be 'central' or 'forward', got {self.normal_stencil!r}")
 
 
 @dataclass(frozen=True)

@@ -14,14 +14,14 @@ Positions are in the rectified left camera frame (OpenCV axes, metres).
 
 from __future__ import annotations
 
-import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import ConfigRule, Range
 from manipercept.core.records import Detection
 from manipercept.core.timing import StageTimer
 from manipercept.stereo.block_matching import (
@@ -61,21 +61,19 @@ class LocateConfig:
         cube: the top face and the centroid (``cube.known_edge`` for known workpieces).
     """
 
-    depth_range_m: tuple[float, float] = (0.38, 0.75)
+    depth_range_m: Annotated[tuple[float, float], Range(0.01, 100.0)] = (0.38, 0.75)
     dense_prior: DensePrior = "geometry"
-    prior_margin_px: float = 4.0
-    dense_box_margin_px: int = 4
+    prior_margin_px: Annotated[float, Range(0.0, 1000.0)] = 4.0
+    dense_box_margin_px: Annotated[int, Range(0, 1000)] = 4
     features: FeatureConfig = field(default_factory=FeatureConfig)
     block_matching: BlockMatchingConfig = field(default_factory=BlockMatchingConfig)
     sgbm: SGBMConfig = field(default_factory=SGBMConfig)
     cube: CubeConfig = field(default_factory=CubeConfig)
 
     def __post_init__(self) -> None:
-        if self.dense_prior not in typing.get_args(DensePrior):
-            raise ValueError(f"dense_prior must be one of {typing.get_args(DensePrior)}, got {self.dense_prior!r}")
         near, far = self.depth_range_m
-        if not 0 < near < far:
-            raise ValueError(f"depth_range_m must be 0 < near < far, got {self.depth_range_m}")
+        if not near < far:
+            raise ConfigRule(("depth_range_m",), f"depth_range_m is (near, far): {near} must be below {far}")
 
 
 @dataclass(frozen=True)
