@@ -28,12 +28,13 @@ def bench_calibration(repeats: int) -> dict:
     import cv2
 
     from manipercept.calibrate.chessboard import DISTORTION_MODELS, BoardSpec, calibrate_stereo
+    from manipercept.io.images import read_gray
 
     if not DATA.is_dir():
         print(f"calibration      skipped: {DATA} not present")
         return {"skipped": f"{DATA} not present"}
     cv2.setNumThreads(1)
-    pairs = [(left.name, _grey(left), _grey(right))
+    pairs = [(left.name, read_gray(left), read_gray(right))
              for left, right in zip(sorted(DATA.glob("left*.jpg")), sorted(DATA.glob("right*.jpg")))]
     board = BoardSpec(COLUMNS, ROWS, square=1.0)
     height, width = pairs[0][1].shape
@@ -77,14 +78,3 @@ def bench_calibration(repeats: int) -> dict:
           f"{len(pairs)}; RMS ours {calibration.rms_px:.4f} px, reference {reference_rms:.4f} px; "
           f"time ratio {time_ratio:.2f} (target <= {MAX_TIME_RATIO:g})")
     return result
-
-
-def _grey(path: Path):
-    import cv2
-
-    from manipercept.errors import InputError
-
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise InputError(path, "cannot decode image")
-    return image

@@ -143,12 +143,11 @@ def bench_middlebury(folder: Path, scene: MiddleburyScene, repeats: int) -> dict
 
 def _read_truth(path: Path) -> np.ndarray:
     """A Middlebury ground-truth PGM as float32 values; InputError when it cannot be read."""
-    import cv2
-
     from manipercept.errors import InputError
+    from manipercept.io.images import read_image
 
-    truth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if truth is None or truth.ndim != 2:
+    truth = read_image(path)
+    if truth.ndim != 2:
         raise InputError(path, "is not a single-channel ground-truth disparity image")
     return truth.astype(np.float32)
 

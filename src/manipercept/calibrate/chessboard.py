@@ -16,6 +16,7 @@ import numpy as np
 
 from manipercept.core.files import atomic_path, atomic_write_json, read_json_object
 from manipercept.errors import InputError
+from manipercept.io.intrinsics import intrinsics_problem
 
 # Corner detectors, tried in this order on every image until one finds the whole board. The
 # classic detector with a 2x-upsampled cornerSubPix is the fast path; the SB detector finds
@@ -64,6 +65,12 @@ STEREO_FLAGS = cv2.CALIB_USE_INTRINSIC_GUESS
 # sees black wedges without image (alpha = 1 keeps them; -1 is OpenCV's unspecified default).
 # A near-parallel rig loses little: 1.3 % of the focal length on the test rig (k1 = -0.02).
 RECTIFY_ALPHA = 0.0
+
+# A baseline below this fraction of the board's square is no stereo pair: the same camera's
+# images given twice (a real rig's baseline is tens of squares, 0.5-20 at the least).
+MIN_BASELINE_SQUARES = 1e-3
+# The same for a calibration read from a file, which names no board: 0.1 mm.
+MIN_BASELINE_M = 1e-4
 
 
 @dataclass(frozen=True)
@@ -205,7 +212,10 @@ class StereoCalibration:
         """Reads a calibration written by ``to_json``; rebuilds the maps if their file is gone.
 
         Raises:
-            InputError: the file is missing, not JSON, lacks a key or holds a malformed value.
+            InputError: the file is missing, not JSON, lacks a key, holds a malformed value
+                (null or non-numeric entries of K, D, R, T, P), a camera matrix that does not
+                fit its images (``io/intrinsics.py: intrinsics_problem``), or a baseline
+                below ``MIN_BASELINE_M``.
         """
         path = Path(path)
         data = read_json_object(path, "a calibration (a JSON object)")
@@ -225,6 +235,7 @@ class StereoCalibration:
             rejected_views = [(str(name), str(reason)) for name, reason in data["rejected_views"]]
         except (TypeError, ValueError) as error:
             raise InputError(path, f"malformed calibration value ({error})") from None
+        _check_cameras(arrays, (width, height), MIN_BASELINE_M, path)
         maps_path = path.with_name(str(data.get("maps", _maps_path(path).name)))
         if maps_path.is_file():
             maps_left, maps_right = _read_maps(maps_path, (width, height))
@@ -309,8 +320,9 @@ def calibrate_stereo(
         ``rejected_views`` with the reason.
 
     Raises:
-        InputError: unknown distortion model, images of different sizes, or the board found in
-            both images of fewer than ``MIN_VIEWS`` pairs.
+        InputError: unknown distortion model, images of different sizes, the board found in
+            both images of fewer than ``MIN_VIEWS`` pairs, or a baseline below
+            ``MIN_BASELINE_SQUARES`` of a square (the same camera's images as both).
         BoardSizeError: no image shows ``board`` but one shows a board with one more square
             each way (its inner corners were given as its squares).
     """
@@ -353,6 +365,7 @@ def calibrate_stereo(
                                                 alpha=RECTIFY_ALPHA)
     arrays = dict(K_left=K_left, dist_left=dist_left, K_right=K_right, dist_right=dist_right,
                   R=R, T=T, R1=R1, R2=R2, P1=P1, P2=P2, Q=Q)
+    _check_cameras(arrays, image_size, MIN_BASELINE_SQUARES * board.square, "calibration images")
     maps_left, maps_right = _rectification_maps(arrays, image_size)
     return StereoCalibration(
         image_size=image_size, **arrays, rms_px=float(rms),
@@ -381,13 +394,33 @@ def _maps_path(json_path: Path) -> Path:
 
 
 def _array(data: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
+    """``data[key]`` as a float64 array of ``shape``; every entry a finite JSON number."""
     try:
-        value = np.asarray(data[key], dtype=np.float64)
-    except (TypeError, ValueError):
-        value = None
-    if value is None or value.shape != shape:
-        raise InputError(path, f"'{key}' must be a {'x'.join(map(str, shape))} array of numbers")
-    return value
+        value = np.array(data[key], dtype=object)
+    except ValueError:  # lists nested unevenly
+        value = np.empty(0, dtype=object)
+    if value.shape != shape or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value.flat):
+        raise InputError(path, f"'{key}' must be a {'x'.join(map(str, shape))} array of finite numbers, "
+                               f"got {data[key]!r}")
+    return value.astype(np.float64)
+
+
+def _check_cameras(arrays: dict, image_size: tuple[int, int], min_baseline: float, source: str | Path) -> None:
+    """Raises InputError naming ``source`` unless the baseline, as calibrated (T) and as
+    rectified (P2), is at least ``min_baseline`` and every camera matrix fits the images."""
+    baseline = float(np.linalg.norm(arrays["T"]))
+    if not baseline >= min_baseline:
+        raise InputError(source, f"baseline is {baseline * 1e3:.3g} mm, less than {min_baseline * 1e3:.3g} mm: "
+                                 "the left and right images are the same camera's, not a stereo pair")
+    for key in ("K_left", "K_right", "P1", "P2"):
+        problem = intrinsics_problem(arrays[key][:3, :3], *image_size)
+        if problem is not None:
+            raise InputError(source, f"{key}: {problem}")
+    rectified = -arrays["P2"][0, 3] / arrays["P2"][0, 0]
+    if not rectified >= min_baseline:
+        raise InputError(source, f"P2 gives a rectified baseline of {rectified * 1e3:.3g} mm (P2[0, 3] = "
+                                 f"-focal * baseline), expected at least {min_baseline * 1e3:.3g} mm")
 
 
 def _rectification_maps(arrays: dict, image_size: tuple[int, int]) -> tuple[tuple, tuple]:

@@ -23,11 +23,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
-    import cv2
-
     from manipercept.calibrate.chessboard import BoardSizeError, BoardSpec, calibrate_stereo
     from manipercept.errors import InputError
-    from manipercept.io.images import read_color
+    from manipercept.io.images import read_gray
 
     match = re.fullmatch(r"(\d+)x(\d+)", args.board)
     if not match or min(int(match[1]), int(match[2])) < 3:
@@ -45,11 +43,16 @@ def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
                          "they are paired in sorted order, so the counts must match")
     pairs = []
     for left_path, right_path in zip(left_paths, right_paths):
-        left, right = (cv2.cvtColor(read_color(path), cv2.COLOR_RGB2GRAY) for path in (left_path, right_path))
+        left, right = read_gray(left_path), read_gray(right_path)
         if left.shape != right.shape:
             raise InputError(right_path, f"image is {right.shape[1]}x{right.shape[0]}, "
                              f"its left image {left_path} is {left.shape[1]}x{left.shape[0]}")
         pairs.append((Path(left_path).name, left, right))
+    # After every file is read, so that an unreadable one is named first.
+    for (_, left, right), left_path, right_path in zip(pairs, left_paths, right_paths):
+        if (left == right).all():
+            raise InputError(right_path, f"holds the same pixels as its left image {left_path}: a stereo pair "
+                                         "needs the images of two cameras")
 
     try:
         calibration = calibrate_stereo(pairs, board)

@@ -28,7 +28,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
 
     from manipercept.core.config import apply_overrides
     from manipercept.core.files import atomic_write_json
-    from manipercept.detect.base import detections_from_json
+    from manipercept.detect.base import check_masks, detections_from_json
     from manipercept.errors import InputError
     from manipercept.io import open_frames
     from manipercept.pipelines.rail_block import ROLES, RailBlockPipeline, RailBlockPipelineConfig, frame_record
@@ -42,17 +42,22 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     frames = open_frames(args.frames, **depth_options(args))
     detections = detections_from_json(args.detections)
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
-    records, matched = [], 0
+    records, seen = [], set()
     for index, frame in enumerate(frames):
         items = detections.get(frame.name, [])
-        matched += frame.name in detections
+        seen.add(frame.name)
+        check_masks(items, (frame.intrinsics.width, frame.intrinsics.height), args.detections, frame.name)
         # Unknown labels pass through unchanged: the pipeline reports them as skipped.
         items = [dataclasses.replace(d, label=role_of.get(d.label, d.label)) for d in items]
         records.append(frame_record(frame.name, items, pipeline.process(frame, items)))
         if (index + 1) % 50 == 0:
             print(f"[centroids] {index + 1}/{len(frames)} frames", file=sys.stderr, flush=True)
-    if detections and not matched:
+    absent = sorted(detections.keys() - seen)
+    if detections and len(absent) == len(detections):
         raise InputError(args.detections, f"names none of the {len(frames)} frames in {args.frames}")
+    if absent:
+        print(f"manipercept: warning: {args.detections}: {len(absent)} frame(s) named here are not in "
+              f"{args.frames} (first: {absent[0]!r}); their detections are ignored", file=sys.stderr)
     atomic_write_json(args.out, {"frames": records})
     print(f"{len(records)} frames, {sum(len(r['objects']) for r in records)} objects, "
           f"{sum(len(r['skipped']) for r in records)} skipped -> {args.out}")

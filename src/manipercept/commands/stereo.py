@@ -58,6 +58,9 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
     if args.max_disparity < 1:
         raise InputError("--max-disparity", f"must be a positive number of pixels, got {args.max_disparity}")
     left, right = _read_pair(args.left, args.right)
+    if args.max_disparity >= left.shape[1]:
+        raise InputError("--max-disparity", f"{args.max_disparity} px is not less than the image width "
+                                            f"{left.shape[1]} px ({args.left}): no match lies that far")
     if args.calib is not None:
         left, right = _rectifier(args.calib, left).rectify(left, right)
     disparity = dense_disparity(left, right, args.max_disparity, DenseConfig(fill="none" if args.no_fill else "wls"))
@@ -78,7 +81,7 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
 def cmd_stereo_locate(args: argparse.Namespace) -> int:
     from manipercept.core.files import atomic_write_json
     from manipercept.core.se3 import apply
-    from manipercept.detect.base import detections_from_json
+    from manipercept.detect.base import check_masks, detections_from_json
     from manipercept.errors import InputError
     from manipercept.stereo.locate import locate
 
@@ -87,6 +90,7 @@ def cmd_stereo_locate(args: argparse.Namespace) -> int:
     detections = detections_from_json(args.detections)
     if args.left.stem not in detections:
         raise InputError(args.detections, f"has no entry for the left image '{args.left.stem}'")
+    check_masks(detections[args.left.stem], (left.shape[1], left.shape[0]), args.detections, args.left.stem)
     left_rect, right_rect = rectifier.rectify(left, right)
     objects = []
     for detection in detections[args.left.stem]:

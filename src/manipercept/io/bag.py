@@ -34,6 +34,7 @@ from manipercept.errors import InputError
 from manipercept.io.associate import associate
 from manipercept.io.depth import DepthEncoding
 from manipercept.io.images import depth_to_units
+from manipercept.io.intrinsics import intrinsics_problem
 from manipercept.io.sequence import check_sizes, intrinsics_summary
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -112,6 +113,9 @@ def decode_camera_info(msg: Any) -> CameraIntrinsics:
     distortion = np.asarray(msg.d, dtype=np.float64)
     if distortion.any() and msg.distortion_model not in ("plumb_bob", "rational_polynomial"):
         raise ValueError(f"distortion model {msg.distortion_model!r} not supported (plumb_bob, rational_polynomial)")
+    problem = intrinsics_problem(K, msg.width, msg.height, "row-major, as ROS stores K")
+    if problem is not None:
+        raise ValueError(f"CameraInfo K: {problem}")
     return CameraIntrinsics(K, msg.width, msg.height, distortion if len(distortion) else np.zeros(5))
 
 

@@ -163,10 +163,13 @@ def check_depth(depth: np.ndarray, encoding: DepthEncoding | None) -> DepthFindi
             float metres (``.npy``, a 32FC1 message).
 
     Returns:
-        The finding, or None when the depth looks metric (or has fewer than
-        ``MIN_VALID_PIXELS`` valid pixels to judge by).
+        The finding (a warning when no pixel has a reading), or None when the depth looks
+        metric (or has fewer than ``MIN_VALID_PIXELS`` valid pixels to judge by).
     """
     valid = np.isfinite(depth) & (depth > 0)
+    if not valid.any():
+        return DepthFinding("warning", "no depth reading at all (every pixel 0 or NaN): nothing can be estimated "
+                                       "in this frame")
     if valid.sum() < MIN_VALID_PIXELS:
         return None
     median = _median(depth[valid])

@@ -14,6 +14,54 @@ from manipercept.core.files import atomic_write_text, read_json_object
 from manipercept.errors import InputError
 from manipercept.io.depth import DepthEncoding, depth_encoding
 
+# How far outside the image the principal point may lie, as a fraction of the image's side: a
+# cropped or off-axis sensor moves it, never by a quarter of the image.
+PRINCIPAL_POINT_MARGIN = 0.25
+
+
+def intrinsics_problem(K: np.ndarray, width: int, height: int, layout: str = "") -> str | None:
+    """What makes a camera matrix unusable for an image of ``width`` x ``height``, or None.
+
+    The one check of every camera matrix read from a file or message: finite entries, focal
+    lengths fx, fy > 0, bottom row 0 0 1 (a transposed matrix, which keeps 0 0 1 in its last
+    column instead, is named as such), principal point inside the image or within
+    ``PRINCIPAL_POINT_MARGIN`` of it.
+
+    Args:
+        K: (3, 3) camera matrix.
+        width: image width in pixels.
+        height: image height in pixels.
+        layout: how the file stores K, told after a transposed matrix, e.g. "column-major".
+
+    Returns:
+        One phrase naming the problem, or None.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if not np.isfinite(K).all():
+        return f"camera matrix has non-finite entries {K.tolist()}"
+    if not np.array_equal(K[2], [0.0, 0.0, 1.0]):
+        bottom = " ".join(f"{v:g}" for v in K[2])
+        if np.array_equal(K[:, 2], [0.0, 0.0, 1.0]):
+            stored = f" (expected {layout})" if layout else ""
+            return f"camera matrix looks transposed: bottom row {bottom}, last column 0 0 1{stored}"
+        return f"camera matrix bottom row is {bottom}, expected 0 0 1"
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not (fx > 0 and fy > 0):
+        return f"focal lengths must be positive, got fx={fx:g}, fy={fy:g}"
+    margin = PRINCIPAL_POINT_MARGIN
+    if not (-margin * width <= cx <= (1 + margin) * width and -margin * height <= cy <= (1 + margin) * height):
+        return (f"principal point ({cx:g}, {cy:g}) lies far outside the {width}x{height} image "
+                f"(more than {margin:.0%} of its size)")
+    return None
+
+
+def check_intrinsics(intrinsics: CameraIntrinsics, source: str | Path, layout: str = "") -> CameraIntrinsics:
+    """``intrinsics`` if ``intrinsics_problem`` finds nothing; InputError naming ``source`` otherwise."""
+    problem = intrinsics_problem(intrinsics.K, intrinsics.width, intrinsics.height, layout)
+    if problem is not None:
+        raise InputError(source, problem)
+    return intrinsics
+
 
 def _number(value: object, path: Path, key: str) -> float:
     # bool is an int in Python, but `true` is no focal length.
@@ -64,8 +112,9 @@ def read_camera_json(path: str | Path, default_encoding: DepthEncoding = DepthEn
         The intrinsics and the depth encoding.
 
     Raises:
-        InputError: the file is missing, not JSON, a key is missing or not numeric, or the
-            depth keys contradict each other.
+        InputError: the file is missing, not JSON, a key is missing or not numeric, the
+            camera matrix is unusable (``intrinsics_problem``), or the depth keys contradict
+            each other.
     """
     path = Path(path)
     data = read_json_object(path, "a JSON object with width, height and intrinsic_matrix")
@@ -77,6 +126,7 @@ def read_camera_json(path: str | Path, default_encoding: DepthEncoding = DepthEn
     encoding = depth_encoding(path, default_encoding, data.get("depth_encoding"), data.get("depth_scale"))
     width, height = _size(data["width"], path, "width"), _size(data["height"], path, "height")
     intrinsics = CameraIntrinsics(K, width, height, distortion)
+    check_intrinsics(intrinsics, path, "column-major: [fx, 0, 0, 0, fy, 0, cx, cy, 1]")
     return intrinsics, encoding
 
 
@@ -119,7 +169,8 @@ def read_pcl_grabber_xml(path: str | Path, width: int, height: int) -> tuple[Cam
         The intrinsics and the depth scale in units per metre (1 / z_multiplication_factor).
 
     Raises:
-        InputError: the file is missing, not XML, or lacks a depth value.
+        InputError: the file is missing, not XML, lacks a depth value, or its camera is
+            unusable (``intrinsics_problem``).
     """
     path = Path(path)
     if not path.is_file():
@@ -152,4 +203,4 @@ def read_pcl_grabber_xml(path: str | Path, width: int, height: int) -> tuple[Cam
     if z_factor <= 0:
         raise InputError(path, f"z_multiplication_factor must be positive, got {z_factor}")
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    return CameraIntrinsics(K, width, height), 1.0 / z_factor
+    return check_intrinsics(CameraIntrinsics(K, width, height), path), 1.0 / z_factor

@@ -194,11 +194,17 @@ def dense_disparity(left: np.ndarray, right: np.ndarray, max_disparity: int,
 
     Args:
         left, right: (H, W, 3) uint8 RGB or (H, W) uint8 grey, the same size.
-        max_disparity: largest disparity searched, pixels (>= 1).
+        max_disparity: largest disparity searched, pixels, 1 .. W - 1.
         config: matcher and fill.
+
+    Raises:
+        ValueError: ``max_disparity`` out of that range, or images of different sizes.
     """
-    if max_disparity < 1:
-        raise ValueError(f"max_disparity must be at least 1, got {max_disparity}")
+    if not 1 <= max_disparity < left.shape[1]:
+        raise ValueError(f"max_disparity must be 1 .. {left.shape[1] - 1} (the image width less one), "
+                         f"got {max_disparity}")
+    if left.shape[:2] != right.shape[:2]:
+        raise ValueError(f"left image is {left.shape[1]}x{left.shape[0]}, right {right.shape[1]}x{right.shape[0]}")
     num_disparities = round_up_16(max_disparity + 1)
     pad = num_disparities  # SGBM's blind band; half a block more lies inside it
 
