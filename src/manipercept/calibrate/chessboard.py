@@ -401,8 +401,8 @@ def _array(data: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarr
         value = np.empty(0, dtype=object)
     if value.shape != shape or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value.flat):
-        raise InputError(path, f"'{key}' must be a {'x'.join(map(str, shape))} array of finite numbers, "
-                               f"got {data[key]!r}")
+        expected = f"a list of {shape[0]}" if len(shape) == 1 else f"a {'x'.join(map(str, shape))} array of"
+        raise InputError(path, f"'{key}' must be {expected} finite numbers, got {data[key]!r}")
     return value.astype(np.float64)
 
 
@@ -417,7 +417,7 @@ def _check_cameras(arrays: dict, image_size: tuple[int, int], min_baseline: floa
         problem = intrinsics_problem(arrays[key][:3, :3], *image_size)
         if problem is not None:
             raise InputError(source, f"{key}: {problem}")
-    rectified = -arrays["P2"][0, 3] / arrays["P2"][0, 0]
+    rectified = 0.0 - arrays["P2"][0, 3] / arrays["P2"][0, 0]  # 0.0 - x: no "-0 mm"
     if not rectified >= min_baseline:
         raise InputError(source, f"P2 gives a rectified baseline of {rectified * 1e3:.3g} mm (P2[0, 3] = "
                                  f"-focal * baseline), expected at least {min_baseline * 1e3:.3g} mm")
