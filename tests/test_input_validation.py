@@ -172,6 +172,13 @@ def test_unusable_camera_matrix_is_refused_by_name(tmp_path, matrix, problem):
     assert error.value.source == str(path) and problem in error.value.problem
 
 
+def test_non_numbers_in_the_matrix_are_refused(tmp_path):
+    for entry, shown in ((None, "None"), ("60", "'60'"), (True, "True"), (10**400, "1000")):
+        path = _intrinsics_json(tmp_path / "intrinsics.json", [entry, 0, 0, 0, 62, 0, 30.5, 22.25, 1])
+        with pytest.raises(InputError, match=f"intrinsic_matrix must be a finite number, got {shown}"):
+            read_intrinsics_json(path)
+
+
 def test_principal_point_a_little_outside_the_image_is_accepted(tmp_path):
     # A cropped sensor: within a quarter of the image of its edge.
     path = _intrinsics_json(tmp_path / "intrinsics.json", [60.0, 0, 0, 0, 62, 0, 70, -5, 1])
@@ -300,6 +307,8 @@ BAD_DETECTIONS = [
     ({"label": 7, "box": [0, 0, 10, 10]}, "'label' must be a non-empty string, got 7"),
     ({"label": "block", "box": [0, 0, float("inf"), 10]}, "'box' must be 4 finite numbers"),
     ({"label": "block", "box": [0, 0, "10", 10]}, "'box' must be 4 finite numbers"),
+    # An integer beyond the float range: math.isfinite would raise OverflowError.
+    ({"label": "block", "box": [0, 0, 10**400, 10]}, "'box' must be 4 finite numbers"),
     ({"label": "block", "box": [20, 5, 8, 6]}, "has x1 < x0 or y1 < y0; expected [x0, y0, x1, y1] corners"),
     ({"label": "block", "box": [0, 0, 10, 10], "mask": 3}, "'mask' must be a file name, got 3"),
 ]
@@ -351,6 +360,22 @@ def test_cli_centroids_refuses_bad_detections(tmp_path, folder, capsys):
     dets.write_text(json.dumps({"000001": [{"label": "block", "box": [0, 0, 10, 10], "mask": "mask.png"}]}))
     line = one_error_line(capsys, _centroids(folder, dets, out))
     assert line == f"manipercept: error: {dets}: frame '000001' detection 0: mask is 32x24, the frame is 64x48"
+    assert not out.exists()
+
+
+def test_cli_locate_refuses_bad_detections_and_masks(tmp_path, capsys):
+    left, right = png(tmp_path / "left.png", texture(1)), png(tmp_path / "right.png", texture(2))
+    dets, out = tmp_path / "dets.json", tmp_path / "pos.json"
+    argv = ["stereo", "locate", "--left", str(left), "--right", str(right), "--calib",
+            str(_calibration_json(tmp_path / "CALIB.json")), "--detections", str(dets), "--out", str(out)]
+    dets.write_text(json.dumps({"left": [{"label": "cube", "box": [0, 0, 10, 10], "score": "high"}]}))
+    line = one_error_line(capsys, argv)
+    assert line == (f"manipercept: error: {dets}: frame 'left' detection 0: 'score' must be a number in [0, 1], "
+                    "got 'high'")
+    png(tmp_path / "mask.png", np.full((HEIGHT, WIDTH - 1), 255, np.uint8))
+    dets.write_text(json.dumps({"left": [{"label": "cube", "box": [0, 0, 10, 10], "mask": "mask.png"}]}))
+    line = one_error_line(capsys, argv)
+    assert line == f"manipercept: error: {dets}: frame 'left' detection 0: mask is 63x48, the frame is 64x48"
     assert not out.exists()
 
 

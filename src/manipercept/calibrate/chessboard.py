@@ -14,7 +14,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from manipercept.core.files import atomic_path, atomic_write_json, read_json_object
+from manipercept.core.files import atomic_path, atomic_write_json, is_finite_number, read_json_object
 from manipercept.errors import InputError
 from manipercept.io.intrinsics import intrinsics_problem
 
@@ -399,8 +399,7 @@ def _array(data: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarr
         value = np.array(data[key], dtype=object)
     except ValueError:  # lists nested unevenly
         value = np.empty(0, dtype=object)
-    if value.shape != shape or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value.flat):
+    if value.shape != shape or not all(map(is_finite_number, value.flat)):
         expected = f"a list of {shape[0]}" if len(shape) == 1 else f"a {'x'.join(map(str, shape))} array of"
         raise InputError(path, f"'{key}' must be {expected} finite numbers, got {data[key]!r}")
     return value.astype(np.float64)

@@ -150,7 +150,9 @@ def _numbers(value: object, count: int) -> list[float] | None:
     """``value`` as ``count`` finite floats, or None."""
     if not isinstance(value, list) or len(value) != count:
         return None
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+    from manipercept.core.files import is_finite_number
+
+    if not all(map(is_finite_number, value)):
         return None
     return [float(v) for v in value]
 

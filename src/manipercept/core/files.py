@@ -1,14 +1,16 @@
 """Atomic file writes (write beside the target, then rename, so nothing is left half-written),
-and reading a JSON object with the one-line errors."""
+and reading a JSON object (and its numbers) with the one-line errors."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TypeGuard
 
 
 @contextmanager
@@ -45,6 +47,17 @@ def _jsonable(value):
     if hasattr(value, "tolist"):
         return value.tolist()
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def is_finite_number(value: object) -> TypeGuard[int | float]:
+    """Whether a parsed JSON value is a finite number: not a bool (``true`` is an int in
+    Python), string or null, not NaN or infinite, nor an integer beyond the float range."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer of hundreds of digits
+        return False
 
 
 def read_json_object(path: str | Path, expected: str) -> dict:

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
-from manipercept.core.files import read_json_object
+from manipercept.core.files import is_finite_number, read_json_object
 from manipercept.core.records import Detection, RGBDFrame
 from manipercept.errors import InputError
 from manipercept.io.images import read_mask
@@ -52,11 +51,6 @@ def check_masks(detections: list[Detection], size: tuple[int, int], source: str 
                                      f"the frame is {size[0]}x{size[1]}")
 
 
-def _finite_number(value: object) -> bool:
-    # bool is an int in Python, but `true` is no coordinate.
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def _parse_detection(path: Path, stem: str, index: int, item: object) -> Detection:
     where = f"frame {stem!r} detection {index}"
     if not isinstance(item, dict) or "label" not in item or "box" not in item:
@@ -64,12 +58,12 @@ def _parse_detection(path: Path, stem: str, index: int, item: object) -> Detecti
     label, box, score = item["label"], item["box"], item.get("score", 1.0)
     if not isinstance(label, str) or not label.strip():
         raise InputError(path, f"{where}: 'label' must be a non-empty string, got {label!r}")
-    if not (isinstance(box, list) and len(box) == 4 and all(map(_finite_number, box))):
+    if not (isinstance(box, list) and len(box) == 4 and all(map(is_finite_number, box))):
         raise InputError(path, f"{where}: 'box' must be 4 finite numbers [x0, y0, x1, y1], got {box!r}")
     if not (box[0] <= box[2] and box[1] <= box[3]):
         raise InputError(path, f"{where}: 'box' {box} has x1 < x0 or y1 < y0; expected [x0, y0, x1, y1] "
                                "corners, not [x, y, width, height]")
-    if not (_finite_number(score) and 0.0 <= score <= 1.0):
+    if not (is_finite_number(score) and 0.0 <= score <= 1.0):
         raise InputError(path, f"{where}: 'score' must be a number in [0, 1], got {score!r}")
     mask = None
     if item.get("mask"):

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
 from manipercept.core import CameraIntrinsics
-from manipercept.core.files import atomic_write_text, read_json_object
+from manipercept.core.files import atomic_write_text, is_finite_number, read_json_object
 from manipercept.errors import InputError
 from manipercept.io.depth import DepthEncoding, depth_encoding
 
@@ -64,8 +63,7 @@ def check_intrinsics(intrinsics: CameraIntrinsics, source: str | Path, layout: s
 
 
 def _number(value: object, path: Path, key: str) -> float:
-    # bool is an int in Python, but `true` is no focal length.
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not is_finite_number(value):
         raise InputError(path, f"{key} must be a finite number, got {value!r}")
     return float(value)
 
