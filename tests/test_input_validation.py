@@ -295,6 +295,22 @@ def test_cli_calibrate_refuses_the_same_images_before_calibrating(tmp_path, caps
     assert line == f"manipercept: error: {tmp_path / 'L3.png'}: file is empty (0 bytes)"
 
 
+def test_cli_calibrate_refuses_board_and_square_out_of_range(tmp_path, capsys):
+    images, _ = _board_views(1)
+    png(tmp_path / "L0.png", images[0])
+    png(tmp_path / "R0.png", images[0][:, ::-1])
+    argv = ["calibrate", "stereo", "--left", str(tmp_path / "L*.png"), "--right", str(tmp_path / "R*.png"),
+            "--out", str(tmp_path / "CALIB.json")]
+    for board in ("3000000000x3", "1001x7", "2x7"):
+        line = one_error_line(capsys, [*argv, "--board", board, "--square", "0.03"])
+        assert line == (f"manipercept: error: --board: expected COLSxROWS squares, 3 to 1000 a side, e.g. 9x7; "
+                        f"got '{board}'")
+    for square in ("inf", "nan", "0", "-0.03"):
+        line = one_error_line(capsys, [*argv, "--board", "9x6", "--square", square])
+        assert line.startswith("manipercept: error: --square: must be a positive length in metres, got ")
+    assert not (tmp_path / "CALIB.json").exists()
+
+
 # --- detections ---
 
 

@@ -23,14 +23,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
+    import math
+
     from manipercept.calibrate.chessboard import BoardSizeError, BoardSpec, calibrate_stereo
     from manipercept.errors import InputError
     from manipercept.io.images import read_gray
 
     match = re.fullmatch(r"(\d+)x(\d+)", args.board)
-    if not match or min(int(match[1]), int(match[2])) < 3:
-        raise InputError("--board", f"expected COLSxROWS squares, at least 3x3, e.g. 9x7; got '{args.board}'")
-    if not args.square > 0:
+    # 1000 squares a side: more than any image resolves (a corner needs a few pixels).
+    if not match or min(int(match[1]), int(match[2])) < 3 or max(int(match[1]), int(match[2])) > 1000:
+        raise InputError("--board", f"expected COLSxROWS squares, 3 to 1000 a side, e.g. 9x7; got '{args.board}'")
+    if not (math.isfinite(args.square) and args.square > 0):
         raise InputError("--square", f"must be a positive length in metres, got {args.square}")
     board = BoardSpec(int(match[1]), int(match[2]), args.square)
 
