@@ -19,6 +19,7 @@ from manipercept.detect.base import check_masks, detections_from_json
 from manipercept.errors import InputError
 from manipercept.io import read_frame_folder, read_intrinsics_json, read_pcl_grabber_xml, write_frame_folder
 from manipercept.io.bag import decode_camera_info
+from manipercept.io.clouds import write_cloud
 from manipercept.io.images import read_color, read_depth, read_gray, read_mask
 from manipercept.io.inspect import check_frames
 from manipercept.sim.calibration_board import random_board_poses, render_board
@@ -403,6 +404,34 @@ def test_cli_centroids_warns_of_frames_it_does_not_have(tmp_path, folder, capsys
         f"manipercept: warning: {dets}: 1 frame(s) named here are not in {folder} (first: 'elsewhere'); "
         "their detections are ignored"]
     assert [frame["objects"] for frame in json.loads(out.read_text())["frames"]] == [[], []]
+
+
+# --- bin-scan ---
+
+
+def test_cli_bin_scan_refuses_pellets_in_millimetres_and_bad_camera_files(tmp_path, capsys):
+    write_cloud(tmp_path / "scan.ply", np.random.default_rng(0).uniform(0.0, 0.2, (500, 3)))
+    out = tmp_path / "poses.json"
+    argv = ["bin-scan", "--cloud", str(tmp_path / "scan.ply"), "--out", str(out)]
+    for radius in ("6", "inf", "nan", "0"):
+        line = one_error_line(capsys, [*argv, "--radius", radius])
+        assert line.startswith("manipercept: error: --radius: must be a positive number of metres up to 1, got ")
+    for height in ("14:17", "1e308:1e308", "inf:inf", "0.017:0.014"):
+        line = one_error_line(capsys, [*argv, "--height", height])
+        assert line == (f"manipercept: error: --height: expected MIN:MAX metres with 0 < MIN <= MAX <= 1, "
+                        f"got '{height}'")
+    image, empty = png(tmp_path / "image.png", texture()), tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    calib = tmp_path / "calib.json"
+    calib.write_text(json.dumps({"T_world_camera": np.eye(4).tolist()}))
+    camera = _intrinsics_json(tmp_path / "camera.json", K.ravel().tolist())  # row-major
+    camera_argv = [*argv, "--camera", str(camera), "--calib", str(calib)]
+    line = one_error_line(capsys, [*camera_argv, "--image", str(image)])
+    assert line.startswith(f"manipercept: error: {camera}: camera matrix looks transposed")
+    _intrinsics_json(camera, K.ravel(order="F").tolist())
+    line = one_error_line(capsys, [*camera_argv, "--image", str(empty)])
+    assert line == f"manipercept: error: {empty}: file is empty (0 bytes)"
+    assert not out.exists()
 
 
 # --- disparity range ---

@@ -82,8 +82,8 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, pellet_warnings
     from manipercept.segment.cloud_conditioning import crop_to_bin, scene_warnings
 
-    if not (math.isfinite(args.radius) and args.radius > 0):
-        raise InputError("--radius", f"must be a positive number of metres, got {args.radius}")
+    if not 0 < args.radius <= MAX_PELLET_M:  # NaN fails too
+        raise InputError("--radius", f"must be a positive number of metres up to {MAX_PELLET_M:g}, got {args.radius}")
     height_min, height_max = _height_range(args.height)
     points, _ = read_cloud(args.cloud)
     header = read_cloud_header(args.cloud)
@@ -128,6 +128,10 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     return 0
 
 
+# No pellet is a metre long: a larger --radius or --height is millimetres given as metres.
+MAX_PELLET_M = 1.0
+
+
 def _warn(source: Path, warnings: list[str]) -> None:
     for warning in warnings:
         print(f"manipercept: warning: {source}: {warning}", file=sys.stderr, flush=True)
@@ -141,8 +145,8 @@ def _height_range(text: str) -> tuple[float, float]:
         low, high = (float(part) for part in parts) if len(parts) == 2 else (math.nan, math.nan)
     except ValueError:
         low = high = math.nan
-    if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
-        raise InputError("--height", f"expected MIN:MAX metres with 0 < MIN <= MAX, got {text!r}")
+    if not 0 < low <= high <= MAX_PELLET_M:  # NaN fails too
+        raise InputError("--height", f"expected MIN:MAX metres with 0 < MIN <= MAX <= {MAX_PELLET_M:g}, got {text!r}")
     return low, high
 
 
