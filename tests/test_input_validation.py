@@ -180,6 +180,43 @@ def test_non_numbers_in_the_matrix_are_refused(tmp_path):
             read_intrinsics_json(path)
 
 
+def test_distortion_of_no_opencv_length_and_depth_scale_out_of_range_are_refused(tmp_path):
+    path = tmp_path / "intrinsics.json"
+    base = {"width": WIDTH, "height": HEIGHT, "intrinsic_matrix": K.ravel("F").tolist()}
+    for extra, problem in (({"distortion": [0.1] * 50}, "distortion must hold 4, 5, 8, 12 or 14 OpenCV coefficients, "
+                                                         "got 50"),
+                           ({"depth_scale": 1e-300}, "depth_scale must be a positive number of units per metre, "
+                                                     "1 (metres) to 1e+06 (micrometres), got 1e-300"),
+                           ({"depth_scale": 1e9}, "got 1000000000.0")):
+        path.write_text(json.dumps(base | extra))
+        with pytest.raises(InputError) as error:
+            read_intrinsics_json(path)
+        assert error.value.source == str(path) and problem in error.value.problem
+    path.write_text(json.dumps(base | {"distortion": [0.1, 0.01, 0, 0, 0, 0.2, 0.1, 0.01], "depth_scale": 5000}))
+    assert read_intrinsics_json(path)[1] == 5000
+
+
+def test_text_files_that_are_not_text_or_hold_non_finite_stamps_are_refused(tmp_path, folder, capsys):
+    (folder / "intrinsics.json").write_bytes(b"\xff\xfe{}")
+    line = one_error_line(capsys, ["info", str(folder)])
+    assert line == (f"manipercept: error: {folder / 'intrinsics.json'}: not valid JSON (not UTF-8 text: invalid "
+                    "start byte at byte 0)")
+    tum = tmp_path / "tum"
+    tum.mkdir()
+    (tum / "depth.txt").write_text("1.0 depth/1.png\n")
+    for content, problem in ((b"\xff\xfe\x00", "not a TUM list (not UTF-8 text: invalid start byte at byte 0)"),
+                             (b"# stamps\nnan rgb/1.png\n", "line 2: time stamp 'nan' is not a finite number of "
+                                                          "seconds"),
+                             (b"inf rgb/1.png\n", "line 1: time stamp 'inf' is not a finite number of seconds")):
+        (tum / "rgb.txt").write_bytes(content)
+        line = one_error_line(capsys, ["info", str(tum)])
+        assert line == f"manipercept: error: {tum / 'rgb.txt'}: {problem}"
+    xml = tmp_path / "frame.xml"
+    xml.write_bytes(b"<depth>\xff</depth>")
+    with pytest.raises(InputError, match="not XML \\(not UTF-8 text"):
+        read_pcl_grabber_xml(xml, 640, 480)
+
+
 def test_principal_point_a_little_outside_the_image_is_accepted(tmp_path):
     # A cropped sensor: within a quarter of the image of its edge.
     path = _intrinsics_json(tmp_path / "intrinsics.json", [60.0, 0, 0, 0, 62, 0, 70, -5, 1])

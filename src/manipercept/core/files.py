@@ -60,17 +60,28 @@ def is_finite_number(value: object) -> TypeGuard[int | float]:
         return False
 
 
-def read_json_object(path: str | Path, expected: str) -> dict:
-    """The JSON object in ``path``; InputError when the file is missing, is not JSON, or holds
-    something else than an object (``expected`` says what it should hold)."""
+def read_text(path: str | Path, what: str = "text") -> str:
+    """The UTF-8 text in ``path``; InputError when the file is missing or holds other bytes
+    (``what`` names the format expected, e.g. "JSON")."""
     from manipercept.errors import InputError
 
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "file is missing")
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise InputError(path, f"not {what} (not UTF-8 text: {error.reason} at byte {error.start})") from None
+
+
+def read_json_object(path: str | Path, expected: str) -> dict:
+    """The JSON object in ``path``; InputError when the file is missing, is not JSON, or holds
+    something else than an object (``expected`` says what it should hold)."""
+    from manipercept.errors import InputError
+
+    try:
+        data = json.loads(read_text(path, "valid JSON"))
+    except json.JSONDecodeError as error:
         raise InputError(path, f"not valid JSON ({error})") from None
     if not isinstance(data, dict):
         raise InputError(path, f"expected {expected}")

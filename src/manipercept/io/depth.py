@@ -15,6 +15,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
+from manipercept.core.files import is_finite_number
 from manipercept.errors import InputError
 
 DepthEncodingName = Literal["mm", "tum", "sun_bitshift"]
@@ -32,6 +33,9 @@ MIN_VALID_PIXELS = 100
 KINECT_DISPARITY_INVALID = 2047
 KINECT_DISPARITY_MIN_INVALID_SHARE = 0.01
 _UINT16_MAX = np.iinfo(np.uint16).max
+# Units per metre a 16-bit depth image can sensibly store: metres to micrometres (a smaller
+# scale divides by float32 zero, a larger one leaves 6.5 cm of range).
+DEPTH_SCALE_RANGE = (1.0, 1e6)
 
 
 def _rotate_right_3(units: np.ndarray) -> np.ndarray:
@@ -104,10 +108,10 @@ def depth_encoding(
         source: the file or option named in errors.
         default: the encoding the level overrides.
         name: a preset name or None.
-        depth_scale: units per metre (a positive finite number) or None.
+        depth_scale: units per metre (within ``DEPTH_SCALE_RANGE``) or None.
 
     Raises:
-        InputError: an unknown name, a scale that is not a positive number, or a contradiction.
+        InputError: an unknown name, a scale outside ``DEPTH_SCALE_RANGE``, or a contradiction.
     """
     encoding = default
     if name is not None:
@@ -115,9 +119,10 @@ def depth_encoding(
             raise InputError(source, f"depth_encoding must be one of {', '.join(DEPTH_ENCODING_NAMES)}, got {name!r}")
         encoding = DEPTH_ENCODINGS[str(name)]
     if depth_scale is not None:
-        if (isinstance(depth_scale, bool) or not isinstance(depth_scale, (int, float))
-                or not math.isfinite(depth_scale) or depth_scale <= 0):
-            raise InputError(source, f"depth_scale must be a positive number, got {depth_scale!r}")
+        low, high = DEPTH_SCALE_RANGE
+        if not (is_finite_number(depth_scale) and low <= depth_scale <= high):
+            raise InputError(source, f"depth_scale must be a positive number of units per metre, {low:g} (metres) "
+                                     f"to {high:g} (micrometres), got {depth_scale!r}")
         if name in ("mm", "tum") and depth_scale != encoding.depth_scale:
             raise InputError(source, f"depth_encoding {name} means depth_scale {encoding.depth_scale:g}, "
                                      f"got depth_scale {depth_scale:g}")

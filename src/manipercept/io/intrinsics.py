@@ -9,13 +9,15 @@ from pathlib import Path
 import numpy as np
 
 from manipercept.core import CameraIntrinsics
-from manipercept.core.files import atomic_write_text, is_finite_number, read_json_object
+from manipercept.core.files import atomic_write_text, is_finite_number, read_json_object, read_text
 from manipercept.errors import InputError
 from manipercept.io.depth import DepthEncoding, depth_encoding
 
 # How far outside the image the principal point may lie, as a fraction of the image's side: a
 # cropped or off-axis sensor moves it, never by a quarter of the image.
 PRINCIPAL_POINT_MARGIN = 0.25
+# The lengths of OpenCV's distortion vectors (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1-s4 [tx ty]]]]).
+OPENCV_DISTORTION_COUNTS = (4, 5, 8, 12, 14)
 
 
 def intrinsics_problem(K: np.ndarray, width: int, height: int, layout: str = "") -> str | None:
@@ -121,6 +123,10 @@ def read_camera_json(path: str | Path, default_encoding: DepthEncoding = DepthEn
         raise InputError(path, f"missing key(s) {', '.join(missing)}")
     K = _numbers(data["intrinsic_matrix"], path, "intrinsic_matrix", 9).reshape(3, 3, order="F")
     distortion = _numbers(data.get("distortion", [0.0] * 5), path, "distortion")
+    if len(distortion) not in OPENCV_DISTORTION_COUNTS:
+        *counts, last = OPENCV_DISTORTION_COUNTS
+        raise InputError(path, f"distortion must hold {', '.join(map(str, counts))} or {last} OpenCV coefficients, "
+                               f"got {len(distortion)}")
     encoding = depth_encoding(path, default_encoding, data.get("depth_encoding"), data.get("depth_scale"))
     width, height = _size(data["width"], path, "width"), _size(data["height"], path, "height")
     intrinsics = CameraIntrinsics(K, width, height, distortion)
@@ -171,9 +177,7 @@ def read_pcl_grabber_xml(path: str | Path, width: int, height: int) -> tuple[Cam
             unusable (``intrinsics_problem``).
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file is missing")
-    text = path.read_text()
+    text = read_text(path, "XML")
     # Two root elements are not well-formed XML: wrap them in one (after the declaration).
     if text.startswith("<?xml"):
         text = text.split("?>", 1)[1]

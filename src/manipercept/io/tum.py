@@ -13,11 +13,13 @@ Colour and depth pair by nearest time stamp, closer than ``max_difference`` (TUM
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
 from manipercept.core import CameraIntrinsics
+from manipercept.core.files import read_text
 from manipercept.errors import InputError
 from manipercept.io.associate import associate
 from manipercept.io.depth import DEPTH_ENCODINGS, depth_encoding
@@ -37,12 +39,11 @@ def read_tum_list(path: Path) -> tuple[np.ndarray, list[Path]]:
         (N,) float64 stamps in seconds and the files, resolved against the list's folder.
 
     Raises:
-        InputError: the list is missing or a line is not ``timestamp filename``.
+        InputError: the list is missing, not text, or a line is not ``timestamp filename``
+            with a finite stamp.
     """
-    if not path.is_file():
-        raise InputError(path, "file is missing")
     stamps, files = [], []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(read_text(path, "a TUM list").splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         fields = line.split()
@@ -51,6 +52,8 @@ def read_tum_list(path: Path) -> tuple[np.ndarray, list[Path]]:
             files.append(path.parent / fields[1])
         except (ValueError, IndexError):
             raise InputError(path, f"line {number}: expected 'timestamp filename', got {line.strip()!r}") from None
+        if not math.isfinite(stamp):
+            raise InputError(path, f"line {number}: time stamp {fields[0]!r} is not a finite number of seconds")
         stamps.append(stamp)
     return np.array(stamps, dtype=np.float64), files
 
