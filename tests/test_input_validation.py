@@ -276,6 +276,14 @@ BAD_CALIBRATIONS = [
     ({"K_left": (K * [[-1], [1], [1]]).tolist()}, "K_left: focal lengths must be positive"),
     ({"T": [0.0, 0.0, 0.0]}, "baseline is 0 mm, less than 0.1 mm: the left and right images are the same"),
     ({"P2": np.column_stack([K, np.zeros(3)]).tolist()}, "P2 gives a rectified baseline of 0 mm"),
+    ({"R1": (5 * np.eye(3)).tolist()}, "'R1' is not a rotation matrix"),
+    ({"image_size": [0, 48]}, "'image_size' must be [width, height], two positive integers, got [0, 48]"),
+    ({"image_size": [64.5, 48]}, "'image_size' must be [width, height], two positive integers"),
+    ({"image_size": "64x48"}, "'image_size' must be [width, height], two positive integers"),
+    # The rectification maps of this size would take 160 GB.
+    ({"image_size": [200000, 200000]}, "'image_size' 200000x200000 is more than the 100 megapixels"),
+    ({"maps": "../elsewhere.npz"}, "'maps' must be the name of a file beside the calibration, got '../elsewhere"),
+    ({"maps": "."}, "'maps' must be the name of a file beside the calibration, got '.'"),
 ]
 
 
@@ -285,6 +293,20 @@ def test_bad_calibration_file_is_refused_by_name(tmp_path, changes, problem):
     with pytest.raises(InputError) as error:
         StereoCalibration.from_json(path)
     assert error.value.source == str(path) and problem in error.value.problem
+
+
+def test_unreadable_maps_file_is_refused_by_name(tmp_path):
+    path = _calibration_json(tmp_path / "CALIB.json")
+    maps = tmp_path / "CALIB.maps.npz"
+    for content in (b"", b"PK\x03\x04 not a zip"):
+        maps.write_bytes(content)
+        with pytest.raises(InputError, match="cannot read rectification maps") as error:
+            StereoCalibration.from_json(path)
+        assert error.value.source == str(maps)
+    np.savez(maps, left_xy=np.zeros((HEIGHT, WIDTH, 2), np.float32), left_interpolation=np.zeros((HEIGHT, WIDTH)),
+             right_xy=np.zeros((HEIGHT, WIDTH, 2), np.float32), right_interpolation=np.zeros((HEIGHT, WIDTH)))
+    with pytest.raises(InputError, match=r"maps do not fit the calibration's 64x48 images \(\(H, W, 2\) int16"):
+        StereoCalibration.from_json(path)
 
 
 def test_cli_disparity_refuses_bad_calibration(tmp_path, capsys):

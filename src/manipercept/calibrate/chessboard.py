@@ -7,6 +7,7 @@ Euclidean reprojection error over every corner of both cameras.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -16,6 +17,7 @@ import numpy as np
 
 from manipercept.core.files import atomic_path, atomic_write_json, is_finite_number, read_json_object
 from manipercept.errors import InputError
+from manipercept.io.images import MAX_IMAGE_PIXELS
 from manipercept.io.intrinsics import intrinsics_problem
 
 # Corner detectors, tried in this order on every image until one finds the whole board. The
@@ -213,9 +215,10 @@ class StereoCalibration:
 
         Raises:
             InputError: the file is missing, not JSON, lacks a key, holds a malformed value
-                (null or non-numeric entries of K, D, R, T, P), a camera matrix that does not
-                fit its images (``io/intrinsics.py: intrinsics_problem``), or a baseline
-                below ``MIN_BASELINE_M``.
+                (null or non-numeric entries of K, D, R, T, P, an image size that is not two
+                positive integers), a camera matrix that does not fit its images
+                (``io/intrinsics.py: intrinsics_problem``), a rotation that is none, a
+                baseline below ``MIN_BASELINE_M``, or a maps file that cannot be read.
         """
         path = Path(path)
         data = read_json_object(path, "a calibration (a JSON object)")
@@ -223,8 +226,8 @@ class StereoCalibration:
         if missing:
             raise InputError(path, f"missing key '{missing[0]}'")
         arrays = {key: _array(data, key, shape, path) for key, shape in _ARRAY_SHAPES.items()}
+        width, height = _image_size(data["image_size"], path)
         try:
-            width, height = (int(value) for value in data["image_size"])
             rms_px = float(data["rms_px"])
             mean_reprojection_px = float(data["mean_reprojection_px"])
             per_view_px = [float(value) for value in data["per_view_px"]]
@@ -236,7 +239,14 @@ class StereoCalibration:
         except (TypeError, ValueError) as error:
             raise InputError(path, f"malformed calibration value ({error})") from None
         _check_cameras(arrays, (width, height), MIN_BASELINE_M, path)
-        maps_path = path.with_name(str(data.get("maps", _maps_path(path).name)))
+        for key in ("R", "R1", "R2"):
+            R = arrays[key]
+            if not (np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0):
+                raise InputError(path, f"'{key}' is not a rotation matrix (orthonormal, determinant +1)")
+        maps_name = data.get("maps", _maps_path(path).name)
+        if not isinstance(maps_name, str) or Path(maps_name).name != maps_name or maps_name in (".", ".."):
+            raise InputError(path, f"'maps' must be the name of a file beside the calibration, got {maps_name!r}")
+        maps_path = path.with_name(maps_name)
         if maps_path.is_file():
             maps_left, maps_right = _read_maps(maps_path, (width, height))
         else:
@@ -405,6 +415,18 @@ def _array(data: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarr
     return value.astype(np.float64)
 
 
+def _image_size(value: object, path: Path) -> tuple[int, int]:
+    """(width, height) from ``[width, height]``: positive integers, at most MAX_IMAGE_PIXELS."""
+    if not (isinstance(value, list) and len(value) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)):
+        raise InputError(path, f"'image_size' must be [width, height], two positive integers, got {value!r}")
+    width, height = value
+    if width * height > MAX_IMAGE_PIXELS:
+        raise InputError(path, f"'image_size' {width}x{height} is more than the {MAX_IMAGE_PIXELS // 1_000_000} "
+                               "megapixels of any camera")
+    return width, height
+
+
 def _check_cameras(arrays: dict, image_size: tuple[int, int], min_baseline: float, source: str | Path) -> None:
     """Raises InputError naming ``source`` unless the baseline, as calibrated (T) and as
     rectified (P2), is at least ``min_baseline`` and every camera matrix fits the images."""
@@ -439,10 +461,12 @@ def _read_maps(path: Path, image_size: tuple[int, int]) -> tuple[tuple, tuple]:
         with np.load(path) as maps:
             maps_left = (maps["left_xy"], maps["left_interpolation"])
             maps_right = (maps["right_xy"], maps["right_interpolation"])
-    except (OSError, ValueError, KeyError) as error:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
         raise InputError(path, f"cannot read rectification maps ({error})") from None
-    if any(m.shape[:2] != (height, width) for m in (*maps_left, *maps_right)):
-        raise InputError(path, f"rectification maps do not fit the calibration's {width}x{height} images")
+    expected = (((height, width, 2), np.int16), ((height, width), np.uint16))
+    if any((m.shape, m.dtype) != layout for pair in (maps_left, maps_right) for m, layout in zip(pair, expected)):
+        raise InputError(path, f"rectification maps do not fit the calibration's {width}x{height} images "
+                               "((H, W, 2) int16 and (H, W) uint16 each)")
     return maps_left, maps_right
 
 
