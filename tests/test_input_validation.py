@@ -455,6 +455,23 @@ def test_cli_locate_refuses_bad_detections_and_masks(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_cli_locate_boxes_outside_the_image_stay_outside_through_the_lens_model(tmp_path, capsys):
+    # k1 = -0.3 folds points far outside the 64x48 image back inside it: only the part of a box
+    # on the image may be rectified.
+    calib = _calibration_json(tmp_path / "CALIB.json", dist_left=[-0.3, 0.1, 0.0, 0.0, 0.0])
+    left, right = png(tmp_path / "left.png", texture(1)), png(tmp_path / "right.png", texture(2))
+    boxes = [[100, 100, 200, 200], [1e300, 0, 1e301, 10], [-50, -50, -10, -10], [0, 0, 1e308, 1e308]]
+    dets, out = tmp_path / "dets.json", tmp_path / "pos.json"
+    dets.write_text(json.dumps({"left": [{"label": "cube", "box": box} for box in boxes]}))
+    for method in ("dense", "feature", "block_matching"):
+        assert main(["stereo", "locate", "--left", str(left), "--right", str(right), "--calib", str(calib),
+                     "--detections", str(dets), "--out", str(out), "--method", method]) == 0
+        objects = json.loads(out.read_text())["objects"]
+        assert [o["reason"] for o in objects[:3]] == ["box outside the image"] * 3, method
+        assert [o["box"] for o in objects] == boxes
+    assert capsys.readouterr().err == ""
+
+
 def test_cli_centroids_warns_of_frames_it_does_not_have(tmp_path, folder, capsys):
     dets, out = tmp_path / "dets.json", tmp_path / "out.json"
     dets.write_text(json.dumps({"000000": [], "elsewhere": [{"label": "block", "box": [0, 0, 10, 10]}]}))

@@ -79,6 +79,10 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
 
 
 def cmd_stereo_locate(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import numpy as np
+
     from manipercept.core.files import atomic_write_json
     from manipercept.core.se3 import apply
     from manipercept.detect.base import check_masks, detections_from_json
@@ -93,9 +97,13 @@ def cmd_stereo_locate(args: argparse.Namespace) -> int:
     check_masks(detections[args.left.stem], (left.shape[1], left.shape[0]), args.detections, args.left.stem)
     left_rect, right_rect = rectifier.rectify(left, right)
     objects = []
+    image_box = np.array([left.shape[1], left.shape[0]] * 2, dtype=np.float64)
     for detection in detections[args.left.stem]:
         # Detections are in the original left image, positions in the original left camera frame.
-        rectified = rectifier.rectify_detection(detection)
+        # The part of a box outside the image has no pixels, and through the lens model it would
+        # fold back inside it (the distortion polynomial turns over far from the center).
+        inside = dataclasses.replace(detection, box=np.clip(detection.box, 0.0, image_box))
+        rectified = rectifier.rectify_detection(inside)
         result = locate(left_rect, right_rect, rectifier.intrinsics, rectifier.baseline, rectified, args.method)
         position = None if result.position is None else apply(rectifier.T_left_rectleft, result.position)
         objects.append({"label": detection.label, "box": detection.box, "position": position,
