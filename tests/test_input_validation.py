@@ -18,7 +18,7 @@ from manipercept.core.se3 import make_T
 from manipercept.detect.base import check_masks, detections_from_json
 from manipercept.errors import InputError
 from manipercept.io import read_frame_folder, read_intrinsics_json, read_pcl_grabber_xml, write_frame_folder
-from manipercept.io.bag import decode_camera_info
+from manipercept.io.bag import decode_camera_info, write_bag
 from manipercept.io.clouds import write_cloud
 from manipercept.io.images import read_color, read_depth, read_gray, read_mask
 from manipercept.io.inspect import check_frames
@@ -243,6 +243,16 @@ def test_pcl_xml_and_camera_info_use_the_same_check(tmp_path):
                            width=640, height=480)
     with pytest.raises(ValueError, match="looks transposed.*row-major, as ROS stores K"):
         decode_camera_info(info)
+
+
+def test_cli_info_refuses_a_bag_whose_camera_info_is_transposed(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    transposed = CameraIntrinsics(K.T, WIDTH, HEIGHT)
+    frames = [RGBDFrame(texture(), rng.uniform(0.5, 2.0, (HEIGHT, WIDTH)).astype(np.float32), transposed, 1.0)]
+    write_bag(tmp_path / "rec.mcap", frames, transposed)
+    line = one_error_line(capsys, ["info", str(tmp_path / "rec.mcap"), "--check"])
+    assert line.startswith(f"manipercept: error: {tmp_path / 'rec.mcap'} topic /camera/color/camera_info message 0: "
+                           "cannot decode sensor_msgs/msg/CameraInfo (CameraInfo K: camera matrix looks transposed")
 
 
 # --- stereo calibration files and the calibration itself ---
