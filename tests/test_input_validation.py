@@ -116,13 +116,19 @@ def test_every_bad_image_is_one_input_error_naming_the_file(tmp_path, capfd):
     assert len(cases) == 9
 
 
-def test_16_bit_image_is_no_colour_image(tmp_path):
-    path = png(tmp_path / "depth.png", np.full((HEIGHT, WIDTH), 1000, np.uint16))
-    for reader in (read_color, read_gray, read_mask):
+def test_16_bit_image_is_no_colour_image_but_a_mask(tmp_path):
+    labels = np.zeros((HEIGHT, WIDTH), np.uint16)
+    labels[5:9, 3:7] = 1  # 1 of 65535: an 8-bit conversion would lose it
+    path = png(tmp_path / "labels.png", labels)
+    for reader in (read_color, read_gray):
         with pytest.raises(InputError, match="must be 8-bit, got uint16") as error:
             reader(path)
         assert error.value.source == str(path)
+    np.testing.assert_array_equal(read_mask(path), labels > 0)
     assert read_depth(path).shape == (HEIGHT, WIDTH)
+    colour16 = png(tmp_path / "colour16.png", np.zeros((HEIGHT, WIDTH, 3), np.uint16))
+    with pytest.raises(InputError, match=r"mask \(8-bit, or 16-bit grey\) must be 8-bit, got uint16"):
+        read_mask(colour16)
 
 
 def test_grey_reader_converts_colour(tmp_path):

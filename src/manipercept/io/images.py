@@ -30,6 +30,10 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 MAX_IMAGE_PIXELS = 100_000_000
 # JPEG start-of-frame markers (SOF0-SOF15 but DHT C4, JPG C8 and DAC CC) hold the image size.
 _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+# How libjpeg's warnings about a corrupt file begin (it decodes such a file anyway).
+_JPEG_CORRUPT = ("Corrupt JPEG data", "Premature end of JPEG file")
+_TO_RGB = {3: cv2.COLOR_BGR2RGB, 4: cv2.COLOR_BGRA2RGB}
+_TO_GRAY = {3: cv2.COLOR_BGR2GRAY, 4: cv2.COLOR_BGRA2GRAY}
 
 
 def _header_size(data: bytes) -> tuple[int, int] | None:
@@ -87,9 +91,6 @@ def read_image(path: str | Path) -> np.ndarray:
     return image
 
 
-_JPEG_CORRUPT = ("Corrupt JPEG data", "Premature end of JPEG file")
-
-
 @contextmanager
 def _native_stderr() -> Iterator[list[str]]:
     """Collects what C libraries (libpng, libjpeg) write to file descriptor 2 inside the block.
@@ -135,10 +136,6 @@ def read_gray(path: str | Path) -> np.ndarray:
     return image if image.ndim == 2 else cv2.cvtColor(image, _TO_GRAY[image.shape[2]])
 
 
-_TO_RGB = {3: cv2.COLOR_BGR2RGB, 4: cv2.COLOR_BGRA2RGB}
-_TO_GRAY = {3: cv2.COLOR_BGR2GRAY, 4: cv2.COLOR_BGRA2GRAY}
-
-
 def _eight_bit(path: Path, image: np.ndarray, what: str) -> np.ndarray:
     """``image`` if it is 8-bit with 1, 3 or 4 channels; InputError naming ``path`` otherwise."""
     if image.dtype != np.uint8:
@@ -149,12 +146,20 @@ def _eight_bit(path: Path, image: np.ndarray, what: str) -> np.ndarray:
 
 
 def read_mask(path: str | Path) -> np.ndarray:
-    """Reads an instance mask from an 8-bit image: (H, W) bool, True where it is not 0.
+    """Reads an instance mask: (H, W) bool, True where the image is not 0.
+
+    Args:
+        path: an 8-bit grey or colour image, or a 16-bit grey one (a label image).
 
     Raises:
-        InputError: the file cannot be read as an 8-bit image.
+        InputError: the file cannot be decoded (``read_image``) or is of another type.
     """
-    return read_gray(path) > 0
+    path = Path(path)
+    image = read_image(path)
+    if image.dtype == np.uint16 and image.ndim == 2:
+        return image > 0
+    image = _eight_bit(path, image, "mask (8-bit, or 16-bit grey)")
+    return (image if image.ndim == 2 else cv2.cvtColor(image, _TO_GRAY[image.shape[2]])) > 0
 
 
 def _encoding(encoding: DepthEncoding | float) -> DepthEncoding:
