@@ -99,8 +99,12 @@ def _native_stderr() -> Iterator[list[str]]:
     reason of one InputError instead of stray lines before it.
     """
     messages: list[str] = []
-    sys.stderr.flush()
-    saved = os.dup(2)
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no stderr to redirect (closed): nothing to collect
+        yield messages
+        return
     with tempfile.TemporaryFile() as sink:
         os.dup2(sink.fileno(), 2)
         try:
