@@ -7,6 +7,7 @@ Euclidean reprojection error over every corner of both cameras.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
@@ -15,8 +16,10 @@ import cv2
 import numpy as np
 
 from manipercept.core.config import Range
-from manipercept.core.files import atomic_path, atomic_write_json, read_json_object
+from manipercept.core.files import atomic_path, atomic_write_json, is_finite_number, read_json_object
 from manipercept.errors import InputError
+from manipercept.io.images import MAX_IMAGE_PIXELS
+from manipercept.io.intrinsics import intrinsics_problem
 
 # Corner detectors, tried in this order on every image until one finds the whole board. The
 # classic detector with a 2x-upsampled cornerSubPix is the fast path; the SB detector finds
@@ -65,6 +68,12 @@ STEREO_FLAGS = cv2.CALIB_USE_INTRINSIC_GUESS
 # sees black wedges without image (alpha = 1 keeps them; -1 is OpenCV's unspecified default).
 # A near-parallel rig loses little: 1.3 % of the focal length on the test rig (k1 = -0.02).
 RECTIFY_ALPHA = 0.0
+
+# A baseline below this fraction of the board's square is no stereo pair: the same camera's
+# images given twice (a real rig's baseline is tens of squares, 0.5-20 at the least).
+MIN_BASELINE_SQUARES = 1e-3
+# The same for a calibration read from a file, which names no board: 0.1 mm.
+MIN_BASELINE_M = 1e-4
 
 
 @dataclass(frozen=True)
@@ -206,7 +215,11 @@ class StereoCalibration:
         """Reads a calibration written by ``to_json``; rebuilds the maps if their file is gone.
 
         Raises:
-            InputError: the file is missing, not JSON, lacks a key or holds a malformed value.
+            InputError: the file is missing, not JSON, lacks a key, holds a malformed value
+                (null or non-numeric entries of K, D, R, T, P, an image size that is not two
+                positive integers), a camera matrix that does not fit its images
+                (``io/intrinsics.py: intrinsics_problem``), a rotation that is none, a
+                baseline below ``MIN_BASELINE_M``, or a maps file that cannot be read.
         """
         path = Path(path)
         data = read_json_object(path, "a calibration (a JSON object)")
@@ -214,8 +227,8 @@ class StereoCalibration:
         if missing:
             raise InputError(path, f"missing key '{missing[0]}'")
         arrays = {key: _array(data, key, shape, path) for key, shape in _ARRAY_SHAPES.items()}
+        width, height = _image_size(data["image_size"], path)
         try:
-            width, height = (int(value) for value in data["image_size"])
             rms_px = float(data["rms_px"])
             mean_reprojection_px = float(data["mean_reprojection_px"])
             per_view_px = [float(value) for value in data["per_view_px"]]
@@ -226,7 +239,15 @@ class StereoCalibration:
             rejected_views = [(str(name), str(reason)) for name, reason in data["rejected_views"]]
         except (TypeError, ValueError) as error:
             raise InputError(path, f"malformed calibration value ({error})") from None
-        maps_path = path.with_name(str(data.get("maps", _maps_path(path).name)))
+        _check_cameras(arrays, (width, height), MIN_BASELINE_M, path)
+        for key in ("R", "R1", "R2"):
+            R = arrays[key]
+            if not (np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0):
+                raise InputError(path, f"'{key}' is not a rotation matrix (orthonormal, determinant +1)")
+        maps_name = data.get("maps", _maps_path(path).name)
+        if not isinstance(maps_name, str) or Path(maps_name).name != maps_name or maps_name in (".", ".."):
+            raise InputError(path, f"'maps' must be the name of a file beside the calibration, got {maps_name!r}")
+        maps_path = path.with_name(maps_name)
         if maps_path.is_file():
             maps_left, maps_right = _read_maps(maps_path, (width, height))
         else:
@@ -310,8 +331,9 @@ def calibrate_stereo(
         ``rejected_views`` with the reason.
 
     Raises:
-        InputError: unknown distortion model, images of different sizes, or the board found in
-            both images of fewer than ``MIN_VIEWS`` pairs.
+        InputError: unknown distortion model, images of different sizes, the board found in
+            both images of fewer than ``MIN_VIEWS`` pairs, or a baseline below
+            ``MIN_BASELINE_SQUARES`` of a square (the same camera's images as both).
         BoardSizeError: no image shows ``board`` but one shows a board with one more square
             each way (its inner corners were given as its squares).
     """
@@ -354,6 +376,7 @@ def calibrate_stereo(
                                                 alpha=RECTIFY_ALPHA)
     arrays = dict(K_left=K_left, dist_left=dist_left, K_right=K_right, dist_right=dist_right,
                   R=R, T=T, R1=R1, R2=R2, P1=P1, P2=P2, Q=Q)
+    _check_cameras(arrays, image_size, MIN_BASELINE_SQUARES * board.square, "calibration images")
     maps_left, maps_right = _rectification_maps(arrays, image_size)
     return StereoCalibration(
         image_size=image_size, **arrays, rms_px=float(rms),
@@ -382,13 +405,44 @@ def _maps_path(json_path: Path) -> Path:
 
 
 def _array(data: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
+    """``data[key]`` as a float64 array of ``shape``; every entry a finite JSON number."""
     try:
-        value = np.asarray(data[key], dtype=np.float64)
-    except (TypeError, ValueError):
-        value = None
-    if value is None or value.shape != shape:
-        raise InputError(path, f"'{key}' must be a {'x'.join(map(str, shape))} array of numbers")
-    return value
+        value = np.array(data[key], dtype=object)
+    except ValueError:  # lists nested unevenly
+        value = np.empty(0, dtype=object)
+    if value.shape != shape or not all(map(is_finite_number, value.flat)):
+        expected = f"a list of {shape[0]}" if len(shape) == 1 else f"a {'x'.join(map(str, shape))} array of"
+        raise InputError(path, f"'{key}' must be {expected} finite numbers, got {data[key]!r}")
+    return value.astype(np.float64)
+
+
+def _image_size(value: object, path: Path) -> tuple[int, int]:
+    """(width, height) from ``[width, height]``: positive integers, at most MAX_IMAGE_PIXELS."""
+    if not (isinstance(value, list) and len(value) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)):
+        raise InputError(path, f"'image_size' must be [width, height], two positive integers, got {value!r}")
+    width, height = value
+    if width * height > MAX_IMAGE_PIXELS:
+        raise InputError(path, f"'image_size' {width}x{height} is more than the {MAX_IMAGE_PIXELS // 1_000_000} "
+                               "megapixels of any camera")
+    return width, height
+
+
+def _check_cameras(arrays: dict, image_size: tuple[int, int], min_baseline: float, source: str | Path) -> None:
+    """Raises InputError naming ``source`` unless the baseline, as calibrated (T) and as
+    rectified (P2), is at least ``min_baseline`` and every camera matrix fits the images."""
+    baseline = float(np.linalg.norm(arrays["T"]))
+    if not baseline >= min_baseline:
+        raise InputError(source, f"baseline is {baseline * 1e3:.3g} mm, less than {min_baseline * 1e3:.3g} mm: "
+                                 "the left and right images are the same camera's, not a stereo pair")
+    for key in ("K_left", "K_right", "P1", "P2"):
+        problem = intrinsics_problem(arrays[key][:3, :3], *image_size)
+        if problem is not None:
+            raise InputError(source, f"{key}: {problem}")
+    rectified = 0.0 - arrays["P2"][0, 3] / arrays["P2"][0, 0]  # 0.0 - x: no "-0 mm"
+    if not rectified >= min_baseline:
+        raise InputError(source, f"P2 gives a rectified baseline of {rectified * 1e3:.3g} mm (P2[0, 3] = "
+                                 f"-focal * baseline), expected at least {min_baseline * 1e3:.3g} mm")
 
 
 def _rectification_maps(arrays: dict, image_size: tuple[int, int]) -> tuple[tuple, tuple]:
@@ -408,10 +462,12 @@ def _read_maps(path: Path, image_size: tuple[int, int]) -> tuple[tuple, tuple]:
         with np.load(path) as maps:
             maps_left = (maps["left_xy"], maps["left_interpolation"])
             maps_right = (maps["right_xy"], maps["right_interpolation"])
-    except (OSError, ValueError, KeyError) as error:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
         raise InputError(path, f"cannot read rectification maps ({error})") from None
-    if any(m.shape[:2] != (height, width) for m in (*maps_left, *maps_right)):
-        raise InputError(path, f"rectification maps do not fit the calibration's {width}x{height} images")
+    expected = (((height, width, 2), np.int16), ((height, width), np.uint16))
+    if any((m.shape, m.dtype) != layout for pair in (maps_left, maps_right) for m, layout in zip(pair, expected)):
+        raise InputError(path, f"rectification maps do not fit the calibration's {width}x{height} images "
+                               "((H, W, 2) int16 and (H, W) uint16 each)")
     return maps_left, maps_right
 
 

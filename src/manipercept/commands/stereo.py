@@ -76,6 +76,9 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
         raise InputError("--max-disparity", f"must be a positive number of pixels, got {args.max_disparity}")
     check_output_file(args.out, "--out")
     left, right = _read_pair(args.left, args.right)
+    if args.max_disparity >= left.shape[1]:
+        raise InputError("--max-disparity", f"{args.max_disparity} px is not less than the image width "
+                                            f"{left.shape[1]} px ({args.left}): no match lies that far")
     if args.calib is not None:
         left, right = _rectifier(args.calib, left).rectify(left, right)
     disparity = dense_disparity(left, right, args.max_disparity, DenseConfig(fill="none" if args.no_fill else "wls"))
@@ -94,9 +97,13 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
 
 
 def cmd_stereo_locate(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import numpy as np
+
     from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.core.se3 import apply
-    from manipercept.detect.base import detections_from_json
+    from manipercept.detect.base import check_masks, detections_from_json
     from manipercept.errors import InputError
     from manipercept.stereo.locate import locate
 
@@ -106,11 +113,16 @@ def cmd_stereo_locate(args: argparse.Namespace) -> int:
     detections = detections_from_json(args.detections)
     if args.left.stem not in detections:
         raise InputError(args.detections, f"has no entry for the left image '{args.left.stem}'")
+    check_masks(detections[args.left.stem], (left.shape[1], left.shape[0]), args.detections, args.left.stem)
     left_rect, right_rect = rectifier.rectify(left, right)
     objects = []
+    image_box = np.array([left.shape[1], left.shape[0]] * 2, dtype=np.float64)
     for detection in detections[args.left.stem]:
         # Detections are in the original left image, positions in the original left camera frame.
-        rectified = rectifier.rectify_detection(detection)
+        # The part of a box outside the image has no pixels, and through the lens model it would
+        # fold back inside it (the distortion polynomial turns over far from the center).
+        inside = dataclasses.replace(detection, box=np.clip(detection.box, 0.0, image_box))
+        rectified = rectifier.rectify_detection(inside)
         result = locate(left_rect, right_rect, rectifier.intrinsics, rectifier.baseline, rectified, args.method)
         position = None if result.position is None else apply(rectifier.T_left_rectleft, result.position)
         objects.append({"label": detection.label, "box": detection.box, "position": position,

@@ -1,6 +1,6 @@
 """Output files: paths checked before the work, atomic writes (write beside the target, then
 rename, so nothing is left half-written), JSON that is always valid JSON, and reading a JSON
-object with the one-line errors."""
+object (and its numbers) with the one-line errors."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import uuid
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 
 def check_output_file(path: str | Path, option: str) -> Path:
@@ -120,17 +120,39 @@ def _plain_json(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
-def read_json_object(path: str | Path, expected: str) -> dict:
-    """The JSON object in ``path``; InputError when the file is missing, is not JSON, or holds
-    something else than an object (``expected`` says what it should hold)."""
+def is_finite_number(value: object) -> TypeGuard[int | float]:
+    """Whether a parsed JSON value is a finite number: not a bool (``true`` is an int in
+    Python), string or null, not NaN or infinite, nor an integer beyond the float range."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer of hundreds of digits
+        return False
+
+
+def read_text(path: str | Path, what: str = "text") -> str:
+    """The UTF-8 text in ``path``; InputError when the file is missing or holds other bytes
+    (``what`` names the format expected, e.g. "JSON")."""
     from manipercept.errors import InputError
 
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "file is missing")
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise InputError(path, f"not {what} (not UTF-8 text: {error.reason} at byte {error.start})") from None
+
+
+def read_json_object(path: str | Path, expected: str) -> dict:
+    """The JSON object in ``path``; InputError when the file is missing, is not JSON, or holds
+    something else than an object (``expected`` says what it should hold)."""
+    from manipercept.errors import InputError
+
+    try:
+        data = json.loads(read_text(path, "valid JSON"))
+    except json.JSONDecodeError as error:
         raise InputError(path, f"not valid JSON ({error})") from None
     if not isinstance(data, dict):
         raise InputError(path, f"expected {expected}")

@@ -3,21 +3,69 @@
 from __future__ import annotations
 
 import json
-import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
 from manipercept.core import CameraIntrinsics
-from manipercept.core.files import atomic_write_text, read_json_object
+from manipercept.core.files import atomic_write_text, is_finite_number, read_json_object, read_text
 from manipercept.errors import InputError
 from manipercept.io.depth import DepthEncoding, depth_encoding
 
+# How far outside the image the principal point may lie, as a fraction of the image's side: a
+# cropped or off-axis sensor moves it, never by a quarter of the image.
+PRINCIPAL_POINT_MARGIN = 0.25
+# The lengths of OpenCV's distortion vectors (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1-s4 [tx ty]]]]).
+OPENCV_DISTORTION_COUNTS = (4, 5, 8, 12, 14)
+
+
+def intrinsics_problem(K: np.ndarray, width: int, height: int, layout: str = "") -> str | None:
+    """What makes a camera matrix unusable for an image of ``width`` x ``height``, or None.
+
+    The one check of every camera matrix read from a file or message: finite entries, focal
+    lengths fx, fy > 0, bottom row 0 0 1 (a transposed matrix, which keeps 0 0 1 in its last
+    column instead, is named as such), principal point inside the image or within
+    ``PRINCIPAL_POINT_MARGIN`` of it.
+
+    Args:
+        K: (3, 3) camera matrix.
+        width: image width in pixels.
+        height: image height in pixels.
+        layout: how the file stores K, told after a transposed matrix, e.g. "column-major".
+
+    Returns:
+        One phrase naming the problem, or None.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if not np.isfinite(K).all():
+        return f"camera matrix has non-finite entries {K.tolist()}"
+    if not np.array_equal(K[2], [0.0, 0.0, 1.0]):
+        bottom = " ".join(f"{v:g}" for v in K[2])
+        if np.array_equal(K[:, 2], [0.0, 0.0, 1.0]):
+            stored = f" (expected {layout})" if layout else ""
+            return f"camera matrix looks transposed: bottom row {bottom}, last column 0 0 1{stored}"
+        return f"camera matrix bottom row is {bottom}, expected 0 0 1"
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not (fx > 0 and fy > 0):
+        return f"focal lengths must be positive, got fx={fx:g}, fy={fy:g}"
+    margin = PRINCIPAL_POINT_MARGIN
+    if not (-margin * width <= cx <= (1 + margin) * width and -margin * height <= cy <= (1 + margin) * height):
+        return (f"principal point ({cx:g}, {cy:g}) lies far outside the {width}x{height} image "
+                f"(more than {margin:.0%} of its size)")
+    return None
+
+
+def check_intrinsics(intrinsics: CameraIntrinsics, source: str | Path, layout: str = "") -> CameraIntrinsics:
+    """``intrinsics`` if ``intrinsics_problem`` finds nothing; InputError naming ``source`` otherwise."""
+    problem = intrinsics_problem(intrinsics.K, intrinsics.width, intrinsics.height, layout)
+    if problem is not None:
+        raise InputError(source, problem)
+    return intrinsics
+
 
 def _number(value: object, path: Path, key: str) -> float:
-    # bool is an int in Python, but `true` is no focal length.
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not is_finite_number(value):
         raise InputError(path, f"{key} must be a finite number, got {value!r}")
     return float(value)
 
@@ -64,8 +112,9 @@ def read_camera_json(path: str | Path, default_encoding: DepthEncoding = DepthEn
         The intrinsics and the depth encoding.
 
     Raises:
-        InputError: the file is missing, not JSON, a key is missing or not numeric, or the
-            depth keys contradict each other.
+        InputError: the file is missing, not JSON, a key is missing or not numeric, the
+            camera matrix is unusable (``intrinsics_problem``), or the depth keys contradict
+            each other.
     """
     path = Path(path)
     data = read_json_object(path, "a JSON object with width, height and intrinsic_matrix")
@@ -74,9 +123,14 @@ def read_camera_json(path: str | Path, default_encoding: DepthEncoding = DepthEn
         raise InputError(path, f"missing key(s) {', '.join(missing)}")
     K = _numbers(data["intrinsic_matrix"], path, "intrinsic_matrix", 9).reshape(3, 3, order="F")
     distortion = _numbers(data.get("distortion", [0.0] * 5), path, "distortion")
+    if len(distortion) not in OPENCV_DISTORTION_COUNTS:
+        *counts, last = OPENCV_DISTORTION_COUNTS
+        raise InputError(path, f"distortion must hold {', '.join(map(str, counts))} or {last} OpenCV coefficients, "
+                               f"got {len(distortion)}")
     encoding = depth_encoding(path, default_encoding, data.get("depth_encoding"), data.get("depth_scale"))
     width, height = _size(data["width"], path, "width"), _size(data["height"], path, "height")
     intrinsics = CameraIntrinsics(K, width, height, distortion)
+    check_intrinsics(intrinsics, path, "column-major: [fx, 0, 0, 0, fy, 0, cx, cy, 1]")
     return intrinsics, encoding
 
 
@@ -119,12 +173,11 @@ def read_pcl_grabber_xml(path: str | Path, width: int, height: int) -> tuple[Cam
         The intrinsics and the depth scale in units per metre (1 / z_multiplication_factor).
 
     Raises:
-        InputError: the file is missing, not XML, or lacks a depth value.
+        InputError: the file is missing, not XML, lacks a depth value, or its camera is
+            unusable (``intrinsics_problem``).
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file is missing")
-    text = path.read_text()
+    text = read_text(path, "XML")
     # Two root elements are not well-formed XML: wrap them in one (after the declaration).
     if text.startswith("<?xml"):
         text = text.split("?>", 1)[1]
@@ -152,4 +205,4 @@ def read_pcl_grabber_xml(path: str | Path, width: int, height: int) -> tuple[Cam
     if z_factor <= 0:
         raise InputError(path, f"z_multiplication_factor must be positive, got {z_factor}")
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    return CameraIntrinsics(K, width, height), 1.0 / z_factor
+    return check_intrinsics(CameraIntrinsics(K, width, height), path), 1.0 / z_factor
