@@ -51,9 +51,9 @@ def cmd_centroids(args: argparse.Namespace) -> int:
             raise InputError("--labels", f"expected ROLE=LABEL with ROLE one of {', '.join(ROLES)}, got {pair!r}")
         role_of[label] = role
     check_output_file(args.out, "--out")
+    pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
     frames = open_frames(args.frames, **frame_options(args))
     detections = detections_from_json(args.detections)
-    pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
     records, seen = [], set()
     for index, frame in enumerate(frames):
         items = detections.get(frame.name, [])
