@@ -18,7 +18,6 @@ import pytest
 from manipercept.cli import main
 from manipercept.core.files import atomic_write_json, check_output_file, check_output_folder, json_text
 from manipercept.errors import InputError
-from manipercept.experiments.base import _duration
 from manipercept.experiments.tabletop import TabletopExperiment
 
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -257,7 +256,6 @@ def test_progress_says_how_long_is_left(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "episode 1/2 done (1/2 finished, about 0 s left)" in err
     assert "episode 2/2 done (2/2 finished)" in err
-    assert [_duration(s) for s in (0.4, 89, 200, 7500)] == ["0 s", "89 s", "3 min 20 s", "2 h 5 min"]
 
 
 # --- interrupts -------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ from manipercept.bench.rail_block import bench_rail_block
 from manipercept.bench.stereo import bench_stereo
 from manipercept.bench.tabletop import bench_obb, bench_tabletop
 from manipercept.core.files import atomic_write_json, check_output_folder
+from manipercept.core.progress import Progress
 from manipercept.errors import InputError
 
 __all__ = ["BENCHMARKS", "run_benchmarks"]
@@ -55,9 +56,12 @@ def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # baselines warn on degenerate boxes
     results = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "repeats": repeats}}
-    for name in names or list(BENCHMARKS):
+    chosen = names or list(BENCHMARKS)
+    progress = Progress(len(chosen), "bench", every_s=0.0)
+    for name in chosen:
         result = BENCHMARKS[name](repeats)
         results[name] = result
+        progress.step(f"{name} done")
         # A benchmark gives one comparison, or several by name (e.g. stereo: position, dense).
         parts = {name: result} if "ours_ms" in result else {f"{name}.{key}": value for key, value in result.items()
                                                             if isinstance(value, dict) and "ours_ms" in value}

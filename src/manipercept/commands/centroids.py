@@ -39,6 +39,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
 
     from manipercept.core.config import apply_overrides
     from manipercept.core.files import atomic_write_json, check_output_file
+    from manipercept.core.progress import Progress
     from manipercept.detect.base import check_masks, detections_from_json
     from manipercept.errors import InputError
     from manipercept.io import open_frames
@@ -55,15 +56,15 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     frames = open_frames(args.frames, **frame_options(args))
     detections = detections_from_json(args.detections)
     records, seen = [], set()
-    for index, frame in enumerate(frames):
+    progress = Progress(len(frames), "centroids")
+    for frame in frames:
         items = detections.get(frame.name, [])
         seen.add(frame.name)
         check_masks(items, (frame.intrinsics.width, frame.intrinsics.height), args.detections, frame.name)
         # Unknown labels pass through unchanged: the pipeline reports them as skipped.
         items = [dataclasses.replace(d, label=role_of.get(d.label, d.label)) for d in items]
         records.append(frame_record(frame.name, items, pipeline.process(frame, items)))
-        if (index + 1) % 50 == 0:
-            print(f"[centroids] {index + 1}/{len(frames)} frames", file=sys.stderr, flush=True)
+        progress.step("frames")
     absent = sorted(detections.keys() - seen)
     if detections and len(absent) == len(detections):
         raise InputError(args.detections, f"names none of the {len(frames)} frames in {args.frames}")

@@ -14,7 +14,6 @@ import shutil
 import signal
 import sys
 import threading
-import time
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -24,6 +23,7 @@ from typing import Any, Protocol, TypeVar
 
 from manipercept.core.config import to_dict, validate
 from manipercept.core.files import atomic_write_json, check_output_folder, json_text, read_json_object
+from manipercept.core.progress import Progress
 from manipercept.errors import InputError
 from manipercept.eval.report import Headline, Report, format_number
 from manipercept.viz.recording import Recorder
@@ -198,19 +198,16 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
         todo = sorted(set(range(episodes)) - {episode["episode"] for episode in kept})
         if kept:
             log(f"[{experiment.name}] resuming: {len(kept)} finished episode(s) kept, {len(todo)} to run")
-        started, run_here = time.perf_counter(), 0
+        progress = Progress(len(todo), experiment.name, log)
 
         def keep(result: dict) -> None:
-            nonlocal run_here
             line = json_text(result, indent=None)
             with episodes_log.open("a") as stream:
                 stream.write(line + "\n")
             results.append(json.loads(line))  # as the file holds it: NaN is null there
-            run_here += 1
-            left = (time.perf_counter() - started) / run_here * (episodes - len(results))
-            eta = f", about {_duration(left)} left" if len(results) < episodes else ""
+            progress.done += 1
             log(f"[{experiment.name}] episode {result['episode'] + 1}/{episodes} done "
-                f"({len(results)}/{episodes} finished{eta})")
+                f"({len(results)}/{episodes} finished{progress.time_left()})")
 
         recording = {episode: partial / "recording.rrd" if record and episode == 0 else None for episode in todo}
         interrupted_by = None
@@ -374,16 +371,6 @@ def _replace_folder(partial: Path, out_dir: Path) -> None:
     os.replace(out_dir, old)
     os.replace(partial, out_dir)
     shutil.rmtree(old)
-
-
-def _duration(seconds: float) -> str:
-    """A time left as people say it: '40 s', '3 min 20 s', '2 h 5 min'."""
-    seconds = round(seconds)
-    if seconds < 90:
-        return f"{seconds} s"
-    if seconds < 3600:
-        return f"{seconds // 60} min {seconds % 60} s"
-    return f"{seconds // 3600} h {seconds % 3600 // 60} min"
 
 
 def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, episodes: int,

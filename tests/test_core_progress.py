@@ -1,0 +1,24 @@
+from manipercept.core.progress import Progress, duration
+
+
+def test_progress_says_steps_and_time_left():
+    lines: list[str] = []
+    progress = Progress(3, "job", lines.append, every_s=0.0)
+    assert progress.time_left() == ""  # nothing measured yet
+    progress.step("frames")
+    assert lines[-1].startswith("[job] 1/3 frames, about ") and lines[-1].endswith(" s left")
+    progress.step()
+    progress.step()
+    assert lines[-1] == "[job] 3/3"  # nothing left to estimate
+
+
+def test_progress_is_quiet_between_intervals_but_says_the_end():
+    lines: list[str] = []
+    progress = Progress(100, "job", lines.append, every_s=3600.0)
+    for _ in range(100):
+        progress.step()
+    assert lines == ["[job] 1/100, about 0 s left", "[job] 100/100"]
+
+
+def test_duration_reads_as_people_say_it():
+    assert [duration(s) for s in (0.4, 89, 200, 7500)] == ["0 s", "89 s", "3 min 20 s", "2 h 5 min"]
