@@ -284,3 +284,10 @@ def test_topic_options_are_for_bags_only(tmp_path, capsys):
     assert main(["info", "tests/data/example_frames", "--color-topic", "/rgb"]) == 2
     assert capsys.readouterr().err.splitlines() == [
         "manipercept: error: tests/data/example_frames: is not a bag: color_topic only apply to bags"]
+
+
+def test_bag_metadata_that_is_not_text(tmp_path):
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "metadata.yaml").write_bytes(b"\xe9\x00\xff" * 20)
+    with pytest.raises(InputError, match="cannot read bag"):
+        open_frames(tmp_path / "bag")

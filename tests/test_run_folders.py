@@ -362,3 +362,13 @@ def test_report_refuses_a_damaged_run_folder(damage, source, wording, tmp_path, 
 def test_report_needs_a_folder(tmp_path, capsys):
     assert main(["report", str(tmp_path / "nowhere")]) == 2
     assert "not a folder" in one_error_line(capsys, str(tmp_path / "nowhere"))
+
+
+@pytest.mark.parametrize("command", ["eval", "demo"])
+def test_a_negative_seed_is_a_usage_error(command, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main([command, "tabletop", "--seed", "-1", "--out", str(tmp_path / "run")])
+    assert exit_.value.code == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"manipercept: error: {command}: argument --seed: invalid seed value: '-1' (see manipercept {command} --help)"]
+    assert not (tmp_path / "run").exists()

@@ -16,6 +16,14 @@ if TYPE_CHECKING:
 DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1, "conveyor-stereo": 2}
 
 
+def seed(text: str) -> int:
+    """``--seed``: a non-negative integer (numpy's SeedSequence takes no negative entropy)."""
+    value = int(text)
+    if value < 0:
+        raise ValueError(text)
+    return value
+
+
 def add_parsers(commands: argparse._SubParsersAction) -> None:
     """Adds ``demo``, ``eval`` and ``bench`` to the CLI's subcommands."""
     tour = ", ".join(f"{name} {episodes}" for name, episodes in DEMO_SCENARIOS.items())
@@ -29,7 +37,7 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
                       help=f"scenario name, see `manipercept eval --list` (default: a tour, episodes each: {tour})")
     demo.add_argument("--episodes", type=int, metavar="N",
                       help="episodes per scenario, at least 1 (default: the tour's count)")
-    demo.add_argument("--seed", type=int, default=0, metavar="S", help="random seed; the same seed reproduces the run")
+    demo.add_argument("--seed", type=seed, default=0, metavar="S", help="random seed; the same seed reproduces the run")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), metavar="DIR",
                       help="parent folder: one run folder DIR/SCENARIO; a demo's earlier run there is replaced")
     demo.set_defaults(command=cmd_demo)
@@ -46,7 +54,7 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument("scenario", nargs="?", help="scenario name (without one: list the scenarios, exit 2)")
     evaluate.add_argument("--list", action="store_true", help="name the scenarios with their summaries and exit")
     evaluate.add_argument("--episodes", type=int, default=5, metavar="N", help="number of episodes")
-    evaluate.add_argument("--seed", type=int, default=0, metavar="S",
+    evaluate.add_argument("--seed", type=seed, default=0, metavar="S",
                           help="random seed; the same seed reproduces the run")
     evaluate.add_argument("--out", type=Path, metavar="DIR",
                           help="run folder to write (needed unless --list or --print-config)")

@@ -169,7 +169,8 @@ def _reading(path: Path) -> Iterator[Reader]:
     try:
         with Reader(path) as reader:
             yield reader
-    except (ReaderError, SerdeError, sqlite3.DatabaseError, OSError, EOFError, struct.error) as error:
+    except (ReaderError, SerdeError, sqlite3.DatabaseError, OSError, EOFError, struct.error,
+            UnicodeDecodeError) as error:  # rosbags reads metadata.yaml as UTF-8 text
         # Some messages (YAML parse errors) span lines; the CLI prints one.
         raise InputError(path, f"cannot read bag ({' '.join(str(error).split())})") from None
 
