@@ -82,7 +82,14 @@ def build_inputs(folder: Path) -> None:
     from manipercept.calibrate import BoardSpec, calibrate_stereo
     from manipercept.core import CameraIntrinsics, RGBDFrame
     from manipercept.core.se3 import invert, make_T
-    from manipercept.io import write_bag, write_cloud, write_color, write_depth, write_frame_folder
+    from manipercept.io import (
+        write_bag,
+        write_cloud,
+        write_color,
+        write_depth,
+        write_frame_folder,
+        write_intrinsics_json,
+    )
     from manipercept.sim.calibration_board import random_board_poses, render_board
 
     rng = np.random.default_rng(16)
@@ -103,18 +110,20 @@ def build_inputs(folder: Path) -> None:
     })
 
     tum = folder / "tum"
-    for i, frame in enumerate(frames):
-        write_color(tum / "rgb" / f"{i}.png", frame.color)
-        write_depth(tum / "depth" / f"{i}.png", frame.depth_image(), 5000.0)
-    (tum / "rgb.txt").write_text("# timestamp filename\n" + "".join(f"{1.0 + i}.0 rgb/{i}.png\n" for i in range(2)))
-    (tum / "depth.txt").write_text("".join(f"{1.0 + i}.01 depth/{i}.png\n" for i in range(2)))
+    for frame in frames:
+        write_color(tum / "rgb" / f"{frame.name}.png", frame.color)
+        write_depth(tum / "depth" / f"{frame.name}.png", frame.depth_image(), 5000.0)
+    (tum / "rgb.txt").write_text("# timestamp filename\n" + "".join(f"{1 + i}.0 rgb/00000{i}.png\n" for i in range(2)))
+    write_intrinsics_json(tum / "intrinsics.json", intrinsics, 5000.0)
+    (tum / "depth.txt").write_text("".join(f"{1 + i}.01 depth/00000{i}.png\n" for i in range(2)))
 
     pair_width, pair_height = PAIR_SIZE
     camera = CameraIntrinsics(np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), pair_width, pair_height)
     T_left_right = make_T(np.eye(3), [0.06, 0.0, 0.0])
     board = BoardSpec(6, 5, 0.03)
     poses = random_board_poses(rng, PAIRS, camera, camera, T_left_right, board)
-    pairs = [(f"L{i}.png", render_board(camera, T, board, rng), render_board(camera, invert(T_left_right) @ T, board, rng))
+    T_right_left = invert(T_left_right)
+    pairs = [(f"L{i}.png", render_board(camera, T, board, rng), render_board(camera, T_right_left @ T, board, rng))
              for i, T in enumerate(poses)]
     stereo = folder / "stereo"
     stereo.mkdir()
@@ -181,8 +190,9 @@ def png_claiming(name: str, width: int = 100_000, height: int = 100_000, bit_dep
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
     colour_type = 2 if bit_depth == 8 else 0
-    data = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b""))
+    header = struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
+    data = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\0" * 64))
+            + chunk(b"IEND", b""))
     return lambda folder: (folder / name).write_bytes(data)
 
 
@@ -316,7 +326,8 @@ def frame_cases() -> Iterator[Case]:
         for stream, file in (("colour", "color/000001.png"), ("depth", "depth/000001.png")):
             edit = corrupt(f"in/frames/{file}") if name != "huge-header" else png_claiming(
                 f"in/frames/{file}", bit_depth=8 if stream == "colour" else 16)
-            yield Case(f"centroids-{stream}-{name}", "image-reader", centroids, frame_inputs, edit, mentions="000001.png")
+            yield Case(f"centroids-{stream}-{name}", "image-reader", centroids, frame_inputs, edit,
+                       mentions="000001.png")
             yield Case(f"info-check-{stream}-{name}", "image-reader", check, ("frames",), edit, mentions="000001.png")
     colour_jpeg = edits(removed("in/frames/color/000001.png"), image("in/frames/color/000001.jpg",
                                                                        np.full((48, 64, 3), 99, np.uint8)))
@@ -375,15 +386,17 @@ def frame_cases() -> Iterator[Case]:
 
     tum = ("centroids", "--frames", "{in}/tum", "--detections", "{in}/dets.json", "--out", "{out}/OUT.json")
     tum_breaks: dict[str, tuple[Edit, str]] = {
-        "rgb-txt-line-without-file": (text("in/tum/rgb.txt", "1.0\n2.0 rgb/1.png\n"), "rgb.txt"),
+        "rgb-txt-line-without-file": (text("in/tum/rgb.txt", "1.0\n2.0 rgb/000001.png\n"), "rgb.txt"),
         "rgb-txt-random-bytes": (random_bytes("in/tum/rgb.txt"), "rgb.txt"),
         "rgb-txt-zero-byte": (zero_byte("in/tum/rgb.txt"), "tum"),
         "depth-txt-missing": (removed("in/tum/depth.txt"), "depth.txt"),
-        "listed-image-missing": (removed("in/tum/rgb/1.png"), "1.png"),
-        "listed-image-zero-byte": (zero_byte("in/tum/rgb/1.png"), "1.png"),
-        "no-pair-in-time": (text("in/tum/depth.txt", "100.0 depth/0.png\n"), "tum"),
-        "stamp-nan": (text("in/tum/rgb.txt", "nan rgb/0.png\n2.0 rgb/1.png\n"), "rgb.txt"),
+        "listed-image-missing": (removed("in/tum/rgb/000001.png"), "000001.png"),
+        "listed-image-zero-byte": (zero_byte("in/tum/rgb/000001.png"), "000001.png"),
+        "no-pair-in-time": (text("in/tum/depth.txt", "100.0 depth/000000.png\n"), "tum"),
+        "stamp-nan": (text("in/tum/rgb.txt", "nan rgb/000000.png\n2.0 rgb/000001.png\n"), "rgb.txt"),
     }
+    yield Case("centroids-tum-valid", "baseline", tum, ("tum", "dets.json", "mask.png"), exit_code=0,
+               output="OUT.json")
     for name, (edit, mentions) in tum_breaks.items():
         yield Case(f"centroids-tum-{name}", "frame-folder", tum, ("tum", "dets.json", "mask.png"), edit,
                    mentions=mentions)
@@ -471,8 +484,9 @@ def _calibration_breaks() -> dict[str, tuple[Edit, str]]:
         "K-not-a-camera": (setter("K_right", lambda K: [[0, 0, 0], [0, 0, 0], [0, 0, 0]]), "calib.json"),
         "R-not-a-rotation": (setter("R1", lambda R: [[2, 0, 0], [0, 2, 0], [0, 0, 2]]), "calib.json"),
         "missing-key": (json_edit("in/calib.json", lambda data: data.pop("Q")), "calib.json"),
-        "image-size-other": (setter("image_size", lambda size: [640, 480]), "calib.json"),
-        "image-size-negative": (setter("image_size", lambda size: [-320, 240]), "calib.json"),
+        # The maps beside the file may be named instead: they no longer fit.
+        "image-size-other": (setter("image_size", lambda size: [640, 480]), "calib"),
+        "image-size-negative": (setter("image_size", lambda size: [-320, 240]), "calib"),
         "maps-zero-byte": (zero_byte("in/calib.maps.npz"), "calib.maps.npz"),
         "maps-truncated": (truncated("in/calib.maps.npz"), "calib.maps.npz"),
         **{f"file-{name}": (edit, "calib.json") for name, edit in _file_breaks("in/calib.json").items()},
@@ -572,8 +586,10 @@ def bin_scan_cases() -> Iterator[Case]:
     }
     for name, (argv, edit, mentions) in clouds.items():
         yield Case(f"bin-scan-cloud-{name}", "cloud", argv, inputs, edit, mentions=mentions)
-        info = ("info", argv[2])
-        yield Case(f"info-cloud-{name}", "cloud", info, inputs, edit, mentions=mentions)
+        # info describes a cloud without finite points (it says "0 finite").
+        legal = name == "ply-all-nan"
+        yield Case(f"info-cloud-{name}", "cloud", ("info", argv[2]), inputs, edit, exit_code=0 if legal else 2,
+                   mentions=mentions)
     radius_at = len(scan) - 2
     for value in ("0", "-0.006", "nan", "inf"):
         yield Case(f"bin-scan-radius-{value}", "options", scan[:radius_at] + ("--radius", value) + scan[radius_at:],

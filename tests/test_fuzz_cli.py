@@ -193,7 +193,7 @@ def problems(case: Case, outcome: Outcome) -> list[str]:
     found = []
     lines = [line for line in outcome.stderr.splitlines() if line.strip()]
     if "Traceback" in outcome.stderr:
-        found.append(f"traceback: {_last_line(outcome.stderr)}")
+        found.append(f"traceback: {_exception_line(outcome.stderr)}")
     if outcome.exit_code != case.exit_code:
         found.append(f"exit {outcome.exit_code}, expected {case.exit_code}")
     if case.exit_code == 2 and outcome.exit_code != 0 and "Traceback" not in outcome.stderr:
@@ -208,6 +208,12 @@ def problems(case: Case, outcome: Outcome) -> list[str]:
     if outcome.output:
         found.append(f"output: {outcome.output}")
     return found
+
+
+def _exception_line(text: str) -> str:
+    """The exception of the last traceback in ``text``: its first line that is not a frame."""
+    after = text.rsplit("Traceback (most recent call last):", 1)[1].splitlines()
+    return next((line.strip()[:200] for line in after if line.strip() and not line.startswith(" ")), "?")
 
 
 def _last_line(text: str) -> str:
@@ -228,9 +234,12 @@ def write_report(path: Path, found: dict[str, Outcome]) -> None:
             kinds[kind] += 1
             by_cause.setdefault(case.cause, []).append(f"  {case.id}: {' ; '.join(failed)}")
     skipped = [case for case in CASES if skip_reason(case)]
+    passed = [case for case in CASES if case.id in found and not problems(case, found[case.id])]
+    refused = sum(case.exit_code == 2 for case in passed)
     lines = [f"{len(CASES)} cases: {len(found)} run, {len(skipped)} skipped "
              f"({'; '.join(sorted({skip_reason(case) for case in skipped}))}); "
-             f"{len(found) - sum(kinds.values())} as expected, {sum(kinds.values())} failed",
+             f"{len(passed)} as expected ({refused} refused with the one-line error and exit 2, "
+             f"{len(passed) - refused} legal inputs accepted), {sum(kinds.values())} failed",
              "failures by kind: " + ", ".join(f"{kind} {count}" for kind, count in kinds.most_common()), ""]
     for cause, entries in sorted(by_cause.items()):
         lines += [f"[{cause}] {len(entries)} failing", *entries, ""]
