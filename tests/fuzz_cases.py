@@ -91,6 +91,7 @@ def build_inputs(folder: Path) -> None:
         write_intrinsics_json,
     )
     from manipercept.sim.calibration_board import random_board_poses, render_board
+    from manipercept.sim.pellet_heap import HEAP_BIN, pellet_heap
 
     rng = np.random.default_rng(16)
     width, height = FRAME_SIZE
@@ -133,14 +134,12 @@ def build_inputs(folder: Path) -> None:
     calibrate_stereo(pairs, board).to_json(folder / "calib.json")
     _write_json(folder / "locate.json", {"L0": [{"label": "board", "box": [100, 80, 220, 160]}]})
 
-    # A bin floor with a few pellet tops, the scanner above (world z up).
-    x, y = np.meshgrid(np.arange(-0.05, 0.05, 0.002), np.arange(-0.04, 0.04, 0.002))
-    z = np.where((x - 0.01) ** 2 + y**2 < 0.006**2, 0.015, 0.0)
-    points = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
-    write_cloud(folder / "scan.ply", points)
-    write_cloud(folder / "scan.pcd", points)
-    _write_json(folder / "bin.json", {"inner_min": [-0.05, -0.04], "inner_max": [0.05, 0.04],
-                                      "floor_z": 0.0, "wall_top_z": 0.05})
+    # Four pellets in a bin, scanned from above (world z up) on a 1 mm grid: a second's run.
+    heap = pellet_heap(count=4, seed=0, spacing=0.001)
+    write_cloud(folder / "scan.ply", heap.points_world)
+    write_cloud(folder / "scan.pcd", heap.points_world)
+    _write_json(folder / "bin.json", {"inner_min": list(HEAP_BIN.inner_min), "inner_max": list(HEAP_BIN.inner_max),
+                                      "floor_z": HEAP_BIN.floor_z, "wall_top_z": HEAP_BIN.wall_top_z})
     _write_json(folder / "cam.json", {"width": width, "height": height,
                                       "intrinsic_matrix": np.array(K_FRAMES).ravel(order="F").tolist()})
     _write_json(folder / "pose.json", {"T_world_camera": [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.5], [0, 0, 0, 1]]})
@@ -203,12 +202,19 @@ def text(name: str, content: str) -> Edit:
     return apply
 
 
-def json_edit(name: str, change: Callable[[Any], Any]) -> Edit:
-    """Rewrites the JSON file with ``change(data)`` (which may also change ``data`` in place)."""
+def json_edit(name: str, change: Callable[[Any], object]) -> Edit:
+    """Rewrites the JSON file after ``change`` changed its data in place."""
     def apply(folder: Path) -> None:
         data = json.loads((folder / name).read_text())
-        result = change(data)
-        _write_json(folder / name, data if result is None else result)
+        change(data)
+        _write_json(folder / name, data)
+    return apply
+
+
+def json_replace(name: str, replacement: Callable[[Any], Any]) -> Edit:
+    """Rewrites the JSON file with ``replacement(data)``."""
+    def apply(folder: Path) -> None:
+        _write_json(folder / name, replacement(json.loads((folder / name).read_text())))
     return apply
 
 
@@ -277,9 +283,9 @@ def _output_cases(prefix: str, argv: tuple[str, ...], inputs: tuple[str, ...], o
                read_only("out/locked"), mentions="locked", timeout_s=timeout_s, skip=ROOT_SKIP)
 
 
-def _intrinsics_breaks() -> dict[str, tuple[Callable[[dict], Any], str]]:
-    """name -> (change of an Open3D intrinsics dict, what the error names)."""
-    def matrix(change: Callable[[list], None]) -> Callable[[dict], None]:
+def _intrinsics_breaks(file: str) -> dict[str, tuple[Edit, str]]:
+    """name -> (a break of the Open3D intrinsics JSON ``file``, what the error names)."""
+    def matrix(change: Callable[[list], object]) -> Callable[[dict], object]:
         return lambda data: change(data["intrinsic_matrix"])
 
     def setter(key: str, value: Any) -> Callable[[dict], None]:
@@ -288,7 +294,7 @@ def _intrinsics_breaks() -> dict[str, tuple[Callable[[dict], Any], str]]:
     def transposed(data: dict) -> None:  # row-major: the bottom row becomes cx cy 1
         data["intrinsic_matrix"] = np.array(K_FRAMES).ravel().tolist()
 
-    return {
+    changes: dict[str, tuple[Callable[[dict], object], str]] = {
         "missing-matrix": (lambda data: data.pop("intrinsic_matrix"), "intrinsic_matrix"),
         "fx-negative": (matrix(lambda m: m.__setitem__(0, -60.0)), ""),
         "fx-zero": (matrix(lambda m: m.__setitem__(0, 0.0)), ""),
@@ -306,8 +312,10 @@ def _intrinsics_breaks() -> dict[str, tuple[Callable[[dict], Any], str]]:
         "depth-scale-string": (setter("depth_scale", "mm"), "depth_scale"),
         "depth-encoding-unknown": (setter("depth_encoding", "banana"), "banana"),
         "distortion-strings": (setter("distortion", ["a", "b"]), "distortion"),
-        "not-an-object": (lambda data: [data], "intrinsics.json"),
     }
+    breaks = {name: (json_edit(file, change), mentions or Path(file).name)
+              for name, (change, mentions) in changes.items()}
+    return breaks | {"not-an-object": (json_replace(file, lambda data: [data]), Path(file).name)}
 
 
 def _file_breaks(name: str) -> dict[str, Edit]:
@@ -357,9 +365,7 @@ def frame_cases() -> Iterator[Case]:
         yield Case(f"centroids-{name}", "nan-null", centroids, frame_inputs, edit, exit_code=0, output="OUT.json")
         yield Case(f"info-check-{name}", "nan-null", check, ("frames",), edit, exit_code=0)
 
-    for name, (change, mentions) in _intrinsics_breaks().items():
-        edit = json_edit("in/frames/intrinsics.json", change)
-        mentions = mentions or "intrinsics.json"
+    for name, (edit, mentions) in _intrinsics_breaks("in/frames/intrinsics.json").items():
         if name == "size-other-than-images":
             mentions = "000000.png"  # the first frame that does not fit
         yield Case(f"info-check-intrinsics-{name}", "intrinsics", check, ("frames",), edit, mentions=mentions)
@@ -409,6 +415,15 @@ def frame_cases() -> Iterator[Case]:
         yield Case(f"info-check-bag-{name}", "bag", ("info", "{in}/take.mcap", "--check"), ("take.mcap",), edit,
                    mentions="take.mcap")
 
+    bag_folder = ("centroids", "--frames", "{in}/bag", "--detections", "{in}/dets.json", "--out", "{out}/OUT.json")
+    metadata = {"metadata-random-bytes": None, "metadata-not-a-bag": "rosbag2_bagfile_information: 5\n"}
+    for name, content in metadata.items():
+        edit = random_bytes("in/bag/metadata.yaml") if content is None else text("in/bag/metadata.yaml", content)
+        yield Case(f"centroids-bag-folder-{name}", "bag", bag_folder, ("dets.json",),
+                   edits(folder_at("in/bag"), edit), mentions="bag")
+        yield Case(f"info-bag-folder-{name}", "bag", ("info", "{in}/bag"), (), edits(folder_at("in/bag"), edit),
+                   mentions="bag")
+
     yield from detection_cases(centroids, frame_inputs, "centroids", "dets.json", "000001", mask=True)
     labels = {"no-equals": "block", "unknown-role": "wheel=wheel", "empty-label": "block="}
     for name, value in labels.items():
@@ -441,7 +456,7 @@ def detection_cases(argv: tuple[str, ...], inputs: tuple[str, ...], command: str
         "score-negative": first(setter("score", -0.5)),
         "label-missing": first(lambda item: item.pop("label")),
         "entry-not-a-list": json_edit(path, lambda data: data.__setitem__(stem, {"label": "block"})),
-        "not-an-object": json_edit(path, lambda data: [data]),
+        "not-an-object": json_replace(path, lambda data: [data]),
         **{f"box-{name}": first(setter("box", value)) for name, value in box.items()},
         **{f"file-{name}": edit for name, edit in _file_breaks(path).items()},
     }
@@ -525,7 +540,7 @@ def stereo_cases() -> Iterator[Case]:
     yield Case("stereo-locate-valid", "baseline", locate, locate_inputs, exit_code=0, output="POS.json")
     yield from detection_cases(locate, locate_inputs, "stereo-locate", "locate.json", "L0", mask=False)
     yield Case("stereo-locate-detections-no-entry-for-the-image", "detections", locate, locate_inputs,
-               json_edit("in/locate.json", lambda data: {"L9": data["L0"]}), mentions="locate.json")
+               json_replace("in/locate.json", lambda data: {"L9": data["L0"]}), mentions="locate.json")
     for name in ("null-in-K", "zero-baseline", "K-not-a-camera", "image-size-other", "file-zero-byte"):
         edit, mentions = _calibration_breaks()[name]
         yield Case(f"stereo-locate-calib-{name}", "calibration-file", locate, locate_inputs, edit, mentions=mentions)
@@ -599,9 +614,9 @@ def bin_scan_cases() -> Iterator[Case]:
                    inputs, mentions="--height")
     bins: dict[str, Edit] = {
         "missing-key": json_edit("in/bin.json", lambda data: data.pop("floor_z")),
-        "inner-reversed": json_edit("in/bin.json", lambda data: data.update(inner_min=[0.05, 0.04],
-                                                                            inner_max=[-0.05, -0.04])),
-        "floor-above-walls": json_edit("in/bin.json", lambda data: data.update(floor_z=0.1)),
+        "inner-reversed": json_edit("in/bin.json", lambda data: data.update(inner_min=data["inner_max"],
+                                                                            inner_max=data["inner_min"])),
+        "floor-above-walls": json_edit("in/bin.json", lambda data: data.update(floor_z=0.1, wall_top_z=0.05)),
         "nan-floor": json_edit("in/bin.json", lambda data: data.update(floor_z=float("nan"))),
         "misses-the-cloud": json_edit("in/bin.json", lambda data: data.update(inner_min=[5, 5], inner_max=[6, 6])),
         **_file_breaks("in/bin.json"),
@@ -609,11 +624,10 @@ def bin_scan_cases() -> Iterator[Case]:
     for name, edit in bins.items():
         yield Case(f"bin-scan-bin-{name}", "options", scan, inputs, edit,
                    mentions="scan.ply" if name == "misses-the-cloud" else "bin.json")
-    for name, (change, mentions) in _intrinsics_breaks().items():
+    for name, (edit, mentions) in _intrinsics_breaks("in/cam.json").items():
         if name.startswith("depth-") or name == "size-other-than-images":
             continue
-        yield Case(f"bin-scan-camera-{name}", "intrinsics", with_image, inputs, json_edit("in/cam.json", change),
-                   mentions=mentions.replace("intrinsics.json", "cam.json") or "cam.json")
+        yield Case(f"bin-scan-camera-{name}", "intrinsics", with_image, inputs, edit, mentions=mentions)
     poses: dict[str, Edit] = {
         "not-rigid": json_edit("in/pose.json", lambda data: data["T_world_camera"][0].__setitem__(0, 2)),
         "null-entry": json_edit("in/pose.json", lambda data: data["T_world_camera"][0].__setitem__(3, None)),
@@ -630,6 +644,22 @@ def bin_scan_cases() -> Iterator[Case]:
     yield Case("bin-scan-image-without-camera", "options", scan[:-2] + ("--image", "{in}/scan_image.png") + scan[-2:],
                inputs, mentions="--image")
     yield from _output_cases("bin-scan", scan[:-1], inputs, "POSES.json")
+
+
+def usage_cases() -> Iterator[Case]:
+    """Options argparse refuses (a word for a number, a required option left out): one line
+    too, not argparse's usage block."""
+    usage = {
+        "stereo-disparity-max-disparity-word": ("stereo", "disparity", "--left", "{in}/stereo/L0.png", "--right",
+                                                "{in}/stereo/R0.png", "--max-disparity", "abc", "--out",
+                                                "{out}/D.npy"),
+        "bench-repeats-word": ("bench", "obb", "--repeats", "abc", "--out", "{out}/bench"),
+        "eval-episodes-word": ("eval", "tabletop", "--episodes", "x", "--out", "{out}/run"),
+        "centroids-no-out": ("centroids", "--frames", "{in}/frames", "--detections", "{in}/dets.json"),
+        "info-depth-encoding-unknown": ("info", "{in}/frames", "--depth-encoding", "banana"),
+    }
+    for name, argv in usage.items():
+        yield Case(f"{name}", "argparse", argv, ("frames", "dets.json", "stereo"))
 
 
 def run_cases() -> Iterator[Case]:
@@ -835,7 +865,8 @@ def valid_sections(config: Any) -> list[str]:
 
 def all_cases() -> list[Case]:
     """Every case, ids unique."""
-    cases = [*frame_cases(), *stereo_cases(), *calibrate_cases(), *bin_scan_cases(), *run_cases(), *set_cases()]
+    cases = [*frame_cases(), *stereo_cases(), *calibrate_cases(), *bin_scan_cases(), *usage_cases(), *run_cases(),
+             *set_cases()]
     ids = [case.id for case in cases]
     duplicates = sorted({case_id for case_id in ids if ids.count(case_id) > 1})
     if duplicates:

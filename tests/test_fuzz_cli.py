@@ -199,7 +199,7 @@ def problems(case: Case, outcome: Outcome) -> list[str]:
     if case.exit_code == 2 and outcome.exit_code != 0 and "Traceback" not in outcome.stderr:
         if len(lines) != 1 or not lines[0].startswith("manipercept: error: "):
             found.append(f"stderr: {len(lines)} lines, expected one 'manipercept: error:' line: "
-                         + " | ".join(lines[:3])[:300])
+                         + " | ".join(lines[-2:])[:300])
         elif case.mentions and case.mentions not in lines[0]:
             found.append(f"wording: the error does not name {case.mentions!r}: {lines[0]}")
     if outcome.changed:
