@@ -798,12 +798,17 @@ def bad_values(key: str, field_type: Any, default: Any, spec: Any) -> dict[str, 
         values = {"abc": "abc"}
     elif kind == "dict":
         values = {"scalar": "1"}
+    # -1, 0 and 10**12 are bad guesses only where no range says otherwise.
+    if minimum is not None:
+        values = {label: value for label, value in values.items() if label not in ("-1", "0") or int(value) < minimum}
+    if maximum is not None and maximum >= 10**12:
+        values.pop("1e12", None)
     if kind in ("int", "float"):
-        step = 1 if kind == "int" else 1e-6 * max(1.0, abs(float(minimum or maximum or 1.0)))
-        if minimum is not None:
-            values["below-min"] = str(minimum - step)
-        if maximum is not None:
-            values["above-max"] = str(maximum + step)
+        for label, bound, sign in (("below-min", minimum, -1), ("above-max", maximum, 1)):
+            if bound is not None and np.isfinite(bound):
+                value = str(int(bound) + sign if kind == "int" else bound + sign * 1e-6 * max(1.0, abs(bound)))
+                if value not in values.values():
+                    values[label] = value
     return values
 
 

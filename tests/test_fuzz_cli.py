@@ -221,28 +221,43 @@ def _last_line(text: str) -> str:
     return lines[-1].strip()[:200] if lines else "(nothing on stderr)"
 
 
+KINDS = {"timeout": "timeout (started work on a bad input)", "crash": "crash (killed by a signal)",
+         "traceback": "traceback (exit 1)", "exit 0, expected 2": "bad input accepted (exit 0)",
+         "exit 2, expected 0": "legal input refused", "stderr": "more on stderr than the one error line",
+         "wording": "error names something else", "files changed": "files changed", "output": "output not strict JSON"}
+
+
+def failure_kind(failed: list[str]) -> str:
+    """The kind of a case's first problem, in the issue's words."""
+    return next((kind for prefix, kind in KINDS.items() if failed[0].startswith(prefix)), failed[0])
+
+
 def write_report(path: Path, found: dict[str, Outcome]) -> None:
-    """Every case's outcome, the failures grouped by cause and kind of failure."""
-    by_cause: dict[str, list[str]] = {}
+    """Every failing case with its problems, grouped by cause and kind of failure, after a summary."""
+    groups: dict[str, dict[str, list[str]]] = {}
     kinds: Counter[str] = Counter()
+    changed = 0
     for case in CASES:
-        if case.id not in found:
-            continue
-        failed = problems(case, found[case.id])
+        failed = problems(case, found[case.id]) if case.id in found else []
         if failed:
-            kind = failed[0].split(":", 1)[0]
-            kinds[kind] += 1
-            by_cause.setdefault(case.cause, []).append(f"  {case.id}: {' ; '.join(failed)}")
+            kinds[failure_kind(failed)] += 1
+            changed += bool(found[case.id].changed)
+            groups.setdefault(case.cause, {}).setdefault(failure_kind(failed), []).append(
+                f"    {case.id}: {' ; '.join(failed)}")
     skipped = [case for case in CASES if skip_reason(case)]
     passed = [case for case in CASES if case.id in found and not problems(case, found[case.id])]
     refused = sum(case.exit_code == 2 for case in passed)
     lines = [f"{len(CASES)} cases: {len(found)} run, {len(skipped)} skipped "
-             f"({'; '.join(sorted({skip_reason(case) for case in skipped}))}); "
-             f"{len(passed)} as expected ({refused} refused with the one-line error and exit 2, "
-             f"{len(passed) - refused} legal inputs accepted), {sum(kinds.values())} failed",
-             "failures by kind: " + ", ".join(f"{kind} {count}" for kind, count in kinds.most_common()), ""]
-    for cause, entries in sorted(by_cause.items()):
-        lines += [f"[{cause}] {len(entries)} failing", *entries, ""]
+             f"({'; '.join(sorted({skip_reason(case) for case in skipped}))})",
+             f"as expected: {len(passed)} ({refused} refused with the one-line error and exit 2, "
+             f"{len(passed) - refused} legal inputs accepted)",
+             f"failed: {sum(kinds.values())}: " + ", ".join(f"{count} {kind}" for kind, count in kinds.most_common())
+             + f"; {changed} of them changed files in their folder", ""]
+    for cause, by_kind in sorted(groups.items()):
+        lines.append(f"[{cause}] {sum(map(len, by_kind.values()))} failing")
+        for kind, entries in by_kind.items():
+            lines += [f"  {kind}: {len(entries)}", *entries]
+        lines.append("")
     path.write_text("\n".join(lines) + "\n")
 
 
