@@ -52,7 +52,8 @@ def skip_reason(case: Case) -> str:
 @dataclass(frozen=True)
 class Outcome:
     """How a case ended: its exit code (None when it did not end by itself), what it wrote on
-    stderr, the signal that killed the worker, and what changed in its folder."""
+    stderr (paths relative to its folder), the signal that killed the worker, and what changed
+    in its folder."""
 
     exit_code: int | None
     stderr: str
@@ -172,6 +173,7 @@ def outcomes(request, tmp_path_factory) -> dict[str, Outcome]:
         folder = root / "cases" / safe_id(case.id)
         stderr_path = Path(job["stderr"])
         stderr = stderr_path.read_text(errors="replace") if stderr_path.is_file() else ""
+        stderr = stderr.replace(f"{folder}/", "")  # paths as the case's folder sees them: in/..., out/...
         changed = changes(old, snapshot(folder))
         if case.exit_code == 0:  # the output may appear; the inputs must stay
             changed = tuple(change for change in changed if change.split(" ", 1)[1].startswith("in"))
@@ -273,4 +275,5 @@ def test_cli_case(case: Case, outcomes: dict[str, Outcome]):
     reason = skip_reason(case)
     if reason:
         pytest.skip(reason)
-    assert problems(case, outcomes[case.id]) == []
+    failed = problems(case, outcomes[case.id])
+    assert not failed, f"manipercept {' '.join(case.argv)}\n" + "\n".join(failed)
