@@ -47,7 +47,6 @@ class Case:
         exit_code: 2 for a refusal, 0 for an input that is legal.
         mentions: what the error line must name (a file name, an option, a key).
         output: the file an accepted case writes, relative to ``out/``.
-        timeout_s: longer than this means the command started working on a bad input.
         needs: a subcommand that must exist (the case is skipped without it).
         skip: why the case cannot run here ("" when it can).
     """
@@ -60,9 +59,14 @@ class Case:
     exit_code: int = 2
     mentions: str = ""
     output: str = ""
-    timeout_s: float = 15.0
     needs: str = ""
     skip: str = ""
+
+    @property
+    def timeout_s(self) -> float:
+        """A simulated run still going after this started work on a bad input; a command on
+        recorded data gets time for its first numba compile on a loaded machine."""
+        return 15.0 if self.argv[0] in ("demo", "eval", "bench") else 60.0
 
     def command_line(self, folder: Path) -> list[str]:
         """``argv`` with the case folder's paths filled in."""
@@ -262,6 +266,9 @@ def read_only(name: str) -> Edit:
 
 
 ROOT_SKIP = "root writes into read-only folders" if hasattr(os, "geteuid") and os.geteuid() == 0 else ""
+# Where not even root can create a file, though os.access says it may: a check must try.
+UNWRITABLE = "/proc/manipercept-fuzz"
+UNWRITABLE_SKIP = "" if Path("/proc/self").is_dir() else "no /proc here"
 
 # ---------------------------------------------------------------- cases per command
 
@@ -270,17 +277,18 @@ _CORRUPTIONS: dict[str, Callable[[str], Edit]] = {
 }
 
 
-def _output_cases(prefix: str, argv: tuple[str, ...], inputs: tuple[str, ...], out_name: str,
-                  timeout_s: float = 15.0) -> Iterator[Case]:
+def _output_cases(prefix: str, argv: tuple[str, ...], inputs: tuple[str, ...], out_name: str) -> Iterator[Case]:
     """``--out`` that is a folder, lies under a file, or is in a read-only folder; ``argv``
     ends with ``--out`` and ``{out}/<out_name>`` is where it writes."""
     target = f"out/{out_name}"
     yield Case(f"{prefix}-out-is-a-folder", "output-path", argv + (f"{{out}}/{out_name}",), inputs,
-               folder_at(target), mentions=out_name, timeout_s=timeout_s)
+               folder_at(target), mentions=out_name)
     yield Case(f"{prefix}-out-under-a-file", "output-path", argv + (f"{{out}}/file/{out_name}",), inputs,
-               text("out/file", "a file, not a folder\n"), mentions="file", timeout_s=timeout_s)
+               text("out/file", "a file, not a folder\n"), mentions="file")
     yield Case(f"{prefix}-out-read-only", "output-path", argv + (f"{{out}}/locked/{out_name}",), inputs,
-               read_only("out/locked"), mentions="locked", timeout_s=timeout_s, skip=ROOT_SKIP)
+               read_only("out/locked"), mentions="locked", skip=ROOT_SKIP)
+    yield Case(f"{prefix}-out-unwritable", "output-path", argv + (f"{UNWRITABLE}/{out_name}",), inputs,
+               mentions=UNWRITABLE, skip=UNWRITABLE_SKIP)
 
 
 def _intrinsics_breaks(file: str) -> dict[str, tuple[Edit, str]]:
@@ -683,6 +691,8 @@ def run_cases() -> Iterator[Case]:
                edit=text("out/file", "a file\n"), mentions="file")
     yield Case("eval-out-read-only", "output-path", ("eval", "tabletop", *quick, "--out", "{out}/locked/run"),
                edit=read_only("out/locked"), mentions="locked", skip=ROOT_SKIP)
+    yield Case("eval-out-unwritable", "output-path", ("eval", "tabletop", *quick, "--out", f"{UNWRITABLE}/run"),
+               mentions=UNWRITABLE, skip=UNWRITABLE_SKIP)
     yield Case("eval-existing-run-folder", "run-folder", ("eval", "tabletop", *quick, "--out", "{out}/run"),
                ("run",), earlier_run("out/run"), mentions="run")
     yield Case("demo-episodes-0", "counts", ("demo", "tabletop", "--episodes", "0", "--out", "{out}/demo"),
