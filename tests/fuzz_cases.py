@@ -244,13 +244,6 @@ def folder_at(name: str) -> Edit:
     return lambda folder: (folder / name).mkdir(parents=True)
 
 
-def copied(source: str, target: str) -> Edit:
-    def apply(folder: Path) -> None:
-        (folder / target).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(folder / source, folder / target)
-    return apply
-
-
 def earlier_run(name: str) -> Edit:
     """A finished run folder (config, episodes, metrics, report) at ``name``."""
     def apply(folder: Path) -> None:
@@ -278,8 +271,8 @@ _CORRUPTIONS: dict[str, Callable[[str], Edit]] = {
 
 
 def _output_cases(prefix: str, argv: tuple[str, ...], inputs: tuple[str, ...], out_name: str) -> Iterator[Case]:
-    """``--out`` that is a folder, lies under a file, or is in a read-only folder; ``argv``
-    ends with ``--out`` and ``{out}/<out_name>`` is where it writes."""
+    """``--out`` that is a folder, lies under a file, is in a read-only folder or where nothing
+    can be created; ``argv`` ends with ``--out`` and ``{out}/<out_name>`` is where it writes."""
     target = f"out/{out_name}"
     yield Case(f"{prefix}-out-is-a-folder", "output-path", argv + (f"{{out}}/{out_name}",), inputs,
                folder_at(target), mentions=out_name)
