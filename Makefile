@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test setup system-packages clean bench
 
 demo: setup
-	$(BIN)/manipercept demo
+	$(BIN)/manipercept demo --overwrite
 
 test: setup
 	$(BIN)/ruff check src tests

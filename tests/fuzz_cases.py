@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import random
 import re
@@ -448,8 +449,7 @@ def detection_cases(argv: tuple[str, ...], inputs: tuple[str, ...], command: str
         return lambda item: item.__setitem__(key, value)
 
     box = {"reversed": [40, 30, 20, 14], "three-numbers": [1, 2, 3], "strings": ["0", "0", "9", "9"],
-           "nan": [float("nan"), 0, 9, 9], "infinite": [0, 0, float("inf"), 9], "booleans": [True, 0, 9, 9],
-           "empty": [20, 14, 20, 30]}
+           "nan": [float("nan"), 0, 9, 9], "infinite": [0, 0, float("inf"), 9], "booleans": [True, 0, 9, 9]}
     breaks: dict[str, Edit] = {
         "score-high": first(setter("score", "high")),
         "score-nan": first(setter("score", float("nan"))),
@@ -472,12 +472,17 @@ def detection_cases(argv: tuple[str, ...], inputs: tuple[str, ...], command: str
             "mask-not-a-string": first(setter("mask", 5)),
         }
     for name, edit in breaks.items():
-        mentions = "mask.png" if name.startswith("mask-") and name != "mask-not-a-string" else file
+        # A mask of another size is named by its detection in the file (the record keeps no path).
+        mentions = "mask.png" if name.startswith("mask-") and name not in ("mask-not-a-string", "mask-other-size") \
+            else file
         yield Case(f"{command}-detections-{name}", "detections", argv, inputs, edit, mentions=mentions)
     legal = {
         "unknown-label": first(setter("label", "teapot")),
         "empty-list": json_edit(path, lambda data: data.__setitem__(stem, [])),
         "box-outside-image": first(setter("box", [500, 500, 600, 600])),
+        # A zero-width box holds no pixel: the pipeline reports it as skipped (a real detector's
+        # degenerate output, not a malformed file).
+        "box-empty": first(setter("box", [20, 14, 20, 30])),
     }
     for name, edit in legal.items():
         yield Case(f"{command}-detections-{name}", "detections", argv, inputs, edit, exit_code=0,
@@ -562,7 +567,7 @@ def calibrate_cases() -> Iterator[Case]:
     yield Case("calibrate-stereo-sizes-differ", "image-reader", calibrate, inputs,
                image("in/stereo/R2.png", np.zeros((120, 160), np.uint8)), mentions="R2.png")
     same = calibrate[:5] + ("{in}/stereo/L*.png",) + calibrate[6:]
-    yield Case("calibrate-stereo-same-images-left-and-right", "calibration-file", same, inputs, mentions="--right")
+    yield Case("calibrate-stereo-same-images-left-and-right", "calibration-file", same, inputs, mentions="L0.png")
     yield Case("calibrate-stereo-no-board-in-view", "calibration-file", calibrate, inputs,
                edits(*(image(f"in/stereo/{side}{i}.png", np.full((240, 320), 128, np.uint8))
                        for side in "LR" for i in range(PAIRS))), mentions="")
@@ -783,9 +788,11 @@ def bad_values(key: str, field_type: Any, default: Any, spec: Any) -> dict[str, 
         if key.rsplit(".", 1)[-1] in COUNT_NAMES:
             values["0"] = "0"
     elif kind == "float":
-        values = {"nan": "nan", "1e999": "1e999", "abc": "abc"}
-        if np.isfinite(default):
-            values |= {"inf": "inf", "-inf": "-inf"}
+        values = {"nan": "nan", "abc": "abc"}
+        if maximum != math.inf:  # a declared maximum of inf allows inf (1e999 parses as inf)
+            values |= {"1e999": "1e999", "inf": "inf", "-inf": "-inf"}
+        elif minimum is not None and minimum > -math.inf:
+            values["-inf"] = "-inf"
     elif kind == "bool":
         values = {"maybe": "maybe"}
     elif kind == "choice":

@@ -1,3 +1,5 @@
+import time
+
 from manipercept.core.progress import Progress, duration
 
 
@@ -12,12 +14,22 @@ def test_progress_says_steps_and_time_left():
     assert lines[-1] == "[job] 3/3"  # nothing left to estimate
 
 
-def test_progress_is_quiet_between_intervals_but_says_the_end():
+def test_a_short_job_says_nothing():
     lines: list[str] = []
     progress = Progress(100, "job", lines.append, every_s=3600.0)
     for _ in range(100):
         progress.step()
-    assert lines == ["[job] 1/100, about 0 s left", "[job] 100/100"]
+    assert lines == []
+
+
+def test_a_long_job_is_quiet_between_intervals_and_says_its_end():
+    lines: list[str] = []
+    progress = Progress(50, "job", lines.append, every_s=0.05)
+    time.sleep(0.06)
+    for _ in range(50):
+        progress.step()
+    assert lines[0].startswith("[job] 1/50, about ") and lines[-1] == "[job] 50/50"
+    assert len(lines) == 2
 
 
 def test_duration_reads_as_people_say_it():

@@ -242,10 +242,15 @@ def test_resume_runs_again_the_episode_whose_line_was_cut_short(tmp_path, monkey
     assert [json.loads(line)["episode"] for line in episodes.read_text().splitlines()] == [0, 1, 2]
 
 
-def test_demo_replaces_its_own_earlier_run(tmp_path, monkeypatch, capsys):
+def test_demo_replaces_an_earlier_run_only_with_overwrite(tmp_path, monkeypatch, capsys):
     calls = fake_episodes(monkeypatch)
-    for _ in range(2):
-        assert main(["demo", "tabletop", "--episodes", "1", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "tabletop", "--episodes", "1", "--out", str(tmp_path)]) == 0
+    before = (tmp_path / "tabletop" / "episodes.jsonl").read_bytes()
+    capsys.readouterr()
+    assert main(["demo", "tabletop", "--episodes", "1", "--out", str(tmp_path)]) == 2
+    assert "is not empty; give --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "tabletop" / "episodes.jsonl").read_bytes() == before
+    assert main(["demo", "tabletop", "--episodes", "1", "--out", str(tmp_path), "--overwrite"]) == 0
     assert len(calls) == 2 and json.loads((tmp_path / "tabletop" / "metrics.json").read_text())["episodes"] == 1
     assert sorted(path.name for path in tmp_path.iterdir()) == ["tabletop"]
 

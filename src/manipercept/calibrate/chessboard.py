@@ -459,7 +459,8 @@ def _rectification_maps(arrays: dict, image_size: tuple[int, int]) -> tuple[tupl
 def _read_maps(path: Path, image_size: tuple[int, int]) -> tuple[tuple, tuple]:
     width, height = image_size
     try:
-        with np.load(path) as maps:
+        # Opened here: np.load leaks its own handle when the zip is corrupt (a ResourceWarning on stderr).
+        with path.open("rb") as stream, np.load(stream) as maps:
             maps_left = (maps["left_xy"], maps["left_interpolation"])
             maps_right = (maps["right_xy"], maps["right_interpolation"])
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:

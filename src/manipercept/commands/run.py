@@ -39,7 +39,8 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
                       help="episodes per scenario, at least 1 (default: the tour's count)")
     demo.add_argument("--seed", type=seed, default=0, metavar="S", help="random seed; the same seed reproduces the run")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), metavar="DIR",
-                      help="parent folder: one run folder DIR/SCENARIO; a demo's earlier run there is replaced")
+                      help="parent folder: one run folder DIR/SCENARIO, which must be empty unless --overwrite")
+    demo.add_argument("--overwrite", action="store_true", help="replace an earlier run in DIR/SCENARIO")
     demo.set_defaults(command=cmd_demo)
 
     evaluate = commands.add_parser(
@@ -152,11 +153,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.episodes is not None and args.episodes < 1:
         raise InputError("--episodes", f"must be at least 1, got {args.episodes}")
     experiments = {name: _experiment(name) for name in ([args.scenario] if args.scenario else DEMO_SCENARIOS)}
+    mode = "overwrite" if args.overwrite else "new"
     for name in experiments:  # every run folder of the tour, before the first episode
-        check_run_folder(args.out / name, "overwrite")
+        check_run_folder(args.out / name, mode)
     for name, experiment in experiments.items():
         episodes = args.episodes or DEMO_SCENARIOS.get(name, 1)
-        result = run(experiment, experiment.default_config(), episodes, args.seed, args.out / name, mode="overwrite")
+        result = run(experiment, experiment.default_config(), episodes, args.seed, args.out / name, mode=mode)
         print(f"\n== {name}: {experiment.summary} ({result.episodes_done} episodes, seed {args.seed})")
         print(headline_table(experiment, result.metrics))
         print(f"run folder: {result.out_dir} (report.md, metrics.json, config.json, recording.rrd)")

@@ -47,6 +47,12 @@ class Range:
         return f"at most {self.maximum:g}" if self.maximum is not None else "any finite number"
 
 
+# Upper bounds shared by many fields: pixel counts of the largest image a field allows
+# (8192 x 8192), and seeds (numpy takes any, 32 bits are plenty and read well).
+PIXEL_COUNT = Range(0, 8192 * 8192)
+SEED = Range(0, 2**32 - 1)
+
+
 class ConfigRule(ValueError):
     """A rule between fields of one config broken; raised by its ``__post_init__``.
 

@@ -45,8 +45,8 @@ def check_output_folder(path: str | Path, option: str) -> Path:
     if path.exists() and not path.is_dir():
         raise InputError(option, f"'{path}' is a file; expected a folder")
     _check_writable_parent(path, option)
-    if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
-        raise InputError(option, f"cannot write in '{path}': permission denied")
+    if path.is_dir():
+        _probe_folder(path, option, path)
     return path
 
 
@@ -59,8 +59,21 @@ def _check_writable_parent(path: Path, option: str) -> None:
         above = above.parent
     if not above.is_dir():
         raise InputError(option, f"cannot create '{path}': '{above}' is a file")
-    if not os.access(above, os.W_OK | os.X_OK):
-        raise InputError(option, f"cannot write in '{above}': permission denied")
+    _probe_folder(above, option, path)
+
+
+def _probe_folder(folder: Path, option: str, target: Path) -> None:
+    """Creates and removes a folder in ``folder``: the permission bits (``os.access``) do not
+    tell, e.g. in /proc or on a read-only mount, whether anything can be created there."""
+    import tempfile
+
+    from manipercept.errors import InputError
+
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".manipercept-probe-", dir=folder))
+    except OSError as error:
+        raise InputError(option, f"cannot write '{target}': cannot create anything in '{folder}' "
+                                 f"({(error.strerror or str(error)).lower()})") from None
 
 
 @contextmanager

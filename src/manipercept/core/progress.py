@@ -35,7 +35,8 @@ class Progress:
         self.total, self.label, self.log, self.every_s = total, label, log, every_s
         self.done = 0
         self._started = time.perf_counter()
-        self._said = -float("inf")
+        self._said = self._started  # a job shorter than every_s says nothing
+        self._spoken = False
 
     def time_left(self) -> str:
         """', about 3 min 20 s left' after the first step while steps remain, else ''."""
@@ -45,9 +46,10 @@ class Progress:
         return f", about {duration(elapsed / self.done * (self.total - self.done))} left"
 
     def step(self, what: str = "") -> None:
-        """One step done; says so when ``every_s`` has passed since the last line, or at the end."""
+        """One step done; says so when ``every_s`` has passed since the last line, and at the end
+        of a job that said something before."""
         self.done += 1
         now = time.perf_counter()
-        if now - self._said >= self.every_s or self.done == self.total:
-            self._said = now
+        if now - self._said >= self.every_s or (self.done == self.total and self._spoken):
+            self._said, self._spoken = now, True
             self.log(f"[{self.label}] {self.done}/{self.total}{' ' + what if what else ''}{self.time_left()}")

@@ -14,7 +14,7 @@ from typing import Annotated
 import cv2
 import numpy as np
 
-from manipercept.core.config import Range
+from manipercept.core.config import PIXEL_COUNT, Range
 from manipercept.core.records import Detection, RGBDFrame, StereoFrame
 
 # Returns the instance mask (H, W) int32 of body ids (-1 = none) behind a frame, and the
@@ -53,8 +53,8 @@ class OracleConfig:
     box_jitter_frac: Annotated[float, Range(0.0, 1.0)] = 0.03
     box_jitter_px: Annotated[float, Range(0.0, 100.0)] = 1.5
     miss_probability: Annotated[float, Range(0.0, 1.0)] = 0.03
-    min_visible_pixels: Annotated[int, Range(0)] = 30
-    occlusion_miss_pixels: Annotated[int, Range(0)] = 400
+    min_visible_pixels: Annotated[int, PIXEL_COUNT] = 30
+    occlusion_miss_pixels: Annotated[int, PIXEL_COUNT] = 400
     thin_width_px: Annotated[float, Range(0.0, 10000.0)] = 14.0
     thin_miss_probability: Annotated[float, Range(0.0, 1.0)] = 0.2
     false_positives_per_frame: Annotated[float, Range(0.0, 100.0)] = 0.1

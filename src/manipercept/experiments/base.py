@@ -265,10 +265,10 @@ def rebuild_results(experiment: Experiment, run_dir: Path, log: Callable[[str], 
         raise InputError(run_dir / "config.json", "needs the integers 'episodes' and 'seed' of the run")
     path = run_dir / "episodes.jsonl"
     results, truncated = read_episodes(path)
+    if not results:
+        raise InputError(path, "holds no finished episode" + (" (its only line is cut short)" if truncated else ""))
     if truncated:
         log(f"manipercept: warning: {path}: last line is cut short; kept the {len(results)} complete episode(s)")
-    if not results:
-        raise InputError(path, "holds no finished episode")
     return RunResult(write_results(experiment, run_dir, results, seed, planned), len(results), run_dir)
 
 

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from manipercept.calibrate import StereoCalibration, calibrate_stereo, find_corners
-from manipercept.core.config import ConfigRule, Range
+from manipercept.core.config import SEED, ConfigRule, Range
 from manipercept.core.records import OrientedBox
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.core.stats import summary
@@ -66,7 +66,7 @@ class ConveyorStereoConfig:
                                                              locate=LocateConfig(depth_range_m=(0.40, 0.60))))
     board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=9, rows=7, square=0.025))
     calibration_views: Annotated[int, Range(3, 200)] = 24
-    calibration_seed: Annotated[int, Range(0)] = 11
+    calibration_seed: Annotated[int, SEED] = 11
     max_captures: Annotated[int, Range(1, 100)] = 3
 
     def __post_init__(self) -> None:

@@ -24,7 +24,7 @@ from manipercept.calibrate import BoardSpec
 from manipercept.calibrate.hand_eye import calibrate_hand_eye
 from manipercept.calibrate.laser import calibrate_laser, projection_error_mm
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import SEED, Range
 from manipercept.core.records import RangeScan, RGBDFrame
 from manipercept.core.se3 import angle_between, make_T
 from manipercept.eval.matching import match_poses
@@ -76,7 +76,7 @@ class PelletBinConfig:
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     board: BoardSpec = field(default_factory=lambda: BoardSpec(columns=10, rows=7, square=0.015))
     calibration_views: Annotated[int, Range(3, 200)] = 20
-    calibration_seed: Annotated[int, Range(0)] = 5
+    calibration_seed: Annotated[int, SEED] = 5
     noise_frames: Annotated[int, Range(1, 100)] = 3
     max_scans: Annotated[int, Range(1, 10000)] = 60
 

@@ -75,7 +75,7 @@ class MotionModelConfig:
     bearing_label: str = "bearing"
     rod_label: str = "rod"
     max_assignment_distance: Annotated[float, Range(0.0, 100.0)] = 0.5
-    min_observations: Annotated[int, Range(1)] = 1
+    min_observations: Annotated[int, Range(1, 10**6)] = 1
     min_hit_rate: Annotated[float, Range(0.0, 1.0)] = 0.0
     approach_offset: Annotated[float, Range(0.0, 1.0)] = 0.05
     travel: Annotated[float, Range(0.0, 2.0)] = 0.1

@@ -26,7 +26,7 @@ from typing import Annotated
 import cv2
 import numpy as np
 
-from manipercept.core.config import Range
+from manipercept.core.config import PIXEL_COUNT, SEED, Range
 
 
 @dataclass(frozen=True)
@@ -59,8 +59,8 @@ class BoxPointsConfig:
     center_fraction: Annotated[float, Range(0.01, 1.0)] = 0.5
     min_framed_fraction: Annotated[float, Range(0.0, 1.0)] = 0.6
     join_depth_margin_m: Annotated[float, Range(0.0, 1.0)] = 0.02
-    min_component_px: Annotated[int, Range(0)] = 20
-    seed: Annotated[int, Range(0)] = 0
+    min_component_px: Annotated[int, PIXEL_COUNT] = 20
+    seed: Annotated[int, SEED] = 0
 
 
 @dataclass(frozen=True)

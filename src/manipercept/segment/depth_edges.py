@@ -68,7 +68,7 @@ import cv2
 import numba
 import numpy as np
 
-from manipercept.core.config import Range
+from manipercept.core.config import PIXEL_COUNT, Range
 from manipercept.core.records import Detection
 from manipercept.segment.detection_points import SkipReason, box_pixels
 
@@ -111,11 +111,11 @@ class DepthEdgeConfig:
     depth_jump: bool = True
     depth_jump_rel: Annotated[float, Range(0.0, 10.0)] = 0.02
     surface_open_px: Annotated[int, Range(0, 50)] = 1
-    min_patch_pixels: Annotated[int, Range(0)] = 10
+    min_patch_pixels: Annotated[int, PIXEL_COUNT] = 10
     expand_ratio: Annotated[float, Range(0.0, 10.0)] = 0.2
     min_inside_fraction: Annotated[float, Range(0.0, 1.0)] = 0.9
     reclaim_edge_px: Annotated[int, Range(0, 1000)] = 10
-    min_points: Annotated[int, Range(4)] = 20
+    min_points: Annotated[int, Range(4, PIXEL_COUNT.maximum)] = 20
 
     @classmethod
     def paper(cls) -> DepthEdgeConfig:

@@ -16,7 +16,7 @@ import cv2
 import numba
 import numpy as np
 
-from manipercept.core.config import Range
+from manipercept.core.config import PIXEL_COUNT, Range
 from manipercept.core.records import Detection
 from manipercept.segment.box_points import BoxPointsConfig, box_object_points
 
@@ -44,7 +44,7 @@ class ObjectPointsConfig:
 
     mask_erosion_px: Annotated[int, Range(0, 50)] = 2
     box: BoxPointsConfig = field(default_factory=BoxPointsConfig)
-    min_points: Annotated[int, Range(4)] = 20
+    min_points: Annotated[int, Range(4, PIXEL_COUNT.maximum)] = 20
 
 
 def box_pixels(box: np.ndarray, height: int, width: int) -> tuple[int, int, int, int] | SkipReason:

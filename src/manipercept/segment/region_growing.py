@@ -42,7 +42,7 @@ class RegionGrowingConfig:
     max_neighbour_distance: Annotated[float, Range(0.0, 1.0)] = 0.0018
     max_normal_angle: Annotated[float, Range(0.0, 3.1416)] = float(np.radians(12.0))
     max_seed_curvature: Annotated[float, Range(0.0, 1.0)] = 0.04
-    min_patch_points: Annotated[int, Range(1)] = 25
+    min_patch_points: Annotated[int, Range(1, 10**7)] = 25
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import SEED, Range
 from manipercept.core.records import StereoFrame
 from manipercept.core.se3 import invert, make_T
 from manipercept.sim.camera import (
@@ -65,7 +65,7 @@ class ProjectorConfig:
     dot_density: Annotated[float, Range(0.0, 1.0)] = 0.1
     dot_sigma_px: Annotated[float, Range(0.0, 100.0)] = 0.8
     strength: Annotated[float, Range(0.0, 1.0)] = 0.6
-    seed: Annotated[int, Range(0)] = 7
+    seed: Annotated[int, SEED] = 7
     shadows: bool = False
     shadow_scale: Annotated[float, Range(0.01, 10.0)] = 0.5
     shadow_tolerance_m: Annotated[float, Range(0.0, 1.0)] = 0.01

@@ -32,7 +32,7 @@ class BlockMatchingConfig:
 
     block_size: Annotated[int, Range(5, 255)] = 11
     uniqueness_ratio: Annotated[int, Range(0, 100)] = 25
-    texture_threshold: Annotated[int, Range(0)] = 10
+    texture_threshold: Annotated[int, Range(0, 10**6)] = 10
 
     def __post_init__(self) -> None:
         if self.block_size % 2 == 0:

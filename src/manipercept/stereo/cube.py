@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range
+from manipercept.core.config import SEED, Range
 from manipercept.stereo.dense import RegionDisparity, refine_disparity_plane
 from manipercept.stereo.geometry import points_from_disparity
 
@@ -51,7 +51,7 @@ class CubeConfig:
     nearer_fraction: Annotated[float, Range(0.0, 1.0)] = 0.15
     refine_subpixel: bool = True
     refine_inset_px: Annotated[int, Range(0, 100)] = 3
-    seed: Annotated[int, Range(0)] = 0
+    seed: Annotated[int, SEED] = 0
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ import numpy as np
 import pybullet as p
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import Range, require_order
+from manipercept.core.config import PIXEL_COUNT, Range, require_order
 from manipercept.core.records import RGBDFrame
 from manipercept.core.se3 import invert, make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
@@ -135,7 +135,7 @@ class RailBlockSceneConfig:
     elevation_deg_max: Annotated[float, Range(0.0, 90.0)] = 50.0
     iso_azimuth_deg_min: Annotated[float, Range(-180.0, 180.0)] = 25.0
     iso_azimuth_deg_max: Annotated[float, Range(-180.0, 180.0)] = 35.0
-    min_straight_pixels: Annotated[int, Range(0)] = 400
+    min_straight_pixels: Annotated[int, PIXEL_COUNT] = 400
     colour_jitter: Annotated[float, Range(0.0, 1.0)] = 0.08
     block_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.80, 0.55, 0.30)
     bearing_rgb: Annotated[tuple[float, float, float], Range(0.0, 1.0)] = (0.30, 0.30, 0.34)
