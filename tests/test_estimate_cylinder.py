@@ -37,6 +37,19 @@ def test_axis_centroid_and_radius_of_a_visible_half(direction):
     assert abs(estimate.radius - radius) < 0.0005 and abs(estimate.length - 0.3) < 0.003
 
 
+@pytest.mark.parametrize("direction", [(1, 0.2, 0.1), (0.3, 1, -0.2), (1, 0, 0.6)])
+def test_the_principal_axis_of_a_visible_half_runs_along_the_cylinder(direction):
+    # Every cross-section shows the same arc (the camera's offset across the axis is the same
+    # along it), so the held principal axis is off by pixel sampling alone: 4-7e-5 rad measured.
+    axis = np.array(direction, dtype=float) / np.linalg.norm(direction)
+    center, radius = np.array([0.02, 0.05, 0.6]), 0.006
+    estimate = fit_cylinder(visible_cylinder_points(axis, center, radius, 0.3), hold_axis=True)
+    assert np.arccos(min(1.0, abs(estimate.axis @ axis))) < 1.5e-4
+    # The surface fit still places the axis and sizes the radius (measured 0.02-0.1 mm, 1 um).
+    assert np.linalg.norm(estimate.centroid - center) < 0.0005
+    assert abs(estimate.radius - radius) < 0.0002 and abs(estimate.length - 0.3) < 0.003
+
+
 def test_noise_costs_about_its_sigma():
     axis = np.array([1.0, 0.1, 0.05]) / np.linalg.norm([1.0, 0.1, 0.05])
     center = np.array([-0.05, 0.02, 0.7])
@@ -71,6 +84,23 @@ def test_weighting_by_axial_noise_shrinks_the_axis_error_of_a_receding_rod():
     # Measured: median 9.9e-4 rad equally weighted, 5.1e-4 rad weighted (ratio 0.52).
     assert weighted < 0.7 * uniform
     assert weighted < 7e-4
+
+
+def test_holding_the_principal_axis_shrinks_the_axis_error_of_a_noisy_thin_rod():
+    # The 5 mm rod's arc bulges less than the noise: the surface fit's axis trades against its
+    # radius; the principal axis depends on the points' means along the rod alone.
+    points = visible_cylinder_points(RECEDING_AXIS, RECEDING_CENTER, 0.005, 0.3)
+    depth = points[:, 2]
+    errors: dict[str, list[float]] = {"surface": [], "held": []}
+    for seed in range(12):
+        draw = np.random.default_rng(seed).standard_normal(len(depth))
+        noisy = points * (1 + np.sqrt(AXIAL_NOISE.axial_variance(depth)) * draw / depth)[:, None]  # along the rays
+        errors["surface"].append(_axis_error(fit_cylinder(noisy)))
+        errors["held"].append(_axis_error(fit_cylinder(noisy, hold_axis=True)))
+    surface, held = np.median(errors["surface"]), np.median(errors["held"])
+    # Measured: median 9.9e-4 rad from the surface fit, 3.2e-4 rad held (the weighted fit: 5.1e-4).
+    assert held < 0.5 * surface
+    assert held < 4.5e-4
 
 
 def test_without_noise_the_weighted_and_the_equal_fit_agree():

@@ -16,7 +16,9 @@ radius in ``extras["fallback"]``: on real cans and tubes the fit can diverge (ra
 for a can of 35 mm).
 
 Shapes: "box", "cylinder", and "rod" (a cylinder whose axis is tracked whichever method: from
-the long side of the box when the method fits no cylinder).
+the long side of the box when the method fits no cylinder). A rod's fit keeps the principal
+axis of its points by default (``rod_axis="moments"``, ``fit_cylinder(hold_axis=True)``): the
+surface fit's axis of a rod a few mm thick trades against its poorly seen curvature.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
@@ -38,6 +40,7 @@ CENTROID_METHODS = ("mean", "obb")
 """The methods that use the points alone, for a part of any shape."""
 PART_METHODS = (*CENTROID_METHODS, "shape")
 SHAPES = ("box", "cylinder", "rod")
+RodAxis = Literal["moments", "surface"]
 
 
 class PartEstimator(Protocol):
@@ -56,14 +59,20 @@ class PartEstimator(Protocol):
         ...
 
 
-def part_estimator(method: str, shape: str = "box", noise: DepthNoiseModel | None = None) -> PartEstimator:
+def part_estimator(method: str, shape: str = "box", noise: DepthNoiseModel | None = None,
+                   rod_axis: RodAxis = "moments") -> PartEstimator:
     """The estimator config names (one of :data:`PART_METHODS`) for parts of ``shape``; the
-    cylinder fits weight their points by the sensor's ``noise`` (None: equally)."""
+    cylinder fits weight their points by the sensor's ``noise`` (None: equally); a rod's axis
+    is its points' principal axis ("moments") or the surface fit's ("surface")."""
     if shape not in SHAPES:
         raise ValueError(f"unknown part shape {shape!r}; choose from {', '.join(SHAPES)}")
+    if rod_axis not in ("moments", "surface"):
+        raise ValueError(f"unknown rod axis {rod_axis!r}; choose moments or surface")
     if method == "shape":
         fit = _SHAPE_FITS[shape]
-        return functools.partial(_cylinder_fit, noise=noise) if fit is _cylinder_fit else fit
+        if fit is not _cylinder_fit:
+            return fit
+        return functools.partial(_cylinder_fit, noise=noise, hold_axis=shape == "rod" and rod_axis == "moments")
     try:
         centroid_and_box = _CENTROID_AND_BOX[method]
     except KeyError:
@@ -93,8 +102,8 @@ def _from_points(centroid_and_box, long_axis: bool, label: str, points: np.ndarr
 
 def _cylinder_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
                   up: np.ndarray | None = None, max_radius: float | None = None,
-                  noise: DepthNoiseModel | None = None) -> ObjectEstimate:
-    cylinder = fit_cylinder(points, viewpoint, noise=noise)
+                  noise: DepthNoiseModel | None = None, hold_axis: bool = False) -> ObjectEstimate:
+    cylinder = fit_cylinder(points, viewpoint, noise=noise, hold_axis=hold_axis)
     if not (np.isfinite(cylinder.radius) and np.all(np.isfinite(cylinder.centroid))) or (
             max_radius is not None and cylinder.radius > max_radius):
         # The box estimator's box, its long side as the axis.

@@ -6,10 +6,19 @@ the lateral coordinate x = r sin(theta); then the mean depth offset from the axi
 E[sqrt(r^2 - x^2)] = pi r / 4 and the lateral spread is std(x) = r / sqrt(3). Both give the
 axis without knowing the radius, at the cost of three 3x3 products per object.
 
-That start is biased for long cylinders: perspective changes the viewing direction along
-the cylinder, and with it which half is visible, which tilts the principal axis (5-10 mrad
-for a 0.3 m rod seen from 0.4 m). A few Gauss-Newton steps on the distances of the points
-to the cylinder surface remove the bias.
+A few Gauss-Newton steps on the distances of the points to the cylinder surface then refine
+the axis, its position and the radius (the moment radius assumes the whole visible half).
+
+The principal axis itself is nearly unbiased for a straight cylinder seen by a pinhole
+camera: the camera's offset across the axis is the same at every point along it, so every
+cross-section shows the same visible arc, sampled alike (3-7e-5 rad off on noiseless 0.3 m
+rods, ``tests/test_estimate_cylinder.py``). The surface fit needs the cross-section's
+curvature, which a thin rod barely shows: a 5 mm rod seen 3 mm either side of its ridge
+bulges 0.9 mm, less than a Kinect-class sensor's 1.2 mm depth noise. Its radius then comes
+out low (3.1 mm for 4.4 mm on rail-block seed 2) and trades against the tilt of the axis
+toward the camera (2 mrad there). ``hold_axis=True`` keeps the principal axis and refines
+only the axis position and the radius: for long, thin parts (rods). Short, thick ones
+(bearings) keep the full fit: their principal moment need not run along the axis.
 
 Given the sensor's noise (``core/sensor_noise.py: DepthNoiseModel``), each point's distance
 to the surface is weighted by its inverse variance: a depth camera's error is mostly along
@@ -49,7 +58,7 @@ class CylinderEstimate:
 
 
 def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterations: int = 6,
-                 noise: DepthNoiseModel | None = None) -> CylinderEstimate:
+                 noise: DepthNoiseModel | None = None, hold_axis: bool = False) -> CylinderEstimate:
     """Cylinder axis and centroid from (N, 3) visible-side points seen from ``viewpoint``.
 
     Args:
@@ -59,6 +68,8 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
         noise: the depth camera's noise; the surface fit weights each point by the inverse
             variance of its distance to the surface (:func:`whiten_by_ray_noise`). None:
             every point weighs the same.
+        hold_axis: keep the principal axis of the points; the surface fit moves only the
+            axis's position and the radius (for long, thin cylinders: see the module docstring).
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     # Contiguous inputs: one compiled signature of the kernel, not one per memory layout.
@@ -70,14 +81,15 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
         # by 1 - cos(angle off the optical axis), < 8 % inside a 45-degree field of view.
         depth = np.sqrt(((points - viewpoint) ** 2).sum(axis=1))
         axial_variance, lateral_variance = noise.axial_variance(depth), noise.lateral_variance(depth)
-    centroid, rotation, radius, length = _fit(points, viewpoint, iterations, axial_variance, lateral_variance)
+    centroid, rotation, radius, length = _fit(points, viewpoint, iterations, axial_variance, lateral_variance,
+                                              hold_axis)
     box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]), rotation)
     return CylinderEstimate(centroid, rotation[:, 0], radius, length, box)
 
 
 @numba.njit(cache=True)
 def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int, axial_variance: np.ndarray,
-         lateral_variance: np.ndarray):
+         lateral_variance: np.ndarray, hold_axis: bool):
     """The whole fit in one compiled call: per-part Python overhead is most of its cost.
     Empty variance arrays: an equally weighted surface fit."""
     centroid, axis, radius, lateral = _moment_estimate(points, viewpoint)
@@ -89,7 +101,7 @@ def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int, axial_varia
             axial_variance = np.ascontiguousarray(axial_variance[::stride])
             lateral_variance = np.ascontiguousarray(lateral_variance[::stride])
         centroid, axis, radius = _refine(sample, centroid, axis, radius, iterations, viewpoint, axial_variance,
-                                         lateral_variance)
+                                         lateral_variance, hold_axis)
         lateral = lateral - (lateral @ axis) * axis
         lateral /= np.sqrt(lateral @ lateral)
     lo, hi = np.inf, -np.inf
@@ -132,9 +144,10 @@ def _moment_estimate(points: np.ndarray, viewpoint: np.ndarray):
 
 @numba.njit(cache=True)
 def _refine(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: float, iterations: int,
-            viewpoint: np.ndarray, axial_variance: np.ndarray, lateral_variance: np.ndarray):
+            viewpoint: np.ndarray, axial_variance: np.ndarray, lateral_variance: np.ndarray, hold_axis: bool):
     """Gauss-Newton on r_i = |(p_i - c) x a| - radius over (tilt of a: 2, shift of c: 2, radius: 1),
-    each r_i weighted by its sensor noise when variances are given (empty: equal weights).
+    each r_i weighted by its sensor noise when variances are given (empty: equal weights);
+    ``hold_axis``: the tilt stays 0 (shift and radius only).
 
     Analytic Jacobian, normal equations (5 x 5); numba because this runs for every rod and
     bearing of every frame (0.05 ms here against 1.7 ms for the same steps in numpy).
@@ -164,6 +177,9 @@ def _refine(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: fl
         normal, gradient, count, _ = gated_normal_equations(residual, jacobian, limit)
         if count < 5:
             break
+        if hold_axis:  # the tilt's rows and columns out of the 5 x 5 system: its step is 0
+            normal[:2, :], normal[:, :2], gradient[:2] = 0.0, 0.0, 0.0
+            normal[0, 0] = normal[1, 1] = 1.0
         c, a, radius, converged = surface_step(c, a, radius, u, v, np.linalg.solve(normal, gradient))
         if converged:
             break

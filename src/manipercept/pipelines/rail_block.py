@@ -63,6 +63,9 @@ class RailBlockPipelineConfig:
         rod and bearing fits weight each point by the inverse variance of its error along the
         surface normal, from ``depth_noise``; better on a synthetic rod seen whole, not on the
         simulated rail-block episodes: see docs/rail-block.md).
+    rod_axis: a rod's axis: "moments" (the default: its points' principal axis, the fit
+        refining the axis's position and the radius) or "surface" (the cylinder surface fit's
+        axis, which trades against a thin rod's poorly seen curvature: see docs/rail-block.md).
     tracker: filtering stage (Eq. 4-7).
     motion: motion model (Eq. 8-10) and push plan.
     """
@@ -75,6 +78,7 @@ class RailBlockPipelineConfig:
     centroid_method: str = "shape"
     depth_noise: DepthNoiseModel = field(default_factory=DepthNoiseModel)
     fit_weights: Literal["uniform", "sensor_noise"] = "uniform"
+    rod_axis: Literal["moments", "surface"] = "moments"
     tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",),
                                                                          axis_gate_rad=0.05))
     # Spurious detections make short-lived or rarely-hit tracks; real parts are seen often.
@@ -135,7 +139,7 @@ class RailBlockPipeline:
         self.timer = timer or StageTimer()
         self.tracker = CentroidTracker(config.tracker)
         noise = config.depth_noise if config.fit_weights == "sensor_noise" else None
-        self._estimators = {role: part_estimator(config.centroid_method, shape, noise)
+        self._estimators = {role: part_estimator(config.centroid_method, shape, noise, config.rod_axis)
                             for role, shape in ROLE_SHAPES.items()}
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> RailBlockResult:
