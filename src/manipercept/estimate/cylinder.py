@@ -17,8 +17,10 @@ curvature, which a thin rod barely shows: a 5 mm rod seen 3 mm either side of it
 bulges 0.9 mm, less than a Kinect-class sensor's 1.2 mm depth noise. Its radius then comes
 out low (3.1 mm for 4.4 mm on rail-block seed 2) and trades against the tilt of the axis
 toward the camera (2 mrad there). ``hold_axis=True`` keeps the principal axis and refines
-only the axis position and the radius: for long, thin parts (rods). Short, thick ones
-(bearings) keep the full fit: their principal moment need not run along the axis.
+only the axis position and the radius: for long, thin parts (rods); short, thick ones
+(bearings) keep the full fit, their principal moment need not run along the axis. The
+principal axis is not free of bias on real masks either (rail-block seed 0: 1.3-4.4 mrad per
+frame, docs/rail-block.md).
 
 Given the sensor's noise (``core/sensor_noise.py: DepthNoiseModel``), each point's distance
 to the surface is weighted by its inverse variance: a depth camera's error is mostly along
