@@ -13,7 +13,7 @@ that share the box. Per box, on the organized point map of the box and a ring ar
    region; smaller framed pieces at the object's own depth join it (a hole or a dark patch
    in the depth splits a surface).
 
-The plane fit is Open3D's ``segment_plane``: on 10k ring points, 100 hypotheses, it took
+The plane fit is Open3D's ``segment_plane`` (``core.planes.fit_plane_open3d``): on 10k ring points, 100 hypotheses, it took
 3.8-7 ms against 24 ms for a vectorised numpy RANSAC scoring every point (2.4-6 ms scoring a
 2000-point subsample), whose matrix products and SVD wait on BLAS threads on a loaded machine.
 """
@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from manipercept.core.planes import far_side_of_depth_steps, fit_plane_open3d, plane_tolerance
 
 
 @dataclass(frozen=True)
@@ -78,52 +80,6 @@ class BoxPoints:
     plane: np.ndarray | None
 
 
-def plane_distance(z: np.ndarray, config: BoxPointsConfig) -> np.ndarray:
-    """Inlier distance (metres) at depths ``z``: ``plane_distance_m`` at 1 m, x depth squared."""
-    return np.maximum(config.plane_distance_m * z * z, 0.004)
-
-
-def fit_support_plane(points: np.ndarray, config: BoxPointsConfig) -> np.ndarray | None:
-    """RANSAC plane (4,) n . p + d = 0 with n toward the camera, or None when none dominates.
-
-    Open3D's ``segment_plane`` (seeded), with the inlier distance at the ring's median depth.
-
-    Args:
-        points: (N, 3) camera-frame points of the ring around a box.
-        config: inlier distance, hypotheses, the share of inliers a support must hold.
-    """
-    if len(points) < 3:
-        return None
-    import open3d as o3d
-
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    o3d.utility.random.seed(config.seed)
-    distance = float(plane_distance(np.median(points[:, 2]), config))
-    plane, inliers = cloud.segment_plane(distance, 3, config.plane_iterations)
-    if len(inliers) < max(config.plane_min_inlier_fraction * len(points), 3):
-        return None
-    plane = np.asarray(plane, dtype=np.float64) / np.linalg.norm(plane[:3])
-    return -plane if plane[3] < 0 else plane  # n . 0 + d > 0: the camera is on the normal's side
-
-
-def _far_side_of_jumps(z: np.ndarray, jump_rel: float) -> np.ndarray:
-    """(h, w) bool: pixels that are the farther side of a depth step with a 4-neighbour."""
-    far = np.zeros(z.shape, dtype=bool)
-    for axis in (0, 1):
-        a = z[:-1, :] if axis == 0 else z[:, :-1]
-        b = z[1:, :] if axis == 0 else z[:, 1:]
-        with np.errstate(invalid="ignore"):
-            jump = np.abs(a - b) > jump_rel * np.fmin(a, b)
-        a_far, b_far = jump & (a > b), jump & (b > a)
-        if axis == 0:
-            far[:-1, :] |= a_far
-            far[1:, :] |= b_far
-        else:
-            far[:, :-1] |= a_far
-            far[:, 1:] |= b_far
-    return far
-
-
 def box_object_points(point_map: np.ndarray, box: tuple[int, int, int, int],
                       config: BoxPointsConfig = BoxPointsConfig()) -> BoxPoints:
     """The object a box frames, apart from its support, the background and its neighbours.
@@ -147,15 +103,16 @@ def box_object_points(point_map: np.ndarray, box: tuple[int, int, int, int],
     inside[r0 - f0:r1 - f0, c0 - e0:c1 - e0] = True
 
     # 1. The support: a plane through the ring, its inliers dropped everywhere in the window.
-    plane = fit_support_plane(window[valid & ~inside], config)
+    plane = fit_plane_open3d(window[valid & ~inside], config.plane_distance_m, config.plane_iterations, config.seed,
+                             config.plane_min_inlier_fraction)
     keep = valid.copy()
     if plane is not None:
         with np.errstate(invalid="ignore"):
             distance = window @ plane[:3] + plane[3]
-            keep &= ~(np.abs(distance) <= plane_distance(z, config))
+            keep &= ~(np.abs(distance) <= plane_tolerance(z, config.plane_distance_m))
 
     # 2. Surfaces: components of what is left, broken at depth steps.
-    keep &= ~_far_side_of_jumps(z, config.depth_jump_rel)
+    keep &= ~far_side_of_depth_steps(z, config.depth_jump_rel, power=1)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(keep.view(np.uint8), connectivity=4)
     in_box = np.bincount(labels[inside], minlength=count)
     total = stats[:, cv2.CC_STAT_AREA]

@@ -1,0 +1,315 @@
+"""Class-agnostic objects standing on a support, from depth alone (no training; issue 15).
+
+On the frame's organized point map:
+
+1. the support: the dominant plane of the frame (a table, a belt, a floor), by RANSAC on a
+   subsample of the valid points (``core.planes``);
+2. what stands on it: points higher above the plane than its inlier distance;
+3. surfaces: 4-connected components of those points (``cv2.connectedComponentsWithStats``),
+   broken at depth steps (the farther pixel of a jump) and at concave folds, where two
+   surfaces meet in a valley: a box against a taller box, an object against its support.
+   Convex folds (a box's top and side) keep an object whole. Fold pixels are then given back
+   to the nearest surface within ``reclaim_px``, so masks reach the fold's middle;
+4. objects: surfaces with enough points, rising at least ``min_height_m`` and at most
+   ``max_height_m`` above the support, whose foot lies on it (inside the convex hull of the
+   support's inliers in the plane): walls and shelves behind a table are not on it.
+
+Normals (for the folds) are cross products of central differences ``normal_offset_px``
+pixels apart; a pixel is on a concave fold where the normals ``normal_offset_px`` to either
+side (along a row or a column) differ by more than ``normal_break_deg`` and turn toward each
+other: ``(n_a - n_b) . (p_a - p_b) < 0`` (they turn apart across a convex fold).
+
+A frame whose depth has no reading, or no plane holding ``plane_min_inlier_fraction`` of its
+points, gives no detections. A frame without a depth image, or one whose depth does not
+match its intrinsics, is an ``InputError``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numba
+import numpy as np
+
+from manipercept.core.camera import depth_to_point_map
+from manipercept.core.planes import fit_plane_ransac, plane_tolerance
+from manipercept.core.records import Detection, RGBDFrame
+from manipercept.errors import InputError
+
+LABEL = "object"
+FOLD, STEP = 1, 2
+NORMAL_SMOOTHING_PX = 5
+SUPPORT_HULL_STRIDE = 16
+PARALLEL_DEG = 10.0
+"""Every 16th support point spans the support's hull (its outline needs no more)."""
+
+
+@dataclass(frozen=True)
+class GeometricConfig:
+    """Attributes:
+    plane_distance_m: support-plane inlier distance at 1 m (metres); it grows with depth
+        squared (floor 4 mm). Points farther above the plane than this stand on it.
+    plane_iterations: RANSAC hypotheses.
+    plane_sample_points: valid points the hypotheses are scored on (a fixed-seed subsample).
+    plane_min_inlier_fraction: the plane must hold this share of the sample, or the frame
+        has no support (and no detections).
+    support_min_fraction: a plane parallel to the dominant one and above it is the support
+        when it holds this share of the sample (a table above the floor).
+    depth_break_m: a depth step between neighbouring pixels above this (metres) at 1 m,
+        times depth squared, breaks a surface.
+    normal_offset_px: half span of the differences a normal is computed from, and the
+        distance to either side at which normals are compared for a fold.
+    normal_break_deg: normals this far apart across a concave fold break a surface.
+    reclaim_px: fold pixels join the nearest surface within this distance (pixels).
+    min_object_points: surfaces with fewer points are noise.
+    min_height_m: an object rises at least this far above the support.
+    max_height_m: an object rises at most this far above the support (walls, shelves and
+        people do not).
+    seed: RANSAC's seed (the same frame always gives the same detections).
+    """
+
+    plane_distance_m: float = 0.008
+    plane_iterations: int = 100
+    plane_sample_points: int = 2000
+    plane_min_inlier_fraction: float = 0.2
+    support_min_fraction: float = 0.1
+    depth_break_m: float = 0.02
+    normal_offset_px: int = 3
+    normal_break_deg: float = 35.0
+    reclaim_px: int = 6
+    min_object_points: int = 150
+    min_height_m: float = 0.015
+    max_height_m: float = 0.5
+    seed: int = 0
+
+
+class GeometricDetector:
+    """Objects on the dominant support plane of an RGB-D frame, each labelled ``object``."""
+
+    def __init__(self, config: GeometricConfig = GeometricConfig()):
+        self.config = config
+
+    def detect(self, frame: RGBDFrame) -> list[Detection]:
+        """Box, mask and score 1 of each object standing on the frame's support.
+
+        Args:
+            frame: an RGB-D frame (depth needed).
+
+        Returns:
+            Detections in the order of their top-left-most pixel (raster order); empty when
+            the frame has no support plane.
+
+        Raises:
+            InputError: the frame has no depth image, or its size is not the intrinsics'.
+        """
+        config = self.config
+        if frame.depth is None:
+            raise InputError(frame.name or "frame", "the geometric detector needs a depth image")
+        if frame.depth.shape != (frame.intrinsics.height, frame.intrinsics.width):
+            raise InputError(frame.name or "frame", f"depth is {frame.depth.shape[1]}x{frame.depth.shape[0]}, "
+                                                    f"intrinsics {frame.intrinsics.width}x{frame.intrinsics.height}")
+        point_map = depth_to_point_map(frame.depth, frame.intrinsics)
+        z = point_map[..., 2]
+        valid = np.isfinite(z)
+
+        # 1. The support: the highest large plane parallel to the dominant one (a table above
+        #    the floor it stands on), its largest connected piece in the image.
+        plane = support_plane(point_map[valid], config)
+        if plane is None:
+            return []
+        with np.errstate(invalid="ignore"):
+            height = point_map @ plane[:3].astype(np.float32) + np.float32(plane[3])
+            tolerance = plane_tolerance(z, config.plane_distance_m)
+            inliers = np.abs(height) <= tolerance
+            # 2. What stands on it.
+            above = height > tolerance
+        support = _largest_piece(inliers)
+
+        # 3. Surfaces, broken at depth steps and concave folds.
+        folds, steps = surface_breaks(point_map, config)
+        surfaces = above & ~steps & ~folds
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(surfaces.view(np.uint8), connectivity=4)
+        labels = reclaim_folds(labels, above & folds & ~steps, config.reclaim_px)
+
+        # 4. Objects: enough points, heights of an object, the foot on the support.
+        sizes, top, mean = _label_stats(labels, height, point_map, count)
+        candidates = np.flatnonzero((sizes >= config.min_object_points) & (top >= config.min_height_m)
+                                    & (top <= config.max_height_m))
+        feet = mean[candidates] - (mean[candidates] @ plane[:3] + plane[3])[:, None] * plane[:3]
+        keep = candidates[_inside_support(point_map[support][::SUPPORT_HULL_STRIDE], plane, feet)]
+        detections = []
+        for label in keep:
+            mask = labels == label
+            rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+            box = np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=np.float64)
+            detections.append(Detection(box, LABEL, 1.0, mask))
+        return detections
+
+
+def support_plane(points: np.ndarray, config: GeometricConfig) -> np.ndarray | None:
+    """The support among the planes of (N, 3) valid points, or None when none dominates.
+
+    The dominant plane first; then, while the points above it hold another plane parallel
+    to it (within ``PARALLEL_DEG``) with ``support_min_fraction`` of the sample, that one: a
+    table seen from above shows less table than floor.
+    """
+    rng = np.random.default_rng(config.seed)
+    sample = points[rng.choice(len(points), min(len(points), config.plane_sample_points), replace=False)]
+    plane = fit_plane_ransac(sample, config.plane_distance_m, config.plane_iterations, rng,
+                             config.plane_min_inlier_fraction)
+    while plane is not None:
+        rest = sample[sample @ plane[:3] + plane[3] > 2 * plane_tolerance(sample[:, 2], config.plane_distance_m)]
+        if len(rest) < config.support_min_fraction * len(sample):
+            break
+        higher = fit_plane_ransac(rest, config.plane_distance_m, config.plane_iterations, rng,
+                                  config.support_min_fraction * len(sample) / len(rest))
+        if higher is None or higher[:3] @ plane[:3] < np.cos(np.radians(PARALLEL_DEG)):
+            break
+        plane, sample = higher, rest
+    return plane
+
+
+def _largest_piece(mask: np.ndarray) -> np.ndarray:
+    """The largest 8-connected component of a bool mask."""
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+    if count < 2:
+        return mask
+    return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+
+
+def surface_breaks(point_map: np.ndarray, config: GeometricConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) bool maps of the pixels on a concave fold and on the far side of a depth step.
+
+    Normals are smoothed over ``NORMAL_SMOOTHING_PX`` (a box filter) before they are compared:
+    raw normals from differences 3 px apart tilt by 20-30 degrees under Kinect-class noise at
+    1 m, enough to mark folds all over a flat table.
+    """
+    normals = _normal_map(point_map, config.normal_offset_px)
+    normals = cv2.blur(normals, (NORMAL_SMOOTHING_PX, NORMAL_SMOOTHING_PX))
+    breaks = _breaks(point_map, normals, config.normal_offset_px, np.float32(np.cos(np.radians(config.normal_break_deg))),
+                     np.float32(config.depth_break_m))
+    return breaks == FOLD, breaks == STEP
+
+
+@numba.njit(cache=True)
+def _normal_map(points: np.ndarray, k: int) -> np.ndarray:
+    """(H, W, 3) float32 unit normals toward the camera from central differences k px apart;
+    zero where a neighbour lacks depth and on the border k px wide."""
+    height, width = points.shape[:2]
+    normals = np.zeros((height, width, 3), dtype=np.float32)
+    for r in range(k, height - k):
+        for c in range(k, width - k):
+            ux = points[r, c + k, 0] - points[r, c - k, 0]
+            uy = points[r, c + k, 1] - points[r, c - k, 1]
+            uz = points[r, c + k, 2] - points[r, c - k, 2]
+            vx = points[r + k, c, 0] - points[r - k, c, 0]
+            vy = points[r + k, c, 1] - points[r - k, c, 1]
+            vz = points[r + k, c, 2] - points[r - k, c, 2]
+            # v x u points toward the camera for a surface facing it (u along x, v along y).
+            nx = vy * uz - vz * uy
+            ny = vz * ux - vx * uz
+            nz = vx * uy - vy * ux
+            length = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if length > 0:  # False for NaN
+                normals[r, c, 0] = nx / length
+                normals[r, c, 1] = ny / length
+                normals[r, c, 2] = nz / length
+    return normals
+
+
+@numba.njit(cache=True, inline="always")
+def _farther(z: float, neighbour: float, step_at_1m: float) -> bool:
+    """The pixel at depth z is the far side of a step to its neighbour (False for NaN)."""
+    return neighbour < z and z - neighbour > step_at_1m * neighbour * neighbour
+
+
+@numba.njit(cache=True, inline="always")
+def _concave(points: np.ndarray, normals: np.ndarray, ra: int, ca: int, rb: int, cb: int, cos_break: float) -> bool:
+    """Normals at a and b differ by more than the break angle and turn toward each other."""
+    ax, ay, az = normals[ra, ca, 0], normals[ra, ca, 1], normals[ra, ca, 2]
+    bx, by, bz = normals[rb, cb, 0], normals[rb, cb, 1], normals[rb, cb, 2]
+    la = np.sqrt(ax * ax + ay * ay + az * az)
+    lb = np.sqrt(bx * bx + by * by + bz * bz)
+    if la == 0 or lb == 0:
+        return False
+    ax, ay, az, bx, by, bz = ax / la, ay / la, az / la, bx / lb, by / lb, bz / lb
+    turn = ((ax - bx) * (points[ra, ca, 0] - points[rb, cb, 0]) + (ay - by) * (points[ra, ca, 1] - points[rb, cb, 1])
+            + (az - bz) * (points[ra, ca, 2] - points[rb, cb, 2]))
+    return ax * bx + ay * by + az * bz < cos_break and turn < 0  # False for NaN points
+
+
+@numba.njit(cache=True)
+def _label_stats(labels: np.ndarray, height: np.ndarray, points: np.ndarray,
+                 count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per label: pixels (count,), greatest height above the plane (count,), mean point (count, 3)."""
+    sizes = np.zeros(count, dtype=np.int64)
+    top = np.full(count, -np.inf)
+    mean = np.zeros((count, 3))
+    rows, cols = labels.shape
+    for r in range(rows):
+        for c in range(cols):
+            label = labels[r, c]
+            if label > 0:
+                sizes[label] += 1
+                top[label] = max(top[label], height[r, c])
+                for i in range(3):
+                    mean[label, i] += points[r, c, i]
+    for label in range(count):
+        if sizes[label]:
+            mean[label] /= sizes[label]
+    return sizes, top, mean
+
+
+@numba.njit(cache=True)
+def _breaks(points: np.ndarray, normals: np.ndarray, k: int, cos_break: float, step_at_1m: float) -> np.ndarray:
+    """(H, W) uint8: STEP on the far side of a depth step to a 4-neighbour, else FOLD where the
+    normals k px to either side (along the row or the column) turn toward each other by more
+    than the break angle, else 0."""
+    height, width = points.shape[:2]
+    breaks = np.zeros((height, width), dtype=np.uint8)
+    for r in range(height):
+        for c in range(width):
+            z = points[r, c, 2]
+            if not z > 0:
+                continue
+            if (r > 0 and _farther(z, points[r - 1, c, 2], step_at_1m)) \
+                    or (r + 1 < height and _farther(z, points[r + 1, c, 2], step_at_1m)) \
+                    or (c > 0 and _farther(z, points[r, c - 1, 2], step_at_1m)) \
+                    or (c + 1 < width and _farther(z, points[r, c + 1, 2], step_at_1m)):
+                breaks[r, c] = STEP
+            elif k <= r < height - k and k <= c < width - k and (
+                    _concave(points, normals, r, c - k, r, c + k, cos_break)
+                    or _concave(points, normals, r - k, c, r + k, c, cos_break)):
+                breaks[r, c] = FOLD
+    return breaks
+
+
+def reclaim_folds(labels: np.ndarray, folds: np.ndarray, reach_px: int) -> np.ndarray:
+    """Labels with each fold pixel given to the nearest labelled pixel within ``reach_px``."""
+    if not folds.any():
+        return labels
+    free = labels == 0
+    distance, nearest = cv2.distanceTransformWithLabels(free.view(np.uint8), cv2.DIST_L2, 3,
+                                                        labelType=cv2.DIST_LABEL_PIXEL)
+    # ``nearest`` numbers every labelled pixel; map those numbers back to the surfaces' labels.
+    owner = np.zeros(nearest.max() + 1, dtype=labels.dtype)
+    owner[nearest[~free]] = labels[~free]
+    take = folds & free & (distance <= reach_px)
+    labels = labels.copy()
+    labels[take] = owner[nearest[take]]
+    return labels
+
+
+def _inside_support(support_points: np.ndarray, plane: np.ndarray, feet: np.ndarray) -> np.ndarray:
+    """(len(feet),) bool: the points lie inside the convex hull of the support's points, in the plane."""
+    u = np.cross(plane[:3], [1.0, 0.0, 0.0] if abs(plane[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(plane[:3], u)
+    basis = np.stack([u, v], axis=1)
+    hull = cv2.convexHull((support_points @ basis).astype(np.float32))
+    inside = np.zeros(len(feet), dtype=bool)
+    for i, foot in enumerate(feet @ basis):
+        if np.all(np.isfinite(foot)):
+            inside[i] = cv2.pointPolygonTest(hull, (float(foot[0]), float(foot[1])), False) >= 0
+    return inside
