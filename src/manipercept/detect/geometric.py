@@ -42,6 +42,9 @@ FOLD, STEP = 1, 2
 NORMAL_SMOOTHING_PX = 5
 SUPPORT_HULL_STRIDE = 16
 PARALLEL_DEG = 10.0
+PIECE_INSIDE_FRACTION = 0.9
+PIECE_BOX_MARGIN = 0.1
+PIECE_DEPTH_MARGIN_M = 0.02
 """Every 16th support point spans the support's hull (its outline needs no more)."""
 
 
@@ -66,6 +69,8 @@ class GeometricConfig:
     min_height_m: an object rises at least this far above the support.
     max_height_m: an object rises at most this far above the support (walls, shelves and
         people do not).
+    grounded_m: a surface whose lowest point is at most this high stands on the support;
+        one higher up is a piece of the object that frames it, if one does.
     seed: RANSAC's seed (the same frame always gives the same detections).
     """
 
@@ -81,6 +86,7 @@ class GeometricConfig:
     min_object_points: int = 150
     min_height_m: float = 0.015
     max_height_m: float = 0.5
+    grounded_m: float = 0.03
     seed: int = 0
 
 
@@ -115,11 +121,12 @@ class GeometricDetector:
 
         # 1. The support: the highest large plane parallel to the dominant one (a table above
         #    the floor it stands on), its largest connected piece in the image.
-        plane = support_plane(point_map[valid], config)
+        plane = support_plane(point_map.reshape(-1, 3)[np.flatnonzero(valid)], config)
         if plane is None:
             return []
         with np.errstate(invalid="ignore"):
-            height = point_map @ plane[:3].astype(np.float32) + np.float32(plane[3])
+            a, b, c, d = plane.astype(np.float32)
+            height = point_map[..., 0] * a + point_map[..., 1] * b + point_map[..., 2] * c + d
             tolerance = plane_tolerance(z, config.plane_distance_m)
             inliers = np.abs(height) <= tolerance
             # 2. What stands on it.
@@ -132,19 +139,50 @@ class GeometricDetector:
         count, labels, stats, _ = cv2.connectedComponentsWithStats(surfaces.view(np.uint8), connectivity=4)
         labels = reclaim_folds(labels, above & folds & ~steps, config.reclaim_px)
 
-        # 4. Objects: enough points, heights of an object, the foot on the support.
-        sizes, top, mean = _label_stats(labels, height, point_map, count)
+        # 4. Objects: surfaces of an object's size and height, their foot on the support;
+        #    one that does not reach down to the support joins the object that frames it.
+        stats = _label_stats(labels, height, point_map, count)
+        sizes, top, bottom, mean, boxes, depths = stats
         candidates = np.flatnonzero((sizes >= config.min_object_points) & (top >= config.min_height_m)
                                     & (top <= config.max_height_m))
         feet = mean[candidates] - (mean[candidates] @ plane[:3] + plane[3])[:, None] * plane[:3]
-        keep = candidates[_inside_support(point_map[support][::SUPPORT_HULL_STRIDE], plane, feet)]
+        candidates = candidates[_inside_support(point_map.reshape(-1, 3)[np.flatnonzero(support)[::SUPPORT_HULL_STRIDE]], plane, feet)]
+        owner = _join_pieces(candidates, bottom <= config.grounded_m, mean[:, 2], boxes, depths, count)
+        objects = owner[labels]
         detections = []
-        for label in keep:
-            mask = labels == label
-            rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-            box = np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], dtype=np.float64)
-            detections.append(Detection(box, LABEL, 1.0, mask))
+        for label in np.unique(owner[candidates]):
+            members = boxes[owner == label]
+            box = np.concatenate([members[:, :2].min(axis=0), members[:, 2:].max(axis=0)]).astype(np.float64)
+            detections.append(Detection(box, LABEL, 1.0, objects == label))
         return detections
+
+
+def _join_pieces(candidates: np.ndarray, grounded: np.ndarray, mean_z: np.ndarray, boxes: np.ndarray,
+                 depths: np.ndarray, count: int) -> np.ndarray:
+    """(count,) the object label of each surface label, 0 for none.
+
+    A candidate that does not reach down to the support (a bottle's handle cut off at its
+    hole, a stereo smear above a mug's rim) joins the largest grounded candidate whose box
+    (widened by ``PIECE_BOX_MARGIN`` of its size on each side, Algorithm 2's expanded box of
+    seed 000) holds ``PIECE_INSIDE_FRACTION`` of its box and whose depth range, widened by ``PIECE_DEPTH_MARGIN_M``, holds its mean depth;
+    otherwise it is an object of its own (a can stacked on a tin).
+    """
+    owner = np.zeros(count, dtype=np.int64)
+    owner[candidates] = candidates
+    hosts = candidates[grounded[candidates]]
+    hosts = hosts[np.argsort(-(boxes[hosts, 2] - boxes[hosts, 0]) * (boxes[hosts, 3] - boxes[hosts, 1]), kind="stable")]
+    for piece in candidates[~grounded[candidates]]:
+        c0, r0, c1, r1 = boxes[piece]
+        margin = PIECE_BOX_MARGIN * (boxes[hosts, 2:] - boxes[hosts, :2])
+        h0, h1 = boxes[hosts, :2] - margin, boxes[hosts, 2:] + margin
+        overlap = (np.clip(np.minimum(h1[:, 0], c1) - np.maximum(h0[:, 0], c0), 0, None)
+                   * np.clip(np.minimum(h1[:, 1], r1) - np.maximum(h0[:, 1], r0), 0, None))
+        framed = (overlap >= PIECE_INSIDE_FRACTION * (c1 - c0) * (r1 - r0)) \
+            & (depths[hosts, 0] - PIECE_DEPTH_MARGIN_M <= mean_z[piece]) \
+            & (mean_z[piece] <= depths[hosts, 1] + PIECE_DEPTH_MARGIN_M)
+        if framed.any():
+            owner[piece] = hosts[np.argmax(framed)]
+    return owner
 
 
 def support_plane(points: np.ndarray, config: GeometricConfig) -> np.ndarray | None:
@@ -240,12 +278,17 @@ def _concave(points: np.ndarray, normals: np.ndarray, ra: int, ca: int, rb: int,
 
 
 @numba.njit(cache=True)
-def _label_stats(labels: np.ndarray, height: np.ndarray, points: np.ndarray,
-                 count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per label: pixels (count,), greatest height above the plane (count,), mean point (count, 3)."""
+def _label_stats(labels: np.ndarray, height: np.ndarray, points: np.ndarray, count: int):
+    """Per label (count rows): pixels, greatest and least height above the plane, mean point
+    (3), box (c0, r0, c1, r1; exclusive ends) and depth range (near, far)."""
     sizes = np.zeros(count, dtype=np.int64)
     top = np.full(count, -np.inf)
+    bottom = np.full(count, np.inf)
     mean = np.zeros((count, 3))
+    boxes = np.zeros((count, 4), dtype=np.int64)
+    boxes[:, 0], boxes[:, 1] = labels.shape[1], labels.shape[0]
+    depths = np.zeros((count, 2))
+    depths[:, 0], depths[:, 1] = np.inf, -np.inf
     rows, cols = labels.shape
     for r in range(rows):
         for c in range(cols):
@@ -253,12 +296,17 @@ def _label_stats(labels: np.ndarray, height: np.ndarray, points: np.ndarray,
             if label > 0:
                 sizes[label] += 1
                 top[label] = max(top[label], height[r, c])
+                bottom[label] = min(bottom[label], height[r, c])
                 for i in range(3):
                     mean[label, i] += points[r, c, i]
+                boxes[label, 0], boxes[label, 1] = min(boxes[label, 0], c), min(boxes[label, 1], r)
+                boxes[label, 2], boxes[label, 3] = max(boxes[label, 2], c + 1), max(boxes[label, 3], r + 1)
+                depths[label, 0] = min(depths[label, 0], points[r, c, 2])
+                depths[label, 1] = max(depths[label, 1], points[r, c, 2])
     for label in range(count):
         if sizes[label]:
             mean[label] /= sizes[label]
-    return sizes, top, mean
+    return sizes, top, bottom, mean, boxes, depths
 
 
 @numba.njit(cache=True)
@@ -285,19 +333,33 @@ def _breaks(points: np.ndarray, normals: np.ndarray, k: int, cos_break: float, s
     return breaks
 
 
+@numba.njit(cache=True)
 def reclaim_folds(labels: np.ndarray, folds: np.ndarray, reach_px: int) -> np.ndarray:
-    """Labels with each fold pixel given to the nearest labelled pixel within ``reach_px``."""
-    if not folds.any():
-        return labels
-    free = labels == 0
-    distance, nearest = cv2.distanceTransformWithLabels(free.view(np.uint8), cv2.DIST_L2, 3,
-                                                        labelType=cv2.DIST_LABEL_PIXEL)
-    # ``nearest`` numbers every labelled pixel; map those numbers back to the surfaces' labels.
-    owner = np.zeros(nearest.max() + 1, dtype=labels.dtype)
-    owner[nearest[~free]] = labels[~free]
-    take = folds & free & (distance <= reach_px)
+    """Labels grown into the fold pixels, one 4-neighbour ring per pass, ``reach_px`` passes.
+
+    A fold pixel takes the label of its first labelled 4-neighbour (up, down, left, right) of
+    the previous pass, so a fold band between two surfaces splits down its middle.
+    """
+    rows, cols = labels.shape
     labels = labels.copy()
-    labels[take] = owner[nearest[take]]
+    for _ in range(reach_px):
+        before = labels.copy()
+        grown = False
+        for r in range(rows):
+            for c in range(cols):
+                if not folds[r, c] or before[r, c]:
+                    continue
+                if r > 0 and before[r - 1, c]:
+                    labels[r, c] = before[r - 1, c]
+                elif r + 1 < rows and before[r + 1, c]:
+                    labels[r, c] = before[r + 1, c]
+                elif c > 0 and before[r, c - 1]:
+                    labels[r, c] = before[r, c - 1]
+                elif c + 1 < cols and before[r, c + 1]:
+                    labels[r, c] = before[r, c + 1]
+                grown |= labels[r, c] != 0
+        if not grown:
+            break
     return labels
 
 
