@@ -15,9 +15,9 @@ from manipercept.experiments.tabletop import TabletopExperiment, _errors
 PRIMITIVES_ONLY = ["scene.table_half_extents=0.6,0.45", "scene.background_walls=false", "scene.touching_fraction=0",
                    "scene.mesh_fraction=0"]
 PERFECT_SENSING = [
-    *PRIMITIVES_ONLY, "depth_noise.enabled=false", "image_noise.enabled=false", "detector.box_jitter_frac=0",
-    "detector.box_jitter_px=0", "detector.miss_probability=0", "detector.false_positives_per_frame=0",
-    "detector.label_confusion_probability=0", "detector.mask_edge_px=0", "scene.views=3",
+    *PRIMITIVES_ONLY, "depth_noise.enabled=false", "image_noise.enabled=false", "oracle.box_jitter_frac=0",
+    "oracle.box_jitter_px=0", "oracle.miss_probability=0", "oracle.false_positives_per_frame=0",
+    "oracle.label_confusion_probability=0", "oracle.mask_edge_px=0", "scene.views=3",
 ]
 
 

@@ -21,8 +21,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                "      --detections tests/data/example_frames/detections.json --out OUT.json")
     centroids.add_argument("--frames", type=Path, required=True, metavar="PATH",
                            help="frame folder, TUM folder, PCL grabber folder, rosbag2 folder or .mcap / .db3 file")
-    centroids.add_argument("--detections", type=Path, required=True, metavar="DETS.json",
-                           help="DETS.json: frame stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}]")
+    centroids.add_argument("--detections", type=Path, metavar="DETS.json",
+                           help="DETS.json: frame stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}]; "
+                                "without it the geometric detector finds the objects on the support, labelled "
+                                "'object' (map it to a role with --labels, e.g. block=object)")
     centroids.add_argument("--out", type=Path, required=True, metavar="OUT.json",
                            help="OUT.json to write: each frame's objects in its camera frame, metres")
     centroids.add_argument("--labels", default="block=block,bearing=bearing,rod=rod", metavar="ROLE=LABEL,...",
@@ -40,6 +42,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     from manipercept.core.config import apply_overrides
     from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.detect.base import detections_from_json
+    from manipercept.detect.geometric import GeometricDetector
     from manipercept.errors import InputError
     from manipercept.io import open_frames
     from manipercept.pipelines.rail_block import ROLES, RailBlockPipeline, RailBlockPipelineConfig, frame_record
@@ -52,12 +55,13 @@ def cmd_centroids(args: argparse.Namespace) -> int:
         role_of[label] = role
     check_output_file(args.out, "--out")
     frames = open_frames(args.frames, **depth_options(args))
-    detections = detections_from_json(args.detections)
+    detections = detections_from_json(args.detections) if args.detections else None
+    geometric = GeometricDetector()
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
     records, matched = [], 0
     for index, frame in enumerate(frames):
-        items = detections.get(frame.name, [])
-        matched += frame.name in detections
+        items = geometric.detect(frame) if detections is None else detections.get(frame.name, [])
+        matched += detections is None or frame.name in detections
         # Unknown labels pass through unchanged: the pipeline reports them as skipped.
         items = [dataclasses.replace(d, label=role_of.get(d.label, d.label)) for d in items]
         records.append(frame_record(frame.name, items, pipeline.process(frame, items)))

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from manipercept.core.se3 import apply, invert
 from manipercept.core.stats import summary
 from manipercept.core.timing import StageTimer
+from manipercept.detect.geometric import GeometricConfig, GeometricDetector
 from manipercept.detect.oracle import OracleConfig, OracleDetector, fixed_truth
 from manipercept.estimate.centroid import CENTROID_METHODS
 from manipercept.eval.matching import match_detections
@@ -33,20 +35,28 @@ RECALL_RADIUS_M = 0.05
 WARMUP_FRAMES = 1
 """Frames of each method left out of the report's runtime table and plot: the first also compiles numba's kernels."""
 
+GEOMETRIC_MATCH_IOU = 0.5
+"""A geometric detection finds an object when its box overlaps the object's true box by this IoU."""
+
 
 @dataclass(frozen=True)
 class TabletopConfig:
     """Attributes:
     scene: the table, objects and views.
     depth_noise / image_noise: the RGB-D camera's noise.
-    detector: the oracle's errors.
+    detector: where the boxes and masks come from: "oracle" (the truth, with the errors of
+        ``oracle``) or "geometric" (``detect/geometric.py`` on the depth image, with ``geometric``).
+    oracle: the oracle's errors.
+    geometric: the geometric detector's settings.
     pipeline: segmentation and centroid.
     """
 
     scene: TabletopSceneConfig = field(default_factory=TabletopSceneConfig)
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
-    detector: OracleConfig = field(default_factory=OracleConfig)
+    detector: Literal["oracle", "geometric"] = "oracle"
+    oracle: OracleConfig = field(default_factory=OracleConfig)
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
     pipeline: TabletopPipelineConfig = field(default_factory=TabletopPipelineConfig)
 
 
@@ -69,22 +79,33 @@ class TabletopExperiment(Experiment):
         counts = dict.fromkeys(("visible", "detections", "found", "false_positives", "label_errors", "skipped",
                                 "box_only_skipped"), 0)
         box_only_rows: list[dict] = []
+        mask_ious: list[float] = []
+        geometric = GeometricDetector(config.geometric) if config.detector == "geometric" else None
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         for view, world, frame, capture, labels in simulate_views(config.scene, config.depth_noise,
                                                                   config.image_noise, seed):
             mask = capture.instance_mask
             assert mask is not None and frame.T_world_camera is not None  # simulated views have both
-            # One detector rng across the views: the oracle's draws follow the views' order.
-            detections = OracleDetector(fixed_truth(mask, labels), detector_rng, config.detector).detect(frame)
-            matched = match_detections(detections, mask, labels)
+            if geometric is None:
+                # One detector rng across the views: the oracle's draws follow the views' order.
+                detections = OracleDetector(fixed_truth(mask, labels), detector_rng, config.oracle).detect(frame)
+                matched = match_detections(detections, mask, labels)
+            else:
+                with timer.stage("detector"):
+                    detections = geometric.detect(frame)
+                matched = match_detections(detections, mask, labels, min_iou=GEOMETRIC_MATCH_IOU)
+                mask_ious += [_mask_iou(d.mask, mask == body) for d, body in zip(detections, matched)
+                              if body is not None and d.mask is not None]
             T_camera_world = invert(frame.T_world_camera)
             visible = {b for b in labels
-                       if np.count_nonzero(mask == b) >= config.detector.min_visible_pixels}
+                       if np.count_nonzero(mask == b) >= config.oracle.min_visible_pixels}
             counts["visible"] += len(visible)
             counts["detections"] += len(detections)
             counts["found"] += len({m for m in matched if m is not None} & visible)
             counts["false_positives"] += sum(m is None for m in matched)
-            counts["label_errors"] += sum(m is not None and d.label != labels[m] for d, m in zip(detections, matched))
+            if geometric is None:  # the geometric detector's label is "object", never a class
+                counts["label_errors"] += sum(m is not None and d.label != labels[m]
+                                              for d, m in zip(detections, matched))
             for method, pipeline in pipelines.items():
                 with timer.stage(method):
                     result = pipeline.process(frame, detections)
@@ -102,7 +123,9 @@ class TabletopExperiment(Experiment):
             progress(f"view {view + 1}/{config.scene.views}, {len(detections)} detections")
         frame_ms = {method: timer.samples_ms[method] for method in [*pipelines, "box_only"]}
         return {"rows": rows, "box_only_rows": box_only_rows, "frame_ms": frame_ms, "counts": counts,
-                "frames": config.scene.views, "primary_method": config.pipeline.centroid_method}
+                "frames": config.scene.views, "primary_method": config.pipeline.centroid_method,
+                "detector": config.detector, "detector_ms": timer.samples_ms.get("detector", []),
+                "mask_ious": mask_ious}
 
     @staticmethod
     def _record(recorder: Recorder, t: float, frame, capture, detections, result, world, labels) -> None:
@@ -137,6 +160,13 @@ class TabletopExperiment(Experiment):
         metrics["detection_recall"] = counts["found"] / max(counts["visible"], 1)
         metrics["false_positives_per_frame"] = counts["false_positives"] / max(metrics["frames"], 1)
         metrics["label_error_rate"] = counts["label_errors"] / max(counts["detections"], 1)
+        if episodes[0].get("detector") == "geometric":
+            metrics["label_error_rate"] = float("nan")  # class-agnostic: every label is "object"
+            metrics["detection_precision"] = 1 - counts["false_positives"] / max(counts["detections"], 1)
+            ious = [iou for e in episodes for iou in e["mask_ious"]]
+            metrics["detection_mask_iou_mean"] = float(np.mean(ious)) if ious else float("nan")
+            metrics["detection_mask_iou_median"] = float(np.median(ious)) if ious else float("nan")
+            metrics["detector_time_ms_median"] = float(np.median([ms for e in episodes for ms in e["detector_ms"]]))
         metrics["skipped_detections"] = counts["skipped"]
         # Recall of estimates: of the visible objects the detector found, the share whose
         # estimate lies within RECALL_RADIUS_M of the true centroid (detector misses excluded:
@@ -158,15 +188,22 @@ class TabletopExperiment(Experiment):
 
     def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
+        geometric = "detection_precision" in metrics  # issue 15's targets of the geometric detector
+        detector = f"geometric detector, box IoU >= {GEOMETRIC_MATCH_IOU}" if geometric else "oracle detector"
         return [("centroid_error_3d_mm_mean", None, "mean 3-D error, primary method (camera frame)"),
                 ("centroid_error_3d_mm_max", None, "worst 3-D error"),
                 ("centroid_error_3d_mm_mean_mean", None, "point mean (surface-biased)"),
                 ("centroid_error_3d_mm_mean_obb", None, "minimal-OBB center (seed 000's method)"),
-                ("detection_recall", None, "oracle detector with misses"),
+                ("detection_recall", Target(">=", 0.95) if geometric else None,
+                 detector if geometric else "oracle detector with misses"),
                 ("mask_recall", None, f"found objects estimated within {RECALL_RADIUS_M * 1e3:.0f} mm, masks"),
                 ("box_only_recall", Target(">=", 0.97), "... boxes only"),
                 ("box_only_centroid_error_3d_mm_median", Target("<=", 15, "mm"), "median 3-D error, boxes only"),
-                ("false_positives_per_frame", None, "oracle false positives"),
+                ("false_positives_per_frame", None, f"{detector} false positives"),
+                *([("detection_precision", Target(">=", 0.95), detector),
+                   ("detection_mask_iou_mean", None, "geometric masks against the true visible pixels"),
+                   ("detector_time_ms_median", Target("<=", 15, "ms"), "geometric detector per frame")]
+                  if geometric else []),
                 ("frames", None, ""), ("estimates", None, ""),
                 ("frame_time_ms_median", None, "perception per frame, detector excluded"),
                 ("frame_time_ms_p95", None, "")]
@@ -205,10 +242,15 @@ class TabletopExperiment(Experiment):
                       ["boxes only", metrics["box_only_estimates"], metrics["box_only_skipped_detections"],
                        metrics["box_only_recall"], metrics["box_only_centroid_error_3d_mm_median"],
                        metrics["box_only_centroid_error_3d_mm_mean"], metrics["box_only_centroid_error_3d_mm_max"]]])
-        report.heading("Detector (oracle with realistic errors)")
+        report.heading("Detector (oracle with realistic errors)" if "detection_precision" not in metrics
+                       else f"Detector (geometric; found: box IoU >= {GEOMETRIC_MATCH_IOU} with the true box)")
         report.table(["recall", "false positives / frame", "label error rate", "skipped detections"],
                      [[metrics["detection_recall"], metrics["false_positives_per_frame"],
                        metrics["label_error_rate"], metrics["skipped_detections"]]])
+        if "detection_precision" in metrics:
+            report.table(["precision", "mask IoU mean", "mask IoU median", "ms per frame (median)"],
+                         [[metrics["detection_precision"], metrics["detection_mask_iou_mean"],
+                           metrics["detection_mask_iou_median"], metrics["detector_time_ms_median"]]])
         report.heading("Runtime per frame (ms, detector excluded)")
         samples = {m: [ms for e in episodes for ms in e["frame_ms"][m]] for m in CENTROID_METHODS}
         report.table(["method", "frames", "mean", "std", "min", "max", "median"],
@@ -234,6 +276,11 @@ def _rows(result, matched: list[int | None], visible: set[int], world, T_camera_
                      "estimate": estimate.centroid.tolist(), "truth": truth.tolist(),
                      "num_points": estimate.num_points, "depth": float(truth[2]), "visible": body in visible})
     return rows
+
+
+def _mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.count_nonzero(a | b)
+    return np.count_nonzero(a & b) / union if union else 0.0
 
 
 def _errors(episodes: list[dict], method: str, shape: str | None = None) -> tuple[np.ndarray, np.ndarray]:
