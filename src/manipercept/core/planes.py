@@ -56,7 +56,7 @@ def fit_plane_ransac(points: np.ndarray, distance_at_1m_m: float, iterations: in
                      min_inlier_fraction: float) -> np.ndarray | None:
     """RANSAC plane in numpy, reproducible from ``rng``, or None when none dominates.
 
-    Every hypothesis (three distinct points) is scored at once on all ``points`` with each
+    Every hypothesis (three points drawn with replacement) is scored at once on all ``points`` with each
     point's own depth-scaled tolerance; the best is refined by least squares (SVD) on its
     inliers. Pass a subsample: the cost is ``iterations x len(points)``.
 
@@ -70,14 +70,14 @@ def fit_plane_ransac(points: np.ndarray, distance_at_1m_m: float, iterations: in
     if len(points) < 3:
         return None
     points = points.astype(np.float64)
-    triples = points[np.stack([rng.choice(len(points), 3, replace=False) for _ in range(iterations)])]
+    triples = points[rng.integers(0, len(points), (iterations, 3))]  # repeated points: no plane, scored 0
     normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
     length = np.linalg.norm(normals, axis=1)
     normals /= np.where(length > 0, length, 1.0)[:, None]
     offsets = -np.einsum("ij,ij->i", normals, triples[:, 0])
     tolerance = plane_tolerance(points[:, 2], distance_at_1m_m)
     inlier_counts = (np.abs(points @ normals.T + offsets) <= tolerance[:, None]).sum(axis=0)
-    inlier_counts[length == 0] = 0  # collinear triples
+    inlier_counts[length == 0] = 0  # collinear or repeated points
     best = int(np.argmax(inlier_counts))
     if inlier_counts[best] < max(min_inlier_fraction * len(points), 3):
         return None

@@ -38,14 +38,19 @@ from manipercept.core.records import Detection, RGBDFrame
 from manipercept.errors import InputError
 
 LABEL = "object"
-FOLD, STEP = 1, 2
-NORMAL_SMOOTHING_PX = 5
-SUPPORT_HULL_STRIDE = 16
+NONE, SUPPORT, SURFACE, FOLD, STEP = 0, 1, 2, 3, 4  # pixel classes (pixel_classes)
+PLANE_DRAWS = 4
+"""Pixels drawn per sample point of the plane fit (those with depth are kept)."""
+NORMAL_SMOOTHING_PX = 3
+"""Side of the box filter over the normals (of every second row and column)."""
+SUPPORT_HULL_STRIDE = 4
+"""Every 4th support pixel of every second row and column spans the support's hull."""
 PARALLEL_DEG = 10.0
+"""A plane this close to parallel to the dominant one can be the support above it."""
 PIECE_INSIDE_FRACTION = 0.9
 PIECE_BOX_MARGIN = 0.1
 PIECE_DEPTH_MARGIN_M = 0.02
-"""Every 16th support point spans the support's hull (its outline needs no more)."""
+"""How a piece that does not reach the support joins the object framing it (``_join_pieces``)."""
 
 
 @dataclass(frozen=True)
@@ -76,7 +81,7 @@ class GeometricConfig:
 
     plane_distance_m: float = 0.008
     plane_iterations: int = 100
-    plane_sample_points: int = 2000
+    plane_sample_points: int = 1000
     plane_min_inlier_fraction: float = 0.2
     support_min_fraction: float = 0.1
     depth_break_m: float = 0.02
@@ -116,37 +121,27 @@ class GeometricDetector:
             raise InputError(frame.name or "frame", f"depth is {frame.depth.shape[1]}x{frame.depth.shape[0]}, "
                                                     f"intrinsics {frame.intrinsics.width}x{frame.intrinsics.height}")
         point_map = depth_to_point_map(frame.depth, frame.intrinsics)
-        z = point_map[..., 2]
-        valid = np.isfinite(z)
 
         # 1. The support: the highest large plane parallel to the dominant one (a table above
-        #    the floor it stands on), its largest connected piece in the image.
-        plane = support_plane(point_map.reshape(-1, 3)[np.flatnonzero(valid)], config)
+        #    the floor it stands on).
+        plane = support_plane(point_map, config)
         if plane is None:
             return []
-        with np.errstate(invalid="ignore"):
-            a, b, c, d = plane.astype(np.float32)
-            height = point_map[..., 0] * a + point_map[..., 1] * b + point_map[..., 2] * c + d
-            tolerance = plane_tolerance(z, config.plane_distance_m)
-            inliers = np.abs(height) <= tolerance
-            # 2. What stands on it.
-            above = height > tolerance
-        support = _largest_piece(inliers)
 
-        # 3. Surfaces, broken at depth steps and concave folds.
-        folds, steps = surface_breaks(point_map, config)
-        surfaces = above & ~steps & ~folds
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(surfaces.view(np.uint8), connectivity=4)
-        labels = reclaim_folds(labels, above & folds & ~steps, config.reclaim_px)
+        # 2.-3. Every pixel: on the support, or above it on a surface, a concave fold or the far
+        #       side of a depth step. The support's largest piece in the image is the support.
+        codes = pixel_classes(point_map, plane, config)
+        support = _largest_piece(codes[::2, ::2] == SUPPORT)  # every second row and column outline it
+        count, labels = cv2.connectedComponents((codes == SURFACE).view(np.uint8), connectivity=4)
+        labels = reclaim_folds(labels, codes == FOLD, config.reclaim_px)
 
         # 4. Objects: surfaces of an object's size and height, their foot on the support;
         #    one that does not reach down to the support joins the object that frames it.
-        stats = _label_stats(labels, height, point_map, count)
-        sizes, top, bottom, mean, boxes, depths = stats
+        sizes, top, bottom, mean, boxes, depths = _label_stats(labels, point_map, plane, count)
         candidates = np.flatnonzero((sizes >= config.min_object_points) & (top >= config.min_height_m)
                                     & (top <= config.max_height_m))
         feet = mean[candidates] - (mean[candidates] @ plane[:3] + plane[3])[:, None] * plane[:3]
-        candidates = candidates[_inside_support(point_map.reshape(-1, 3)[np.flatnonzero(support)[::SUPPORT_HULL_STRIDE]], plane, feet)]
+        candidates = candidates[_inside_support(point_map[::2, ::2][support][::SUPPORT_HULL_STRIDE], plane, feet)]
         owner = _join_pieces(candidates, bottom <= config.grounded_m, mean[:, 2], boxes, depths, count)
         objects = owner[labels]
         detections = []
@@ -164,8 +159,9 @@ def _join_pieces(candidates: np.ndarray, grounded: np.ndarray, mean_z: np.ndarra
     A candidate that does not reach down to the support (a bottle's handle cut off at its
     hole, a stereo smear above a mug's rim) joins the largest grounded candidate whose box
     (widened by ``PIECE_BOX_MARGIN`` of its size on each side, Algorithm 2's expanded box of
-    seed 000) holds ``PIECE_INSIDE_FRACTION`` of its box and whose depth range, widened by ``PIECE_DEPTH_MARGIN_M``, holds its mean depth;
-    otherwise it is an object of its own (a can stacked on a tin).
+    seed 000) holds ``PIECE_INSIDE_FRACTION`` of its box and whose depth range, widened by
+    ``PIECE_DEPTH_MARGIN_M``, holds its mean depth; otherwise it is an object of its own (a
+    can stacked on a tin).
     """
     owner = np.zeros(count, dtype=np.int64)
     owner[candidates] = candidates
@@ -185,15 +181,19 @@ def _join_pieces(candidates: np.ndarray, grounded: np.ndarray, mean_z: np.ndarra
     return owner
 
 
-def support_plane(points: np.ndarray, config: GeometricConfig) -> np.ndarray | None:
-    """The support among the planes of (N, 3) valid points, or None when none dominates.
+def support_plane(point_map: np.ndarray, config: GeometricConfig) -> np.ndarray | None:
+    """The support among the planes of an (H, W, 3) point map, or None when none dominates.
 
-    The dominant plane first; then, while the points above it hold another plane parallel
-    to it (within ``PARALLEL_DEG``) with ``support_min_fraction`` of the sample, that one: a
-    table seen from above shows less table than floor.
+    The dominant plane of up to ``plane_sample_points`` points with depth (drawn among
+    ``PLANE_DRAWS`` times as many pixels: fewer where most pixels have none) first; then,
+    while the points above it hold another plane parallel to it (within ``PARALLEL_DEG``)
+    with ``support_min_fraction`` of the sample, that one: a table seen from above shows less
+    table than floor.
     """
     rng = np.random.default_rng(config.seed)
-    sample = points[rng.choice(len(points), min(len(points), config.plane_sample_points), replace=False)]
+    points = point_map.reshape(-1, 3)
+    draws = points[rng.integers(0, len(points), PLANE_DRAWS * config.plane_sample_points)]
+    sample = draws[np.isfinite(draws[:, 2])][:config.plane_sample_points]
     plane = fit_plane_ransac(sample, config.plane_distance_m, config.plane_iterations, rng,
                              config.plane_min_inlier_fraction)
     while plane is not None:
@@ -216,18 +216,20 @@ def _largest_piece(mask: np.ndarray) -> np.ndarray:
     return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
 
 
-def surface_breaks(point_map: np.ndarray, config: GeometricConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) bool maps of the pixels on a concave fold and on the far side of a depth step.
+def pixel_classes(point_map: np.ndarray, plane: np.ndarray, config: GeometricConfig) -> np.ndarray:
+    """(H, W) uint8 class of every pixel: NONE, SUPPORT, SURFACE, FOLD or STEP.
 
-    Normals are smoothed over ``NORMAL_SMOOTHING_PX`` (a box filter) before they are compared:
-    raw normals from differences 3 px apart tilt by 20-30 degrees under Kinect-class noise at
-    1 m, enough to mark folds all over a flat table.
+    Normals are those of every second row and column (a quarter of the work; the fold bands
+    they mark are closed by the reclaim anyway), smoothed over ``NORMAL_SMOOTHING_PX`` (a box
+    filter) before they are compared: raw normals from differences 3 px apart tilt by 20-30
+    degrees under Kinect-class noise at 1 m, enough to mark folds all over a flat table.
     """
-    normals = _normal_map(point_map, config.normal_offset_px)
+    normals = _normal_map(point_map[::2, ::2], max(1, round(config.normal_offset_px / 2)))
     normals = cv2.blur(normals, (NORMAL_SMOOTHING_PX, NORMAL_SMOOTHING_PX))
-    breaks = _breaks(point_map, normals, config.normal_offset_px, np.float32(np.cos(np.radians(config.normal_break_deg))),
-                     np.float32(config.depth_break_m))
-    return breaks == FOLD, breaks == STEP
+    with np.errstate(invalid="ignore"):
+        tolerance = plane_tolerance(point_map[..., 2], config.plane_distance_m).astype(np.float32)
+    return _classify(point_map, normals, plane, tolerance, config.normal_offset_px,
+                     np.cos(np.radians(config.normal_break_deg)), config.depth_break_m)
 
 
 @numba.njit(cache=True)
@@ -265,8 +267,8 @@ def _farther(z: float, neighbour: float, step_at_1m: float) -> bool:
 @numba.njit(cache=True, inline="always")
 def _concave(points: np.ndarray, normals: np.ndarray, ra: int, ca: int, rb: int, cb: int, cos_break: float) -> bool:
     """Normals at a and b differ by more than the break angle and turn toward each other."""
-    ax, ay, az = normals[ra, ca, 0], normals[ra, ca, 1], normals[ra, ca, 2]
-    bx, by, bz = normals[rb, cb, 0], normals[rb, cb, 1], normals[rb, cb, 2]
+    ax, ay, az = normals[ra // 2, ca // 2, 0], normals[ra // 2, ca // 2, 1], normals[ra // 2, ca // 2, 2]
+    bx, by, bz = normals[rb // 2, cb // 2, 0], normals[rb // 2, cb // 2, 1], normals[rb // 2, cb // 2, 2]
     la = np.sqrt(ax * ax + ay * ay + az * az)
     lb = np.sqrt(bx * bx + by * by + bz * bz)
     if la == 0 or lb == 0:
@@ -278,7 +280,7 @@ def _concave(points: np.ndarray, normals: np.ndarray, ra: int, ca: int, rb: int,
 
 
 @numba.njit(cache=True)
-def _label_stats(labels: np.ndarray, height: np.ndarray, points: np.ndarray, count: int):
+def _label_stats(labels: np.ndarray, points: np.ndarray, plane: np.ndarray, count: int):
     """Per label (count rows): pixels, greatest and least height above the plane, mean point
     (3), box (c0, r0, c1, r1; exclusive ends) and depth range (near, far)."""
     sizes = np.zeros(count, dtype=np.int64)
@@ -294,9 +296,10 @@ def _label_stats(labels: np.ndarray, height: np.ndarray, points: np.ndarray, cou
         for c in range(cols):
             label = labels[r, c]
             if label > 0:
+                above = plane[0] * points[r, c, 0] + plane[1] * points[r, c, 1] + plane[2] * points[r, c, 2] + plane[3]
                 sizes[label] += 1
-                top[label] = max(top[label], height[r, c])
-                bottom[label] = min(bottom[label], height[r, c])
+                top[label] = max(top[label], above)
+                bottom[label] = min(bottom[label], above)
                 for i in range(3):
                     mean[label, i] += points[r, c, i]
                 boxes[label, 0], boxes[label, 1] = min(boxes[label, 0], c), min(boxes[label, 1], r)
@@ -310,55 +313,63 @@ def _label_stats(labels: np.ndarray, height: np.ndarray, points: np.ndarray, cou
 
 
 @numba.njit(cache=True)
-def _breaks(points: np.ndarray, normals: np.ndarray, k: int, cos_break: float, step_at_1m: float) -> np.ndarray:
-    """(H, W) uint8: STEP on the far side of a depth step to a 4-neighbour, else FOLD where the
-    normals k px to either side (along the row or the column) turn toward each other by more
-    than the break angle, else 0."""
+def _classify(points: np.ndarray, normals: np.ndarray, plane: np.ndarray, tolerance: np.ndarray, k: int,
+              cos_break: float, step_at_1m: float) -> np.ndarray:
+    """(H, W) uint8: SUPPORT within ``tolerance`` of the plane; above it, STEP on the far side
+    of a depth step to a 4-neighbour, else FOLD where the normals k px to either side (along
+    the row or the column) turn toward each other by more than the break angle, else SURFACE;
+    NONE below the plane and without depth."""
     height, width = points.shape[:2]
-    breaks = np.zeros((height, width), dtype=np.uint8)
+    codes = np.zeros((height, width), dtype=np.uint8)
     for r in range(height):
         for c in range(width):
             z = points[r, c, 2]
-            if not z > 0:
+            above = plane[0] * points[r, c, 0] + plane[1] * points[r, c, 1] + plane[2] * z + plane[3]
+            if abs(above) <= tolerance[r, c]:
+                codes[r, c] = SUPPORT
+            elif not above > tolerance[r, c]:  # below, or no depth
                 continue
-            if (r > 0 and _farther(z, points[r - 1, c, 2], step_at_1m)) \
+            elif (r > 0 and _farther(z, points[r - 1, c, 2], step_at_1m)) \
                     or (r + 1 < height and _farther(z, points[r + 1, c, 2], step_at_1m)) \
                     or (c > 0 and _farther(z, points[r, c - 1, 2], step_at_1m)) \
                     or (c + 1 < width and _farther(z, points[r, c + 1, 2], step_at_1m)):
-                breaks[r, c] = STEP
+                codes[r, c] = STEP
             elif k <= r < height - k and k <= c < width - k and (
                     _concave(points, normals, r, c - k, r, c + k, cos_break)
                     or _concave(points, normals, r - k, c, r + k, c, cos_break)):
-                breaks[r, c] = FOLD
-    return breaks
+                codes[r, c] = FOLD
+            else:
+                codes[r, c] = SURFACE
+    return codes
 
 
 @numba.njit(cache=True)
 def reclaim_folds(labels: np.ndarray, folds: np.ndarray, reach_px: int) -> np.ndarray:
     """Labels grown into the fold pixels, one 4-neighbour ring per pass, ``reach_px`` passes.
 
-    A fold pixel takes the label of its first labelled 4-neighbour (up, down, left, right) of
-    the previous pass, so a fold band between two surfaces splits down its middle.
+    A fold pixel takes the label its first labelled 4-neighbour (up, down, left, right) had
+    after the previous pass, so a fold band between two surfaces splits down its middle.
     """
     rows, cols = labels.shape
     labels = labels.copy()
+    flat = labels.ravel()
+    pending = np.flatnonzero(folds.ravel() & (flat == 0))
     for _ in range(reach_px):
-        before = labels.copy()
-        grown = False
-        for r in range(rows):
-            for c in range(cols):
-                if not folds[r, c] or before[r, c]:
-                    continue
-                if r > 0 and before[r - 1, c]:
-                    labels[r, c] = before[r - 1, c]
-                elif r + 1 < rows and before[r + 1, c]:
-                    labels[r, c] = before[r + 1, c]
-                elif c > 0 and before[r, c - 1]:
-                    labels[r, c] = before[r, c - 1]
-                elif c + 1 < cols and before[r, c + 1]:
-                    labels[r, c] = before[r, c + 1]
-                grown |= labels[r, c] != 0
-        if not grown:
+        taken = np.zeros(len(pending), dtype=labels.dtype)
+        for i in range(len(pending)):
+            r, c = pending[i] // cols, pending[i] % cols
+            if r > 0 and labels[r - 1, c]:
+                taken[i] = labels[r - 1, c]
+            elif r + 1 < rows and labels[r + 1, c]:
+                taken[i] = labels[r + 1, c]
+            elif c > 0 and labels[r, c - 1]:
+                taken[i] = labels[r, c - 1]
+            elif c + 1 < cols and labels[r, c + 1]:
+                taken[i] = labels[r, c + 1]
+        for i in range(len(pending)):
+            flat[pending[i]] = taken[i]
+        pending = pending[taken == 0]
+        if not len(pending) or len(pending) == len(taken):
             break
     return labels
 

@@ -13,9 +13,9 @@ that share the box. Per box, on the organized point map of the box and a ring ar
    region; smaller framed pieces at the object's own depth join it (a hole or a dark patch
    in the depth splits a surface).
 
-The plane fit is Open3D's ``segment_plane`` (``core.planes.fit_plane_open3d``): on 10k ring points, 100 hypotheses, it took
-3.8-7 ms against 24 ms for a vectorised numpy RANSAC scoring every point (2.4-6 ms scoring a
-2000-point subsample), whose matrix products and SVD wait on BLAS threads on a loaded machine.
+The plane fit is Open3D's ``segment_plane`` (``core.planes.fit_plane_open3d``): on 10k ring
+points, 100 hypotheses, it took 3.8-7 ms against 24 ms for a vectorised numpy RANSAC scoring
+every point (2.4-6 ms scoring a 2000-point subsample), whose matrix products and SVD wait on BLAS threads on a loaded machine.
 """
 
 from __future__ import annotations
