@@ -15,7 +15,8 @@ that share the box. Per box, on the organized point map of the box and a ring ar
 
 The plane fit is Open3D's ``segment_plane`` (``core.planes.fit_plane_open3d``): on 10k ring
 points, 100 hypotheses, it took 3.8-7 ms against 24 ms for a vectorised numpy RANSAC scoring
-every point (2.4-6 ms scoring a 2000-point subsample), whose matrix products and SVD wait on BLAS threads on a loaded machine.
+every point (2.4-6 ms scoring a 2000-point subsample), whose matrix products and SVD wait on
+BLAS threads on a loaded machine.
 """
 
 from __future__ import annotations
