@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from manipercept.bench.calibration import bench_calibration
+from manipercept.bench.geometric import bench_geometric
 from manipercept.bench.pellet_bin import bench_pellet_bin
 from manipercept.bench.rail_block import bench_rail_block
 from manipercept.bench.stereo import bench_stereo
@@ -26,7 +27,8 @@ __all__ = ["BENCHMARKS", "run_benchmarks"]
 
 BENCHMARKS: dict[str, Callable[[int], dict]] = {"tabletop": bench_tabletop, "obb": bench_obb,
                                                 "rail-block": bench_rail_block, "stereo": bench_stereo,
-                                                "pellet-bin": bench_pellet_bin, "calibration": bench_calibration}
+                                                "pellet-bin": bench_pellet_bin, "calibration": bench_calibration,
+                                                "geometric": bench_geometric}
 
 
 def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:
