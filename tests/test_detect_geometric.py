@@ -177,3 +177,27 @@ def test_real_scenes_every_hand_boxed_object_found_and_nothing_else(name, tmp_pa
     assert np.all(found[:len(scene["objects"])] >= 0.5), dict(zip([o["label"] for o in scene["objects"]], found))
     assert np.all(iou.max(axis=1, initial=0.0) >= 0.5), [d.box for d, i in zip(detections, iou) if i.max() < 0.5]
     assert len(detections) == len(truth)
+
+
+# --- the centroids command ------------------------------------------------------------------
+
+EXAMPLE = Path(__file__).parent / "data" / "example_frames"
+
+
+def test_centroids_without_detections_finds_the_block_with_the_geometric_detector(tmp_path, capsys):
+    """The worked example's block (docs/inputs.md) without DETS.json: its top face, the camera sees no
+    more, centred within 3 mm of the block's axis, at the top face's depth."""
+    import json
+    import runpy
+
+    from manipercept.cli import main
+
+    example = runpy.run_path(str(EXAMPLE.parent / "make_example_frames.py"))
+    out = tmp_path / "OUT.json"
+    assert main(["centroids", "--frames", str(EXAMPLE), "--labels", "block=object", "--out", str(out)]) == 0
+    assert "2 frames, 2 objects, 0 skipped" in capsys.readouterr().out
+    top_depth = example["TABLE_DEPTH"] - example["BLOCK_SIZE"][2]
+    for frame, (x, y) in zip(json.loads(out.read_text())["frames"], example["BLOCK_CENTERS_XY"].values()):
+        [block] = frame["objects"]
+        assert block["label"] == "block"
+        np.testing.assert_allclose(block["centroid"], [x, y, top_depth], atol=0.003)

@@ -34,8 +34,8 @@ def bench_geometric(repeats: int) -> dict:
     from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
     from manipercept.sim.scenarios.tabletop import TabletopSceneConfig, simulate_views
 
-    frames = [frame for seed in (0, 1)
-              for _, _, frame, _, _ in simulate_views(TabletopSceneConfig(), DepthNoiseConfig(), ImageNoiseConfig(), seed)]
+    scene, depth_noise, image_noise = TabletopSceneConfig(), DepthNoiseConfig(), ImageNoiseConfig()
+    frames = [frame for seed in (0, 1) for _, _, frame, _, _ in simulate_views(scene, depth_noise, image_noise, seed)]
     detector = GeometricDetector()
     config = GeometricConfig()
 
