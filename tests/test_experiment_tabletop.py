@@ -140,3 +140,17 @@ def test_box_only_metrics_count_found_objects_within_50_mm():
     assert metrics["box_only_centroid_error_3d_mm_max"] == pytest.approx(80.0)
     assert metrics["box_only_estimates"] == 4 and metrics["box_only_skipped_detections"] == 1
     assert metrics["box_only_frame_time_ms_median"] == 3.0 and metrics["frame_time_ms_median"] == 2.0
+
+
+@pytest.mark.slow
+def test_geometric_detector_in_the_tabletop_experiment():
+    """``--set detector=geometric``: its recall, precision and mask IoU among the metrics and the
+    headline (issue 15's targets); measured 1.0, 1.0, 0.80 on these views (docs/detectors.md)."""
+    experiment = TabletopExperiment()
+    metrics = experiment.metrics(run_episodes(["detector=geometric", "scene.views=2"], seeds=(0,)))
+    assert metrics["detection_recall"] >= 0.95 and metrics["detection_precision"] >= 0.95
+    assert 0.7 <= metrics["detection_mask_iou_mean"] <= 1.0
+    assert metrics["detector_time_ms_median"] > 0 and np.isnan(metrics["label_error_rate"])
+    targets = {key: target for key, target, _ in experiment.headline(metrics) if target is not None}
+    assert {"detection_recall", "detection_precision", "detector_time_ms_median"} <= set(targets)
+    assert "detection_precision" not in experiment.metrics(run_episodes(["scene.views=1"], seeds=(0,)))

@@ -48,14 +48,14 @@ def bench_geometric(repeats: int) -> dict:
             K = frame.intrinsics
             intrinsic = o3d.camera.PinholeCameraIntrinsic(K.width, K.height, K.fx, K.fy, K.cx, K.cy)
             cloud = o3d.geometry.PointCloud.create_from_depth_image(
-                o3d.geometry.Image(np.nan_to_num(frame.depth)), intrinsic, depth_scale=1.0, depth_trunc=10.0)
+                o3d.geometry.Image(np.nan_to_num(frame.depth_image())), intrinsic, depth_scale=1.0, depth_trunc=10.0)
             cloud = cloud.voxel_down_sample(VOXEL_M)
             _, inliers = cloud.segment_plane(config.plane_distance_m, 3, config.plane_iterations)
             cloud.select_by_index(inliers, invert=True).cluster_dbscan(eps=0.02, min_points=10)
 
     samples = []
     for index, frame in enumerate(frames):
-        points = depth_to_point_map(frame.depth, frame.intrinsics).reshape(-1, 3)
+        points = depth_to_point_map(frame.depth_image(), frame.intrinsics).reshape(-1, 3)
         draws = points[np.random.default_rng(index).integers(0, len(points), PLANE_DRAWS * config.plane_sample_points)]
         samples.append(draws[np.isfinite(draws[:, 2])][:config.plane_sample_points].astype(np.float64))
     clouds = [o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)) for points in samples]
@@ -70,10 +70,8 @@ def bench_geometric(repeats: int) -> dict:
         for cloud, distance in zip(clouds, distances):
             cloud.segment_plane(distance, 3, config.plane_iterations)
 
-    result = {"frames": len(frames),
-              "detector": time_interleaved(ours, baseline, repeats),
-              "plane": time_interleaved(ours_plane, open3d_plane, repeats)}
-    result["detector"]["what"] = f"objects on the table in {len(frames)} frames of 640x480 (vs voxel+plane+DBSCAN)"
-    result["plane"]["what"] = f"support plane on {config.plane_sample_points} points x {len(frames)} frames " \
-                              "(numpy vs Open3D RANSAC)"
-    return result
+    detection = time_interleaved(ours, baseline, repeats)
+    detection["what"] = f"objects on the table in {len(frames)} frames of 640x480 (vs voxel+plane+DBSCAN)"
+    plane = time_interleaved(ours_plane, open3d_plane, repeats)
+    plane["what"] = f"support plane on {config.plane_sample_points} points x {len(frames)} frames (numpy vs Open3D)"
+    return {"frames": len(frames), "detector": detection, "plane": plane}

@@ -79,7 +79,7 @@ class TabletopExperiment(Experiment):
         counts = dict.fromkeys(("visible", "detections", "found", "false_positives", "label_errors", "skipped",
                                 "box_only_skipped"), 0)
         box_only_rows: list[dict] = []
-        mask_ious: list[float] = []
+        mask_ious: list[tuple[float, float]] = []  # against the object's pixels, and those with depth
         geometric = GeometricDetector(config.geometric) if config.detector == "geometric" else None
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         for view, world, frame, capture, labels in simulate_views(config.scene, config.depth_noise,
@@ -94,8 +94,9 @@ class TabletopExperiment(Experiment):
                 with timer.stage("detector"):
                     detections = geometric.detect(frame)
                 matched = match_detections(detections, mask, labels, min_iou=GEOMETRIC_MATCH_IOU)
-                mask_ious += [_mask_iou(d.mask, mask == body) for d, body in zip(detections, matched)
-                              if body is not None and d.mask is not None]
+                has_depth = frame.depth_image() > 0  # False for NaN too
+                mask_ious += [(_mask_iou(d.mask, mask == body), _mask_iou(d.mask, (mask == body) & has_depth))
+                              for d, body in zip(detections, matched) if body is not None and d.mask is not None]
             T_camera_world = invert(frame.T_world_camera)
             visible = {b for b in labels
                        if np.count_nonzero(mask == b) >= config.oracle.min_visible_pixels}
@@ -163,9 +164,12 @@ class TabletopExperiment(Experiment):
         if episodes[0].get("detector") == "geometric":
             metrics["label_error_rate"] = float("nan")  # class-agnostic: every label is "object"
             metrics["detection_precision"] = 1 - counts["false_positives"] / max(counts["detections"], 1)
-            ious = [iou for e in episodes for iou in e["mask_ious"]]
-            metrics["detection_mask_iou_mean"] = float(np.mean(ious)) if ious else float("nan")
-            metrics["detection_mask_iou_median"] = float(np.median(ious)) if ious else float("nan")
+            ious = np.array([iou for e in episodes for iou in e["mask_ious"]]).reshape(-1, 2)
+            metrics["detection_mask_iou_mean"] = float(np.mean(ious[:, 0])) if len(ious) else float("nan")
+            metrics["detection_mask_iou_median"] = float(np.median(ious[:, 0])) if len(ious) else float("nan")
+            # The sensor gives no depth on some of an object's pixels (edges, dropouts): no
+            # depth-only detector can claim those.
+            metrics["detection_mask_iou_with_depth_mean"] = float(np.mean(ious[:, 1])) if len(ious) else float("nan")
             metrics["detector_time_ms_median"] = float(np.median([ms for e in episodes for ms in e["detector_ms"]]))
         metrics["skipped_detections"] = counts["skipped"]
         # Recall of estimates: of the visible objects the detector found, the share whose
@@ -202,6 +206,7 @@ class TabletopExperiment(Experiment):
                 ("false_positives_per_frame", None, f"{detector} false positives"),
                 *([("detection_precision", Target(">=", 0.95), detector),
                    ("detection_mask_iou_mean", None, "geometric masks against the true visible pixels"),
+                   ("detection_mask_iou_with_depth_mean", None, "... those with a depth reading"),
                    ("detector_time_ms_median", Target("<=", 15, "ms"), "geometric detector per frame")]
                   if geometric else []),
                 ("frames", None, ""), ("estimates", None, ""),
@@ -248,9 +253,11 @@ class TabletopExperiment(Experiment):
                      [[metrics["detection_recall"], metrics["false_positives_per_frame"],
                        metrics["label_error_rate"], metrics["skipped_detections"]]])
         if "detection_precision" in metrics:
-            report.table(["precision", "mask IoU mean", "mask IoU median", "ms per frame (median)"],
+            report.table(["precision", "mask IoU mean", "mask IoU median", "mask IoU mean, pixels with depth",
+                          "ms per frame (median)"],
                          [[metrics["detection_precision"], metrics["detection_mask_iou_mean"],
-                           metrics["detection_mask_iou_median"], metrics["detector_time_ms_median"]]])
+                           metrics["detection_mask_iou_median"], metrics["detection_mask_iou_with_depth_mean"],
+                           metrics["detector_time_ms_median"]]])
         report.heading("Runtime per frame (ms, detector excluded)")
         samples = {m: [ms for e in episodes for ms in e["frame_ms"][m]] for m in CENTROID_METHODS}
         report.table(["method", "frames", "mean", "std", "min", "max", "median"],
