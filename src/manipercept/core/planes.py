@@ -7,16 +7,18 @@ axial noise does; they are given at 1 m.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 MIN_PLANE_DISTANCE_M = 0.004
 """Inlier distances never drop below this, however near the surface."""
 
 
-def plane_tolerance(z: np.ndarray | float, at_1m_m: float) -> np.ndarray:
-    """Inlier distance (metres) at depths ``z``: ``at_1m_m`` x depth squared, at least 4 mm."""
-    z = np.asarray(z)
-    return np.maximum(at_1m_m * z * z, MIN_PLANE_DISTANCE_M)
+@numba.vectorize(["float32(float32, float64)", "float64(float64, float64)"], cache=True)
+def plane_tolerance(z, at_1m_m):  # a ufunc: numba kernels call it per pixel
+    """Inlier distance (metres) at depths ``z``: ``at_1m_m`` x depth squared, at least 4 mm (NaN without depth)."""
+    tolerance = at_1m_m * z * z
+    return tolerance if tolerance >= MIN_PLANE_DISTANCE_M or tolerance != tolerance else MIN_PLANE_DISTANCE_M
 
 
 def toward_camera(plane: np.ndarray) -> np.ndarray:

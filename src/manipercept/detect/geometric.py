@@ -1,26 +1,35 @@
 """Class-agnostic objects standing on a support, from depth alone (no training; issue 15).
 
-On the frame's organized point map:
+On the frame's organized point map (``docs/detectors.md`` has the figures):
 
-1. the support: the dominant plane of the frame (a table, a belt, a floor), by RANSAC on a
-   subsample of the valid points (``core.planes``);
-2. what stands on it: points higher above the plane than its inlier distance;
-3. surfaces: 4-connected components of those points (``cv2.connectedComponentsWithStats``),
-   broken at depth steps (the farther pixel of a jump) and at concave folds, where two
-   surfaces meet in a valley: a box against a taller box, an object against its support.
-   Convex folds (a box's top and side) keep an object whole. Fold pixels are then given back
-   to the nearest surface within ``reclaim_px``, so masks reach the fold's middle;
+1. the support: the dominant plane (a table, a belt, a floor) by RANSAC on a seeded sample
+   of pixels with depth, or the highest large plane parallel to it (a table seen from above
+   shows more floor than table); its largest connected piece in the image;
+2. what stands on it: pixels higher above the plane than its inlier distance;
+3. surfaces: 4-connected components of those pixels (``cv2.connectedComponents``), broken at
+   depth steps (the farther pixel of a jump) and at concave folds, where two surfaces meet
+   in a valley: a box against a taller box, an object against its support. Convex folds (a
+   box's top and side) keep an object whole. Fold pixels then go to the neighbouring surface,
+   one ring per pass, so masks reach the fold's middle;
 4. objects: surfaces with enough points, rising at least ``min_height_m`` and at most
    ``max_height_m`` above the support, whose foot lies on it (inside the convex hull of the
-   support's inliers in the plane): walls and shelves behind a table are not on it.
+   support in the plane): walls and shelves behind a table are not on it. A surface that does
+   not reach down to the support joins the object framing it (``_join_pieces``).
 
 Normals (for the folds) are cross products of central differences ``normal_offset_px``
-pixels apart; a pixel is on a concave fold where the normals ``normal_offset_px`` to either
-side (along a row or a column) differ by more than ``normal_break_deg`` and turn toward each
-other: ``(n_a - n_b) . (p_a - p_b) < 0`` (they turn apart across a convex fold).
+pixels apart, on every second row and column, box-filtered; a pixel is on a concave fold
+where the normals ``normal_offset_px`` to either side (along a row or a column) differ by
+more than ``normal_break_deg`` and turn toward each other: ``(n_a - n_b) . (p_a - p_b) < 0``
+(they turn apart across a convex fold).
+
+Choices measured on the tabletop frames (2-core shared machine): the plane fit is numpy
+(``core.planes.fit_plane_ransac``, reproducible from its seed), 0.6 ms a frame against 1.3 ms
+for Open3D's ``segment_plane`` on the same 1000 points (``bench geometric``); the per-pixel
+steps are numba kernels: in vectorised numpy at full resolution normals, folds and steps
+took ~120 ms a frame.
 
 A frame whose depth has no reading, or no plane holding ``plane_min_inlier_fraction`` of its
-points, gives no detections. A frame without a depth image, or one whose depth does not
+sample, gives no detections. A frame without a depth image, or one whose depth does not
 match its intrinsics, is an ``InputError``.
 """
 
@@ -69,7 +78,7 @@ class GeometricConfig:
     normal_offset_px: half span of the differences a normal is computed from, and the
         distance to either side at which normals are compared for a fold.
     normal_break_deg: normals this far apart across a concave fold break a surface.
-    reclaim_px: fold pixels join the nearest surface within this distance (pixels).
+    reclaim_px: fold pixels join the neighbouring surface within this many 4-neighbour steps.
     min_object_points: surfaces with fewer points are noise.
     min_height_m: an object rises at least this far above the support.
     max_height_m: an object rises at most this far above the support (walls, shelves and
@@ -143,12 +152,13 @@ class GeometricDetector:
         feet = mean[candidates] - (mean[candidates] @ plane[:3] + plane[3])[:, None] * plane[:3]
         candidates = candidates[_inside_support(point_map[::2, ::2][support][::SUPPORT_HULL_STRIDE], plane, feet)]
         owner = _join_pieces(candidates, bottom <= config.grounded_m, mean[:, 2], boxes, depths, count)
-        objects = owner[labels]
         detections = []
         for label in np.unique(owner[candidates]):
-            members = boxes[owner == label]
-            box = np.concatenate([members[:, :2].min(axis=0), members[:, 2:].max(axis=0)]).astype(np.float64)
-            detections.append(Detection(box, LABEL, 1.0, objects == label))
+            members = np.flatnonzero(owner == label)
+            (c0, r0), (c1, r1) = boxes[members, :2].min(axis=0), boxes[members, 2:].max(axis=0)
+            mask = np.zeros(labels.shape, dtype=bool)
+            mask[r0:r1, c0:c1] = np.isin(labels[r0:r1, c0:c1], members)
+            detections.append(Detection(np.array([c0, r0, c1, r1], dtype=np.float64), LABEL, 1.0, mask))
         return detections
 
 
@@ -226,9 +236,7 @@ def pixel_classes(point_map: np.ndarray, plane: np.ndarray, config: GeometricCon
     """
     normals = _normal_map(point_map[::2, ::2], max(1, round(config.normal_offset_px / 2)))
     normals = cv2.blur(normals, (NORMAL_SMOOTHING_PX, NORMAL_SMOOTHING_PX))
-    with np.errstate(invalid="ignore"):
-        tolerance = plane_tolerance(point_map[..., 2], config.plane_distance_m).astype(np.float32)
-    return _classify(point_map, normals, plane, tolerance, config.normal_offset_px,
+    return _classify(point_map, normals, plane, config.plane_distance_m, config.normal_offset_px,
                      np.cos(np.radians(config.normal_break_deg)), config.depth_break_m)
 
 
@@ -313,9 +321,9 @@ def _label_stats(labels: np.ndarray, points: np.ndarray, plane: np.ndarray, coun
 
 
 @numba.njit(cache=True)
-def _classify(points: np.ndarray, normals: np.ndarray, plane: np.ndarray, tolerance: np.ndarray, k: int,
+def _classify(points: np.ndarray, normals: np.ndarray, plane: np.ndarray, plane_distance_m: float, k: int,
               cos_break: float, step_at_1m: float) -> np.ndarray:
-    """(H, W) uint8: SUPPORT within ``tolerance`` of the plane; above it, STEP on the far side
+    """(H, W) uint8: SUPPORT within the inlier distance of the plane; above it, STEP on the far side
     of a depth step to a 4-neighbour, else FOLD where the normals k px to either side (along
     the row or the column) turn toward each other by more than the break angle, else SURFACE;
     NONE below the plane and without depth."""
@@ -325,9 +333,10 @@ def _classify(points: np.ndarray, normals: np.ndarray, plane: np.ndarray, tolera
         for c in range(width):
             z = points[r, c, 2]
             above = plane[0] * points[r, c, 0] + plane[1] * points[r, c, 1] + plane[2] * z + plane[3]
-            if abs(above) <= tolerance[r, c]:
+            tolerance = plane_tolerance(z, plane_distance_m)
+            if abs(above) <= tolerance:
                 codes[r, c] = SUPPORT
-            elif not above > tolerance[r, c]:  # below, or no depth
+            elif not above > tolerance:  # below, or no depth
                 continue
             elif (r > 0 and _farther(z, points[r - 1, c, 2], step_at_1m)) \
                     or (r + 1 < height and _farther(z, points[r + 1, c, 2], step_at_1m)) \
