@@ -23,8 +23,9 @@ more than ``normal_break_deg`` and turn toward each other: ``(n_a - n_b) . (p_a 
 (they turn apart across a convex fold).
 
 Choices measured on the tabletop frames (2-core shared machine): the plane fit is numpy
-(``core.planes.fit_plane_ransac``, reproducible from its seed), 0.6 ms a frame against 1.3 ms
-for Open3D's ``segment_plane`` on the same 1000 points (``bench geometric``); the per-pixel
+(``core.planes.fit_plane_ransac``, reproducible from its seed), 0.55-0.6 ms a frame against
+0.67-1.3 ms for Open3D's threaded ``segment_plane`` on the same 1000 points (``bench
+geometric``, two runs); the per-pixel
 steps are numba kernels: in vectorised numpy at full resolution normals, folds and steps
 took ~120 ms a frame.
 
