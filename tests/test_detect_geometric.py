@@ -110,6 +110,13 @@ def test_the_table_is_the_support_when_the_floor_fills_more_of_the_view():
     assert_one_detection_per_object(GeometricDetector().detect(frame), instance, (1,))
 
 
+def test_a_box_standing_on_a_box_is_an_object_of_its_own():
+    """The upper box does not reach down to the support and its image lies inside the lower box's
+    box, yet it is 21 % of the lower box's size: no piece of it (pieces join up to 10 %)."""
+    frame, instance = render(boxes=((-0.1, -0.1, 0.1, 0.1, 0.05), (-0.03, -0.03, 0.03, 0.03, 0.12)))
+    assert_one_detection_per_object(GeometricDetector().detect(frame), instance, (1, 2), min_iou=0.9)
+
+
 def test_a_bare_table_gives_nothing_and_flat_objects_below_min_height_neither():
     frame, _ = render(boxes=((-0.1, -0.1, 0.1, 0.1, 0.008),))
     assert GeometricDetector().detect(frame) == []

@@ -60,6 +60,7 @@ PARALLEL_DEG = 10.0
 PIECE_INSIDE_FRACTION = 0.9
 PIECE_BOX_MARGIN = 0.1
 PIECE_DEPTH_MARGIN_M = 0.02
+PIECE_MAX_SHARE = 0.1
 """How a piece that does not reach the support joins the object framing it (``_join_pieces``)."""
 
 
@@ -152,7 +153,7 @@ class GeometricDetector:
                                     & (top <= config.max_height_m))
         feet = mean[candidates] - (mean[candidates] @ plane[:3] + plane[3])[:, None] * plane[:3]
         candidates = candidates[_inside_support(point_map[::2, ::2][support][::SUPPORT_HULL_STRIDE], plane, feet)]
-        owner = _join_pieces(candidates, bottom <= config.grounded_m, mean[:, 2], boxes, depths, count)
+        owner = _join_pieces(candidates, bottom <= config.grounded_m, sizes, mean[:, 2], boxes, depths)
         detections = []
         for label in np.unique(owner[candidates]):
             members = np.flatnonzero(owner == label)
@@ -163,18 +164,19 @@ class GeometricDetector:
         return detections
 
 
-def _join_pieces(candidates: np.ndarray, grounded: np.ndarray, mean_z: np.ndarray, boxes: np.ndarray,
-                 depths: np.ndarray, count: int) -> np.ndarray:
-    """(count,) the object label of each surface label, 0 for none.
+def _join_pieces(candidates: np.ndarray, grounded: np.ndarray, sizes: np.ndarray, mean_z: np.ndarray,
+                 boxes: np.ndarray, depths: np.ndarray) -> np.ndarray:
+    """(labels,) the object label of each surface label, 0 for none.
 
     A candidate that does not reach down to the support (a bottle's handle cut off at its
-    hole, a stereo smear above a mug's rim) joins the largest grounded candidate whose box
+    hole, 6 % of the bottle's pixels; a stereo smear above a mug's rim, 1 %) joins the largest
+    grounded candidate at least ``1 / PIECE_MAX_SHARE`` times its size whose box
     (widened by ``PIECE_BOX_MARGIN`` of its size on each side, Algorithm 2's expanded box of
     seed 000) holds ``PIECE_INSIDE_FRACTION`` of its box and whose depth range, widened by
     ``PIECE_DEPTH_MARGIN_M``, holds its mean depth; otherwise it is an object of its own (a
-    can stacked on a tin).
+    can stacked on a tin; a small object stacked on a much larger one joins it).
     """
-    owner = np.zeros(count, dtype=np.int64)
+    owner = np.zeros(len(sizes), dtype=np.int64)
     owner[candidates] = candidates
     hosts = candidates[grounded[candidates]]
     hosts = hosts[np.argsort(-(boxes[hosts, 2] - boxes[hosts, 0]) * (boxes[hosts, 3] - boxes[hosts, 1]), kind="stable")]
@@ -185,6 +187,7 @@ def _join_pieces(candidates: np.ndarray, grounded: np.ndarray, mean_z: np.ndarra
         overlap = (np.clip(np.minimum(h1[:, 0], c1) - np.maximum(h0[:, 0], c0), 0, None)
                    * np.clip(np.minimum(h1[:, 1], r1) - np.maximum(h0[:, 1], r0), 0, None))
         framed = (overlap >= PIECE_INSIDE_FRACTION * (c1 - c0) * (r1 - r0)) \
+            & (PIECE_MAX_SHARE * sizes[hosts] >= sizes[piece]) \
             & (depths[hosts, 0] - PIECE_DEPTH_MARGIN_M <= mean_z[piece]) \
             & (mean_z[piece] <= depths[hosts, 1] + PIECE_DEPTH_MARGIN_M)
         if framed.any():
