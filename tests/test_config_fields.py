@@ -151,7 +151,7 @@ def test_run_validates_a_config_built_in_code_before_writing(tmp_path):
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_print_config_is_still_json_and_fields_lists_every_key(capsys, name):
-    assert main(["eval", name, "--print-config", "--set", "detector.miss_probability=0.5"
+    assert main(["eval", name, "--print-config", "--set", "oracle.miss_probability=0.5"
                  if name != "pellet-bin" else "policy.min_confidence=0.5"]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert isinstance(printed, dict) and "scene" in printed

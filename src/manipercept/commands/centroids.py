@@ -21,8 +21,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                "      --detections tests/data/example_frames/detections.json --out OUT.json")
     centroids.add_argument("--frames", type=Path, required=True, metavar="PATH",
                            help="frame folder, TUM folder, PCL grabber folder, rosbag2 folder or .mcap / .db3 file")
-    centroids.add_argument("--detections", type=Path, required=True, metavar="DETS.json",
-                           help="DETS.json: frame stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}]")
+    centroids.add_argument("--detections", type=Path, metavar="DETS.json",
+                           help="DETS.json: frame stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}]; "
+                                "without it the geometric detector finds the objects on the support, labelled "
+                                "'object' and estimated as blocks (map it to another role with --labels, e.g. "
+                                "rod=object)")
     centroids.add_argument("--out", type=Path, required=True, metavar="OUT.json",
                            help="OUT.json to write: each frame's objects in its camera frame, metres")
     centroids.add_argument("--labels", default="block=block,bearing=bearing,rod=rod", metavar="ROLE=LABEL,...",
@@ -41,6 +44,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.core.progress import Progress
     from manipercept.detect.base import check_masks, detections_from_json
+    from manipercept.detect.geometric import GeometricDetector
     from manipercept.errors import InputError
     from manipercept.io import open_frames
     from manipercept.pipelines.rail_block import ROLES, RailBlockPipeline, RailBlockPipelineConfig, frame_record
@@ -54,18 +58,24 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     check_output_file(args.out, "--out")
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
     frames = open_frames(args.frames, **frame_options(args))
-    detections = detections_from_json(args.detections)
+    detections = detections_from_json(args.detections) if args.detections else None
+    detector = GeometricDetector()
+    if detections is None and "object" not in role_of:
+        role_of["object"] = "block"  # what stands on the support, estimated as a box
     records, seen = [], set()
     progress = Progress(len(frames), "centroids")
     for frame in frames:
-        items = detections.get(frame.name, [])
-        seen.add(frame.name)
-        check_masks(items, (frame.intrinsics.width, frame.intrinsics.height), args.detections, frame.name)
+        if detections is None:
+            items = detector.detect(frame)
+        else:
+            items = detections.get(frame.name, [])
+            seen.add(frame.name)
+            check_masks(items, (frame.intrinsics.width, frame.intrinsics.height), args.detections, frame.name)
         # Unknown labels pass through unchanged: the pipeline reports them as skipped.
         items = [dataclasses.replace(d, label=role_of.get(d.label, d.label)) for d in items]
         records.append(frame_record(frame.name, items, pipeline.process(frame, items)))
         progress.step("frames")
-    absent = sorted(detections.keys() - seen)
+    absent = sorted((detections or {}).keys() - seen)
     if detections and len(absent) == len(detections):
         raise InputError(args.detections, f"names none of the {len(frames)} frames in {args.frames}")
     if absent:

@@ -49,7 +49,7 @@ METHOD_NAMES = {"dense": "region SGBM + cube centroid (ours)", "feature": "Algor
 class ConveyorStereoConfig:
     """Attributes:
     scene: the cell (belt, cubes, rig, arm, bins).
-    detector: the oracle detector's errors.
+    oracle: the oracle detector's errors (boxes and masks from the truth).
     pipeline: position methods.
     board: the calibration checkerboard (squares).
     calibration_views: board poses seen by both cameras.
@@ -58,7 +58,7 @@ class ConveyorStereoConfig:
     """
 
     scene: ConveyorStereoSceneConfig = field(default_factory=ConveyorStereoSceneConfig)
-    detector: OracleConfig = field(default_factory=OracleConfig)
+    oracle: OracleConfig = field(default_factory=OracleConfig)
     # The cell's drawing: the belt 0.5 m below the cameras, cubes up to 50 mm, so surfaces lie
     # 0.45-0.5 m away; 5-10 cm of margin each side (change it with scene.rig.camera_height).
     pipeline: ConveyorStereoPipelineConfig = field(
@@ -158,7 +158,7 @@ class ConveyorStereoExperiment(Experiment):
             T_left_world_true = invert(cell.rig.T_world_left)
             truth_left = apply(T_left_world_true, world.centroid_world(cube.body_id))
             current: dict[str, np.ndarray] = {}
-            oracle = OracleDetector(lambda _: (current["mask"], {cube.body_id: "cube"}), detector_rng, config.detector)
+            oracle = OracleDetector(lambda _: (current["mask"], {cube.body_id: "cube"}), detector_rng, config.oracle)
             result, captures = None, 0
             while (result is None or not result.workpieces) and captures < config.max_captures:
                 capture = cell.capture(sensor_rng)

@@ -38,7 +38,7 @@ class RailBlockConfig:
     """Attributes:
     scene: world, robot views and schedule.
     depth_noise / image_noise: wrist camera noise.
-    detector: the oracle's errors.
+    oracle: the oracle detector's errors (boxes and masks from the truth).
     pipeline: the default pipeline (the targets apply to it). Its ``depth_noise`` is derived
         from ``depth_noise`` and the camera (:func:`depth_noise_model`).
     variants: also run the comparison variants (paper, class counts, stage variants).
@@ -48,7 +48,7 @@ class RailBlockConfig:
     scene: RailBlockSceneConfig = field(default_factory=RailBlockSceneConfig)
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
-    detector: OracleConfig = field(default_factory=OracleConfig)
+    oracle: OracleConfig = field(default_factory=OracleConfig)
     pipeline: RailBlockPipelineConfig = field(default_factory=RailBlockPipelineConfig)
     variants: bool = True
     record_every: Annotated[int, Range(1, 100000)] = 5
@@ -127,7 +127,7 @@ class RailBlockExperiment(Experiment):
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         current: dict[str, RailBlockRecord] = {}
         oracle = OracleDetector(lambda frame: (current["record"].part_mask, current["record"].part_labels),
-                                detector_rng, config.detector)
+                                detector_rng, config.oracle)
         frames: list[dict] = []
         for record in simulate_rail_block(config.scene, config.depth_noise, config.image_noise, seed):
             current["record"] = record
