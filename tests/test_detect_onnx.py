@@ -232,6 +232,23 @@ def test_an_output_layout_it_cannot_read(tmp_path, outputs, problem):
     assert error.value.source == str(path) and error.value.problem.startswith(problem)
 
 
+def test_a_model_that_fails_on_its_input_says_so_on_one_line(tmp_path, capfd):
+    graph = helper.make_graph(
+        [helper.make_node("Reshape", ["images", "shape"], ["output0"])], "broken",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, "height", "width"])],
+        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, None)],
+        [numpy_helper.from_array(np.array([1, 7, 5], np.int64), "shape")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save(model, str(tmp_path / "m.onnx"))
+    with pytest.raises(InputError) as error:
+        OnnxDetector(tmp_path / "m.onnx")
+    assert error.value.source == str(tmp_path / "m.onnx")
+    assert error.value.problem.startswith("cannot run on a 640x640 input (Non-zero status code returned while "
+                                          "running Reshape node")
+    assert "\n" not in error.value.problem and capfd.readouterr().err == ""  # onnxruntime's log is silenced
+
+
 def test_an_input_that_is_not_a_float_image(tmp_path):
     path = write_model(tmp_path / "m.onnx", {"output0": boxes_output(scene_rows(), "v8")}, input_type=TensorProto.UINT8)
     with pytest.raises(InputError) as error:
@@ -247,7 +264,8 @@ def test_a_class_file_that_does_not_match_the_model(tmp_path):
     classes.write_text("bolt\nnut\n")
     with pytest.raises(InputError) as error:
         OnnxDetector(path, classes_path=classes)
-    assert (error.value.source, error.value.problem) == (str(classes), "lists 2 class names, the model m.onnx has 3 classes")
+    assert error.value.source == str(classes)
+    assert error.value.problem == "lists 2 class names, the model m.onnx has 3 classes"
     classes.write_bytes(b"\xff\xfe\x00bolt")
     with pytest.raises(InputError, match="not a class list"):
         OnnxDetector(path, classes_path=classes)

@@ -8,7 +8,7 @@ Reads the common export layouts, told apart by the shapes of the outputs:
 - segmentation: either of them with K mask coefficients after the class scores, and a second
   output ``[1, K, Hm, Wm]`` of prototypes; a mask is sigmoid(coefficients @ prototypes),
   upsampled to the model's input, cut out of the letterbox, resized to the frame and cropped
-  to its box, kept where > 0.5.
+  to its box (one bilinear warp of the box's pixels), kept where > 0.5.
 
 The channel axis is the shorter one (a model predicts more boxes than it has channels), or
 the one ``layout`` forces. Frames are letterboxed as Ultralytics does it: scaled to fit the
@@ -233,20 +233,30 @@ class OnnxDetector:
 def _masks(coefficients: np.ndarray, protos: np.ndarray, boxes: np.ndarray, placement: Letterbox,
            input_hw: tuple[int, int], frame_size: tuple[int, int]) -> list[np.ndarray]:
     """(H, W) bool masks of the boxes from their (n, K) coefficients and the (K, Hm, Wm)
-    prototypes: sigmoid(coefficients @ prototypes), upsampled to the input, cut out of the
-    letterbox, resized to the frame, cropped to the box (pixel centres inside), > 0.5."""
+    prototypes: sigmoid(coefficients @ prototypes) > 0.5 on the pixels whose centres lie in
+    the box.
+
+    Upsampling to the input, undoing the letterbox and resizing to the frame are one map,
+    applied as one bilinear warp of the box's pixels only (a box's cost is its area, not the
+    frame's); pixel centres map as cv2.resize maps them.
+    """
     num_coefficients, proto_h, proto_w = protos.shape
     logits = coefficients @ protos.reshape(num_coefficients, -1)
     soft = (1.0 / (1.0 + np.exp(-logits))).reshape(-1, proto_h, proto_w).astype(np.float32)
-    columns, rows = np.arange(frame_size[0]) + 0.5, np.arange(frame_size[1]) + 0.5
+    # Prototype index of frame pixel (c, r): ((c + 0.5) * scale + left) * proto_w / input_w - 0.5.
+    per_px = np.array([proto_w / input_hw[1], proto_h / input_hw[0]])
     masks = []
     for mask, box in zip(soft, boxes):
-        on_input = cv2.resize(mask, (input_hw[1], input_hw[0]), interpolation=cv2.INTER_LINEAR)
-        inside = on_input[placement.top:placement.top + placement.height,
-                          placement.left:placement.left + placement.width]
-        on_frame = cv2.resize(inside, frame_size, interpolation=cv2.INTER_LINEAR) > MASK_THRESHOLD
-        in_box = ((rows >= box[1]) & (rows < box[3]))[:, None] & ((columns >= box[0]) & (columns < box[2]))[None]
-        masks.append(on_frame & in_box)
+        c0, r0, c1, r1 = np.ceil(box - 0.5).astype(int)
+        origin = ((np.array([c0, r0]) + 0.5) * placement.scale + [placement.left, placement.top]) * per_px - 0.5
+        step = placement.scale * per_px
+        warp = np.array([[step[0], 0.0, origin[0]], [0.0, step[1], origin[1]]])
+        full = np.zeros((frame_size[1], frame_size[0]), dtype=bool)
+        if c1 > c0 and r1 > r0:
+            full[r0:r1, c0:c1] = cv2.warpAffine(mask, warp, (c1 - c0, r1 - r0),
+                                                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                                borderMode=cv2.BORDER_REPLICATE) > MASK_THRESHOLD
+        masks.append(full)
     return masks
 
 
@@ -254,7 +264,7 @@ def _open_session(path: Path) -> ort.InferenceSession:
     if not path.is_file():
         raise InputError(path, "file is missing")
     options = ort.SessionOptions()
-    options.log_severity_level = 3  # errors only: they become one InputError, not stray lines
+    options.log_severity_level = 4  # fatal only: errors become one InputError, not stray lines
     try:
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except _ORT_ERRORS as error:
