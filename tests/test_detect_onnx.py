@@ -105,6 +105,16 @@ def test_v5_score_is_objectness_times_class_score(tmp_path):
     assert [(d.label, round(d.score, 5)) for d in detections] == [("class0", 0.45)]  # 0.18 < 0.25
 
 
+def test_rows_with_broken_boxes_are_dropped_whatever_their_score(tmp_path):
+    rows = head_rows([BOX_A, BOX_B], [[0.9, 0, 0], [0, 0.8, 0]])
+    rows[2] = [np.nan, 300, 20, 20, 0.95, 0, 0]
+    rows[3] = [200, 300, -20, 20, 0.95, 0, 0]
+    rows[4] = [200, 300, 20, 0, 0.95, 0, 0]
+    detections = OnnxDetector(write_model(tmp_path / "m.onnx", {"output0": boxes_output(rows, "v8")})).detect(
+        frame(image()))
+    assert [round(d.score, 5) for d in detections] == [0.9, 0.8]
+
+
 def test_thresholds_and_max_detections_are_config(tmp_path):
     path = write_model(tmp_path / "m.onnx", {"output0": boxes_output(scene_rows(), "v8")})
     loose = OnnxDetector(path, OnnxDetectorConfig(score_threshold=0.05, iou_threshold=0.99)).detect(frame(image()))

@@ -200,7 +200,7 @@ class OnnxDetector:
 
     def _decode(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Boxes (n, 4) x0, y0, x1, y1 in input pixels, scores, class ids and mask coefficients
-        of the rows scoring above the threshold."""
+        of the rows scoring above the threshold whose boxes are finite with positive sides."""
         num_classes = self.layout.num_classes
         first_class = 4 if self.layout.style == "v8" else 5
         class_scores = rows[:, first_class:first_class + num_classes]
@@ -208,7 +208,9 @@ class OnnxDetector:
             class_scores = class_scores * rows[:, 4:5]
         class_ids = class_scores.argmax(axis=1)
         scores = np.take_along_axis(class_scores, class_ids[:, None], axis=1)[:, 0]
-        above = scores > self.config.score_threshold
+        # A box that is not finite or has no size is a broken row, whatever its score.
+        boxes_valid = np.isfinite(rows[:, :4]).all(axis=1) & (rows[:, 2:4] > 0).all(axis=1)
+        above = (scores > self.config.score_threshold) & boxes_valid
         centres, sizes = rows[above, :2], rows[above, 2:4]
         corners = np.column_stack([centres - sizes / 2, centres + sizes / 2])
         return (corners, scores[above].astype(np.float32), class_ids[above].astype(np.int32),
