@@ -275,14 +275,15 @@ def test_a_class_file_that_does_not_match_the_model(tmp_path):
     with pytest.raises(InputError) as error:
         OnnxDetector(path, classes_path=classes)
     assert error.value.source == str(classes)
-    assert error.value.problem == "lists 2 class names, the model m.onnx has 3 classes"
+    assert error.value.problem == "lists 2 class names, the model m.onnx has 3 classes (output [1, 7, 24] read as v8)"
     classes.write_bytes(b"\xff\xfe\x00bolt")
     with pytest.raises(InputError, match="not a class list"):
         OnnxDetector(path, classes_path=classes)
 
 
 @pytest.mark.parametrize(("names", "problem"), [
-    ("{0: 'bolt', 1: 'nut'}", "has 2 class names in its metadata, the model m.onnx has 3 classes"),
+    ("{0: 'bolt', 1: 'nut'}", "has 2 class names in its metadata, the model m.onnx has 3 classes (output [1, 7, 24] "
+                              "read as v8)"),
     ("__import__('os').getcwd()", "metadata 'names' is not a list of class names nor {index: name}"),
     ("{1: 'bolt', 2: 'nut', 3: 'washer'}", "metadata 'names' is not a list of class names"),
 ])

@@ -79,6 +79,7 @@ class OutputLayout:
         num_classes: C, the class scores per box.
         num_coefficients: K, the mask coefficients per box (0: a detection model).
         boxes_output: index of the ``[1, N, 5 + C + K]`` or ``[1, 4 + C + K, N]`` output.
+        boxes_shape: its shape.
         protos_output: index of the ``[1, K, Hm, Wm]`` prototypes, None for detection.
     """
 
@@ -86,7 +87,12 @@ class OutputLayout:
     num_classes: int
     num_coefficients: int
     boxes_output: int
+    boxes_shape: tuple[int, ...]
     protos_output: int | None
+
+    def describe(self) -> str:
+        """How the class count was read, for errors: ``output [1, 84, 8400] read as v8``."""
+        return f"output {_shapes_text([self.boxes_shape])} read as {self.style}"
 
     def rows(self, outputs: list[np.ndarray]) -> np.ndarray:
         """(N, channels) float32 rows, one per predicted box."""
@@ -165,7 +171,7 @@ class OnnxDetector:
         self.input_name, self.input_hw = _model_input(self.session, self.path, config.input_size)
         grey = np.full((1, 3, *self.input_hw), LETTERBOX_GREY / 255.0, dtype=np.float32)
         self.layout = _output_layout(self.path, [output.shape for output in self._run(grey)], config.layout)
-        self.names = _class_names(self.session, self.path, classes_path, self.layout.num_classes)
+        self.names = _class_names(self.session, self.path, classes_path, self.layout)
 
     def detect(self, frame: RGBDFrame) -> list[Detection]:
         return self.detect_image(frame.color, frame.name or "frame")
@@ -308,7 +314,7 @@ def _output_layout(path: Path, shapes: list[tuple[int, ...]], forced: HeadLayout
                                f"({expected}{'+K' if num_coefficients else ''} channels"
                                f"{f', K = {num_coefficients} prototypes' if num_coefficients else ''}): "
                                f"{channels} channels leave no class scores")
-    return OutputLayout(style, num_classes, num_coefficients, boxes_outputs[0], protos_output)
+    return OutputLayout(style, num_classes, num_coefficients, boxes_outputs[0], tuple(boxes_shape), protos_output)
 
 
 def _shapes_text(shapes: list[tuple[int, ...]]) -> str:
@@ -316,7 +322,7 @@ def _shapes_text(shapes: list[tuple[int, ...]]) -> str:
 
 
 def _class_names(session: ort.InferenceSession, path: Path, classes_path: str | Path | None,
-                 num_classes: int) -> list[str]:
+                 layout: OutputLayout) -> list[str]:
     """The names of the model's classes: from ``classes_path``, the metadata, or ``class<i>``."""
     if classes_path is not None:
         source: str | Path = classes_path
@@ -325,11 +331,12 @@ def _class_names(session: ort.InferenceSession, path: Path, classes_path: str | 
     else:
         metadata = session.get_modelmeta().custom_metadata_map
         if "names" not in metadata:
-            return [f"class{i}" for i in range(num_classes)]
+            return [f"class{i}" for i in range(layout.num_classes)]
         source, names = path, _metadata_names(path, metadata["names"])
         what = f"has {len(names)} class names in its metadata"
-    if len(names) != num_classes:
-        raise InputError(source, f"{what}, the model {Path(path).name} has {num_classes} classes")
+    if len(names) != layout.num_classes:
+        classes = f"{layout.num_classes} class" + ("es" if layout.num_classes != 1 else "")
+        raise InputError(source, f"{what}, the model {path.name} has {classes} ({layout.describe()})")
     return names
 
 
