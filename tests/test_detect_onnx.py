@@ -145,15 +145,16 @@ def region_mask(region_input, box_frame, frame_size=(FRAME_W, FRAME_H)):
     return in_region & in_box
 
 
+@pytest.mark.filterwarnings("error")  # logits of +-100 overflow a naive float32 sigmoid
 @pytest.mark.parametrize("style", ["v5", "v8"])
 def test_segmentation_masks_from_prototypes_cropped_to_boxes(tmp_path, style):
-    # Prototypes at a quarter of the input; prototype 0 is +10 on a region that reaches past
-    # box A (the crop must cut it), prototype 1 on a region inside box B, -10 elsewhere.
-    protos = np.full((1, 2, INPUT // 4, INPUT // 4), -10.0, dtype=np.float32)
+    # Prototypes at a quarter of the input; prototype 0 is +100 on a region that reaches past
+    # box A (the crop must cut it), prototype 1 on a region inside box B, -100 elsewhere.
+    protos = np.full((1, 2, INPUT // 4, INPUT // 4), -100.0, dtype=np.float32)
     region_a = [16 * 4, 60 * 4, 40 * 4, 80 * 4]  # input pixels x0, y0, x1, y1 (proto cells x 4)
     region_b = [130 * 4, 95 * 4, 150 * 4, 110 * 4]
-    protos[0, 0, 60:80, 16:40] = 10.0
-    protos[0, 1, 95:110, 130:150] = 10.0
+    protos[0, 0, 60:80, 16:40] = 100.0
+    protos[0, 1, 95:110, 130:150] = 100.0
     rows = head_rows([BOX_A, BOX_B], [[0.9, 0, 0], [0, 0.8, 0]], [1.0, 1.0] if style == "v5" else None,
                      coefficients=[[1.0, 0.0], [0.0, 1.0]])
     path = write_model(tmp_path / "m.onnx", {"output0": boxes_output(rows, style), "output1": protos})
@@ -166,10 +167,13 @@ def test_segmentation_masks_from_prototypes_cropped_to_boxes(tmp_path, style):
         assert detection.mask is not None and detection.mask.shape == (FRAME_H, FRAME_W)
         assert detection.mask.dtype == bool and expected.sum() > 1000
         # Bilinear upsampling (half-pixel centres) puts the 0.5 crossing exactly on the edge
-        # between a +10 and a -10 cell: the mask is the reference, pixel for pixel.
+        # between a +100 and a -100 cell: the mask is the reference, pixel for pixel.
         np.testing.assert_array_equal(detection.mask, expected)
     # Region A reaches left of box A: the crop cuts it at the box's left edge.
     assert region_a[0] / SCALE < BOX_A[0] and detections[0].mask[:, :int(BOX_A[0])].sum() == 0
+
+
+GREY = np.float32(114 / 255)
 
 
 def test_letterbox_keeps_aspect_pads_grey_and_rounds_like_ultralytics():
@@ -178,10 +182,13 @@ def test_letterbox_keeps_aspect_pads_grey_and_rounds_like_ultralytics():
     assert tensor.shape == (1, 3, INPUT, INPUT) and tensor.dtype == np.float32
     assert (placement.scale, placement.left, placement.top) == (1.0, 0, 160)
     np.testing.assert_allclose(tensor[0, :, 160:480].transpose(1, 2, 0), color / 255.0, atol=1e-6)  # RGB kept
-    assert np.all(tensor[0, :, :160] == np.float32(114 / 255)) and np.all(tensor[0, :, 480:] == np.float32(114 / 255))
+    assert np.all(tensor[0, :, :160] == GREY) and np.all(tensor[0, :, 480:] == GREY)
     # 159.5 columns of padding each side: 159 before, 160 after.
-    _, odd = letterbox(image(321, 640), (INPUT, INPUT))
-    assert (odd.left, odd.width, odd.top) == (159, 321, 0)
+    portrait = image(321, 640)
+    tensor, odd = letterbox(portrait, (INPUT, INPUT))
+    assert (odd.scale, odd.left, odd.top) == (1.0, 159, 0)
+    np.testing.assert_allclose(tensor[0, :, :, 159:480].transpose(1, 2, 0), portrait / 255.0, atol=1e-6)
+    assert np.all(tensor[0, :, :, :159] == GREY) and np.all(tensor[0, :, :, 480:] == GREY)
 
 
 def test_class_names_from_a_file_replace_metadata(tmp_path):
@@ -259,13 +266,19 @@ def test_a_model_that_fails_on_its_input_says_so_on_one_line(tmp_path, capfd):
     assert "\n" not in error.value.problem and capfd.readouterr().err == ""  # onnxruntime's log is silenced
 
 
-def test_an_input_that_is_not_a_float_image(tmp_path):
-    path = write_model(tmp_path / "m.onnx", {"output0": boxes_output(scene_rows(), "v8")}, input_type=TensorProto.UINT8)
+@pytest.mark.parametrize(("input_type", "input_shape", "found"), [
+    (TensorProto.UINT8, (1, 3, INPUT, INPUT), "images tensor(uint8) [1, 3, 640, 640]"),
+    (TensorProto.FLOAT, (1, 1, INPUT, INPUT), "images tensor(float) [1, 1, 640, 640]"),
+    (TensorProto.FLOAT, (8, 3, INPUT, INPUT), "images tensor(float) [8, 3, 640, 640]"),
+    (TensorProto.FLOAT, (3, INPUT, INPUT), "images tensor(float) [3, 640, 640]"),
+])
+def test_an_input_that_is_not_one_float_image(tmp_path, input_type, input_shape, found):
+    path = write_model(tmp_path / "m.onnx", {"output0": boxes_output(scene_rows(), "v8")}, input_shape=input_shape,
+                       input_type=input_type)
     with pytest.raises(InputError) as error:
         OnnxDetector(path)
     assert error.value.source == str(path)
-    assert error.value.problem == ("expected one float32 image input [1, 3, H, W], the model has "
-                                   "images tensor(uint8) [1, 3, 640, 640]")
+    assert error.value.problem == f"expected one float32 image input [1, 3, H, W], the model has {found}"
 
 
 def test_a_class_file_that_does_not_match_the_model(tmp_path):

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 from onnxruntime.capi import onnxruntime_pybind11_state as ort_errors
+from scipy.special import expit
 
 from manipercept.core.config import ConfigRule, Range
 from manipercept.core.files import read_text
@@ -107,14 +108,11 @@ class Letterbox:
     Attributes:
         scale: input pixels per frame pixel.
         left, top: padding before the scaled frame (input pixels).
-        width, height: size of the scaled frame inside the input (input pixels).
     """
 
     scale: float
     left: int
     top: int
-    width: int
-    height: int
 
     def boxes_to_frame(self, boxes_input: np.ndarray, frame_size: tuple[int, int]) -> np.ndarray:
         """(n, 4) x0, y0, x1, y1 in input pixels -> float64 frame pixels, clipped to (W, H)."""
@@ -142,7 +140,7 @@ def letterbox(color: np.ndarray, input_hw: tuple[int, int]) -> tuple[np.ndarray,
     padded = cv2.copyMakeBorder(resized, top, in_h - new_h - top, left, in_w - new_w - left,
                                 cv2.BORDER_CONSTANT, value=(LETTERBOX_GREY,) * 3)
     tensor = np.ascontiguousarray(padded.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0
-    return tensor, Letterbox(scale, left, top, new_w, new_h)
+    return tensor, Letterbox(scale, left, top)
 
 
 class OnnxDetector:
@@ -250,7 +248,7 @@ def _masks(coefficients: np.ndarray, protos: np.ndarray, boxes: np.ndarray, plac
     """
     num_coefficients, proto_h, proto_w = protos.shape
     logits = coefficients @ protos.reshape(num_coefficients, -1)
-    soft = (1.0 / (1.0 + np.exp(-logits))).reshape(-1, proto_h, proto_w).astype(np.float32)
+    soft = expit(logits).reshape(-1, proto_h, proto_w).astype(np.float32)
     # Prototype index of frame pixel (c, r): ((c + 0.5) * scale + left) * proto_w / input_w - 0.5.
     per_px = np.array([proto_w / input_hw[1], proto_h / input_hw[0]])
     masks = []
@@ -287,8 +285,8 @@ def _model_input(session: ort.InferenceSession, path: Path, input_size: int) -> 
     """The input's name and (height, width): the model's own, or ``input_size`` where dynamic."""
     inputs = session.get_inputs()
     shape = inputs[0].shape if len(inputs) == 1 else []
-    three_channels = len(shape) == 4 and (shape[1] == 3 or not isinstance(shape[1], int))
-    if not three_channels or inputs[0].type != "tensor(float)":
+    one_image = len(shape) == 4 and all(side == size or not isinstance(side, int) for side, size in zip(shape, (1, 3)))
+    if not one_image or inputs[0].type != "tensor(float)":
         found = ", ".join(f"{item.name} {item.type} {item.shape}" for item in inputs)
         raise InputError(path, f"expected one float32 image input [1, 3, H, W], the model has {found or 'none'}")
     height, width = (side if isinstance(side, int) and side > 0 else input_size for side in shape[2:])
