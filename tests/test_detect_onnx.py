@@ -99,6 +99,65 @@ def test_detection_heads_boxes_back_in_frame_pixels_after_nms_and_threshold(tmp_
         assert detection.box.dtype == np.float64 and detection.mask is None
 
 
+def reference_nms(boxes, scores, class_ids, iou_threshold):
+    """Greedy NMS per class: indices kept, highest score first."""
+    kept = []
+    for i in np.argsort(-scores, kind="stable"):
+        others = [j for j in kept if class_ids[j] == class_ids[i]]
+        x0 = np.maximum(boxes[i, 0], boxes[others, 0])
+        y0 = np.maximum(boxes[i, 1], boxes[others, 1])
+        x1 = np.minimum(boxes[i, 2], boxes[others, 2])
+        y1 = np.minimum(boxes[i, 3], boxes[others, 3])
+        inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
+        areas = np.prod(boxes[:, 2:] - boxes[:, :2], axis=1)
+        if np.all(inter / (areas[i] + areas[others] - inter) <= iou_threshold):
+            kept.append(i)
+    return kept
+
+
+def test_a_computed_head_with_random_weights_matches_a_numpy_reference(tmp_path):
+    # A v8 head computed from the pixels: sigmoid(flat(image) @ W + b) scaled per channel to
+    # boxes inside a 32 x 32 input and scores in [0, 1], as [1, 7, 24]. The reference runs the
+    # same algebra on the letterboxed frame, then decodes, suppresses and un-letterboxes.
+    rng = np.random.default_rng(3)
+    side, rows, channels = 32, 24, 7
+    weights = rng.normal(0, 0.05, (3 * side * side, rows * channels)).astype(np.float32)
+    bias = rng.normal(0, 1, rows * channels).astype(np.float32)
+    per_channel = np.tile(np.array([32, 32, 32, 32, 1, 1, 1], np.float32), rows)
+    inits = [numpy_helper.from_array(a, n) for a, n in [(weights, "W"), (bias, "b"), (per_channel, "s"),
+                                                        (np.array([1, rows, channels], np.int64), "shape")]]
+    nodes = [helper.make_node("Flatten", ["images"], ["flat"]), helper.make_node("MatMul", ["flat", "W"], ["mm"]),
+             helper.make_node("Add", ["mm", "b"], ["pre"]), helper.make_node("Sigmoid", ["pre"], ["unit"]),
+             helper.make_node("Mul", ["unit", "s"], ["scaled"]),
+             helper.make_node("Reshape", ["scaled", "shape"], ["by_row"]),
+             helper.make_node("Transpose", ["by_row"], ["output0"], perm=[0, 2, 1])]
+    graph = helper.make_graph(nodes, "computed", [helper.make_tensor_value_info("images", TensorProto.FLOAT,
+                                                                                [1, 3, side, side])],
+                              [helper.make_tensor_value_info("output0", TensorProto.FLOAT, [1, channels, rows])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save(model, str(tmp_path / "m.onnx"))
+    color = image(48, 24)  # scale 2/3 into 32 x 32: 32 x 16 with 8 grey rows above and below
+
+    config = OnnxDetectorConfig(score_threshold=0.5, iou_threshold=0.3)
+    detections = OnnxDetector(tmp_path / "m.onnx", config).detect_image(color, "frame")
+
+    tensor, _ = letterbox(color, (side, side))
+    assert np.all(tensor[0, :, :8] == GREY) and np.all(tensor[0, :, 24:] == GREY)
+    unit = 1 / (1 + np.exp(-(tensor.reshape(1, -1).astype(np.float64) @ weights + bias)))
+    head = (unit * per_channel).reshape(rows, channels)
+    scores, class_ids = head[:, 4:].max(axis=1), head[:, 4:].argmax(axis=1)
+    above = np.flatnonzero(scores > config.score_threshold)
+    corners = np.column_stack([head[:, :2] - head[:, 2:4] / 2, head[:, :2] + head[:, 2:4] / 2])[above]
+    kept = above[reference_nms(corners, scores[above], class_ids[above], config.iou_threshold)]
+    expected = np.column_stack([head[kept, :2] - head[kept, 2:4] / 2, head[kept, :2] + head[kept, 2:4] / 2])
+    expected = ((expected - [0, 8, 0, 8]) * 1.5).clip(0, [48, 24, 48, 24])
+    assert 3 <= len(kept) < len(above)  # something is suppressed, something kept
+    assert [d.label for d in detections] == [f"class{c}" for c in class_ids[kept]]
+    np.testing.assert_allclose([d.score for d in detections], scores[kept], atol=1e-5)
+    np.testing.assert_allclose([d.box for d in detections], expected, atol=1e-3)
+
+
 def test_v5_score_is_objectness_times_class_score(tmp_path):
     rows = head_rows([BOX_A, BOX_B], [[0.9, 0, 0], [0, 0.2, 0]], objectness=[0.5, 0.9])
     detections = OnnxDetector(write_model(tmp_path / "m.onnx", {"output0": rows[None]})).detect(frame(image()))
