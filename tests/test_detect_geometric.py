@@ -208,3 +208,22 @@ def test_centroids_without_detections_finds_the_block_with_the_geometric_detecto
         [block] = frame["objects"]
         assert block["label"] == "block"
         np.testing.assert_allclose(block["centroid"], [x, y, top_depth], atol=0.003)
+
+
+def test_centroids_chooses_its_detector_by_name(tmp_path, capsys):
+    from manipercept.cli import main
+
+    out = tmp_path / "OUT.json"
+    frames = "tests/data/example_frames"
+    assert main(["centroids", "--frames", frames, "--detector", "banana", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "manipercept: error: --detector: unknown detector 'banana'; choose from geometric, onnx:PATH"]
+    assert main(["centroids", "--frames", frames, "--detector", "geometric", "--detections",
+                 f"{frames}/detections.json", "--out", str(out)]) == 2
+    assert "give either --detections or a detector" in capsys.readouterr().err
+    not_a_model = tmp_path / "model.onnx"
+    not_a_model.write_bytes(b"not onnx")
+    assert main(["centroids", "--frames", frames, "--detector", f"onnx:{not_a_model}", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1 and not out.exists()
+    assert main(["centroids", "--frames", frames, "--detector", "geometric", "--out", str(out)]) == 0
+    assert out.exists()

@@ -23,9 +23,14 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                            help="frame folder, TUM folder, PCL grabber folder, rosbag2 folder or .mcap / .db3 file")
     centroids.add_argument("--detections", type=Path, metavar="DETS.json",
                            help="DETS.json: frame stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}]; "
-                                "without it the geometric detector finds the objects on the support, labelled "
-                                "'object' and estimated as blocks (map it to another role with --labels, e.g. "
+                                "without it --detector finds the objects (geometric: on the support, labelled "
+                                "'object' and estimated as blocks; map it to another role with --labels, e.g. "
                                 "rod=object)")
+    centroids.add_argument("--detector", metavar="NAME",
+                           help="detector to run when --detections is not given: geometric (the default) or "
+                                "onnx:MODEL.onnx, your YOLO v5/v8/v11 export (docs/detectors.md)")
+    centroids.add_argument("--classes", type=Path, metavar="FILE",
+                           help="class names of an onnx:MODEL.onnx detector, one per line (default: the model's)")
     centroids.add_argument("--out", type=Path, required=True, metavar="OUT.json",
                            help="OUT.json to write: each frame's objects in its camera frame, metres")
     centroids.add_argument("--labels", default="block=block,bearing=bearing,rod=rod", metavar="ROLE=LABEL,...",
@@ -44,7 +49,7 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.core.progress import Progress
     from manipercept.detect.base import check_masks, detections_from_json
-    from manipercept.detect.geometric import GeometricDetector
+    from manipercept.detect.choice import make_detector
     from manipercept.errors import InputError
     from manipercept.io import open_frames
     from manipercept.pipelines.rail_block import ROLES, RailBlockPipeline, RailBlockPipelineConfig, frame_record
@@ -55,19 +60,21 @@ def cmd_centroids(args: argparse.Namespace) -> int:
         if role not in ROLES or not label:
             raise InputError("--labels", f"expected ROLE=LABEL with ROLE one of {', '.join(ROLES)}, got {pair!r}")
         role_of[label] = role
+    if args.detections is not None and (args.detector or args.classes):
+        raise InputError("--detector", "give either --detections or a detector to run, not both")
     check_output_file(args.out, "--out")
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
+    detector = make_detector(args.detector or "geometric", args.classes) if args.detections is None else None
+    if args.detections is None and args.detector in (None, "geometric") and "object" not in role_of:
+        role_of["object"] = "block"  # what stands on the support, estimated as a box
     frames = open_frames(args.frames, **frame_options(args))
     detections = detections_from_json(args.detections) if args.detections else None
-    detector = GeometricDetector()
-    if detections is None and "object" not in role_of:
-        role_of["object"] = "block"  # what stands on the support, estimated as a box
     records, seen = [], set()
     progress = Progress(len(frames), "centroids")
     for frame in frames:
-        if detections is None:
+        if detector is not None:
             items = detector.detect(frame)
-        else:
+        elif detections is not None:
             items = detections.get(frame.name, [])
             seen.add(frame.name)
             check_masks(items, (frame.intrinsics.width, frame.intrinsics.height), args.detections, frame.name)
