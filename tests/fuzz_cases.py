@@ -331,6 +331,19 @@ def frame_cases() -> Iterator[Case]:
     frame_inputs = ("frames", "dets.json", "mask.png")
     check = ("info", "{in}/frames", "--check")
     yield Case("centroids-valid", "baseline", centroids, frame_inputs, exit_code=0, output="OUT.json")
+    # Without --detections a detector runs (issue 15): geometric by default, or a named one.
+    detect = ("centroids", "--frames", "{in}/frames", "--out", "{out}/OUT.json")
+    yield Case("centroids-geometric-valid", "baseline", detect, ("frames",), exit_code=0, output="OUT.json")
+    yield Case("centroids-detector-unknown", "detector", (*detect, "--detector", "banana"), ("frames",),
+               mentions="--detector")
+    yield Case("centroids-detector-and-detections", "detector", (*centroids, "--detector", "geometric"),
+               frame_inputs, mentions="--detector")
+    yield Case("centroids-classes-without-model", "detector", (*detect, "--classes", "{in}/names.txt"),
+               ("frames",), text("in/names.txt", "block\n"), mentions="--classes")
+    for name, edit in {"missing": None, "zero-byte": text("in/model.onnx", ""),
+                       "not-onnx": text("in/model.onnx", "not a model")}.items():
+        yield Case(f"centroids-onnx-model-{name}", "detector", (*detect, "--detector", "onnx:{in}/model.onnx"),
+                   ("frames",), edit, mentions="model.onnx")
     yield Case("info-check-valid", "baseline", check, ("frames",), exit_code=0)
     for name, corrupt in _CORRUPTIONS.items():
         for stream, file in (("colour", "color/000001.png"), ("depth", "depth/000001.png")):
