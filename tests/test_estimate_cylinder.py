@@ -5,7 +5,7 @@ import pytest
 
 from manipercept.core import CameraIntrinsics
 from manipercept.core.sensor_noise import DepthNoiseModel
-from manipercept.estimate.cylinder import fit_cylinder
+from manipercept.estimate.cylinder import fit_cylinder, fuse_axes, principal_axis_covariance
 
 
 def visible_cylinder_points(axis, center, radius, length, width=640, height=480):
@@ -37,13 +37,14 @@ def test_axis_centroid_and_radius_of_a_visible_half(direction):
     assert abs(estimate.radius - radius) < 0.0005 and abs(estimate.length - 0.3) < 0.003
 
 
+@pytest.mark.parametrize("axis_source", ["moments", "fused"])
 @pytest.mark.parametrize("direction", [(1, 0.2, 0.1), (0.3, 1, -0.2), (1, 0, 0.6)])
-def test_the_principal_axis_of_a_visible_half_runs_along_the_cylinder(direction):
+def test_the_principal_axis_of_a_visible_half_runs_along_the_cylinder(direction, axis_source):
     # Every cross-section shows the same arc (the camera's offset across the axis is the same
     # along it), so the held principal axis is off by pixel sampling alone: 4-7e-5 rad measured.
     axis = np.array(direction, dtype=float) / np.linalg.norm(direction)
     center, radius = np.array([0.02, 0.05, 0.6]), 0.006
-    estimate = fit_cylinder(visible_cylinder_points(axis, center, radius, 0.3), hold_axis=True)
+    estimate = fit_cylinder(visible_cylinder_points(axis, center, radius, 0.3), axis_source=axis_source)
     assert np.arccos(min(1.0, abs(estimate.axis @ axis))) < 1.5e-4
     # The surface fit still places the axis and sizes the radius (measured 0.02-0.1 mm, 1 um).
     assert np.linalg.norm(estimate.centroid - center) < 0.0005
@@ -96,7 +97,7 @@ def test_holding_the_principal_axis_shrinks_the_axis_error_of_a_noisy_thin_rod()
         draw = np.random.default_rng(seed).standard_normal(len(depth))
         noisy = points * (1 + np.sqrt(AXIAL_NOISE.axial_variance(depth)) * draw / depth)[:, None]  # along the rays
         errors["surface"].append(_axis_error(fit_cylinder(noisy)))
-        errors["held"].append(_axis_error(fit_cylinder(noisy, hold_axis=True)))
+        errors["held"].append(_axis_error(fit_cylinder(noisy, axis_source="moments")))
     surface, held = np.median(errors["surface"]), np.median(errors["held"])
     # Measured: median 9.9e-4 rad from the surface fit, 3.2e-4 rad held (the weighted fit: 5.1e-4).
     assert held < 0.5 * surface
@@ -127,3 +128,56 @@ def test_the_noise_model_of_the_simulated_camera_is_the_simulators():
     step = depth**2 / (579.4 * config.baseline_m * config.subpixel_steps)
     np.testing.assert_allclose(quantized.axial_variance(depth) - model.axial_variance(depth), step**2 / 12)
     assert depth_noise_model(dataclasses_replace(config, enabled=False), 579.4).axial_variance(depth).max() == 0.0
+
+
+def test_fused_axis_is_the_inverse_covariance_weighted_mean():
+    x, tilted = np.array([1.0, 0.0, 0.0]), np.array([1.0, 2e-3, 0.0]) / np.linalg.norm([1.0, 2e-3, 0.0])
+    across = np.diag([0.0, 1.0, 1.0])
+    # Equal covariances: halfway (the sign of the first does not matter; the tangent plane
+    # stands in for the sphere: 2e-9 rad off at 2 mrad).
+    halfway = fuse_axes(-tilted, 1e-6 * across, x, 1e-6 * across)
+    assert abs(np.arctan2(halfway[1], halfway[0]) - 1e-3) < 1e-8 and abs(np.linalg.norm(halfway) - 1) < 1e-12
+    # The first 3x as uncertain: a quarter of the way from the second.
+    quarter = fuse_axes(tilted, 3e-6 * across, x, 1e-6 * across)
+    assert abs(np.arctan2(quarter[1], quarter[0]) - 0.5e-3) < 1e-8
+    # Weighted per direction: the first's tilt along y is known well, along z it says nothing.
+    mixed = fuse_axes(np.array([1.0, 2e-3, 2e-3]) / np.linalg.norm([1, 2e-3, 2e-3]), np.diag([0.0, 1e-9, 1.0]),
+                      x, 1e-6 * across)
+    assert abs(mixed[1] / mixed[0] - 2e-3) < 1e-5 and abs(mixed[2] / mixed[0]) < 1e-8
+    # A covariance of zero across (the fit held its axis, or had too few inliers): the second alone.
+    np.testing.assert_array_equal(fuse_axes(tilted, np.zeros((3, 3)), x, 1e-6 * across), x)
+
+
+def test_principal_axis_covariance_predicts_the_axis_spread():
+    rng = np.random.default_rng(3)
+    n, length, sigma = 300, 0.2, np.array([1e-3, 3e-3])  # a line along x, spread 1 / 3 mm in y / z
+    tilts = []
+    for _ in range(400):
+        points = np.column_stack([rng.uniform(-length / 2, length / 2, n), rng.normal(0, 1, (n, 2)) * sigma])
+        axis = np.linalg.eigh(np.cov(points.T))[1][:, 2]
+        tilts.append(axis[1:] / axis[0])
+    measured = np.var(tilts, axis=0)
+    predicted = np.diag(principal_axis_covariance(points))[1:]
+    # sigma^2 / (n L^2 / 12): 1.0e-6 and 9.0e-6 here; 400 draws: a 7 % spread of the variance.
+    np.testing.assert_allclose(measured, predicted, rtol=0.25)
+
+
+def test_the_fused_axis_of_a_noisy_thin_rod_leans_on_the_principal_axis():
+    points = visible_cylinder_points(RECEDING_AXIS, RECEDING_CENTER, 0.005, 0.3)
+    depth = points[:, 2]
+    errors: dict[str, list[float]] = {"surface": [], "moments": [], "fused": []}
+    for seed in range(12):
+        draw = np.random.default_rng(seed).standard_normal(len(depth))
+        noisy = points * (1 + np.sqrt(AXIAL_NOISE.axial_variance(depth)) * draw / depth)[:, None]  # along the rays
+        for source in errors:
+            errors[source].append(_axis_error(fit_cylinder(noisy, axis_source=source)))  # type: ignore[arg-type]
+    medians = {source: float(np.median(e)) for source, e in errors.items()}
+    # Measured: 9.9e-4 (surface), 3.2e-4 (moments), 4.8e-4 rad fused: the fit's covariance
+    # holds only its noise, not its bias, so the fused axis sits between the two.
+    assert medians["fused"] < 0.6 * medians["surface"]
+    assert medians["fused"] < 6e-4
+
+
+def test_an_unknown_axis_source_is_refused():
+    with pytest.raises(ValueError, match="axis source"):
+        fit_cylinder(visible_cylinder_points(RECEDING_AXIS, RECEDING_CENTER, 0.005, 0.3), axis_source="mean")  # type: ignore[arg-type]

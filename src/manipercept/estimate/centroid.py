@@ -16,9 +16,11 @@ radius in ``extras["fallback"]``: on real cans and tubes the fit can diverge (ra
 for a can of 35 mm).
 
 Shapes: "box", "cylinder", and "rod" (a cylinder whose axis is tracked whichever method: from
-the long side of the box when the method fits no cylinder). A rod's fit keeps the principal
-axis of its points by default (``rod_axis="moments"``, ``fit_cylinder(hold_axis=True)``): the
-surface fit's axis of a rod a few mm thick trades against its poorly seen curvature.
+the long side of the box when the method fits no cylinder). A rod's axis is by default its
+points' principal axis and the surface fit's axis combined by their covariances
+(``rod_axis="fused"``, ``fit_cylinder(axis_source="fused")``): the surface fit's axis of a rod
+a few mm thick trades against its poorly seen curvature, and the principal axis of a short
+stub is poorly pinned.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import numpy as np
 from manipercept.core.records import ObjectEstimate, OrientedBox
 from manipercept.core.sensor_noise import DepthNoiseModel
 from manipercept.estimate.box_fit import upright_box
-from manipercept.estimate.cylinder import fit_cylinder
+from manipercept.estimate.cylinder import AxisSource, fit_cylinder
 from manipercept.estimate.obb import minimal_obb
 
 CentroidMethod = Literal["mean", "obb"]
@@ -43,7 +45,7 @@ PartMethod = Literal[CentroidMethod, "shape"]
 CENTROID_METHODS: tuple[CentroidMethod, ...] = typing.get_args(CentroidMethod)
 PART_METHODS: tuple[PartMethod, ...] = typing.get_args(PartMethod)
 SHAPES = ("box", "cylinder", "rod")
-RodAxis = Literal["moments", "surface"]
+RodAxis = Literal["fused", "moments", "surface"]
 
 
 class PartEstimator(Protocol):
@@ -63,19 +65,20 @@ class PartEstimator(Protocol):
 
 
 def part_estimator(method: str, shape: str = "box", noise: DepthNoiseModel | None = None,
-                   rod_axis: RodAxis = "moments") -> PartEstimator:
+                   rod_axis: RodAxis = "fused") -> PartEstimator:
     """The estimator config names (one of :data:`PART_METHODS`) for parts of ``shape``; the
     cylinder fits weight their points by the sensor's ``noise`` (None: equally); a rod's axis
-    is its points' principal axis ("moments") or the surface fit's ("surface")."""
+    is its points' principal axis and the surface fit's combined by their covariances
+    ("fused"), the principal axis alone ("moments") or the surface fit's ("surface")."""
     if shape not in SHAPES:
         raise ValueError(f"unknown part shape {shape!r}; choose from {', '.join(SHAPES)}")
-    if rod_axis not in ("moments", "surface"):
-        raise ValueError(f"unknown rod axis {rod_axis!r}; choose moments or surface")
+    if rod_axis not in typing.get_args(RodAxis):
+        raise ValueError(f"unknown rod axis {rod_axis!r}; choose from {', '.join(typing.get_args(RodAxis))}")
     if method == "shape":
         fit = _SHAPE_FITS[shape]
         if fit is not _cylinder_fit:
             return fit
-        return functools.partial(_cylinder_fit, noise=noise, hold_axis=shape == "rod" and rod_axis == "moments")
+        return functools.partial(_cylinder_fit, noise=noise, axis_source=rod_axis if shape == "rod" else "surface")
     try:
         centroid_and_box = _CENTROID_AND_BOX[method]
     except KeyError:
@@ -105,8 +108,8 @@ def _from_points(centroid_and_box, long_axis: bool, label: str, points: np.ndarr
 
 def _cylinder_fit(label: str, points: np.ndarray, frame_id: str, viewpoint: np.ndarray | None = None,
                   up: np.ndarray | None = None, max_radius: float | None = None,
-                  noise: DepthNoiseModel | None = None, hold_axis: bool = False) -> ObjectEstimate:
-    cylinder = fit_cylinder(points, viewpoint, noise=noise, hold_axis=hold_axis)
+                  noise: DepthNoiseModel | None = None, axis_source: AxisSource = "surface") -> ObjectEstimate:
+    cylinder = fit_cylinder(points, viewpoint, noise=noise, axis_source=axis_source)
     if not (np.isfinite(cylinder.radius) and np.all(np.isfinite(cylinder.centroid))) or (
             max_radius is not None and cylinder.radius > max_radius):
         # The box estimator's box, its long side as the axis.

@@ -16,11 +16,18 @@ rods, ``tests/test_estimate_cylinder.py``). The surface fit needs the cross-sect
 curvature, which a thin rod barely shows: a 5 mm rod seen 3 mm either side of its ridge
 bulges 0.9 mm, less than a Kinect-class sensor's 1.2 mm depth noise. Its radius then comes
 out low (3.1 mm for 4.4 mm on rail-block seed 2) and trades against the tilt of the axis
-toward the camera (2 mrad there). ``hold_axis=True`` keeps the principal axis and refines
-only the axis position and the radius: for long, thin parts (rods); short, thick ones
+toward the camera (2 mrad there). ``axis_source="moments"`` keeps the principal axis and
+refines only the axis position and the radius: for long, thin parts (rods); short, thick ones
 (bearings) keep the full fit, their principal moment need not run along the axis. The
 principal axis is not free of bias on real masks either (rail-block seed 0: 1.3-4.4 mrad per
 frame, docs/rail-block.md).
+
+``axis_source="fused"`` combines the two axes by their covariances (each a (3, 3) matrix
+across the axis): the surface fit's from its Gauss-Newton normal equations, (J^T J)^-1 times
+the inliers' residual variance; the principal axis's from the scatter's eigenvalues,
+lambda_j / (n (lambda_1 - lambda_j)) toward eigenvector j (the tilt of a line fitted to n
+points spread lambda_j across and lambda_1 along it). A long rod seen over many points pins
+its principal axis; a short stub or a frame whose curvature is well seen leans on the fit.
 
 Given the sensor's noise (``core/sensor_noise.py: DepthNoiseModel``), each point's distance
 to the surface is weighted by its inverse variance: a depth camera's error is mostly along
@@ -32,6 +39,7 @@ silhouette. ``noise=None`` keeps the equally weighted fit.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numba
 import numpy as np
@@ -40,6 +48,9 @@ from manipercept.core.records import OrientedBox
 from manipercept.core.sensor_noise import DepthNoiseModel
 
 REFINE_POINTS = 400
+
+AxisSource = Literal["surface", "moments", "fused"]
+_AXIS_SOURCES: tuple[AxisSource, ...] = ("surface", "moments", "fused")  # index = the code _fit takes
 
 
 @dataclass(frozen=True)
@@ -60,7 +71,7 @@ class CylinderEstimate:
 
 
 def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterations: int = 6,
-                 noise: DepthNoiseModel | None = None, hold_axis: bool = False) -> CylinderEstimate:
+                 noise: DepthNoiseModel | None = None, axis_source: AxisSource = "surface") -> CylinderEstimate:
     """Cylinder axis and centroid from (N, 3) visible-side points seen from ``viewpoint``.
 
     Args:
@@ -70,9 +81,13 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
         noise: the depth camera's noise; the surface fit weights each point by the inverse
             variance of its distance to the surface (:func:`whiten_by_ray_noise`). None:
             every point weighs the same.
-        hold_axis: keep the principal axis of the points; the surface fit moves only the
-            axis's position and the radius (for long, thin cylinders: see the module docstring).
+        axis_source: the axis kept: "surface" (the surface fit's), "moments" (the points'
+            principal axis; the surface fit moves only the axis's position and the radius: for
+            long, thin cylinders) or "fused" (the two combined by their covariances, the fit
+            then placing the axis and sizing the radius); see the module docstring.
     """
+    if axis_source not in _AXIS_SOURCES:
+        raise ValueError(f"unknown axis source {axis_source!r}; choose from {', '.join(_AXIS_SOURCES)}")
     points = np.ascontiguousarray(points, dtype=np.float64)
     # Contiguous inputs: one compiled signature of the kernel, not one per memory layout.
     viewpoint = np.zeros(3) if viewpoint is None else np.ascontiguousarray(viewpoint, dtype=np.float64)
@@ -84,16 +99,17 @@ def fit_cylinder(points: np.ndarray, viewpoint: np.ndarray | None = None, iterat
         depth = np.sqrt(((points - viewpoint) ** 2).sum(axis=1))
         axial_variance, lateral_variance = noise.axial_variance(depth), noise.lateral_variance(depth)
     centroid, rotation, radius, length = _fit(points, viewpoint, iterations, axial_variance, lateral_variance,
-                                              hold_axis)
+                                              _AXIS_SOURCES.index(axis_source))
     box = OrientedBox(centroid, np.array([length, 2 * radius, 2 * radius]), rotation)
     return CylinderEstimate(centroid, rotation[:, 0], radius, length, box)
 
 
 @numba.njit(cache=True)
 def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int, axial_variance: np.ndarray,
-         lateral_variance: np.ndarray, hold_axis: bool):
+         lateral_variance: np.ndarray, axis_source: int):
     """The whole fit in one compiled call: per-part Python overhead is most of its cost.
-    Empty variance arrays: an equally weighted surface fit."""
+    Empty variance arrays: an equally weighted surface fit. ``axis_source``: the index of
+    :data:`AxisSource`'s value in ``_AXIS_SOURCES`` (0 surface, 1 moments, 2 fused)."""
     centroid, axis, radius, lateral = _moment_estimate(points, viewpoint)
     if iterations > 0 and len(points) >= 20:
         # A regular subsample keeps the fit's cost flat; a few hundred points pin 5 unknowns.
@@ -102,8 +118,14 @@ def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int, axial_varia
         if len(axial_variance) > 0:
             axial_variance = np.ascontiguousarray(axial_variance[::stride])
             lateral_variance = np.ascontiguousarray(lateral_variance[::stride])
-        centroid, axis, radius = _refine(sample, centroid, axis, radius, iterations, viewpoint, axial_variance,
-                                         lateral_variance, hold_axis)
+        principal = axis
+        centroid, axis, radius, fit_covariance = _refine(sample, centroid, axis, radius, iterations, viewpoint,
+                                                         axial_variance, lateral_variance, axis_source == 1)
+        if axis_source == 2:
+            axis = fuse_axes(axis, fit_covariance, principal, principal_axis_covariance(points))
+            # The fit's position and radius belong to its own axis: placed again on the fused one.
+            centroid, axis, radius, _ = _refine(sample, centroid, axis, radius, iterations, viewpoint,
+                                                axial_variance, lateral_variance, True)
         lateral = lateral - (lateral @ axis) * axis
         lateral /= np.sqrt(lateral @ lateral)
     lo, hi = np.inf, -np.inf
@@ -151,6 +173,10 @@ def _refine(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: fl
     each r_i weighted by its sensor noise when variances are given (empty: equal weights);
     ``hold_axis``: the tilt stays 0 (shift and radius only).
 
+    Returns the axis point c (3,), axis a (3,), radius and the (3, 3) covariance of a (across
+    it, in the points' frame) from the last normal equations: (J^T J)^-1 of the tilt times the
+    inliers' residual variance (zero when the tilt is held or the fit had too few inliers).
+
     Analytic Jacobian, normal equations (5 x 5); numba because this runs for every rod and
     bearing of every frame (0.05 ms here against 1.7 ms for the same steps in numpy).
     """
@@ -185,7 +211,63 @@ def _refine(points: np.ndarray, center: np.ndarray, axis: np.ndarray, radius: fl
         c, a, radius, converged = surface_step(c, a, radius, u, v, np.linalg.solve(normal, gradient))
         if converged:
             break
-    return c, a, radius
+    covariance = np.zeros((3, 3))
+    if not hold_axis and iterations > 0:
+        u, v = surface_residuals(points, c, a, radius, residual, jacobian)
+        if len(axial_variance) > 0:
+            whiten_by_ray_noise(points, c, a, viewpoint, axial_variance, lateral_variance, residual, jacobian)
+        normal, _, count, sum_squares = gated_normal_equations(residual, jacobian, limit)
+        if count > 5:
+            tilt = np.linalg.inv(normal)[:2, :2] * (sum_squares / (count - 5))
+            basis = np.empty((3, 2))
+            basis[:, 0], basis[:, 1] = u, v
+            covariance = basis @ tilt @ basis.T
+    return c, a, radius, covariance
+
+
+@numba.njit(cache=True)
+def principal_axis_covariance(points: np.ndarray) -> np.ndarray:
+    """(3, 3) covariance of the principal axis of (n, 3) ``points``, across it: toward each
+    other eigenvector e_j of the scatter, lambda_j / (n (lambda_1 - lambda_j)), lambda_1 the
+    largest eigenvalue (the first-order spread of a line's direction fitted to n points)."""
+    n = len(points)
+    mean = np.zeros(3)
+    for i in range(n):
+        mean += points[i]
+    mean /= n
+    scatter = np.zeros((3, 3))
+    for i in range(n):
+        d = points[i] - mean
+        scatter += np.outer(d, d)
+    values, vectors = np.linalg.eigh(scatter / n)
+    covariance = np.zeros((3, 3))
+    for j in range(2):
+        spread = values[j] / (n * max(values[2] - values[j], 1e-300))
+        covariance += spread * np.outer(vectors[:, j], vectors[:, j])
+    return covariance
+
+
+@numba.njit(cache=True)
+def fuse_axes(first: np.ndarray, first_covariance: np.ndarray, second: np.ndarray,
+              second_covariance: np.ndarray) -> np.ndarray:
+    """The inverse-covariance weighted mean of two unit axes (3,) (sign arbitrary), each with a
+    (3, 3) covariance across it; an axis whose covariance is singular across (zero: unknown)
+    leaves the other unchanged. Returns a unit (3,) axis, ``second``'s sign."""
+    if first @ second < 0.0:
+        first = -first
+    seed = np.array([1.0, 0.0, 0.0]) if abs(second[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(second, seed)
+    u /= np.sqrt(u @ u)
+    basis = np.empty((3, 2))  # across ``second``: the tangent plane both are expressed in
+    basis[:, 0], basis[:, 1] = u, np.cross(second, u)
+    first_2 = basis.T @ first_covariance @ basis
+    second_2 = basis.T @ second_covariance @ basis
+    if not (np.linalg.det(first_2) > 0.0 and np.linalg.det(second_2) > 0.0):
+        return second.copy()
+    first_information = np.linalg.inv(first_2)
+    offset = np.linalg.solve(first_information + np.linalg.inv(second_2), first_information @ (basis.T @ first))
+    fused = second + basis @ offset
+    return fused / np.sqrt(fused @ fused)
 
 
 @numba.njit(cache=True)

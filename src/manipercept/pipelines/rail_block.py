@@ -63,8 +63,9 @@ class RailBlockPipelineConfig:
         rod and bearing fits weight each point by the inverse variance of its error along the
         surface normal, from ``depth_noise``; better on a synthetic rod seen whole, not on the
         simulated rail-block episodes: see docs/rail-block.md).
-    rod_axis: a rod's axis: "moments" (the default: its points' principal axis, the fit
-        refining the axis's position and the radius) or "surface" (the cylinder surface fit's
+    rod_axis: a rod's axis: "fused" (the default: its points' principal axis and the cylinder
+        surface fit's axis combined by their covariances), "moments" (the principal axis alone,
+        the fit refining the axis's position and the radius) or "surface" (the surface fit's
         axis, which trades against a thin rod's poorly seen curvature: see docs/rail-block.md).
     tracker: filtering stage (Eq. 4-7).
     motion: motion model (Eq. 8-10) and push plan.
@@ -78,7 +79,7 @@ class RailBlockPipelineConfig:
     centroid_method: PartMethod = "shape"
     depth_noise: DepthNoiseModel = field(default_factory=DepthNoiseModel)
     fit_weights: Literal["uniform", "sensor_noise"] = "uniform"
-    rod_axis: Literal["moments", "surface"] = "moments"
+    rod_axis: Literal["fused", "moments", "surface"] = "fused"
     tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(box_check_exempt_labels=("rod",),
                                                                          axis_gate_rad=0.05))
     # Spurious detections make short-lived or rarely-hit tracks; real parts are seen often.
