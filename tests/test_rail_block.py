@@ -39,10 +39,11 @@ def test_default_pipeline_finds_the_block_and_the_rail(episode):
     rail = records[-1].assemblies[0].rail_direction_world
     final = results[-1]
     block = min((t for t in final.tracks if t.label == "block"), key=lambda t: np.linalg.norm(t.centroid - truth))
-    # Measured on this episode: block 6.9 mm off, direction 1.4e-3 rad (1.1e-3 with rod_axis=surface).
+    # Measured on this episode: block 6.9 mm off, direction 7.7e-4 rad (1.4e-3 with rod_axis=moments,
+    # 1.1e-3 with rod_axis=surface).
     assert np.linalg.norm(block.centroid - truth) < 0.008
     motion = next(m for m in final.motions if m.model.block_id == block.track_id)
-    assert angle_between(motion.model.direction, rail, undirected=True) < 0.002
+    assert angle_between(motion.model.direction, rail, undirected=True) < 0.001
     # The push plan runs along the rail, starting outside the block.
     push = motion.push_goal - motion.push_start
     assert angle_between(push, rail, undirected=True) < 0.002

@@ -233,12 +233,17 @@ def principal_axis_covariance(points: np.ndarray) -> np.ndarray:
     n = len(points)
     mean = np.zeros(3)
     for i in range(n):
-        mean += points[i]
+        for j in range(3):
+            mean[j] += points[i, j]
     mean /= n
-    scatter = np.zeros((3, 3))
+    scatter = np.zeros((3, 3))  # summed in scalar loops: per-point small arrays cost 4x the fit
     for i in range(n):
-        d = points[i] - mean
-        scatter += np.outer(d, d)
+        for j in range(3):
+            for k in range(j, 3):
+                scatter[j, k] += (points[i, j] - mean[j]) * (points[i, k] - mean[k])
+    for j in range(3):
+        for k in range(j):
+            scatter[j, k] = scatter[k, j]
     values, vectors = np.linalg.eigh(scatter / n)
     covariance = np.zeros((3, 3))
     for j in range(2):
