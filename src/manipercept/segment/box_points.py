@@ -49,7 +49,8 @@ class BoxPointsConfig:
     join_depth_margin_m: a framed piece joins the object when its median depth lies within
         the object's depth range widened by this.
     min_component_px: components smaller than this are noise.
-    seed: RANSAC's random seed (a box's points are the same on every run).
+    seed: Open3D's RANSAC seed (its hypotheses run on several threads, so the plane, and a box's
+        points near it, can still differ slightly between runs; core/planes.py).
     """
 
     ring_fraction: Annotated[float, Range(0.0, 2.0)] = 0.15
