@@ -361,3 +361,22 @@ def test_cli_input_errors(tmp_path, pair_files):
             run_cli(["stereo", *argv])
     with pytest.raises(SystemExit):  # locate needs the calibration
         run_cli(["stereo", "locate", "--left", left, "--right", right, "--detections", "d.json", "--out", "p.json"])
+
+
+def test_a_pair_without_texture_has_no_disparity_not_zero(tmp_path, capsys):
+    # SGBM returns its range's first disparity (0: "far away") where there is nothing to match.
+    from manipercept.cli import main
+    from manipercept.stereo.dense import dense_disparity
+
+    flat = np.full((48, 64), 128, np.uint8)
+    assert not np.isfinite(dense_disparity(flat, flat, 16)).any()
+    textured = np.random.default_rng(0).integers(0, 256, (48, 64)).astype(np.uint8)
+    textured[:, 40:] = 255  # a saturated band
+    disparity = dense_disparity(textured, textured, 16, DenseConfig(fill="none"))
+    assert np.isfinite(disparity[:, 5:30]).mean() > 0.9 and not np.isfinite(disparity[:, 44:]).any()
+    for name in ("L.png", "R.png"):
+        cv2.imwrite(str(tmp_path / name), flat)
+    assert main(["stereo", "disparity", "--left", str(tmp_path / "L.png"), "--right", str(tmp_path / "R.png"),
+                 "--max-disparity", "16", "--out", str(tmp_path / "D.npy")]) == 0
+    assert capsys.readouterr().err.splitlines() == [
+        f"manipercept: warning: {tmp_path / 'L.png'}: no pixel could be matched (no texture in the images?)"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 DISPARITY_SUFFIXES = (".pfm", ".npy")
@@ -90,6 +91,9 @@ def cmd_stereo_disparity(args: argparse.Namespace) -> int:
         with atomic_path(args.out) as tmp:
             np.save(tmp, disparity)
     valid = np.isfinite(disparity)
+    if not valid.any():
+        print(f"manipercept: warning: {args.left}: no pixel could be matched (no texture in the images?)",
+              file=sys.stderr)
     print(f"{disparity.shape[1]}x{disparity.shape[0]} disparity, {100.0 * valid.mean():.1f} % valid"
           + (f", {disparity[valid].min():.1f}..{disparity[valid].max():.1f} px" if valid.any() else "")
           + f" -> {args.out}")

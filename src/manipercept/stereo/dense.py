@@ -159,6 +159,10 @@ class DenseConfig:
             surfaces.
         keep_confidence: a pixel at least this confident keeps SGBM's own (sub-pixel)
             disparity instead of the smoothed one.
+        min_texture: mean absolute horizontal gradient (grey levels per pixel) over a
+            matching block below which a left pixel has nothing to match (a flat or
+            saturated patch): SGBM returns the range's first disparity there, a wrong
+            reading of "far away", so it is made invalid before the fill.
     """
 
     sgbm: SGBMConfig = field(default_factory=lambda: SGBMConfig(left_right_check=False, speckle_window_px=0))
@@ -170,6 +174,7 @@ class DenseConfig:
     confidence_radius_px: Annotated[int, Range(0, 50)] = 2
     confidence_spread_px: Annotated[float, Range(0.01, 100.0)] = 1.0
     keep_confidence: Annotated[float, Range(0.0, 1.0)] = 0.9
+    min_texture: Annotated[float, Range(0.0, 255.0)] = 0.5
 
     def __post_init__(self) -> None:
         if self.sgbm.left_right_check:
@@ -209,12 +214,20 @@ def dense_disparity(left: np.ndarray, right: np.ndarray, max_disparity: int,
     matcher = make_sgbm(config.sgbm, 0, num_disparities)
     # 1/16 px fixed point, negative = invalid (OpenCV's -16).
     fixed = np.ascontiguousarray(matcher.compute(padded(left), padded(right))[:, pad:])
+    fixed[_textureless(to_grey(left), config.sgbm.block_size, config.min_texture)] = -16
     largest_fixed = 16 * max_disparity + 8  # SGBM's interpolation reaches half a pixel past
     if config.fill == "none":
         return _fixed_to_pixels(fixed, largest_fixed)
     confidence, weighted = _confidence(fixed, config, largest_fixed)
     weight, smoothed = smooth_weighted(confidence, weighted, left, config)
     return _filled_disparity(fixed, largest_fixed, confidence, weight, smoothed, np.float32(config.keep_confidence))
+
+
+def _textureless(grey: np.ndarray, block_size: int, min_texture: float) -> np.ndarray:
+    """(H, W) bool: pixels whose matching block's mean absolute horizontal gradient is below
+    ``min_texture`` grey levels per pixel."""
+    gradient = np.abs(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=1))
+    return cv2.boxFilter(gradient, -1, (block_size, block_size)) < min_texture
 
 
 def _confidence(fixed: np.ndarray, config: DenseConfig, largest_fixed: int) -> tuple[np.ndarray, np.ndarray]:
