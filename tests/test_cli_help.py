@@ -35,7 +35,8 @@ SUBCOMMANDS = dict(subcommands(build_parser()))
 def test_every_command_is_walked():
     assert {" ".join(path) for path in SUBCOMMANDS} == {
         "info", "centroids", "calibrate", "calibrate stereo", "stereo", "stereo disparity", "stereo locate",
-        "bin-scan", "demo", "eval", "bench", "report"}
+        "bin-scan", "demo", "eval", "bench", "report", "dataset",
+        "dataset export"}
 
 
 @pytest.mark.parametrize("path", list(SUBCOMMANDS), ids=" ".join)

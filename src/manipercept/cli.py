@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import NoReturn
 
-from manipercept.commands import bin_scan, calibrate, centroids, info, report, run, stereo
+from manipercept.commands import bin_scan, calibrate, centroids, dataset, info, report, run, stereo
 
 DESCRIPTION = """\
 manipercept turns what a robot's sensors see (RGB-D frames, stereo pairs, laser scans) into
@@ -121,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     bin_scan.add_parser(commands)
     run.add_parsers(commands)
     report.add_parser(commands)
+    dataset.add_parser(commands)
     return parser
 
 

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.se3 import look_at, make_T
+from manipercept.core.se3 import look_at
 from manipercept.sim.camera import LightingConfig, RGBDCamera
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.textures import apply_texture, texture_image
@@ -35,6 +35,7 @@ CLASSES: dict[str, tuple[str, ...]] = {
 }
 FORMATS = ("yolo", "coco")
 SPLITS = ("train", "val")
+OUTPUTS = ("images", "depth", "labels", "annotations", "data.yaml")  # what an export writes in its folder
 LINKS = 4096  # (body, link) -> body * LINKS + link + 2, one integer per part
 
 
@@ -51,7 +52,8 @@ class DatasetConfig:
         read_sigma: (min, max) colour read noise, DN.
         depth_noise: depth noise of the camera (the default model of ``sim/noise.py``).
         min_pixels: an object showing fewer pixels than this is not annotated.
-        val_every: every ``val_every``-th image goes to ``val`` (image 4, 9, ... with 5).
+        val_every: one image in ``val_every`` goes to ``val``: images 1, 1 + val_every, ... (so a
+            set of two or more always has one).
     """
 
     width: int = 640
@@ -64,6 +66,10 @@ class DatasetConfig:
     depth_noise: DepthNoiseConfig = DepthNoiseConfig()
     min_pixels: int = 20
     val_every: int = 5
+
+    def __post_init__(self) -> None:
+        if self.val_every < 2:
+            raise ValueError(f"val_every must be at least 2, got {self.val_every}")
 
 
 @dataclass(frozen=True)
@@ -165,6 +171,7 @@ def render_sample(scenario: str, seed: int, index: int, config: DatasetConfig) -
         capture = camera.capture(world, rng)
         assert capture.instance_mask is not None and capture.link_mask is not None  # captured with segmentation
         ids, classes = _instance_ids(capture.instance_mask, capture.link_mask, labels)
+        assert capture.frame.depth is not None  # an RGB-D camera's frame
         return Sample(capture.frame.color, capture.frame.depth, ids, classes)
 
 
@@ -174,8 +181,8 @@ def _instance_ids(instance_mask: np.ndarray, link_mask: np.ndarray,
     scenery) and the class of each id shown."""
     codes = instance_mask.astype(np.int64) * LINKS + (link_mask + 2)
     wanted = np.array([body * LINKS + link + 2 for body, link in labels], dtype=np.int64)
-    shown, ids = np.unique(np.where(np.isin(codes, wanted), codes, -1), return_inverse=True)
-    ids = ids.reshape(instance_mask.shape).astype(np.int32) - int(shown[0] == -1)
+    shown, inverse = np.unique(np.where(np.isin(codes, wanted), codes, -1), return_inverse=True)
+    ids = (inverse.reshape(instance_mask.shape) - int(shown[0] == -1)).astype(np.int32)
     classes = {index: labels[divmod(int(code), LINKS)[0], int(code) % LINKS - 2]
                for index, code in enumerate(shown[shown >= 0])}
     return ids, classes
@@ -200,7 +207,7 @@ def _lighting(rng: np.random.Generator, config: DatasetConfig) -> LightingConfig
 
 # -- annotations and files ----------------------------------------------------------------------
 
-def annotations(sample: Sample, classes: tuple[str, ...], min_pixels: int) -> list[Annotation]:
+def find_objects(sample: Sample, classes: tuple[str, ...], min_pixels: int) -> list[Annotation]:
     """Every instance of ``sample`` showing at least ``min_pixels`` pixels, with its tight box."""
     found = []
     for instance, label in sorted(sample.classes.items()):
@@ -234,7 +241,8 @@ def coco_rle(mask: np.ndarray) -> dict:
 
 
 def export_dataset(scenario: str, images: int, fmt: str, out: Path, seed: int = 0,
-                   config: DatasetConfig = DatasetConfig(), step: Callable[[str], None] | None = None) -> dict[str, int]:
+                   config: DatasetConfig = DatasetConfig(),
+                   step: Callable[[str], None] | None = None) -> dict[str, int]:
     """Renders ``images`` images of ``scenario`` into ``out`` as a YOLO or COCO data set.
 
     Both formats write ``images/{train,val}/NNNNNN.png`` (RGB) and ``depth/{train,val}/NNNNNN.png``
@@ -243,7 +251,7 @@ def export_dataset(scenario: str, images: int, fmt: str, out: Path, seed: int = 
 
     Args:
         scenario: one of :data:`CLASSES`.
-        images: how many images (every ``config.val_every``-th goes to ``val``).
+        images: how many images (one in ``config.val_every`` goes to ``val``).
         fmt: "yolo" or "coco".
         out: the folder (created; files of the same names are replaced).
         seed: draws every image (see the module docstring).
@@ -257,11 +265,14 @@ def export_dataset(scenario: str, images: int, fmt: str, out: Path, seed: int = 
     coco: dict[str, dict] = {split: {"images": [], "annotations": [], "categories": [
         {"id": k + 1, "name": name, "supercategory": scenario} for k, name in enumerate(classes)]} for split in SPLITS}
     counts = {key: 0 for split in SPLITS for key in (split, f"{split}_objects")}
+    for folder in ("images", "depth", "labels" if fmt == "yolo" else "annotations"):
+        for split in SPLITS:  # every folder data.yaml names exists, even one left empty
+            (out / folder / split).mkdir(parents=True, exist_ok=True)
     for index in range(images):
-        split = SPLITS[int((index + 1) % config.val_every == 0)]
+        split = SPLITS[int(index % config.val_every == 1)]
         name = f"{index:06d}"
         sample = render_sample(scenario, seed, index, config)
-        found = annotations(sample, classes, config.min_pixels)
+        found = find_objects(sample, classes, config.min_pixels)
         _write_png(out / "images" / split / f"{name}.png", cv2.cvtColor(sample.color, cv2.COLOR_RGB2BGR))
         depth_mm = np.clip(np.round(sample.depth.astype(np.float64) * 1000.0), 0, 65535).astype(np.uint16)
         _write_png(out / "depth" / split / f"{name}.png", depth_mm)
