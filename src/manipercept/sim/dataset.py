@@ -285,7 +285,7 @@ def export_dataset(scenario: str, images: int, fmt: str, out: Path, seed: int = 
             for item in found:
                 x0, y0, x1, y1 = item.box
                 coco[split]["annotations"].append({
-                    "id": counts["train_objects"] + counts["val_objects"] + 1, "image_id": image_id,
+                    "id": sum(len(coco[name]["annotations"]) for name in SPLITS) + 1, "image_id": image_id,
                     "category_id": item.class_index + 1, "bbox": [x0, y0, x1 - x0, y1 - y0],
                     "area": int(np.count_nonzero(item.mask)), "iscrowd": 0, "segmentation": coco_rle(item.mask)})
         counts[split] += 1
