@@ -891,10 +891,37 @@ def valid_sections(config: Any) -> list[str]:
     return [field.name for field in dataclasses.fields(config) if dataclasses.is_dataclass(getattr(config, field.name))]
 
 
+def dataset_cases() -> Iterator[Case]:
+    """``dataset export``: its options and its output folder, refused before any rendering."""
+    export = ("dataset", "export", "tabletop", "--images", "1", "--size", "64x48", "--format", "coco", "--out")
+    yield Case("dataset-export-valid", "baseline", export + ("{out}/ds",), exit_code=0,
+               output="ds/annotations/instances_train.json")
+    options = {"scenario-unknown": ("--images", "banana"), "images-zero": ("--images", "0"),
+               "images-negative": ("--images", "-3"), "format-unknown": ("--format", "voc"),
+               "size-word": ("--size", "big"), "size-zero": ("--size", "0x0"),
+               "size-huge": ("--size", "100000x100000")}
+    for name, (option, value) in options.items():
+        argv = list(export + ("{out}/ds",))
+        if name == "scenario-unknown":
+            argv[2] = "banana"
+        else:
+            argv[argv.index(option) + 1] = value
+        yield Case(f"dataset-export-{name}", "options", tuple(argv), mentions="banana" if name == "scenario-unknown"
+                   else option)
+    yield Case("dataset-export-out-is-a-file", "output-path", export + ("{out}/file",),
+               edit=text("out/file", "a file, not a folder\n"), mentions="file")
+    yield Case("dataset-export-out-not-empty", "run-folder", export + ("{out}/ds",),
+               edit=text("out/ds/notes.txt", "someone's notes\n"), mentions="ds")
+    yield Case("dataset-export-out-under-a-file", "output-path", export + ("{out}/file/ds",),
+               edit=text("out/file", "a file, not a folder\n"), mentions="file")
+    yield Case("dataset-export-out-unwritable", "output-path", export + (f"{UNWRITABLE}/ds",), mentions=UNWRITABLE,
+               skip=UNWRITABLE_SKIP)
+
+
 def all_cases() -> list[Case]:
     """Every case, ids unique."""
     cases = [*frame_cases(), *stereo_cases(), *calibrate_cases(), *bin_scan_cases(), *usage_cases(), *run_cases(),
-             *set_cases()]
+             *set_cases(), *dataset_cases()]
     ids = [case.id for case in cases]
     duplicates = sorted({case_id for case_id in ids if ids.count(case_id) > 1})
     if duplicates:
