@@ -139,15 +139,16 @@ def _fit(points: np.ndarray, viewpoint: np.ndarray, iterations: int, axial_varia
 
 
 @numba.njit(cache=True)
-def _moment_estimate(points: np.ndarray, viewpoint: np.ndarray):
-    """Axis from the principal moment, radius from the lateral spread, axis point behind the mean."""
+def _mean_and_scatter(points: np.ndarray):
+    """Mean (3,) and scatter matrix (3, 3) of (n, 3) ``points``, summed in scalar loops: no
+    (n, 3) temporaries, which cost 4x the fit on a rod's few hundred points."""
     n = len(points)
     mean = np.zeros(3)
     for i in range(n):
         for j in range(3):
             mean[j] += points[i, j]
     mean /= n
-    scatter = np.zeros((3, 3))  # summed in loops: no (n, 3) temporaries
+    scatter = np.zeros((3, 3))
     for i in range(n):
         for j in range(3):
             for k in range(j, 3):
@@ -155,6 +156,14 @@ def _moment_estimate(points: np.ndarray, viewpoint: np.ndarray):
     for j in range(3):
         for k in range(j):
             scatter[j, k] = scatter[k, j]
+    return mean, scatter
+
+
+@numba.njit(cache=True)
+def _moment_estimate(points: np.ndarray, viewpoint: np.ndarray):
+    """Axis from the principal moment, radius from the lateral spread, axis point behind the mean."""
+    n = len(points)
+    mean, scatter = _mean_and_scatter(points)
     _, vectors = np.linalg.eigh(scatter)
     axis = vectors[:, 2].copy()
     toward_back = mean - viewpoint
@@ -231,19 +240,7 @@ def principal_axis_covariance(points: np.ndarray) -> np.ndarray:
     other eigenvector e_j of the scatter, lambda_j / (n (lambda_1 - lambda_j)), lambda_1 the
     largest eigenvalue (the first-order spread of a line's direction fitted to n points)."""
     n = len(points)
-    mean = np.zeros(3)
-    for i in range(n):
-        for j in range(3):
-            mean[j] += points[i, j]
-    mean /= n
-    scatter = np.zeros((3, 3))  # summed in scalar loops: per-point small arrays cost 4x the fit
-    for i in range(n):
-        for j in range(3):
-            for k in range(j, 3):
-                scatter[j, k] += (points[i, j] - mean[j]) * (points[i, k] - mean[k])
-    for j in range(3):
-        for k in range(j):
-            scatter[j, k] = scatter[k, j]
+    _, scatter = _mean_and_scatter(points)
     values, vectors = np.linalg.eigh(scatter / n)
     covariance = np.zeros((3, 3))
     for j in range(2):
