@@ -377,3 +377,14 @@ def test_a_negative_seed_is_a_usage_error(command, tmp_path, capsys):
     assert capsys.readouterr().err.splitlines() == [
         f"manipercept: error: {command}: argument --seed: invalid seed value: '-1' (see manipercept {command} --help)"]
     assert not (tmp_path / "run").exists()
+
+
+def test_eval_detector_is_the_config_field(capsys):
+    assert main(["eval", "tabletop", "--detector", "geometric", "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["detector"] == "geometric"
+    assert main(["eval", "tabletop", "--detector", "banana", "--print-config"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "manipercept: error: --set detector: expected one of oracle, geometric, got 'banana'"]
+    assert main(["eval", "rail-block", "--detector", "geometric", "--print-config"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "manipercept: error: --detector: rail-block takes its boxes from the oracle only"]

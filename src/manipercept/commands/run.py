@@ -63,6 +63,9 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     existing.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
     existing.add_argument("--resume", action="store_true",
                           help="continue the run in --out: keep its finished episodes, run the others")
+    evaluate.add_argument("--detector", metavar="NAME",
+                          help="where the boxes come from, for scenarios that offer a choice (tabletop: oracle or "
+                               "geometric); the same as --set detector=NAME")
     evaluate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                           help="override a config field, e.g. --set scene.views=2 (repeatable; --print-config "
                                "shows the fields)")
@@ -99,6 +102,8 @@ def _experiment(name: str | None):
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from manipercept.core.config import apply_overrides, config_fields, to_dict
     from manipercept.errors import InputError
     from manipercept.experiments import registry
@@ -112,7 +117,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
             return 0
         raise InputError("scenario", f"missing; choose one of {', '.join(experiments)}")
     experiment = _experiment(args.scenario)
-    config = apply_overrides(experiment.default_config(), args.set, experiment.derived_keys)
+    overrides = ([f"detector={args.detector}"] if args.detector else []) + args.set
+    if args.detector and "detector" not in {f.name for f in dataclasses.fields(experiment.default_config())}:
+        raise InputError("--detector", f"{experiment.name} takes its boxes from the oracle only")
+    config = apply_overrides(experiment.default_config(), overrides, experiment.derived_keys)
     if args.fields:
         print(_fields_table(config_fields(config), experiment.derived_keys))
         return 0
