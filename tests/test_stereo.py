@@ -380,3 +380,33 @@ def test_a_pair_without_texture_has_no_disparity_not_zero(tmp_path, capsys):
                  "--max-disparity", "16", "--out", str(tmp_path / "D.npy")]) == 0
     assert capsys.readouterr().err.splitlines() == [
         f"manipercept: warning: {tmp_path / 'L.png'}: no pixel could be matched (no texture in the images?)"]
+
+
+def test_cli_locate_runs_an_onnx_detector_on_the_left_image(tmp_path, pair_files, center_scene):
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    # A v8-style head ([1, 4 + classes, N], xywh in the 640 px letterboxed input) that always
+    # finds the centered cube: the 1024 px frame is scaled by 640/1024, without padding.
+    x0, y0, x1, y1 = center_scene.detection.box * (640 / SIZE)
+    head = np.zeros((1, 5, 8), np.float32)  # more candidates than channels: the v8 layout is read as such
+    head[0, :, 0] = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0, 0.9
+    graph = helper.make_graph(
+        [helper.make_node("Constant", [], ["output0"], value=numpy_helper.from_array(head, "output0"))], "yolo",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, 640, 640])],
+        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(head.shape))])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    helper.set_model_props(model, {"names": "{0: 'cube'}"})
+    onnx.save(model, str(tmp_path / "cubes.onnx"))
+    out, calib = tmp_path / "pos.json", ideal_calibration(tmp_path / "calib.json")
+    pair = ["stereo", "locate", "--left", str(pair_files[0]), "--right", str(pair_files[1]), "--calib", str(calib)]
+    assert run_cli([*pair, "--detector", f"onnx:{tmp_path / 'cubes.onnx'}", "--out", str(out)]) == 0
+    (found,) = json.loads(out.read_text())["objects"]
+    assert found["label"] == "cube" and error_mm(np.array(found["position"]), center_scene.centroid_camera) < 3.0
+    for extra, message in ((["--detector", "geometric"], "geometric needs a depth image"), ([], "give either"),
+                           (["--classes", str(tmp_path / "c.txt"), "--detections", str(tmp_path / "d.json")],
+                            "only an onnx")):
+        with pytest.raises(InputError, match=message):
+            run_cli([*pair, *extra, "--out", str(tmp_path / "other.json")])
+    assert not (tmp_path / "other.json").exists()

@@ -39,12 +39,19 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "locate", help="3-D position of each detected object -> POS.json",
         description="3-D position of each detected object from a calibrated stereo pair (seed 003) -> POS.json, "
                     "in the original left camera frame, metres (docs/inputs.md).",
-        epilog="example:\n  manipercept stereo locate --left L.png --right R.png --calib CALIB.json \\\n"
-               "      --detections DETS.json --method feature --out POS.json")
+        epilog="examples:\n  manipercept stereo locate --left L.png --right R.png --calib CALIB.json \\\n"
+               "      --detections DETS.json --method feature --out POS.json\n"
+               "  manipercept stereo locate --left L.png --right R.png --calib CALIB.json \\\n"
+               "      --detector onnx:cubes.onnx --out POS.json")
     _add_pair_arguments(locate, calib_required=True)
-    locate.add_argument("--detections", required=True, type=Path, metavar="DETS.json",
+    locate.add_argument("--detections", type=Path, metavar="DETS.json",
                         help="DETS.json: left image stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}] "
-                             "in the original left image")
+                             "in the original left image (or --detector)")
+    locate.add_argument("--detector", metavar="onnx:MODEL.onnx",
+                        help="instead of --detections: your YOLO v5/v8/v11 ONNX export, run on the left image "
+                             "(docs/detectors.md)")
+    locate.add_argument("--classes", type=Path, metavar="FILE",
+                        help="class names of the --detector model, one per line (default: the model's)")
     locate.add_argument("--method", choices=("dense", "feature", "block_matching"), default="dense",
                         help="dense: SGBM + the cube's top face (its centroid); feature / block_matching: "
                              "seed 003's Algorithms 1 / 2 (the visible surface)")
@@ -111,17 +118,31 @@ def cmd_stereo_locate(args: argparse.Namespace) -> int:
     from manipercept.errors import InputError
     from manipercept.stereo.locate import locate
 
+    if (args.detections is None) == (args.detector is None):
+        raise InputError("--detections", "give either --detections or --detector onnx:MODEL.onnx")
+    if args.detector is not None and not args.detector.startswith("onnx:"):
+        raise InputError("--detector", f"stereo locate runs an onnx:MODEL.onnx detector on the left image, got "
+                                       f"{args.detector!r} (geometric needs a depth image)")
+    if args.classes is not None and args.detector is None:
+        raise InputError("--classes", "only an onnx:MODEL.onnx detector takes a class-names file")
     check_output_file(args.out, "--out")
     left, right = _read_pair(args.left, args.right)
     rectifier = _rectifier(args.calib, left)
-    detections = detections_from_json(args.detections)
-    if args.left.stem not in detections:
-        raise InputError(args.detections, f"has no entry for the left image '{args.left.stem}'")
-    check_masks(detections[args.left.stem], (left.shape[1], left.shape[0]), args.detections, args.left.stem)
+    if args.detector is not None:
+        from manipercept.detect.onnx_model import OnnxDetector
+
+        items = OnnxDetector(args.detector.removeprefix("onnx:"), classes_path=args.classes).detect_image(
+            left, args.left)
+    else:
+        detections = detections_from_json(args.detections)
+        if args.left.stem not in detections:
+            raise InputError(args.detections, f"has no entry for the left image '{args.left.stem}'")
+        items = detections[args.left.stem]
+        check_masks(items, (left.shape[1], left.shape[0]), args.detections, args.left.stem)
     left_rect, right_rect = rectifier.rectify(left, right)
     objects = []
     image_box = np.array([left.shape[1], left.shape[0]] * 2, dtype=np.float64)
-    for detection in detections[args.left.stem]:
+    for detection in items:
         # Detections are in the original left image, positions in the original left camera frame.
         # The part of a box outside the image has no pixels, and through the lens model it would
         # fold back inside it (the distortion polynomial turns over far from the center).
