@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import NoReturn
 
-from manipercept.commands import bin_scan, calibrate, centroids, dataset, info, report, run, stereo
+from manipercept.commands import bin_scan, calibrate, centroids, dataset, eval_detector, info, report, run, stereo
 
 DESCRIPTION = """\
 manipercept turns what a robot's sensors see (RGB-D frames, stereo pairs, laser scans) into
@@ -122,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_parsers(commands)
     report.add_parser(commands)
     dataset.add_parser(commands)
+    eval_detector.add_parser(commands)
     return parser
 
 

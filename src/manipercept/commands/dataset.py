@@ -44,23 +44,39 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     export.set_defaults(command=cmd_dataset_export)
 
 
+def check_render_options(scenario: str, images: int) -> None:
+    """Raises InputError for a scenario without dataset scenes or fewer than one image."""
+    from manipercept.errors import InputError
+    from manipercept.sim.dataset import CLASSES
+
+    if scenario not in CLASSES:
+        raise InputError("SCENARIO", f"unknown scenario '{scenario}'; choose one of {', '.join(CLASSES)}")
+    if images < 1:
+        raise InputError("--images", f"must be at least 1, got {images}")
+
+
+def image_size(text: str) -> tuple[int, int]:
+    """``--size WxH``: (width, height) pixels, 16 to 8192 each; InputError otherwise."""
+    from manipercept.errors import InputError
+
+    match = re.fullmatch(r"(\d+)x(\d+)", text)
+    if not match or not (16 <= int(match[1]) <= 8192 and 16 <= int(match[2]) <= 8192):
+        raise InputError("--size", f"expected WxH pixels, 16 to 8192 each, e.g. 640x480; got '{text}'")
+    return int(match[1]), int(match[2])
+
+
 def cmd_dataset_export(args: argparse.Namespace) -> int:
     import shutil
 
     from manipercept.core.files import check_output_folder
     from manipercept.core.progress import Progress
     from manipercept.errors import InputError
-    from manipercept.sim.dataset import CLASSES, FORMATS, OUTPUTS, DatasetConfig, export_dataset
+    from manipercept.sim.dataset import FORMATS, OUTPUTS, DatasetConfig, export_dataset
 
-    if args.scenario not in CLASSES:
-        raise InputError("SCENARIO", f"unknown scenario '{args.scenario}'; choose one of {', '.join(CLASSES)}")
-    if args.images < 1:
-        raise InputError("--images", f"must be at least 1, got {args.images}")
+    check_render_options(args.scenario, args.images)
     if args.format not in FORMATS:
         raise InputError("--format", f"unknown format '{args.format}'; choose one of {', '.join(FORMATS)}")
-    match = re.fullmatch(r"(\d+)x(\d+)", args.size)
-    if not match or not (16 <= int(match[1]) <= 8192 and 16 <= int(match[2]) <= 8192):
-        raise InputError("--size", f"expected WxH pixels, 16 to 8192 each, e.g. 640x480; got '{args.size}'")
+    width, height = image_size(args.size)
     out = check_output_folder(args.out, "--out")
     if out.is_dir() and any(out.iterdir()):
         if not args.overwrite:
@@ -70,7 +86,7 @@ def cmd_dataset_export(args: argparse.Namespace) -> int:
                 shutil.rmtree(path)
             elif path.exists():
                 path.unlink()
-    config = DatasetConfig(width=int(match[1]), height=int(match[2]))
+    config = DatasetConfig(width=width, height=height)
     progress = Progress(args.images, "dataset export")
     counts = export_dataset(args.scenario, args.images, args.format, out, args.seed, config, progress.step)
     print(f"{args.format} data set of {args.scenario} in {out}: " + ", ".join(

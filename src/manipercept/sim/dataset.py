@@ -81,12 +81,14 @@ class Sample:
         depth: (H, W) float32 metres with depth noise, 0 = no reading.
         instance_mask: (H, W) int32 instance id per pixel (0, 1, ...), -1 on scenery.
         classes: class of every instance id shown.
+        intrinsics: the camera's pinhole (drawn per image).
     """
 
     color: np.ndarray
     depth: np.ndarray
     instance_mask: np.ndarray
     classes: dict[int, str]
+    intrinsics: CameraIntrinsics
 
 
 @dataclass(frozen=True)
@@ -172,7 +174,7 @@ def render_sample(scenario: str, seed: int, index: int, config: DatasetConfig) -
         assert capture.instance_mask is not None and capture.link_mask is not None  # captured with segmentation
         ids, classes = _instance_ids(capture.instance_mask, capture.link_mask, labels)
         assert capture.frame.depth is not None  # an RGB-D camera's frame
-        return Sample(capture.frame.color, capture.frame.depth, ids, classes)
+        return Sample(capture.frame.color, capture.frame.depth, ids, classes, capture.frame.intrinsics)
 
 
 def _instance_ids(instance_mask: np.ndarray, link_mask: np.ndarray,
