@@ -918,10 +918,25 @@ def dataset_cases() -> Iterator[Case]:
                skip=UNWRITABLE_SKIP)
 
 
+def eval_detector_cases() -> Iterator[Case]:
+    """``eval-detector``: its options, its detector and its output folder, refused before any rendering."""
+    command = ("eval-detector", "tabletop", "--detector", "geometric", "--images", "1", "--size", "64x48", "--out")
+    options = {"scenario-unknown": (1, "banana", "banana"), "images-zero": (5, "0", "--images"),
+               "detector-unknown": (3, "yolo", "--detector"), "size-word": (7, "big", "--size")}
+    for name, (position, value, mentions) in options.items():
+        argv = list(command + ("{out}/ed",))
+        argv[position] = value
+        yield Case(f"eval-detector-{name}", "options", tuple(argv), mentions=mentions)
+    yield Case("eval-detector-out-not-empty", "run-folder", command + ("{out}/ed",),
+               edit=text("out/ed/notes.txt", "someone's notes\n"), mentions="ed")
+    yield Case("eval-detector-out-is-a-file", "output-path", command + ("{out}/file",),
+               edit=text("out/file", "a file, not a folder\n"), mentions="file")
+
+
 def all_cases() -> list[Case]:
     """Every case, ids unique."""
     cases = [*frame_cases(), *stereo_cases(), *calibrate_cases(), *bin_scan_cases(), *usage_cases(), *run_cases(),
-             *set_cases(), *dataset_cases()]
+             *set_cases(), *dataset_cases(), *eval_detector_cases()]
     ids = [case.id for case in cases]
     duplicates = sorted({case_id for case_id in ids if ids.count(case_id) > 1})
     if duplicates:

@@ -74,7 +74,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     detector = make_detector(args.detector, args.classes)
     scenario_classes = CLASSES[args.scenario]
     if isinstance(detector, GeometricDetector):
-        classes, truth_label = (LABEL,), LABEL
+        classes: tuple[str, ...] = (LABEL,)
+        truth_label: str | None = LABEL
         notes = [f"Class-agnostic: the geometric detector labels everything '{LABEL}', so every truth class "
                  f"({', '.join(scenario_classes)}) is counted as '{LABEL}'."]
     else:
@@ -83,8 +84,8 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         assert isinstance(detector, OnnxDetector)  # make_detector's other kind
         classes, truth_label, notes = scenario_classes, None, []
         if sorted(detector.names) != sorted(scenario_classes):
-            raise InputError(args.detector, f"the model's classes ({', '.join(detector.names)}) are not the "
-                                            f"classes of {args.scenario} ({', '.join(scenario_classes)})")
+            raise InputError("--detector", f"the classes of {args.detector} ({', '.join(detector.names)}) are not "
+                                           f"those of {args.scenario} ({', '.join(scenario_classes)})")
     config = DatasetConfig(width=width, height=height)
     progress = Progress(args.images, "eval-detector")
     results = evaluate_images(detector, args.scenario, SEED_OFFSET + args.seed, args.images, config, truth_label,
@@ -118,6 +119,7 @@ def evaluate_images(detector: Detector, scenario: str, dataset_seed: int, images
 
     import cv2
     import numba
+    import numpy as np
 
     from manipercept.core.records import Detection, RGBDFrame
     from manipercept.eval.detection import ImageResult
@@ -131,7 +133,7 @@ def evaluate_images(detector: Detector, scenario: str, dataset_seed: int, images
     try:
         for index in range(images):
             sample = render_sample(scenario, dataset_seed, index, config)
-            truth = [Detection(item.box, truth_label or classes[item.class_index], 1.0, item.mask)
+            truth = [Detection(np.array(item.box, dtype=np.float64), truth_label or classes[item.class_index], 1.0, item.mask)
                      for item in find_objects(sample, classes, config.min_pixels)]
             frame = RGBDFrame(sample.color, sample.depth, sample.intrinsics, name=f"{index:06d}")
             started = time.perf_counter()

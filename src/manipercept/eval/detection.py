@@ -123,7 +123,7 @@ def _annotations(results: Sequence[ImageResult], category: dict[str, int], which
     """COCO annotations of every image's truth or detections whose label is one of ``category``."""
     from pycocotools import mask as mask_utils
 
-    annotations = []
+    annotations: list[dict] = []
     for image_id, result in enumerate(results, start=1):
         for item in getattr(result, which):
             if item.label not in category:
