@@ -82,6 +82,44 @@ def test_missing_class_scores_zero_and_absent_class_has_no_ap():
     assert "| sphere | 0.000 | 0.000 |" in report and "| irregular | - | - |" in report
 
 
+class Recorder:
+    """Finds nothing; notes the frames it saw and the thread counts it ran under."""
+
+    def __init__(self):
+        self.frames, self.threads = [], []
+
+    def detect(self, frame):
+        import cv2
+        import numba
+
+        self.frames.append(frame)
+        self.threads.append((cv2.getNumThreads(), numba.get_num_threads()))
+        return []
+
+
+def test_rendered_truth_scores_one_per_class_and_detectors_run_on_one_thread():
+    import cv2
+    import numba
+
+    from manipercept.commands.eval_detector import evaluate_images
+    from manipercept.sim.dataset import CLASSES as SCENARIO_CLASSES
+    from manipercept.sim.dataset import DatasetConfig
+
+    before = cv2.getNumThreads(), numba.get_num_threads()
+    recorder = Recorder()
+    results = evaluate_images(recorder, "tabletop", 1000, 4, DatasetConfig(width=WIDTH, height=HEIGHT), None,
+                              lambda name: None)
+    assert recorder.threads == [(1, 1)] * 4 and (cv2.getNumThreads(), numba.get_num_threads()) == before
+    assert [frame.color.shape for frame in recorder.frames] == [(HEIGHT, WIDTH, 3)] * 4
+    assert all(result.truth and not result.detections for result in results)
+    perfect = [ImageResult(r.width, r.height, r.truth, r.truth, r.inference_ms) for r in results]
+    shown = sorted({item.label for r in results for item in r.truth})
+    metrics = detection_metrics(perfect, SCENARIO_CLASSES["tabletop"])
+    assert [metrics[f"map75_{name}"] for name in shown] == pytest.approx([1.0] * len(shown))
+    assert metrics["map50_segm"] == pytest.approx(1.0)
+    assert detection_metrics(results, SCENARIO_CLASSES["tabletop"])["map50"] == 0.0  # nothing found
+
+
 def run(*args: str) -> int:
     return main(["eval-detector", *args])
 

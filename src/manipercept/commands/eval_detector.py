@@ -133,8 +133,8 @@ def evaluate_images(detector: Detector, scenario: str, dataset_seed: int, images
     try:
         for index in range(images):
             sample = render_sample(scenario, dataset_seed, index, config)
-            truth = [Detection(np.array(item.box, dtype=np.float64), truth_label or classes[item.class_index], 1.0, item.mask)
-                     for item in find_objects(sample, classes, config.min_pixels)]
+            truth = [Detection(np.array(item.box, dtype=np.float64), truth_label or classes[item.class_index],
+                               1.0, item.mask) for item in find_objects(sample, classes, config.min_pixels)]
             frame = RGBDFrame(sample.color, sample.depth, sample.intrinsics, name=f"{index:06d}")
             started = time.perf_counter()
             detections = detector.detect(frame)

@@ -74,7 +74,7 @@ def detection_report(metrics: dict[str, float | int | None], classes: Sequence[s
                      notes: Sequence[str] = ()) -> str:
     """``report.md``: a table of AP per class (box, and mask when measured) and the run's figures."""
     columns = [key for key in ("map50", "map75", "map50_segm", "map75_segm") if key in metrics]
-    lines = [f"# {title}", "", *notes, *([""] if notes else []),
+    lines = [f"# {title}", "", *(line for note in notes for line in (note, "")),
              "| class | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
     for name in [*classes, "mean"]:
         cells = [metrics[key if name == "mean" else f"{key}_{name}"] for key in columns]
@@ -94,8 +94,8 @@ def _average_precision(results: Sequence[ImageResult], classes: Sequence[str],
     category = {name: index + 1 for index, name in enumerate(classes)}
     images = [{"id": i + 1, "width": r.width, "height": r.height} for i, r in enumerate(results)]
     categories = [{"id": k, "name": name} for name, k in category.items()]
-    truth = _annotations(results, category, "truth")
-    found = _annotations(results, category, "detections")
+    truth = _annotations([result.truth for result in results], category)
+    found = _annotations([result.detections for result in results], category)
     with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
         # pycocotools' mask code under numpy 2 (its own code, not ours)
         warnings.filterwarnings("ignore", "__array__ implementation doesn't accept a copy", DeprecationWarning)
@@ -119,13 +119,13 @@ def _average_precision(results: Sequence[ImageResult], classes: Sequence[str],
     return per_class
 
 
-def _annotations(results: Sequence[ImageResult], category: dict[str, int], which: str) -> list[dict]:
-    """COCO annotations of every image's truth or detections whose label is one of ``category``."""
+def _annotations(per_image: Sequence[list[Detection]], category: dict[str, int]) -> list[dict]:
+    """COCO annotations of every image's objects (truth or detections) whose label is one of ``category``."""
     from pycocotools import mask as mask_utils
 
     annotations: list[dict] = []
-    for image_id, result in enumerate(results, start=1):
-        for item in getattr(result, which):
+    for image_id, items in enumerate(per_image, start=1):
+        for item in items:
             if item.label not in category:
                 continue
             x0, y0, x1, y1 = (float(v) for v in item.box)
