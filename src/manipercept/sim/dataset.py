@@ -12,16 +12,16 @@ annotated. The layout is in ``docs/detectors.md`` ("Training data: dataset expor
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.files import atomic_write_text, json_text
 from manipercept.core.se3 import look_at
+from manipercept.io.images import write_color, write_depth
 from manipercept.sim.camera import LightingConfig, RGBDCamera
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.textures import apply_texture, texture_image
@@ -275,11 +275,10 @@ def export_dataset(scenario: str, images: int, fmt: str, out: Path, seed: int = 
         name = f"{index:06d}"
         sample = render_sample(scenario, seed, index, config)
         found = find_objects(sample, classes, config.min_pixels)
-        _write_png(out / "images" / split / f"{name}.png", cv2.cvtColor(sample.color, cv2.COLOR_RGB2BGR))
-        depth_mm = np.clip(np.round(sample.depth.astype(np.float64) * 1000.0), 0, 65535).astype(np.uint16)
-        _write_png(out / "depth" / split / f"{name}.png", depth_mm)
+        write_color(out / "images" / split / f"{name}.png", sample.color)
+        write_depth(out / "depth" / split / f"{name}.png", sample.depth, 1000.0)  # millimetres
         if fmt == "yolo":
-            _write_text(out / "labels" / split / f"{name}.txt", yolo_lines(found, config.width, config.height))
+            atomic_write_text(out / "labels" / split / f"{name}.txt", yolo_lines(found, config.width, config.height))
         else:
             image_id = index + 1
             coco[split]["images"].append({"id": image_id, "file_name": f"{name}.png", "width": config.width,
@@ -296,21 +295,10 @@ def export_dataset(scenario: str, images: int, fmt: str, out: Path, seed: int = 
             step(f"{split}/{name}.png")
     if fmt == "yolo":
         names = "".join(f"  {k}: {name}\n" for k, name in enumerate(classes))
-        _write_text(out / "data.yaml", f"# manipercept dataset export {scenario} --seed {seed}; paths relative "
+        atomic_write_text(out / "data.yaml", f"# manipercept dataset export {scenario} --seed {seed}; paths relative "
                                        f"to this file's folder\ntrain: images/train\nval: images/val\n"
                                        f"nc: {len(classes)}\nnames:\n{names}")
     else:
         for split in SPLITS:
-            _write_text(out / "annotations" / f"instances_{split}.json", json.dumps(coco[split]))
+            atomic_write_text(out / "annotations" / f"instances_{split}.json", json_text(coco[split], indent=None))
     return counts
-
-
-def _write_png(path: Path, image: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), image):
-        raise OSError(f"cannot write {path}")
-
-
-def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
