@@ -55,10 +55,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def cmd_eval_detector(args: argparse.Namespace) -> int:
-    import json
-
     from manipercept.commands.dataset import check_render_options, image_size
-    from manipercept.core.files import atomic_write_text, check_output_folder
+    from manipercept.core.files import atomic_write_json, atomic_write_text, check_output_folder
     from manipercept.core.progress import Progress
     from manipercept.detect.choice import make_detector
     from manipercept.detect.geometric import LABEL, GeometricDetector
@@ -92,7 +90,7 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
                               progress.step)
     metrics = detection_metrics(results, classes)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    atomic_write_json(out / "metrics.json", metrics)
     title = f"eval-detector {args.scenario} --detector {args.detector}"
     notes = [*notes, f"{args.images} images of {width}x{height} pixels, data set seed {SEED_OFFSET + args.seed}."]
     atomic_write_text(out / "report.md", detection_report(metrics, classes, title, notes))
