@@ -115,24 +115,25 @@ def cmd_stereo_locate(args: argparse.Namespace) -> int:
     from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.core.se3 import apply
     from manipercept.detect.base import check_masks, detections_from_json
+    from manipercept.detect.choice import make_detector
     from manipercept.errors import InputError
     from manipercept.stereo.locate import locate
 
     if (args.detections is None) == (args.detector is None):
         raise InputError("--detections", "give either --detections or --detector onnx:MODEL.onnx")
-    if args.detector is not None and not args.detector.startswith("onnx:"):
-        raise InputError("--detector", f"stereo locate runs an onnx:MODEL.onnx detector on the left image, got "
-                                       f"{args.detector!r} (geometric needs a depth image)")
     if args.classes is not None and args.detector is None:
         raise InputError("--classes", "only an onnx:MODEL.onnx detector takes a class-names file")
     check_output_file(args.out, "--out")
     left, right = _read_pair(args.left, args.right)
     rectifier = _rectifier(args.calib, left)
     if args.detector is not None:
-        from manipercept.detect.onnx_model import OnnxDetector
+        from manipercept.detect.onnx_model import OnnxDetector  # onnxruntime only when a model runs
 
-        items = OnnxDetector(args.detector.removeprefix("onnx:"), classes_path=args.classes).detect_image(
-            left, args.left)
+        detector = make_detector(args.detector, args.classes)
+        if not isinstance(detector, OnnxDetector):
+            raise InputError("--detector", f"stereo locate runs an onnx:MODEL.onnx detector on the left image, "
+                                           f"got {args.detector!r} (geometric needs a depth image)")
+        items = detector.detect_image(left, args.left)
     else:
         detections = detections_from_json(args.detections)
         if args.left.stem not in detections:
