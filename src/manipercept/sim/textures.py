@@ -47,15 +47,16 @@ def texture_image(
     return np.clip(rgb + 0.5, 0, 255).astype(np.uint8)
 
 
-def apply_texture(world: World, body_id: int, image: np.ndarray) -> int:
-    """Shows the (h, w, 3) uint8 RGB ``image`` whole on every face of the body's base box
-    visual; returns the texture id. The colour is set to white so the texture shows as made."""
+def apply_texture(world: World, body_id: int, image: np.ndarray, link_index: int = -1) -> int:
+    """Shows the (h, w, 3) uint8 RGB ``image`` whole on every face of the box visual of the
+    body's link (-1 = base); returns the texture id. The colour is set to white so the texture
+    shows as made."""
     tiled = np.tile(image, (_FACE_TILES, _FACE_TILES, 1))
     with tempfile.TemporaryDirectory() as folder:  # PyBullet reads textures from files only
         path = Path(folder) / "texture.png"
         cv2.imwrite(str(path), cv2.cvtColor(tiled, cv2.COLOR_RGB2BGR))
         texture_id = p.loadTexture(str(path), physicsClientId=world.client)
-    p.changeVisualShape(body_id, -1, textureUniqueId=texture_id, rgbaColor=[1, 1, 1, 1],
+    p.changeVisualShape(body_id, link_index, textureUniqueId=texture_id, rgbaColor=[1, 1, 1, 1],
                         physicsClientId=world.client)
     return texture_id
 
