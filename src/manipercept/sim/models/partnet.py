@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from manipercept.core.se3 import apply, make_T
 from manipercept.errors import InputError
+from manipercept.sim.camera import link_frame_pose
 from manipercept.sim.world import T_to_pose, World
 
 
@@ -59,12 +60,20 @@ class PartNetModel:
         folder: where it was loaded from.
         scale: the global scale it was loaded with.
         parts: its moving parts.
+        link_points: link index (-1 = base) -> (N, 3) its mesh vertices in its link frame,
+            metres (for the model's true extent: PyBullet's AABB adds collision margins).
     """
 
     body_id: int
     folder: Path
     scale: float
     parts: tuple[MovingPart, ...]
+    link_points: dict[int, np.ndarray]
+
+    def points_world(self, world: World) -> np.ndarray:
+        """(N, 3) every mesh vertex of the model in the world, now."""
+        return np.concatenate([apply(link_frame_pose(world, self.body_id, index), points)
+                               for index, points in self.link_points.items()])
 
 
 def _origin(element: ET.Element | None) -> np.ndarray:
@@ -98,12 +107,17 @@ def _is_handle(name: str) -> bool:
 
 
 def _rewrite(root: ET.Element, folder: Path) -> dict[str, tuple[str, np.ndarray, np.ndarray]]:
-    """Makes mesh paths absolute and moves each moving link's handle visuals into a fixed child
-    link "<link>_handle". Returns, by front link name, (handle link name or "", front vertices,
-    handle vertices) in the front link frame (unscaled)."""
-    for mesh in root.iter("mesh"):
-        mesh.set("filename", str((folder / mesh.get("filename", "")).resolve()))
+    """Makes mesh paths absolute, gives links without one an inertial (PyBullet warns), and
+    moves each moving link's handle visuals into a fixed child link "<link>_handle". Returns, by
+    front link name, (handle link name or "", front vertices, handle vertices) in the front link
+    frame (unscaled)."""
     links = {link.get("name", ""): link for link in root.findall("link")}
+    for link in links.values():
+        if link.find("inertial") is None:
+            inertial = ET.SubElement(link, "inertial")
+            ET.SubElement(inertial, "mass", {"value": "1"})
+            ET.SubElement(inertial, "inertia", {k: "0.01" if k[1] == k[2] else "0" for k in
+                                                ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")})
     moving = [j for j in root.findall("joint") if j.get("type") in ("revolute", "prismatic")]
     fronts: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
     for joint in moving:
@@ -129,6 +143,10 @@ def _rewrite(root: ET.Element, folder: Path) -> dict[str, tuple[str, np.ndarray,
         if handle_visuals and not handle_name:
             handle_name = f"{name}_handle"
             new_link = ET.SubElement(root, "link", {"name": handle_name})
+            inertial = ET.SubElement(new_link, "inertial")
+            ET.SubElement(inertial, "mass", {"value": "0.05"})
+            ET.SubElement(inertial, "inertia", {"ixx": "1e-4", "ixy": "0", "ixz": "0", "iyy": "1e-4", "iyz": "0",
+                                                "izz": "1e-4"})
             for visual in handle_visuals:
                 link.remove(visual)
                 new_link.append(visual)
@@ -136,6 +154,8 @@ def _rewrite(root: ET.Element, folder: Path) -> dict[str, tuple[str, np.ndarray,
             ET.SubElement(fix, "parent", {"link": name})
             ET.SubElement(fix, "child", {"link": handle_name})
         fronts[name] = (handle_name, _stack(front_points), _stack(handle_points))
+    for mesh in root.iter("mesh"):
+        mesh.set("filename", str((folder / mesh.get("filename", "")).resolve()))
     return fronts
 
 
@@ -166,7 +186,7 @@ def load_partnet(world: World, folder: str | Path, scale: float, T_world_base: n
         if joint.get("type") in ("revolute", "prismatic"):
             lo, hi = (0.0, 0.0) if limit is None else (float(limit.get("lower", 0)), float(limit.get("upper", 0)))
             factor = scale if joint.get("type") == "prismatic" else 1.0
-            limits[joint.get("name", "")] = (lo * factor, hi * factor)
+            limits[joint.get("name", "")] = (float(lo * factor), float(hi * factor))
     with tempfile.TemporaryDirectory(prefix="manipercept-partnet-") as tmp:
         path = Path(tmp) / "mobility.urdf"
         ET.ElementTree(root).write(path)
@@ -190,4 +210,10 @@ def load_partnet(world: World, folder: str | Path, scale: float, T_world_base: n
         parts.append(MovingPart(name, info[0], kind, limits[name], axis / np.linalg.norm(axis), info[0],
                                 link_index.get(handle_name) if handle_name else None,
                                 front_points * scale, handle_points * scale))
-    return PartNetModel(body, folder, float(scale), tuple(parts))
+    elements = {link.get("name", ""): link for link in root.findall("link")}
+    children = {child.get("link", "") for child in root.iter("child")}
+    names = {-1: next(name for name in elements if name not in children)}
+    names.update({index: name for name, index in link_index.items()})
+    link_points = {index: _stack([_visual_points(v, folder) for v in elements[name].findall("visual")]) * scale
+                   for index, name in names.items() if name in elements}
+    return PartNetModel(body, folder, float(scale), tuple(parts), {k: v for k, v in link_points.items() if len(v)})

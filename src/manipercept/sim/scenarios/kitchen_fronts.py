@@ -363,13 +363,17 @@ def _truth_now(world: World, model: _FrontModel) -> FrontTruth:
 
 
 def _outward_normal(kind: str, axis: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """A front's outward normal in its link frame, closed: a drawer moves out along its axis;
-    a door's center moves along axis x r when it opens (r from the axis to the center)."""
+    """A front's outward normal in its link frame, closed: a drawer moves out along its axis; a
+    door's normal is perpendicular to its axis and its width, on the side its center moves to
+    when it opens (axis x r, r from the axis to the center)."""
     if kind == "prismatic":
         return axis / np.linalg.norm(axis)
-    r = points.mean(axis=0)
-    r = r - (r @ axis) * axis
-    normal = np.cross(axis, r)
+    radial = points - np.outer(points @ axis, axis)
+    # The plane holds the axis and the front's widest direction across it (a panel's width).
+    across = np.linalg.svd(radial - radial.mean(axis=0), full_matrices=False)[2][0]
+    normal = np.cross(axis, across)
+    if normal @ np.cross(axis, radial.mean(axis=0)) < 0:
+        normal = -normal
     return normal / np.linalg.norm(normal)
 
 
@@ -523,11 +527,11 @@ def _add_extra_model(world: World, scene: KitchenScene, config: KitchenSceneConf
     scale = config.extra_model_scale
     if config.extra_model_height > 0:
         probe = load_partnet(world, path, 1.0, make_T(yaw))
-        low, high = _body_aabb(world, probe.body_id)
+        scale = config.extra_model_height / max(float(np.ptp(probe.points_world(world)[:, 2])), 1e-9)
         p.removeBody(probe.body_id, physicsClientId=world.client)
-        scale = config.extra_model_height / max(high[2] - low[2], 1e-9)
     model = load_partnet(world, path, scale, make_T(yaw))
-    low, high = _body_aabb(world, model.body_id)
+    points = model.points_world(world)
+    low, high = points.min(axis=0), points.max(axis=0)
     T_world_base = make_T(yaw, [-high[0], y_start - low[1], -low[2]])
     world.set_pose(model.body_id, T_world_base)
     name = Path(path).name
@@ -555,12 +559,6 @@ def _add_extra_model(world: World, scene: KitchenScene, config: KitchenSceneConf
             handle_id, str(path))
         next_id += 2
     return model.body_id, y_start + float(high[1] - low[1]), next_id
-
-
-def _body_aabb(world: World, body: int) -> tuple[np.ndarray, np.ndarray]:
-    boxes = [p.getAABB(body, link, physicsClientId=world.client)
-             for link in range(-1, p.getNumJoints(body, physicsClientId=world.client))]
-    return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
 
 def _counter_and_clutter(world: World, rng: np.random.Generator, config: KitchenSceneConfig, row: float,
