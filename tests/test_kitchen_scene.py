@@ -13,10 +13,14 @@ from partnet_model import DOOR, DRAWER, write_partnet_model
 
 from manipercept.core.config import ConfigRule
 from manipercept.core.se3 import apply, invert, look_at, rotation_from_axis_angle
-from manipercept.sim.scenarios.kitchen_fronts import KINECT_K, KitchenSceneConfig, render_view, simulate_kitchen
+from manipercept.sim.scenarios.kitchen_fronts import KINECT_K, KitchenSceneConfig, kinect_intrinsics, simulate_kitchen
 
 CLEAN = dataclasses.replace(KitchenSceneConfig(), depth_noise=dataclasses.replace(KitchenSceneConfig().depth_noise,
                                                                                   enabled=False))
+
+
+def _pixel(intrinsics, T_camera_world, point_world) -> np.ndarray:
+    return intrinsics.project(apply(T_camera_world, np.asarray(point_world)[None]))[0]
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +58,7 @@ def test_handle_center_projects_into_its_handle_and_normals_face_the_camera(epis
         handle_pixels = int(np.count_nonzero(view.instance_mask == front.handle_instance_id))
         if handle_pixels < 20:
             continue
-        u, v = np.round(view.frame.intrinsics.project(apply(T_camera_world, front.handle_center_world))).astype(int)
+        u, v = np.round(_pixel(view.frame.intrinsics, T_camera_world, front.handle_center_world)).astype(int)
         window = view.instance_mask[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2]
         assert np.any(window == front.handle_instance_id), front.name
         checked += 1
@@ -88,10 +92,9 @@ def test_hinge_side_is_the_side_a_viewer_in_front_sees():
         for door in doors:
             eye = door.front_center_world + 1.5 * door.front_normal_world
             T_camera_world = invert(look_at(eye, door.front_center_world))
-            intrinsics = render_view(world, scene, config, np.random.default_rng(0),
-                                     look_at(eye, door.front_center_world)).frame.intrinsics
-            u_axis = intrinsics.project(apply(T_camera_world, door.axis_point_world))[0]
-            u_center = intrinsics.project(apply(T_camera_world, door.front_center_world))[0]
+            intrinsics = kinect_intrinsics(640, 480)
+            u_axis = _pixel(intrinsics, T_camera_world, door.axis_point_world)[0]
+            u_center = _pixel(intrinsics, T_camera_world, door.front_center_world)[0]
             assert (u_axis < u_center) == (door.hinge_side == "left"), door.name
     finally:
         world.close()
@@ -171,6 +174,7 @@ def test_extra_partnet_model_loads_with_its_truth(tmp_path):
         world.close()
 
 
+@pytest.mark.slow
 def test_seed_reproduces_the_episode_and_another_differs():
     runs = []
     for seed in (8, 8, 9):
@@ -184,6 +188,7 @@ def test_seed_reproduces_the_episode_and_another_differs():
     assert not np.array_equal(runs[0][1], runs[2][1])
 
 
+@pytest.mark.slow
 def test_static_camera_views_share_the_pose_and_one_view_is_fast():
     config = dataclasses.replace(KitchenSceneConfig(), views=2, camera_moves=False)
     start = time.perf_counter()
