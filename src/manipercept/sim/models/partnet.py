@@ -112,9 +112,9 @@ def _rewrite(root: ET.Element, folder: Path) -> dict[str, tuple[str, np.ndarray,
     front link name, (handle link name or "", front vertices, handle vertices) in the front link
     frame (unscaled)."""
     links = {link.get("name", ""): link for link in root.findall("link")}
-    for link in links.values():
-        if link.find("inertial") is None:
-            inertial = ET.SubElement(link, "inertial")
+    for element in links.values():
+        if element.find("inertial") is None:
+            inertial = ET.SubElement(element, "inertial")
             ET.SubElement(inertial, "mass", {"value": "1"})
             ET.SubElement(inertial, "inertia", {k: "0.01" if k[1] == k[2] else "0" for k in
                                                 ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")})

@@ -65,7 +65,8 @@ class KitchenSceneConfig:
     flaps: allow horizontal flaps (revolute, hinge at the bottom or top) on wall units; the
         paper skipped them, so they are off by default.
     flap_probability: chance a wall unit is a flap (only with ``flaps``).
-    handle_weights: relative chance of a (bar, knob, recess) handle, drawn per kitchen.
+    handle_weights: relative chance of a (bar, knob, recess) handle.
+    mixed_handles: draw the handle kind per front (else once per kitchen, as real kitchens are).
     hinge_side_handle_probability: chance a door's or flap's handle sits near its hinge side
         (the paper's failure case) instead of the opposite edge.
     textured_probability: chance the fronts carry a generated texture (else flat colour).
@@ -121,6 +122,7 @@ class KitchenSceneConfig:
     flaps: bool = False
     flap_probability: Annotated[float, Range(0.0, 1.0)] = 0.4
     handle_weights: Annotated[tuple[float, float, float], Range(0.0, 100.0)] = (0.6, 0.25, 0.15)
+    mixed_handles: bool = False
     hinge_side_handle_probability: Annotated[float, Range(0.0, 1.0)] = 0.1
     textured_probability: Annotated[float, Range(0.0, 1.0)] = 0.5
     drawer_travel_fraction: Annotated[float, Range(0.05, 1.0)] = 0.75
@@ -407,13 +409,19 @@ def _handle(rng: np.random.Generator, kind: str, front_kind: str, hinge_side: st
     return HandleSpec(kind, offset, length, vertical, standoff, radius)  # type: ignore[arg-type]
 
 
+def _handle_kind(rng: np.random.Generator, config: KitchenSceneConfig) -> str:
+    weights = np.asarray(config.handle_weights, dtype=np.float64)
+    return ("bar", "knob", "recess")[int(rng.choice(3, p=weights / weights.sum()))]
+
+
 def _unit_fronts(rng: np.random.Generator, config: KitchenSceneConfig, name: str, size, gap: float,
                  handle_kind: str, wall_unit: bool) -> tuple[FrontSpec, ...]:
     """The fronts covering a unit's face (width, height = size[1:]) in one of its layouts."""
     depth, width, height = size
-    if wall_unit:
-        layouts = ["door", "double_door"] + (["flap"] if config.flaps and rng.random() < config.flap_probability else [])
-        layout = "flap" if "flap" in layouts else layouts[int(rng.integers(2))]
+    if wall_unit and config.flaps and rng.random() < config.flap_probability:
+        layout = "flap"
+    elif wall_unit:
+        layout = ("door", "double_door")[int(rng.integers(2))]
     else:
         layout = ("drawers", "door", "double_door", "drawer_over_door")[int(rng.integers(4))]
         if layout == "double_door" and width < 0.6:
@@ -440,7 +448,8 @@ def _unit_fronts(rng: np.random.Generator, config: KitchenSceneConfig, name: str
     for k, (kind, y0, y1, z0, z1, hinge) in enumerate(cells):
         front_size = (y1 - y0 - gap, z1 - z0 - gap)
         near_hinge = kind != "drawer" and rng.random() < config.hinge_side_handle_probability
-        handle = _handle(rng, handle_kind, kind, hinge, front_size, near_hinge)
+        front_handle = _handle_kind(rng, config) if config.mixed_handles else handle_kind
+        handle = _handle(rng, front_handle, kind, hinge, front_size, near_hinge)
         fronts.append(FrontSpec(f"{name}_{kind}{k}", kind, ((y0 + y1) / 2, (z0 + z1) / 2), front_size,  # type: ignore[arg-type]
                                 hinge, handle, float(travel[kind])))  # type: ignore[arg-type]
     return tuple(fronts)
@@ -462,8 +471,7 @@ def build_kitchen(world: World, config: KitchenSceneConfig, rng: np.random.Gener
     base_depth = float(rng.uniform(config.base_depth_min, config.base_depth_max))
     wall_height = float(rng.uniform(config.wall_unit_height_min, config.wall_unit_height_max))
     gap = float(rng.uniform(config.front_gap_min, config.front_gap_max))
-    weights = np.asarray(config.handle_weights, dtype=np.float64)
-    handle_kind = ("bar", "knob", "recess")[int(rng.choice(3, p=weights / weights.sum()))]
+    handle_kind = _handle_kind(rng, config)
     front_rgb = np.asarray(_FRONT_PALETTE[int(rng.integers(len(_FRONT_PALETTE)))]) * rng.uniform(0.9, 1.05)
     front_rgba = (*np.clip(front_rgb, 0, 1), 1.0)
     handle_grey = float(rng.choice([0.08, 0.35, 0.6]))
@@ -474,20 +482,20 @@ def build_kitchen(world: World, config: KitchenSceneConfig, rng: np.random.Gener
     row = float(widths.sum() + gap * (count - 1))
     wall_bottom = base_height + config.counter_thickness + config.wall_unit_gap
     specs: list[UnitSpec] = []
+
+    def add_unit(name: str, size: tuple[float, float, float], T_world_unit: np.ndarray, wall_unit: bool) -> None:
+        fronts = _unit_fronts(rng, config, name, size, gap, handle_kind, wall_unit)
+        specs.append(UnitSpec(name, size, T_world_unit, fronts, config.front_thickness, front_rgba=front_rgba,
+                              handle_rgba=handle_rgba, friction=config.joint_friction))
+
     y = -row / 2
     for k, width in enumerate(widths):
         center_y = y + width / 2
         y += width + gap
-        size = (base_depth, float(width), base_height)
-        common = dict(thickness=config.front_thickness, front_rgba=front_rgba, handle_rgba=handle_rgba,
-                      friction=config.joint_friction)
-        specs.append(UnitSpec(f"base{k}", size, make_T(None, [0.0, center_y, 0.0]),
-                              _unit_fronts(rng, config, f"base{k}", size, gap, handle_kind, False), **common))
+        add_unit(f"base{k}", (base_depth, float(width), base_height), make_T(None, [0.0, center_y, 0.0]), False)
         if rng.random() < config.wall_unit_probability:
-            size = (config.wall_unit_depth, float(width), wall_height)
             T = make_T(None, [config.wall_unit_depth - base_depth, center_y, wall_bottom])
-            specs.append(UnitSpec(f"wall{k}", size, T,
-                                  _unit_fronts(rng, config, f"wall{k}", size, gap, handle_kind, True), **common))
+            add_unit(f"wall{k}", (config.wall_unit_depth, float(width), wall_height), T, True)
     scene = KitchenScene([], [], specs, [], [], _lighting(rng, config), config.robot_standoff)
     next_id = 1
     for spec in specs:
@@ -509,8 +517,8 @@ def build_kitchen(world: World, config: KitchenSceneConfig, rng: np.random.Gener
     for path in config.extra_models:
         body, y_end, next_id = _add_extra_model(world, scene, config, path, y_end + 0.15, next_id)
         scene.extra_bodies.append(body)
-    for model in scene._models.values():
-        p.changeDynamics(model.body_id, model.joint_index, jointDamping=config.joint_damping,
+    for front_model in scene._models.values():
+        p.changeDynamics(front_model.body_id, front_model.joint_index, jointDamping=config.joint_damping,
                          physicsClientId=world.client)
     scene.scenery += _counter_and_clutter(world, rng, config, row, base_depth, base_height)
     if config.walls:
