@@ -15,13 +15,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Literal
 
+import cv2
 import numpy as np
 import pybullet as p
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.config import ConfigRule, Range, require_order
 from manipercept.core.records import RGBDFrame
-from manipercept.core.se3 import apply, look_at, make_T, rotation_from_axis_angle
+from manipercept.core.se3 import apply, invert, look_at, make_T, rotation_from_axis_angle
 from manipercept.sim.camera import LightingConfig, RGBDCamera, link_frame_pose
 from manipercept.sim.models.articulated import ArticulatedModel
 from manipercept.sim.models.kitchen import (
@@ -92,7 +93,11 @@ class KitchenSceneConfig:
     light_jitter: random spread of the light direction per episode.
     brightness_min / brightness_max: range of the light's intensity per episode.
     depth_noise / image_noise: sensor noise (``enabled=False`` for perfect images).
-    min_visible_pixels: a front with fewer visible pixels is not in ``visible_fronts``.
+    min_visible_pixels / min_visible_fraction: a front is in ``visible_fronts`` when at least
+        this many of its pixels show and at least this fraction of the area it would cover
+        unoccluded and uncropped (the convex hull of its projected corners), so a front cut
+        off by the image border or hidden behind another does not count; nor does one whose
+        handle's grasp point is outside the image.
     extra_models: folders in the PartNet-Mobility layout (``mobility.urdf`` + OBJ meshes),
         each stood on the floor at the end of the row, facing +x.
     extra_model_scale: global scale of the extra models (they are size-normalised) ...
@@ -155,6 +160,7 @@ class KitchenSceneConfig:
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
     min_visible_pixels: Annotated[int, Range(1, 10**7)] = 200
+    min_visible_fraction: Annotated[float, Range(0.0, 1.0)] = 0.5
     extra_models: tuple[str, ...] = ()
     extra_model_scale: Annotated[float, Range(0.001, 100.0)] = 1.0
     extra_model_height: Annotated[float, Range(0.0, 5.0)] = 0.0
@@ -258,6 +264,8 @@ class KitchenScene:
         scenery: walls, counter and clutter (static, unlabelled).
         lighting: the episode's light.
         robot_standoff: see :class:`KitchenSceneConfig`.
+        room_y: (min, max) world y between the side walls (infinite without walls); cameras
+            stay 10 cm inside.
     """
 
     fronts: list[FrontTruth]
@@ -267,6 +275,7 @@ class KitchenScene:
     scenery: list[int]
     lighting: LightingConfig
     robot_standoff: float
+    room_y: tuple[float, float] = (-np.inf, np.inf)
     _models: dict[str, _FrontModel] = field(default_factory=dict, repr=False)
 
     def joint_position(self, world: World, front: FrontTruth | str) -> float:
@@ -306,7 +315,8 @@ class KitchenView:
         labels: instance id -> "front_translational", "front_rotational" or "handle", for every
             front and handle of the scene.
         front_of_handle: handle instance id -> its front's instance id.
-        visible_fronts: names of the fronts with at least ``min_visible_pixels`` pixels.
+        visible_fronts: names of the fronts in view: enough of it shows (see
+            ``min_visible_pixels``) and its handle's grasp point lies inside the image.
         fronts: every front's truth at the time of the view.
     """
 
@@ -522,7 +532,8 @@ def build_kitchen(world: World, config: KitchenSceneConfig, rng: np.random.Gener
                          physicsClientId=world.client)
     scene.scenery += _counter_and_clutter(world, rng, config, row, base_depth, base_height)
     if config.walls:
-        scene.scenery += _walls(world, rng, config, base_depth, -row / 2, y_end)
+        walls, scene.room_y = _walls(world, rng, config, base_depth, -row / 2, y_end)
+        scene.scenery += walls
     scene.fronts = scene.truth(world)
     return scene
 
@@ -592,8 +603,9 @@ def _counter_and_clutter(world: World, rng: np.random.Generator, config: Kitchen
 
 
 def _walls(world: World, rng: np.random.Generator, config: KitchenSceneConfig, depth: float, y_min: float,
-           y_max: float) -> list[int]:
-    """A back wall behind the units and a side wall beyond each end of the row, to x = 4 m."""
+           y_max: float) -> tuple[list[int], tuple[float, float]]:
+    """A back wall behind the units and a side wall beyond each end of the row, to x = 4 m;
+    returns the bodies and the y range between the side walls."""
     grey = rng.uniform(0.6, 0.92)
     rgba = (grey, grey * 0.98, grey * 0.93, 1.0)
     left = y_min - float(rng.uniform(config.side_wall_distance_min, config.side_wall_distance_max))
@@ -606,7 +618,7 @@ def _walls(world: World, rng: np.random.Generator, config: KitchenSceneConfig, d
         *(_static_box(world, [(reach - back) / 2, 0.025, WALL_HEIGHT / 2],
                       [(reach + back) / 2, y + sign * 0.025, WALL_HEIGHT / 2], rgba)
           for y, sign in ((left, -1.0), (right, 1.0))),
-    ]
+    ], (left, right)
 
 
 def _lighting(rng: np.random.Generator, config: KitchenSceneConfig) -> LightingConfig:
@@ -625,17 +637,15 @@ def kinect_intrinsics(width: int, height: int) -> CameraIntrinsics:
 
 
 def sample_camera_pose(rng: np.random.Generator, config: KitchenSceneConfig, scene: KitchenScene) -> np.ndarray:
-    """T_world_camera looking at a random point on the fronts, from a random standoff, yaw and
-    pitch (camera height kept within its range)."""
-    centers = np.array([front.front_center_world for front in scene.fronts])
-    low, high = centers.min(axis=0), centers.max(axis=0)
-    target = np.array([0.0, *rng.uniform(low[1:], high[1:])])
-    target[0] = float(centers[:, 0].mean())
+    """T_world_camera looking at a random front's center (jittered by up to 10 cm), from a
+    random standoff, yaw and pitch (camera height kept within its range, and inside the room)."""
+    target = scene.fronts[int(rng.integers(len(scene.fronts)))].front_center_world + rng.uniform(-0.1, 0.1, 3)
     standoff = rng.uniform(config.standoff_min, config.standoff_max)
     yaw = np.radians(rng.uniform(-config.yaw_deg_max, config.yaw_deg_max))
     pitch = np.radians(rng.uniform(config.pitch_deg_min, config.pitch_deg_max))
     eye = target + standoff * np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
     eye[2] = np.clip(eye[2], config.camera_height_min, config.camera_height_max)
+    eye[1] = np.clip(eye[1], scene.room_y[0] + 0.1, scene.room_y[1] - 0.1)
     return look_at(eye, target)
 
 
@@ -664,10 +674,35 @@ def render_view(world: World, scene: KitchenScene, config: KitchenSceneConfig, r
             instance_mask[on_body & (links == model.handle_link_index)] = model.handle_instance_id
             labels[model.handle_instance_id] = HANDLE_LABEL
             front_of_handle[model.handle_instance_id] = model.front_instance_id
-        if int(np.count_nonzero(front_pixels)) >= config.min_visible_pixels:
+        shown = int(np.count_nonzero(front_pixels))
+        if (shown >= config.min_visible_pixels and _handle_in_image(world, model, capture.frame)
+                and shown >= config.min_visible_fraction * _projected_area(world, model, capture.frame)):
             visible.append(model.name)
     return KitchenView(capture.frame, capture.depth_true, instance_mask, labels, front_of_handle, tuple(visible),
                        scene.truth(world))
+
+
+def _handle_in_image(world: World, model: _FrontModel, frame: RGBDFrame) -> bool:
+    """Whether the front's grasp point projects into the image (True without a handle part)."""
+    if model.handle_instance_id is None:
+        return True
+    assert frame.T_world_camera is not None  # simulated frames know their pose
+    T_camera_link = invert(frame.T_world_camera) @ link_frame_pose(world, model.body_id, model.joint_index)
+    point = apply(T_camera_link, model.handle_link[None])
+    u, v = frame.intrinsics.project(point)[0]
+    return bool(point[0, 2] > 0 and 0 <= u < frame.intrinsics.width and 0 <= v < frame.intrinsics.height)
+
+
+def _projected_area(world: World, model: _FrontModel, frame: RGBDFrame) -> float:
+    """Pixels the front would cover with nothing in front and no image border (its projected
+    points' convex hull); infinite when part of it lies behind the camera."""
+    assert frame.T_world_camera is not None  # simulated frames know their pose
+    T_camera_link = invert(frame.T_world_camera) @ link_frame_pose(world, model.body_id, model.joint_index)
+    points = apply(T_camera_link, model.front_points_link)
+    if np.any(points[:, 2] <= 1e-3):
+        return float("inf")
+    pixels = frame.intrinsics.project(points).astype(np.float32)
+    return float(cv2.contourArea(cv2.convexHull(pixels)))
 
 
 def simulate_kitchen(config: KitchenSceneConfig, seed: int = 0) -> tuple[World, KitchenScene, list[KitchenView]]:
