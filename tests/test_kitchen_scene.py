@@ -207,3 +207,13 @@ def test_config_rules():
         KitchenSceneConfig(units_min=3, units_max=2)
     with pytest.raises(ConfigRule):
         KitchenSceneConfig(handle_weights=(0.0, 0.0, 0.0))
+
+
+def test_robot_base_stands_in_front_of_each_front_facing_it(episode):
+    _, scene, _ = episode
+    for front in scene.fronts:
+        T = scene.robot_base_pose(front)
+        assert T[2, 3] == 0.0
+        to_front = front.front_center_world[:2] - T[:2, 3]
+        assert np.linalg.norm(to_front) == pytest.approx(scene.robot_standoff, abs=1e-9)
+        np.testing.assert_allclose(T[:2, 0], to_front / np.linalg.norm(to_front), atol=1e-9)
