@@ -13,6 +13,7 @@ from partnet_model import DOOR, DRAWER, write_partnet_model
 
 from manipercept.core.config import ConfigRule
 from manipercept.core.se3 import apply, invert, look_at, rotation_from_axis_angle
+from manipercept.errors import InputError
 from manipercept.sim.scenarios.kitchen_fronts import KINECT_K, KitchenSceneConfig, kinect_intrinsics, simulate_kitchen
 
 CLEAN = dataclasses.replace(KitchenSceneConfig(), depth_noise=dataclasses.replace(KitchenSceneConfig().depth_noise,
@@ -217,3 +218,13 @@ def test_robot_base_stands_in_front_of_each_front_facing_it(episode):
         to_front = front.front_center_world[:2] - T[:2, 3]
         assert np.linalg.norm(to_front) == pytest.approx(scene.robot_standoff, abs=1e-9)
         np.testing.assert_allclose(T[:2, 0], to_front / np.linalg.norm(to_front), atol=1e-9)
+
+
+def test_extra_model_folder_errors_are_input_errors(tmp_path):
+    missing = dataclasses.replace(CLEAN, extra_models=(str(tmp_path / "nothing"),))
+    with pytest.raises(InputError, match="no mobility.urdf"):
+        simulate_kitchen(missing, seed=0)
+    folder = write_partnet_model(tmp_path / "broken")
+    (folder / "textured_objs" / "original-3.obj").unlink()
+    with pytest.raises(InputError, match="not found"):
+        simulate_kitchen(dataclasses.replace(CLEAN, extra_models=(str(folder),)), seed=0)

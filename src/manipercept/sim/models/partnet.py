@@ -180,13 +180,6 @@ def load_partnet(world: World, folder: str | Path, scale: float, T_world_base: n
     fronts = _rewrite(root, folder)
     if not fronts:
         raise InputError(str(urdf), "no revolute or prismatic joint")
-    limits = {}
-    for joint in root.findall("joint"):
-        limit = joint.find("limit")
-        if joint.get("type") in ("revolute", "prismatic"):
-            lo, hi = (0.0, 0.0) if limit is None else (float(limit.get("lower", 0)), float(limit.get("upper", 0)))
-            factor = scale if joint.get("type") == "prismatic" else 1.0
-            limits[joint.get("name", "")] = (float(lo * factor), float(hi * factor))
     with tempfile.TemporaryDirectory(prefix="manipercept-partnet-") as tmp:
         path = Path(tmp) / "mobility.urdf"
         ET.ElementTree(root).write(path)
@@ -206,8 +199,9 @@ def load_partnet(world: World, folder: str | Path, scale: float, T_world_base: n
         handle_name, front_points, handle_points = fronts[child]
         kind = "revolute" if info[2] == p.JOINT_REVOLUTE else "prismatic"
         axis = np.asarray(info[13], dtype=np.float64)
-        p.resetJointState(body, info[0], limits[name][0], 0.0, physicsClientId=world.client)
-        parts.append(MovingPart(name, info[0], kind, limits[name], axis / np.linalg.norm(axis), info[0],
+        limits = (float(info[8]), float(info[9]))  # PyBullet scales prismatic limits with the model
+        p.resetJointState(body, info[0], limits[0], 0.0, physicsClientId=world.client)
+        parts.append(MovingPart(name, info[0], kind, limits, axis / np.linalg.norm(axis), info[0],
                                 link_index.get(handle_name) if handle_name else None,
                                 front_points * scale, handle_points * scale))
     elements = {link.get("name", ""): link for link in root.findall("link")}

@@ -713,7 +713,11 @@ def simulate_kitchen(config: KitchenSceneConfig, seed: int = 0) -> tuple[World, 
     """
     scene_seed, view_seed, _ = np.random.SeedSequence(seed).spawn(3)
     world = World(seed)
-    scene = build_kitchen(world, config, np.random.default_rng(scene_seed))
+    try:
+        scene = build_kitchen(world, config, np.random.default_rng(scene_seed))
+    except BaseException:
+        world.close()  # a bad extra model: no connection left open
+        raise
     rng = np.random.default_rng(view_seed)
     views: list[KitchenView] = []
     for k in range(config.views):
