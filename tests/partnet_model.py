@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 # Truth in model units (height 1): joint origin, axis, limits, panel size (width, height).
 DOOR = {"joint": "joint_0", "origin": (0.02, -0.49, 0.35), "axis": (0.0, 0.0, -1.0), "limits": (0.0, 1.57),
         "size": (0.98, 0.68), "center": (0.02, 0.0, 0.35), "handle_center": (0.02 + 0.02, -0.49 + 0.875, 0.35)}
@@ -33,8 +35,10 @@ def _visual(name: str, mesh: str) -> str:
             f'<collision><origin xyz="0 0 0"/>{geometry}</collision>')
 
 
-def write_partnet_model(folder: Path) -> Path:
-    """Writes the model into ``folder`` (created); returns it."""
+def write_partnet_model(folder: Path, door_flipped: bool = False) -> Path:
+    """Writes the model into ``folder`` (created); returns it. ``door_flipped``: the door's
+    joint has axis +z and limits (-1.57, 0), the same motion as ``DOOR`` with the closed state
+    at its upper limit, as some PartNet-Mobility models have."""
     meshes = folder / "textured_objs"
     meshes.mkdir(parents=True, exist_ok=True)
     boxes = {
@@ -58,7 +62,9 @@ def write_partnet_model(folder: Path) -> Path:
         '<joint name="joint_2" type="fixed"><origin rpy="0 0 0" xyz="0 0 0"/><child link="link_2"/>'
         '<parent link="base"/></joint>',
         f'<link name="link_0">{_visual("door-2", "original-2.obj")}{_visual("handle-3", "original-3.obj")}</link>',
-        joint("joint_0", "revolute", "link_2", "link_0", DOOR["origin"], DOOR["axis"], DOOR["limits"]),
+        joint("joint_0", "revolute", "link_2", "link_0", DOOR["origin"],
+              np.negative(DOOR["axis"]) if door_flipped else DOOR["axis"],
+              (-DOOR["limits"][1], -DOOR["limits"][0]) if door_flipped else DOOR["limits"]),
         f'<link name="link_1">{_visual("drawer_front-4", "original-4.obj")}</link>',
         joint("joint_1", "prismatic", "link_2", "link_1", DRAWER["origin"], DRAWER["axis"], DRAWER["limits"]),
         "</robot>",

@@ -137,8 +137,9 @@ def test_fronts_open_under_a_pull_and_stop_at_their_limits(episode):
     scene.set_joint(world, drawer, drawer.limits[0])
 
 
-def test_extra_partnet_model_loads_with_its_truth(tmp_path):
-    folder = write_partnet_model(tmp_path / "cabinet_7128")
+@pytest.mark.parametrize("door_flipped", [False, True])
+def test_extra_partnet_model_loads_with_its_truth(tmp_path, door_flipped):
+    folder = write_partnet_model(tmp_path / "cabinet_7128", door_flipped)
     config = dataclasses.replace(CLEAN, extra_models=(str(folder),), extra_model_height=0.8, units_min=1,
                                  units_max=1)
     world, scene, views = simulate_kitchen(config, seed=2)
@@ -165,7 +166,9 @@ def test_extra_partnet_model_loads_with_its_truth(tmp_path):
         assert views[0].front_of_handle[door.handle_instance_id] == door.front_instance_id
         if door.name in views[0].visible_fronts:
             assert np.count_nonzero(mask == door.handle_instance_id) > 0
+        assert scene.joint_position(world, door) == pytest.approx(0.0)
         scene.set_joint(world, door, 0.5)
+        assert scene.joint_position(world, door) == pytest.approx(0.5)
         moved = next(front for front in scene.truth(world) if front.name == door.name)
         R = rotation_from_axis_angle(door.axis_direction_world, 0.5)
         np.testing.assert_allclose(moved.front_center_world,

@@ -5,7 +5,9 @@ Every revolute or prismatic joint is a moving part; its front is the joint's chi
 A handle is every visual (or child link) whose name contains "handle": those visuals are moved
 into a link of their own, fixed to the front (a rewritten copy of the URDF, the folder itself is
 left alone), so segmentation tells the handle from its front. Continuous and fixed joints are
-not moving parts. Each joint is set to its lower limit, taken as closed.
+not moving parts. Each joint is set to its limit nearer 0, taken as closed (PartNet models are
+modelled closed); where that is the upper limit the part's joint coordinate is flipped, so that
+in every :class:`MovingPart` the lower limit is closed and a positive motion opens.
 """
 
 from __future__ import annotations
@@ -32,8 +34,11 @@ class MovingPart:
     Attributes:
         joint_name, joint_index: as in the URDF / PyBullet.
         kind: "revolute" or "prismatic".
-        limits: (lower, upper) in radians or metres (prismatic limits scaled with the model).
-        axis_link: (3,) unit joint axis in the front link's frame (= the joint frame).
+        limits: (lower = closed, upper) in radians or metres (prismatic limits scaled with the
+            model), in the part's joint coordinate: ``sign`` times PyBullet's joint position.
+        sign: +1, or -1 where the URDF's upper limit is the closed state.
+        axis_link: (3,) unit joint axis in the front link's frame (= the joint frame), times
+            ``sign``: a positive motion in the part's coordinate opens it.
         front_link_index: PyBullet link index of the front.
         handle_link_index: link index of its handle, None when it has none.
         front_points_link: (N, 3) mesh vertices of the front (handle excluded), link frame, metres.
@@ -44,6 +49,7 @@ class MovingPart:
     joint_index: int
     kind: str
     limits: tuple[float, float]
+    sign: float
     axis_link: np.ndarray
     front_link_index: int
     handle_link_index: int | None
@@ -199,9 +205,11 @@ def load_partnet(world: World, folder: str | Path, scale: float, T_world_base: n
         handle_name, front_points, handle_points = fronts[child]
         kind = "revolute" if info[2] == p.JOINT_REVOLUTE else "prismatic"
         axis = np.asarray(info[13], dtype=np.float64)
-        limits = (float(info[8]), float(info[9]))  # PyBullet scales prismatic limits with the model
-        p.resetJointState(body, info[0], limits[0], 0.0, physicsClientId=world.client)
-        parts.append(MovingPart(name, info[0], kind, limits, axis / np.linalg.norm(axis), info[0],
+        lower, upper = float(info[8]), float(info[9])  # PyBullet scales prismatic limits with the model
+        sign = -1.0 if abs(upper) < abs(lower) else 1.0
+        p.resetJointState(body, info[0], upper if sign < 0 else lower, 0.0, physicsClientId=world.client)
+        limits = (-upper, -lower) if sign < 0 else (lower, upper)
+        parts.append(MovingPart(name, info[0], kind, limits, sign, sign * axis / np.linalg.norm(axis), info[0],
                                 link_index.get(handle_name) if handle_name else None,
                                 front_points * scale, handle_points * scale))
     elements = {link.get("name", ""): link for link in root.findall("link")}

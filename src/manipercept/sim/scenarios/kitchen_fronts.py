@@ -192,7 +192,9 @@ class FrontTruth:
             the hinge line at the front's outer face; for a drawer the outer face center).
         axis_direction_world: (3,) unit axis; a positive joint motion opens the front (moves
             out along it, or turns right-handed about it).
-        limits: (lower, upper) joint limits; lower is closed.
+        limits: (lower, upper) joint limits; lower is closed. In the front's joint coordinate
+            (what ``joint_position`` / ``set_joint`` use): PyBullet's joint position, negated for
+            a PartNet joint whose URDF upper limit is its closed state.
         front_center_world: (3,) center of the front's outer face.
         front_normal_world: (3,) unit outward normal of the front (toward the room).
         front_size: (width, height) of the front in its plane (height along the world's up).
@@ -250,6 +252,7 @@ class _FrontModel:
     front_instance_id: int
     handle_instance_id: int | None
     source: str
+    joint_sign: float = 1.0  # front joint coordinate = joint_sign * PyBullet's joint position
 
 
 @dataclass
@@ -281,12 +284,13 @@ class KitchenScene:
     def joint_position(self, world: World, front: FrontTruth | str) -> float:
         """The front's joint position now (metres or radians)."""
         model = self._models[_name(front)]
-        return float(p.getJointState(model.body_id, model.joint_index, physicsClientId=world.client)[0])
+        return model.joint_sign * float(p.getJointState(model.body_id, model.joint_index,
+                                                        physicsClientId=world.client)[0])
 
     def set_joint(self, world: World, front: FrontTruth | str, position: float) -> None:
         """Teleports the front's joint to ``position`` at rest (clipped to its limits)."""
         model = self._models[_name(front)]
-        position = float(np.clip(position, *model.limits))
+        position = model.joint_sign * float(np.clip(position, *model.limits))
         p.resetJointState(model.body_id, model.joint_index, position, 0.0, physicsClientId=world.client)
 
     def truth(self, world: World) -> list[FrontTruth]:
@@ -575,7 +579,7 @@ def _add_extra_model(world: World, scene: KitchenScene, config: KitchenSceneConf
         scene._models[f"{name}:{part.joint_name}"] = _FrontModel(
             f"{name}:{part.joint_name}", model.body_id, part.joint_index, part.joint_name, part.kind,  # type: ignore[arg-type]
             part.limits, axis, normal, part.front_points_link, handle, handle_kind, part.handle_link_index, next_id,
-            handle_id, str(path))
+            handle_id, str(path), part.sign)
         next_id += 2
     return model.body_id, y_start + float(high[1] - low[1]), next_id
 
