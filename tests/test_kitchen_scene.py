@@ -14,7 +14,14 @@ from partnet_model import DOOR, DRAWER, write_partnet_model
 from manipercept.core.config import ConfigRule
 from manipercept.core.se3 import apply, invert, look_at, rotation_from_axis_angle
 from manipercept.errors import InputError
-from manipercept.sim.scenarios.kitchen_fronts import KINECT_K, KitchenSceneConfig, kinect_intrinsics, simulate_kitchen
+from manipercept.sim.scenarios.kitchen_fronts import (
+    KINECT_K,
+    KitchenSceneConfig,
+    build_kitchen,
+    kinect_intrinsics,
+    simulate_kitchen,
+)
+from manipercept.sim.world import World
 
 CLEAN = dataclasses.replace(KitchenSceneConfig(), depth_noise=dataclasses.replace(KitchenSceneConfig().depth_noise,
                                                                                   enabled=False))
@@ -231,3 +238,31 @@ def test_extra_model_folder_errors_are_input_errors(tmp_path):
     (folder / "textured_objs" / "original-3.obj").unlink()
     with pytest.raises(InputError, match="not found"):
         simulate_kitchen(dataclasses.replace(CLEAN, extra_models=(str(folder),)), seed=0)
+
+
+def test_truth_geometry_holds_on_every_front_of_several_kitchens():
+    config = dataclasses.replace(CLEAN, flaps=True, mixed_handles=True, hinge_side_handle_probability=0.3)
+    for seed in range(3):
+        world = World(seed)
+        try:
+            scene = build_kitchen(world, config, np.random.default_rng(seed))
+            for front in scene.fronts:
+                normal, axis = front.front_normal_world, front.axis_direction_world
+                up = np.array([0.0, 0.0, 1.0]) - normal[2] * normal
+                up /= np.linalg.norm(up)
+                right = np.cross(up, normal)
+                grip = front.handle_center_world - front.front_center_world
+                assert abs(grip @ right) <= front.front_size[0] / 2 and abs(grip @ up) <= front.front_size[1] / 2
+                assert -1e-9 <= grip @ normal <= 0.05, front.name  # on or just off the face
+                if front.kind == "prismatic":
+                    np.testing.assert_allclose(normal, axis, atol=1e-9)
+                    continue
+                assert abs(normal @ axis) < 1e-9
+                to_axis = front.axis_point_world - front.front_center_world
+                vertical = front.hinge_side in ("left", "right")
+                # The axis runs along the hinge edge of the front's outer face.
+                assert abs(to_axis @ (right if vertical else up)) == pytest.approx(
+                    front.front_size[0 if vertical else 1] / 2, abs=1e-6)
+                assert abs(to_axis @ normal) < 1e-9
+        finally:
+            world.close()
