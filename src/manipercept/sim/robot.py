@@ -436,6 +436,34 @@ class Arm:
         for q in path:
             self.move_joints_at_speed(world, q, speed, joint_speed, callback=callback, callback_hz=callback_hz)
 
+    def move_along(self, world: World, path: list[np.ndarray], duration_s: float,
+                   stop: Callable[[], bool] | None = None) -> bool:
+        """Moves through joint waypoints without stopping at them: piecewise linear in joint
+        space, one minimum-jerk time law over the whole path (a pull that must not jerk).
+
+        Args:
+            world: the world to step.
+            path: (n,) joint angles per waypoint, the first one where the motion starts from.
+            duration_s: time of the whole motion.
+            stop: checked after every physics step; the arm holds where it is once it says True.
+
+        Returns:
+            False if ``stop`` ended the motion early, else True.
+        """
+        knots = np.asarray(path, dtype=np.float64)
+        n_steps = max(1, int(round(duration_s / world.time_step)))
+        for i in range(1, n_steps + 1):
+            progress, rate = min_jerk(i / n_steps)
+            position = float(progress) * (len(knots) - 1)
+            k = min(int(position), len(knots) - 2)
+            segment = knots[k + 1] - knots[k]
+            self._command(knots[k] + (position - k) * segment, float(rate) * (len(knots) - 1) / duration_s * segment)
+            world.step()
+            if stop is not None and stop():
+                self._command(self.joint_positions(), np.zeros(self.dof))
+                return False
+        return True
+
     def _track(self, world: World, q_goal: np.ndarray, T_goal: np.ndarray, duration_s: float,
                callback: TickCallback | None, callback_hz: float | None) -> MotionResult:
         """Follows a minimum-jerk path to ``q_goal``; errors are measured to flange pose ``T_goal``."""

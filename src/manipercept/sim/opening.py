@@ -1,0 +1,220 @@
+"""A simulated arm opens a front along a planned pull (seed 002, "closing the loop").
+
+The model. The xArm6 with parallel jaws follows the plan's tool poses (verified IK, timed joint
+motion under position control). Its grasp is a compliant wrist: the handle is held by a small
+coupler body, fixed to the handle link by a PyBullet constraint (the grip), and the coupler is
+pulled towards the arm's grasp frame by a 6-D spring-damper (the wrist's compliance, as an
+impedance controller would give), the reaction acting back on the arm. A position-controlled
+arm rigidly coupled to a joint would press any misalignment with its full motor force; the
+compliance is what lets a pull along a slightly wrong axis still open the front, while a badly
+wrong one stretches the spring and builds force. The force measured is the grip constraint's
+reaction (``getConstraintState``), its largest norm over the pull; the pull stops as soon as it
+passes ``force_limit_n``. The jaws themselves do not collide with the front's link (the
+constraint stands in for their contact with the handle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated
+
+import numpy as np
+import pybullet as p
+from scipy.spatial.transform import Rotation
+
+from manipercept.core.config import Range
+from manipercept.core.se3 import invert, make_T
+from manipercept.manipulation.opening import OpeningConfig, OpeningPlan
+from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
+from manipercept.sim.world import T_to_pose, World, pose_to_T
+
+_COUPLER_MASS = 0.05  # kg: light, so its reaction equals the spring's pull to within its inertia
+
+
+@dataclass(frozen=True)
+class WristConfig:
+    """The compliant grasp and where the arm stands.
+
+    Attributes:
+        stiffness_n_per_m: translational stiffness of the wrist.
+        rotational_stiffness: N m per radian of wrist twist.
+        damping_n_s_per_m: translational damping on the relative velocity.
+        rotational_damping: N m s per radian.
+        grip_force_n: strongest force the grip constraint holds the handle with.
+        reach: metres from the arm base to the middle of the pull path, horizontally.
+        base_height: metres of the arm base above the floor (z = 0).
+        approach_s: seconds from the pre-grasp to the grasp.
+        dwell_s: seconds held at the end of the pull before the joint is read.
+    """
+
+    stiffness_n_per_m: Annotated[float, Range(1.0, 1e6)] = 2000.0
+    rotational_stiffness: Annotated[float, Range(0.01, 1e4)] = 20.0
+    damping_n_s_per_m: Annotated[float, Range(0.0, 1e4)] = 60.0
+    rotational_damping: Annotated[float, Range(0.0, 1e3)] = 0.5
+    grip_force_n: Annotated[float, Range(1.0, 1e5)] = 500.0
+    reach: Annotated[float, Range(0.1, 1.0)] = 0.55
+    base_height: Annotated[float, Range(0.0, 2.0)] = 0.0
+    approach_s: Annotated[float, Range(0.05, 10.0)] = 0.4
+    dwell_s: Annotated[float, Range(0.0, 10.0)] = 0.3
+
+
+@dataclass(frozen=True)
+class OpeningResult:
+    """Outcome of :func:`execute_opening`.
+
+    Attributes:
+        success: the joint moved by at least ``open_fraction`` of its range without the pull
+            force passing the limit.
+        opened_fraction: joint travel over the joint's range.
+        joint_travel: metres or radians the joint moved (positive: opening).
+        max_force_n: largest grip force measured during the pull.
+        reason: "opened", "force limit", "short" (stopped below the fraction) or "unreachable".
+    """
+
+    success: bool
+    opened_fraction: float
+    joint_travel: float
+    max_force_n: float
+    reason: str
+
+
+def arm_base_pose(plan: OpeningPlan, front_normal: np.ndarray, wrist: WristConfig) -> np.ndarray:
+    """T_world_base of an arm standing ``reach`` in front of the middle of the pull path, facing it."""
+    normal = np.asarray(front_normal, dtype=np.float64).copy()
+    normal[2] = 0.0
+    normal /= np.linalg.norm(normal)
+    middle = np.mean(np.concatenate([[plan.T_world_grasp], plan.T_world_path])[:, :3, 3], axis=0)
+    x = -normal  # the base's x axis points at the front
+    R = np.column_stack([x, np.cross([0.0, 0.0, 1.0], x), [0.0, 0.0, 1.0]])
+    position = middle + wrist.reach * normal
+    position[2] = wrist.base_height
+    return make_T(R, position)
+
+
+def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningPlan, config: OpeningConfig,
+                    arm: Arm | None = None, front_normal: np.ndarray | None = None,
+                    wrist: WristConfig | None = None) -> OpeningResult:
+    """Grasps the handle on the link of ``joint_index`` and pulls along ``plan``.
+
+    Args:
+        world: the world holding the articulated body.
+        body_id: the articulated body.
+        joint_index: its joint to open; positive motion opens (as in ``sim/models/cabinets.py``).
+        plan: from :func:`manipercept.manipulation.opening.plan_opening`.
+        config: the force limit, pull speed and success fraction.
+        arm: an "xarm6_jaws" arm (or any with a "jaw_grasp" link); None: one is loaded at
+            :func:`arm_base_pose` and removed afterwards.
+        front_normal: (3,) outward normal used to place a new arm; default the plan's
+            pre-grasp offset direction.
+        wrist: compliance, grip and arm placement.
+
+    Returns:
+        The outcome; the front stays where the pull left it.
+    """
+    wrist = wrist or WristConfig()
+    c = world.client
+    info = p.getJointInfo(body_id, joint_index, physicsClientId=c)
+    joint_range = float(info[9] - info[8])
+    q_start = float(p.getJointState(body_id, joint_index, physicsClientId=c)[0])
+    own_arm = arm is None
+    if arm is None:
+        normal = plan.T_world_pregrasp[:3, 3] - plan.T_world_grasp[:3, 3] if front_normal is None else front_normal
+        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, normal, wrist))
+    T_flange_tool = arm.T_flange_link("jaw_grasp")
+
+    def result(reason: str, max_force: float = 0.0) -> OpeningResult:
+        travel = float(p.getJointState(body_id, joint_index, physicsClientId=c)[0]) - q_start
+        fraction = travel / joint_range if joint_range > 0 else 0.0
+        if reason == "opened" and fraction < config.open_fraction:
+            reason = "short"
+        return OpeningResult(reason == "opened", fraction, travel, max_force, reason)
+
+    try:
+        try:
+            q_path = arm.solve_path([plan.T_world_pregrasp, plan.T_world_grasp, *plan.T_world_path], T_flange_tool,
+                                    q_seed=arm.rest_pose)
+        except UnreachableError:
+            return result("unreachable")
+        for link in range(-1, p.getNumJoints(arm.body_id, physicsClientId=c)):
+            p.setCollisionFilterPair(arm.body_id, body_id, link, joint_index, 0, physicsClientId=c)
+        arm.reset_joints(q_path[0])
+        arm.move_joints(world, q_path[1], wrist.approach_s)
+        with _CompliantGrasp(world, arm, T_flange_tool, body_id, joint_index, wrist) as grasp:
+            waypoints = np.concatenate([[plan.T_world_grasp], plan.T_world_path])[:, :3, 3]
+            length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
+            over_limit = lambda: grasp.max_force_n > config.force_limit_n  # noqa: E731
+            if not arm.move_along(world, q_path[1:], max(length / config.pull_speed, world.time_step), over_limit):
+                return result("force limit", grasp.max_force_n)
+            arm.dwell(world, wrist.dwell_s)
+            if over_limit():
+                return result("force limit", grasp.max_force_n)
+            return result("opened", grasp.max_force_n)
+    finally:
+        if own_arm:
+            p.removeBody(arm.body_id, physicsClientId=c)
+        else:
+            for link in range(-1, p.getNumJoints(arm.body_id, physicsClientId=c)):
+                p.setCollisionFilterPair(arm.body_id, body_id, link, joint_index, 1, physicsClientId=c)
+
+
+class _CompliantGrasp:
+    """The coupler fixed to the handle link and sprung to the arm's grasp frame, while entered.
+
+    Attributes:
+        max_force_n: largest grip constraint reaction read so far.
+    """
+
+    def __init__(self, world: World, arm: Arm, T_flange_tool: np.ndarray, body_id: int, link: int,
+                 wrist: WristConfig) -> None:
+        self.world, self.arm, self.T_flange_tool, self.wrist = world, arm, T_flange_tool, wrist
+        self.max_force_n = 0.0
+        c = world.client
+        position, quat = T_to_pose(arm.T_world_tool(T_flange_tool))
+        # A sphere for its inertia (Bullet gives a shapeless body none, so it could not turn),
+        # colliding with nothing: the coupler is where the jaws touch the handle, not a body in the way.
+        sphere = p.createCollisionShape(p.GEOM_SPHERE, radius=0.01, physicsClientId=c)
+        self.coupler = p.createMultiBody(_COUPLER_MASS, sphere, -1, position, quat, physicsClientId=c)
+        p.setCollisionFilterGroupMask(self.coupler, -1, 0, 0, physicsClientId=c)
+        state = p.getLinkState(body_id, link, computeForwardKinematics=True, physicsClientId=c)
+        # Constraint frames are relative to the parent link's center of mass.
+        T_com_coupler = invert(pose_to_T(state[0], state[1])) @ pose_to_T(position, quat)
+        frame_position, frame_quat = T_to_pose(T_com_coupler)
+        self.grip = p.createConstraint(body_id, link, self.coupler, -1, p.JOINT_FIXED, [0, 0, 0], frame_position,
+                                       [0, 0, 0], frame_quat, physicsClientId=c)
+        p.changeConstraint(self.grip, maxForce=wrist.grip_force_n, physicsClientId=c)
+        self._tool_link = arm.flange_link
+
+    def __enter__(self) -> _CompliantGrasp:
+        self.world.add_before_step(self._spring)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.world.remove_before_step(self._spring)
+        p.removeConstraint(self.grip, physicsClientId=self.world.client)
+        p.removeBody(self.coupler, physicsClientId=self.world.client)
+
+    def _spring(self, world: World) -> None:
+        """Reads the grip reaction of the last step and applies the wrist's spring for the next."""
+        c, w = world.client, self.wrist
+        self.max_force_n = max(self.max_force_n, float(np.linalg.norm(p.getConstraintState(self.grip, c)[:3])))
+        position, quat = p.getBasePositionAndOrientation(self.coupler, physicsClientId=c)
+        velocity, spin = p.getBaseVelocity(self.coupler, physicsClientId=c)
+        flange = p.getLinkState(self.arm.body_id, self._tool_link, computeLinkVelocity=True,
+                                computeForwardKinematics=True, physicsClientId=c)
+        T_target = pose_to_T(flange[4], flange[5]) @ self.T_flange_tool
+        # The grasp point moves with the flange: v = v_com + omega x lever (velocities are the COM's).
+        lever = T_target[:3, 3] - np.asarray(flange[0])
+        target_velocity = np.asarray(flange[6]) + np.cross(flange[7], lever)
+        twist = Rotation.from_matrix(T_target[:3, :3] @ pose_to_T(position, quat)[:3, :3].T).as_rotvec()
+        force = (w.stiffness_n_per_m * (T_target[:3, 3] - position)
+                 + w.damping_n_s_per_m * (target_velocity - np.asarray(velocity)))
+        torque = w.rotational_stiffness * twist + w.rotational_damping * (np.asarray(flange[7]) - np.asarray(spin))
+        # The coupler's own weight is carried by the wrist too, not by the handle.
+        lift = np.array([0.0, 0.0, _COUPLER_MASS * 9.81])
+        p.applyExternalForce(self.coupler, -1, (force + lift).tolist(), list(position), p.WORLD_FRAME,
+                             physicsClientId=c)
+        p.applyExternalTorque(self.coupler, -1, torque.tolist(), p.WORLD_FRAME, physicsClientId=c)
+        p.applyExternalForce(self.arm.body_id, self._tool_link, (-force).tolist(), T_target[:3, 3].tolist(),
+                             p.WORLD_FRAME, physicsClientId=c)
+        p.applyExternalTorque(self.arm.body_id, self._tool_link, (-torque).tolist(), p.WORLD_FRAME,
+                              physicsClientId=c)
