@@ -1,0 +1,123 @@
+"""Opening fronts with the simulated arm: plans from the true axis open the drawer and both
+doors; an axis 20 deg off or a hinge on the wrong side fails by force; small errors still open."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from manipercept.core.se3 import make_T, rotation_from_axis_angle
+from manipercept.errors import InputError
+from manipercept.manipulation.opening import OpeningConfig, plan_opening
+from manipercept.sim.models.cabinets import CabinetConfig, door, drawer
+from manipercept.sim.opening import OpeningResult, execute_opening
+from manipercept.sim.world import World
+
+CONFIG = OpeningConfig()
+
+
+def _estimate(world: World, model, joint: str, tilt_deg: float, shift_m: float, rng: np.random.Generator,
+              other_side: bool = False, tilt_across_front: bool = False):
+    """The true axis, handle, normal and grasp of the front, the axis tilted by ``tilt_deg``
+    about a random perpendicular through the axis point (or about the horizontal across the
+    front) and shifted ``shift_m`` across itself in a random direction; ``other_side`` moves a
+    door's axis to the opposite edge of the front."""
+    axis = model.joint_axis_world(world, joint)
+    parts = {truth.name: truth for truth in model.parts_world(world)}
+    T_handle = next(t.T_world_part for name, t in parts.items() if name.endswith("_handle"))
+    T_front = next(t.T_world_part for name, t in parts.items() if name in ("drawer_front", "door_panel"))
+    normal, bar = T_front[:3, 0], T_handle[:3, 2]  # the panel's x is out of the front; the bar is the cylinder's z
+    jaws = np.cross(-normal, bar) / np.linalg.norm(np.cross(-normal, bar))
+    grasp = make_T(np.column_stack([np.cross(jaws, -normal), jaws, -normal]), T_handle[:3, 3])
+
+    def across(direction: np.ndarray) -> np.ndarray:
+        v = np.cross(direction, rng.normal(size=3))
+        return v / np.linalg.norm(v)
+
+    tilt_axis = T_front[:3, 1] if tilt_across_front else across(axis.direction_world)
+    direction = rotation_from_axis_angle(tilt_axis, np.radians(tilt_deg)) @ axis.direction_world
+    point = axis.point_world + shift_m * across(axis.direction_world)
+    if other_side:
+        point = point + 2.0 * (T_front[:3, 3] - axis.point_world) @ T_front[:3, 1] * T_front[:3, 1]
+    return axis.kind, point, direction, T_handle[:3, 3], normal, grasp
+
+
+def open_front(kind: str, tilt_deg: float = 0.0, shift_m: float = 0.0, seed: int = 0,
+               other_side: bool = False, tilt_across_front: bool = False) -> OpeningResult:
+    """Loads a drawer or a door ("door-left", "door-right") and opens it from a perturbed estimate."""
+    with World(seed) as world:
+        world.add_plane()
+        if kind == "drawer":
+            model, joint = drawer(world), "drawer_slide"
+        else:
+            model, joint = door(world, CabinetConfig(hinge_side=kind.split("-")[1])), "hinge"
+        estimate = _estimate(world, model, joint, tilt_deg, shift_m, world.rng, other_side, tilt_across_front)
+        plan = plan_opening(*estimate, CONFIG)
+        return execute_opening(world, model.body_id, model.joint_index[joint], plan, CONFIG)
+
+
+@pytest.mark.parametrize("kind", ["drawer", "door-left", "door-right"])
+def test_true_axis_opens_the_front_with_little_force(kind):
+    result = open_front(kind)
+    assert result.success and result.reason == "opened"
+    assert result.opened_fraction >= CONFIG.open_fraction
+    # Measured 3.1 N (drawer) and 5.3 N (doors): friction and inertia, far below the limit.
+    assert 0.5 < result.max_force_n < 0.25 * CONFIG.force_limit_n
+
+
+@pytest.mark.parametrize("kind", ["drawer", "door-left", "door-right"])
+def test_axis_20_deg_wrong_fails_by_force(kind):
+    result = open_front(kind, tilt_deg=20.0, tilt_across_front=True)
+    assert not result.success and result.reason == "force limit"
+    assert result.max_force_n > CONFIG.force_limit_n
+    assert result.opened_fraction < CONFIG.open_fraction  # stopped, the front was not dragged open
+
+
+@pytest.mark.parametrize("kind", ["door-left", "door-right"])
+def test_hinge_on_the_wrong_side_fails_by_force(kind):
+    result = open_front(kind, other_side=True)
+    assert result.reason == "force limit" and result.opened_fraction < 0.05
+
+
+@pytest.mark.parametrize("kind", ["drawer", "door-left", "door-right"])
+def test_small_error_still_opens(kind):
+    result = open_front(kind, tilt_deg=2.0, shift_m=0.010)
+    assert result.success, result
+    assert result.max_force_n < CONFIG.force_limit_n
+
+
+def _plan(kind: str, direction, handle=(0.5, 0.2, 0.3)):
+    grasp = make_T(np.column_stack([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]]), handle)
+    return plan_opening(kind, np.array([0.5, -0.2, 0.3]), np.asarray(direction), np.asarray(handle),
+                        np.array([-1.0, 0.0, 0.0]), grasp, CONFIG)
+
+
+def test_drawer_pull_runs_out_of_the_front_whatever_the_axis_sign():
+    for sign in (1.0, -1.0):
+        plan = _plan("prismatic", [sign, 0.0, 0.0])
+        moved = plan.T_world_path[-1, :3, 3] - plan.T_world_grasp[:3, 3]
+        np.testing.assert_allclose(moved, [-CONFIG.pull_distance, 0.0, 0.0], atol=1e-12)
+        np.testing.assert_allclose(plan.T_world_path[-1, :3, :3], plan.T_world_grasp[:3, :3])
+    assert plan.T_world_pregrasp[0, 3] == pytest.approx(0.5 - CONFIG.approach_offset)
+
+
+def test_door_arc_opens_outwards_and_turns_the_gripper_with_the_door():
+    for sign in (1.0, -1.0):
+        plan = _plan("revolute", [0.0, 0.0, sign])
+        first, last = plan.T_world_path[0, :3, 3], plan.T_world_path[-1, :3, 3]
+        assert first[0] < 0.5  # the handle's first step is out of the front (-x)
+        # The gripper keeps its distance to the axis and turns by the pull angle.
+        radius = np.linalg.norm(plan.T_world_path[:, :2, 3] - [0.5, -0.2], axis=1)
+        np.testing.assert_allclose(radius, 0.4, atol=1e-12)
+        turn = np.arccos((np.trace(plan.T_world_grasp[:3, :3].T @ plan.T_world_path[-1, :3, :3]) - 1) / 2)
+        assert turn == pytest.approx(CONFIG.pull_angle_rad)
+        assert last[1] < 0.2 and last[0] < first[0]
+
+
+def test_bad_plans_are_input_errors():
+    with pytest.raises(InputError, match="kind"):
+        _plan("ball", [0.0, 0.0, 1.0])
+    with pytest.raises(InputError, match="rotation axis"):
+        _plan("revolute", [0.0, 0.0, 1.0], handle=(0.5, -0.2, 0.3))
+    with pytest.raises(InputError, match="axis_direction"):
+        _plan("prismatic", [0.0, 0.0, 0.0])
