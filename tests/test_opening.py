@@ -121,3 +121,32 @@ def test_bad_plans_are_input_errors():
         _plan("revolute", [0.0, 0.0, 1.0], handle=(0.5, -0.2, 0.3))
     with pytest.raises(InputError, match="axis_direction"):
         _plan("prismatic", [0.0, 0.0, 0.0])
+
+
+TILTS_DEG = (0.0, 2.0, 5.0, 10.0, 20.0)
+SHIFTS_M = (0.0, 0.010, 0.025, 0.050)
+
+
+def success_sweep(trials: int = 4) -> dict[tuple[str, str, float], list[OpeningResult]]:
+    """Outcomes per (front, "tilt_deg" | "shift_m", error) over ``trials`` random error directions;
+    the table in docs/kitchen-fronts-opening.md."""
+    outcomes = {}
+    for kind in ("drawer", "door-left", "door-right"):
+        for tilt in TILTS_DEG:
+            outcomes[(kind, "tilt_deg", tilt)] = [open_front(kind, tilt_deg=tilt, seed=s) for s in range(trials)]
+        for shift in SHIFTS_M[1:]:
+            outcomes[(kind, "shift_m", shift)] = [open_front(kind, shift_m=shift, seed=s) for s in range(trials)]
+    return outcomes
+
+
+@pytest.mark.slow
+def test_success_falls_with_the_axis_error():
+    outcomes = success_sweep()
+    for key, results in outcomes.items():
+        print(key, [(r.reason, round(r.max_force_n, 1)) for r in results])
+    rate = {key: np.mean([r.success for r in results]) for key, results in outcomes.items()}
+    for kind in ("drawer", "door-left", "door-right"):
+        assert rate[(kind, "tilt_deg", 0.0)] == rate[(kind, "tilt_deg", 2.0)] == rate[(kind, "shift_m", 0.010)] == 1.0
+        assert rate[(kind, "tilt_deg", 20.0)] <= 0.25
+    assert rate[("drawer", "shift_m", 0.050)] == 1.0  # a line's position does not matter
+    assert rate[("door-left", "shift_m", 0.050)] < 1.0

@@ -58,6 +58,7 @@ class OpeningPlan:
         kind: "prismatic" (straight pull) or "revolute" (arc).
         axis_point: (3,) world point on the estimated axis.
         axis_direction: (3,) unit world direction, signed so that positive motion opens.
+        front_normal: (3,) unit outward normal of the front, world.
         T_world_pregrasp: (4, 4) tool pose ``approach_offset`` out of the grasp along the normal.
         T_world_grasp: (4, 4) tool pose at the grasp.
         T_world_path: (steps, 4, 4) tool poses of the pull after the grasp, in order.
@@ -66,6 +67,7 @@ class OpeningPlan:
     kind: JointKind
     axis_point: np.ndarray
     axis_direction: np.ndarray
+    front_normal: np.ndarray
     T_world_pregrasp: np.ndarray
     T_world_grasp: np.ndarray
     T_world_path: np.ndarray
@@ -79,7 +81,7 @@ def _unit(vector: np.ndarray, name: str) -> np.ndarray:
     return vector / norm
 
 
-def plan_opening(kind: str, axis_point: np.ndarray, axis_direction: np.ndarray, handle_position: np.ndarray,
+def plan_opening(kind: JointKind, axis_point: np.ndarray, axis_direction: np.ndarray, handle_position: np.ndarray,
                  front_normal: np.ndarray, grasp_pose: np.ndarray, config: OpeningConfig | None = None) -> OpeningPlan:
     """The pre-grasp, grasp and pull path that open a front along its estimated motion.
 
@@ -121,7 +123,7 @@ def plan_opening(kind: str, axis_point: np.ndarray, axis_direction: np.ndarray, 
         direction = direction if outward > 0.0 else -direction
         path = [_rotation_about(point, direction, s * cfg.pull_angle_rad) @ T_grasp for s in fractions]
     T_pregrasp = make_T(None, cfg.approach_offset * normal) @ T_grasp
-    return OpeningPlan(kind, point, direction, T_pregrasp, T_grasp, np.array(path))
+    return OpeningPlan(kind, point, direction, normal, T_pregrasp, T_grasp, np.array(path))
 
 
 def _rotation_about(point: np.ndarray, direction: np.ndarray, angle: float) -> np.ndarray:

@@ -78,9 +78,9 @@ class OpeningResult:
     reason: str
 
 
-def arm_base_pose(plan: OpeningPlan, front_normal: np.ndarray, wrist: WristConfig) -> np.ndarray:
+def arm_base_pose(plan: OpeningPlan, wrist: WristConfig) -> np.ndarray:
     """T_world_base of an arm standing ``reach`` in front of the middle of the pull path, facing it."""
-    normal = np.asarray(front_normal, dtype=np.float64).copy()
+    normal = plan.front_normal.copy()
     normal[2] = 0.0
     normal /= np.linalg.norm(normal)
     middle = np.mean(np.concatenate([[plan.T_world_grasp], plan.T_world_path])[:, :3, 3], axis=0)
@@ -92,8 +92,7 @@ def arm_base_pose(plan: OpeningPlan, front_normal: np.ndarray, wrist: WristConfi
 
 
 def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningPlan, config: OpeningConfig,
-                    arm: Arm | None = None, front_normal: np.ndarray | None = None,
-                    wrist: WristConfig | None = None) -> OpeningResult:
+                    arm: Arm | None = None, wrist: WristConfig | None = None) -> OpeningResult:
     """Grasps the handle on the link of ``joint_index`` and pulls along ``plan``.
 
     Args:
@@ -104,8 +103,6 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
         config: the force limit, pull speed and success fraction.
         arm: an "xarm6_jaws" arm (or any with a "jaw_grasp" link); None: one is loaded at
             :func:`arm_base_pose` and removed afterwards.
-        front_normal: (3,) outward normal used to place a new arm; default the plan's
-            pre-grasp offset direction.
         wrist: compliance, grip and arm placement.
 
     Returns:
@@ -118,8 +115,7 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
     q_start = float(p.getJointState(body_id, joint_index, physicsClientId=c)[0])
     own_arm = arm is None
     if arm is None:
-        normal = plan.T_world_pregrasp[:3, 3] - plan.T_world_grasp[:3, 3] if front_normal is None else front_normal
-        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, normal, wrist))
+        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, wrist))
     T_flange_tool = arm.T_flange_link("jaw_grasp")
 
     def result(reason: str, max_force: float = 0.0) -> OpeningResult:
@@ -142,7 +138,10 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
         with _CompliantGrasp(world, arm, T_flange_tool, body_id, joint_index, wrist) as grasp:
             waypoints = np.concatenate([[plan.T_world_grasp], plan.T_world_path])[:, :3, 3]
             length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
-            over_limit = lambda: grasp.max_force_n > config.force_limit_n  # noqa: E731
+
+            def over_limit() -> bool:
+                return grasp.max_force_n > config.force_limit_n
+
             if not arm.move_along(world, q_path[1:], max(length / config.pull_speed, world.time_step), over_limit):
                 return result("force limit", grasp.max_force_n)
             arm.dwell(world, wrist.dwell_s)
