@@ -4,13 +4,15 @@ doors; an axis 20 deg off or a hinge on the wrong side fails by force; small err
 from __future__ import annotations
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from manipercept.core.se3 import make_T, rotation_from_axis_angle
 from manipercept.errors import InputError
 from manipercept.manipulation.opening import OpeningConfig, plan_opening
 from manipercept.sim.models.cabinets import CabinetConfig, door, drawer
-from manipercept.sim.opening import OpeningResult, execute_opening
+from manipercept.sim.opening import OpeningResult, WristConfig, arm_base_pose, execute_opening
+from manipercept.sim.robot import Arm, ArmConfig
 from manipercept.sim.world import World
 
 CONFIG = OpeningConfig()
@@ -42,18 +44,25 @@ def _estimate(world: World, model, joint: str, tilt_deg: float, shift_m: float, 
     return axis.kind, point, direction, T_handle[:3, 3], normal, grasp
 
 
-def open_front(kind: str, tilt_deg: float = 0.0, shift_m: float = 0.0, seed: int = 0,
-               other_side: bool = False, tilt_across_front: bool = False) -> OpeningResult:
-    """Loads a drawer or a door ("door-left", "door-right") and opens it from a perturbed estimate."""
+def open_front(kind: str, tilt_deg: float = 0.0, shift_m: float = 0.0, seed: int = 0, other_side: bool = False,
+               tilt_across_front: bool = False, friction: float = 2.0, own_arm: bool = False) -> OpeningResult:
+    """Loads a drawer or a door ("door-left", "door-right") and opens it from a perturbed
+    estimate; ``own_arm`` passes an arm loaded here instead of letting the execution load one."""
     with World(seed) as world:
         world.add_plane()
         if kind == "drawer":
-            model, joint = drawer(world), "drawer_slide"
+            model, joint = drawer(world, CabinetConfig(friction=friction)), "drawer_slide"
         else:
-            model, joint = door(world, CabinetConfig(hinge_side=kind.split("-")[1])), "hinge"
+            model, joint = door(world, CabinetConfig(hinge_side=kind.split("-")[1], friction=friction)), "hinge"
         estimate = _estimate(world, model, joint, tilt_deg, shift_m, world.rng, other_side, tilt_across_front)
         plan = plan_opening(*estimate, CONFIG)
-        return execute_opening(world, model.body_id, model.joint_index[joint], plan, CONFIG)
+        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, WristConfig())) \
+            if own_arm else None
+        result = execute_opening(world, model.body_id, model.joint_index[joint], plan, CONFIG, arm)
+        if arm is not None:  # the arm stays, and its jaws around the handle collide with it again
+            world.step()
+            assert p.getContactPoints(arm.body_id, model.body_id, physicsClientId=world.client)
+        return result
 
 
 @pytest.mark.parametrize("kind", ["drawer", "door-left", "door-right"])
@@ -84,6 +93,17 @@ def test_small_error_still_opens(kind):
     result = open_front(kind, tilt_deg=2.0, shift_m=0.010)
     assert result.success, result
     assert result.max_force_n < CONFIG.force_limit_n
+
+
+def test_a_given_arm_opens_the_door_and_stays():
+    assert open_front("door-left", own_arm=True).success
+
+
+def test_force_is_the_fronts_resistance_and_a_stuck_front_fails():
+    stiff = open_front("drawer", friction=25.0)
+    assert stiff.success and 25.0 <= stiff.max_force_n < 32.0  # joint friction plus inertia, measured
+    stuck = open_front("drawer", friction=60.0)
+    assert stuck.reason == "force limit" and stuck.opened_fraction < 0.05
 
 
 def _plan(kind: str, direction, handle=(0.5, 0.2, 0.3)):

@@ -181,7 +181,7 @@ class _CompliantGrasp:
         self.grip = p.createConstraint(body_id, link, self.coupler, -1, p.JOINT_FIXED, [0, 0, 0], frame_position,
                                        [0, 0, 0], frame_quat, physicsClientId=c)
         p.changeConstraint(self.grip, maxForce=wrist.grip_force_n, physicsClientId=c)
-        self._tool_link = arm.flange_link
+        self._flange_link = arm.flange_link
 
     def __enter__(self) -> _CompliantGrasp:
         self.world.add_before_step(self._spring)
@@ -198,7 +198,7 @@ class _CompliantGrasp:
         self.max_force_n = max(self.max_force_n, float(np.linalg.norm(p.getConstraintState(self.grip, c)[:3])))
         position, quat = p.getBasePositionAndOrientation(self.coupler, physicsClientId=c)
         velocity, spin = p.getBaseVelocity(self.coupler, physicsClientId=c)
-        flange = p.getLinkState(self.arm.body_id, self._tool_link, computeLinkVelocity=True,
+        flange = p.getLinkState(self.arm.body_id, self._flange_link, computeLinkVelocity=True,
                                 computeForwardKinematics=True, physicsClientId=c)
         T_target = pose_to_T(flange[4], flange[5]) @ self.T_flange_tool
         # The grasp point moves with the flange: v = v_com + omega x lever (velocities are the COM's).
@@ -213,7 +213,7 @@ class _CompliantGrasp:
         p.applyExternalForce(self.coupler, -1, (force + lift).tolist(), list(position), p.WORLD_FRAME,
                              physicsClientId=c)
         p.applyExternalTorque(self.coupler, -1, torque.tolist(), p.WORLD_FRAME, physicsClientId=c)
-        p.applyExternalForce(self.arm.body_id, self._tool_link, (-force).tolist(), T_target[:3, 3].tolist(),
+        p.applyExternalForce(self.arm.body_id, self._flange_link, (-force).tolist(), T_target[:3, 3].tolist(),
                              p.WORLD_FRAME, physicsClientId=c)
-        p.applyExternalTorque(self.arm.body_id, self._tool_link, (-torque).tolist(), p.WORLD_FRAME,
+        p.applyExternalTorque(self.arm.body_id, self._flange_link, (-torque).tolist(), p.WORLD_FRAME,
                               physicsClientId=c)
