@@ -66,7 +66,8 @@ class OpeningResult:
         success: the joint moved by at least ``open_fraction`` of its range without the pull
             force passing the limit.
         opened_fraction: joint travel over the joint's range.
-        joint_travel: metres or radians the joint moved (positive: opening).
+        joint_travel: metres or radians the joint moved, positive away from the nearer limit
+            it started at (opening).
         max_force_n: largest grip force measured during the pull.
         reason: "opened", "force limit", "short" (stopped below the fraction) or "unreachable".
     """
@@ -98,7 +99,7 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
     Args:
         world: the world holding the articulated body.
         body_id: the articulated body.
-        joint_index: its joint to open; positive motion opens (as in ``sim/models/cabinets.py``).
+        joint_index: its joint to open, away from the nearer of its limits.
         plan: from :func:`manipercept.manipulation.opening.plan_opening`.
         config: the force limit, pull speed and success fraction.
         arm: an "xarm6_jaws" arm (or any with a "jaw_grasp" link); None: one is loaded at
@@ -111,16 +112,18 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
     wrist = wrist or WristConfig()
     c = world.client
     info = p.getJointInfo(body_id, joint_index, physicsClientId=c)
-    joint_range = float(info[9] - info[8])
+    lower, upper = float(info[8]), float(info[9])
     q_start = float(p.getJointState(body_id, joint_index, physicsClientId=c)[0])
+    # A front opens away from the limit it is closed at (the lower one in sim/models/cabinets.py).
+    opens = 1.0 if q_start - lower <= upper - q_start else -1.0
     own_arm = arm is None
     if arm is None:
         arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, wrist))
     T_flange_tool = arm.T_flange_link("jaw_grasp")
 
     def result(reason: str, max_force: float = 0.0) -> OpeningResult:
-        travel = float(p.getJointState(body_id, joint_index, physicsClientId=c)[0]) - q_start
-        fraction = travel / joint_range if joint_range > 0 else 0.0
+        travel = opens * (float(p.getJointState(body_id, joint_index, physicsClientId=c)[0]) - q_start)
+        fraction = travel / (upper - lower) if upper > lower else 0.0
         if reason == "opened" and fraction < config.open_fraction:
             reason = "short"
         return OpeningResult(reason == "opened", fraction, travel, max_force, reason)
@@ -182,6 +185,7 @@ class _CompliantGrasp:
                                        [0, 0, 0], frame_quat, physicsClientId=c)
         p.changeConstraint(self.grip, maxForce=wrist.grip_force_n, physicsClientId=c)
         self._flange_link = arm.flange_link
+        self._gravity_z = float(p.getPhysicsEngineParameters(physicsClientId=c)["gravityAccelerationZ"])
 
     def __enter__(self) -> _CompliantGrasp:
         self.world.add_before_step(self._spring)
@@ -195,7 +199,8 @@ class _CompliantGrasp:
     def _spring(self, world: World) -> None:
         """Reads the grip reaction of the last step and applies the wrist's spring for the next."""
         c, w = world.client, self.wrist
-        self.max_force_n = max(self.max_force_n, float(np.linalg.norm(p.getConstraintState(self.grip, c)[:3])))
+        reaction = p.getConstraintState(self.grip, physicsClientId=c)[:3]  # newtons
+        self.max_force_n = max(self.max_force_n, float(np.linalg.norm(reaction)))
         position, quat = p.getBasePositionAndOrientation(self.coupler, physicsClientId=c)
         velocity, spin = p.getBaseVelocity(self.coupler, physicsClientId=c)
         flange = p.getLinkState(self.arm.body_id, self._flange_link, computeLinkVelocity=True,
@@ -209,7 +214,7 @@ class _CompliantGrasp:
                  + w.damping_n_s_per_m * (target_velocity - np.asarray(velocity)))
         torque = w.rotational_stiffness * twist + w.rotational_damping * (np.asarray(flange[7]) - np.asarray(spin))
         # The coupler's own weight is carried by the wrist too, not by the handle.
-        lift = np.array([0.0, 0.0, _COUPLER_MASS * 9.81])
+        lift = np.array([0.0, 0.0, -_COUPLER_MASS * self._gravity_z])
         p.applyExternalForce(self.coupler, -1, (force + lift).tolist(), list(position), p.WORLD_FRAME,
                              physicsClientId=c)
         p.applyExternalTorque(self.coupler, -1, torque.tolist(), p.WORLD_FRAME, physicsClientId=c)
