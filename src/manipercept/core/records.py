@@ -126,3 +126,62 @@ class ObjectEstimate:
     track_id: int | None = None
     frame_id: str = "camera"
     extras: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FrontEstimate:
+    """One cabinet front's articulation, world frame (the camera frame when the pose is unknown).
+
+    Attributes:
+        detection: index of the front's detection in the frame's list.
+        label: its class ("front_translational" or "front_rotational").
+        kind: "prismatic" (a drawer) or "revolute" (a door or flap).
+        plane_point, plane_normal: (3,) the front's outer face, the normal toward the camera;
+            None when skipped before the plane.
+        size: (width, height) of the front's rectangle in metres, or None.
+        axis_point, axis_direction: (3,) the joint axis (unit direction; a drawer's opening
+            direction out of the front, a door's signed so a positive angle opens it), or None.
+        hinge_side: "left", "right", "bottom" or "top" as the camera sees it (revolute only).
+        limits_guess: (lower, upper) in metres or radians, or None.
+        handle_position: (3,) the handle's grasped center, or None.
+        handle_detection: index of the handle's detection, or None.
+        grasp_pose: (4, 4) T_world_grasp (z the approach, y the fingers' closing), or None.
+        skip_reason: None, or why the front got no joint ("too few points", "no plane", ...);
+            "no handle" keeps the joint but no grasp.
+        timings_ms: milliseconds per stage of this front ("plane", "axis", "handle", "total").
+    """
+
+    detection: int
+    label: str
+    kind: str
+    plane_point: np.ndarray | None = None
+    plane_normal: np.ndarray | None = None
+    size: tuple[float, float] | None = None
+    axis_point: np.ndarray | None = None
+    axis_direction: np.ndarray | None = None
+    hinge_side: str | None = None
+    limits_guess: tuple[float, float] | None = None
+    handle_position: np.ndarray | None = None
+    handle_detection: int | None = None
+    grasp_pose: np.ndarray | None = None
+    skip_reason: str | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EnvironmentModel:
+    """The articulated fronts of one frame and its scene cloud, world frame.
+
+    Attributes:
+        frame: the frame's name.
+        fronts: one estimate per front detection, in detection order.
+        scene_points: (N, 3) float32 the frame's points (subsampled).
+        scene_colors: (N, 3) uint8 RGB of those points.
+        frame_id: "world" when the frame had a camera pose, else "camera".
+    """
+
+    frame: str
+    fronts: list[FrontEstimate]
+    scene_points: np.ndarray
+    scene_colors: np.ndarray
+    frame_id: str = "world"

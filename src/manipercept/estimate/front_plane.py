@@ -1,0 +1,254 @@
+"""A cabinet front's plane and rectangle, and a handle's position on it (seed 002, Section 2.4).
+
+The plane is a RANSAC fit on a subsample of the front's points (``core/planes.py``, numpy:
+faster than Open3D's ``segment_plane`` on a few hundred points, see ``bench kitchen-fronts``),
+its normal refined by least squares (PCA) on every inlier and turned toward the camera. The
+front's outline comes from its mask's contour pixels intersected with that plane (the
+back-projection fallback of Section 2.4 applied to every edge pixel, so the outline does not
+need depth at the edges, where a depth camera drops it), and its rectangle (center, in-plane
+axes, sizes) from the outline's minimal-area rectangle, robust to stray pixels by quantiles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated
+
+import cv2
+import numpy as np
+
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.config import Range
+from manipercept.core.planes import fit_plane_ransac, plane_tolerance
+
+
+@dataclass(frozen=True)
+class FrontPlaneConfig:
+    """Attributes:
+    sample_points: RANSAC scores its hypotheses on at most this many of the front's points.
+    iterations: RANSAC hypotheses.
+    distance_at_1m_m: inlier distance at 1 m (grows with depth squared, at least 4 mm).
+    min_inlier_fraction: the plane must hold this share of the front's points.
+    refine_points: the least-squares refinement uses at most this many inliers.
+    outline_quantile: share of outline points allowed outside each edge of the rectangle
+        (stray mask pixels, a handle's overhang).
+    """
+
+    sample_points: Annotated[int, Range(16, 100_000)] = 400
+    iterations: Annotated[int, Range(1, 10_000)] = 64
+    distance_at_1m_m: Annotated[float, Range(0.0005, 0.1)] = 0.006
+    min_inlier_fraction: Annotated[float, Range(0.05, 1.0)] = 0.4
+    refine_points: Annotated[int, Range(16, 1_000_000)] = 3000
+    outline_quantile: Annotated[float, Range(0.0, 0.2)] = 0.01
+
+
+@dataclass(frozen=True)
+class FrontPlane:
+    """A front's plane in the camera frame.
+
+    Attributes:
+        point: (3,) inlier centroid.
+        normal: (3,) unit normal toward the camera.
+        inliers: how many of the front's points lie on it (estimated on a subsample).
+    """
+
+    point: np.ndarray
+    normal: np.ndarray
+    inliers: int
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of (N, 3) points, positive on the camera's side."""
+        return (points - self.point) @ self.normal
+
+    def intersect_rays(self, pixels: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+        """(N, 3) points where the rays of (N, 2) pixels meet the plane (rays parallel to it give NaN)."""
+        rays = np.column_stack([(pixels[:, 0] - intrinsics.cx) / intrinsics.fx,
+                                (pixels[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(len(pixels))])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = (self.point @ self.normal) / (rays @ self.normal)
+        return rays * np.where(scale > 0, scale, np.nan)[:, None]
+
+
+@dataclass(frozen=True)
+class FrontRectangle:
+    """A front's rectangle in its plane, camera frame.
+
+    Attributes:
+        center: (3,) on the plane.
+        right, up: (3,) unit in-plane axes: ``up`` the one nearer the given up direction,
+            ``right = up x normal`` (the viewer's right).
+        width, height: full sides along ``right`` and ``up`` in metres.
+    """
+
+    center: np.ndarray
+    right: np.ndarray
+    up: np.ndarray
+    width: float
+    height: float
+
+    def coordinates(self, points: np.ndarray) -> np.ndarray:
+        """(N, 2) in-plane (right, up) coordinates of (N, 3) points from the center."""
+        offset = np.asarray(points, dtype=np.float64) - self.center
+        return np.column_stack([offset @ self.right, offset @ self.up])
+
+
+def fit_front_plane(points: np.ndarray, config: FrontPlaneConfig, rng: np.random.Generator) -> FrontPlane | None:
+    """The front's plane from its (N, 3) camera-frame points, or None when no plane holds enough of them."""
+    sample = points if len(points) <= config.sample_points else points[rng.integers(0, len(points),
+                                                                                    config.sample_points)]
+    plane = fit_plane_ransac(sample, config.distance_at_1m_m, config.iterations, rng, config.min_inlier_fraction)
+    if plane is None:
+        return None
+    # The refinement (and the inlier share) on a subsample: classifying every point of a large
+    # front costs more than the whole fit.
+    refine = points if len(points) <= config.refine_points else points[
+        rng.integers(0, len(points), config.refine_points)]
+    on_plane = np.abs(refine @ plane[:3] + plane[3]) <= plane_tolerance(refine[:, 2], config.distance_at_1m_m)
+    if on_plane.mean() < config.min_inlier_fraction:
+        return None
+    refine = refine[on_plane].astype(np.float64)
+    center = refine.mean(axis=0)
+    normal = np.linalg.svd(refine - center, full_matrices=False)[2][2]
+    if normal @ center > 0:  # toward the camera at the origin
+        normal = -normal
+    return FrontPlane(center, normal, round(on_plane.mean() * len(points)))
+
+
+def mask_outline_pixels(mask: np.ndarray | None, box: np.ndarray) -> np.ndarray:
+    """(N, 2) float pixels (u, v) of the outer contour of a mask, or the box's corners without a mask.
+
+    Contour pixels are the mask's outermost pixel centers; they are moved half a pixel outward
+    by the rectangle fit (:func:`front_rectangle`'s ``pad_px``).
+    """
+    if mask is None:
+        x0, y0, x1, y1 = box
+        return np.array([[x0 - 0.5, y0 - 0.5], [x1 - 0.5, y0 - 0.5], [x1 - 0.5, y1 - 0.5], [x0 - 0.5, y1 - 0.5]])
+    c0, r0 = max(int(box[0]) - 1, 0), max(int(box[1]) - 1, 0)
+    c1, r1 = min(int(np.ceil(box[2])) + 1, mask.shape[1]), min(int(np.ceil(box[3])) + 1, mask.shape[0])
+    contours, _ = cv2.findContours(mask[r0:r1, c0:c1].view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.empty((0, 2))
+    outline = max(contours, key=len).reshape(-1, 2).astype(np.float64)
+    return outline + [c0, r0]
+
+
+def front_rectangle(plane: FrontPlane, outline_pixels: np.ndarray, intrinsics: CameraIntrinsics,
+                    up_camera: np.ndarray, quantile: float, pad_px: float = 0.5) -> FrontRectangle | None:
+    """The front's rectangle: its outline pixels on the plane, their minimal-area rectangle's axes,
+    and sides from quantiles along them.
+
+    Args:
+        plane: the front's plane.
+        outline_pixels: (N, 2) contour pixels (u, v) of the front.
+        intrinsics: the camera.
+        up_camera: (3,) the world's up (or the image's) in the camera frame: names ``up``.
+        quantile: share of outline points allowed beyond each edge.
+        pad_px: pixels added outside each edge (contour pixels are pixel centers inside the edge).
+
+    Returns:
+        The rectangle, or None when fewer than 3 outline pixels meet the plane in front of the camera.
+    """
+    points = plane.intersect_rays(outline_pixels, intrinsics)
+    points = points[np.isfinite(points[:, 2])]
+    if len(points) < 3:
+        return None
+    normal = plane.normal
+    # Any in-plane basis for the 2-D fit; the rectangle's axes replace it.
+    first = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    first /= np.linalg.norm(first)
+    second = np.cross(normal, first)
+    flat = (points - plane.point) @ np.column_stack([first, second])
+    (_, _), (_, _), angle = cv2.minAreaRect(flat.astype(np.float32))
+    a = np.radians(angle)
+    axis_a = np.cos(a) * first + np.sin(a) * second
+    axis_b = np.cross(normal, axis_a)
+    up = axis_a if abs(axis_a @ up_camera) >= abs(axis_b @ up_camera) else axis_b
+    if up @ up_camera < 0:
+        up = -up
+    right = np.cross(up, normal)
+    coords = (points - plane.point) @ np.column_stack([right, up])
+    low, high = np.quantile(coords, [quantile, 1.0 - quantile], axis=0)
+    # Half a pixel at the outline's depth, on each side.
+    pad = pad_px * float(np.median(points[:, 2])) / intrinsics.fx
+    low, high = low - pad, high + pad
+    middle = (low + high) / 2
+    center = plane.point + middle[0] * right + middle[1] * up
+    center = center - plane.distance(center[None])[0] * normal
+    return FrontRectangle(center, right, up, float(high[0] - low[0]), float(high[1] - low[1]))
+
+
+@dataclass(frozen=True)
+class HandleConfig:
+    """Attributes:
+    min_protrusion_m: handle points at least this far in front of (or behind, for a recessed
+        grip) the front's plane are the handle's; fewer than ``min_points`` and the handle is
+        placed at its box center on the plane.
+    extent_quantile: share of the handle's points allowed beyond its extent on each side
+        (along the bar, across it and in protrusion).
+    min_points: fewer protruding points than this and the handle counts as flat or recessed.
+    """
+
+    min_protrusion_m: Annotated[float, Range(0.0, 0.2)] = 0.006
+    extent_quantile: Annotated[float, Range(0.0, 0.3)] = 0.02
+    min_points: Annotated[int, Range(1, 100_000)] = 8
+
+
+@dataclass(frozen=True)
+class HandleEstimate:
+    """A handle on a front, camera frame.
+
+    Attributes:
+        position: (3,) the grasped part's center (a bar's axis midpoint).
+        direction: (3,) unit in-plane long direction of the handle (the bar), or the front's
+            ``up`` for a round knob.
+        elongation: long over short in-plane extent of the handle's points (1 for a knob).
+        protrusion: signed distance of the handle's surface from the plane (negative: recessed).
+        num_points: points it used.
+    """
+
+    position: np.ndarray
+    direction: np.ndarray
+    elongation: float
+    protrusion: float
+    num_points: int
+
+
+def estimate_handle(points: np.ndarray, box: np.ndarray, plane: FrontPlane, rectangle: FrontRectangle,
+                    intrinsics: CameraIntrinsics, config: HandleConfig) -> HandleEstimate:
+    """The handle's position and long direction from its detection's (N, 3) camera-frame points.
+
+    A bar or knob stands out of the plane: its position is the middle of its in-plane extent,
+    its outer surface set back by half the bar's thickness across (a cylinder's axis); a
+    recessed grip sits behind the plane (position on the grip's median); a flat
+    or unmeasured handle is its box center on the plane.
+    """
+    height = plane.distance(points) if len(points) else np.empty(0)
+    standing = points[height >= config.min_protrusion_m]
+    recessed = points[height <= -config.min_protrusion_m]
+    if len(standing) >= config.min_points:
+        chosen, chosen_height = standing, height[height >= config.min_protrusion_m]
+    elif len(recessed) >= config.min_points:
+        chosen, chosen_height = recessed, height[height <= -config.min_protrusion_m]
+    else:
+        center_px = np.array([[(box[0] + box[2]) / 2 - 0.5, (box[1] + box[3]) / 2 - 0.5]])
+        position = plane.intersect_rays(center_px, intrinsics)[0]
+        return HandleEstimate(position, rectangle.up, 1.0, 0.0, 0)
+    flat = rectangle.coordinates(chosen)
+    center_2d = np.median(flat, axis=0)
+    long_2d = np.linalg.eigh((flat - center_2d).T @ (flat - center_2d))[1][:, 1]
+    axes_2d = np.column_stack([long_2d, [-long_2d[1], long_2d[0]]])
+    # Extents by quantiles: the middle of the range, not the median, which follows the
+    # point density (ends and caps seen obliquely, posts).
+    low, high = np.quantile(flat @ axes_2d, [config.extent_quantile, 1.0 - config.extent_quantile], axis=0)
+    extent_long, extent_short = np.maximum(high - low, 1e-6)
+    middle = axes_2d @ ((low + high) / 2)
+    elongation = float(extent_long / extent_short)
+    depth = float(np.median(chosen_height))
+    if depth > 0:  # a bar's axis lies half its thickness across behind its outer surface
+        outer = float(np.quantile(chosen_height, 1.0 - config.extent_quantile))
+        depth = max(outer - extent_short / 2, config.min_protrusion_m / 2)
+    direction = long_2d[0] * rectangle.right + long_2d[1] * rectangle.up
+    on_plane = rectangle.center + middle[0] * rectangle.right + middle[1] * rectangle.up
+    on_plane = on_plane - plane.distance(on_plane[None])[0] * plane.normal
+    return HandleEstimate(on_plane + depth * plane.normal, direction / np.linalg.norm(direction), elongation,
+                          float(np.median(chosen_height)), len(chosen))

@@ -1,0 +1,166 @@
+"""Kitchen fronts (seed 002): an RGB-D frame + front and handle detections -> the environment model.
+
+Per front detection: its points (mask or box), a RANSAC plane with a PCA normal, the front's
+rectangle from its mask outline on that plane; a drawer's translation axis along the normal, a
+door's hinge edge and 3-D axis (``kinematics/articulation.py``: handle distance, bar
+orientation, shape and the surround's gap), its handle's 3-D position and a grasp pose. The
+scene cloud carries the fronts coloured by class and the handles, as the paper's environment
+model does. See docs/kitchen-fronts.md.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Annotated
+
+import numpy as np
+
+from manipercept.core.camera import depth_to_point_map
+from manipercept.core.config import Range
+from manipercept.core.records import Detection, EnvironmentModel, FrontEstimate, RGBDFrame
+from manipercept.core.timing import StageTimer
+from manipercept.estimate.front_plane import (
+    FrontPlaneConfig,
+    HandleConfig,
+    HandleEstimate,
+    estimate_handle,
+    fit_front_plane,
+    front_rectangle,
+    mask_outline_pixels,
+)
+from manipercept.kinematics.articulation import (
+    HingeConfig,
+    JointEstimate,
+    grasp_pose,
+    prismatic_joint,
+    revolute_joint,
+    surround_steps,
+)
+from manipercept.segment.detection_points import ObjectPointsConfig, object_points
+from manipercept.segment.fronts import FRONT_KINDS, assign_handles
+
+CLASS_COLORS = {"prismatic": (40, 90, 230), "revolute": (40, 200, 70), "handle": (230, 40, 40)}
+"""RGB of the scene cloud's front points by joint kind, and of handle points."""
+
+
+@dataclass(frozen=True)
+class KitchenFrontsConfig:
+    """Attributes:
+    seed: seeds the RANSAC draws (each frame from the same seed: reruns agree).
+    front_points: how a front's points are taken from its detection (mask edges eroded).
+    handle_points: the same for a handle (a thin bar: less erosion).
+    plane: the front's RANSAC plane, normal refinement and rectangle.
+    handle: the handle's position from its points.
+    hinge: a door's hinge edge, axis and the limits guesses.
+    min_handle_overlap: a handle belongs to the front holding this share of its box.
+    cloud_stride_px: the scene cloud keeps every this-many-th pixel in each direction.
+    """
+
+    seed: Annotated[int, Range(0, 2**31 - 1)] = 0
+    front_points: ObjectPointsConfig = field(default_factory=ObjectPointsConfig)
+    handle_points: ObjectPointsConfig = field(default_factory=lambda: ObjectPointsConfig(mask_erosion_px=1,
+                                                                                         min_points=4))
+    plane: FrontPlaneConfig = field(default_factory=FrontPlaneConfig)
+    handle: HandleConfig = field(default_factory=HandleConfig)
+    hinge: HingeConfig = field(default_factory=HingeConfig)
+    min_handle_overlap: Annotated[float, Range(0.0, 1.0)] = 0.5
+    cloud_stride_px: Annotated[int, Range(1, 64)] = 4
+
+
+def _to_world(T: np.ndarray, point: np.ndarray) -> np.ndarray:
+    return T[:3, :3] @ point + T[:3, 3]
+
+
+class KitchenFrontsPipeline:
+    """RGB-D frame + detections -> :class:`EnvironmentModel`; one instance serves many frames.
+
+    ``timer`` collects the per-object stages "front_plane", "front_axis", "front_handle"
+    and "front_total" (milliseconds) over every frame run.
+    """
+
+    def __init__(self, config: KitchenFrontsConfig = KitchenFrontsConfig(), timer: StageTimer | None = None):
+        self.config = config
+        self.timer = timer or StageTimer()
+
+    def run(self, frame: RGBDFrame, detections: list[Detection]) -> EnvironmentModel:
+        """The environment model of one frame: a :class:`FrontEstimate` per front detection, in order."""
+        cfg = self.config
+        rng = np.random.default_rng(cfg.seed)
+        point_map = depth_to_point_map(frame.depth_image(), frame.intrinsics)
+        T = np.eye(4) if frame.T_world_camera is None else np.asarray(frame.T_world_camera, dtype=np.float64)
+        up_camera = T[:3, :3].T @ [0.0, 0.0, 1.0] if frame.T_world_camera is not None else np.array([0.0, -1.0, 0.0])
+        handles = assign_handles(detections, cfg.min_handle_overlap)
+        fronts = [self._front(frame, point_map, detections, index, handles[index], up_camera, T, rng)
+                  for index in sorted(handles)]
+        points, colors = self._scene_cloud(frame, point_map, detections, fronts, T)
+        return EnvironmentModel(frame.name, fronts, points, colors, "camera" if frame.T_world_camera is None
+                                else "world")
+
+    def _timed(self, name: str, timings: dict[str, float], start_ns: int) -> int:
+        now = time.perf_counter_ns()
+        timings[name] = (now - start_ns) / 1e6
+        self.timer.add(f"front_{name}", timings[name])
+        return now
+
+    def _front(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection], index: int,
+               handle_indices: list[int], up_camera: np.ndarray, T: np.ndarray,
+               rng: np.random.Generator) -> FrontEstimate:
+        cfg = self.config
+        detection = detections[index]
+        kind = FRONT_KINDS[detection.label]
+        timings: dict[str, float] = {}
+        start = clock = time.perf_counter_ns()
+        points, reason = object_points(point_map, detection, cfg.front_points)
+        if reason is not None:
+            return FrontEstimate(index, detection.label, kind, skip_reason=str(reason))
+        plane = fit_front_plane(points, cfg.plane, rng)
+        if plane is None:
+            return FrontEstimate(index, detection.label, kind, skip_reason="no plane")
+        rectangle = front_rectangle(plane, mask_outline_pixels(detection.mask, detection.box), frame.intrinsics,
+                                    up_camera, cfg.plane.outline_quantile)
+        if rectangle is None:
+            return FrontEstimate(index, detection.label, kind, skip_reason="no outline")
+        clock = self._timed("plane", timings, clock)
+        handle: HandleEstimate | None = None
+        if handle_indices:
+            handle_detection = detections[handle_indices[0]]
+            handle_points, _ = object_points(point_map, handle_detection, cfg.handle_points)
+            handle = estimate_handle(handle_points, handle_detection.box, plane, rectangle, frame.intrinsics,
+                                     cfg.handle)
+        clock = self._timed("handle", timings, clock)
+        joint: JointEstimate
+        if kind == "prismatic":
+            joint = prismatic_joint(plane, rectangle, cfg.hinge)
+        else:
+            steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
+            joint = revolute_joint(plane, rectangle, handle, steps, cfg.hinge)
+        clock = self._timed("axis", timings, clock)
+        grasp = None if handle is None else T @ grasp_pose(handle, plane.normal)
+        self._timed("total", timings, start)
+        R = T[:3, :3]
+        return FrontEstimate(
+            index, detection.label, kind,
+            plane_point=_to_world(T, rectangle.center), plane_normal=R @ plane.normal,
+            size=(rectangle.width, rectangle.height),
+            axis_point=_to_world(T, joint.axis_point), axis_direction=R @ joint.axis_direction,
+            hinge_side=joint.hinge_side, limits_guess=joint.limits,
+            handle_position=None if handle is None else _to_world(T, handle.position),
+            handle_detection=handle_indices[0] if handle_indices else None, grasp_pose=grasp,
+            skip_reason=None if handle is not None else "no handle", timings_ms=timings)
+
+    def _scene_cloud(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
+                     fronts: list[FrontEstimate], T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every ``cloud_stride_px``-th point, fronts in their class colour and handles in theirs."""
+        colors = frame.color.copy()
+        for front in fronts:
+            mask = detections[front.detection].mask
+            if mask is not None and front.axis_point is not None:
+                colors[mask] = CLASS_COLORS[front.kind]
+            if front.handle_detection is not None and detections[front.handle_detection].mask is not None:
+                colors[detections[front.handle_detection].mask] = CLASS_COLORS["handle"]
+        step = self.config.cloud_stride_px
+        points, colors = point_map[::step, ::step].reshape(-1, 3), colors[::step, ::step].reshape(-1, 3)
+        valid = np.isfinite(points[:, 2])
+        points = (points[valid].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+        return points, colors[valid]

@@ -1,0 +1,145 @@
+"""Kitchen fronts (seed 002): planes, axes, hinge sides and handles against rendered cabinets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from kitchen_frames import render_front
+
+from manipercept.core.camera import depth_to_point_map
+from manipercept.core.records import Detection
+from manipercept.core.se3 import angle_between, apply, invert
+from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
+from manipercept.kinematics.articulation import HingeConfig, hinge_scores, surround_steps
+from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
+from manipercept.segment.fronts import assign_handles
+
+
+def _line_distance(point, direction, query) -> float:
+    offset = np.asarray(query) - point
+    return float(np.linalg.norm(offset - (offset @ direction) * direction))
+
+
+def _camera_side(frame, truth) -> str:
+    """Which side of the front the true hinge is on, as the camera sees it."""
+    T_camera_world = invert(frame.T_world_camera)
+    axis_u = frame.intrinsics.project(apply(T_camera_world, truth.axis_point)[None])[0, 0]
+    handle_u = frame.intrinsics.project(apply(T_camera_world, truth.handle_position)[None])[0, 0]
+    return "left" if axis_u < handle_u else "right"
+
+
+@pytest.mark.parametrize(("kind", "hinge_side", "yaw_deg", "noise"), [
+    ("prismatic", "left", 20.0, False), ("prismatic", "left", -30.0, True),
+    ("revolute", "left", 20.0, False), ("revolute", "right", -25.0, False),
+    ("revolute", "left", 0.0, True), ("revolute", "right", 35.0, True),
+])
+def test_front_axis_and_handle_match_the_rendered_cabinet(kind, hinge_side, yaw_deg, noise):
+    frame, detections, truth = render_front(kind, hinge_side, standoff=1.0, view_yaw_deg=yaw_deg, noise=noise)
+    model = KitchenFrontsPipeline().run(frame, detections)
+    assert len(model.fronts) == 1 and model.frame_id == "world"
+    front = model.fronts[0]
+    assert front.skip_reason is None and front.kind == kind and front.handle_detection == 1
+    assert np.degrees(angle_between(front.plane_normal, truth.plane_normal)) < 1.0
+    assert abs((front.plane_point - truth.plane_point) @ truth.plane_normal) < 0.005
+    # Signed: a drawer opens out of the front, a door's positive angle swings it out.
+    assert np.degrees(angle_between(front.axis_direction, truth.axis_direction)) < 2.0
+    if kind == "revolute":
+        assert front.hinge_side == _camera_side(frame, truth)
+        assert _line_distance(truth.axis_point, truth.axis_direction, front.axis_point) < 0.010
+    assert np.linalg.norm(front.handle_position - truth.handle_position) < 0.010
+    grasp = front.grasp_pose
+    np.testing.assert_allclose(grasp[:3, 3], front.handle_position)
+    np.testing.assert_allclose(grasp[:3, :3].T @ grasp[:3, :3], np.eye(3), atol=1e-9)
+    assert grasp[:3, 2] @ truth.plane_normal < -0.99  # approach into the front
+    assert front.timings_ms["total"] > 0
+
+
+def test_scene_cloud_colours_fronts_by_class_and_handles():
+    frame, detections, _ = render_front("prismatic")
+    model = KitchenFrontsPipeline(KitchenFrontsConfig(cloud_stride_px=2)).run(frame, detections)
+    colors = {tuple(c) for c in model.scene_colors[::7]}
+    assert (40, 90, 230) in colors and (230, 40, 40) in colors
+    assert len(model.scene_points) == len(model.scene_colors) > 10_000
+
+
+def test_ajar_door_in_a_row_steps_most_at_its_free_edge():
+    frame, detections, truth = render_front("revolute", "left", view_yaw_deg=15.0, opening=0.1, neighbours=True,
+                                            noise=True)
+    # The handle detection dropped: only the gap tells the hinge.
+    model = KitchenFrontsPipeline().run(frame, detections[:1])
+    front = model.fronts[0]
+    assert front.skip_reason == "no handle" and front.grasp_pose is None
+    assert front.hinge_side == "right" == _camera_side(frame, truth)
+    assert _line_distance(truth.axis_point, truth.axis_direction, front.axis_point) < 0.010
+
+
+def test_closed_door_without_neighbours_gives_no_gap_cue():
+    frame, detections, _ = render_front("revolute", "left", view_yaw_deg=15.0)
+    point_map = depth_to_point_map(frame.depth, frame.intrinsics)
+    model = KitchenFrontsPipeline().run(frame, detections)
+    T_camera_world = invert(frame.T_world_camera)
+    front = model.fronts[0]
+    plane = FrontPlane(apply(T_camera_world, front.plane_point), T_camera_world[:3, :3] @ front.plane_normal, 1)
+    up = T_camera_world[:3, :3] @ [0.0, 0.0, 1.0]
+    right = np.cross(up, plane.normal)
+    rectangle = FrontRectangle(plane.point, right, up, *front.size)
+    steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, 0.02)
+    assert np.isnan(steps["left"]) and np.isnan(steps["right"])  # beyond the far plane: no depth
+
+
+def _rectangle() -> FrontRectangle:
+    # Facing the camera 1 m away: right = +x, up = -y (image up), normal -z.
+    return FrontRectangle(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0]),
+                          0.4, 0.6)
+
+
+def _handle(x: float, y_up: float, vertical: bool) -> HandleEstimate:
+    direction = np.array([0.0, -1.0, 0.0]) if vertical else np.array([1.0, 0.0, 0.0])
+    return HandleEstimate(np.array([x, -y_up, 0.97]), direction, 8.0, 0.03, 50)
+
+
+@pytest.mark.parametrize(("handle", "steps", "expected"), [
+    (_handle(0.15, 0.0, True), {}, "left"),  # vertical bar at the right edge
+    (_handle(-0.15, 0.0, True), {}, "right"),
+    (_handle(0.0, -0.25, False), {}, "top"),  # horizontal bar at the bottom: a lift-up flap
+    (_handle(0.0, 0.25, False), {}, "bottom"),  # at the top: a drop-down flap
+    (_handle(0.0, 0.0, True), {}, None),  # centered vertical bar: a door, side undecided
+    # The paper's failure case: the bar nearer the hinge; the gap of the ajar door decides.
+    (_handle(-0.05, 0.0, True), {"left": 0.015, "right": 0.07}, "left"),
+])
+def test_hinge_scores_read_distance_orientation_and_gap(handle, steps, expected):
+    scores = hinge_scores(_rectangle(), handle, steps, HingeConfig())
+    best = max(scores, key=scores.__getitem__)
+    if expected is None:
+        assert best in ("left", "right") and abs(scores["left"] - scores["right"]) < 1e-9
+    else:
+        assert best == expected
+    assert set(scores) == {"left", "right", "bottom", "top"}
+
+
+def test_without_flaps_only_side_hinges_compete():
+    scores = hinge_scores(_rectangle(), _handle(0.05, -0.25, False), {}, HingeConfig(allow_flaps=False))
+    assert set(scores) == {"left", "right"} and scores["left"] > scores["right"]
+
+
+def test_handles_join_the_front_holding_their_box():
+    mask = np.zeros((10, 10), bool)
+    detections = [Detection([0, 0, 50, 80], "front_rotational"), Detection([50, 0, 100, 40], "front_translational"),
+                  Detection([60, 10, 80, 20], "handle"), Detection([10, 30, 20, 60], "handle"),
+                  Detection([200, 200, 210, 210], "handle"), Detection([48, 30, 56, 34], "handle", mask=mask)]
+    assert assign_handles(detections) == {0: [3], 1: [2, 5]}
+
+
+def test_skips_say_why():
+    frame, detections, _ = render_front("prismatic")
+    empty = dataclasses.replace(detections[0], mask=np.zeros_like(detections[0].mask))
+    model = KitchenFrontsPipeline().run(frame, [empty, detections[1]])
+    assert model.fronts[0].skip_reason == "too few points" and model.fronts[0].axis_point is None
+    # A front whose points hold no plane (a random cloud) is skipped as such.
+    rng = np.random.default_rng(0)
+    noisy = frame.depth.copy()
+    noisy[detections[0].mask] = rng.uniform(0.5, 3.0, int(detections[0].mask.sum()))
+    model = KitchenFrontsPipeline().run(dataclasses.replace(frame, depth=noisy), detections)
+    assert model.fronts[0].skip_reason == "no plane"
