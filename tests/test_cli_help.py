@@ -36,7 +36,8 @@ def test_every_command_is_walked():
     assert {" ".join(path) for path in SUBCOMMANDS} == {
         "info", "centroids", "calibrate", "calibrate stereo", "stereo", "stereo disparity", "stereo locate",
         "bin-scan", "demo", "eval", "bench", "report", "dataset",
-        "dataset export", "eval-detector"}
+        "dataset export", "eval-detector",
+        "articulation"}
 
 
 @pytest.mark.parametrize("path", list(SUBCOMMANDS), ids=" ".join)

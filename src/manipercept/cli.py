@@ -6,7 +6,18 @@ import argparse
 import sys
 from typing import NoReturn
 
-from manipercept.commands import bin_scan, calibrate, centroids, dataset, eval_detector, info, report, run, stereo
+from manipercept.commands import (
+    articulation,
+    bin_scan,
+    calibrate,
+    centroids,
+    dataset,
+    eval_detector,
+    info,
+    report,
+    run,
+    stereo,
+)
 
 DESCRIPTION = """\
 manipercept turns what a robot's sensors see (RGB-D frames, stereo pairs, laser scans) into
@@ -116,6 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(title="commands", metavar="COMMAND")
     info.add_parser(commands)
     centroids.add_parser(commands)
+    articulation.add_parser(commands)
     calibrate.add_parser(commands)
     stereo.add_parser(commands)
     bin_scan.add_parser(commands)

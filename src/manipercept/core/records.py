@@ -144,6 +144,7 @@ class FrontEstimate:
         hinge_side: "left", "right", "bottom" or "top" as the camera sees it (revolute only).
         limits_guess: (lower, upper) in metres or radians, or None.
         handle_position: (3,) the handle's grasped center, or None.
+        handle_direction: (3,) unit in-plane long direction of the handle (a bar's axis), or None.
         handle_detection: index of the handle's detection, or None.
         grasp_pose: (4, 4) T_world_grasp (z the approach, y the fingers' closing), or None.
         skip_reason: None, or why the front got no joint ("too few points", "no plane", ...);
@@ -162,6 +163,7 @@ class FrontEstimate:
     hinge_side: str | None = None
     limits_guess: tuple[float, float] | None = None
     handle_position: np.ndarray | None = None
+    handle_direction: np.ndarray | None = None
     handle_detection: int | None = None
     grasp_pose: np.ndarray | None = None
     skip_reason: str | None = None

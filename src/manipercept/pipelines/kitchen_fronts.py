@@ -146,6 +146,7 @@ class KitchenFrontsPipeline:
             axis_point=_to_world(T, joint.axis_point), axis_direction=R @ joint.axis_direction,
             hinge_side=joint.hinge_side, limits_guess=joint.limits,
             handle_position=None if handle is None else _to_world(T, handle.position),
+            handle_direction=None if handle is None else R @ handle.direction,
             handle_detection=handle_indices[0] if handle_indices else None, grasp_pose=grasp,
             skip_reason=None if handle is not None else "no handle", timings_ms=timings)
 
