@@ -8,8 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from kitchen_frames import render_front
 
+from manipercept.bench.kitchen_fronts import render_front
 from manipercept.cli import main
 from manipercept.core.se3 import angle_between, apply, invert
 from manipercept.io import read_cloud, write_frame_folder

@@ -6,8 +6,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-from kitchen_frames import render_front
 
+from manipercept.bench.kitchen_fronts import render_front
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection
 from manipercept.core.se3 import angle_between, apply, invert
@@ -143,3 +143,15 @@ def test_skips_say_why():
     noisy[detections[0].mask] = rng.uniform(0.5, 3.0, int(detections[0].mask.sum()))
     model = KitchenFrontsPipeline().run(dataclasses.replace(frame, depth=noisy), detections)
     assert model.fronts[0].skip_reason == "no plane"
+
+
+@pytest.mark.slow
+def test_bench_scores_both_sides_on_the_same_fronts():
+    from manipercept.bench.kitchen_fronts import VIEWS, bench_kitchen_fronts
+
+    result = bench_kitchen_fronts(1)
+    assert result["frames"] == len(VIEWS) == len(result["per_front"]["ours"]) == len(result["per_front"]["baseline"])
+    ours, baseline = result["accuracy"]["ours"], result["accuracy"]["baseline"]
+    assert ours["axis_deg"] < 2.0 and ours["axis_position_mm"] < 10.0 and ours["handle_mm"] < 10.0
+    assert ours["axes_within_10deg_5cm"] == 1.0 >= baseline["axes_within_10deg_5cm"]
+    assert result["estimation"]["ours_ms"]["median"] > 0 and result["estimation"]["speedup"] > 0

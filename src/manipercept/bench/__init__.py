@@ -16,6 +16,7 @@ from pathlib import Path
 
 from manipercept.bench.calibration import bench_calibration
 from manipercept.bench.geometric import bench_geometric
+from manipercept.bench.kitchen_fronts import bench_kitchen_fronts
 from manipercept.bench.pellet_bin import bench_pellet_bin
 from manipercept.bench.rail_block import bench_rail_block
 from manipercept.bench.stereo import bench_stereo
@@ -29,7 +30,8 @@ __all__ = ["BENCHMARKS", "run_benchmarks"]
 BENCHMARKS: dict[str, Callable[[int], dict]] = {"tabletop": bench_tabletop, "obb": bench_obb,
                                                 "rail-block": bench_rail_block, "stereo": bench_stereo,
                                                 "pellet-bin": bench_pellet_bin, "calibration": bench_calibration,
-                                                "geometric": bench_geometric}
+                                                "geometric": bench_geometric,
+                                                "kitchen-fronts": bench_kitchen_fronts}
 
 
 def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:

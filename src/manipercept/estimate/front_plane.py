@@ -108,7 +108,8 @@ def fit_front_plane(points: np.ndarray, config: FrontPlaneConfig, rng: np.random
         return None
     refine = refine[on_plane].astype(np.float64)
     center = refine.mean(axis=0)
-    normal = np.linalg.svd(refine - center, full_matrices=False)[2][2]
+    offsets = refine - center
+    normal = np.linalg.eigh(offsets.T @ offsets)[1][:, 0]  # the 3x3 scatter's: faster than an (N, 3) SVD
     if normal @ center > 0:  # toward the camera at the origin
         normal = -normal
     return FrontPlane(center, normal, round(on_plane.mean() * len(points)))

@@ -109,17 +109,20 @@ def surround_steps(point_map: np.ndarray, intrinsics: CameraIntrinsics, plane: F
     80 %, are projected into the image and their depth read; NaN where none has depth.
     """
     height, width = point_map.shape[:2]
-    steps: dict[str, float] = {}
     along = np.linspace(-0.4, 0.4, 24)
-    for side in SIDES:
-        middle, direction, outward, length = _edge(rectangle, side)
-        samples = (middle + np.outer(along * length, direction))[None] + np.multiply.outer([band_m, 2 * band_m],
-                                                                                          outward)[:, None]
-        pixels = np.rint(intrinsics.project(samples.reshape(-1, 3))).astype(int)
-        inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < width) & (pixels[:, 1] >= 0) & (pixels[:, 1] < height)
-        seen = point_map[pixels[inside, 1], pixels[inside, 0]]
-        seen = seen[np.isfinite(seen[:, 2])]
-        steps[side] = float(np.median(-plane.distance(seen))) if len(seen) else float("nan")
+    edges = [_edge(rectangle, side) for side in SIDES]
+    samples = np.stack([(middle + np.outer(along * length, direction))[None]
+                        + np.multiply.outer([band_m, 2 * band_m], outward)[:, None]
+                        for middle, direction, outward, length in edges]).reshape(-1, 3)
+    pixels = np.rint(intrinsics.project(samples)).astype(int)
+    inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < width) & (pixels[:, 1] >= 0) & (pixels[:, 1] < height)
+    seen = np.full((len(samples), 3), np.nan)
+    seen[inside] = point_map[pixels[inside, 1], pixels[inside, 0]]
+    behind = -plane.distance(seen).reshape(len(SIDES), -1)
+    steps: dict[str, float] = {}
+    for side, values in zip(SIDES, behind):
+        values = values[np.isfinite(values)]
+        steps[side] = float(np.median(values)) if len(values) else float("nan")
     return steps
 
 

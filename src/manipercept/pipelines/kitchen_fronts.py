@@ -153,15 +153,16 @@ class KitchenFrontsPipeline:
     def _scene_cloud(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
                      fronts: list[FrontEstimate], T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every ``cloud_stride_px``-th point, fronts in their class colour and handles in theirs."""
-        colors = frame.color.copy()
+        step = self.config.cloud_stride_px
+        colors = frame.color[::step, ::step].copy()
         for front in fronts:
             mask = detections[front.detection].mask
             if mask is not None and front.axis_point is not None:
-                colors[mask] = CLASS_COLORS[front.kind]
-            if front.handle_detection is not None and detections[front.handle_detection].mask is not None:
-                colors[detections[front.handle_detection].mask] = CLASS_COLORS["handle"]
-        step = self.config.cloud_stride_px
-        points, colors = point_map[::step, ::step].reshape(-1, 3), colors[::step, ::step].reshape(-1, 3)
+                colors[mask[::step, ::step]] = CLASS_COLORS[front.kind]
+            handle_mask = None if front.handle_detection is None else detections[front.handle_detection].mask
+            if handle_mask is not None:
+                colors[handle_mask[::step, ::step]] = CLASS_COLORS["handle"]
+        points, colors = point_map[::step, ::step].reshape(-1, 3), colors.reshape(-1, 3)
         valid = np.isfinite(points[:, 2])
         points = (points[valid].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
         return points, colors[valid]
