@@ -155,3 +155,18 @@ def test_bench_scores_both_sides_on_the_same_fronts():
     assert ours["axis_deg"] < 2.0 and ours["axis_position_mm"] < 10.0 and ours["handle_mm"] < 10.0
     assert ours["axes_within_10deg_5cm"] == 1.0 >= baseline["axes_within_10deg_5cm"]
     assert result["estimation"]["ours_ms"]["median"] > 0 and result["estimation"]["speedup"] > 0
+
+
+@pytest.mark.parametrize("grow_px", [-3, 5])
+def test_a_ragged_front_mask_is_checked_against_the_plane(grow_px):
+    import cv2
+
+    frame, detections, truth = render_front("revolute", "right", view_yaw_deg=-20.0, noise=True)
+    size = 2 * abs(grow_px) + 1
+    change = cv2.dilate if grow_px > 0 else cv2.erode
+    mask = change(detections[0].mask.view(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+    rows, cols = np.nonzero(mask)
+    ragged = Detection([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], detections[0].label, 1.0, mask)
+    front = KitchenFrontsPipeline().run(frame, [ragged, detections[1]]).fronts[0]
+    assert front.hinge_side == _camera_side(frame, truth)
+    assert _line_distance(truth.axis_point, truth.axis_direction, front.axis_point) < 0.005

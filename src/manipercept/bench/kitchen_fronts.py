@@ -55,8 +55,8 @@ def _box(mask: np.ndarray) -> np.ndarray:
     return np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], dtype=np.float64)
 
 
-def render_front(kind: str, hinge_side: Literal["left", "right"] = "left", standoff: float = 1.0, view_yaw_deg: float = 0.0,
-                 opening: float = 0.0, noise: bool = False, seed: int = 0,
+def render_front(kind: str, hinge_side: Literal["left", "right"] = "left", standoff: float = 1.0,
+                 view_yaw_deg: float = 0.0, opening: float = 0.0, noise: bool = False, seed: int = 0,
                  size: tuple[float, float, float] = (0.40, 0.45, 0.60),
                  neighbours: bool = False) -> tuple[RGBDFrame, list[Detection], FrontTruth]:
     """Renders one drawer ("prismatic") or door ("revolute"): the frame, its detections, the truth.

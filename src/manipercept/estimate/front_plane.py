@@ -2,11 +2,13 @@
 
 The plane is a RANSAC fit on a subsample of the front's points (``core/planes.py``, numpy:
 faster than Open3D's ``segment_plane`` on a few hundred points, see ``bench kitchen-fronts``),
-its normal refined by least squares (PCA) on every inlier and turned toward the camera. The
-front's outline comes from its mask's contour pixels intersected with that plane (the
-back-projection fallback of Section 2.4 applied to every edge pixel, so the outline does not
-need depth at the edges, where a depth camera drops it), and its rectangle (center, in-plane
-axes, sizes) from the outline's minimal-area rectangle, robust to stray pixels by quantiles.
+its normal refined by least squares (PCA) on a subsample of the inliers and turned toward
+the camera. The front's outline is the contour of its mask checked against that plane
+(pixels off the plane dropped, on-plane pixels just outside added), intersected with the
+plane (the back-projection fallback of Section 2.4 applied to every edge pixel, so the
+outline does not need depth at the edges, where a depth camera drops it); its rectangle
+(center, in-plane axes, sizes) is the outline's minimal-area rectangle, robust to stray
+pixels by quantiles.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ class FrontPlaneConfig:
     refine_points: the least-squares refinement uses at most this many inliers.
     outline_quantile: share of outline points allowed outside each edge of the rectangle
         (stray mask pixels, a handle's overhang).
+    outline_grow_px: the front's region may reach this far beyond its mask, on the plane
+        (a mask a few pixels too small); a flush neighbour beyond a gap too narrow to see can
+        add as much.
     """
 
     sample_points: Annotated[int, Range(16, 100_000)] = 400
@@ -40,6 +45,7 @@ class FrontPlaneConfig:
     min_inlier_fraction: Annotated[float, Range(0.05, 1.0)] = 0.4
     refine_points: Annotated[int, Range(16, 1_000_000)] = 3000
     outline_quantile: Annotated[float, Range(0.0, 0.2)] = 0.01
+    outline_grow_px: Annotated[int, Range(0, 50)] = 3
 
 
 @dataclass(frozen=True)
@@ -115,22 +121,46 @@ def fit_front_plane(points: np.ndarray, config: FrontPlaneConfig, rng: np.random
     return FrontPlane(center, normal, round(on_plane.mean() * len(points)))
 
 
-def mask_outline_pixels(mask: np.ndarray | None, box: np.ndarray) -> np.ndarray:
-    """(N, 2) float pixels (u, v) of the outer contour of a mask, or the box's corners without a mask.
+def front_outline_pixels(point_map: np.ndarray, mask: np.ndarray | None, box: np.ndarray, plane: FrontPlane,
+                         config: FrontPlaneConfig) -> np.ndarray:
+    """(N, 2) pixels (u, v) of the front's outer contour: its mask checked against its plane.
 
-    Contour pixels are the mask's outermost pixel centers; they are moved half a pixel outward
-    by the rectangle fit (:func:`front_rectangle`'s ``pad_px``).
+    A detector's mask is ragged at the front's edge (a few pixels too large or too small), and
+    each pixel there is millimetres at the front's edge. So the front's region is the pixels
+    of the mask, grown by ``outline_grow_px``, that lie on the plane (within the RANSAC
+    tolerance); the carcass behind a too large mask and the background fall away, holes
+    (the handle, dropouts) do not matter to the outer contour. Without a mask, the on-plane
+    pixels of the box. Where fewer than ``min_inlier_fraction`` of the mask's pixels are on
+    the plane (little depth), the mask as it is. The largest region's contour pixels are
+    pixel centers on its edge (half a pixel inside).
+
+    Returns:
+        The contour, or the box's corners when no region is left.
     """
-    if mask is None:
+    height, width = point_map.shape[:2]
+    grow = config.outline_grow_px
+    c0, r0 = max(int(np.floor(box[0])) - grow - 1, 0), max(int(np.floor(box[1])) - grow - 1, 0)
+    c1, r1 = min(int(np.ceil(box[2])) + grow + 1, width), min(int(np.ceil(box[3])) + grow + 1, height)
+    window = point_map[r0:r1, c0:c1]
+    if mask is not None:
+        allowed: np.ndarray = mask[r0:r1, c0:c1].view(np.uint8)
+        if grow > 0:
+            allowed = cv2.dilate(allowed, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * grow + 1, 2 * grow + 1)))
+    else:
+        allowed = np.zeros(window.shape[:2], np.uint8)
+        top, left = max(int(np.floor(box[1])) - r0, 0), max(int(np.floor(box[0])) - c0, 0)
+        allowed[top:int(np.ceil(box[3])) - r0, left:int(np.ceil(box[2])) - c0] = 1
+    distance = np.abs((window - plane.point.astype(np.float32)) @ plane.normal.astype(np.float32))
+    with np.errstate(invalid="ignore"):
+        on_plane = distance <= plane_tolerance(window[..., 2], config.distance_at_1m_m)  # False without depth
+    region = (allowed.astype(bool) & on_plane).view(np.uint8)
+    if mask is not None and np.count_nonzero(region) < config.min_inlier_fraction * np.count_nonzero(mask):
+        region = mask[r0:r1, c0:c1].view(np.uint8)  # too little depth to check the mask by
+    contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
         x0, y0, x1, y1 = box
         return np.array([[x0 - 0.5, y0 - 0.5], [x1 - 0.5, y0 - 0.5], [x1 - 0.5, y1 - 0.5], [x0 - 0.5, y1 - 0.5]])
-    c0, r0 = max(int(box[0]) - 1, 0), max(int(box[1]) - 1, 0)
-    c1, r1 = min(int(np.ceil(box[2])) + 1, mask.shape[1]), min(int(np.ceil(box[3])) + 1, mask.shape[0])
-    contours, _ = cv2.findContours(mask[r0:r1, c0:c1].view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
-        return np.empty((0, 2))
-    outline = max(contours, key=len).reshape(-1, 2).astype(np.float64)
-    return outline + [c0, r0]
+    return max(contours, key=cv2.contourArea).reshape(-1, 2).astype(np.float64) + [c0, r0]
 
 
 def front_rectangle(plane: FrontPlane, outline_pixels: np.ndarray, intrinsics: CameraIntrinsics,

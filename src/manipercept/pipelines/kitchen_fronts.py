@@ -26,8 +26,8 @@ from manipercept.estimate.front_plane import (
     HandleEstimate,
     estimate_handle,
     fit_front_plane,
+    front_outline_pixels,
     front_rectangle,
-    mask_outline_pixels,
 )
 from manipercept.kinematics.articulation import (
     HingeConfig,
@@ -117,8 +117,8 @@ class KitchenFrontsPipeline:
         plane = fit_front_plane(points, cfg.plane, rng)
         if plane is None:
             return FrontEstimate(index, detection.label, kind, skip_reason="no plane")
-        rectangle = front_rectangle(plane, mask_outline_pixels(detection.mask, detection.box), frame.intrinsics,
-                                    up_camera, cfg.plane.outline_quantile)
+        outline = front_outline_pixels(point_map, detection.mask, detection.box, plane, cfg.plane)
+        rectangle = front_rectangle(plane, outline, frame.intrinsics, up_camera, cfg.plane.outline_quantile)
         if rectangle is None:
             return FrontEstimate(index, detection.label, kind, skip_reason="no outline")
         clock = self._timed("plane", timings, clock)
