@@ -12,7 +12,7 @@ from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection
 from manipercept.core.se3 import angle_between, apply, invert
 from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
-from manipercept.kinematics.articulation import HingeConfig, hinge_scores, surround_steps
+from manipercept.kinematics.articulation import HingeConfig, hinge_scores, revolute_joint, surround_steps
 from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
 from manipercept.segment.fronts import assign_handles
 
@@ -170,3 +170,22 @@ def test_a_ragged_front_mask_is_checked_against_the_plane(grow_px):
     front = KitchenFrontsPipeline().run(frame, [ragged, detections[1]]).fronts[0]
     assert front.hinge_side == _camera_side(frame, truth)
     assert _line_distance(truth.axis_point, truth.axis_direction, front.axis_point) < 0.005
+
+
+def test_box_only_detections_still_give_plane_axis_and_handle():
+    frame, detections, truth = render_front("revolute", "left", view_yaw_deg=20.0, noise=True, neighbours=True)
+    boxes = [dataclasses.replace(d, mask=None) for d in detections]
+    front = KitchenFrontsPipeline().run(frame, boxes).fronts[0]
+    assert front.hinge_side == _camera_side(frame, truth)
+    assert _line_distance(truth.axis_point, truth.axis_direction, front.axis_point) < 0.010
+    assert np.linalg.norm(front.handle_position - truth.handle_position) < 0.010
+
+
+def test_a_flap_hinges_at_the_bottom_and_opens_toward_the_camera():
+    rectangle = _rectangle()
+    plane = FrontPlane(rectangle.center, np.array([0.0, 0.0, -1.0]), 100)
+    joint = revolute_joint(plane, rectangle, _handle(0.0, 0.27, False), {}, HingeConfig())
+    assert joint.hinge_side == "bottom" and joint.kind == "revolute"
+    np.testing.assert_allclose(joint.axis_point, [0.0, 0.3, 1.0 + HingeConfig().panel_thickness_m])
+    # A positive angle moves the free (top) edge toward the camera.
+    assert np.cross(joint.axis_direction, rectangle.up) @ plane.normal > 0.99
