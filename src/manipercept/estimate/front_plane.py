@@ -17,11 +17,12 @@ from dataclasses import dataclass
 from typing import Annotated
 
 import cv2
+import numba
 import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.config import Range
-from manipercept.core.planes import fit_plane_ransac, plane_tolerance
+from manipercept.core.planes import MIN_PLANE_DISTANCE_M, fit_plane_ransac, plane_tolerance
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,7 @@ class FrontPlaneConfig:
     outline_grow_px: the front's region may reach this far beyond its mask, on the plane
         (a mask a few pixels too small); a flush neighbour beyond a gap too narrow to see can
         add as much.
+    outline_points: the rectangle is fit to about this many of the outline's pixels.
     """
 
     sample_points: Annotated[int, Range(16, 100_000)] = 400
@@ -46,6 +48,7 @@ class FrontPlaneConfig:
     refine_points: Annotated[int, Range(16, 1_000_000)] = 3000
     outline_quantile: Annotated[float, Range(0.0, 0.2)] = 0.01
     outline_grow_px: Annotated[int, Range(0, 50)] = 3
+    outline_points: Annotated[int, Range(8, 100_000)] = 400
 
 
 @dataclass(frozen=True)
@@ -150,17 +153,33 @@ def front_outline_pixels(point_map: np.ndarray, mask: np.ndarray | None, box: np
         allowed = np.zeros(window.shape[:2], np.uint8)
         top, left = max(int(np.floor(box[1])) - r0, 0), max(int(np.floor(box[0])) - c0, 0)
         allowed[top:int(np.ceil(box[3])) - r0, left:int(np.ceil(box[2])) - c0] = 1
-    distance = np.abs((window - plane.point.astype(np.float32)) @ plane.normal.astype(np.float32))
-    with np.errstate(invalid="ignore"):
-        on_plane = distance <= plane_tolerance(window[..., 2], config.distance_at_1m_m)  # False without depth
-    region = (allowed.astype(bool) & on_plane).view(np.uint8)
+    region = _on_plane(window, allowed, plane.point, plane.normal, config.distance_at_1m_m)
     if mask is not None and np.count_nonzero(region) < config.min_inlier_fraction * np.count_nonzero(mask):
         region = mask[r0:r1, c0:c1].view(np.uint8)  # too little depth to check the mask by
     contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         x0, y0, x1, y1 = box
         return np.array([[x0 - 0.5, y0 - 0.5], [x1 - 0.5, y0 - 0.5], [x1 - 0.5, y1 - 0.5], [x0 - 0.5, y1 - 0.5]])
-    return max(contours, key=cv2.contourArea).reshape(-1, 2).astype(np.float64) + [c0, r0]
+    outline = max(contours, key=cv2.contourArea).reshape(-1, 2)
+    step = max(len(outline) // config.outline_points, 1)  # the rectangle's quantiles need no more
+    return outline[::step].astype(np.float64) + [c0, r0]
+
+
+@numba.njit(cache=True)
+def _on_plane(window: np.ndarray, allowed: np.ndarray, point: np.ndarray, normal: np.ndarray,
+              at_1m_m: float) -> np.ndarray:
+    """(h, w) uint8: 1 where ``allowed`` and the point lies within the depth-scaled tolerance of
+    the plane (0 without depth). Compiled: numpy's version of the same costs ~10x on a large front."""
+    region = np.zeros(allowed.shape, np.uint8)
+    for r in range(allowed.shape[0]):
+        for c in range(allowed.shape[1]):
+            z = window[r, c, 2]
+            if allowed[r, c] and z == z:
+                distance = abs((window[r, c, 0] - point[0]) * normal[0] + (window[r, c, 1] - point[1]) * normal[1]
+                               + (z - point[2]) * normal[2])
+                if distance <= max(at_1m_m * z * z, MIN_PLANE_DISTANCE_M):
+                    region[r, c] = 1
+    return region
 
 
 def front_rectangle(plane: FrontPlane, outline_pixels: np.ndarray, intrinsics: CameraIntrinsics,

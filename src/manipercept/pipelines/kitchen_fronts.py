@@ -38,7 +38,7 @@ from manipercept.kinematics.articulation import (
     surround_steps,
 )
 from manipercept.segment.detection_points import ObjectPointsConfig, object_points
-from manipercept.segment.fronts import FRONT_KINDS, assign_handles
+from manipercept.segment.fronts import FRONT_KINDS, assign_handles, front_points
 
 CLASS_COLORS = {"prismatic": (40, 90, 230), "revolute": (40, 200, 70), "handle": (230, 40, 40)}
 """RGB of the scene cloud's front points by joint kind, and of handle points."""
@@ -111,7 +111,7 @@ class KitchenFrontsPipeline:
         kind = FRONT_KINDS[detection.label]
         timings: dict[str, float] = {}
         start = clock = time.perf_counter_ns()
-        points, reason = object_points(point_map, detection, cfg.front_points)
+        points, reason = front_points(point_map, detection, cfg.front_points, cfg.plane.refine_points)
         if reason is not None:
             return FrontEstimate(index, detection.label, kind, skip_reason=str(reason))
         plane = fit_front_plane(points, cfg.plane, rng)

@@ -7,15 +7,44 @@ flap); a "handle" detection belongs to the front whose box holds most of the han
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from manipercept.core.records import Detection
+from manipercept.segment.detection_points import ObjectPointsConfig, SkipReason, box_pixels, object_points
 
 FRONT_KINDS = {"front_translational": "prismatic", "front_rotational": "revolute"}
 """Front labels and the joint each stands for."""
 
 HANDLE_LABEL = "handle"
 LABELS = (*FRONT_KINDS, HANDLE_LABEL)
+
+
+def front_points(point_map: np.ndarray, detection: Detection, config: ObjectPointsConfig,
+                 max_points: int) -> tuple[np.ndarray, SkipReason | None]:
+    """About ``max_points`` (N, 3) camera-frame points of a front, or none and the reason.
+
+    With a mask: the eroded mask on a regular pixel grid (a front covers up to 10^5 pixels,
+    of which the plane fit uses a few thousand, so the others are never gathered). Without
+    one: ``segment/detection_points.object_points``, the front in its box.
+    """
+    height, width = point_map.shape[:2]
+    if detection.mask is None or detection.mask.shape != (height, width):
+        return object_points(point_map, detection, config)
+    pixels = box_pixels(detection.box, height, width)
+    if isinstance(pixels, SkipReason):
+        return np.empty((0, 3), np.float32), pixels
+    c0, r0, c1, r1 = pixels
+    region: np.ndarray = detection.mask[r0:r1, c0:c1].view(np.uint8)
+    if config.mask_erosion_px > 0:
+        size = 2 * config.mask_erosion_px + 1
+        region = cv2.erode(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+    stride = max(int(np.sqrt(np.count_nonzero(region) / max_points)), 1)
+    points = point_map[r0:r1:stride, c0:c1:stride][region[::stride, ::stride].astype(bool)]
+    points = points[np.isfinite(points[:, 2])]
+    if len(points) < config.min_points:
+        return np.empty((0, 3), np.float32), SkipReason.TOO_FEW_POINTS
+    return points, None
 
 
 def _area(box: np.ndarray) -> float:
