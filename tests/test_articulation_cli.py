@@ -101,3 +101,24 @@ def test_bad_input_is_one_line_and_exit_2(door_folder, tmp_path, capsys, case, m
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("manipercept: error:") and message in err[0]
     assert not out.exists()
+
+
+def test_ply_needs_one_frame_and_set_reaches_the_hinge_config(door_folder, tmp_path, capsys):
+    import dataclasses
+
+    folder, frame, _ = door_folder
+    frames = tmp_path / "two"
+    write_frame_folder(frames, [dataclasses.replace(frame, name=name) for name in ("a", "b")])
+    items = json.loads((folder / "frames" / "detections.json").read_text())[frame.name]
+    for item in items:
+        item["mask"] = str(folder / "frames" / item["mask"])
+    detections = _write_detections(tmp_path / "d.json", "a", items)
+    detections.write_text(json.dumps({"a": items, "b": items}))
+    out = tmp_path / "m.json"
+    assert _run(["--frames", frames, "--detections", detections, "--out", out, "--ply", tmp_path / "m.ply"]) == 2
+    assert "2 frames; choose one with --frame" in capsys.readouterr().err
+    assert _run(["--frames", frames, "--detections", detections, "--out", out, "--set", "hinge.panel_thickness_m=0",
+                 "--set", "hinge.max_angle_rad=1.2"]) == 0
+    fronts = [record["fronts"][0] for record in json.loads(out.read_text())["frames"]]
+    assert len(fronts) == 2 and all(front["limits_guess"] == [0.0, 1.2] for front in fronts)
+    assert _run(["--frames", frames, "--detections", detections, "--out", out, "--set", "hinge.nope=1"]) == 2
