@@ -63,7 +63,8 @@ class BodyTrackerConfig:
         keyframe_overlap: a frame that sees less than this fraction of the last keyframe's
             landmarks becomes a keyframe.
         min_observations: stereo observations a frame needs (InputError below).
-        iterations: Levenberg-Marquardt iterations per optimisation, at most.
+        iterations: Levenberg-Marquardt iterations of a local BA, at most.
+        global_iterations: Levenberg-Marquardt iterations of the global BA, at most.
         loop: loop-closure detection.
     """
 
@@ -77,7 +78,8 @@ class BodyTrackerConfig:
     keyframe_rotation: Annotated[float, Range(0.0, math.pi)] = math.radians(10.0)
     keyframe_overlap: Annotated[float, Range(0.0, 1.0)] = 0.6
     min_observations: Annotated[int, Range(3, 10**6)] = 8
-    iterations: Annotated[int, Range(1, 1000)] = 10
+    iterations: Annotated[int, Range(1, 1000)] = 5
+    global_iterations: Annotated[int, Range(1, 1000)] = 20
     loop: LoopClosureConfig = field(default_factory=LoopClosureConfig)
 
 
@@ -231,11 +233,11 @@ class BodyTracker:
         """Levenberg-Marquardt on the last keyframes and the current frame (oldest held fixed)."""
         frames = self.keyframes[-(self.config.window - 1):] + [self._pending] if self._pending else (
             self.keyframes[-self.config.window:])
-        self._optimise(frames, loop_factors=[])
+        self._optimise(frames, [], self.config.iterations)
 
     def global_ba(self) -> None:
         """Levenberg-Marquardt on all keyframes, all their landmarks and the loop factors."""
-        self._optimise(self.keyframes, loop_factors=self._loop_factors)
+        self._optimise(self.keyframes, self._loop_factors, self.config.global_iterations)
 
     def pose(self, frame_index: int) -> np.ndarray:
         """T_camera_object of a frame given to add_frame (keyframes as last optimised)."""
@@ -305,7 +307,7 @@ class BodyTracker:
         return gtsam.BetweenFactorPose3(_key_pose(previous.index), _key_pose(frame.index),
                                         gtsam.Pose3(invert(T_motion)), self._motion_noise)
 
-    def _optimise(self, frames: list[_GraphFrame], loop_factors: list) -> None:
+    def _optimise(self, frames: list[_GraphFrame], loop_factors: list, iterations: int) -> None:
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         graph.add(gtsam.PriorFactorPose3(_key_pose(frames[0].index), frames[0].pose, self._gauge_noise))
@@ -329,7 +331,7 @@ class BodyTracker:
             point = self.landmarks.get(landmark_id)
             values.insert(_key_landmark(landmark_id), point if point is not None else self._pending_new[landmark_id])
         params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(self.config.iterations)
+        params.setMaxIterations(iterations)
         result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
         for frame in frames:
             frame.pose = result.atPose3(_key_pose(frame.index))

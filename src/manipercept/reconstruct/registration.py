@@ -9,7 +9,8 @@ Each registers a sequence of one body's clouds (camera frame; segmented, or not 
 - "icp": each frame registered to the model fused so far (point-to-plane ICP, Open3D);
 - "gicp": each frame registered to the model fused so far (GICP, small_gicp).
 
-Every registration starts from the previous motion repeated (constant velocity).
+Every registration starts from the previous motion repeated (constant velocity); one that
+matches too few of the frame's points (degenerate, diverging) is replaced by that guess.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Annotated, Literal
 import numpy as np
 import open3d as o3d
 import small_gicp
+from scipy.spatial.transform import Rotation
 
 from manipercept.core.config import Range
 from manipercept.core.se3 import apply, invert
@@ -40,6 +42,8 @@ class RegistrationConfig:
         max_distance: metres, correspondence distance.
         iterations: registration iterations per frame, at most.
         normal_neighbors: neighbours of the normal (and GICP covariance) estimate.
+        min_fitness: fraction of the frame's points that must find a correspondence for a
+            registration to be accepted.
     """
 
     method: RegistrationMethod = "icp"
@@ -47,6 +51,7 @@ class RegistrationConfig:
     max_distance: Annotated[float, Range(1e-5, 1.0)] = 0.004
     iterations: Annotated[int, Range(1, 1000)] = 50
     normal_neighbors: Annotated[int, Range(3, 100)] = 20
+    min_fitness: Annotated[float, Range(0.0, 1.0)] = 0.3
 
 
 @dataclass(frozen=True)
@@ -107,13 +112,14 @@ def _downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
 
 
 def _register(target: np.ndarray, source: np.ndarray, T_init: np.ndarray, config: RegistrationConfig) -> np.ndarray:
-    """T_target_source by the configured method."""
+    """T_target_source by the configured method; T_init where too few points match."""
     if config.method == "gicp":
-        result = small_gicp.align(
+        found = small_gicp.align(
             target, source, init_T_target_source=T_init, registration_type="GICP",
             downsampling_resolution=config.voxel_size, max_correspondence_distance=config.max_distance,
             max_iterations=config.iterations, rotation_epsilon=1e-5, translation_epsilon=1e-6)
-        return np.asarray(result.T_target_source)
+        accepted = found.num_inliers >= config.min_fitness * len(source)
+        return _rigid(found.T_target_source) if accepted else T_init
     target_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(target))
     target_cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(config.normal_neighbors))
     source_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
@@ -122,4 +128,11 @@ def _register(target: np.ndarray, source: np.ndarray, T_init: np.ndarray, config
         o3d.pipelines.registration.TransformationEstimationPointToPlane(),
         o3d.pipelines.registration.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=1e-9,
                                                           max_iteration=config.iterations))
-    return np.asarray(result.transformation)
+    return _rigid(result.transformation) if result.fitness >= config.min_fitness else T_init
+
+
+def _rigid(T: np.ndarray) -> np.ndarray:
+    """T with its rotation re-orthonormalised: the chained poses would amplify a drift of det R."""
+    T = np.array(T, dtype=np.float64)
+    T[:3, :3] = Rotation.from_matrix(T[:3, :3]).as_matrix()
+    return T
