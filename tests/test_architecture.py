@@ -11,7 +11,7 @@ import manipercept
 PACKAGE = Path(manipercept.__file__).parent
 # The data flow: each stage may import the ones before it, never one after it.
 STAGES = ["errors", "core", "io", "calibrate", "stereo", "detect", "segment", "estimate", "track", "kinematics",
-          "manipulation", "viz"]
+          "reconstruct", "manipulation", "viz"]
 ABOVE_STAGES = {"pipelines", "experiments", "bench", "eval", "commands", "cli"}
 
 

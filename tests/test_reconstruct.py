@@ -108,7 +108,8 @@ def test_model_beats_every_baseline_on_drifting_input(turntable):
         baseline = register_sequence(sequence.box_clouds, RegistrationConfig(method=method), T_camera_object_first=first)
         assert baseline.T_camera_object.shape == (len(sequence.box), 4, 4)
         assert ours < rmse(baseline.model_points), method
-    unsegmented = register_sequence(sequence.scene_clouds, RegistrationConfig(method="icp"), T_camera_object_first=first)
+    # Unsegmented, ICP fails within a quarter turn (the tool's points smear the model).
+    unsegmented = register_sequence(sequence.scene_clouds[:20], RegistrationConfig(method="icp"), T_camera_object_first=first)
     assert ours < rmse(unsegmented.model_points)
 
 

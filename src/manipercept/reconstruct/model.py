@@ -24,6 +24,9 @@ from manipercept.core.se3 import apply, invert
 from manipercept.errors import InputError
 from manipercept.io.clouds import write_cloud
 
+# Points on each side of registration_rmse's alignment (mesh samples, model subset).
+_ALIGN_POINTS = 30000
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -111,7 +114,8 @@ def registration_rmse(
     """Table 2's registration error: RMSE of the model's distances to the true surface.
 
     As in the paper, the model is first aligned with the truth: point-to-plane ICP (Open3D)
-    of the model onto points sampled on the mesh, from T_mesh_model. The distances are then
+    of the model (a regular subset of at most 30000 points) onto 30000 points sampled on the
+    mesh, from T_mesh_model. The distances of all model points are then
     exact point-to-triangle distances (Open3D RaycastingScene.compute_distance).
 
     Args:
@@ -127,10 +131,11 @@ def registration_rmse(
     if len(points) == 0:
         raise InputError("model", "no model points")
     T_init = np.eye(4) if T_mesh_model is None else np.asarray(T_mesh_model, dtype=np.float64)
-    surface, normals = sample_surface(mesh_vertices, mesh_faces, max(20000, 4 * len(points)), np.random.default_rng(0))
+    surface, normals = sample_surface(mesh_vertices, mesh_faces, _ALIGN_POINTS, np.random.default_rng(0))
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(surface))
     target.normals = o3d.utility.Vector3dVector(normals)
-    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    # The alignment needs no more than a regular subset of a large model; the RMSE takes all.
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[:: max(1, len(points) // _ALIGN_POINTS)]))
     result = o3d.pipelines.registration.registration_icp(
         source, target, max_distance, T_init, o3d.pipelines.registration.TransformationEstimationPointToPlane(),
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
