@@ -106,20 +106,22 @@ def turntable_sequence(
     camera_left, camera_right = np.zeros(3), np.array([BASELINE, 0.0, 0.0])
     sequence = TurntableSequence([], [], [], [], [], [], vertices, faces)
     for k in range(frames):
-        T_box = T_camera_axis @ make_T(rotation_from_axis_angle(axis, np.radians(degrees_per_frame * k))) @ T_axis_object
+        turn = make_T(rotation_from_axis_angle(axis, np.radians(degrees_per_frame * k)))
+        T_box = T_camera_axis @ turn @ T_axis_object
         tool_center = np.array([0.03 * np.sin(2 * np.pi * k / 23.0), 0.01 * np.cos(2 * np.pi * k / 17.0), 0.31])
         T_tool = make_T(rotation_from_axis_angle([0.0, 0.0, 1.0], 0.1 * k), tool_center)
         sequence.T_camera_object.append(T_box)
         sequence.T_camera_tool.append(T_tool)
         box_camera, box_normals = apply(T_box, points_object), normals_object @ T_box[:3, :3].T
-        facing = np.einsum("ij,ij->i", box_normals, -box_camera / np.linalg.norm(box_camera, axis=1, keepdims=True)) > 0.15
+        view = -box_camera / np.linalg.norm(box_camera, axis=1, keepdims=True)
+        facing = np.einsum("ij,ij->i", box_normals, view) > 0.15
         hidden = _sphere_hits(box_camera, tool_center, TOOL_RADIUS, camera_left) | _sphere_hits(
             box_camera, tool_center, TOOL_RADIUS, camera_right)
         sequence.box.append(_observe(box_camera[facing & ~hidden], box_descriptors[facing & ~hidden],
                                      box_tracks.ids(facing & ~hidden), pixel_sigma, rng))
         tool_camera = apply(T_tool, tool_points)
-        tool_facing = np.einsum("ij,ij->i", tool_camera - tool_center, -tool_camera) > 0.15 * TOOL_RADIUS * np.linalg.norm(
-            tool_camera, axis=1)
+        tool_view = -tool_camera / np.linalg.norm(tool_camera, axis=1, keepdims=True)
+        tool_facing = np.einsum("ij,ij->i", (tool_camera - tool_center) / TOOL_RADIUS, tool_view) > 0.15
         sequence.tool.append(_observe(tool_camera[tool_facing], tool_descriptors[tool_facing],
                                       tool_tracks.ids(tool_facing), pixel_sigma, rng))
         # Dense clouds: fresh surface samples, depth noise of a 0.3 px disparity error.
@@ -130,7 +132,8 @@ def turntable_sequence(
         box_cloud = _depth_noise(surface_camera[seen], rng)
         tool_surface = rng.normal(size=(dense_points // 4, 3))
         tool_surface = tool_center + TOOL_RADIUS * tool_surface / np.linalg.norm(tool_surface, axis=1, keepdims=True)
-        tool_cloud = _depth_noise(tool_surface[np.einsum("ij,ij->i", tool_surface - tool_center, -tool_surface) > 0], rng)
+        tool_seen = np.einsum("ij,ij->i", tool_surface - tool_center, -tool_surface) > 0
+        tool_cloud = _depth_noise(tool_surface[tool_seen], rng)
         sequence.box_clouds.append(box_cloud)
         sequence.scene_clouds.append(np.vstack([box_cloud, tool_cloud]))
     return sequence
@@ -155,7 +158,8 @@ def _observe(points_camera: np.ndarray, descriptors: np.ndarray, ids: np.ndarray
 def triangulate(observation: BodyObservation) -> np.ndarray:
     K = INTRINSICS.K
     z = K[0, 0] * BASELINE / (observation.left[:, 0] - observation.right[:, 0])
-    return np.column_stack([(observation.left[:, 0] - K[0, 2]) * z / K[0, 0], (observation.left[:, 1] - K[1, 2]) * z / K[1, 1], z])
+    u, v = observation.left[:, 0], observation.left[:, 1]
+    return np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
 
 
 def frame_motion(previous: BodyObservation, current: BodyObservation) -> np.ndarray:
@@ -176,5 +180,6 @@ def relative_errors(estimated: list[np.ndarray], truth: list[np.ndarray]) -> tup
         rotation.append(np.degrees(np.arccos(np.clip((np.trace(error[:3, :3]) - 1) / 2, -1, 1))))
         # Translation error of the body's center, the quantity a model's placement shows.
         center = truth[0][:3, 3]
-        translation.append(1000 * np.linalg.norm(apply(motion_est, center[None])[0] - apply(motion_true, center[None])[0]))
+        offset = apply(motion_est, center[None])[0] - apply(motion_true, center[None])[0]
+        translation.append(1000 * np.linalg.norm(offset))
     return np.array(rotation), np.array(translation)

@@ -35,16 +35,15 @@ def _track(sequence, observations, descriptors: bool):
     """Runs a tracker with the segmentation's T_init (PnP motion on the last estimate) and
     the open-loop chain of the same motions."""
     tracker = BodyTracker(INTRINSICS, BASELINE)
-    chain: list[np.ndarray] = []
+    chain = [make_T(t=triangulate(observations[0]).mean(axis=0))]
+    T_estimate = chain[0]
     for k, obs in enumerate(observations):
-        if k == 0:
-            T_init = make_T(t=triangulate(obs).mean(axis=0))
-            chain.append(T_init)
-        else:
+        if k > 0:
             motion = frame_motion(observations[k - 1], obs)
             chain.append(motion @ chain[-1])
-            T_init = motion @ T_previous
-        T_previous = tracker.add_frame(k, obs.ids, obs.left, obs.right, T_init, obs.descriptors if descriptors else None)
+            T_estimate = motion @ T_estimate
+        T_estimate = tracker.add_frame(k, obs.ids, obs.left, obs.right, T_estimate,
+                                       obs.descriptors if descriptors else None)
     tracker.global_ba()
     return tracker, chain
 
@@ -105,11 +104,13 @@ def test_model_beats_every_baseline_on_drifting_input(turntable):
     assert ours < rmse(fuse_model(sequence.box_clouds, [c @ invert(chain[0]) @ tracker.pose(0) for c in chain]))
     first = tracker.pose(0)
     for method in ("open_loop", "icp", "gicp"):
-        baseline = register_sequence(sequence.box_clouds, RegistrationConfig(method=method), T_camera_object_first=first)
+        baseline = register_sequence(sequence.box_clouds, RegistrationConfig(method=method),
+                                     T_camera_object_first=first)
         assert baseline.T_camera_object.shape == (len(sequence.box), 4, 4)
         assert ours < rmse(baseline.model_points), method
     # Unsegmented, ICP fails within a quarter turn (the tool's points smear the model).
-    unsegmented = register_sequence(sequence.scene_clouds[:20], RegistrationConfig(method="icp"), T_camera_object_first=first)
+    unsegmented = register_sequence(sequence.scene_clouds[:20], RegistrationConfig(method="icp"),
+                                    T_camera_object_first=first)
     assert ours < rmse(unsegmented.model_points)
 
 

@@ -208,7 +208,8 @@ class BodyTracker:
         if descriptors is not None:
             descriptors = np.asarray(descriptors)
             if len(descriptors) != len(valid):
-                raise InputError(f"frame {frame_index}", f"{len(descriptors)} descriptors for {len(valid)} observations")
+                raise InputError(f"frame {frame_index}",
+                                 f"{len(descriptors)} descriptors for {len(valid)} observations")
             descriptors = descriptors[valid]
         self._pending = frame
         self._pending_new = {int(i): frame.pose.transformFrom(p) for i, p in

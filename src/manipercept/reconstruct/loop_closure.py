@@ -102,7 +102,8 @@ def find_loop(
     Returns:
         The match with most PnP inliers among the candidates, or None.
     """
-    candidates = [kf for kf in keyframes if current.accumulated_rotation - kf.accumulated_rotation >= config.min_rotation]
+    turned = current.accumulated_rotation
+    candidates = [kf for kf in keyframes if turned - kf.accumulated_rotation >= config.min_rotation]
     if not candidates or len(current.descriptors) < 2:
         return None
     matcher = cv2.BFMatcher(cv2.NORM_HAMMING)

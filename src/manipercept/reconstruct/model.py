@@ -60,7 +60,8 @@ def fuse_model(
     config = config or ModelConfig()
     if len(points_camera) != len(T_camera_object):
         raise InputError("model", f"{len(points_camera)} clouds for {len(T_camera_object)} poses")
-    clouds = [apply(invert(T), np.asarray(p, dtype=np.float64).reshape(-1, 3)) for p, T in zip(points_camera, T_camera_object)]
+    clouds = [apply(invert(T), np.asarray(p, dtype=np.float64).reshape(-1, 3))
+              for p, T in zip(points_camera, T_camera_object)]
     points = np.concatenate(clouds) if clouds else np.zeros((0, 3))
     if len(points) == 0:
         raise InputError("model", "no points to fuse")
@@ -75,7 +76,9 @@ def write_model(path: str | Path, model_points: np.ndarray) -> None:
     write_cloud(path, model_points)
 
 
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_surface(
+    vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Points uniform over a triangle mesh's area, with the faces' normals.
 
     Args:
@@ -99,8 +102,8 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.
 
 def _surface_scene(vertices: np.ndarray, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, dtype=np.float32)),
-                        o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
+    scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, dtype=np.float32)),
+                        o3d.core.Tensor.from_numpy(np.ascontiguousarray(faces, dtype=np.uint32)))
     return scene
 
 
@@ -141,7 +144,7 @@ def registration_rmse(
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
     aligned = apply(result.transformation, points)
     distance = _surface_scene(mesh_vertices, mesh_faces).compute_distance(
-        o3d.core.Tensor(aligned.astype(np.float32))).numpy()
+        o3d.core.Tensor.from_numpy(aligned.astype(np.float32))).numpy()
     return float(np.sqrt(np.mean(distance.astype(np.float64) ** 2)))
 
 
@@ -168,7 +171,8 @@ def measure_relative_pose(
     target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * voxel_size, max_nn=30))
     T_motion = np.eye(4) if T_init is None else np.asarray(T_init, dtype=np.float64)
     result = o3d.pipelines.registration.registration_icp(
-        source, target, max_distance, invert(T_motion), o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+        source, target, max_distance, invert(T_motion),
+        o3d.pipelines.registration.TransformationEstimationPointToPlane(),
         o3d.pipelines.registration.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=1e-9, max_iteration=100))
     return invert(np.asarray(result.transformation))
 
@@ -195,7 +199,8 @@ def pose_measurement_stats(measured: Sequence[np.ndarray], truth: np.ndarray) ->
     euler_error = np.abs((euler - euler_truth + 180.0) % 360.0 - 180.0)
     translation_error = np.abs(translation - np.asarray(truth)[:3, 3] * 1000.0)
     stats: dict[str, list[float] | float] = {}
-    for name, values, error, unit in (("euler", euler, euler_error, "deg"), ("translation", translation, translation_error, "mm")):
+    for name, values, error, unit in (("euler", euler, euler_error, "deg"),
+                                      ("translation", translation, translation_error, "mm")):
         stats[f"{name}_mean_{unit}"] = values.mean(axis=0).tolist()
         stats[f"{name}_std_{unit}"] = values.std(axis=0).tolist()
         stats[f"{name}_median_{unit}"] = np.median(values, axis=0).tolist()
