@@ -217,3 +217,26 @@ def test_bad_frames_are_refused():
     tracker.add_frame(3, np.arange(20), left, right, make_T(t=[0, 0, 0.4]))
     with pytest.raises(InputError, match="increasing"):
         tracker.add_frame(3, np.arange(20), left, right, make_T(t=[0, 0, 0.4]))
+
+
+@pytest.mark.parametrize("method", ["open_loop", "icp", "gicp"])
+def test_each_baseline_follows_a_short_turn(method):
+    sequence = turntable_sequence(frames=6, landmarks=50)
+    result = register_sequence(sequence.box_clouds, RegistrationConfig(method=method),
+                               T_camera_object_first=sequence.T_camera_object[0])
+    rotation, _ = relative_errors(list(result.T_camera_object), sequence.T_camera_object)
+    # Degrees over 25 degrees of turning: point-to-plane ICP slips 2-4 degrees on the box's
+    # planes when the tool hides part of frame 1; GICP holds.
+    assert rotation.max() < (1.0 if method == "gicp" else 5.0)
+    assert len(result.model_points) > 1000
+
+
+def test_the_model_is_written_as_ply(tmp_path):
+    from manipercept.io.clouds import read_cloud
+    from manipercept.reconstruct.model import write_model
+
+    points = np.random.default_rng(4).uniform(-0.02, 0.02, size=(500, 3))
+    write_model(tmp_path / "model.ply", points)
+    np.testing.assert_allclose(read_cloud(tmp_path / "model.ply")[0], points)
+    with pytest.raises(InputError, match="poses"):
+        fuse_model([points], [])
