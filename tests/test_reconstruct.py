@@ -240,3 +240,18 @@ def test_the_model_is_written_as_ply(tmp_path):
     np.testing.assert_allclose(read_cloud(tmp_path / "model.ply")[0], points)
     with pytest.raises(InputError, match="poses"):
         fuse_model([points], [])
+
+
+def test_a_wrong_initial_pose_is_replaced_by_pnp_on_the_known_landmarks():
+    sequence = turntable_sequence(frames=10, landmarks=400)
+    tracker = BodyTracker(INTRINSICS, BASELINE)
+    T_estimate = make_T(t=triangulate(sequence.box[0]).mean(axis=0))
+    for k, obs in enumerate(sequence.box):
+        if k > 0:
+            T_estimate = frame_motion(sequence.box[k - 1], obs) @ T_estimate
+        if k == 6:  # a planar PnP flip: half a turn about the viewing ray
+            T_estimate = make_T(rotation_from_axis_angle([0.0, 0.0, 1.0], math.pi)) @ T_estimate
+        T_estimate = tracker.add_frame(k, obs.ids, obs.left, obs.right, T_estimate)
+    rotation, translation = relative_errors(_poses(tracker, 10), sequence.T_camera_object)
+    assert tracker.replaced_initial_poses == [6]
+    assert rotation.max() < 0.3 and translation.max() < 0.2

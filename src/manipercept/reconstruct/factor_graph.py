@@ -30,13 +30,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Annotated
 
+import cv2
 import gtsam
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.config import Range
-from manipercept.core.se3 import invert, rotation_angle
+from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.core.timing import StageTimer
 from manipercept.errors import InputError
 from manipercept.reconstruct.loop_closure import KeyframeDescriptors, LoopClosureConfig, LoopMatch, find_loop
@@ -63,6 +64,8 @@ class BodyTrackerConfig:
         keyframe_overlap: a frame that sees less than this fraction of the last keyframe's
             landmarks becomes a keyframe.
         min_observations: stereo observations a frame needs (InputError below).
+        init_reprojection_error: pixels; a T_init that projects the known landmarks with a
+            larger median error is replaced by solvePnPRansac on them (same threshold).
         iterations: Levenberg-Marquardt iterations of a local BA, at most.
         global_iterations: Levenberg-Marquardt iterations of the global BA, at most.
         relative_error_tolerance: an optimisation stops when an iteration lowers the error
@@ -81,6 +84,7 @@ class BodyTrackerConfig:
     keyframe_rotation: Annotated[float, Range(0.0, math.pi)] = math.radians(10.0)
     keyframe_overlap: Annotated[float, Range(0.0, 1.0)] = 0.6
     min_observations: Annotated[int, Range(3, 10**6)] = 8
+    init_reprojection_error: Annotated[float, Range(0.1, 1000.0)] = 5.0
     iterations: Annotated[int, Range(1, 1000)] = 5
     global_iterations: Annotated[int, Range(1, 1000)] = 20
     relative_error_tolerance: Annotated[float, Range(1e-12, 1.0)] = 1e-3
@@ -178,6 +182,7 @@ class BodyTracker:
         self._keyframe_descriptors: list[KeyframeDescriptors] = []
         self._loop_factors: list[gtsam.NonlinearFactor] = []
         self.loops: list[LoopMatch] = []
+        self.replaced_initial_poses: list[int] = []  # frames whose T_init PnP replaced
         self.accumulated_rotation = 0.0
         self._last_pose: gtsam.Pose3 | None = None
         self._last_index = -1
@@ -215,6 +220,7 @@ class BodyTracker:
                 raise InputError(f"frame {frame_index}",
                                  f"{len(descriptors)} descriptors for {len(valid)} observations")
             descriptors = descriptors[valid]
+        frame.pose = self._checked_initial_pose(frame)
         self._pending = frame
         self._pending_new = {int(i): frame.pose.transformFrom(p) for i, p in
                              zip(frame.landmark_ids, frame.points_camera) if int(i) not in self.landmarks}
@@ -302,6 +308,32 @@ class BodyTracker:
             for i, p in zip(ids, pixels)
         ]
         return frame, valid
+
+    def _checked_initial_pose(self, frame: _GraphFrame) -> gtsam.Pose3:
+        """T_init, or a PnP pose on the known landmarks where T_init does not project them.
+
+        A wrong initial motion (a PnP flip on a planar view) would send the local BA into a
+        wrong minimum; the known landmarks show it at no cost and solvePnPRansac replaces it.
+        """
+        known = np.array([int(i) in self.landmarks for i in frame.landmark_ids], dtype=bool)
+        if known.sum() < 6:
+            return frame.pose
+        points = np.array([self.landmarks[int(i)] for i in frame.landmark_ids[known]])
+        pixels = frame.pixels[known][:, [0, 2]]
+        T_camera_object = invert(frame.pose.matrix())
+        camera = apply(T_camera_object, points)
+        error = np.full(len(points), np.inf)
+        ahead = camera[:, 2] > 0
+        error[ahead] = np.linalg.norm(camera[ahead, :2] / camera[ahead, 2:] @ self.K[:2, :2].T + self.K[:2, 2]
+                                      - pixels[ahead], axis=1)
+        if np.median(error) <= self.config.init_reprojection_error:
+            return frame.pose
+        found, rvec, tvec, inliers = cv2.solvePnPRansac(points, pixels, self.K, None, flags=cv2.SOLVEPNP_SQPNP,
+                                                        reprojectionError=self.config.init_reprojection_error)
+        if not found or inliers is None or len(inliers) < 6:
+            return frame.pose
+        self.replaced_initial_poses.append(frame.index)
+        return gtsam.Pose3(invert(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())))
 
     def _motion_factor(self, previous: _GraphFrame, frame: _GraphFrame) -> gtsam.NonlinearFactor | None:
         """Eq. 12: Kabsch fit of the shared landmarks' camera points, as X_prev^-1 X."""
