@@ -1,0 +1,441 @@
+"""Rigid bodies moving differently, from 2D-3D correspondences of two frames (seed 001, Sec. 2.1).
+
+Input: 3-D points of frame k-1 in the camera frame and their pixels in frame k. Every rigid
+body (the static background, the turning workpiece, the tool) maps its points by its own
+``T_curr_prev``. Following the paper:
+
+1. pose hypotheses from minimal samples: AP3P on 4 correspondences (``cv2.solvePnP`` with
+   ``SOLVEPNP_AP3P``: three points give up to four poses, the fourth picks one);
+2. each hypothesis as its se(3) log coordinates xi = (rho, phi), distances Euclidean in xi
+   with rotation and translation each divided by its scale (Eq. 5, weighted);
+3. density-peak clustering (Rodriguez and Laio 2014, the paper's [31]): density rho_i with a
+   Gaussian kernel of cut-off d_c, distance delta_i to the nearest denser hypothesis; centres
+   are the hypotheses standing out in both (the decision graph's upper right corner); each
+   region Omega_l is its centre's neighbourhood;
+4. noise regions removed by their ordered counts (ORK's idea): regions sorted by the number of
+   hypotheses eta_l; one with fewer than ``noise_share`` of the largest is noise;
+5. Algorithm 1 per region: the correspondences behind its hypotheses are taken out (G), sampled
+   again, clustered again; a region with one significant centre is a body, one with more is
+   rejected. The body's pose is refined (``cv2.solvePnPRefineLM``) on the correspondences it
+   explains, and every correspondence is labelled by its smallest reprojection residual.
+
+Choices the paper leaves open, and why (numbers: ``bench turntable`` and the tests, synthetic
+2000 workpiece + 500 tool + 300 background points, 25 % outliers):
+
+- First-stage samples are local: a random point and three of its ``sample_neighbors`` nearest
+  neighbours in 3-D. Uniform samples of 4 find a body with a share s of the matches with
+  probability s^4: the tool (500 of 3700 matches, s = 0.14) once in 3000 samples. Neighbours
+  in 3-D keep a sample on one body except at its border (the tool is in front of the
+  workpiece: neighbours in the image are not). The second stage samples uniformly within the
+  region's correspondences, which are mostly one body: wide samples, accurate poses.
+- A hypothesis whose own fourth point reprojects farther than ``sample_check_px`` is dropped
+  (a sample holding an outlier match or two bodies), before clustering.
+- d_c is the ``density_quantile`` of all pairwise distances (Rodriguez and Laio's 1-2 % rule);
+  a centre has ``delta >= center_delta * d_c`` and ``rho >= center_density * max(rho)``.
+- Two accepted regions can be one body (its hypotheses split into two peaks); a body whose
+  inliers are mostly another, larger body's is dropped.
+
+Bodies are ordered by inlier count (the paper's O_1 is the body with most correspondences).
+Fewer than ``min_body_points`` correspondences give no bodies and a ``reason``, not an error.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Annotated
+
+import cv2
+import numpy as np
+
+from manipercept.core.config import SEED, Range, require_order
+from manipercept.core.se3 import invert, make_T
+from manipercept.errors import InputError
+
+SAMPLE_SIZE = 4  # AP3P: three points and one to choose among its solutions
+NOISE = -1  # label of a correspondence no body explains
+
+
+@dataclass(frozen=True)
+class MotionSegmentationConfig:
+    """Attributes:
+    hypotheses: first-stage minimal samples (pose hypotheses before the check).
+    sample_size: correspondences per hypothesis: 4 is AP3P (three points, the fourth picks
+        among its solutions), more is SQPnP.
+    sample_candidates: a first-stage sample is a random point and the ``sample_size - 1``
+        nearest to it in 3-D of this many other random points (fewer: wider samples).
+    sample_check_px: a hypothesis that reprojects one of its own points farther than this
+        (pixels) is dropped.
+    rotation_scale_rad: rotation difference (radians) that counts as one unit of distance.
+    translation_scale_m: translation difference (metres, of se(3)'s rho) that counts as one.
+    density_quantile: d_c is this quantile of all pairwise hypothesis distances.
+    center_delta: a centre is at least this many d_c from any denser hypothesis.
+    center_density: a centre's density is at least this share of the highest.
+    region_radius: a region is its centre's cluster members within this many d_c of it.
+    noise_share: a region with fewer hypotheses than this share of the largest is noise.
+    min_region_hypotheses: a region needs at least this many hypotheses.
+    second_stage_hypotheses: uniform samples per region in Algorithm 1.
+    inlier_px: a correspondence belongs to a body whose pose reprojects it within this (px).
+    min_body_points: a body explains at least this many correspondences; fewer in all give
+        no bodies (``reason`` says so).
+    duplicate_share: a body with this share of its inliers claimed by a larger body is that body.
+    refine_rounds: inlier selection + ``solvePnPRefineLM`` rounds of a body's final pose.
+    resegment_points: a tracked body with fewer points than this asks for a new segmentation
+        (:func:`needs_resegmentation`).
+    seed: default seed of the sampling when the caller passes no generator.
+    """
+
+    hypotheses: Annotated[int, Range(8, 100_000)] = 400
+    sample_size: Annotated[int, Range(4, 64)] = 4
+    sample_candidates: Annotated[int, Range(4, 10_000)] = 64
+    sample_check_px: Annotated[float, Range(0.0, 1e4)] = 3.0
+    rotation_scale_rad: Annotated[float, Range(1e-6, 10.0)] = 0.01
+    translation_scale_m: Annotated[float, Range(1e-7, 10.0)] = 0.003
+    density_quantile: Annotated[float, Range(1e-4, 0.5)] = 0.02
+    center_delta: Annotated[float, Range(0.0, 1e4)] = 4.0
+    center_density: Annotated[float, Range(0.0, 1.0)] = 0.05
+    region_radius: Annotated[float, Range(0.0, 1e4)] = 3.0
+    noise_share: Annotated[float, Range(0.0, 1.0)] = 0.05
+    min_region_hypotheses: Annotated[int, Range(1, 100_000)] = 6
+    second_stage_hypotheses: Annotated[int, Range(8, 100_000)] = 80
+    inlier_px: Annotated[float, Range(0.0, 1e4)] = 2.0
+    min_body_points: Annotated[int, Range(SAMPLE_SIZE, 10**8)] = 20
+    duplicate_share: Annotated[float, Range(0.0, 1.0)] = 0.5
+    refine_rounds: Annotated[int, Range(1, 20)] = 2
+    resegment_points: Annotated[int, Range(0, 10**8)] = 100
+    seed: Annotated[int, SEED] = 0
+
+    def __post_init__(self) -> None:
+        require_order(self, ("sample_size", "sample_candidates"), ("sample_size", "min_body_points"))
+
+
+@dataclass(frozen=True)
+class MovingBody:
+    """One rigid motion found between frames k-1 and k.
+
+    Attributes:
+        T_curr_prev: (4, 4) maps the body's points of frame k-1 (camera frame) to frame k.
+        center_xi: (6,) se(3) log (rho, phi) of the density peak the body came from.
+        num_inliers: correspondences labelled as this body.
+        rms_px: reprojection RMS of those correspondences.
+    """
+
+    T_curr_prev: np.ndarray
+    center_xi: np.ndarray
+    num_inliers: int
+    rms_px: float
+
+
+@dataclass(frozen=True)
+class MotionSegmentation:
+    """The bodies of a pair of frames and the body of every correspondence.
+
+    Attributes:
+        labels: (N,) int, index into ``bodies``, or -1 (no body explains it: an outlier match).
+        bodies: the bodies, most correspondences first.
+        timings_ms: milliseconds per step (hypotheses, clustering, regions, refine, total).
+        regions_tested: regions after noise removal that went through Algorithm 1.
+        regions_rejected: of those, rejected (more than one centre, or too few inliers).
+        reason: why there are no bodies when there are none, else None.
+    """
+
+    labels: np.ndarray
+    bodies: tuple[MovingBody, ...]
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    regions_tested: int = 0
+    regions_rejected: int = 0
+    reason: str | None = None
+
+
+def segment_motions(points_prev: np.ndarray, pixels_curr: np.ndarray, K: np.ndarray,
+                    config: MotionSegmentationConfig = MotionSegmentationConfig(),
+                    rng: np.random.Generator | None = None) -> MotionSegmentation:
+    """Splits 2D-3D correspondences into rigid bodies (Sec. 2.1, Algorithm 1).
+
+    Args:
+        points_prev: (N, 3) points of frame k-1 in its camera frame (metres, z > 0).
+        pixels_curr: (N, 2) their pixels (u, v) in frame k (undistorted).
+        K: (3, 3) camera matrix of frame k.
+        config: sampling, clustering and inlier parameters.
+        rng: the sampling's generator; ``default_rng(config.seed)`` when None.
+
+    Returns:
+        The bodies and the label of each correspondence.
+
+    Raises:
+        InputError: shapes do not match, values are not finite, or a point is not in front
+            of the camera.
+    """
+    points, pixels, K = _checked(points_prev, pixels_curr, K)
+    rng = np.random.default_rng(config.seed) if rng is None else rng
+    count = len(points)
+    if count < config.min_body_points:
+        return MotionSegmentation(np.full(count, NOISE), (), {},
+                                  reason=f"{count} correspondences, fewer than min_body_points={config.min_body_points}")
+    start = time.perf_counter()
+    timings: dict[str, float] = {}
+    T_prev_center = make_T(t=points.mean(axis=0))
+    samples = _local_samples(points, config, rng)
+    xi, samples = _hypotheses(points, pixels, K, samples, T_prev_center, config.sample_check_px)
+    timings["hypotheses"] = _lap(start, timings)
+    regions = _regions(xi, config) if len(xi) >= config.min_region_hypotheses else []
+    timings["clustering"] = _lap(start, timings)
+
+    candidates = []
+    for members in regions:  # Algorithm 1 on each region, largest first
+        body = _region_body(points, pixels, K, np.unique(samples[members]), T_prev_center, config, rng)
+        if body is not None:
+            candidates.append(body)
+    timings["regions"] = _lap(start, timings)
+    labels, bodies = _label(points, pixels, K, candidates, config)
+    timings["refine"] = _lap(start, timings)
+    timings["total"] = (time.perf_counter() - start) * 1e3
+    return MotionSegmentation(labels, bodies, timings, len(regions), len(regions) - len(candidates),
+                              None if bodies else "no region passed Algorithm 1")
+
+
+def needs_resegmentation(tracked_points: list[int],
+                         config: MotionSegmentationConfig = MotionSegmentationConfig()) -> bool:
+    """The paper's trigger (Sec. 3.2): segment again when a tracked body keeps too few points.
+
+    Args:
+        tracked_points: points still tracked on each body (an empty list: nothing tracked yet).
+    """
+    return not tracked_points or min(tracked_points) < config.resegment_points
+
+
+def se3_log(rvecs: np.ndarray, tvecs: np.ndarray) -> np.ndarray:
+    """(H, 6) se(3) coordinates (rho, phi) of poses given as Rodrigues vectors and translations.
+
+    phi is the rotation vector; rho = V(phi)^-1 t with V the left Jacobian of SO(3).
+    """
+    phi = rvecs.reshape(-1, 3)
+    t = tvecs.reshape(-1, 3)
+    theta = np.linalg.norm(phi, axis=1)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    # V^-1 = I - Phi/2 + c Phi^2, c = (1 - theta sin / (2 (1 - cos))) / theta^2 (1/12 near 0).
+    c = np.where(small, 1.0 / 12.0,
+                 (1.0 - safe * np.sin(safe) / (2.0 * (1.0 - np.cos(safe)) + small)) / safe**2)
+    cross = np.cross(phi, t)
+    rho = t - 0.5 * cross + c[:, None] * np.cross(phi, cross)
+    return np.hstack([rho, phi])
+
+
+def _checked(points_prev, pixels_curr, K) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    points = np.asarray(points_prev, dtype=np.float64)
+    pixels = np.asarray(pixels_curr, dtype=np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InputError("points_prev", f"expected (N, 3) points, got shape {points.shape}")
+    if pixels.shape != (len(points), 2):
+        raise InputError("pixels_curr", f"expected ({len(points)}, 2) pixels, got shape {pixels.shape}")
+    if K.shape != (3, 3):
+        raise InputError("K", f"expected a 3x3 camera matrix, got shape {K.shape}")
+    if not (np.isfinite(points).all() and np.isfinite(pixels).all() and np.isfinite(K).all()):
+        raise InputError("correspondences", "points, pixels and K must be finite")
+    if (points[:, 2] <= 0).any():
+        raise InputError("points_prev", f"{int((points[:, 2] <= 0).sum())} points not in front of the camera")
+    return points, pixels, K
+
+
+def _lap(start: float, timings: dict[str, float]) -> float:
+    return (time.perf_counter() - start) * 1e3 - sum(timings.values())
+
+
+def _local_samples(points: np.ndarray, config: MotionSegmentationConfig, rng: np.random.Generator) -> np.ndarray:
+    """(H, n) indices: a random point and the n-1 nearest to it of ``sample_candidates`` random others.
+
+    The nearest of C random points are about the point's (n-1) N / C nearest neighbours: a
+    neighbourhood that scales with each body's density, with no k-d tree.
+    """
+    first = rng.integers(0, len(points), config.hypotheses)
+    candidates = rng.integers(0, len(points), (config.hypotheses, config.sample_candidates))
+    distance = np.linalg.norm(points[candidates] - points[first, None], axis=2)
+    distance[candidates == first[:, None]] = np.inf
+    nearest = np.argpartition(distance, config.sample_size - 2, axis=1)[:, :config.sample_size - 1]
+    samples = np.column_stack([first, np.take_along_axis(candidates, nearest, axis=1)])
+    # A candidate drawn twice is rare; such a sample is left out.
+    return samples[(np.sort(samples, axis=1)[:, 1:] != np.sort(samples, axis=1)[:, :-1]).all(axis=1)]
+
+
+def _uniform_samples(indices: np.ndarray, count: int, size: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, size) distinct indices drawn from ``indices``."""
+    picks = rng.random((count, len(indices))).argsort(axis=1)[:, :size]
+    return indices[picks]
+
+
+def _hypotheses(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, samples: np.ndarray,
+                T_prev_center: np.ndarray, check_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """PnP pose of each sample as se(3) coordinates (H', 6) about the centre, the samples kept.
+
+    Coordinates are of ``T_center_prev @ T_curr_prev @ T_prev_center``: the log map taken at
+    the points' centroid, where an error in rotation does not turn into metres of translation
+    through the 0.5 m lever arm to the camera.
+    """
+    flag = cv2.SOLVEPNP_AP3P if samples.shape[1] == 4 else cv2.SOLVEPNP_SQPNP
+    rvecs = np.full((len(samples), 3), np.nan)
+    tvecs = np.full((len(samples), 3), np.nan)
+    for index, sample in enumerate(samples):  # ~40 us per call; OpenCV has no batched PnP
+        ok, rvec, tvec = cv2.solvePnP(points[sample], pixels[sample], K, None, flags=flag)
+        if ok:
+            rvecs[index], tvecs[index] = rvec.ravel(), tvec.ravel()
+    kept = np.isfinite(rvecs).all(axis=1) & np.isfinite(tvecs).all(axis=1)
+    rvecs, tvecs, samples = rvecs[kept], tvecs[kept], samples[kept]
+    # Every sample point must fit its own pose: the fourth of AP3P only chose among solutions.
+    rotations = _rotations(rvecs)
+    camera = np.einsum("hij,hnj->hni", rotations, points[samples]) + tvecs[:, None]
+    projected = camera @ K.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        error = np.linalg.norm(projected[..., :2] / projected[..., 2:] - pixels[samples], axis=2)
+    consistent = (error.max(axis=1) <= check_px) & (camera[..., 2] > 0).all(axis=1)
+    c = T_prev_center[:3, 3]
+    # T_center_prev T T_prev_center = (R, R c + t - c)
+    shifted = np.einsum("hij,j->hi", rotations, c) + tvecs - c
+    return se3_log(rvecs[consistent], shifted[consistent]), samples[consistent]
+
+
+def _rotations(rvecs: np.ndarray) -> np.ndarray:
+    """(H, 3, 3) rotation matrices of Rodrigues vectors (Rodrigues' formula, vectorised)."""
+    theta = np.linalg.norm(rvecs, axis=1)
+    axis = rvecs / np.where(theta > 1e-12, theta, 1.0)[:, None]
+    cross = np.zeros((len(rvecs), 3, 3))
+    cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    cross -= cross.transpose(0, 2, 1)
+    sin, cos = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    return np.eye(3) + sin * cross + (1.0 - cos) * cross @ cross
+
+
+def _scaled(xi: np.ndarray, config: MotionSegmentationConfig) -> np.ndarray:
+    return np.hstack([xi[:, :3] / config.translation_scale_m, xi[:, 3:] / config.rotation_scale_rad])
+
+
+def density_peaks(xi: np.ndarray, config: MotionSegmentationConfig) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Rodriguez-Laio clustering of hypotheses (H, 6) in the weighted se(3) metric.
+
+    Returns:
+        The centres' indices (densest first) and each centre's region: the indices of its
+        cluster's members within ``region_radius * d_c`` of it.
+    """
+    scaled = _scaled(xi, config)
+    distance = np.sqrt(((scaled[:, None, :] - scaled[None, :, :]) ** 2).sum(axis=2))
+    count = len(xi)
+    d_c = max(float(np.quantile(distance[np.triu_indices(count, 1)], config.density_quantile)), 1e-9)
+    rho = np.exp(-((distance / d_c) ** 2)).sum(axis=1) - 1.0
+    order = np.argsort(-rho, kind="stable")
+    ordered = distance[np.ix_(order, order)]
+    denser = np.where(np.tri(count, k=-1, dtype=bool), ordered, np.inf)  # row i: hypotheses denser than i
+    nearest = denser.argmin(axis=1)
+    delta = denser[np.arange(count), nearest]
+    delta[0] = ordered[0].max()
+    is_center = (delta >= config.center_delta * d_c) & (rho[order] >= config.center_density * rho[order[0]])
+    is_center[0] = True
+    # Each hypothesis joins the cluster of its nearest denser one, in order of density.
+    cluster = np.full(count, -1)
+    cluster[is_center] = np.arange(int(is_center.sum()))
+    for rank in range(count):
+        if cluster[rank] < 0:
+            cluster[rank] = cluster[nearest[rank]]
+    centers = np.flatnonzero(is_center)
+    regions = [np.flatnonzero((cluster == label) & (ordered[center] <= config.region_radius * d_c))
+               for label, center in enumerate(centers)]
+    return order[centers], [order[members] for members in regions]
+
+
+def _regions(xi: np.ndarray, config: MotionSegmentationConfig) -> list[np.ndarray]:
+    """First-stage regions, largest first, without the noise regions (ordered counts)."""
+    _, regions = density_peaks(xi, config)
+    regions.sort(key=len, reverse=True)
+    largest = len(regions[0])
+    return [members for members in regions
+            if len(members) >= max(config.noise_share * largest, config.min_region_hypotheses)]
+
+
+def _region_body(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, taken: np.ndarray,
+                 T_prev_center: np.ndarray, config: MotionSegmentationConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
+    """Algorithm 1: (T_curr_prev, centre xi) of a region with one significant centre, else None."""
+    if len(taken) < config.min_body_points:
+        return None
+    samples = _uniform_samples(taken, config.second_stage_hypotheses, config.sample_size, rng)
+    xi, samples = _hypotheses(points, pixels, K, samples, T_prev_center, config.sample_check_px)
+    if len(xi) < config.min_region_hypotheses:
+        return None
+    centers, regions = density_peaks(xi, config)
+    significant = [members for members in regions
+                   if len(members) >= max(config.noise_share * len(xi), config.min_region_hypotheses)]
+    if len(significant) != 1:
+        return None
+    support = np.unique(samples[significant[0]])
+    center = xi[centers[[len(r) for r in regions].index(len(significant[0]))]]
+    T = T_prev_center @ _pose_from_xi(center) @ invert(T_prev_center)
+    T = _refine(points[support], pixels[support], K, T, config)
+    return T, center
+
+
+def _pose_from_xi(xi: np.ndarray) -> np.ndarray:
+    """exp of se(3) coordinates (rho, phi): the 4x4 pose."""
+    phi = xi[3:]
+    rotation = _rotations(phi[None])[0]
+    theta = float(np.linalg.norm(phi))
+    skew = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
+    if theta < 1e-8:
+        V = np.eye(3) + 0.5 * skew
+    else:
+        V = (np.eye(3) + (1 - np.cos(theta)) / theta**2 * skew
+             + (theta - np.sin(theta)) / theta**3 * skew @ skew)
+    return make_T(rotation, V @ xi[:3])
+
+
+def _residuals(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, T: np.ndarray) -> np.ndarray:
+    camera = points @ T[:3, :3].T + T[:3, 3]
+    projected = camera @ K.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        error = np.linalg.norm(projected[:, :2] / projected[:, 2:] - pixels, axis=1)
+    return np.where(camera[:, 2] > 0, error, np.inf)
+
+
+def _refine(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, T: np.ndarray,
+            config: MotionSegmentationConfig) -> np.ndarray:
+    """Inliers of T, then Levenberg-Marquardt on them, ``refine_rounds`` times."""
+    for _ in range(config.refine_rounds):
+        inliers = _residuals(points, pixels, K, T) <= config.inlier_px
+        if inliers.sum() < SAMPLE_SIZE:
+            break
+        rvec = cv2.Rodrigues(T[:3, :3])[0]
+        tvec = T[:3, 3].reshape(3, 1).copy()
+        rvec, tvec = cv2.solvePnPRefineLM(points[inliers], pixels[inliers], K, None, rvec, tvec)
+        T = make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())
+    return T
+
+
+def _label(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, candidates: list[tuple[np.ndarray, np.ndarray]],
+           config: MotionSegmentationConfig) -> tuple[np.ndarray, tuple[MovingBody, ...]]:
+    """Final poses on all correspondences, duplicates dropped, each point to its best body."""
+    refined = [(_refine(points, pixels, K, T, config), center) for T, center in candidates]
+    residuals = [_residuals(points, pixels, K, T) for T, _ in refined]
+    order = np.argsort([-(r <= config.inlier_px).sum() for r in residuals], kind="stable")
+    claimed = np.zeros(len(points), dtype=bool)
+    kept = []
+    for index in order:
+        inliers = residuals[index] <= config.inlier_px
+        if inliers.sum() < config.min_body_points or claimed[inliers].mean() >= config.duplicate_share:
+            continue
+        claimed |= inliers
+        kept.append(index)
+    labels = np.full(len(points), NOISE)
+    if not kept:
+        return labels, ()
+    stacked = np.stack([residuals[index] for index in kept])
+    best = stacked.argmin(axis=0)
+    labels = np.where(stacked[best, np.arange(len(points))] <= config.inlier_px, best, NOISE)
+    bodies = []
+    for label, index in enumerate(kept):
+        mine = labels == label
+        bodies.append(MovingBody(refined[index][0], refined[index][1], int(mine.sum()),
+                                 float(np.sqrt(np.mean(stacked[label, mine] ** 2))) if mine.any() else 0.0))
+    # most correspondences first: relabel
+    by_size = np.argsort([-body.num_inliers for body in bodies], kind="stable")
+    remap = np.full(len(bodies) + 1, NOISE)
+    remap[by_size] = np.arange(len(bodies))
+    labels = np.where(labels >= 0, remap[labels], NOISE)
+    return labels, tuple(bodies[i] for i in by_size)
