@@ -20,6 +20,7 @@ from manipercept.bench.pellet_bin import bench_pellet_bin
 from manipercept.bench.rail_block import bench_rail_block
 from manipercept.bench.stereo import bench_stereo
 from manipercept.bench.tabletop import bench_obb, bench_tabletop
+from manipercept.bench.turntable import bench_turntable
 from manipercept.core.files import atomic_write_json, check_output_folder
 from manipercept.core.progress import Progress
 from manipercept.errors import InputError
@@ -29,7 +30,7 @@ __all__ = ["BENCHMARKS", "run_benchmarks"]
 BENCHMARKS: dict[str, Callable[[int], dict]] = {"tabletop": bench_tabletop, "obb": bench_obb,
                                                 "rail-block": bench_rail_block, "stereo": bench_stereo,
                                                 "pellet-bin": bench_pellet_bin, "calibration": bench_calibration,
-                                                "geometric": bench_geometric}
+                                                "geometric": bench_geometric, "turntable": bench_turntable}
 
 
 def run_benchmarks(names: list[str], out_dir: Path, repeats: int) -> dict:

@@ -1,7 +1,7 @@
 """``bench turntable``: seed 001's motion segmentation against sequential RANSAC PnP, same matches.
 
 Inputs: synthetic 2D-3D correspondences of the paper's sizes (Sec. 3.3: 2000 points on the
-workpiece, 500 on the tool) and a static background, drawn before any timing by
+workpiece, 500 on the tool; the background removed, as in the paper), drawn before any timing by
 :func:`synthetic_correspondences` (seeds 0-7): the workpiece turns about a tilted axis through
 its centre, the tool slides between it and the camera, pixels carry noise and a share of the
 matches is wrong. No rendering: the segmentation alone is measured (the scene and the stereo
@@ -46,15 +46,15 @@ class SyntheticPair:
 
 
 def synthetic_correspondences(rng: np.random.Generator, workpiece_points: int = 2000, tool_points: int = 500,
-                              background_points: int = 300, outlier_fraction: float = 0.25,
+                              background_points: int = 0, outlier_fraction: float = 0.25,
                               pixel_noise_px: float = 0.3, point_noise_m: float = 1e-4,
-                              turn_deg: float = 5.0, tool_step_m: float = 0.004) -> SyntheticPair:
+                              turn_deg: float = 5.0, tool_step_m: float = 0.01) -> SyntheticPair:
     """A turntable scene's matches: workpiece turning, tool sliding, background still.
 
     The workpiece is the surface of a 40 x 25 x 38 mm ellipsoid 0.5 m in front of the camera,
     turning ``turn_deg`` about an axis 20 degrees off the image's vertical through its centre;
-    the tool a 12 mm x 80 mm cylinder 8 cm in front of it, moving ``tool_step_m`` sideways;
-    the background a plane at 0.65 m. Bodies with no points are left out (their labels
+    the tool a 20 mm x 80 mm cylinder 8 cm in front of it, moving ``tool_step_m`` sideways;
+    the background a wall at 0.7 m and the table 5 cm below the workpiece. Bodies with no points are left out (their labels
     renumber). ``outlier_fraction`` of all matches get a random pixel in the bodies' box.
     """
     K = np.array([[FOCAL_PX, 0, IMAGE_SIZE[0] / 2], [0, FOCAL_PX, IMAGE_SIZE[1] / 2], [0, 0, 1.0]])
@@ -62,10 +62,14 @@ def synthetic_correspondences(rng: np.random.Generator, workpiece_points: int = 
     direction = rng.normal(size=(workpiece_points, 3))
     workpiece = center + direction / np.linalg.norm(direction, axis=1, keepdims=True) * [0.02, 0.0125, 0.019]
     angle = rng.uniform(0, 2 * np.pi, tool_points)
-    tool = np.column_stack([0.006 * np.cos(angle), rng.uniform(-0.04, 0.04, tool_points),
-                            0.006 * np.sin(angle)]) + [0.01, -0.005, 0.42]
-    background = np.column_stack([rng.uniform(-0.08, 0.08, background_points),
-                                  rng.uniform(-0.06, 0.06, background_points), np.full(background_points, 0.65)])
+    tool = np.column_stack([0.01 * np.cos(angle), rng.uniform(-0.04, 0.04, tool_points),
+                            0.01 * np.sin(angle)]) + [0.01, -0.005, 0.42]
+    # A wall behind and the table below: a background of one plane and a thin tool make two
+    # depth layers that one wrong pose explains at once (a turn about an axis in the plane).
+    on_wall = rng.random(background_points) < 0.5
+    background = np.column_stack([rng.uniform(-0.1, 0.1, background_points),
+                                  np.where(on_wall, rng.uniform(-0.07, 0.05, background_points), 0.05),
+                                  np.where(on_wall, 0.7, rng.uniform(0.45, 0.7, background_points))])
     R = rotation_from_axis_angle([np.sin(np.radians(20)), 1.0, 0.0], np.radians(turn_deg))
     motions = [make_T(R, center - R @ center), make_T(t=[tool_step_m, 0.3 * tool_step_m, 0.0]), np.eye(4)]
     clouds = [workpiece, tool, background]
@@ -135,6 +139,6 @@ def bench_turntable(repeats: int) -> dict:
     result["frames"] = FRAMES
     result["ours_frame_ms"] = result["ours_ms"]["median"] / FRAMES
     result["baseline_frame_ms"] = result["baseline_ms"]["median"] / FRAMES
-    result["what"] = (f"{FRAMES} frames of 2000+500+300 matches, 25 % outliers, 3 bodies "
+    result["what"] = (f"{FRAMES} frames of 2000+500 matches, 25 % outliers, 2 bodies "
                       f"(ours F1 {result['ours_f1_mean']:.3f}, RANSAC {result['baseline_f1_mean']:.3f})")
     return result

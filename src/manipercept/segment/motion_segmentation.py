@@ -16,7 +16,7 @@ body (the static background, the turning workpiece, the tool) maps its points by
    hypotheses eta_l; one with fewer than ``noise_share`` of the largest is noise;
 5. Algorithm 1 per region: the correspondences behind its hypotheses are taken out (G), sampled
    again, clustered again; a region with one significant centre is a body, one with more is
-   rejected. The body's pose is refined (``cv2.solvePnPRefineLM``) on the correspondences it
+   rejected. The body's pose is RANSAC PnP on the region's correspondences, refined (``cv2.solvePnPRefineLM``) on the correspondences it
    explains, and every correspondence is labelled by its smallest reprojection residual.
 
 Choices the paper leaves open, and why (numbers: ``bench turntable`` and the tests, synthetic
@@ -49,7 +49,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.config import SEED, Range, require_order
-from manipercept.core.se3 import invert, make_T
+from manipercept.core.se3 import make_T
 from manipercept.errors import InputError
 
 SAMPLE_SIZE = 4  # AP3P: three points and one to choose among its solutions
@@ -75,6 +75,9 @@ class MotionSegmentationConfig:
     noise_share: a region with fewer hypotheses than this share of the largest is noise.
     min_region_hypotheses: a region needs at least this many hypotheses.
     second_stage_hypotheses: uniform samples per region in Algorithm 1.
+    second_center_share: in Algorithm 1, a second centre whose region holds this share of the
+        largest region's hypotheses makes the region two bodies (rejected).
+    support_ransac_iterations: RANSAC iterations of a body's pose on its region's correspondences.
     inlier_px: a correspondence belongs to a body whose pose reprojects it within this (px).
     min_body_points: a body explains at least this many correspondences; fewer in all give
         no bodies (``reason`` says so).
@@ -85,19 +88,21 @@ class MotionSegmentationConfig:
     seed: default seed of the sampling when the caller passes no generator.
     """
 
-    hypotheses: Annotated[int, Range(8, 100_000)] = 400
+    hypotheses: Annotated[int, Range(8, 100_000)] = 1000
     sample_size: Annotated[int, Range(4, 64)] = 4
-    sample_candidates: Annotated[int, Range(4, 10_000)] = 64
+    sample_candidates: Annotated[int, Range(4, 10_000)] = 16
     sample_check_px: Annotated[float, Range(0.0, 1e4)] = 3.0
     rotation_scale_rad: Annotated[float, Range(1e-6, 10.0)] = 0.01
     translation_scale_m: Annotated[float, Range(1e-7, 10.0)] = 0.003
     density_quantile: Annotated[float, Range(1e-4, 0.5)] = 0.02
-    center_delta: Annotated[float, Range(0.0, 1e4)] = 4.0
+    center_delta: Annotated[float, Range(0.0, 1e4)] = 2.0
     center_density: Annotated[float, Range(0.0, 1.0)] = 0.05
     region_radius: Annotated[float, Range(0.0, 1e4)] = 3.0
     noise_share: Annotated[float, Range(0.0, 1.0)] = 0.05
     min_region_hypotheses: Annotated[int, Range(1, 100_000)] = 6
     second_stage_hypotheses: Annotated[int, Range(8, 100_000)] = 80
+    second_center_share: Annotated[float, Range(0.0, 1.0)] = 0.3
+    support_ransac_iterations: Annotated[int, Range(1, 100_000)] = 100
     inlier_px: Annotated[float, Range(0.0, 1e4)] = 2.0
     min_body_points: Annotated[int, Range(SAMPLE_SIZE, 10**8)] = 20
     duplicate_share: Annotated[float, Range(0.0, 1.0)] = 0.5
@@ -361,29 +366,21 @@ def _region_body(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, taken: n
     if len(xi) < config.min_region_hypotheses:
         return None
     centers, regions = density_peaks(xi, config)
+    largest = max(len(members) for members in regions)
     significant = [members for members in regions
-                   if len(members) >= max(config.noise_share * len(xi), config.min_region_hypotheses)]
+                   if len(members) >= max(config.second_center_share * largest, config.min_region_hypotheses)]
     if len(significant) != 1:
         return None
     support = np.unique(samples[significant[0]])
     center = xi[centers[[len(r) for r in regions].index(len(significant[0]))]]
-    T = T_prev_center @ _pose_from_xi(center) @ invert(T_prev_center)
-    T = _refine(points[support], pixels[support], K, T, config)
+    # g of line 8, made robust: the support can still hold a few points of a neighbouring body.
+    ok, rvec, tvec, _ = cv2.solvePnPRansac(points[support], pixels[support], K, None,
+                                           iterationsCount=config.support_ransac_iterations,
+                                           reprojectionError=config.inlier_px, flags=cv2.SOLVEPNP_AP3P)
+    if not ok:
+        return None
+    T = _refine(points[support], pixels[support], K, make_T(cv2.Rodrigues(rvec)[0], tvec.ravel()), config)
     return T, center
-
-
-def _pose_from_xi(xi: np.ndarray) -> np.ndarray:
-    """exp of se(3) coordinates (rho, phi): the 4x4 pose."""
-    phi = xi[3:]
-    rotation = _rotations(phi[None])[0]
-    theta = float(np.linalg.norm(phi))
-    skew = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
-    if theta < 1e-8:
-        V = np.eye(3) + 0.5 * skew
-    else:
-        V = (np.eye(3) + (1 - np.cos(theta)) / theta**2 * skew
-             + (theta - np.sin(theta)) / theta**3 * skew @ skew)
-    return make_T(rotation, V @ xi[:3])
 
 
 def _residuals(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, T: np.ndarray) -> np.ndarray:
