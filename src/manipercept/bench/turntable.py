@@ -54,8 +54,9 @@ def synthetic_correspondences(rng: np.random.Generator, workpiece_points: int = 
     The workpiece is the surface of a 40 x 25 x 38 mm ellipsoid 0.5 m in front of the camera,
     turning ``turn_deg`` about an axis 20 degrees off the image's vertical through its centre;
     the tool a 20 mm x 80 mm cylinder 8 cm in front of it, moving ``tool_step_m`` sideways;
-    the background a wall at 0.7 m and the table 5 cm below the workpiece. Bodies with no points are left out (their labels
-    renumber). ``outlier_fraction`` of all matches get a random pixel in the bodies' box.
+    the background a wall at 0.7 m and the table 5 cm below the workpiece. Bodies with no
+    points are left out (their labels renumber). ``outlier_fraction`` of all matches get a
+    random pixel in the bodies' box.
     """
     K = np.array([[FOCAL_PX, 0, IMAGE_SIZE[0] / 2], [0, FOCAL_PX, IMAGE_SIZE[1] / 2], [0, 0, 1.0]])
     center = np.array([0.0, 0.0, 0.5])
@@ -103,8 +104,9 @@ def sequential_ransac(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, inl
                                                flags=cv2.SOLVEPNP_AP3P)
         if not ok or inliers is None or len(inliers) < min_body_points:
             break
-        labels[left[inliers.ravel()]] = body
-        left = np.delete(left, inliers.ravel())
+        taken = inliers.ravel().astype(np.intp)
+        labels[left[taken]] = body
+        left = np.delete(left, taken)
     return labels
 
 

@@ -16,8 +16,9 @@ body (the static background, the turning workpiece, the tool) maps its points by
    hypotheses eta_l; one with fewer than ``noise_share`` of the largest is noise;
 5. Algorithm 1 per region: the correspondences behind its hypotheses are taken out (G), sampled
    again, clustered again; a region with one significant centre is a body, one with more is
-   rejected. The body's pose is RANSAC PnP on the region's correspondences, refined (``cv2.solvePnPRefineLM``) on the correspondences it
-   explains, and every correspondence is labelled by its smallest reprojection residual.
+   rejected. The body's pose is RANSAC PnP on the region's correspondences, refined
+   (``cv2.solvePnPRefineLM``) on the correspondences it explains, and every correspondence
+   is labelled by its smallest reprojection residual.
 
 Choices the paper leaves open, and why (numbers: ``bench turntable`` and the tests, synthetic
 2000 workpiece + 500 tool + 300 background points, 25 % outliers):
@@ -175,8 +176,8 @@ def segment_motions(points_prev: np.ndarray, pixels_curr: np.ndarray, K: np.ndar
     rng = np.random.default_rng(config.seed) if rng is None else rng
     count = len(points)
     if count < config.min_body_points:
-        return MotionSegmentation(np.full(count, NOISE), (), {},
-                                  reason=f"{count} correspondences, fewer than min_body_points={config.min_body_points}")
+        return MotionSegmentation(np.full(count, NOISE), (), {}, reason=f"{count} correspondences, fewer than "
+                                                                        f"min_body_points={config.min_body_points}")
     start = time.perf_counter()
     timings: dict[str, float] = {}
     T_prev_center = make_T(t=points.mean(axis=0))
@@ -357,7 +358,8 @@ def _regions(xi: np.ndarray, config: MotionSegmentationConfig) -> list[np.ndarra
 
 
 def _region_body(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, taken: np.ndarray,
-                 T_prev_center: np.ndarray, config: MotionSegmentationConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
+                 T_prev_center: np.ndarray, config: MotionSegmentationConfig,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
     """Algorithm 1: (T_curr_prev, centre xi) of a region with one significant centre, else None."""
     if len(taken) < config.min_body_points:
         return None
