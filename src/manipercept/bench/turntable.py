@@ -54,7 +54,7 @@ def synthetic_correspondences(rng: np.random.Generator, workpiece_points: int = 
     The workpiece is the surface of a 40 x 25 x 38 mm ellipsoid 0.5 m in front of the camera,
     turning ``turn_deg`` about an axis 20 degrees off the image's vertical through its centre;
     the tool a 20 mm x 80 mm cylinder 8 cm in front of it, moving ``tool_step_m`` sideways;
-    the background a wall at 0.7 m and the table 5 cm below the workpiece. Bodies with no
+    the static body (``background_points``) a fixture below and beside it. Bodies with no
     points are left out (their labels renumber). ``outlier_fraction`` of all matches get a
     random pixel in the bodies' box.
     """
@@ -65,12 +65,12 @@ def synthetic_correspondences(rng: np.random.Generator, workpiece_points: int = 
     angle = rng.uniform(0, 2 * np.pi, tool_points)
     tool = np.column_stack([0.01 * np.cos(angle), rng.uniform(-0.04, 0.04, tool_points),
                             0.01 * np.sin(angle)]) + [0.01, -0.005, 0.42]
-    # A wall behind and the table below: a background of one plane and a thin tool make two
-    # depth layers that one wrong pose explains at once (a turn about an axis in the plane).
-    on_wall = rng.random(background_points) < 0.5
-    background = np.column_stack([rng.uniform(-0.1, 0.1, background_points),
-                                  np.where(on_wall, rng.uniform(-0.07, 0.05, background_points), 0.05),
-                                  np.where(on_wall, 0.7, rng.uniform(0.45, 0.7, background_points))])
+    # The static body: a 60 x 30 x 60 mm fixture below and beside the workpiece, off the axis
+    # (a point near the axis, or beside it along the view, hardly moves in the image).
+    face = rng.integers(0, 3, background_points)
+    block = rng.uniform(-1, 1, (background_points, 3))
+    block[np.arange(background_points), face] = np.sign(block[np.arange(background_points), face])
+    background = block * [0.03, 0.015, 0.03] + [0.08, 0.07, 0.46]
     R = rotation_from_axis_angle([np.sin(np.radians(20)), 1.0, 0.0], np.radians(turn_deg))
     motions = [make_T(R, center - R @ center), make_T(t=[tool_step_m, 0.3 * tool_step_m, 0.0]), np.eye(4)]
     clouds = [workpiece, tool, background]

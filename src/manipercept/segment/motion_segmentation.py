@@ -33,6 +33,9 @@ Choices the paper leaves open, and why (numbers: ``bench turntable`` and the tes
   (a sample holding an outlier match or two bodies), before clustering.
 - d_c is the ``density_quantile`` of all pairwise distances (Rodriguez and Laio's 1-2 % rule);
   a centre has ``delta >= center_delta * d_c`` and ``rho >= center_density * max(rho)``.
+- A correspondence within ``inlier_px`` of two bodies' poses (a point near the workpiece's
+  axis moves less than the noise) takes the body of its nearest unambiguous neighbours in
+  3-D, not the smaller residual.
 - Two accepted regions can be one body (its hypotheses split into two peaks); a body whose
   inliers are mostly another, larger body's is dropped.
 
@@ -48,8 +51,9 @@ from typing import Annotated
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
-from manipercept.core.config import SEED, Range, require_order
+from manipercept.core.config import SEED, ConfigRule, Range, require_order
 from manipercept.core.se3 import make_T
 from manipercept.errors import InputError
 
@@ -63,8 +67,10 @@ class MotionSegmentationConfig:
     hypotheses: first-stage minimal samples (pose hypotheses before the check).
     sample_size: correspondences per hypothesis: 4 is AP3P (three points, the fourth picks
         among its solutions), more is SQPnP.
-    sample_candidates: a first-stage sample is a random point and the ``sample_size - 1``
-        nearest to it in 3-D of this many other random points (fewer: wider samples).
+    sample_candidates: a first-stage sample is a random point and ``sample_size - 1`` of the
+        ``sample_pool`` nearest to it in 3-D among this many other random points (fewer:
+        wider samples).
+    sample_pool: see ``sample_candidates``.
     sample_check_px: a hypothesis that reprojects one of its own points farther than this
         (pixels) is dropped.
     rotation_scale_rad: rotation difference (radians) that counts as one unit of distance.
@@ -78,8 +84,12 @@ class MotionSegmentationConfig:
     second_stage_hypotheses: uniform samples per region in Algorithm 1.
     second_center_share: in Algorithm 1, a second centre whose region holds this share of the
         largest region's hypotheses makes the region two bodies (rejected).
+    region_splits: a region with several centres in Algorithm 1 is rejected (0, the paper) or
+        each centre's region goes through Algorithm 1 again, this many levels deep.
     support_ransac_iterations: RANSAC iterations of a body's pose on its region's correspondences.
     inlier_px: a correspondence belongs to a body whose pose reprojects it within this (px).
+    ambiguous_neighbors: a correspondence that several bodies' poses explain goes to the body of
+        most of its this many nearest (3-D) correspondences that one body alone explains.
     min_body_points: a body explains at least this many correspondences; fewer in all give
         no bodies (``reason`` says so).
     duplicate_share: a body with this share of its inliers claimed by a larger body is that body.
@@ -92,6 +102,7 @@ class MotionSegmentationConfig:
     hypotheses: Annotated[int, Range(8, 100_000)] = 1000
     sample_size: Annotated[int, Range(4, 64)] = 4
     sample_candidates: Annotated[int, Range(4, 10_000)] = 16
+    sample_pool: Annotated[int, Range(3, 10_000)] = 3
     sample_check_px: Annotated[float, Range(0.0, 1e4)] = 3.0
     rotation_scale_rad: Annotated[float, Range(1e-6, 10.0)] = 0.01
     translation_scale_m: Annotated[float, Range(1e-7, 10.0)] = 0.003
@@ -103,8 +114,10 @@ class MotionSegmentationConfig:
     min_region_hypotheses: Annotated[int, Range(1, 100_000)] = 6
     second_stage_hypotheses: Annotated[int, Range(8, 100_000)] = 80
     second_center_share: Annotated[float, Range(0.0, 1.0)] = 0.3
+    region_splits: Annotated[int, Range(0, 4)] = 1
     support_ransac_iterations: Annotated[int, Range(1, 100_000)] = 100
     inlier_px: Annotated[float, Range(0.0, 1e4)] = 2.0
+    ambiguous_neighbors: Annotated[int, Range(1, 1000)] = 8
     min_body_points: Annotated[int, Range(SAMPLE_SIZE, 10**8)] = 20
     duplicate_share: Annotated[float, Range(0.0, 1.0)] = 0.5
     refine_rounds: Annotated[int, Range(1, 20)] = 2
@@ -112,7 +125,9 @@ class MotionSegmentationConfig:
     seed: Annotated[int, SEED] = 0
 
     def __post_init__(self) -> None:
-        require_order(self, ("sample_size", "sample_candidates"), ("sample_size", "min_body_points"))
+        require_order(self, ("sample_pool", "sample_candidates"), ("sample_size", "min_body_points"))
+        if self.sample_pool < self.sample_size - 1:
+            raise ConfigRule(("sample_pool", "sample_size"), "sample_pool must hold sample_size - 1 points")
 
 
 @dataclass(frozen=True)
@@ -187,16 +202,17 @@ def segment_motions(points_prev: np.ndarray, pixels_curr: np.ndarray, K: np.ndar
     regions = _regions(xi, config) if len(xi) >= config.min_region_hypotheses else []
     timings["clustering"] = _lap(start, timings)
 
-    candidates = []
+    candidates, rejected = [], 0
     for members in regions:  # Algorithm 1 on each region, largest first
-        body = _region_body(points, pixels, K, np.unique(samples[members]), T_prev_center, config, rng)
-        if body is not None:
-            candidates.append(body)
+        found = _region_bodies(points, pixels, K, np.unique(samples[members]), T_prev_center, config, rng,
+                               config.region_splits)
+        candidates += found
+        rejected += not found
     timings["regions"] = _lap(start, timings)
     labels, bodies = _label(points, pixels, K, candidates, config)
     timings["refine"] = _lap(start, timings)
     timings["total"] = (time.perf_counter() - start) * 1e3
-    return MotionSegmentation(labels, bodies, timings, len(regions), len(regions) - len(candidates),
+    return MotionSegmentation(labels, bodies, timings, len(regions), rejected,
                               None if bodies else "no region passed Algorithm 1")
 
 
@@ -250,19 +266,21 @@ def _lap(start: float, timings: dict[str, float]) -> float:
 
 
 def _local_samples(points: np.ndarray, config: MotionSegmentationConfig, rng: np.random.Generator) -> np.ndarray:
-    """(H, n) indices: a random point and the n-1 nearest to it of ``sample_candidates`` random others.
+    """(H, n) indices: a random point and n-1 random ones of the ``sample_pool`` nearest to it
+    among ``sample_candidates`` random others.
 
-    The nearest of C random points are about the point's (n-1) N / C nearest neighbours: a
-    neighbourhood that scales with each body's density, with no k-d tree.
+    The m nearest of C random points are about the point's m N / C nearest neighbours: a
+    neighbourhood of a fixed share of the points, with no k-d tree.
     """
     first = rng.integers(0, len(points), config.hypotheses)
     candidates = rng.integers(0, len(points), (config.hypotheses, config.sample_candidates))
     distance = np.linalg.norm(points[candidates] - points[first, None], axis=2)
     distance[candidates == first[:, None]] = np.inf
-    nearest = np.argpartition(distance, config.sample_size - 2, axis=1)[:, :config.sample_size - 1]
-    samples = np.column_stack([first, np.take_along_axis(candidates, nearest, axis=1)])
-    # A candidate drawn twice is rare; such a sample is left out.
-    return samples[(np.sort(samples, axis=1)[:, 1:] != np.sort(samples, axis=1)[:, :-1]).all(axis=1)]
+    pool = np.argpartition(distance, config.sample_pool - 1, axis=1)[:, :config.sample_pool]
+    picks = np.take_along_axis(pool, rng.random(pool.shape).argsort(axis=1)[:, :config.sample_size - 1], axis=1)
+    samples = np.column_stack([first, np.take_along_axis(candidates, picks, axis=1)])
+    ordered = np.sort(samples, axis=1)
+    return samples[(ordered[:, 1:] != ordered[:, :-1]).all(axis=1)]  # a candidate drawn twice: left out
 
 
 def _uniform_samples(indices: np.ndarray, count: int, size: int, rng: np.random.Generator) -> np.ndarray:
@@ -357,32 +375,42 @@ def _regions(xi: np.ndarray, config: MotionSegmentationConfig) -> list[np.ndarra
             if len(members) >= max(config.noise_share * largest, config.min_region_hypotheses)]
 
 
-def _region_body(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, taken: np.ndarray,
-                 T_prev_center: np.ndarray, config: MotionSegmentationConfig,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
-    """Algorithm 1: (T_curr_prev, centre xi) of a region with one significant centre, else None."""
+def _region_bodies(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, taken: np.ndarray,
+                   T_prev_center: np.ndarray, config: MotionSegmentationConfig, rng: np.random.Generator,
+                   splits_left: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Algorithm 1 on one region's correspondences: [(T_curr_prev, centre xi)] of its body.
+
+    A region with more than one significant centre is rejected (the paper), or, while
+    ``splits_left``, each of its centres' regions goes through Algorithm 1 in turn.
+    """
     if len(taken) < config.min_body_points:
-        return None
+        return []
     samples = _uniform_samples(taken, config.second_stage_hypotheses, config.sample_size, rng)
     xi, samples = _hypotheses(points, pixels, K, samples, T_prev_center, config.sample_check_px)
     if len(xi) < config.min_region_hypotheses:
-        return None
+        return []
     centers, regions = density_peaks(xi, config)
     largest = max(len(members) for members in regions)
-    significant = [members for members in regions
+    significant = [(center, members) for center, members in zip(centers, regions)
                    if len(members) >= max(config.second_center_share * largest, config.min_region_hypotheses)]
-    if len(significant) != 1:
-        return None
-    support = np.unique(samples[significant[0]])
-    center = xi[centers[[len(r) for r in regions].index(len(significant[0]))]]
+    if not significant:
+        return []
+    if len(significant) > 1:
+        if not splits_left:
+            return []
+        return [body for _, members in significant
+                for body in _region_bodies(points, pixels, K, np.unique(samples[members]), T_prev_center, config,
+                                           rng, splits_left - 1)]
+    center, members = significant[0]
+    support = np.unique(samples[members])
     # g of line 8, made robust: the support can still hold a few points of a neighbouring body.
     ok, rvec, tvec, _ = cv2.solvePnPRansac(points[support], pixels[support], K, None,
                                            iterationsCount=config.support_ransac_iterations,
                                            reprojectionError=config.inlier_px, flags=cv2.SOLVEPNP_AP3P)
     if not ok:
-        return None
+        return []
     T = _refine(points[support], pixels[support], K, make_T(cv2.Rodrigues(rvec)[0], tvec.ravel()), config)
-    return T, center
+    return [(T, xi[center])]
 
 
 def _residuals(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -425,8 +453,17 @@ def _label(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, candidates: li
     if not kept:
         return labels, ()
     stacked = np.stack([residuals[index] for index in kept])
-    best = stacked.argmin(axis=0)
-    labels = np.where(stacked[best, np.arange(len(points))] <= config.inlier_px, best, NOISE)
+    fits = stacked <= config.inlier_px
+    labels = np.where(fits.any(axis=0), stacked.argmin(axis=0), NOISE)
+    # A point that barely moves under two motions (near a turning body's axis) fits both: it
+    # takes the body most of its nearest points that fit one body alone belong to.
+    ambiguous = fits.sum(axis=0) > 1
+    sure = fits.sum(axis=0) == 1
+    if ambiguous.any() and sure.sum() >= config.ambiguous_neighbors:
+        _, near = cKDTree(points[sure]).query(points[ambiguous], k=config.ambiguous_neighbors)
+        votes = labels[sure][near.reshape(len(near), -1)]
+        counts = np.stack([(votes == label).sum(axis=1) for label in range(len(kept))])
+        labels[ambiguous] = counts.argmax(axis=0)
     bodies = []
     for label, index in enumerate(kept):
         mine = labels == label
