@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from typing import Annotated
 
 import cv2
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -107,7 +108,7 @@ class MotionSegmentationConfig:
     rotation_scale_rad: Annotated[float, Range(1e-6, 10.0)] = 0.01
     translation_scale_m: Annotated[float, Range(1e-7, 10.0)] = 0.003
     density_quantile: Annotated[float, Range(1e-4, 0.5)] = 0.02
-    center_delta: Annotated[float, Range(0.0, 1e4)] = 2.0
+    center_delta: Annotated[float, Range(0.0, 1e4)] = 1.5
     center_density: Annotated[float, Range(0.0, 1.0)] = 0.05
     region_radius: Annotated[float, Range(0.0, 1e4)] = 3.0
     noise_share: Annotated[float, Range(0.0, 1.0)] = 0.05
@@ -291,23 +292,18 @@ def _uniform_samples(indices: np.ndarray, count: int, size: int, rng: np.random.
 
 def _hypotheses(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, samples: np.ndarray,
                 T_prev_center: np.ndarray, check_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """PnP pose of each sample as se(3) coordinates (H', 6) about the centre, the samples kept.
+    """P3P pose of each sample as se(3) coordinates (H', 6) about the centre, the samples kept.
 
     Coordinates are of ``T_center_prev @ T_curr_prev @ T_prev_center``: the log map taken at
     the points' centroid, where an error in rotation does not turn into metres of translation
     through the 0.5 m lever arm to the camera.
     """
-    flag = cv2.SOLVEPNP_AP3P if samples.shape[1] == 4 else cv2.SOLVEPNP_SQPNP
-    rvecs = np.full((len(samples), 3), np.nan)
-    tvecs = np.full((len(samples), 3), np.nan)
-    for index, sample in enumerate(samples):  # ~40 us per call; OpenCV has no batched PnP
-        ok, rvec, tvec = cv2.solvePnP(points[sample], pixels[sample], K, None, flags=flag)
-        if ok:
-            rvecs[index], tvecs[index] = rvec.ravel(), tvec.ravel()
-    kept = np.isfinite(rvecs).all(axis=1) & np.isfinite(tvecs).all(axis=1)
-    rvecs, tvecs, samples = rvecs[kept], tvecs[kept], samples[kept]
-    # Every sample point must fit its own pose: the fourth of AP3P only chose among solutions.
-    rotations = _rotations(rvecs)
+    rays = np.column_stack([pixels, np.ones(len(pixels))]) @ np.linalg.inv(K).T
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    rotations, tvecs, fourth_error = p3p_batch(points, rays, np.ascontiguousarray(samples, dtype=np.int64))
+    kept = np.isfinite(fourth_error)
+    rotations, tvecs, samples = rotations[kept], tvecs[kept], samples[kept]
+    # Every sample point must fit its own pose: the fourth only chose among P3P's solutions.
     camera = np.einsum("hij,hnj->hni", rotations, points[samples]) + tvecs[:, None]
     projected = camera @ K.T
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -316,18 +312,140 @@ def _hypotheses(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, samples: 
     c = T_prev_center[:3, 3]
     # T_center_prev T T_prev_center = (R, R c + t - c)
     shifted = np.einsum("hij,j->hi", rotations, c) + tvecs - c
-    return se3_log(rvecs[consistent], shifted[consistent]), samples[consistent]
+    return se3_log(_rotation_vectors(rotations[consistent]), shifted[consistent]), samples[consistent]
 
 
-def _rotations(rvecs: np.ndarray) -> np.ndarray:
-    """(H, 3, 3) rotation matrices of Rodrigues vectors (Rodrigues' formula, vectorised)."""
-    theta = np.linalg.norm(rvecs, axis=1)
-    axis = rvecs / np.where(theta > 1e-12, theta, 1.0)[:, None]
-    cross = np.zeros((len(rvecs), 3, 3))
-    cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
-    cross -= cross.transpose(0, 2, 1)
-    sin, cos = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
-    return np.eye(3) + sin * cross + (1.0 - cos) * cross @ cross
+def _rotation_vectors(rotations: np.ndarray) -> np.ndarray:
+    """(H, 3) axis-angle vectors of rotations (H, 3, 3) below pi (frame-to-frame motions)."""
+    cos = np.clip((np.trace(rotations, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    skew = np.stack([rotations[:, 2, 1] - rotations[:, 1, 2], rotations[:, 0, 2] - rotations[:, 2, 0],
+                     rotations[:, 1, 0] - rotations[:, 0, 1]], axis=1)
+    sin = np.sin(theta)
+    scale = np.where(sin > 1e-9, theta / (2.0 * np.where(sin > 1e-9, sin, 1.0)), 0.5)
+    return skew * scale[:, None]
+
+
+@numba.njit(cache=True)
+def _frame(A, B, C):
+    """Orthonormal columns of the triangle A, B, C: along AB, in its plane, normal."""
+    e1 = B - A
+    e1 = e1 / np.sqrt(np.sum(e1 ** 2))
+    w = C - A
+    e2 = w - np.dot(w, e1) * e1
+    e2 = e2 / np.sqrt(np.sum(e2 ** 2))
+    F = np.empty((3, 3))
+    F[:, 0] = e1; F[:, 1] = e2; F[:, 2] = np.cross(e1, e2)
+    return F
+
+
+@numba.njit(cache=True)
+def _triangle_pose(X, Y):
+    """R, t with Y = R X + t for congruent triangles (P3P keeps the sides): from their frames."""
+    R = _frame(Y[0], Y[1], Y[2]) @ _frame(X[0], X[1], X[2]).T
+    return R, Y[0] - R @ X[0]
+
+@numba.njit(cache=True)
+def _quartic_real_roots(A4, A3, A2, A1, A0):
+    """Real roots of A4 x^4 + ... + A0 (Ferrari; the resolvent's largest root by Newton)."""
+    b = A3 / A4; c = A2 / A4; d = A1 / A4; e = A0 / A4
+    p = c - 3 * b * b / 8
+    q = d - b * c / 2 + b ** 3 / 8
+    r = e - b * d / 4 + b * b * c / 16 - 3 * b ** 4 / 256
+    out = np.empty(4); n = 0
+    c2 = p; c1 = p * p / 4 - r; c0 = -q * q / 8  # m^3 + c2 m^2 + c1 m + c0, largest root
+    m = 1.0 + max(abs(c2), max(abs(c1), abs(c0)))
+    for _ in range(60):
+        f = ((m + c2) * m + c1) * m + c0
+        df = (3 * m + 2 * c2) * m + c1
+        if df == 0:
+            break
+        step = f / df
+        m -= step
+        if abs(step) <= 1e-15 * max(1.0, abs(m)):
+            break
+    if m > 1e-14:
+        s = np.sqrt(2 * m)
+        for sign in (1.0, -1.0):
+            # y^2 - sign s y + (p/2 + m + sign q / (2 s)) = 0
+            B = -sign * s; C = p / 2 + m + sign * q / (2 * s)
+            disc = B * B - 4 * C
+            if disc >= 0:
+                sq = np.sqrt(disc)
+                out[n] = (-B + sq) / 2 - b / 4; n += 1
+                out[n] = (-B - sq) / 2 - b / 4; n += 1
+    else:  # biquadratic: y^4 + p y^2 + r
+        disc = p * p - 4 * r
+        if disc >= 0:
+            for z in ((-p + np.sqrt(disc)) / 2, (-p - np.sqrt(disc)) / 2):
+                if z >= 0:
+                    out[n] = np.sqrt(z) - b / 4; n += 1
+                    out[n] = -np.sqrt(z) - b / 4; n += 1
+    for k in range(n):  # polish on the original quartic
+        x = out[k]
+        for _ in range(2):
+            f = (((A4 * x + A3) * x + A2) * x + A1) * x + A0
+            df = ((4 * A4 * x + 3 * A3) * x + 2 * A2) * x + A1
+            if df != 0:
+                x -= f / df
+        out[k] = x
+    return out[:n]
+
+
+@numba.njit(cache=True)
+def p3p_batch(points: np.ndarray, rays: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grunert's P3P on each sample's first three correspondences (Haralick et al. 1994).
+
+    Of the up to four solutions, the one whose ray to the sample's fourth point is closest to
+    its measured ray is kept.
+
+    Args:
+        points: (N, 3) points of frame k-1.
+        rays: (N, 3) unit bearing vectors of their pixels in frame k.
+        samples: (H, >=4) indices.
+
+    Returns:
+        R (H, 3, 3), t (H, 3) of T_curr_prev, and (H,) 1 - cos of the fourth point's ray
+        angle (inf: no solution).
+    """
+    H = samples.shape[0]
+    Rs = np.zeros((H, 3, 3)); ts = np.zeros((H, 3)); err = np.full(H, np.inf)
+    for h in range(H):
+        i1, i2, i3, i4 = samples[h, 0], samples[h, 1], samples[h, 2], samples[h, 3]
+        P1, P2, P3 = points[i1], points[i2], points[i3]
+        j1, j2, j3 = rays[i1], rays[i2], rays[i3]
+        a2 = np.sum((P2 - P3) ** 2); b2 = np.sum((P1 - P3) ** 2); c2 = np.sum((P1 - P2) ** 2)
+        ca = np.dot(j2, j3); cb = np.dot(j1, j3); cg = np.dot(j1, j2)
+        if b2 < 1e-18:
+            continue
+        amc = (a2 - c2) / b2; apc = (a2 + c2) / b2; bmc = (b2 - c2) / b2; bma = (b2 - a2) / b2
+        A4 = (amc - 1) ** 2 - 4 * c2 / b2 * ca * ca
+        A3 = 4 * (amc * (1 - amc) * cb - (1 - apc) * ca * cg + 2 * c2 / b2 * ca * ca * cb)
+        A2 = 2 * (amc * amc - 1 + 2 * amc * amc * cb * cb + 2 * bmc * ca * ca - 4 * apc * ca * cb * cg + 2 * bma * cg * cg)
+        A1 = 4 * (-amc * (1 + amc) * cb + 2 * a2 / b2 * cg * cg * cb - (1 - apc) * ca * cg)
+        A0 = (1 + amc) ** 2 - 4 * a2 / b2 * cg * cg
+        if abs(A4) < 1e-15:
+            continue
+        for v in _quartic_real_roots(A4, A3, A2, A1, A0):
+            den = 2 * (cg - v * ca)
+            if abs(den) < 1e-15:
+                continue
+            u = ((-1 + amc) * v * v - 2 * amc * cb * v + 1 + amc) / den
+            q = 1 + v * v - 2 * v * cb
+            if q <= 0 or u <= 0 or v <= 0:
+                continue
+            s1 = np.sqrt(b2 / q)
+            X = np.empty((3, 3)); Y = np.empty((3, 3))
+            X[0] = P1; X[1] = P2; X[2] = P3
+            Y[0] = s1 * j1; Y[1] = u * s1 * j2; Y[2] = v * s1 * j3
+            R, t = _triangle_pose(X, Y)
+            c4 = R @ points[i4] + t
+            if c4[2] <= 0:
+                continue
+            e = 1.0 - np.dot(c4 / np.sqrt(np.sum(c4 ** 2)), rays[i4])  # angular error of the fourth
+            if e < err[h]:
+                err[h] = e; Rs[h] = R; ts[h] = t
+    return Rs, ts, err
 
 
 def _scaled(xi: np.ndarray, config: MotionSegmentationConfig) -> np.ndarray:
