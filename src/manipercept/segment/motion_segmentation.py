@@ -4,8 +4,8 @@ Input: 3-D points of frame k-1 in the camera frame and their pixels in frame k. 
 body (the static background, the turning workpiece, the tool) maps its points by its own
 ``T_curr_prev``. Following the paper:
 
-1. pose hypotheses from minimal samples: AP3P on 4 correspondences (``cv2.solvePnP`` with
-   ``SOLVEPNP_AP3P``: three points give up to four poses, the fourth picks one);
+1. pose hypotheses from minimal samples: P3P on 3 correspondences (Grunert's, numba: up to
+   four poses), a fourth picks one; the paper's "at least four 2D-3D point pairs";
 2. each hypothesis as its se(3) log coordinates xi = (rho, phi), distances Euclidean in xi
    with rotation and translation each divided by its scale (Eq. 5, weighted);
 3. density-peak clustering (Rodriguez and Laio 2014, the paper's [31]): density rho_i with a
@@ -23,14 +23,27 @@ body (the static background, the turning workpiece, the tool) maps its points by
 Choices the paper leaves open, and why (numbers: ``bench turntable`` and the tests, synthetic
 2000 workpiece + 500 tool + 300 background points, 25 % outliers):
 
-- First-stage samples are local: a random point and three of its ``sample_neighbors`` nearest
-  neighbours in 3-D. Uniform samples of 4 find a body with a share s of the matches with
-  probability s^4: the tool (500 of 3700 matches, s = 0.14) once in 3000 samples. Neighbours
-  in 3-D keep a sample on one body except at its border (the tool is in front of the
-  workpiece: neighbours in the image are not). The second stage samples uniformly within the
-  region's correspondences, which are mostly one body: wide samples, accurate poses.
+- First-stage samples are local: a random point and the 3 nearest to it in 3-D of
+  ``sample_candidates`` random others (about its 3 N / 16 nearest neighbours). Uniform
+  samples of 4 find a body with a share s of the matches with probability s^4: the tool (500
+  of 3300 matches, s = 0.11) once in 6000 samples. Neighbours in 3-D keep a sample on one
+  body except at its border (the tool is in front of the workpiece: neighbours in the image
+  are not). Narrower neighbourhoods (64 candidates, or a k-d tree's 24 nearest) give
+  samples a few mm wide, whose P3P poses scatter by 10-15 degrees. The second stage samples
+  uniformly within the region's correspondences, which are mostly one body: wide samples,
+  accurate poses.
+- se(3) coordinates are taken at the points' centroid (``T_center_prev T T_prev_center``):
+  at the camera's origin a P3P rotation error of 1 degree moves the translation by 9 mm
+  through the 0.5 m lever arm and the bodies' clusters overlap.
 - A hypothesis whose own fourth point reprojects farther than ``sample_check_px`` is dropped
-  (a sample holding an outlier match or two bodies), before clustering.
+  (a sample holding an outlier match or two bodies), before clustering: with 25 % outliers
+  about a quarter of the samples are kept.
+- A body's pose is RANSAC PnP (``support_ransac_iterations``) on its region's
+  correspondences, not a plain fit: a few points of a neighbouring body among them pull a
+  least-squares pose to one between the two bodies that fits both within 2 px.
+- A region with two significant centres in Algorithm 1 is rejected by the paper; here each
+  centre's region goes through Algorithm 1 once more (``region_splits`` = 1): a tool next to
+  a static fixture share a first-stage region, and rejecting it loses both.
 - d_c is the ``density_quantile`` of all pairwise distances (Rodriguez and Laio's 1-2 % rule);
   a centre has ``delta >= center_delta * d_c`` and ``rho >= center_density * max(rho)``.
 - A correspondence within ``inlier_px`` of two bodies' poses (a point near the workpiece's
@@ -58,7 +71,7 @@ from manipercept.core.config import SEED, ConfigRule, Range, require_order
 from manipercept.core.se3 import make_T
 from manipercept.errors import InputError
 
-SAMPLE_SIZE = 4  # AP3P: three points and one to choose among its solutions
+SAMPLE_SIZE = 4  # P3P: three points and one to choose among its solutions
 NOISE = -1  # label of a correspondence no body explains
 
 
@@ -66,8 +79,8 @@ NOISE = -1  # label of a correspondence no body explains
 class MotionSegmentationConfig:
     """Attributes:
     hypotheses: first-stage minimal samples (pose hypotheses before the check).
-    sample_size: correspondences per hypothesis: 4 is AP3P (three points, the fourth picks
-        among its solutions), more is SQPnP.
+    sample_size: correspondences per hypothesis: P3P on three, the fourth picks among its
+        solutions, all must fit (``sample_check_px``).
     sample_candidates: a first-stage sample is a random point and ``sample_size - 1`` of the
         ``sample_pool`` nearest to it in 3-D among this many other random points (fewer:
         wider samples).
@@ -327,125 +340,131 @@ def _rotation_vectors(rotations: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _frame(A, B, C):
-    """Orthonormal columns of the triangle A, B, C: along AB, in its plane, normal."""
-    e1 = B - A
-    e1 = e1 / np.sqrt(np.sum(e1 ** 2))
-    w = C - A
-    e2 = w - np.dot(w, e1) * e1
-    e2 = e2 / np.sqrt(np.sum(e2 ** 2))
-    F = np.empty((3, 3))
-    F[:, 0] = e1; F[:, 1] = e2; F[:, 2] = np.cross(e1, e2)
-    return F
+def _triangle_frame(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Orthonormal columns of the triangle a, b, c: along ab, in its plane, its normal."""
+    along = (b - a) / np.sqrt(np.sum((b - a) ** 2))
+    across = (c - a) - np.dot(c - a, along) * along
+    across = across / np.sqrt(np.sum(across**2))
+    frame = np.empty((3, 3))
+    frame[:, 0] = along
+    frame[:, 1] = across
+    frame[:, 2] = np.cross(along, across)
+    return frame
 
 
 @numba.njit(cache=True)
-def _triangle_pose(X, Y):
-    """R, t with Y = R X + t for congruent triangles (P3P keeps the sides): from their frames."""
-    R = _frame(Y[0], Y[1], Y[2]) @ _frame(X[0], X[1], X[2]).T
-    return R, Y[0] - R @ X[0]
+def _quartic_real_roots(a4: float, a3: float, a2: float, a1: float, a0: float) -> np.ndarray:
+    """Real roots of a4 x^4 + a3 x^3 + a2 x^2 + a1 x + a0 (Ferrari), Newton-polished.
 
-@numba.njit(cache=True)
-def _quartic_real_roots(A4, A3, A2, A1, A0):
-    """Real roots of A4 x^4 + ... + A0 (Ferrari; the resolvent's largest root by Newton)."""
-    b = A3 / A4; c = A2 / A4; d = A1 / A4; e = A0 / A4
+    LAPACK's eigenvalues of the companion matrix (``np.roots``) cost more than all the rest.
+    """
+    b, c, d, e = a3 / a4, a2 / a4, a1 / a4, a0 / a4
+    # Depressed quartic y^4 + p y^2 + q y + r, x = y - b/4.
     p = c - 3 * b * b / 8
-    q = d - b * c / 2 + b ** 3 / 8
-    r = e - b * d / 4 + b * b * c / 16 - 3 * b ** 4 / 256
-    out = np.empty(4); n = 0
-    c2 = p; c1 = p * p / 4 - r; c0 = -q * q / 8  # m^3 + c2 m^2 + c1 m + c0, largest root
-    m = 1.0 + max(abs(c2), max(abs(c1), abs(c0)))
+    q = d - b * c / 2 + b**3 / 8
+    r = e - b * d / 4 + b * b * c / 16 - 3 * b**4 / 256
+    roots = np.empty(4)
+    count = 0
+    # Largest root m of the resolvent m^3 + p m^2 + (p^2/4 - r) m - q^2/8: Newton from above
+    # Cauchy's bound, where the cubic is increasing and convex, converges to it monotonically.
+    k1, k0 = p * p / 4 - r, -q * q / 8
+    m = 1.0 + max(abs(p), max(abs(k1), abs(k0)))
     for _ in range(60):
-        f = ((m + c2) * m + c1) * m + c0
-        df = (3 * m + 2 * c2) * m + c1
-        if df == 0:
+        slope = (3 * m + 2 * p) * m + k1
+        if slope == 0:
             break
-        step = f / df
+        step = (((m + p) * m + k1) * m + k0) / slope
         m -= step
         if abs(step) <= 1e-15 * max(1.0, abs(m)):
             break
-    if m > 1e-14:
-        s = np.sqrt(2 * m)
+    if m > 1e-14:  # (y^2 + p/2 + m)^2 = (sqrt(2m) y - q / (2 sqrt(2m)))^2: two quadratics
+        root2m = np.sqrt(2 * m)
         for sign in (1.0, -1.0):
-            # y^2 - sign s y + (p/2 + m + sign q / (2 s)) = 0
-            B = -sign * s; C = p / 2 + m + sign * q / (2 * s)
-            disc = B * B - 4 * C
-            if disc >= 0:
-                sq = np.sqrt(disc)
-                out[n] = (-B + sq) / 2 - b / 4; n += 1
-                out[n] = (-B - sq) / 2 - b / 4; n += 1
-    else:  # biquadratic: y^4 + p y^2 + r
-        disc = p * p - 4 * r
-        if disc >= 0:
-            for z in ((-p + np.sqrt(disc)) / 2, (-p - np.sqrt(disc)) / 2):
+            linear = -sign * root2m
+            constant = p / 2 + m + sign * q / (2 * root2m)
+            discriminant = linear * linear - 4 * constant
+            if discriminant >= 0:
+                for half in (np.sqrt(discriminant) / 2, -np.sqrt(discriminant) / 2):
+                    roots[count] = -linear / 2 + half - b / 4
+                    count += 1
+    else:  # q = 0: biquadratic in y
+        discriminant = p * p - 4 * r
+        if discriminant >= 0:
+            for z in ((-p + np.sqrt(discriminant)) / 2, (-p - np.sqrt(discriminant)) / 2):
                 if z >= 0:
-                    out[n] = np.sqrt(z) - b / 4; n += 1
-                    out[n] = -np.sqrt(z) - b / 4; n += 1
-    for k in range(n):  # polish on the original quartic
-        x = out[k]
+                    for y in (np.sqrt(z), -np.sqrt(z)):
+                        roots[count] = y - b / 4
+                        count += 1
+    for index in range(count):
+        x = roots[index]
         for _ in range(2):
-            f = (((A4 * x + A3) * x + A2) * x + A1) * x + A0
-            df = ((4 * A4 * x + 3 * A3) * x + 2 * A2) * x + A1
-            if df != 0:
-                x -= f / df
-        out[k] = x
-    return out[:n]
+            slope = ((4 * a4 * x + 3 * a3) * x + 2 * a2) * x + a1
+            if slope != 0:
+                x -= ((((a4 * x + a3) * x + a2) * x + a1) * x + a0) / slope
+        roots[index] = x
+    return roots[:count]
 
 
 @numba.njit(cache=True)
 def p3p_batch(points: np.ndarray, rays: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Grunert's P3P on each sample's first three correspondences (Haralick et al. 1994).
 
-    Of the up to four solutions, the one whose ray to the sample's fourth point is closest to
-    its measured ray is kept.
+    Of its up to four solutions, the one that puts the sample's fourth point closest to its
+    measured ray is kept. About 5x faster than a loop of ``cv2.solvePnP(SOLVEPNP_AP3P)``,
+    whose per-call overhead dominates on 4 points.
 
     Args:
         points: (N, 3) points of frame k-1.
         rays: (N, 3) unit bearing vectors of their pixels in frame k.
-        samples: (H, >=4) indices.
+        samples: (H, >= 4) int64 indices.
 
     Returns:
-        R (H, 3, 3), t (H, 3) of T_curr_prev, and (H,) 1 - cos of the fourth point's ray
-        angle (inf: no solution).
+        R (H, 3, 3) and t (H, 3) of each T_curr_prev, and (H,) 1 - cos of the angle between
+        the fourth point and its ray (inf: no solution).
     """
-    H = samples.shape[0]
-    Rs = np.zeros((H, 3, 3)); ts = np.zeros((H, 3)); err = np.full(H, np.inf)
-    for h in range(H):
-        i1, i2, i3, i4 = samples[h, 0], samples[h, 1], samples[h, 2], samples[h, 3]
-        P1, P2, P3 = points[i1], points[i2], points[i3]
-        j1, j2, j3 = rays[i1], rays[i2], rays[i3]
-        a2 = np.sum((P2 - P3) ** 2); b2 = np.sum((P1 - P3) ** 2); c2 = np.sum((P1 - P2) ** 2)
-        ca = np.dot(j2, j3); cb = np.dot(j1, j3); cg = np.dot(j1, j2)
+    count = samples.shape[0]
+    rotations = np.zeros((count, 3, 3))
+    translations = np.zeros((count, 3))
+    fourth_error = np.full(count, np.inf)
+    for h in range(count):
+        P1, P2, P3, P4 = points[samples[h, 0]], points[samples[h, 1]], points[samples[h, 2]], points[samples[h, 3]]
+        j1, j2, j3, j4 = rays[samples[h, 0]], rays[samples[h, 1]], rays[samples[h, 2]], rays[samples[h, 3]]
+        a2, b2, c2 = np.sum((P2 - P3) ** 2), np.sum((P1 - P3) ** 2), np.sum((P1 - P2) ** 2)
         if b2 < 1e-18:
             continue
-        amc = (a2 - c2) / b2; apc = (a2 + c2) / b2; bmc = (b2 - c2) / b2; bma = (b2 - a2) / b2
-        A4 = (amc - 1) ** 2 - 4 * c2 / b2 * ca * ca
-        A3 = 4 * (amc * (1 - amc) * cb - (1 - apc) * ca * cg + 2 * c2 / b2 * ca * ca * cb)
-        A2 = 2 * (amc * amc - 1 + 2 * amc * amc * cb * cb + 2 * bmc * ca * ca - 4 * apc * ca * cb * cg + 2 * bma * cg * cg)
-        A1 = 4 * (-amc * (1 + amc) * cb + 2 * a2 / b2 * cg * cg * cb - (1 - apc) * ca * cg)
-        A0 = (1 + amc) ** 2 - 4 * a2 / b2 * cg * cg
-        if abs(A4) < 1e-15:
+        cos_a, cos_b, cos_g = np.dot(j2, j3), np.dot(j1, j3), np.dot(j1, j2)
+        amc, apc = (a2 - c2) / b2, (a2 + c2) / b2
+        # Grunert's quartic in v = s3 / s1 (distances along the rays: s2 = u s1, s3 = v s1).
+        a4 = (amc - 1) ** 2 - 4 * c2 / b2 * cos_a**2
+        a3 = 4 * (amc * (1 - amc) * cos_b - (1 - apc) * cos_a * cos_g + 2 * c2 / b2 * cos_a**2 * cos_b)
+        a2_ = 2 * (amc**2 - 1 + 2 * amc**2 * cos_b**2 + 2 * (b2 - c2) / b2 * cos_a**2
+                   - 4 * apc * cos_a * cos_b * cos_g + 2 * (b2 - a2) / b2 * cos_g**2)
+        a1 = 4 * (-amc * (1 + amc) * cos_b + 2 * a2 / b2 * cos_g**2 * cos_b - (1 - apc) * cos_a * cos_g)
+        a0 = (1 + amc) ** 2 - 4 * a2 / b2 * cos_g**2
+        if abs(a4) < 1e-15:
             continue
-        for v in _quartic_real_roots(A4, A3, A2, A1, A0):
-            den = 2 * (cg - v * ca)
-            if abs(den) < 1e-15:
+        for v in _quartic_real_roots(a4, a3, a2_, a1, a0):
+            denominator = 2 * (cos_g - v * cos_a)
+            scale = 1 + v * v - 2 * v * cos_b
+            if abs(denominator) < 1e-15 or scale <= 0 or v <= 0:
                 continue
-            u = ((-1 + amc) * v * v - 2 * amc * cb * v + 1 + amc) / den
-            q = 1 + v * v - 2 * v * cb
-            if q <= 0 or u <= 0 or v <= 0:
+            u = ((amc - 1) * v * v - 2 * amc * cos_b * v + 1 + amc) / denominator
+            if u <= 0:
                 continue
-            s1 = np.sqrt(b2 / q)
-            X = np.empty((3, 3)); Y = np.empty((3, 3))
-            X[0] = P1; X[1] = P2; X[2] = P3
-            Y[0] = s1 * j1; Y[1] = u * s1 * j2; Y[2] = v * s1 * j3
-            R, t = _triangle_pose(X, Y)
-            c4 = R @ points[i4] + t
-            if c4[2] <= 0:
+            s1 = np.sqrt(b2 / scale)
+            Q1, Q2, Q3 = s1 * j1, u * s1 * j2, v * s1 * j3
+            # The camera-frame triangle is congruent to the world one: their frames give R.
+            R = _triangle_frame(Q1, Q2, Q3) @ _triangle_frame(P1, P2, P3).T
+            t = Q1 - R @ P1
+            fourth = R @ P4 + t
+            if fourth[2] <= 0:
                 continue
-            e = 1.0 - np.dot(c4 / np.sqrt(np.sum(c4 ** 2)), rays[i4])  # angular error of the fourth
-            if e < err[h]:
-                err[h] = e; Rs[h] = R; ts[h] = t
-    return Rs, ts, err
+            error = 1.0 - np.dot(fourth, j4) / np.sqrt(np.sum(fourth**2))
+            if error < fourth_error[h]:
+                fourth_error[h] = error
+                rotations[h] = R
+                translations[h] = t
+    return rotations, translations, fourth_error
 
 
 def _scaled(xi: np.ndarray, config: MotionSegmentationConfig) -> np.ndarray:
