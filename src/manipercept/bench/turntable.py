@@ -116,7 +116,6 @@ def bench_turntable(repeats: int) -> dict:
     Timed per call over all frames; ``frame_ms`` divides by the frame count. Accuracy of
     each side: mean of the per-body F1 (every true body, 0 when missed) and bodies found.
     """
-    from manipercept.eval.segmentation import body_f1
     from manipercept.segment.motion_segmentation import MotionSegmentationConfig, segment_motions
 
     config = MotionSegmentationConfig()
@@ -131,16 +130,30 @@ def bench_turntable(repeats: int) -> dict:
                 for p in pairs]
 
     result = time_interleaved(ours, baseline, repeats)
-    ours_labels = [segmentation.labels for segmentation in ours()]
-    baseline_labels = baseline()
-    for side, labels in (("ours", ours_labels), ("baseline", baseline_labels)):
-        scores = [body_f1(found, pair.truth) for found, pair in zip(labels, pairs)]
-        result[f"{side}_f1_mean"] = float(np.mean([f1.mean() for f1, _ in scores]))
-        result[f"{side}_f1_min"] = float(np.min([f1.min() for f1, _ in scores]))
-        result[f"{side}_bodies_found"] = [int(len(np.unique(found[found >= 0]))) for found in labels]
+    result.update(_accuracy(pairs, [segmentation.labels for segmentation in ours()], baseline()))
+    # Untimed: a third body, a static fixture of 800 points, on the same seeds.
+    triples = [synthetic_correspondences(np.random.default_rng(seed), background_points=800) for seed in range(FRAMES)]
+    result["three_bodies"] = _accuracy(
+        triples, [segment_motions(p.points_prev, p.pixels_curr, p.K, config, np.random.default_rng(i)).labels
+                  for i, p in enumerate(triples)],
+        [sequential_ransac(p.points_prev, p.pixels_curr, p.K, config.inlier_px, config.min_body_points)
+         for p in triples])
     result["frames"] = FRAMES
     result["ours_frame_ms"] = result["ours_ms"]["median"] / FRAMES
     result["baseline_frame_ms"] = result["baseline_ms"]["median"] / FRAMES
     result["what"] = (f"{FRAMES} frames of 2000+500 matches, 25 % outliers, 2 bodies "
                       f"(ours F1 {result['ours_f1_mean']:.3f}, RANSAC {result['baseline_f1_mean']:.3f})")
+    return result
+
+
+def _accuracy(pairs: list[SyntheticPair], ours: list[np.ndarray], baseline: list[np.ndarray]) -> dict:
+    """Per side: mean and worst per-body F1 (a missed body scores 0), bodies found per frame."""
+    from manipercept.eval.segmentation import body_f1
+
+    result: dict = {}
+    for side, labels in (("ours", ours), ("baseline", baseline)):
+        scores = [body_f1(found, pair.truth)[0] for found, pair in zip(labels, pairs)]
+        result[f"{side}_f1_mean"] = float(np.mean([f1.mean() for f1 in scores]))
+        result[f"{side}_f1_min"] = float(np.min([f1.min() for f1 in scores]))
+        result[f"{side}_bodies_found"] = [int(len(np.unique(found[found >= 0]))) for found in labels]
     return result
