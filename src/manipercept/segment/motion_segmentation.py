@@ -49,8 +49,10 @@ Choices the paper leaves open, and why (numbers: ``bench turntable`` and the tes
 - A correspondence within ``inlier_px`` of two bodies' poses (a point near the workpiece's
   axis moves less than the noise) takes the body of its nearest unambiguous neighbours in
   3-D, not the smaller residual.
-- Two accepted regions can be one body (its hypotheses split into two peaks); a body whose
-  inliers are mostly another, larger body's is dropped.
+- Two accepted regions can be one body (its hypotheses split into two peaks): a body must
+  explain ``min_body_points`` correspondences that no larger body explains. (A share of
+  inliers claimed by a larger body does not tell: up to half of the static body's inliers
+  are workpiece points near its axis.)
 
 Bodies are ordered by inlier count (the paper's O_1 is the body with most correspondences).
 Fewer than ``min_body_points`` correspondences give no bodies and a ``reason``, not an error.
@@ -106,7 +108,6 @@ class MotionSegmentationConfig:
         most of its this many nearest (3-D) correspondences that one body alone explains.
     min_body_points: a body explains at least this many correspondences; fewer in all give
         no bodies (``reason`` says so).
-    duplicate_share: a body with this share of its inliers claimed by a larger body is that body.
     refine_rounds: inlier selection + ``solvePnPRefineLM`` rounds of a body's final pose.
     resegment_points: a tracked body with fewer points than this asks for a new segmentation
         (:func:`needs_resegmentation`).
@@ -133,7 +134,6 @@ class MotionSegmentationConfig:
     inlier_px: Annotated[float, Range(0.0, 1e4)] = 2.0
     ambiguous_neighbors: Annotated[int, Range(1, 1000)] = 8
     min_body_points: Annotated[int, Range(SAMPLE_SIZE, 10**8)] = 20
-    duplicate_share: Annotated[float, Range(0.0, 1.0)] = 0.5
     refine_rounds: Annotated[int, Range(1, 20)] = 2
     resegment_points: Annotated[int, Range(0, 10**8)] = 100
     seed: Annotated[int, SEED] = 0
@@ -208,26 +208,42 @@ def segment_motions(points_prev: np.ndarray, pixels_curr: np.ndarray, K: np.ndar
         return MotionSegmentation(np.full(count, NOISE), (), {}, reason=f"{count} correspondences, fewer than "
                                                                         f"min_body_points={config.min_body_points}")
     start = time.perf_counter()
-    timings: dict[str, float] = {}
+    timings: dict[str, float] = {"hypotheses": 0.0, "clustering": 0.0, "regions": 0.0}
+    candidates, tested, rejected = _candidate_bodies(points, pixels, K, config, rng, timings)
+    lap = time.perf_counter()
+    labels, bodies = _label(points, pixels, K, candidates, config)
+    timings["refine"] = (time.perf_counter() - lap) * 1e3
+    timings["total"] = (time.perf_counter() - start) * 1e3
+    return MotionSegmentation(labels, bodies, timings, tested, rejected,
+                              None if bodies else "no region passed Algorithm 1")
+
+
+def _candidate_bodies(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, config: MotionSegmentationConfig,
+                   rng: np.random.Generator,
+                   timings: dict[str, float]) -> tuple[list[tuple[np.ndarray, np.ndarray]], int, int]:
+    """Hypotheses, density peaks, noise removal and Algorithm 1 on one set of correspondences.
+
+    Returns:
+        [(T_curr_prev, centre xi)] of the bodies found, regions tested, regions rejected;
+        milliseconds are added to ``timings``.
+    """
+    lap = time.perf_counter()
     T_prev_center = make_T(t=points.mean(axis=0))
     samples = _local_samples(points, config, rng)
     xi, samples = _hypotheses(points, pixels, K, samples, T_prev_center, config.sample_check_px)
-    timings["hypotheses"] = _lap(start, timings)
+    timings["hypotheses"] += (time.perf_counter() - lap) * 1e3
+    lap = time.perf_counter()
     regions = _regions(xi, config) if len(xi) >= config.min_region_hypotheses else []
-    timings["clustering"] = _lap(start, timings)
-
+    timings["clustering"] += (time.perf_counter() - lap) * 1e3
+    lap = time.perf_counter()
     candidates, rejected = [], 0
     for members in regions:  # Algorithm 1 on each region, largest first
         found = _region_bodies(points, pixels, K, np.unique(samples[members]), T_prev_center, config, rng,
                                config.region_splits)
         candidates += found
         rejected += not found
-    timings["regions"] = _lap(start, timings)
-    labels, bodies = _label(points, pixels, K, candidates, config)
-    timings["refine"] = _lap(start, timings)
-    timings["total"] = (time.perf_counter() - start) * 1e3
-    return MotionSegmentation(labels, bodies, timings, len(regions), rejected,
-                              None if bodies else "no region passed Algorithm 1")
+    timings["regions"] += (time.perf_counter() - lap) * 1e3
+    return candidates, len(regions), rejected
 
 
 def needs_resegmentation(tracked_points: list[int],
@@ -273,10 +289,6 @@ def _checked(points_prev, pixels_curr, K) -> tuple[np.ndarray, np.ndarray, np.nd
     if (points[:, 2] <= 0).any():
         raise InputError("points_prev", f"{int((points[:, 2] <= 0).sum())} points not in front of the camera")
     return points, pixels, K
-
-
-def _lap(start: float, timings: dict[str, float]) -> float:
-    return (time.perf_counter() - start) * 1e3 - sum(timings.values())
 
 
 def _local_samples(points: np.ndarray, config: MotionSegmentationConfig, rng: np.random.Generator) -> np.ndarray:
@@ -582,7 +594,7 @@ def _label(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, candidates: li
     kept = []
     for index in order:
         inliers = residuals[index] <= config.inlier_px
-        if inliers.sum() < config.min_body_points or claimed[inliers].mean() >= config.duplicate_share:
+        if (inliers & ~claimed).sum() < config.min_body_points:  # nothing a larger body does not explain
             continue
         claimed |= inliers
         kept.append(index)
