@@ -150,7 +150,9 @@ class MovingBody:
 
     Attributes:
         T_curr_prev: (4, 4) maps the body's points of frame k-1 (camera frame) to frame k.
-        center_xi: (6,) se(3) log (rho, phi) of the density peak the body came from.
+        center_xi: (6,) se(3) log (rho, phi) of the density peak the body came from (Algorithm
+            1's centre), of the motion seen from the correspondences' centroid:
+            ``T_center_prev @ T_curr_prev @ T_prev_center``.
         num_inliers: correspondences labelled as this body.
         rms_px: reprojection RMS of those correspondences.
     """
