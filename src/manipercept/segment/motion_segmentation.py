@@ -60,7 +60,6 @@ Fewer than ``min_body_points`` correspondences give no bodies and a ``reason``, 
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -71,6 +70,7 @@ from scipy.spatial import cKDTree
 
 from manipercept.core.config import SEED, ConfigRule, Range, require_order
 from manipercept.core.se3 import make_T
+from manipercept.core.timing import StageTimer
 from manipercept.errors import InputError
 
 SAMPLE_SIZE = 4  # P3P: three points and one to choose among its solutions
@@ -209,43 +209,26 @@ def segment_motions(points_prev: np.ndarray, pixels_curr: np.ndarray, K: np.ndar
     if count < config.min_body_points:
         return MotionSegmentation(np.full(count, NOISE), (), {}, reason=f"{count} correspondences, fewer than "
                                                                         f"min_body_points={config.min_body_points}")
-    start = time.perf_counter()
-    timings: dict[str, float] = {"hypotheses": 0.0, "clustering": 0.0, "regions": 0.0}
-    candidates, tested, rejected = _candidate_bodies(points, pixels, K, config, rng, timings)
-    lap = time.perf_counter()
-    labels, bodies = _label(points, pixels, K, candidates, config)
-    timings["refine"] = (time.perf_counter() - lap) * 1e3
-    timings["total"] = (time.perf_counter() - start) * 1e3
-    return MotionSegmentation(labels, bodies, timings, tested, rejected,
+    timer = StageTimer()
+    with timer.stage("total"):
+        with timer.stage("hypotheses"):
+            T_prev_center = make_T(t=points.mean(axis=0))
+            samples = _local_samples(points, config, rng)
+            xi, samples = _hypotheses(points, pixels, K, samples, T_prev_center, config.sample_check_px)
+        with timer.stage("clustering"):
+            regions = _regions(xi, config) if len(xi) >= config.min_region_hypotheses else []
+        with timer.stage("regions"):
+            candidates, rejected = [], 0
+            for members in regions:  # Algorithm 1 on each region, largest first
+                found = _region_bodies(points, pixels, K, np.unique(samples[members]), T_prev_center, config, rng,
+                                       config.region_splits)
+                candidates += found
+                rejected += not found
+        with timer.stage("refine"):
+            labels, bodies = _label(points, pixels, K, candidates, config)
+    timings = {name: values[0] for name, values in timer.samples_ms.items()}
+    return MotionSegmentation(labels, bodies, timings, len(regions), rejected,
                               None if bodies else "no region passed Algorithm 1")
-
-
-def _candidate_bodies(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, config: MotionSegmentationConfig,
-                   rng: np.random.Generator,
-                   timings: dict[str, float]) -> tuple[list[tuple[np.ndarray, np.ndarray]], int, int]:
-    """Hypotheses, density peaks, noise removal and Algorithm 1 on one set of correspondences.
-
-    Returns:
-        [(T_curr_prev, centre xi)] of the bodies found, regions tested, regions rejected;
-        milliseconds are added to ``timings``.
-    """
-    lap = time.perf_counter()
-    T_prev_center = make_T(t=points.mean(axis=0))
-    samples = _local_samples(points, config, rng)
-    xi, samples = _hypotheses(points, pixels, K, samples, T_prev_center, config.sample_check_px)
-    timings["hypotheses"] += (time.perf_counter() - lap) * 1e3
-    lap = time.perf_counter()
-    regions = _regions(xi, config) if len(xi) >= config.min_region_hypotheses else []
-    timings["clustering"] += (time.perf_counter() - lap) * 1e3
-    lap = time.perf_counter()
-    candidates, rejected = [], 0
-    for members in regions:  # Algorithm 1 on each region, largest first
-        found = _region_bodies(points, pixels, K, np.unique(samples[members]), T_prev_center, config, rng,
-                               config.region_splits)
-        candidates += found
-        rejected += not found
-    timings["regions"] += (time.perf_counter() - lap) * 1e3
-    return candidates, len(regions), rejected
 
 
 def needs_resegmentation(tracked_points: list[int],
