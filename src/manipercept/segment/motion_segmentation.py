@@ -488,13 +488,13 @@ def density_peaks(xi: np.ndarray, config: MotionSegmentationConfig) -> tuple[np.
     delta[0] = ordered[0].max()
     is_center = (delta >= config.center_delta * d_c) & (rho[order] >= config.center_density * rho[order[0]])
     is_center[0] = True
-    # Each hypothesis joins the cluster of its nearest denser one, in order of density.
-    cluster = np.full(count, -1)
-    cluster[is_center] = np.arange(int(is_center.sum()))
-    for rank in range(count):
-        if cluster[rank] < 0:
-            cluster[rank] = cluster[nearest[rank]]
+    # Each hypothesis joins the cluster of its nearest denser one: follow the chain to a
+    # centre by pointer jumping (log of its length in vectorised steps).
+    root = np.where(is_center, np.arange(count), nearest)
+    while not np.array_equal(root, root[root]):
+        root = root[root]
     centers = np.flatnonzero(is_center)
+    cluster = np.searchsorted(centers, root)
     regions = [np.flatnonzero((cluster == label) & (ordered[center] <= config.region_radius * d_c))
                for label, center in enumerate(centers)]
     return order[centers], [order[members] for members in regions]
