@@ -562,11 +562,15 @@ def _refine(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, T: np.ndarray
         inliers = _residuals(points, pixels, K, T) <= config.inlier_px
         if inliers.sum() < SAMPLE_SIZE:
             break
-        rvec = cv2.Rodrigues(T[:3, :3])[0]
-        tvec = T[:3, 3].reshape(3, 1).copy()
-        rvec, tvec = cv2.solvePnPRefineLM(points[inliers], pixels[inliers], K, None, rvec, tvec)
-        T = make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())
+        T = _refit(points[inliers], pixels[inliers], K, T)
     return T
+
+
+def _refit(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Levenberg-Marquardt on the reprojection error of these correspondences, from T."""
+    rvec, tvec = cv2.solvePnPRefineLM(points, pixels, K, None, cv2.Rodrigues(T[:3, :3])[0],
+                                      T[:3, 3].reshape(3, 1).copy())
+    return make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())
 
 
 def _label(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, candidates: list[tuple[np.ndarray, np.ndarray]],
@@ -599,10 +603,11 @@ def _label(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, candidates: li
         counts = np.stack([(votes == label).sum(axis=1) for label in range(len(kept))])
         labels[ambiguous] = counts.argmax(axis=0)
     bodies = []
-    for label, index in enumerate(kept):
+    for label, index in enumerate(kept):  # the pose from the body's own points (line 8)
         mine = labels == label
-        bodies.append(MovingBody(refined[index][0], refined[index][1], int(mine.sum()),
-                                 float(np.sqrt(np.mean(stacked[label, mine] ** 2))) if mine.any() else 0.0))
+        T = _refit(points[mine], pixels[mine], K, refined[index][0]) if mine.sum() >= SAMPLE_SIZE else refined[index][0]
+        rms = float(np.sqrt(np.mean(_residuals(points[mine], pixels[mine], K, T) ** 2))) if mine.any() else 0.0
+        bodies.append(MovingBody(T, refined[index][1], int(mine.sum()), rms))
     # most correspondences first: relabel
     by_size = np.argsort([-body.num_inliers for body in bodies], kind="stable")
     remap = np.full(len(bodies) + 1, NOISE)
