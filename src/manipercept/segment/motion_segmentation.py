@@ -21,12 +21,13 @@ body (the static background, the turning workpiece, the tool) maps its points by
    is labelled by its smallest reprojection residual.
 
 Choices the paper leaves open, and why (numbers: ``bench turntable`` and the tests, synthetic
-2000 workpiece + 500 tool + 300 background points, 25 % outliers):
+2000 workpiece + 500 tool points, 25 % of the matches wrong; ``docs/turntable-occlusion-
+segmentation.md``):
 
 - First-stage samples are local: a random point and the 3 nearest to it in 3-D of
   ``sample_candidates`` random others (about its 3 N / 16 nearest neighbours). Uniform
-  samples of 4 find a body with a share s of the matches with probability s^4: the tool (500
-  of 3300 matches, s = 0.11) once in 6000 samples. Neighbours in 3-D keep a sample on one
+  samples of 4 find a body with a share s of the matches with probability s^4: the tool (375
+  good of 2500 matches, s = 0.15) once in 2000 samples. Neighbours in 3-D keep a sample on one
   body except at its border (the tool is in front of the workpiece: neighbours in the image
   are not). Narrower neighbourhoods (64 candidates, or a k-d tree's 24 nearest) give
   samples a few mm wide, whose P3P poses scatter by 10-15 degrees. The second stage samples
