@@ -38,6 +38,11 @@ class FrontPlaneConfig:
     outline_grow_px: the front's region may reach this far beyond its mask, on the plane
         (a mask a few pixels too small); a flush neighbour beyond a gap too narrow to see can
         add as much.
+    outline_distance_at_1m_m: a mask pixel belongs to the front's region within this distance
+        of the plane at 1 m (grows with depth squared, at least 4 mm): tighter than the
+        RANSAC tolerance, since the carcass around a front is only a panel's thickness
+        behind it (20 doors at 0.8-1.6 m, masks -2 to +4 px: hinge axis error at most 7 mm
+        here, 28 mm with the RANSAC tolerance and 3 px growth).
     outline_points: the rectangle is fit to about this many of the outline's pixels.
     """
 
@@ -47,7 +52,8 @@ class FrontPlaneConfig:
     min_inlier_fraction: Annotated[float, Range(0.05, 1.0)] = 0.4
     refine_points: Annotated[int, Range(16, 1_000_000)] = 3000
     outline_quantile: Annotated[float, Range(0.0, 0.2)] = 0.01
-    outline_grow_px: Annotated[int, Range(0, 50)] = 3
+    outline_grow_px: Annotated[int, Range(0, 50)] = 2
+    outline_distance_at_1m_m: Annotated[float, Range(0.0005, 0.1)] = 0.002
     outline_points: Annotated[int, Range(8, 100_000)] = 400
 
 
@@ -130,9 +136,9 @@ def front_outline_pixels(point_map: np.ndarray, mask: np.ndarray | None, box: np
 
     A detector's mask is ragged at the front's edge (a few pixels too large or too small), and
     each pixel there is millimetres at the front's edge. So the front's region is the pixels
-    of the mask, grown by ``outline_grow_px``, that lie on the plane (within the RANSAC
-    tolerance); the carcass behind a too large mask and the background fall away, holes
-    (the handle, dropouts) do not matter to the outer contour. Without a mask, the on-plane
+    of the mask, grown by ``outline_grow_px``, that lie on the plane (within
+    ``outline_distance_at_1m_m``); the carcass behind a too large mask and the background
+    fall away, holes (the handle, dropouts) do not matter to the outer contour. Without a mask, the on-plane
     pixels of the box. Where fewer than ``min_inlier_fraction`` of the mask's pixels are on
     the plane (little depth), the mask as it is. The largest region's contour pixels are
     pixel centers on its edge (half a pixel inside).
@@ -153,7 +159,7 @@ def front_outline_pixels(point_map: np.ndarray, mask: np.ndarray | None, box: np
         allowed = np.zeros(window.shape[:2], np.uint8)
         top, left = max(int(np.floor(box[1])) - r0, 0), max(int(np.floor(box[0])) - c0, 0)
         allowed[top:int(np.ceil(box[3])) - r0, left:int(np.ceil(box[2])) - c0] = 1
-    region = _on_plane(window, allowed, plane.point, plane.normal, config.distance_at_1m_m)
+    region = _on_plane(window, allowed, plane.point, plane.normal, config.outline_distance_at_1m_m)
     if mask is not None and np.count_nonzero(region) < config.min_inlier_fraction * np.count_nonzero(mask):
         region = mask[r0:r1, c0:c1].view(np.uint8)  # too little depth to check the mask by
     contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -234,12 +240,15 @@ class HandleConfig:
         grip) the front's plane are the handle's; fewer than ``min_points`` and the handle is
         placed at its box center on the plane.
     extent_quantile: share of the handle's points allowed beyond its extent on each side
-        (along the bar, across it and in protrusion).
+        (along the bar and across it).
+    outer_quantile: a bar's outer surface is this quantile of its points' protrusion (a
+        higher one follows the depth noise out).
     min_points: fewer protruding points than this and the handle counts as flat or recessed.
     """
 
     min_protrusion_m: Annotated[float, Range(0.0, 0.2)] = 0.006
     extent_quantile: Annotated[float, Range(0.0, 0.3)] = 0.02
+    outer_quantile: Annotated[float, Range(0.5, 1.0)] = 0.9
     min_points: Annotated[int, Range(1, 100_000)] = 8
 
 
@@ -295,7 +304,7 @@ def estimate_handle(points: np.ndarray, box: np.ndarray, plane: FrontPlane, rect
     elongation = float(extent_long / extent_short)
     depth = float(np.median(chosen_height))
     if depth > 0:  # a bar's axis lies half its thickness across behind its outer surface
-        outer = float(np.quantile(chosen_height, 1.0 - config.extent_quantile))
+        outer = float(np.quantile(chosen_height, config.outer_quantile))
         depth = max(outer - extent_short / 2, config.min_protrusion_m / 2)
     direction = long_2d[0] * rectangle.right + long_2d[1] * rectangle.up
     on_plane = rectangle.center + middle[0] * rectangle.right + middle[1] * rectangle.up
