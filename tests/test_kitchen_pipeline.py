@@ -189,3 +189,14 @@ def test_a_flap_hinges_at_the_bottom_and_opens_toward_the_camera():
     np.testing.assert_allclose(joint.axis_point, [0.0, 0.3, 1.0 + HingeConfig().panel_thickness_m])
     # A positive angle moves the free (top) edge toward the camera.
     assert np.cross(joint.axis_direction, rectangle.up) @ plane.normal > 0.99
+
+
+def test_both_ransac_choices_give_the_same_front():
+    from manipercept.estimate.front_plane import FrontPlaneConfig
+
+    frame, detections, _ = render_front("revolute", "right", view_yaw_deg=10.0, noise=True)
+    fronts = [KitchenFrontsPipeline(KitchenFrontsConfig(plane=FrontPlaneConfig(ransac=ransac))).run(
+        frame, detections).fronts[0] for ransac in ("open3d", "numpy", "numpy")]
+    np.testing.assert_array_equal(fronts[1].axis_point, fronts[2].axis_point)  # numpy: reproducible
+    assert np.degrees(angle_between(fronts[0].plane_normal, fronts[1].plane_normal)) < 0.05
+    assert np.linalg.norm(fronts[0].axis_point - fronts[1].axis_point) < 0.002

@@ -10,7 +10,10 @@ Baseline: the mask's points, Open3D's ``segment_plane`` (5 mm, 1000 hypotheses, 
 defaults' order), the PCA normal of the inliers (``compute_mean_and_covariance``), the
 paper's hinge rule (the side edge of the mask farther from the handle's box) and a line fit
 (PCA) of that edge's pixels with depth, the handle at its points' mean. Both are scored
-against the truth on the same frames (:func:`score_front`).
+against the truth on the same frames (:func:`score_front`). A second comparison, ``plane``,
+times the RANSAC plane alone on the same subsample of each front: ``core.planes``'s numpy
+``fit_plane_ransac`` ("ours") against Open3D's ``segment_plane`` (``fit_plane_open3d``); the
+pipeline's ``plane.ransac`` takes the faster, Open3D.
 """
 
 from __future__ import annotations
@@ -183,7 +186,9 @@ def bench_kitchen_fronts(repeats: int) -> dict:
     Times are per frame summed over its front (one per frame); ``accuracy`` holds both sides'
     median errors on the same frames and the share of doors whose hinge side each got right.
     """
+    from manipercept.core.planes import fit_plane_open3d, fit_plane_ransac
     from manipercept.pipelines.kitchen_fronts import KitchenFrontsPipeline
+    from manipercept.segment.fronts import front_points
 
     rendered = [render_front(**view, noise=True, seed=index) for index, view in enumerate(VIEWS)]
     point_maps = [depth_to_point_map(frame.depth_image(), frame.intrinsics) for frame, _, _ in rendered]
@@ -200,6 +205,25 @@ def bench_kitchen_fronts(repeats: int) -> dict:
         return (time.perf_counter_ns() - start) / 1e6
 
     timing = time_interleaved(ours, baseline, repeats, self_timed=True)
+    # The plane alone, on the same subsample of each front's points: which RANSAC to use.
+    config = pipeline.config.plane
+    samples = []
+    for index, ((_, detections, _), point_map) in enumerate(zip(rendered, point_maps)):
+        points, _ = front_points(point_map, detections[0], pipeline.config.front_points, config.refine_points)
+        samples.append(points[np.random.default_rng(index).integers(0, len(points), config.sample_points)])
+
+    def ours_plane() -> None:
+        rng = np.random.default_rng(0)
+        for points in samples:
+            fit_plane_ransac(points, config.distance_at_1m_m, config.iterations, rng, config.min_inlier_fraction)
+
+    def open3d_plane() -> None:
+        for index, points in enumerate(samples):
+            fit_plane_open3d(points, config.distance_at_1m_m, config.iterations, index, config.min_inlier_fraction)
+
+    plane = time_interleaved(ours_plane, open3d_plane, repeats)
+    plane["what"] = (f"RANSAC plane on {config.sample_points} points x {len(samples)} fronts, "
+                     f"{config.iterations} hypotheses (numpy vs Open3D segment_plane, the pipeline's)")
     ours_scores, baseline_scores = [], []
     for (frame, detections, truth), point_map in zip(rendered, point_maps):
         front = pipeline.run(frame, detections).fronts[0]
@@ -217,5 +241,5 @@ def bench_kitchen_fronts(repeats: int) -> dict:
         accuracy[side]["axes_within_10deg_5cm"] = float(np.mean(
             [s["axis_deg"] <= 10.0 and s["axis_position_mm"] <= 50.0 for s in doors]))
     timing["what"] = f"plane, axis and handle of {len(rendered)} fronts, per frame summed (vs Open3D chain)"
-    return {"frames": len(rendered), "estimation": timing, "accuracy": accuracy,
+    return {"frames": len(rendered), "estimation": timing, "plane": plane, "accuracy": accuracy,
             "per_front": {"ours": ours_scores, "baseline": baseline_scores}}

@@ -1,9 +1,9 @@
 """A cabinet front's plane and rectangle, and a handle's position on it (seed 002, Section 2.4).
 
-The plane is a RANSAC fit on a subsample of the front's points (``core/planes.py``, numpy:
-faster than Open3D's ``segment_plane`` on a few hundred points, see ``bench kitchen-fronts``),
-its normal refined by least squares (PCA) on a subsample of the inliers and turned toward
-the camera. The front's outline is the contour of its mask checked against that plane
+The plane is a RANSAC fit on a subsample of the front's points (``core/planes.py``; Open3D's
+``segment_plane`` by default, the faster here, see ``bench kitchen-fronts``), its normal
+refined by least squares (PCA) on a subsample of the inliers and turned toward the camera.
+The front's outline is the contour of its mask checked against that plane
 (pixels off the plane dropped, on-plane pixels just outside added), intersected with the
 plane (the back-projection fallback of Section 2.4 applied to every edge pixel, so the
 outline does not need depth at the edges, where a depth camera drops it); its rectangle
@@ -14,7 +14,7 @@ pixels by quantiles.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Literal
 
 import cv2
 import numba
@@ -22,12 +22,15 @@ import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.config import Range
-from manipercept.core.planes import MIN_PLANE_DISTANCE_M, fit_plane_ransac, plane_tolerance
+from manipercept.core.planes import MIN_PLANE_DISTANCE_M, fit_plane_open3d, fit_plane_ransac, plane_tolerance
 
 
 @dataclass(frozen=True)
 class FrontPlaneConfig:
     """Attributes:
+    ransac: "open3d" (``segment_plane``: 2-3x faster on a few hundred points, ``bench
+        kitchen-fronts``'s ``plane``) or "numpy" (``core/planes.fit_plane_ransac``: the same
+        planes on every machine and thread count). Either is refined the same way after.
     sample_points: RANSAC scores its hypotheses on at most this many of the front's points.
     iterations: RANSAC hypotheses.
     distance_at_1m_m: inlier distance at 1 m (grows with depth squared, at least 4 mm).
@@ -46,6 +49,7 @@ class FrontPlaneConfig:
     outline_points: the rectangle is fit to about this many of the outline's pixels.
     """
 
+    ransac: Literal["open3d", "numpy"] = "open3d"
     sample_points: Annotated[int, Range(16, 100_000)] = 400
     iterations: Annotated[int, Range(1, 10_000)] = 64
     distance_at_1m_m: Annotated[float, Range(0.0005, 0.1)] = 0.006
@@ -111,7 +115,11 @@ def fit_front_plane(points: np.ndarray, config: FrontPlaneConfig, rng: np.random
     """The front's plane from its (N, 3) camera-frame points, or None when no plane holds enough of them."""
     sample = points if len(points) <= config.sample_points else points[rng.integers(0, len(points),
                                                                                     config.sample_points)]
-    plane = fit_plane_ransac(sample, config.distance_at_1m_m, config.iterations, rng, config.min_inlier_fraction)
+    if config.ransac == "open3d":
+        plane = fit_plane_open3d(sample, config.distance_at_1m_m, config.iterations, int(rng.integers(2**31)),
+                                 config.min_inlier_fraction)
+    else:
+        plane = fit_plane_ransac(sample, config.distance_at_1m_m, config.iterations, rng, config.min_inlier_fraction)
     if plane is None:
         return None
     # The refinement (and the inlier share) on a subsample: classifying every point of a large
