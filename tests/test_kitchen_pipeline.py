@@ -200,3 +200,22 @@ def test_both_ransac_choices_give_the_same_front():
     np.testing.assert_array_equal(fronts[1].axis_point, fronts[2].axis_point)  # numpy: reproducible
     assert np.degrees(angle_between(fronts[0].plane_normal, fronts[1].plane_normal)) < 0.05
     assert np.linalg.norm(fronts[0].axis_point - fronts[1].axis_point) < 0.002
+
+
+def test_recessed_and_flat_handles():
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+    from manipercept.estimate.front_plane import HandleConfig, estimate_handle
+
+    rectangle = _rectangle()
+    plane = FrontPlane(rectangle.center, np.array([0.0, 0.0, -1.0]), 100)
+    rng = np.random.default_rng(0)
+    # A recessed grip: a 10 x 2 cm pocket 15 mm behind the face, right of the center.
+    grip = np.column_stack([rng.uniform(0.05, 0.15, 200), rng.uniform(-0.01, 0.01, 200), np.full(200, 1.015)])
+    handle = estimate_handle(grip, np.zeros(4), plane, rectangle, INTRINSICS, HandleConfig())
+    np.testing.assert_allclose(handle.position, [0.10, 0.0, 1.015], atol=0.003)
+    assert handle.protrusion < -0.01 and handle.elongation > 3 and abs(handle.direction[0]) > 0.99
+    # No points off the face: the box center on the plane.
+    box = INTRINSICS.project(np.array([[0.09, -0.01, 1.0], [0.11, 0.01, 1.0]])).ravel() + 0.5
+    flat = estimate_handle(np.empty((0, 3)), box, plane, rectangle, INTRINSICS, HandleConfig())
+    np.testing.assert_allclose(flat.position, [0.10, 0.0, 1.0], atol=0.002)
+    assert flat.num_points == 0
