@@ -219,3 +219,17 @@ def test_recessed_and_flat_handles():
     flat = estimate_handle(np.empty((0, 3)), box, plane, rectangle, INTRINSICS, HandleConfig())
     np.testing.assert_allclose(flat.position, [0.10, 0.0, 1.0], atol=0.002)
     assert flat.num_points == 0
+
+
+def test_a_hinge_edge_on_the_image_border_is_reported():
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+    from manipercept.kinematics.articulation import edge_at_border
+
+    # As seen of a 0.4 m wide, tall front at 0.6 m: cut at the image's top and bottom (0.50 m there).
+    rectangle = dataclasses.replace(_rectangle(), center=np.array([0.0, 0.0, 0.6]), height=0.4971)
+    assert edge_at_border(rectangle, "top", INTRINSICS) and edge_at_border(rectangle, "bottom", INTRINSICS)
+    assert not edge_at_border(rectangle, "left", INTRINSICS) and not edge_at_border(rectangle, "right", INTRINSICS)
+    # A 0.7 m wide door from 0.6 m: wider than the view, both side edges are the image's.
+    frame, detections, _ = render_front("revolute", "left", standoff=0.6, size=(0.4, 0.7, 0.5))
+    front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
+    assert front.skip_reason == "hinge edge at the image border" and front.axis_point is not None

@@ -148,7 +148,8 @@ class FrontEstimate:
         handle_detection: index of the handle's detection, or None.
         grasp_pose: (4, 4) T_world_grasp (z the approach, y the fingers' closing), or None.
         skip_reason: None, or why the front got no joint ("too few points", "no plane", ...);
-            "no handle" keeps the joint but no grasp.
+            "no handle" keeps the joint but no grasp; "hinge edge at the image border" keeps
+            the joint, whose axis lies on the image's edge rather than the front's.
         timings_ms: milliseconds per stage of this front ("plane", "axis", "handle", "total").
     """
 

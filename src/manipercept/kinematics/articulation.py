@@ -126,6 +126,15 @@ def surround_steps(point_map: np.ndarray, intrinsics: CameraIntrinsics, plane: F
     return steps
 
 
+def edge_at_border(rectangle: FrontRectangle, side: HingeSide, intrinsics: CameraIntrinsics,
+                   margin_px: float = 2.0) -> bool:
+    """True when the edge's middle projects within ``margin_px`` of the image border (or
+    outside it): the front is cut there, and the edge seen is the image's, not the front's."""
+    middle = intrinsics.project(_edge(rectangle, side)[0][None])[0]
+    return not (margin_px - 0.5 <= middle[0] <= intrinsics.width - 0.5 - margin_px
+                and margin_px - 0.5 <= middle[1] <= intrinsics.height - 0.5 - margin_px)
+
+
 def hinge_scores(rectangle: FrontRectangle, handle: HandleEstimate | None, steps: dict[str, float],
                  config: HingeConfig) -> dict[str, float]:
     """Each candidate edge's score (higher: more likely the hinge); see the module docstring."""

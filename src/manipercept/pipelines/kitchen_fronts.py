@@ -32,6 +32,7 @@ from manipercept.estimate.front_plane import (
 from manipercept.kinematics.articulation import (
     HingeConfig,
     JointEstimate,
+    edge_at_border,
     grasp_pose,
     prismatic_joint,
     revolute_joint,
@@ -137,6 +138,9 @@ class KitchenFrontsPipeline:
             joint = revolute_joint(plane, rectangle, handle, steps, cfg.hinge)
         clock = self._timed("axis", timings, clock)
         grasp = None if handle is None else T @ grasp_pose(handle, plane.normal)
+        skip: str | None = None if handle is not None else "no handle"
+        if joint.hinge_side is not None and edge_at_border(rectangle, joint.hinge_side, frame.intrinsics):
+            skip = "hinge edge at the image border"
         self._timed("total", timings, start)
         R = T[:3, :3]
         return FrontEstimate(
@@ -148,7 +152,7 @@ class KitchenFrontsPipeline:
             handle_position=None if handle is None else _to_world(T, handle.position),
             handle_direction=None if handle is None else R @ handle.direction,
             handle_detection=handle_indices[0] if handle_indices else None, grasp_pose=grasp,
-            skip_reason=None if handle is not None else "no handle", timings_ms=timings)
+            skip_reason=skip, timings_ms=timings)
 
     def _scene_cloud(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
                      fronts: list[FrontEstimate], T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
