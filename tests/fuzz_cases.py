@@ -114,6 +114,9 @@ def build_inputs(folder: Path) -> None:
         "000000": [{"label": "block", "box": [20, 14, 40, 30], "score": 0.9}],
         "000001": [{"label": "block", "box": [20, 14, 40, 30], "score": 0.8, "mask": "mask.png"}],
     })
+    front = [{"label": "front_translational", "box": [20, 14, 40, 30], "mask": "mask.png"},
+             {"label": "handle", "box": [26, 19, 34, 23]}]
+    _write_json(folder / "fronts.json", {"000000": front, "000001": front})
 
     tum = folder / "tum"
     for frame in frames:
@@ -933,10 +936,33 @@ def eval_detector_cases() -> Iterator[Case]:
                edit=text("out/file", "a file, not a folder\n"), mentions="file")
 
 
+def articulation_cases() -> Iterator[Case]:
+    """articulation on a frame folder with a front (the block's top) and its handle."""
+    argv = ("articulation", "--frames", "{in}/frames", "--detections", "{in}/fronts.json", "--out", "{out}/MODEL.json")
+    inputs = ("frames", "fronts.json", "mask.png")
+    yield Case("articulation-valid", "baseline", argv, inputs, exit_code=0, output="MODEL.json")
+    yield Case("articulation-ply-valid", "baseline", argv[:-2] + ("--frame", "000000", "--ply", "{out}/M.ply",
+                                                                   "--out", "{out}/MODEL.json"),
+               inputs, exit_code=0, output="M.ply")
+    yield Case("articulation-ply-several-frames", "options", argv + ("--ply", "{out}/M.ply"), inputs, mentions="--ply")
+    yield Case("articulation-frame-unknown", "options", argv + ("--frame", "999999"), inputs, mentions="fronts.json")
+    # Labels other than the three are refused here (centroids passes them through).
+    for case in detection_cases(argv, inputs, "articulation", "fronts.json", "000001", mask=True):
+        if case.id != "articulation-detections-unknown-label":
+            yield case
+    yield Case("articulation-detections-unknown-label", "detections", argv, inputs,
+               json_edit("in/fronts.json", lambda data: data["000001"][0].__setitem__("label", "teapot")),
+               mentions="fronts.json")
+    yield Case("articulation-detections-no-front", "detections", argv, inputs,
+               json_replace("in/fronts.json", lambda data: {stem: items[1:] for stem, items in data.items()}),
+               mentions="fronts.json")
+    yield from _output_cases("articulation", argv[:-1], inputs, "MODEL.json")
+
+
 def all_cases() -> list[Case]:
     """Every case, ids unique."""
     cases = [*frame_cases(), *stereo_cases(), *calibrate_cases(), *bin_scan_cases(), *usage_cases(), *run_cases(),
-             *set_cases(), *dataset_cases(), *eval_detector_cases()]
+             *set_cases(), *dataset_cases(), *eval_detector_cases(), *articulation_cases()]
     ids = [case.id for case in cases]
     duplicates = sorted({case_id for case_id in ids if ids.count(case_id) > 1})
     if duplicates:
