@@ -10,7 +10,7 @@ import pytest
 from manipercept.bench.kitchen_fronts import render_front
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection
-from manipercept.core.se3 import angle_between, apply, invert
+from manipercept.core.se3 import angle_between, apply, invert, look_at
 from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
 from manipercept.kinematics.articulation import HingeConfig, hinge_scores, revolute_joint, surround_steps
 from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
@@ -233,3 +233,21 @@ def test_a_hinge_edge_on_the_image_border_is_reported():
     frame, detections, _ = render_front("revolute", "left", standoff=0.6, size=(0.4, 0.7, 0.5))
     front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
     assert front.skip_reason == "hinge edge at the image border" and front.axis_point is not None
+
+
+def test_a_row_of_a_drawer_and_two_doors_each_with_its_handle():
+    from manipercept.bench.kitchen_fronts import Unit, render_units, score_front
+
+    units = [Unit("prismatic", y=-0.46), Unit("revolute", "right"), Unit("revolute", "left", opening=0.12, y=0.46)]
+    frame, detections, truths = render_units(units, look_at([-0.3, 0.1, 1.0], [0.78, 0.0, 0.3]), noise=True,
+                                             seed=1, neighbours=True)
+    # Handles listed before their fronts, as a detector may order them.
+    order = [1, 0, 3, 2, 5, 4]
+    model = KitchenFrontsPipeline().run(frame, [detections[i] for i in order])
+    assert [front.detection for front in model.fronts] == [1, 3, 5]
+    assert [front.handle_detection for front in model.fronts] == [0, 2, 4]
+    assert [front.kind for front in model.fronts] == ["prismatic", "revolute", "revolute"]
+    for front, truth in zip(model.fronts, truths):
+        errors = score_front(truth, front.axis_point, front.axis_direction, front.plane_normal, front.handle_position)
+        assert front.skip_reason is None and errors["axis_deg"] < 2.0 and errors["handle_mm"] < 10.0
+        assert not errors["axis_position_mm"] >= 10.0  # NaN for the drawer

@@ -58,17 +58,32 @@ def _box(mask: np.ndarray) -> np.ndarray:
     return np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], dtype=np.float64)
 
 
-def render_front(kind: str, hinge_side: Literal["left", "right"] = "left", standoff: float = 1.0,
-                 view_yaw_deg: float = 0.0, opening: float = 0.0, noise: bool = False, seed: int = 0,
-                 size: tuple[float, float, float] = (0.40, 0.45, 0.60),
-                 neighbours: bool = False) -> tuple[RGBDFrame, list[Detection], FrontTruth]:
-    """Renders one drawer ("prismatic") or door ("revolute"): the frame, its detections, the truth.
+@dataclass(frozen=True)
+class Unit:
+    """One cabinet of a rendered row: a drawer ("prismatic") or a door ("revolute").
 
-    The cabinet faces the world's -x at x = 1 m; the camera stands ``standoff`` from its front,
-    raised 0.5 / 1.1 of it, ``view_yaw_deg`` around the vertical, looking at the front's center.
-    ``neighbours`` puts a unit on either side, flush with the carcass (a kitchen row).
-    ``hinge_side`` is cabinets.py's (its "left" is the camera's right).
+    Attributes:
+        kind: "prismatic" or "revolute".
+        hinge_side: a door's, as ``sim/models/cabinets.py`` names it (its "left" is the
+            camera's right).
+        opening: the joint's position (m or rad).
+        size: (depth, width, height) of the carcass in metres.
+        y: the cabinet's position along the row (world y, metres).
+    """
 
+    kind: str
+    hinge_side: Literal["left", "right"] = "left"
+    opening: float = 0.0
+    size: tuple[float, float, float] = (0.40, 0.45, 0.60)
+    y: float = 0.0
+
+
+def render_units(units: list[Unit], T_world_camera: np.ndarray, noise: bool = False, seed: int = 0,
+                 neighbours: bool = False) -> tuple[RGBDFrame, list[Detection], list[FrontTruth]]:
+    """Renders a row of cabinets facing the world's -x at x = 1 m: the frame, the detections
+    (front then handle of each unit, in order) and each unit's truth.
+
+    ``neighbours`` closes the row with a plain unit at either end, flush with the carcasses.
     Detections: the front is the moving link's mask (its handle included, as a front's
     instance mask would be), label "front_translational" or "front_rotational"; the
     "handle" is the part of that link standing out of the panel's face, read in the link
@@ -79,37 +94,59 @@ def render_front(kind: str, hinge_side: Literal["left", "right"] = "left", stand
     from manipercept.sim.noise import DepthNoiseConfig
     from manipercept.sim.world import World
 
-    config = CabinetConfig(position=(1.0, 0.0, 0.0), yaw_rad=float(np.pi), size=size, hinge_side=hinge_side,
-                           opening=opening)
     with World(seed=seed) as world:
-        model = (drawer if kind == "prismatic" else door)(world, config)
+        loaded = []
+        for index, unit in enumerate(units):
+            config = CabinetConfig(position=(1.0, unit.y, 0.0), yaw_rad=float(np.pi), size=unit.size,
+                                   hinge_side=unit.hinge_side, opening=unit.opening)
+            model = (drawer if unit.kind == "prismatic" else door)(world, config, name=f"unit{index}")
+            loaded.append((unit, config, model, "drawer" if unit.kind == "prismatic" else "door"))
         if neighbours:
-            for side in (-1.0, 1.0):
-                world.add_box((size[0] / 2, 0.15, size[2] / 2),
-                              make_T(None, [1.0, side * (size[1] / 2 + 0.151), size[2] / 2]), mass=0.0,
-                              color=(0.85, 0.85, 0.8, 1.0), label="unit")
-        link, joint = ("drawer", "drawer_slide") if kind == "prismatic" else ("door", "hinge")
-        center = np.array([1.0 - size[0] / 2 - config.panel_thickness, 0.0, size[2] / 2])
-        yaw = np.radians(view_yaw_deg)
-        eye = center + np.array([-np.cos(yaw), np.sin(yaw), 0.5])
-        eye = center + standoff * (eye - center) / np.linalg.norm(eye - center)
-        camera = RGBDCamera(INTRINSICS, look_at(eye, center), noise=DepthNoiseConfig() if noise else None)
+            ends = (max(units, key=lambda u: u.y), 1.0), (min(units, key=lambda u: u.y), -1.0)
+            for unit, side in ends:
+                depth, width, height = unit.size
+                world.add_box((depth / 2, 0.15, height / 2), make_T(None, [1.0, unit.y + side * (width / 2 + 0.151),
+                                                                           height / 2]),
+                              mass=0.0, color=(0.85, 0.85, 0.8, 1.0), label="unit")
+        camera = RGBDCamera(INTRINSICS, T_world_camera, noise=DepthNoiseConfig() if noise else None)
         capture = camera.capture(world, np.random.default_rng(seed))
-        axis = model.joint_axis_world(world, joint)
-        T_world_link = model.T_world_link(world, link)
-        handle = model.part_centroids_world(world)[f"{link}_handle"]
+        truths, links = [], []
+        for unit, config, model, link in loaded:
+            axis = model.joint_axis_world(world, "drawer_slide" if link == "drawer" else "hinge")
+            T_world_link = model.T_world_link(world, link)
+            links.append(T_world_link)
+            truths.append(FrontTruth(unit.kind, axis.point_world, axis.direction_world,
+                                     apply(T_world_link, [config.panel_thickness, 0.0, 0.0]),
+                                     T_world_link[:3, 0].copy(), model.part_centroids_world(world)[f"{link}_handle"]))
     assert capture.instance_mask is not None and capture.link_mask is not None
-    link_pixels = (capture.instance_mask == model.body_id) & (capture.link_mask == model.link_index[link])
     points = depth_to_point_map(capture.depth_true, INTRINSICS).reshape(-1, 3)
-    in_link = apply(invert(T_world_link) @ capture.frame.T_world_camera, points).reshape(*link_pixels.shape, 3)
-    with np.errstate(invalid="ignore"):
-        handle_pixels = link_pixels & (in_link[..., 0] > config.panel_thickness + 1e-3)
-    label = "front_translational" if kind == "prismatic" else "front_rotational"
-    detections = [Detection(_box(link_pixels), label, 1.0, link_pixels),
-                  Detection(_box(handle_pixels), "handle", 1.0, handle_pixels)]
-    truth = FrontTruth(kind, axis.point_world, axis.direction_world,
-                       apply(T_world_link, [config.panel_thickness, 0.0, 0.0]), T_world_link[:3, 0].copy(), handle)
-    return capture.frame, detections, truth
+    detections = []
+    for (unit, config, model, link), T_world_link in zip(loaded, links):
+        link_pixels = (capture.instance_mask == model.body_id) & (capture.link_mask == model.link_index[link])
+        in_link = apply(invert(T_world_link) @ capture.frame.T_world_camera, points).reshape(*link_pixels.shape, 3)
+        with np.errstate(invalid="ignore"):
+            handle_pixels = link_pixels & (in_link[..., 0] > config.panel_thickness + 1e-3)
+        label = "front_translational" if unit.kind == "prismatic" else "front_rotational"
+        detections += [Detection(_box(link_pixels), label, 1.0, link_pixels),
+                       Detection(_box(handle_pixels), "handle", 1.0, handle_pixels)]
+    return capture.frame, detections, truths
+
+
+def render_front(kind: str, hinge_side: Literal["left", "right"] = "left", standoff: float = 1.0,
+                 view_yaw_deg: float = 0.0, opening: float = 0.0, noise: bool = False, seed: int = 0,
+                 size: tuple[float, float, float] = (0.40, 0.45, 0.60),
+                 neighbours: bool = False) -> tuple[RGBDFrame, list[Detection], FrontTruth]:
+    """One unit of :func:`render_units` seen from ``standoff`` in front of it, raised 0.5 / 1.1
+    of that, ``view_yaw_deg`` around the vertical, looking at the front's center."""
+    from manipercept.sim.models.cabinets import CabinetConfig
+
+    center = np.array([1.0 - size[0] / 2 - CabinetConfig().panel_thickness, 0.0, size[2] / 2])
+    yaw = np.radians(view_yaw_deg)
+    eye = center + np.array([-np.cos(yaw), np.sin(yaw), 0.5])
+    eye = center + standoff * (eye - center) / np.linalg.norm(eye - center)
+    frame, detections, truths = render_units([Unit(kind, hinge_side, opening, size)], look_at(eye, center), noise,
+                                             seed, neighbours)
+    return frame, detections, truths[0]
 
 
 VIEWS: tuple[dict, ...] = (

@@ -83,6 +83,8 @@ class KitchenFrontsPipeline:
     def __init__(self, config: KitchenFrontsConfig = KitchenFrontsConfig(), timer: StageTimer | None = None):
         self.config = config
         self.timer = timer or StageTimer()
+        if config.plane.ransac == "open3d":
+            import open3d  # noqa: F401  # loaded here, not inside the first front's timing
 
     def run(self, frame: RGBDFrame, detections: list[Detection]) -> EnvironmentModel:
         """The environment model of one frame: a :class:`FrontEstimate` per front detection, in order."""
