@@ -10,7 +10,7 @@ import pytest
 from manipercept.bench.kitchen_fronts import render_front
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection
-from manipercept.core.se3 import angle_between, apply, invert
+from manipercept.core.se3 import angle_between, apply, invert, look_at
 from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
 from manipercept.kinematics.articulation import HingeConfig, hinge_scores, revolute_joint, surround_steps
 from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
@@ -189,3 +189,65 @@ def test_a_flap_hinges_at_the_bottom_and_opens_toward_the_camera():
     np.testing.assert_allclose(joint.axis_point, [0.0, 0.3, 1.0 + HingeConfig().panel_thickness_m])
     # A positive angle moves the free (top) edge toward the camera.
     assert np.cross(joint.axis_direction, rectangle.up) @ plane.normal > 0.99
+
+
+def test_both_ransac_choices_give_the_same_front():
+    from manipercept.estimate.front_plane import FrontPlaneConfig
+
+    frame, detections, _ = render_front("revolute", "right", view_yaw_deg=10.0, noise=True)
+    fronts = [KitchenFrontsPipeline(KitchenFrontsConfig(plane=FrontPlaneConfig(ransac=ransac))).run(
+        frame, detections).fronts[0] for ransac in ("open3d", "numpy", "numpy")]
+    np.testing.assert_array_equal(fronts[1].axis_point, fronts[2].axis_point)  # numpy: reproducible
+    assert np.degrees(angle_between(fronts[0].plane_normal, fronts[1].plane_normal)) < 0.05
+    assert np.linalg.norm(fronts[0].axis_point - fronts[1].axis_point) < 0.002
+
+
+def test_recessed_and_flat_handles():
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+    from manipercept.estimate.front_plane import HandleConfig, estimate_handle
+
+    rectangle = _rectangle()
+    plane = FrontPlane(rectangle.center, np.array([0.0, 0.0, -1.0]), 100)
+    rng = np.random.default_rng(0)
+    # A recessed grip: a 10 x 2 cm pocket 15 mm behind the face, right of the center.
+    grip = np.column_stack([rng.uniform(0.05, 0.15, 200), rng.uniform(-0.01, 0.01, 200), np.full(200, 1.015)])
+    handle = estimate_handle(grip, np.zeros(4), plane, rectangle, INTRINSICS, HandleConfig())
+    np.testing.assert_allclose(handle.position, [0.10, 0.0, 1.015], atol=0.003)
+    assert handle.protrusion < -0.01 and handle.elongation > 3 and abs(handle.direction[0]) > 0.99
+    # No points off the face: the box center on the plane.
+    box = INTRINSICS.project(np.array([[0.09, -0.01, 1.0], [0.11, 0.01, 1.0]])).ravel() + 0.5
+    flat = estimate_handle(np.empty((0, 3)), box, plane, rectangle, INTRINSICS, HandleConfig())
+    np.testing.assert_allclose(flat.position, [0.10, 0.0, 1.0], atol=0.002)
+    assert flat.num_points == 0
+
+
+def test_a_hinge_edge_on_the_image_border_is_reported():
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+    from manipercept.kinematics.articulation import edge_at_border
+
+    # As seen of a 0.4 m wide, tall front at 0.6 m: cut at the image's top and bottom (0.50 m there).
+    rectangle = dataclasses.replace(_rectangle(), center=np.array([0.0, 0.0, 0.6]), height=0.4971)
+    assert edge_at_border(rectangle, "top", INTRINSICS) and edge_at_border(rectangle, "bottom", INTRINSICS)
+    assert not edge_at_border(rectangle, "left", INTRINSICS) and not edge_at_border(rectangle, "right", INTRINSICS)
+    # A 0.7 m wide door from 0.6 m: wider than the view, both side edges are the image's.
+    frame, detections, _ = render_front("revolute", "left", standoff=0.6, size=(0.4, 0.7, 0.5))
+    front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
+    assert front.skip_reason == "hinge edge at the image border" and front.axis_point is not None
+
+
+def test_a_row_of_a_drawer_and_two_doors_each_with_its_handle():
+    from manipercept.bench.kitchen_fronts import Unit, render_units, score_front
+
+    units = [Unit("prismatic", y=-0.46), Unit("revolute", "right"), Unit("revolute", "left", opening=0.12, y=0.46)]
+    frame, detections, truths = render_units(units, look_at([-0.3, 0.1, 1.0], [0.78, 0.0, 0.3]), noise=True,
+                                             seed=1, neighbours=True)
+    # Handles listed before their fronts, as a detector may order them.
+    order = [1, 0, 3, 2, 5, 4]
+    model = KitchenFrontsPipeline().run(frame, [detections[i] for i in order])
+    assert [front.detection for front in model.fronts] == [1, 3, 5]
+    assert [front.handle_detection for front in model.fronts] == [0, 2, 4]
+    assert [front.kind for front in model.fronts] == ["prismatic", "revolute", "revolute"]
+    for front, truth in zip(model.fronts, truths):
+        errors = score_front(truth, front.axis_point, front.axis_direction, front.plane_normal, front.handle_position)
+        assert front.skip_reason is None and errors["axis_deg"] < 2.0 and errors["handle_mm"] < 10.0
+        assert not errors["axis_position_mm"] >= 10.0  # NaN for the drawer

@@ -1,9 +1,9 @@
 """A cabinet front's plane and rectangle, and a handle's position on it (seed 002, Section 2.4).
 
-The plane is a RANSAC fit on a subsample of the front's points (``core/planes.py``, numpy:
-faster than Open3D's ``segment_plane`` on a few hundred points, see ``bench kitchen-fronts``),
-its normal refined by least squares (PCA) on a subsample of the inliers and turned toward
-the camera. The front's outline is the contour of its mask checked against that plane
+The plane is a RANSAC fit on a subsample of the front's points (``core/planes.py``; Open3D's
+``segment_plane`` by default, the faster here, see ``bench kitchen-fronts``), its normal
+refined by least squares (PCA) on a subsample of the inliers and turned toward the camera.
+The front's outline is the contour of its mask checked against that plane
 (pixels off the plane dropped, on-plane pixels just outside added), intersected with the
 plane (the back-projection fallback of Section 2.4 applied to every edge pixel, so the
 outline does not need depth at the edges, where a depth camera drops it); its rectangle
@@ -14,7 +14,7 @@ pixels by quantiles.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Literal
 
 import cv2
 import numba
@@ -22,12 +22,15 @@ import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.config import Range
-from manipercept.core.planes import MIN_PLANE_DISTANCE_M, fit_plane_ransac, plane_tolerance
+from manipercept.core.planes import MIN_PLANE_DISTANCE_M, fit_plane_open3d, fit_plane_ransac, plane_tolerance
 
 
 @dataclass(frozen=True)
 class FrontPlaneConfig:
     """Attributes:
+    ransac: "open3d" (``segment_plane``: 2-3x faster on a few hundred points, ``bench
+        kitchen-fronts``'s ``plane``) or "numpy" (``core/planes.fit_plane_ransac``: the same
+        planes on every machine and thread count). Either is refined the same way after.
     sample_points: RANSAC scores its hypotheses on at most this many of the front's points.
     iterations: RANSAC hypotheses.
     distance_at_1m_m: inlier distance at 1 m (grows with depth squared, at least 4 mm).
@@ -38,16 +41,23 @@ class FrontPlaneConfig:
     outline_grow_px: the front's region may reach this far beyond its mask, on the plane
         (a mask a few pixels too small); a flush neighbour beyond a gap too narrow to see can
         add as much.
+    outline_distance_at_1m_m: a mask pixel belongs to the front's region within this distance
+        of the plane at 1 m (grows with depth squared, at least 4 mm): tighter than the
+        RANSAC tolerance, since the carcass around a front is only a panel's thickness
+        behind it (20 doors at 0.8-1.6 m, masks -2 to +4 px: hinge axis error at most 7 mm
+        here, 28 mm with the RANSAC tolerance and 3 px growth).
     outline_points: the rectangle is fit to about this many of the outline's pixels.
     """
 
+    ransac: Literal["open3d", "numpy"] = "open3d"
     sample_points: Annotated[int, Range(16, 100_000)] = 400
     iterations: Annotated[int, Range(1, 10_000)] = 64
     distance_at_1m_m: Annotated[float, Range(0.0005, 0.1)] = 0.006
     min_inlier_fraction: Annotated[float, Range(0.05, 1.0)] = 0.4
     refine_points: Annotated[int, Range(16, 1_000_000)] = 3000
     outline_quantile: Annotated[float, Range(0.0, 0.2)] = 0.01
-    outline_grow_px: Annotated[int, Range(0, 50)] = 3
+    outline_grow_px: Annotated[int, Range(0, 50)] = 2
+    outline_distance_at_1m_m: Annotated[float, Range(0.0005, 0.1)] = 0.002
     outline_points: Annotated[int, Range(8, 100_000)] = 400
 
 
@@ -105,7 +115,11 @@ def fit_front_plane(points: np.ndarray, config: FrontPlaneConfig, rng: np.random
     """The front's plane from its (N, 3) camera-frame points, or None when no plane holds enough of them."""
     sample = points if len(points) <= config.sample_points else points[rng.integers(0, len(points),
                                                                                     config.sample_points)]
-    plane = fit_plane_ransac(sample, config.distance_at_1m_m, config.iterations, rng, config.min_inlier_fraction)
+    if config.ransac == "open3d":
+        plane = fit_plane_open3d(sample, config.distance_at_1m_m, config.iterations, int(rng.integers(2**31)),
+                                 config.min_inlier_fraction)
+    else:
+        plane = fit_plane_ransac(sample, config.distance_at_1m_m, config.iterations, rng, config.min_inlier_fraction)
     if plane is None:
         return None
     # The refinement (and the inlier share) on a subsample: classifying every point of a large
@@ -130,9 +144,9 @@ def front_outline_pixels(point_map: np.ndarray, mask: np.ndarray | None, box: np
 
     A detector's mask is ragged at the front's edge (a few pixels too large or too small), and
     each pixel there is millimetres at the front's edge. So the front's region is the pixels
-    of the mask, grown by ``outline_grow_px``, that lie on the plane (within the RANSAC
-    tolerance); the carcass behind a too large mask and the background fall away, holes
-    (the handle, dropouts) do not matter to the outer contour. Without a mask, the on-plane
+    of the mask, grown by ``outline_grow_px``, that lie on the plane (within
+    ``outline_distance_at_1m_m``); the carcass behind a too large mask and the background
+    fall away, holes (the handle, dropouts) do not matter to the outer contour. Without a mask, the on-plane
     pixels of the box. Where fewer than ``min_inlier_fraction`` of the mask's pixels are on
     the plane (little depth), the mask as it is. The largest region's contour pixels are
     pixel centers on its edge (half a pixel inside).
@@ -153,7 +167,7 @@ def front_outline_pixels(point_map: np.ndarray, mask: np.ndarray | None, box: np
         allowed = np.zeros(window.shape[:2], np.uint8)
         top, left = max(int(np.floor(box[1])) - r0, 0), max(int(np.floor(box[0])) - c0, 0)
         allowed[top:int(np.ceil(box[3])) - r0, left:int(np.ceil(box[2])) - c0] = 1
-    region = _on_plane(window, allowed, plane.point, plane.normal, config.distance_at_1m_m)
+    region = _on_plane(window, allowed, plane.point, plane.normal, config.outline_distance_at_1m_m)
     if mask is not None and np.count_nonzero(region) < config.min_inlier_fraction * np.count_nonzero(mask):
         region = mask[r0:r1, c0:c1].view(np.uint8)  # too little depth to check the mask by
     contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -234,12 +248,15 @@ class HandleConfig:
         grip) the front's plane are the handle's; fewer than ``min_points`` and the handle is
         placed at its box center on the plane.
     extent_quantile: share of the handle's points allowed beyond its extent on each side
-        (along the bar, across it and in protrusion).
+        (along the bar and across it).
+    outer_quantile: a bar's outer surface is this quantile of its points' protrusion (a
+        higher one follows the depth noise out).
     min_points: fewer protruding points than this and the handle counts as flat or recessed.
     """
 
     min_protrusion_m: Annotated[float, Range(0.0, 0.2)] = 0.006
     extent_quantile: Annotated[float, Range(0.0, 0.3)] = 0.02
+    outer_quantile: Annotated[float, Range(0.5, 1.0)] = 0.9
     min_points: Annotated[int, Range(1, 100_000)] = 8
 
 
@@ -295,7 +312,7 @@ def estimate_handle(points: np.ndarray, box: np.ndarray, plane: FrontPlane, rect
     elongation = float(extent_long / extent_short)
     depth = float(np.median(chosen_height))
     if depth > 0:  # a bar's axis lies half its thickness across behind its outer surface
-        outer = float(np.quantile(chosen_height, 1.0 - config.extent_quantile))
+        outer = float(np.quantile(chosen_height, config.outer_quantile))
         depth = max(outer - extent_short / 2, config.min_protrusion_m / 2)
     direction = long_2d[0] * rectangle.right + long_2d[1] * rectangle.up
     on_plane = rectangle.center + middle[0] * rectangle.right + middle[1] * rectangle.up
