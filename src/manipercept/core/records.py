@@ -55,6 +55,51 @@ class StereoFrame:
 
 
 @dataclass(frozen=True)
+class StereoKeypoints:
+    """Keypoints of one rectified stereo pair (``stereo/keypoints.py``).
+
+    Attributes:
+        pixels: (N, 2) float64 (u, v) in the rectified left image.
+        points_camera: (N, 3) float64 triangulated points in the rectified left camera frame,
+            NaN where the right image gave no match.
+        descriptors: (N, D) uint8 binary descriptors (ORB 32 bytes, AKAZE 61).
+        intrinsics: the rectified left camera, which pixels and points agree with.
+        T_left_camera: (4, 4) maps rectified-left coordinates into the original left camera.
+        image_size: (width, height) of the rectified images.
+    """
+
+    pixels: np.ndarray
+    points_camera: np.ndarray
+    descriptors: np.ndarray
+    intrinsics: CameraIntrinsics
+    T_left_camera: np.ndarray
+    image_size: tuple[int, int]
+
+    @property
+    def has_point(self) -> np.ndarray:
+        """(N,) bool: the keypoint was triangulated."""
+        return np.isfinite(self.points_camera[:, 0])
+
+
+@dataclass(frozen=True)
+class Correspondences:
+    """2D-3D correspondences between two frames: 3-D points of frame k-1 (its camera frame)
+    with their pixels in frame k.
+
+    Attributes:
+        points_prev: (N, 3) float64 points of frame k-1.
+        pixels_curr: (N, 2) float64 their pixels in frame k.
+        index_prev: (N,) int64 keypoint indices in frame k-1's ``StereoKeypoints``.
+        index_curr: (N,) int64 keypoint indices in frame k's.
+    """
+
+    points_prev: np.ndarray
+    pixels_curr: np.ndarray
+    index_prev: np.ndarray
+    index_curr: np.ndarray
+
+
+@dataclass(frozen=True)
 class RangeScan:
     """Points measured by a range sensor.
 
