@@ -65,7 +65,7 @@ class StereoKeypoints:
         descriptors: (N, D) uint8 binary descriptors (ORB 32 bytes, AKAZE 61).
         intrinsics: the rectified left camera, which pixels and points agree with.
         T_left_camera: (4, 4) maps rectified-left coordinates into the original left camera.
-        image_size: (width, height) of the rectified images.
+        image: (H, W) uint8 the rectified left image (the next frame's matching tracks its patches).
     """
 
     pixels: np.ndarray
@@ -73,7 +73,7 @@ class StereoKeypoints:
     descriptors: np.ndarray
     intrinsics: CameraIntrinsics
     T_left_camera: np.ndarray
-    image_size: tuple[int, int]
+    image: np.ndarray
 
     @property
     def has_point(self) -> np.ndarray:

@@ -7,8 +7,8 @@ image's keypoints by descriptor within the epipolar row and the disparity range 
 range, refine each match to sub-pixel by normalised cross-correlation of patches along the row
 (the paper's "image block correlation"), and triangulate. Two frames: match the descriptors of
 frame k-1's triangulated keypoints to frame k's keypoints (nearest neighbour) and keep the
-matches Grid-based Motion Statistics accepts (``cv2.xfeatures2d.matchGMS``, the paper's [35]):
-3-D points of frame k-1 with their pixels in frame k, what the segmentation samples PnP from.
+matches Grid-based Motion Statistics accepts (``cv2.xfeatures2d.matchGMS``, the paper's [35]),
+refined to sub-pixel by tracking each previous keypoint's patch (Lucas-Kanade): 3-D points of frame k-1 with their pixels in frame k, what the segmentation samples PnP from.
 
 "Camera" here is the rectified left camera: points, pixels and ``intrinsics`` agree with each
 other; ``T_left_camera`` takes its coordinates into the original left camera frame.
@@ -37,14 +37,16 @@ class KeypointFrontendConfig:
     akaze_threshold: AKAZE's detector response threshold.
     grid_px: keep the strongest keypoint of each grid cell of this side.
     min_intensity: pixels darker than this are background (removed) and get no keypoints.
-    row_tolerance_px: a right keypoint's row may differ from the left's by this much.
-    depth_range: (near, far) metres the matched points may lie in (the disparity search range).
-    max_hamming: largest descriptor distance of a stereo match (bits; AKAZE's are 486 bits).
-    ratio: Lowe's ratio of the best to the second-best stereo candidate.
+    depth_range: (near, far) metres the matched points may lie in (the disparity search range;
+        the turntable scene's objects lie within 0.28-0.5 m).
+    unique_margin: the best correlation along the row must beat every other (3 px or more
+        away) by this much.
     patch_radius: half side of the correlation patch, pixels.
-    search_px: the correlation searches this far either side of the descriptor match.
+    search_px: the sub-pixel step re-correlates this far either side of the integer match.
     min_ncc: the least correlation of an accepted stereo match.
     gms_threshold: GMS's threshold factor (higher keeps fewer, surer matches).
+    refine_px: a correspondence whose patch tracking moves it farther than this from the
+        matched keypoint is dropped.
     """
 
     detector: Literal["orb", "akaze"] = "orb"
@@ -53,14 +55,13 @@ class KeypointFrontendConfig:
     akaze_threshold: Annotated[float, Range(1e-6, 1.0)] = 2e-4
     grid_px: Annotated[int, Range(1, 256)] = 5
     min_intensity: Annotated[int, Range(0, 255)] = 4
-    row_tolerance_px: Annotated[float, Range(0.0, 20.0)] = 2.0
-    depth_range: Annotated[tuple[float, float], Range(0.01, 100.0)] = (0.15, 1.0)
-    max_hamming: Annotated[int, Range(0, 512)] = 80
-    ratio: Annotated[float, Range(0.0, 1.0)] = 0.9
+    depth_range: Annotated[tuple[float, float], Range(0.01, 100.0)] = (0.28, 0.5)
+    unique_margin: Annotated[float, Range(0.0, 2.0)] = 0.1
     patch_radius: Annotated[int, Range(1, 20)] = 5
-    search_px: Annotated[int, Range(1, 20)] = 3
+    search_px: Annotated[int, Range(1, 20)] = 1
     min_ncc: Annotated[float, Range(-1.0, 1.0)] = 0.7
     gms_threshold: Annotated[float, Range(0.0, 100.0)] = 6.0
+    refine_px: Annotated[float, Range(0.0, 100.0)] = 3.0
 
     def __post_init__(self) -> None:
         require_order(self, "depth_range")
@@ -69,8 +70,8 @@ class KeypointFrontendConfig:
 def _detector(config: KeypointFrontendConfig) -> cv2.Feature2D:
     if config.detector == "akaze":
         return cv2.AKAZE_create(threshold=config.akaze_threshold)
-    return cv2.ORB_create(nfeatures=config.max_features, fastThreshold=config.fast_threshold, edgeThreshold=15,
-                          patchSize=15)
+    return cv2.ORB_create(nfeatures=config.max_features, fastThreshold=config.fast_threshold, edgeThreshold=31,
+                          patchSize=31)
 
 
 def _foreground(grey: np.ndarray, config: KeypointFrontendConfig) -> np.ndarray:
@@ -92,11 +93,10 @@ def _grid_strongest(keypoints, grid_px: int) -> list:
     return [keypoints[i] for i in order[first]]
 
 
-def _describe(grey: np.ndarray, mask: np.ndarray, config: KeypointFrontendConfig, grid: bool):
+def _describe(grey: np.ndarray, mask: np.ndarray, config: KeypointFrontendConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) pixels and (N, D) descriptors of the grid's strongest keypoints inside ``mask``."""
     detector = _detector(config)
-    keypoints = detector.detect(grey, mask)
-    if grid:
-        keypoints = _grid_strongest(list(keypoints), config.grid_px)
+    keypoints = _grid_strongest(list(detector.detect(grey, mask)), config.grid_px)
     keypoints, descriptors = detector.compute(grey, keypoints)
     if descriptors is None or not keypoints:
         return np.zeros((0, 2)), np.zeros((0, 32), np.uint8)
@@ -134,41 +134,45 @@ def stereo_keypoints(frame: StereoFrame, rectifier: Rectifier,
     P1, P2 = rectifier.calibration.P1, rectifier.calibration.P2
     f, cx1, cy1, cx2 = float(P1[0, 0]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2])
     baseline = rectifier.baseline
-    uv_left, descriptors = _describe(left, _foreground(left, config), config, grid=True)
-    uv_right, descriptors_right = _describe(right, _foreground(right, config), config, grid=False)
+    foreground = _foreground(left, config)
+    uv_left, descriptors = _describe(left, foreground, config)
     pixels = np.round(uv_left).astype(np.int64)
     points = np.full((len(pixels), 3), np.nan)
     intrinsics = rectifier.intrinsics
     record = StereoKeypoints(pixels=pixels.astype(np.float64), points_camera=points, descriptors=descriptors,
                              intrinsics=intrinsics, T_left_camera=rectifier.T_left_rectleft.copy(),
-                             image_size=(left.shape[1], left.shape[0]))
-    if len(pixels) == 0 or len(uv_right) < 2:
+                             image=left)
+    if len(pixels) == 0:
         return record
 
-    # Candidates: within the row, and at a disparity the depth range allows; d = (u_l - cx1) - (u_r - cx2).
+    # Integer disparity: the best normalised correlation along the row, within the disparity
+    # range of the depth range; the toed-in pair's image disparities u_l - u_r = d + cx1 - cx2
+    # run from negative to positive. One matchTemplate per keypoint (a loop over keypoints, not
+    # pixels: ~15 us each, faster than any vectorised search over the whole range).
     near, far = config.depth_range
-    disparity = (uv_left[:, 0, None] - cx1) - (uv_right[None, :, 0] - cx2)
-    allowed = ((np.abs(uv_left[:, 1, None] - uv_right[None, :, 1]) <= config.row_tolerance_px)
-               & (disparity >= f * baseline / far) & (disparity <= f * baseline / near))
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-    pairs = matcher.knnMatch(descriptors, descriptors_right, k=2, mask=allowed.astype(np.uint8))
-    query, train = [], []
-    for candidates in pairs:
-        if not candidates or candidates[0].distance > config.max_hamming:
-            continue
-        if len(candidates) == 2 and candidates[0].distance > config.ratio * candidates[1].distance:
-            continue
-        query.append(candidates[0].queryIdx)
-        train.append(candidates[0].trainIdx)
-    if not query:
-        return record
-    q, t = np.array(query), np.array(train)
-
-    # Sub-pixel disparity: correlation of the left patch with right patches along the row.
-    u_l, v = pixels[q, 0], pixels[q, 1]
-    u_r0 = np.round(uv_right[t, 0]).astype(np.int64)
-    radius, search = config.patch_radius, config.search_px
+    radius = config.patch_radius
     height, width = left.shape
+    lowest, highest = f * baseline / far + cx1 - cx2, f * baseline / near + cx1 - cx2
+    u_l, v = pixels[:, 0], pixels[:, 1]
+    u_r0 = np.full(len(pixels), -1, np.int64)
+    for i in np.flatnonzero((v >= radius) & (v < height - radius) & (u_l >= radius) & (u_l < width - radius)):
+        lo = max(int(np.floor(u_l[i] - highest)), radius)
+        hi = min(int(np.ceil(u_l[i] - lowest)), width - radius - 1)
+        if hi - lo < 2:
+            continue
+        strip = right[v[i] - radius:v[i] + radius + 1, lo - radius:hi + radius + 1]
+        template = left[v[i] - radius:v[i] + radius + 1, u_l[i] - radius:u_l[i] + radius + 1]
+        scores = cv2.matchTemplate(strip, template, cv2.TM_CCOEFF_NORMED)[0]
+        best = int(np.argmax(scores))
+        peak = float(scores[best])
+        scores[max(best - 3, 0):best + 4] = -1.0
+        if peak >= config.min_ncc and scores.max() < peak - config.unique_margin:
+            u_r0[i] = lo + best
+    q = np.flatnonzero(u_r0 >= 0)
+    u_l, v, u_r0 = u_l[q], v[q], u_r0[q]
+
+    # Sub-pixel disparity: a parabola through the correlations at the best shift and its neighbours.
+    search = config.search_px
     inside = ((v - radius >= 0) & (v + radius < height) & (u_l - radius >= 0) & (u_l + radius < width)
               & (u_r0 - radius - search - 1 >= 0) & (u_r0 + radius + search + 1 < width))
     q, u_l, v, u_r0 = q[inside], u_l[inside], v[inside], u_r0[inside]
@@ -197,22 +201,33 @@ def match_frames(previous: StereoKeypoints, current: StereoKeypoints,
     Nearest-neighbour descriptor matches from the previous frame's keypoints that have a 3-D
     point to all of the current frame's keypoints, filtered by GMS.
     """
-    with_point = np.flatnonzero(previous.has_point)
     empty = Correspondences(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64))
-    if len(with_point) == 0 or len(current.pixels) == 0:
+    if not previous.has_point.any() or len(current.pixels) == 0:
         return empty
-    norm = cv2.NORM_HAMMING
-    matches = cv2.BFMatcher(norm).match(previous.descriptors[with_point], current.descriptors)
-    keypoints_previous = cv2.KeyPoint.convert(previous.pixels[with_point].astype(np.float32))
-    keypoints_current = cv2.KeyPoint.convert(current.pixels.astype(np.float32))
-    kept = cv2.xfeatures2d.matchGMS(previous.image_size, current.image_size, keypoints_previous, keypoints_current,
-                                    matches, withRotation=False, withScale=False,
-                                    thresholdFactor=config.gms_threshold)
-    if not kept:
+    # All keypoints go into GMS, which judges a match by the matches around it; only those with
+    # a 3-D point are kept after.
+    matches = cv2.BFMatcher(cv2.NORM_HAMMING).match(previous.descriptors, current.descriptors)
+    size = (previous.image.shape[1], previous.image.shape[0])
+    kept = cv2.xfeatures2d.matchGMS(size, size, cv2.KeyPoint.convert(previous.pixels.astype(np.float32)),
+                                    cv2.KeyPoint.convert(current.pixels.astype(np.float32)), matches,
+                                    withRotation=False, withScale=False, thresholdFactor=config.gms_threshold)
+    index_previous = np.array([m.queryIdx for m in kept], dtype=np.int64)
+    index_current = np.array([m.trainIdx for m in kept], dtype=np.int64)
+    with_point = previous.has_point[index_previous]
+    index_previous, index_current = index_previous[with_point], index_current[with_point]
+    if len(index_previous) == 0:
         return empty
-    index_previous = with_point[np.array([m.queryIdx for m in kept])]
-    index_current = np.array([m.trainIdx for m in kept])
-    return Correspondences(points_prev=previous.points_camera[index_previous],
-                           pixels_curr=current.pixels[index_current],
+    # Block correlation: the current pixel refined to sub-pixel by tracking the previous
+    # keypoint's patch (pyramidal Lucas-Kanade from the GMS match); keypoint positions alone
+    # are only as exact as their pyramid level.
+    start = previous.pixels[index_previous].astype(np.float32).reshape(-1, 1, 2)
+    guess = current.pixels[index_current].astype(np.float32).reshape(-1, 1, 2)
+    side = 2 * config.patch_radius + 1
+    refined, status, _ = cv2.calcOpticalFlowPyrLK(previous.image, current.image, start, guess.copy(),
+                                                  winSize=(side, side), maxLevel=1,
+                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    refined = refined.reshape(-1, 2).astype(np.float64)
+    keep = (status.ravel() == 1) & (np.linalg.norm(refined - guess.reshape(-1, 2), axis=1) <= config.refine_px)
+    index_previous, index_current = index_previous[keep], index_current[keep]
+    return Correspondences(points_prev=previous.points_camera[index_previous], pixels_curr=refined[keep],
                            index_prev=index_previous, index_curr=index_current)
-

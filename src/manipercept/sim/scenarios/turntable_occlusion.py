@@ -75,7 +75,8 @@ class TurntableSceneConfig:
     focal_px_1920: focal length at 1920 px wide (the acA1920's 5.86 um pixels behind a 25 mm
         lens: 4266 px; the paper does not give the lens).
     baseline: distance of the two cameras, metres ("a large baseline"; the paper gives no
-        number: 0.2 m, 32 deg of convergence at the standoff).
+        number: 0.12 m, a third of the standoff, 19.5 deg of convergence; at 0.2 m the two
+        views of a surface differ so much that block correlation accepts a third fewer points).
     standoff: distance of the rig's centre from the turntable's axis, metres.
     elevation_deg: the rig's viewing direction above the horizontal.
     frames: frames of the full turn (phase "turn").
@@ -102,7 +103,7 @@ class TurntableSceneConfig:
     width: Annotated[int, Range(64, 4096)] = 960
     height: Annotated[int, Range(64, 4096)] = 600
     focal_px_1920: Annotated[float, Range(100.0, 100000.0)] = 4266.0
-    baseline: Annotated[float, Range(0.01, 2.0)] = 0.2
+    baseline: Annotated[float, Range(0.01, 2.0)] = 0.12
     standoff: Annotated[float, Range(0.1, 5.0)] = 0.35
     elevation_deg: Annotated[float, Range(-60.0, 80.0)] = 20.0
     frames: Annotated[int, Range(4, 3600)] = 72
@@ -245,7 +246,7 @@ def generated_workpiece(shape: str, size: float, rng: np.random.Generator) -> Me
 
 def tool_mesh() -> Mesh:
     """A gripper: a vertical rod (the arm's flange above), a palm and two fingers, in one mesh
-    (overlapping closed boxes); frame at the fingertips' centre, z up."""
+    (overlapping closed boxes); frame at its centroid, z up."""
     parts = [((0.004, 0.004, 0.05), (0.0, 0.0, 0.09)),  # rod
              ((0.016, 0.006, 0.005), (0.0, 0.0, 0.037)),  # palm
              ((0.003, 0.005, 0.016), (-0.013, 0.0, 0.016)),  # fingers
@@ -256,7 +257,9 @@ def tool_mesh() -> Mesh:
         box = hull_mesh(corners * half)
         faces.append(box.faces + sum(len(v) for v in vertices))
         vertices.append(box.vertices + np.asarray(center))
-    return Mesh(np.vstack(vertices), np.vstack(faces))
+    all_vertices, all_faces = np.vstack(vertices), np.vstack(faces)
+    # Centred like every mesh here: PyBullet puts a mesh body's base frame at its centroid.
+    return Mesh(all_vertices - mesh_centroid(all_vertices, all_faces), all_faces)
 
 
 def load_model(path: str) -> Mesh:
@@ -329,17 +332,30 @@ def _paper_move(name: str) -> np.ndarray:
     return make_T(R, np.asarray(translation_mm) / 1000.0)
 
 
-def rig_calibration(intrinsics: CameraIntrinsics, T_left_right: np.ndarray) -> StereoCalibration:
+def rig_calibration(intrinsics: CameraIntrinsics, T_left_right: np.ndarray, target_left: np.ndarray
+                    ) -> StereoCalibration:
     """The :class:`StereoCalibration` a perfect calibration of the rig would give, rectified.
 
-    The cameras converge, so the rectified principal points differ (no CALIB_ZERO_DISPARITY):
-    the turntable's axis then lies near zero disparity and stays in both rectified images.
+    The rotations are OpenCV's (``stereoRectify``); the rectified cameras keep the focal length
+    and have their principal points put where ``target_left`` (the point the toed-in cameras
+    aim at, left camera frame) lands at the image centre in both views, so its surroundings stay
+    in both rectified images (OpenCV's own choice zooms in and puts them off the image).
     """
     size = (intrinsics.width, intrinsics.height)
     T_right_left = invert(T_left_right)
     R, T = T_right_left[:3, :3], T_right_left[:3, 3]
     K, dist = intrinsics.K, np.zeros(5)
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K, dist, K, dist, size, R, T.reshape(3, 1), flags=0, alpha=0.0)
+    R1, R2, _, _, _, _, _ = cv2.stereoRectify(K, dist, K, dist, size, R, T.reshape(3, 1), flags=0, alpha=0.0)
+    f, baseline = intrinsics.fx, float(np.linalg.norm(T))
+    centre = np.array([(size[0] - 1) / 2.0, (size[1] - 1) / 2.0])
+    in_left = R1 @ target_left
+    in_right = R2 @ (R @ target_left + T)
+    cx1, cy = centre - f * in_left[:2] / in_left[2]
+    cx2 = centre[0] - f * in_right[0] / in_right[2]
+    P1 = np.array([[f, 0.0, cx1, 0.0], [0.0, f, cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    P2 = np.array([[f, 0.0, cx2, -f * baseline], [0.0, f, cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    Q = np.array([[1.0, 0.0, 0.0, -cx1], [0.0, 1.0, 0.0, -cy], [0.0, 0.0, 0.0, f],
+                  [0.0, 0.0, 1.0 / baseline, (cx2 - cx1) / baseline]])
     maps = [cv2.initUndistortRectifyMap(K, dist, Ri, Pi, size, cv2.CV_16SC2) for Ri, Pi in ((R1, P1), (R2, P2))]
     return StereoCalibration(image_size=size, K_left=K.copy(), dist_left=dist, K_right=K.copy(),
                              dist_right=dist.copy(), R=R, T=T, rms_px=0.0, mean_reprojection_px=0.0, per_view_px=[],
@@ -380,6 +396,11 @@ class TurntableCell:
         self.lighting = LightingConfig(direction=(0.3, -1.0, 0.8), ambient=0.45, diffuse=0.5, specular=0.05)
         self.set_state(0.0, np.eye(4), 0)
 
+    def calibration(self) -> StereoCalibration:
+        """The rig's perfect calibration (:func:`rig_calibration`)."""
+        target_left = (invert(self.T_world_left) @ np.append(self.target, 1.0))[:3]
+        return rig_calibration(self.intrinsics, self.T_left_right, target_left)
+
     def _rig_poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cfg = self.config
         target = (self.T_world_base @ [0.0, 0.0, self.lift, 1.0])[:3]
@@ -388,6 +409,7 @@ class TurntableCell:
         centre = target + cfg.standoff * direction
         side = np.array([1.0, 0.0, 0.0])
         poses = [look_at(centre + s * cfg.baseline / 2 * side, target) for s in (-1.0, 1.0)]
+        self.target = target
         return poses[0], poses[1], look_at(centre, target)
 
     def set_state(self, turntable_deg: float, move: np.ndarray, frame: int) -> None:
@@ -417,6 +439,23 @@ class TurntableCell:
         return make_T(yaw, position)
 
     # -- rendering --------------------------------------------------------------------------
+    def capture(self, turntable_deg: float, move: np.ndarray, index: int, rng: np.random.Generator
+                ) -> tuple[StereoFrame, TurntableTruth]:
+        """The state of frame ``index`` (see :meth:`set_state`) rendered: the noisy grey pair and
+        its truth."""
+        self.set_state(turntable_deg, move, index)
+        window_left = self.window(self.T_world_left)
+        grey_left, depth_left, mask_left = self.render_view(self.T_world_left, window_left)
+        grey_right, _, _ = self.render_view(self.T_world_right, self.window(self.T_world_right))
+        images = [apply_image_noise(np.clip(g + 0.5, 0, 255).astype(np.uint8), rng, self.config.image_noise)
+                  for g in (grey_left, grey_right)]
+        frame = StereoFrame(left=images[0], right=images[1], intrinsics_left=self.intrinsics,
+                            intrinsics_right=self.intrinsics, T_left_right=self.T_left_right.copy(),
+                            stamp=float(index), name=f"{index:06d}")
+        truth = TurntableTruth(self.T_world_workpiece.copy(), self.T_world_tool.copy(), self.T_world_left.copy(),
+                               self.T_world_right.copy(), mask_left, depth_left, window_left, turntable_deg)
+        return frame, truth
+
     def window(self, T_world_camera: np.ndarray) -> tuple[int, int, int, int]:
         """(x0, y0, x1, y1) of the image the workpiece and the tool occupy (their bounding boxes
         projected, plus the margin), clipped to the image."""
@@ -519,7 +558,7 @@ def simulate_turntable(config: TurntableSceneConfig, seed: int,
     counter = Progress(len(schedule), "turntable", log=progress) if progress is not None else None
     with World(seed=seed) as world:
         cell = TurntableCell(world, config, rng)
-        calibration = rig_calibration(cell.intrinsics, cell.T_left_right)
+        calibration = cell.calibration()
         T_world_left = cell.T_world_left
         # A move: rotation about the workpiece's initial centroid with the left camera's axes, then
         # the translation, both said in the left camera frame (see the module docstring).
@@ -530,18 +569,10 @@ def simulate_turntable(config: TurntableSceneConfig, seed: int,
         frames, truth, phases, render_s = [], [], [], []
         for phase, angle, index in schedule:
             started = time.perf_counter()
-            cell.set_state(angle, moves[phase], index)
-            window_left = cell.window(cell.T_world_left)
-            grey_left, depth_left, mask_left = cell.render_view(cell.T_world_left, window_left)
-            grey_right, _, _ = cell.render_view(cell.T_world_right, cell.window(cell.T_world_right))
-            images = [apply_image_noise(np.clip(g + 0.5, 0, 255).astype(np.uint8), rng, config.image_noise)
-                      for g in (grey_left, grey_right)]
+            frame, frame_truth = cell.capture(angle, moves[phase], index, rng)
             render_s.append(time.perf_counter() - started)
-            frames.append(StereoFrame(left=images[0], right=images[1], intrinsics_left=cell.intrinsics,
-                                      intrinsics_right=cell.intrinsics, T_left_right=cell.T_left_right.copy(),
-                                      stamp=float(index), name=f"{index:06d}"))
-            truth.append(TurntableTruth(cell.T_world_workpiece.copy(), cell.T_world_tool.copy(), cell.T_world_left,
-                                        cell.T_world_right, mask_left, depth_left, window_left, angle))
+            frames.append(frame)
+            truth.append(frame_truth)
             phases.append(phase)
             if counter is not None:
                 counter.step(phase)
