@@ -1,0 +1,91 @@
+"""The stereo front end of seed 001 on rendered turntable frames: triangulated keypoints on the
+truth meshes, 2D-3D correspondences that follow the true motion."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from manipercept.core.records import StereoFrame
+from manipercept.core.se3 import invert
+from manipercept.errors import InputError
+from manipercept.sim.scenarios.turntable_occlusion import (
+    MASK_TOOL,
+    MASK_WORKPIECE,
+    TurntableCell,
+    TurntableSceneConfig,
+)
+from manipercept.sim.world import World
+from manipercept.stereo.keypoints import KeypointFrontendConfig, match_frames, stereo_keypoints
+from manipercept.stereo.rectify import Rectifier
+
+CONFIG = TurntableSceneConfig()  # default resolution and rig; 5 degrees a frame
+BODIES = {MASK_WORKPIECE: "workpiece", MASK_TOOL: "tool"}
+
+
+@pytest.fixture(scope="module")
+def captured():
+    """Three consecutive frames of the turn, their truth, the meshes and the rectifier."""
+    rng = np.random.default_rng(4)
+    with World(seed=4) as world:
+        cell = TurntableCell(world, CONFIG, rng)
+        shots = [cell.capture(360.0 * k / CONFIG.frames, np.eye(4), k, rng) for k in range(3)]
+        meshes = {MASK_WORKPIECE: cell.workpiece, MASK_TOOL: cell.tool}
+        rectifier = Rectifier(cell.calibration())
+    frontend = KeypointFrontendConfig()
+    keypoints = [stereo_keypoints(frame, rectifier, frontend) for frame, _ in shots]
+    return shots, meshes, rectifier, keypoints
+
+
+def _labels(keypoints, truth, rectifier):
+    mask = rectifier.rectify_mask(truth.mask_left)
+    return mask[keypoints.pixels[:, 1].astype(int), keypoints.pixels[:, 0].astype(int)]
+
+
+@pytest.mark.slow
+def test_triangulated_points_lie_on_the_truth_meshes(captured):
+    shots, meshes, rectifier, keypoints = captured
+    for (_, truth), frame_keypoints in zip(shots, keypoints):
+        labels = _labels(frame_keypoints, truth, rectifier)
+        T_world_camera = truth.T_world_left @ frame_keypoints.T_left_camera
+        for label, T_world_body in ((MASK_WORKPIECE, truth.T_world_workpiece), (MASK_TOOL, truth.T_world_tool)):
+            on_body = labels == label
+            assert on_body.sum() > (1000 if label == MASK_WORKPIECE else 300), BODIES[label]
+            chosen = on_body & frame_keypoints.has_point
+            assert chosen.sum() > 0.3 * on_body.sum(), BODIES[label]
+            T_body_camera = invert(T_world_body) @ T_world_camera
+            points = frame_keypoints.points_camera[chosen] @ T_body_camera[:3, :3].T + T_body_camera[:3, 3]
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(meshes[label].vertices.astype(np.float32), meshes[label].faces.astype(np.uint32))
+            distance = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+            assert np.median(distance) < 1e-3, BODIES[label]
+
+
+@pytest.mark.slow
+def test_correspondences_follow_the_true_motion(captured):
+    shots, _, rectifier, keypoints = captured
+    for k in (1, 2):
+        (_, before), (_, after) = shots[k - 1], shots[k]
+        matches = match_frames(keypoints[k - 1], keypoints[k])
+        labels = _labels(keypoints[k - 1], before, rectifier)[matches.index_prev]
+        T_world_camera = before.T_world_left @ keypoints[k].T_left_camera
+        for label, key in ((MASK_WORKPIECE, "T_world_workpiece"), (MASK_TOOL, "T_world_tool")):
+            # The body's motion from frame k-1 to k, in the (fixed) camera frame.
+            motion = invert(T_world_camera) @ getattr(after, key) @ invert(getattr(before, key)) @ T_world_camera
+            chosen = labels == label
+            assert chosen.sum() >= 50, BODIES[label]
+            moved = matches.points_prev[chosen] @ motion[:3, :3].T + motion[:3, 3]
+            error = np.linalg.norm(keypoints[k].intrinsics.project(moved) - matches.pixels_curr[chosen], axis=1)
+            assert np.median(error) < 0.5 and np.mean(error < 2.0) > 0.75, BODIES[label]
+
+
+def test_pair_of_the_wrong_size_is_refused():
+    with World(seed=0) as world:
+        cell = TurntableCell(world, CONFIG, np.random.default_rng(0))
+        rectifier = Rectifier(cell.calibration())
+    image = np.zeros((100, CONFIG.width), np.uint8)
+    small = StereoFrame(left=image, right=image, intrinsics_left=cell.intrinsics, intrinsics_right=cell.intrinsics,
+                        T_left_right=cell.T_left_right)
+    with pytest.raises(InputError):
+        stereo_keypoints(small, rectifier)
