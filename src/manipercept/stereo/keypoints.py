@@ -8,7 +8,8 @@ range, refine each match to sub-pixel by normalised cross-correlation of patches
 (the paper's "image block correlation"), and triangulate. Two frames: match the descriptors of
 frame k-1's triangulated keypoints to frame k's keypoints (nearest neighbour) and keep the
 matches Grid-based Motion Statistics accepts (``cv2.xfeatures2d.matchGMS``, the paper's [35]),
-refined to sub-pixel by tracking each previous keypoint's patch (Lucas-Kanade): 3-D points of frame k-1 with their pixels in frame k, what the segmentation samples PnP from.
+refined to sub-pixel by tracking each previous keypoint's patch (Lucas-Kanade): 3-D points of
+frame k-1 with their pixels in frame k, what the segmentation samples PnP from.
 
 "Camera" here is the rectified left camera: points, pixels and ``intrinsics`` agree with each
 other; ``T_left_camera`` takes its coordinates into the original left camera frame.
@@ -16,6 +17,7 @@ other; ``T_left_camera`` takes its coordinates into the original left camera fra
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
@@ -69,8 +71,8 @@ class KeypointFrontendConfig:
 
 def _detector(config: KeypointFrontendConfig) -> cv2.Feature2D:
     if config.detector == "akaze":
-        return cv2.AKAZE_create(threshold=config.akaze_threshold)
-    return cv2.ORB_create(nfeatures=config.max_features, fastThreshold=config.fast_threshold, edgeThreshold=31,
+        return cv2.AKAZE.create(threshold=config.akaze_threshold)  # type: ignore[attr-defined]  # not in the stubs
+    return cv2.ORB.create(nfeatures=config.max_features, fastThreshold=config.fast_threshold, edgeThreshold=31,
                           patchSize=31)
 
 
@@ -81,7 +83,7 @@ def _foreground(grey: np.ndarray, config: KeypointFrontendConfig) -> np.ndarray:
     return cv2.erode(lit, np.ones((side, side), np.uint8))
 
 
-def _grid_strongest(keypoints, grid_px: int) -> list:
+def _grid_strongest(keypoints: Sequence[cv2.KeyPoint], grid_px: int) -> list[cv2.KeyPoint]:
     """The strongest keypoint of each grid cell."""
     if not keypoints:
         return []
@@ -96,7 +98,7 @@ def _grid_strongest(keypoints, grid_px: int) -> list:
 def _describe(grey: np.ndarray, mask: np.ndarray, config: KeypointFrontendConfig) -> tuple[np.ndarray, np.ndarray]:
     """(N, 2) pixels and (N, D) descriptors of the grid's strongest keypoints inside ``mask``."""
     detector = _detector(config)
-    keypoints = _grid_strongest(list(detector.detect(grey, mask)), config.grid_px)
+    keypoints: Sequence[cv2.KeyPoint] = _grid_strongest(detector.detect(grey, mask), config.grid_px)
     keypoints, descriptors = detector.compute(grey, keypoints)
     if descriptors is None or not keypoints:
         return np.zeros((0, 2)), np.zeros((0, 32), np.uint8)
@@ -208,8 +210,11 @@ def match_frames(previous: StereoKeypoints, current: StereoKeypoints,
     # a 3-D point are kept after.
     matches = cv2.BFMatcher(cv2.NORM_HAMMING).match(previous.descriptors, current.descriptors)
     size = (previous.image.shape[1], previous.image.shape[0])
-    kept = cv2.xfeatures2d.matchGMS(size, size, cv2.KeyPoint.convert(previous.pixels.astype(np.float32)),
-                                    cv2.KeyPoint.convert(current.pixels.astype(np.float32)), matches,
+    # The stubs want a sequence of points; an (N, 2) float32 array is what OpenCV takes.
+    kept = cv2.xfeatures2d.matchGMS(size, size,
+                                    cv2.KeyPoint.convert(previous.pixels.astype(np.float32)),  # type: ignore[call-overload]
+                                    cv2.KeyPoint.convert(current.pixels.astype(np.float32)),  # type: ignore[call-overload]
+                                    matches,
                                     withRotation=False, withScale=False, thresholdFactor=config.gms_threshold)
     index_previous = np.array([m.queryIdx for m in kept], dtype=np.int64)
     index_current = np.array([m.trainIdx for m in kept], dtype=np.int64)

@@ -36,7 +36,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import cv2
 import numpy as np
@@ -46,7 +46,7 @@ from scipy.spatial.transform import Rotation
 
 from manipercept.calibrate.chessboard import StereoCalibration
 from manipercept.core.camera import CameraIntrinsics
-from manipercept.core.config import SEED, ConfigRule, Range, require_order
+from manipercept.core.config import ConfigRule, Range, require_order
 from manipercept.core.progress import Progress
 from manipercept.core.records import StereoFrame
 from manipercept.core.se3 import invert, look_at, make_T, rotation_from_axis_angle
@@ -252,10 +252,11 @@ def tool_mesh() -> Mesh:
              ((0.003, 0.005, 0.016), (-0.013, 0.0, 0.016)),  # fingers
              ((0.003, 0.005, 0.016), (0.013, 0.0, 0.016))]
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-    vertices, faces = [], []
+    vertices: list[np.ndarray] = []
+    faces: list[np.ndarray] = []
     for half, center in parts:
         box = hull_mesh(corners * half)
-        faces.append(box.faces + sum(len(v) for v in vertices))
+        faces.append(box.faces + sum(map(len, vertices)))
         vertices.append(box.vertices + np.asarray(center))
     all_vertices, all_faces = np.vstack(vertices), np.vstack(faces)
     # Centred like every mesh here: PyBullet puts a mesh body's base frame at its centroid.
@@ -276,7 +277,7 @@ def load_model(path: str) -> Mesh:
         source, scale = _urdf_mesh(source)
     if source.suffix.lower() not in (".obj", ".stl", ".ply"):
         raise InputError(path, "extra model must be an OBJ, STL or PLY mesh or a URDF file")
-    mesh = o3d.io.read_triangle_mesh(str(source))
+    mesh = o3d.io.read_triangle_mesh(str(source))  # type: ignore[arg-type]  # the stubs say PathLike; it takes str
     vertices, faces = np.asarray(mesh.vertices) * scale, np.asarray(mesh.triangles, dtype=np.int64)
     if len(faces) == 0:
         raise InputError(path, "no triangles could be read from the mesh")
