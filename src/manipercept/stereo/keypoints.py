@@ -71,7 +71,7 @@ class KeypointFrontendConfig:
 
 def _detector(config: KeypointFrontendConfig) -> cv2.Feature2D:
     if config.detector == "akaze":
-        return cv2.AKAZE.create(threshold=config.akaze_threshold)  # type: ignore[attr-defined]  # not in the stubs
+        return cv2.xfeatures2d.AKAZE.create(threshold=config.akaze_threshold)
     return cv2.ORB.create(nfeatures=config.max_features, fastThreshold=config.fast_threshold, edgeThreshold=31,
                           patchSize=31)
 
