@@ -41,10 +41,11 @@ class KeypointFrontendConfig:
     min_intensity: pixels darker than this are background (removed) and get no keypoints.
     depth_range: (near, far) metres the matched points may lie in (the disparity search range;
         the turntable scene's objects lie within 0.28-0.5 m).
-    unique_margin: the best correlation along the row must beat every other (3 px or more
-        away) by this much.
+    unique_margin: the best half-resolution correlation along the row must beat every other
+        (3 half-resolution pixels or more away) by this much.
     patch_radius: half side of the correlation patch, pixels.
-    search_px: the sub-pixel step re-correlates this far either side of the integer match.
+    search_px: the full-resolution correlation searches this far either side of the
+        half-resolution match.
     min_ncc: the least correlation of an accepted stereo match.
     gms_threshold: GMS's threshold factor (higher keeps fewer, surer matches).
     refine_px: a correspondence whose patch tracking moves it farther than this from the
@@ -60,7 +61,7 @@ class KeypointFrontendConfig:
     depth_range: Annotated[tuple[float, float], Range(0.01, 100.0)] = (0.28, 0.5)
     unique_margin: Annotated[float, Range(0.0, 2.0)] = 0.1
     patch_radius: Annotated[int, Range(1, 20)] = 5
-    search_px: Annotated[int, Range(1, 20)] = 1
+    search_px: Annotated[int, Range(1, 20)] = 2
     min_ncc: Annotated[float, Range(-1.0, 1.0)] = 0.7
     gms_threshold: Annotated[float, Range(0.0, 100.0)] = 6.0
     refine_px: Annotated[float, Range(0.0, 100.0)] = 3.0
@@ -148,28 +149,32 @@ def stereo_keypoints(frame: StereoFrame, rectifier: Rectifier,
         return record
 
     # Integer disparity: the best normalised correlation along the row, within the disparity
-    # range of the depth range; the toed-in pair's image disparities u_l - u_r = d + cx1 - cx2
-    # run from negative to positive. One matchTemplate per keypoint (a loop over keypoints, not
-    # pixels: ~15 us each, faster than any vectorised search over the whole range).
+    # range of the depth range, searched at half resolution (8x fewer operations) and confirmed
+    # at full resolution below. The toed-in pair's image disparities u_l - u_r = d + cx1 - cx2
+    # run from negative to positive. One matchTemplate per keypoint: a loop over keypoints, not
+    # pixels (~30 us each).
     near, far = config.depth_range
-    radius = config.patch_radius
+    radius, half = config.patch_radius, max(config.patch_radius // 2, 2)
     height, width = left.shape
-    lowest, highest = f * baseline / far + cx1 - cx2, f * baseline / near + cx1 - cx2
+    left_half, right_half = cv2.pyrDown(left), cv2.pyrDown(right)
+    half_height, half_width = left_half.shape
+    lowest, highest = (f * baseline / far + cx1 - cx2) / 2.0, (f * baseline / near + cx1 - cx2) / 2.0
     u_l, v = pixels[:, 0], pixels[:, 1]
+    u_h, v_h = (u_l + 1) // 2, (v + 1) // 2
     u_r0 = np.full(len(pixels), -1, np.int64)
-    for i in np.flatnonzero((v >= radius) & (v < height - radius) & (u_l >= radius) & (u_l < width - radius)):
-        lo = max(int(np.floor(u_l[i] - highest)), radius)
-        hi = min(int(np.ceil(u_l[i] - lowest)), width - radius - 1)
+    for i in np.flatnonzero((v_h >= half) & (v_h < half_height - half) & (u_h >= half) & (u_h < half_width - half)):
+        lo = max(int(np.floor(u_h[i] - highest)), half)
+        hi = min(int(np.ceil(u_h[i] - lowest)), half_width - half - 1)
         if hi - lo < 2:
             continue
-        strip = right[v[i] - radius:v[i] + radius + 1, lo - radius:hi + radius + 1]
-        template = left[v[i] - radius:v[i] + radius + 1, u_l[i] - radius:u_l[i] + radius + 1]
+        strip = right_half[v_h[i] - half:v_h[i] + half + 1, lo - half:hi + half + 1]
+        template = left_half[v_h[i] - half:v_h[i] + half + 1, u_h[i] - half:u_h[i] + half + 1]
         scores = cv2.matchTemplate(strip, template, cv2.TM_CCOEFF_NORMED)[0]
         best = int(np.argmax(scores))
         peak = float(scores[best])
-        scores[max(best - 3, 0):best + 4] = -1.0
-        if peak >= config.min_ncc and scores.max() < peak - config.unique_margin:
-            u_r0[i] = lo + best
+        scores[max(best - 2, 0):best + 3] = -1.0
+        if scores.max() < peak - config.unique_margin:
+            u_r0[i] = 2 * (lo + best) + (u_l[i] - 2 * u_h[i])
     q = np.flatnonzero(u_r0 >= 0)
     u_l, v, u_r0 = u_l[q], v[q], u_r0[q]
 
