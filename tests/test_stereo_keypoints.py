@@ -53,7 +53,8 @@ def test_triangulated_points_lie_on_the_truth_meshes(captured):
             on_body = labels == label
             assert on_body.sum() > (1000 if label == MASK_WORKPIECE else 300), BODIES[label]
             chosen = on_body & frame_keypoints.has_point
-            assert chosen.sum() > 0.3 * on_body.sum(), BODIES[label]
+            # The thin tool (a 4 mm rod, 9 mm fingers) keeps fewer: its patches meet its edges.
+            assert chosen.sum() > (0.35 if label == MASK_WORKPIECE else 0.15) * on_body.sum(), BODIES[label]
             T_body_camera = invert(T_world_body) @ T_world_camera
             points = frame_keypoints.points_camera[chosen] @ T_body_camera[:3, :3].T + T_body_camera[:3, 3]
             scene = o3d.t.geometry.RaycastingScene()

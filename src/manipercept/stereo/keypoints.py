@@ -8,8 +8,9 @@ range, refine each match to sub-pixel by normalised cross-correlation of patches
 (the paper's "image block correlation"), and triangulate. Two frames: match the descriptors of
 frame k-1's triangulated keypoints to frame k's keypoints (nearest neighbour) and keep the
 matches Grid-based Motion Statistics accepts (``cv2.xfeatures2d.matchGMS``, the paper's [35]),
-refined to sub-pixel by tracking each previous keypoint's patch (Lucas-Kanade): 3-D points of
-frame k-1 with their pixels in frame k, what the segmentation samples PnP from.
+then place every triangulated previous keypoint by block correlation (Lucas-Kanade patch
+tracking, started from the nearest GMS match's displacement, checked by tracking back): 3-D
+points of frame k-1 with their pixels in frame k, what the segmentation samples PnP from.
 
 "Camera" here is the rectified left camera: points, pixels and ``intrinsics`` agree with each
 other; ``T_left_camera`` takes its coordinates into the original left camera frame.
@@ -23,6 +24,7 @@ from typing import Annotated, Literal
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from manipercept.core.config import Range, require_order
 from manipercept.core.records import Correspondences, StereoFrame, StereoKeypoints
@@ -48,8 +50,10 @@ class KeypointFrontendConfig:
         half-resolution match.
     min_ncc: the least correlation of an accepted stereo match.
     gms_threshold: GMS's threshold factor (higher keeps fewer, surer matches).
-    refine_px: a correspondence whose patch tracking moves it farther than this from the
-        matched keypoint is dropped.
+    refine_px: a point whose patch tracking ends farther than this from where the nearest
+        GMS match's displacement put it is dropped.
+    seed_radius_px: a point takes the displacement of the nearest GMS match within this.
+    backtrack_px: tracking the point back must return within this of where it started.
     """
 
     detector: Literal["orb", "akaze"] = "orb"
@@ -65,6 +69,8 @@ class KeypointFrontendConfig:
     min_ncc: Annotated[float, Range(-1.0, 1.0)] = 0.7
     gms_threshold: Annotated[float, Range(0.0, 100.0)] = 6.0
     refine_px: Annotated[float, Range(0.0, 100.0)] = 3.0
+    seed_radius_px: Annotated[float, Range(0.0, 10000.0)] = 40.0
+    backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
 
     def __post_init__(self) -> None:
         require_order(self, "depth_range")
@@ -205,14 +211,16 @@ def match_frames(previous: StereoKeypoints, current: StereoKeypoints,
                  config: KeypointFrontendConfig = KeypointFrontendConfig()) -> Correspondences:
     """2D-3D correspondences: frame k-1's triangulated keypoints with their pixels in frame k.
 
-    Nearest-neighbour descriptor matches from the previous frame's keypoints that have a 3-D
-    point to all of the current frame's keypoints, filtered by GMS.
+    GMS gives the motion field: nearest-neighbour descriptor matches of all previous keypoints
+    to all current ones, those GMS accepts. Block correlation then places every triangulated
+    previous keypoint: its patch tracked into the current image (pyramidal Lucas-Kanade) from
+    the displacement of the nearest GMS match, kept when tracking back returns within
+    ``backtrack_px`` and it moved at most ``refine_px`` from that start. ``index_curr`` names the
+    current keypoint a GMS match landed on, -1 for a point placed by tracking alone.
     """
     empty = Correspondences(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64))
     if not previous.has_point.any() or len(current.pixels) == 0:
         return empty
-    # All keypoints go into GMS, which judges a match by the matches around it; only those with
-    # a 3-D point are kept after.
     matches = cv2.BFMatcher(cv2.NORM_HAMMING).match(previous.descriptors, current.descriptors)
     size = (previous.image.shape[1], previous.image.shape[0])
     # The stubs want a sequence of points; an (N, 2) float32 array is what OpenCV takes.
@@ -221,23 +229,32 @@ def match_frames(previous: StereoKeypoints, current: StereoKeypoints,
                                     cv2.KeyPoint.convert(current.pixels.astype(np.float32)),  # type: ignore[call-overload]
                                     matches,
                                     withRotation=False, withScale=False, thresholdFactor=config.gms_threshold)
-    index_previous = np.array([m.queryIdx for m in kept], dtype=np.int64)
-    index_current = np.array([m.trainIdx for m in kept], dtype=np.int64)
-    with_point = previous.has_point[index_previous]
-    index_previous, index_current = index_previous[with_point], index_current[with_point]
-    if len(index_previous) == 0:
+    if not kept:
         return empty
-    # Block correlation: the current pixel refined to sub-pixel by tracking the previous
-    # keypoint's patch (pyramidal Lucas-Kanade from the GMS match); keypoint positions alone
-    # are only as exact as their pyramid level.
-    start = previous.pixels[index_previous].astype(np.float32).reshape(-1, 1, 2)
-    guess = current.pixels[index_current].astype(np.float32).reshape(-1, 1, 2)
+    seed_previous = np.array([m.queryIdx for m in kept], dtype=np.int64)
+    seed_current = np.array([m.trainIdx for m in kept], dtype=np.int64)
+    flow = current.pixels[seed_current] - previous.pixels[seed_previous]
+    index_previous = np.flatnonzero(previous.has_point)
+    start = previous.pixels[index_previous]
+    distance, nearest = cKDTree(previous.pixels[seed_previous]).query(start)
+    close = distance <= config.seed_radius_px
+    index_previous, start, nearest = index_previous[close], start[close], nearest[close]
+    guess = start + flow[nearest]
+    index_current = np.full(len(index_previous), -1, np.int64)
+    lookup = dict(zip(seed_previous.tolist(), seed_current.tolist()))
+    for row, index in enumerate(index_previous.tolist()):
+        index_current[row] = lookup.get(index, -1)
     side = 2 * config.patch_radius + 1
-    refined, status, _ = cv2.calcOpticalFlowPyrLK(previous.image, current.image, start, guess.copy(),
-                                                  winSize=(side, side), maxLevel=1,
+    forward, status, _ = cv2.calcOpticalFlowPyrLK(previous.image, current.image, start.astype(np.float32),
+                                                  guess.astype(np.float32), winSize=(side, side), maxLevel=1,
                                                   flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-    refined = refined.reshape(-1, 2).astype(np.float64)
-    keep = (status.ravel() == 1) & (np.linalg.norm(refined - guess.reshape(-1, 2), axis=1) <= config.refine_px)
-    index_previous, index_current = index_previous[keep], index_current[keep]
-    return Correspondences(points_prev=previous.points_camera[index_previous], pixels_curr=refined[keep],
-                           index_prev=index_previous, index_curr=index_current)
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(current.image, previous.image, forward, start.astype(np.float32),
+                                                    winSize=(side, side), maxLevel=1,
+                                                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    forward = forward.astype(np.float64)
+    keep = ((status.ravel() == 1) & (status_back.ravel() == 1)
+            & (np.linalg.norm(back - start, axis=1) <= config.backtrack_px)
+            & (np.linalg.norm(forward - guess, axis=1) <= config.refine_px))
+    index_previous = index_previous[keep]
+    return Correspondences(points_prev=previous.points_camera[index_previous], pixels_curr=forward[keep],
+                           index_prev=index_previous, index_curr=index_current[keep])

@@ -114,7 +114,7 @@ class TurntableSceneConfig:
     size_range: Annotated[tuple[float, float], Range(0.01, 0.2)] = (0.025, 0.06)
     extra_models: tuple[str, ...] = ()
     tool_depth: Annotated[float, Range(0.0, 1.0)] = 0.07
-    tool_amplitude: Annotated[float, Range(0.0, 0.2)] = 0.018
+    tool_amplitude: Annotated[float, Range(0.0, 0.2)] = 0.012
     tool_period_frames: Annotated[int, Range(2, 10000)] = 36
     texture_grain: Annotated[float, Range(1e-4, 0.05)] = 0.0008
     texture_contrast: Annotated[float, Range(0.0, 1.0)] = 0.4
@@ -247,10 +247,10 @@ def generated_workpiece(shape: str, size: float, rng: np.random.Generator) -> Me
 def tool_mesh() -> Mesh:
     """A gripper: a vertical rod (the arm's flange above), a palm and two fingers, in one mesh
     (overlapping closed boxes); frame at its centroid, z up."""
-    parts = [((0.004, 0.004, 0.05), (0.0, 0.0, 0.09)),  # rod
-             ((0.016, 0.006, 0.005), (0.0, 0.0, 0.037)),  # palm
-             ((0.003, 0.005, 0.016), (-0.013, 0.0, 0.016)),  # fingers
-             ((0.003, 0.005, 0.016), (0.013, 0.0, 0.016))]
+    parts = [((0.002, 0.002, 0.022), (0.0, 0.0, 0.045)),  # rod
+             ((0.009, 0.004, 0.003), (0.0, 0.0, 0.02)),  # palm
+             ((0.0015, 0.003, 0.0085), (-0.0075, 0.0, 0.0085)),  # fingers
+             ((0.0015, 0.003, 0.0085), (0.0075, 0.0, 0.0085))]
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
     vertices: list[np.ndarray] = []
     faces: list[np.ndarray] = []
@@ -435,7 +435,7 @@ class TurntableCell:
         side /= np.linalg.norm(side)
         phase = 2 * np.pi * frame / cfg.tool_period_frames
         position = (workpiece_centre + cfg.tool_depth * towards_rig + cfg.tool_amplitude * np.sin(phase) * side
-                    + [0.0, 0.0, 0.008 * np.sin(2 * phase) - 0.012])
+                    + [0.0, 0.0, 0.006 * np.sin(2 * phase) - 0.01])
         yaw = rotation_from_axis_angle([0.0, 0.0, 1.0], np.radians(30.0) * np.sin(phase + 1.0))
         return make_T(yaw, position)
 
