@@ -75,7 +75,9 @@ def test_truth_depth_lies_on_the_meshes_and_the_tool_occludes(episode):
     for truth in episode.truth[::3]:
         for label, T_world_body in ((MASK_WORKPIECE, truth.T_world_workpiece), (MASK_TOOL, truth.T_world_tool)):
             rows, cols = np.nonzero(truth.mask_left == label)
-            points = K.backproject(np.column_stack([cols, rows]).astype(np.float64), truth.depth_left[rows, cols])
+            x0, y0 = truth.window_left[:2]
+            depth = truth.depth_left[rows - y0, cols - x0]
+            points = K.backproject(np.column_stack([cols, rows]).astype(np.float64), depth)
             T_body_left = invert(T_world_body) @ truth.T_world_left
             in_body = points @ T_body_left[:3, :3].T + T_body_left[:3, 3]
             distance = scenes[label].compute_distance(o3d.core.Tensor(in_body.astype(np.float32))).numpy()

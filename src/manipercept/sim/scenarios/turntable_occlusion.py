@@ -151,8 +151,9 @@ class TurntableTruth:
         T_world_left, T_world_right: camera poses (OpenCV axes).
         mask_left: (H, W) uint8 labels of the left image: MASK_NONE / MASK_WORKPIECE / MASK_TOOL
             / MASK_OTHER (turntable, shaft).
-        depth_left: (H, W) float32 true depth of the left image, 0 = nothing.
         window_left: (x0, y0, x1, y1) the rendered window of the left image.
+        depth_left: (y1 - y0, x1 - x0) float32 true depth of the left image inside
+            ``window_left`` (0 = nothing; nothing outside it), cropped to keep episodes small.
         turntable_deg: the turntable's angle.
     """
 
@@ -161,8 +162,8 @@ class TurntableTruth:
     T_world_left: np.ndarray
     T_world_right: np.ndarray
     mask_left: np.ndarray
-    depth_left: np.ndarray
     window_left: tuple[int, int, int, int]
+    depth_left: np.ndarray
     turntable_deg: float
 
 
@@ -454,7 +455,9 @@ class TurntableCell:
                             intrinsics_right=self.intrinsics, T_left_right=self.T_left_right.copy(),
                             stamp=float(index), name=f"{index:06d}")
         truth = TurntableTruth(self.T_world_workpiece.copy(), self.T_world_tool.copy(), self.T_world_left.copy(),
-                               self.T_world_right.copy(), mask_left, depth_left, window_left, turntable_deg)
+                               self.T_world_right.copy(), mask_left, window_left,
+                               depth_left[window_left[1]:window_left[3], window_left[0]:window_left[2]].copy(),
+                               turntable_deg)
         return frame, truth
 
     def window(self, T_world_camera: np.ndarray) -> tuple[int, int, int, int]:
