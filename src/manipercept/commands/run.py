@@ -13,7 +13,7 @@ if TYPE_CHECKING:
 
 # The demo's tour: scenario -> episodes (a rail-block episode is 480 frames, about 3 minutes;
 # conveyor-stereo calibrates its 2048 px pair first, about 2 minutes, then ~7 s an episode).
-DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1, "conveyor-stereo": 2}
+DEMO_SCENARIOS = {"tabletop": 2, "rail-block": 1, "conveyor-stereo": 2, "kitchen-fronts": 2}
 
 
 def seed(text: str) -> int:

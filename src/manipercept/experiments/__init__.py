@@ -11,11 +11,13 @@ from manipercept.experiments.base import Experiment
 def registry() -> dict[str, Experiment]:
     """Scenario name -> experiment; imported lazily so the CLI starts fast."""
     from manipercept.experiments.conveyor_stereo import ConveyorStereoExperiment
+    from manipercept.experiments.kitchen_fronts import KitchenFrontsExperiment
     from manipercept.experiments.pellet_bin import PelletBinExperiment
     from manipercept.experiments.rail_block import RailBlockExperiment
     from manipercept.experiments.tabletop import TabletopExperiment
 
     experiments: list[Experiment] = [
-        TabletopExperiment(), RailBlockExperiment(), ConveyorStereoExperiment(), PelletBinExperiment()
+        TabletopExperiment(), RailBlockExperiment(), ConveyorStereoExperiment(), PelletBinExperiment(),
+        KitchenFrontsExperiment(),
     ]
     return {experiment.name: experiment for experiment in experiments}

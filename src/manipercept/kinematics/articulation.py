@@ -15,7 +15,8 @@ bottom and top for flaps) by a score of cues a person reads the same way:
   outside each edge is measured behind the front's plane (depth) and compared with the
   opposite edge's, the hinge edge having the smaller step. This is the cue that survives a
   handle near the hinge, the paper's failure case, whenever the door is not shut tight; it
-  is left out where either edge borders the background (a step beyond ``gap_max_m``).
+  is left out where either edge borders the background (a step beyond ``gap_max_m``) or
+  something in front of the plane (the floor below a base unit's door).
 
 The axis is that edge in 3-D (it lies in the front's plane and is parallel to the front's
 edge there), set behind the front's outer face by the panel's thickness, where a hinge's
@@ -37,6 +38,9 @@ HingeSide = Literal["left", "right", "bottom", "top"]
 """The hinge edge as the camera sees the front (left = the image's left)."""
 
 SIDES: tuple[HingeSide, ...] = ("left", "right", "bottom", "top")
+
+GAP_FLUSH_TOLERANCE_M = 0.01
+"""A surround up to this far in front of the front's plane still counts as flush (depth noise)."""
 
 
 @dataclass(frozen=True)
@@ -142,7 +146,10 @@ def hinge_scores(rectangle: FrontRectangle, handle: HandleEstimate | None, steps
                 score += config.orientation_weight * abs(float(handle.direction @ direction))
         score += config.shape_weight * float(length >= across)
         step, other = steps.get(side, np.nan), steps.get(opposite[side], np.nan)
-        if np.isfinite(step) and np.isfinite(other) and max(step, other) <= config.gap_max_m:
+        # A surround in front of the plane (the floor below a base unit, an occluder) is no
+        # gap: only steps from flush to gap_max_m behind the front compare.
+        if (np.isfinite(step) and np.isfinite(other) and min(step, other) >= -GAP_FLUSH_TOLERANCE_M
+                and max(step, other) <= config.gap_max_m):
             score += config.gap_weight * float(np.clip((other - step) / config.gap_scale_m, -1.0, 1.0)) / 2
         scores[side] = score
     return scores

@@ -1,0 +1,438 @@
+"""kitchen-fronts (seed 002): drawers, doors and handles from one RGB-D frame, verified by opening them.
+
+An episode builds a kitchen (``sim/scenarios/kitchen_fronts.py``), renders its views, detects
+fronts and handles with the oracle (its errors on), runs :class:`KitchenFrontsPipeline` and
+matches each front estimate to the true front behind its detection. Then, for every estimate
+matched to a true front, the simulated arm opens that front along the ESTIMATED motion
+(``manipulation/opening.py`` plans, ``sim/opening.py`` executes), the joint put back closed
+before the next. Fractions count over the true fronts in view (``KitchenView.visible_fronts``),
+as the paper's Table 8 counts over the fronts in its sequences. See ``docs/kitchen-fronts.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from manipercept.core.se3 import angle_between
+from manipercept.core.stats import summary
+from manipercept.core.timing import StageTimer
+from manipercept.detect.oracle import OracleConfig, OracleDetector, fixed_truth
+from manipercept.errors import InputError
+from manipercept.eval.matching import match_detections
+from manipercept.eval.report import Headline, Report, Target
+from manipercept.experiments.base import Experiment, once_per_process
+from manipercept.kinematics.articulation import HingeConfig
+from manipercept.manipulation.opening import OpeningConfig, plan_opening
+from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
+from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
+from manipercept.sim.opening import WristConfig, execute_opening
+from manipercept.sim.scenarios.kitchen_fronts import FrontTruth, KitchenSceneConfig, KitchenView, simulate_kitchen
+from manipercept.viz.recording import Recorder
+
+AXIS_MAX_DEG = 10.0
+"""An axis counts as estimated within this direction error (the issue's 10 deg) ..."""
+
+AXIS_MAX_MM = 50.0
+"""... and, for a rotation axis, this position error (5 cm)."""
+
+HANDLE_MAX_MM = 50.0
+"""A handle counts as estimated within this distance of the true grasp point."""
+
+AXIS_SAMPLES = 11
+"""Points along the front's extent at which the rotation axis position error is measured."""
+
+PAPER_TABLE8 = {"prismatic": {"fronts": (31, 32), "axes": (31, 32), "handles": (39, 40)},
+                "revolute": {"fronts": (50, 53), "axes": (46, 53), "handles": (50, 53)}}
+"""The paper's Table 8: (estimated, total) per class."""
+
+PAPER_TABLE7_MS = {"front": 37.4, "handle": 16.7, "rotation axis": 38.6, "translation axis": 35.4}
+"""The paper's Table 7: mean estimation time per object, milliseconds."""
+
+ARM_PLACEMENTS = ((-0.3, 0.55), (-0.5, 0.55), (-0.1, 0.55), (-0.3, 0.45), (-0.3, 0.65), (-0.5, 0.45))
+"""(base height relative to the estimated handle, reach) of the arm, tried in order until one
+has a joint path through the whole plan: a mobile manipulator with a lift stands where its arm
+reaches the handle (the base never below the floor). Chosen from the plan alone."""
+
+FAILURE_CAUSES = ("missed detection", "wrong class", "no plane", "no handle", "wrong hinge side",
+                  "handle near hinge", "axis off", "no plan", "force limit", "unreachable", "short")
+"""Why a visible front was not opened, first cause that applies, in this order (see ``_cause``)."""
+
+
+@dataclass(frozen=True)
+class KitchenFrontsExperimentConfig:
+    """Attributes:
+    scene: the kitchen, its extra models and the camera (its noise fields are set from
+        ``depth_noise`` / ``image_noise``).
+    depth_noise / image_noise: the Kinect-like camera's noise.
+    detector: where front and handle boxes and masks come from: "oracle" (the views' instance
+        masks, with the errors of ``oracle``).
+    oracle: the oracle's errors (jitter, misses, false positives, label confusion, ragged masks).
+    pipeline: the per-front estimation. Its hinge pivot lies on the front's outer face
+        (``hinge.panel_thickness_m`` 0), where an overlay door's hinge turns in this scene's
+        units (``sim/models/cabinets.py`` puts it behind the panel: the pipeline's default).
+    opening: the plan, force limit and success fraction of the opening; drawers are pulled
+        0.2 m (the kitchen's drawers travel up to 0.45 m, of which the fraction needs 0.135).
+    wrist: the arm's compliant grasp (its ``base_height`` and ``reach`` are set per front
+        from :data:`ARM_PLACEMENTS`).
+    open_fronts: open every matched front with the arm (the closing of the loop; off: only
+        the estimation is scored).
+    """
+
+    scene: KitchenSceneConfig = field(default_factory=KitchenSceneConfig)
+    depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
+    image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
+    detector: Literal["oracle"] = "oracle"
+    oracle: OracleConfig = field(default_factory=OracleConfig)
+    pipeline: KitchenFrontsConfig = field(
+        default_factory=lambda: KitchenFrontsConfig(hinge=HingeConfig(panel_thickness_m=0.0)))
+    opening: OpeningConfig = field(default_factory=lambda: OpeningConfig(pull_distance=0.2))
+    wrist: WristConfig = field(default_factory=WristConfig)
+    open_fronts: bool = True
+
+
+def axis_position_error_mm(truth: FrontTruth, point: np.ndarray, direction: np.ndarray) -> float:
+    """Mean distance (mm) from the true axis of the estimated line's points over the front's
+    extent along the axis: the points of the estimated line nearest to :data:`AXIS_SAMPLES`
+    points of the true axis spread over the front."""
+    axis = truth.axis_direction_world / np.linalg.norm(truth.axis_direction_world)
+    direction = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
+    extent = truth.front_size[1] if abs(float(axis[2])) > 0.7 else truth.front_size[0]
+    foot = truth.axis_point_world + ((truth.front_center_world - truth.axis_point_world) @ axis) * axis
+    samples = foot + np.outer(np.linspace(-extent / 2, extent / 2, AXIS_SAMPLES), axis)
+    on_estimate = point + np.outer((samples - point) @ direction, direction)
+    offset = on_estimate - truth.axis_point_world
+    across = offset - np.outer(offset @ axis, axis)
+    return float(np.mean(np.linalg.norm(across, axis=1)) * 1e3)
+
+
+class KitchenFrontsExperiment(Experiment):
+    """kitchen-fronts (seed 002): fronts, handles and joints per view, each estimate opened by the arm."""
+
+    name = "kitchen-fronts"
+    summary = "drawers, doors and handles from one RGB-D frame, opened by an arm (seed 002)"
+    derived_keys = {"scene.depth_noise": "depth_noise", "scene.image_noise": "image_noise"}
+
+    def default_config(self) -> KitchenFrontsExperimentConfig:
+        """The scenario's default configuration (every field documented on its dataclass)."""
+        return KitchenFrontsExperimentConfig()
+
+    def resolve_config(self, config: KitchenFrontsExperimentConfig) -> KitchenFrontsExperimentConfig:
+        """The configuration that runs: the scene renders with the experiment's camera noise."""
+        scene = dataclasses.replace(config.scene, depth_noise=config.depth_noise, image_noise=config.image_noise)
+        return dataclasses.replace(config, scene=scene)
+
+    def run_episode(self, config: KitchenFrontsExperimentConfig, seed: int, recorder: Recorder, progress) -> dict:
+        """One kitchen of seed ``seed``: every view estimated and its matched fronts opened."""
+        start = time.perf_counter()
+        world, scene, views = simulate_kitchen(config.scene, seed)
+        build_s = time.perf_counter() - start
+        detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+        timer = StageTimer()
+        pipeline = KitchenFrontsPipeline(config.pipeline, timer)
+        rows: list[dict] = []
+        false_fronts: list[dict] = []
+        frame_ms: list[float] = []
+        try:
+            for number, view in enumerate(views):
+                # One detector rng across the views: its draws follow the views' order.
+                oracle = OracleDetector(fixed_truth(view.instance_mask, view.labels), detector_rng, config.oracle)
+                detections = oracle.detect(view.frame)
+                # The first run in a process compiles numba's kernels: not an estimation time.
+                once_per_process("kitchen-fronts compiled",
+                                 lambda: KitchenFrontsPipeline(config.pipeline).run(view.frame, detections))
+                clock = time.perf_counter_ns()
+                model = pipeline.run(view.frame, detections)
+                frame_ms.append((time.perf_counter_ns() - clock) / 1e6)
+                matched = match_detections(detections, view.instance_mask, view.labels)
+                view_rows, view_false = _score_view(view, detections, matched, model.fronts)
+                for row in view_rows:
+                    if config.open_fronts:
+                        _open(world, scene, row, config.opening, config.wrist)
+                    row["cause"] = _cause(row)
+                    row.pop("estimate")
+                rows += [dict(row, view=number) for row in view_rows]
+                false_fronts += [dict(row, view=number) for row in view_false]
+                _record(recorder, number, view, detections, model)
+                progress(f"view {number + 1}/{len(views)}: {len(view_rows)} fronts in view, "
+                         f"{sum(r['opened'] is True for r in view_rows)} opened")
+        finally:
+            world.close()
+        return {"fronts": rows, "false_fronts": false_fronts, "frame_ms": frame_ms, "build_s": build_s,
+                "stage_ms": {name: list(values) for name, values in timer.samples_ms.items()}}
+
+    def metrics(self, episodes: list[dict]) -> dict[str, float]:
+        """The flat metrics of finished episodes (``metrics.json``); fractions over the fronts in view."""
+        rows = [row for episode in episodes for row in episode["fronts"]]
+        nan = float("nan")
+
+        def fraction(selected: list[dict], key: str) -> float:
+            return sum(bool(row[key]) for row in selected) / len(selected) if selected else nan
+
+        def median(values: list) -> float:
+            values = [v for v in values if v is not None]
+            return float(np.median(values)) if values else nan
+
+        prismatic = [r for r in rows if r["kind"] == "prismatic"]
+        revolute = [r for r in rows if r["kind"] == "revolute"]
+        with_handle = [r for r in rows if r["has_handle"]]
+        attempts = [r for r in rows if r["opened"] is not None]
+        times = [t for r in rows if r["estimated"] for t in [r["estimation_ms"]]]
+        metrics: dict[str, float] = {
+            "fronts_in_view": len(rows),
+            "fronts_estimated_fraction": fraction(rows, "estimated"),
+            "handles_estimated_fraction": fraction(with_handle, "handle_ok"),
+            "translation_axes_estimated_fraction": fraction(prismatic, "axis_ok"),
+            "rotation_axes_estimated_fraction": fraction(revolute, "axis_ok"),
+            "axis_direction_error_deg_median": median([r["axis_direction_error_deg"] for r in rows]),
+            "rotation_axis_position_error_mm_median": median([r["axis_position_error_mm"] for r in revolute]),
+            "handle_position_error_mm_median": median([r["handle_error_mm"] for r in rows]),
+            "hinge_side_correct_fraction": fraction([r for r in revolute if r["hinge_side"] is not None],
+                                                    "hinge_side_ok"),
+            "open_attempts": len(attempts),
+            "open_success_rate": fraction(attempts, "opened"),
+            "opened_of_fronts_in_view": fraction(rows, "opened"),
+            "object_estimation_ms_median": median(times),
+            "frame_estimation_ms_median": median([t for e in episodes for t in e["frame_ms"]]),
+            "false_front_estimates": sum(len(e["false_fronts"]) for e in episodes),
+        }
+        return metrics
+
+    def headline(self, metrics: dict[str, float]) -> list[Headline]:
+        """(metric key, target and paper figure) rows of the printed results table."""
+        return [("fronts_estimated_fraction", Target(">=", 0.98), "[paper: 0.969 drawers, 0.943 doors]"),
+                ("handles_estimated_fraction", Target(">=", 0.98), "[paper: 0.975 drawers, 0.943 doors]"),
+                ("translation_axes_estimated_fraction", Target(">=", 0.98), "[paper: 0.969]"),
+                ("rotation_axes_estimated_fraction", Target(">=", 0.95),
+                 f"within {AXIS_MAX_DEG:g} deg and {AXIS_MAX_MM:g} mm  [paper: 0.881]"),
+                ("axis_direction_error_deg_median", Target("<=", 2.0, "deg"), "[paper: not given]"),
+                ("rotation_axis_position_error_mm_median", Target("<=", 10.0, "mm"), "[paper: not given]"),
+                ("handle_position_error_mm_median", None, "[paper: not given]"),
+                ("hinge_side_correct_fraction", None, "doors with an estimated axis"),
+                ("open_success_rate", Target(">=", 0.95), "of the matched fronts the arm tried  [paper: none]"),
+                ("opened_of_fronts_in_view", None, "misses and skips counted as failures"),
+                ("object_estimation_ms_median", Target("<=", 5.0, "ms"), "plane + handle + axis  [paper: 37-39 ms]"),
+                ("fronts_in_view", None, ""), ("open_attempts", None, ""),
+                ("false_front_estimates", None, "estimates on no true front")]
+
+    def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
+        """Tables 6-8 analogues, failures by cause, per-stage times, each beside the paper's figure."""
+        rows = [row for episode in episodes for row in episode["fronts"]]
+        false_fronts = [row for episode in episodes for row in episode["false_fronts"]]
+        report.text("Counts over the true fronts in view (`visible_fronts`: enough of the front shows and its "
+                    "grasp point is in the image), as the paper's Table 8 counts over the fronts of its test "
+                    "sequences. A front is estimated when its detection matched it (box IoU >= 0.3) and it got "
+                    f"a plane and rectangle; an axis when its kind is right and it lies within {AXIS_MAX_DEG:g} "
+                    f"deg (and, rotation, {AXIS_MAX_MM:g} mm); a handle within {HANDLE_MAX_MM:g} mm.")
+        report.heading("Table 8: estimated / total per class")
+        table = []
+        for kind, name in (("prismatic", "translational"), ("revolute", "rotational")):
+            selected = [r for r in rows if r["kind"] == kind]
+            handles = [r for r in selected if r["has_handle"]]
+            for item, key, population in (("fronts", "estimated", selected), ("axes", "axis_ok", selected),
+                                          ("handles", "handle_ok", handles)):
+                done, total = sum(bool(r[key]) for r in population), len(population)
+                paper_done, paper_total = PAPER_TABLE8[kind][item]
+                table.append([name, item, f"{done}/{total}", done / total if total else float("nan"),
+                              f"{paper_done}/{paper_total}", paper_done / paper_total])
+        report.table(["class", "parameters", "ours", "fraction", "paper", "paper fraction"], table)
+        report.heading("Table 6: rotation axes, correct and false positive")
+        revolute = [r for r in rows if r["kind"] == "revolute"]
+        false_axes = sum(r["estimated_kind"] == "revolute" for r in false_fronts) + sum(
+            r["estimated_kind"] == "revolute" for r in rows if r["kind"] == "prismatic" and r["estimated"])
+        correct = sum(bool(r["axis_ok"]) for r in revolute)
+        report.table(["", "correct rotation axes", "of true doors in view", "false positive rotation axes"],
+                     [["ours (geometric hinge rule + cues)", correct, len(revolute), false_axes],
+                      ["paper, CNN after postprocessing", 191, "—", 7],
+                      ["paper, CNN before postprocessing", 249, "—", 136]])
+        report.text("False positive: a rotation axis estimated on a detection that is no true door (a false "
+                    "positive detection, or a drawer labelled rotational).")
+        report.heading("Table 7: estimation time per object (ms, median over fronts)")
+        stage = {name: [t for e in episodes for t in e["stage_ms"].get(f"front_{name}", [])]
+                 for name in ("plane", "handle", "axis", "total")}
+        kinds = {kind: [r["axis_ms"] for r in rows if r["estimated"] and r["estimated_kind"] == kind]
+                 for kind in ("revolute", "prismatic")}
+        report.table(["stage", "ours median", "ours p95", "n", "paper mean"],
+                     [[label, float(np.median(values)) if values else float("nan"),
+                       float(np.percentile(values, 95)) if values else float("nan"), len(values), paper]
+                      for label, values, paper in (("front plane + rectangle", stage["plane"], PAPER_TABLE7_MS["front"]),
+                                                   ("handle", stage["handle"], PAPER_TABLE7_MS["handle"]),
+                                                   ("rotation axis", kinds["revolute"],
+                                                    PAPER_TABLE7_MS["rotation axis"]),
+                                                   ("translation axis", kinds["prismatic"],
+                                                    PAPER_TABLE7_MS["translation axis"]),
+                                                   ("per object, all", stage["total"], float("nan")))])
+        report.text("Ours: one of 2 shared cores, numba kernels compiled in the first front of each process "
+                    "(in the p95). Paper: AMD Ryzen 3 3100, per object.")
+        report.heading("Failures by cause (fronts in view not opened)")
+        causes = [r["cause"] for r in rows if r["cause"] is not None]
+        report.table(["cause", "fronts", "share of fronts in view"],
+                     [[cause, causes.count(cause), causes.count(cause) / max(len(rows), 1)]
+                      for cause in FAILURE_CAUSES if cause in causes])
+        report.text("First cause that applies, in this order: the detector missed the front; its label gave "
+                    "the wrong joint kind; no plane or rectangle; no handle (no grasp); the hinge on the "
+                    "wrong edge (or, where the true handle sits by the hinge, 'handle near hinge', the "
+                    "paper's failure case); the axis beyond the tolerances; no opening plan; and the "
+                    f"opening's own outcome: stopped at the {OpeningConfig().force_limit_n:g} N force limit, "
+                    "no IK path, or opened less than the fraction. The paper reports no opening.")
+        report.heading("Opening, per class")
+        report.table(["class", "attempts", "opened", "rate", "max force median (N)"],
+                     [[kind, len(tried), sum(bool(r["opened"]) for r in tried),
+                       sum(bool(r["opened"]) for r in tried) / len(tried) if tried else float("nan"),
+                       float(np.median([r["max_force_n"] for r in tried])) if tried else float("nan")]
+                      for kind in ("prismatic", "revolute")
+                      for tried in [[r for r in rows if r["kind"] == kind and r["opened"] is not None]]])
+        report.heading("Errors per class")
+        errors = []
+        for kind in ("prismatic", "revolute"):
+            for key, unit in (("axis_direction_error_deg", "deg"), ("axis_position_error_mm", "mm"),
+                              ("handle_error_mm", "mm")):
+                values = [r[key] for r in rows if r["kind"] == kind and r[key] is not None]
+                if values:
+                    s = summary(values)
+                    errors.append([kind, f"{key} [{unit}]", len(values), s["median"], s["mean"], s["max"]])
+        report.table(["class", "error", "n", "median", "mean", "max"], errors)
+        groups = {kind: [r["axis_direction_error_deg"] for r in rows
+                         if r["kind"] == kind and r["axis_direction_error_deg"] is not None]
+                  for kind in ("prismatic", "revolute")}
+        if any(groups.values()):
+            report.box_plot("axis_direction_error", {k: v for k, v in groups.items() if v}, "error [deg]",
+                            "Axis direction error per class")
+
+
+def _score_view(view: KitchenView, detections, matched: list[int | None], estimates) -> tuple[list[dict], list[dict]]:
+    """A row per true front in view (its estimate's errors, or why there is none) and a row per
+    front estimate that matched no true front."""
+    by_instance = {front.front_instance_id: front for front in view.fronts}
+    estimate_of: dict[int, object] = {}
+    false_fronts = []
+    for estimate in estimates:
+        instance = matched[estimate.detection]
+        if instance in by_instance:
+            estimate_of[instance] = estimate
+        else:
+            false_fronts.append({"estimated_kind": estimate.kind, "skip_reason": estimate.skip_reason})
+    rows = []
+    for front in view.fronts:
+        if front.name not in view.visible_fronts:
+            continue
+        rows.append(_score_front(front, estimate_of.get(front.front_instance_id)))
+    return rows, false_fronts
+
+
+def _score_front(truth: FrontTruth, estimate) -> dict:
+    """Errors of one true front's estimate (None: not detected)."""
+    row: dict = {"name": truth.name, "source": truth.source, "kind": truth.kind, "handle_kind": truth.handle_kind,
+                 "has_handle": truth.handle_instance_id is not None, "true_hinge_side": truth.hinge_side,
+                 "handle_near_hinge": _handle_near_hinge(truth), "detected": estimate is not None, "estimated_kind": None, "skip_reason": None, "estimated": False,
+                 "axis_direction_error_deg": None, "axis_position_error_mm": None, "handle_error_mm": None,
+                 "axis_ok": False, "handle_ok": False, "hinge_side": None, "hinge_side_ok": None,
+                 "estimation_ms": None, "axis_ms": None, "opened": None, "open_reason": None, "opened_fraction": None,
+                 "max_force_n": None, "estimate": estimate}
+    if estimate is None:
+        return row
+    row.update(estimated_kind=estimate.kind, skip_reason=estimate.skip_reason,
+               estimated=estimate.plane_point is not None and estimate.axis_point is not None,
+               estimation_ms=estimate.timings_ms.get("total"), axis_ms=estimate.timings_ms.get("axis"))
+    if estimate.handle_position is not None:
+        row["handle_error_mm"] = float(np.linalg.norm(estimate.handle_position - truth.handle_center_world) * 1e3)
+        row["handle_ok"] = row["handle_error_mm"] <= HANDLE_MAX_MM
+    if not row["estimated"] or estimate.kind != truth.kind:
+        return row
+    direction_deg = float(np.degrees(angle_between(estimate.axis_direction, truth.axis_direction_world,
+                                                   undirected=True)))
+    row["axis_direction_error_deg"] = direction_deg
+    row["axis_ok"] = direction_deg <= AXIS_MAX_DEG
+    if truth.kind == "revolute":
+        position_mm = axis_position_error_mm(truth, estimate.axis_point, estimate.axis_direction)
+        row.update(axis_position_error_mm=position_mm, hinge_side=estimate.hinge_side,
+                   hinge_side_ok=estimate.hinge_side == truth.hinge_side)
+        row["axis_ok"] = row["axis_ok"] and position_mm <= AXIS_MAX_MM
+    return row
+
+
+def _handle_near_hinge(truth: FrontTruth) -> bool:
+    """Whether a door's handle sits on the hinge's half of the front (the paper's failure case)."""
+    if truth.kind != "revolute":
+        return False
+    axis = truth.axis_direction_world / np.linalg.norm(truth.axis_direction_world)
+
+    def lever(point: np.ndarray) -> float:
+        offset = point - truth.axis_point_world
+        return float(np.linalg.norm(offset - (offset @ axis) * axis))
+
+    return lever(truth.handle_center_world) < lever(truth.front_center_world)
+
+
+def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig) -> None:
+    """Opens the row's true front along its estimated motion from the first arm placement that
+    reaches the whole plan, records the outcome and puts the front back closed."""
+    estimate = row["estimate"]
+    truth = next(front for front in scene.fronts if front.name == row["name"])
+    if estimate is not None and estimate.grasp_pose is not None and estimate.axis_point is not None:
+        try:
+            plan = plan_opening(estimate.kind, estimate.axis_point, estimate.axis_direction,  # type: ignore[arg-type]
+                                estimate.handle_position, estimate.plane_normal, estimate.grasp_pose, config)
+        except InputError:
+            row.update(opened=False, open_reason="no plan")
+        else:
+            handle_z = float(plan.T_world_grasp[2, 3])
+            for height, reach in ARM_PLACEMENTS:  # an unreachable plan moves nothing: try the next
+                placement = dataclasses.replace(wrist, base_height=max(handle_z + height, 0.0), reach=reach)
+                result = execute_opening(world, truth.body_id, truth.joint_index, plan, config, wrist=placement)
+                if result.reason != "unreachable":
+                    break
+            row.update(opened=result.success, open_reason=result.reason, opened_fraction=result.opened_fraction,
+                       max_force_n=result.max_force_n)
+            scene.set_joint(world, truth, truth.limits[0])
+    elif estimate is not None:
+        row.update(opened=False, open_reason="no handle" if estimate.axis_point is not None else "no plane")
+
+
+def _cause(row: dict) -> str | None:
+    """The first reason in :data:`FAILURE_CAUSES` why the row's front was not opened (None: opened,
+    or not tried and estimated)."""
+    if row["opened"]:
+        return None
+    if not row["detected"]:
+        return "missed detection"
+    if row["estimated_kind"] != row["kind"]:
+        return "wrong class"
+    if not row["estimated"]:
+        return "no plane"
+    if row["open_reason"] == "no handle":
+        return "no handle"
+    if row["hinge_side_ok"] is False:
+        return "handle near hinge" if row["handle_near_hinge"] else "wrong hinge side"
+    if not row["axis_ok"]:
+        return "axis off"
+    return row["open_reason"]
+
+
+def _record(recorder: Recorder, number: int, view: KitchenView, detections, model) -> None:
+    """The view with its camera, instance mask and detections; the environment model's cloud,
+    axes and handles; the true handles."""
+    if not recorder.enabled:
+        return
+    recorder.set_time(float(number), frame=number)
+    recorder.rgbd("world/camera", view.frame)
+    recorder.segmentation("world/camera/image/instances", view.instance_mask + 1)
+    recorder.detections("world/camera/image/detections", detections)
+    recorder.points("world/estimate/scene", model.scene_points, model.scene_colors, radius=0.003)
+    for front in model.fronts:
+        if front.axis_point is None:
+            continue
+        line = front.axis_point + np.outer(np.linspace(-0.4, 0.4, 41), front.axis_direction)
+        color = (90, 200, 255) if front.kind == "revolute" else (40, 220, 90)
+        recorder.points(f"world/estimate/axis/{front.detection}", line, [color] * len(line), radius=0.004)
+    handles = [front.handle_position for front in model.fronts if front.handle_position is not None]
+    if handles:
+        recorder.points("world/estimate/handles", np.array(handles), radius=0.01)
+    shown = [front for front in view.fronts if front.name in view.visible_fronts]
+    if shown:
+        recorder.truth_points("world/truth/handles", np.array([f.handle_center_world for f in shown]),
+                              [f.name for f in shown])
