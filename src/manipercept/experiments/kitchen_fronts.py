@@ -320,7 +320,9 @@ def _score_view(view: KitchenView, detections, matched: list[int | None], estima
     for front in view.fronts:
         if front.name not in view.visible_fronts:
             continue
-        rows.append(_score_front(front, estimate_of.get(front.front_instance_id)))
+        row = _score_front(front, estimate_of.get(front.front_instance_id))
+        row["handle_detected"] = front.handle_instance_id is not None and front.handle_instance_id in matched
+        rows.append(row)
     return rows, false_fronts
 
 

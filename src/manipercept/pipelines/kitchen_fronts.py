@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Annotated
 
+import cv2
 import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
@@ -21,7 +22,9 @@ from manipercept.core.config import Range
 from manipercept.core.records import Detection, EnvironmentModel, FrontEstimate, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.front_plane import (
+    FrontPlane,
     FrontPlaneConfig,
+    FrontRectangle,
     HandleConfig,
     HandleEstimate,
     estimate_handle,
@@ -37,7 +40,7 @@ from manipercept.kinematics.articulation import (
     revolute_joint,
     surround_steps,
 )
-from manipercept.segment.detection_points import ObjectPointsConfig, object_points
+from manipercept.segment.detection_points import ObjectPointsConfig, SkipReason, box_pixels, object_points
 from manipercept.segment.fronts import FRONT_KINDS, assign_handles, front_points
 
 CLASS_COLORS = {"prismatic": (40, 90, 230), "revolute": (40, 200, 70), "handle": (230, 40, 40)}
@@ -54,6 +57,14 @@ class KitchenFrontsConfig:
     handle: the handle's position from its points.
     hinge: a door's hinge edge, axis and the limits guesses.
     min_handle_overlap: a handle belongs to the front holding this share of its box.
+    handle_from_depth: a front no handle detection belongs to takes, as its handle, the largest
+        connected blob of its box's pixels standing ``handle_protrusion_m`` out of its plane
+        inside its rectangle (a bar or knob the detector missed; a recessed grip has no such
+        step and stays missing).
+    handle_protrusion_m: (min, max) height of those pixels in front of the plane, metres.
+    handle_margin_m: the blob must lie this far inside the front's rectangle (the floor, a counter
+        top's overhang or a neighbour stand proud along its edges).
+    handle_min_pixels: a smaller blob is noise, not a handle.
     cloud_stride_px: the scene cloud keeps every this-many-th pixel in each direction.
     """
 
@@ -65,6 +76,10 @@ class KitchenFrontsConfig:
     handle: HandleConfig = field(default_factory=HandleConfig)
     hinge: HingeConfig = field(default_factory=HingeConfig)
     min_handle_overlap: Annotated[float, Range(0.0, 1.0)] = 0.5
+    handle_from_depth: bool = True
+    handle_protrusion_m: Annotated[tuple[float, float], Range(0.0, 0.5)] = (0.012, 0.08)
+    handle_margin_m: Annotated[float, Range(0.0, 0.2)] = 0.03
+    handle_min_pixels: Annotated[int, Range(1, 10_000)] = 8
     cloud_stride_px: Annotated[int, Range(1, 64)] = 4
 
 
@@ -128,6 +143,8 @@ class KitchenFrontsPipeline:
             handle_points, _ = object_points(point_map, handle_detection, cfg.handle_points)
             handle = estimate_handle(handle_points, handle_detection.box, plane, rectangle, frame.intrinsics,
                                      cfg.handle)
+        elif cfg.handle_from_depth and (proud := self._proud_blob(point_map, detection.box, plane, rectangle)):
+            handle = estimate_handle(*proud, plane, rectangle, frame.intrinsics, cfg.handle)
         clock = self._timed("handle", timings, clock)
         joint: JointEstimate
         if kind == "prismatic":
@@ -149,6 +166,32 @@ class KitchenFrontsPipeline:
             handle_direction=None if handle is None else R @ handle.direction,
             handle_detection=handle_indices[0] if handle_indices else None, grasp_pose=grasp,
             skip_reason=None if handle is not None else "no handle", timings_ms=timings)
+
+    def _proud_blob(self, point_map: np.ndarray, box: np.ndarray, plane: FrontPlane,
+                    rectangle: FrontRectangle) -> tuple[np.ndarray, np.ndarray] | None:
+        """(points, pixel box) of the largest blob standing out of the front inside its
+        rectangle (``handle_from_depth``), or None."""
+        cfg = self.config
+        pixels = box_pixels(box, *point_map.shape[:2])
+        if isinstance(pixels, SkipReason):
+            return None
+        c0, r0, c1, r1 = pixels
+        region = point_map[r0:r1, c0:c1].reshape(-1, 3)
+        low, high = cfg.handle_protrusion_m
+        with np.errstate(invalid="ignore"):  # NaN pixels (no depth) compare False
+            height = plane.distance(region)
+            flat = np.abs(rectangle.coordinates(region))
+            proud = ((height >= low) & (height <= high) & (flat[:, 0] <= rectangle.width / 2 - cfg.handle_margin_m)
+                     & (flat[:, 1] <= rectangle.height / 2 - cfg.handle_margin_m))
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(proud.reshape(r1 - r0, c1 - c0).view(np.uint8))
+        if count < 2:
+            return None
+        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        if stats[best, cv2.CC_STAT_AREA] < cfg.handle_min_pixels:
+            return None
+        x, y, w, h = stats[best, :4]
+        blob_box = np.array([c0 + x, r0 + y, c0 + x + w, r0 + y + h], dtype=np.float64)
+        return region[labels.reshape(-1) == best], blob_box
 
     def _scene_cloud(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
                      fronts: list[FrontEstimate], T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
