@@ -142,9 +142,7 @@ class KitchenFrontsExperiment(Experiment):
                 # One detector rng across the views: its draws follow the views' order.
                 oracle = OracleDetector(fixed_truth(view.instance_mask, view.labels), detector_rng, config.oracle)
                 detections = oracle.detect(view.frame)
-                # The first run in a process compiles numba's kernels: not an estimation time.
-                once_per_process("kitchen-fronts compiled",
-                                 lambda: KitchenFrontsPipeline(config.pipeline).run(view.frame, detections))
+                _compile_once(config.pipeline, view, detections)
                 clock = time.perf_counter_ns()
                 model = pipeline.run(view.frame, detections)
                 frame_ms.append((time.perf_counter_ns() - clock) / 1e6)
@@ -259,13 +257,12 @@ class KitchenFrontsExperiment(Experiment):
         report.table(["stage", "ours median", "ours p95", "n", "paper mean"],
                      [[label, float(np.median(values)) if values else float("nan"),
                        float(np.percentile(values, 95)) if values else float("nan"), len(values), paper]
-                      for label, values, paper in (("front plane + rectangle", stage["plane"], PAPER_TABLE7_MS["front"]),
-                                                   ("handle", stage["handle"], PAPER_TABLE7_MS["handle"]),
-                                                   ("rotation axis", kinds["revolute"],
-                                                    PAPER_TABLE7_MS["rotation axis"]),
-                                                   ("translation axis", kinds["prismatic"],
-                                                    PAPER_TABLE7_MS["translation axis"]),
-                                                   ("per object, all", stage["total"], float("nan")))])
+                      for label, values, paper in (
+                          ("front plane + rectangle", stage["plane"], PAPER_TABLE7_MS["front"]),
+                          ("handle", stage["handle"], PAPER_TABLE7_MS["handle"]),
+                          ("rotation axis", kinds["revolute"], PAPER_TABLE7_MS["rotation axis"]),
+                          ("translation axis", kinds["prismatic"], PAPER_TABLE7_MS["translation axis"]),
+                          ("per object, all", stage["total"], float("nan")))])
         report.text("Ours: one of 2 shared cores, numba kernels compiled in the first front of each process "
                     "(in the p95). Paper: AMD Ryzen 3 3100, per object.")
         report.heading("Failures by cause (fronts in view not opened)")
@@ -304,6 +301,12 @@ class KitchenFrontsExperiment(Experiment):
                             "Axis direction error per class")
 
 
+def _compile_once(config: KitchenFrontsConfig, view: KitchenView, detections) -> None:
+    """Runs the pipeline once per process, untimed: the first run compiles numba's kernels,
+    which is no estimation time."""
+    once_per_process("kitchen-fronts compiled", lambda: KitchenFrontsPipeline(config).run(view.frame, detections))
+
+
 def _score_view(view: KitchenView, detections, matched: list[int | None], estimates) -> tuple[list[dict], list[dict]]:
     """A row per true front in view (its estimate's errors, or why there is none) and a row per
     front estimate that matched no true front."""
@@ -330,7 +333,8 @@ def _score_front(truth: FrontTruth, estimate) -> dict:
     """Errors of one true front's estimate (None: not detected)."""
     row: dict = {"name": truth.name, "source": truth.source, "kind": truth.kind, "handle_kind": truth.handle_kind,
                  "has_handle": truth.handle_instance_id is not None, "true_hinge_side": truth.hinge_side,
-                 "handle_near_hinge": _handle_near_hinge(truth), "detected": estimate is not None, "estimated_kind": None, "skip_reason": None, "estimated": False,
+                 "handle_near_hinge": _handle_near_hinge(truth), "detected": estimate is not None,
+                 "estimated_kind": None, "skip_reason": None, "estimated": False,
                  "axis_direction_error_deg": None, "axis_position_error_mm": None, "handle_error_mm": None,
                  "axis_ok": False, "handle_ok": False, "hinge_side": None, "hinge_side_ok": None,
                  "estimation_ms": None, "axis_ms": None, "opened": None, "open_reason": None, "opened_fraction": None,
@@ -377,7 +381,7 @@ def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig) ->
     truth = next(front for front in scene.fronts if front.name == row["name"])
     if estimate is not None and estimate.grasp_pose is not None and estimate.axis_point is not None:
         try:
-            plan = plan_opening(estimate.kind, estimate.axis_point, estimate.axis_direction,  # type: ignore[arg-type]
+            plan = plan_opening(estimate.kind, estimate.axis_point, estimate.axis_direction,
                                 estimate.handle_position, estimate.plane_normal, estimate.grasp_pose, config)
         except InputError:
             row.update(opened=False, open_reason="no plan")
