@@ -280,9 +280,10 @@ class KitchenFrontsExperiment(Experiment):
         report.table(["class", "attempts", "opened", "rate", "max force median (N)"],
                      [[kind, len(tried), sum(bool(r["opened"]) for r in tried),
                        sum(bool(r["opened"]) for r in tried) / len(tried) if tried else float("nan"),
-                       float(np.median([r["max_force_n"] for r in tried])) if tried else float("nan")]
+                       float(np.median(forces)) if forces else float("nan")]
                       for kind in ("prismatic", "revolute")
-                      for tried in [[r for r in rows if r["kind"] == kind and r["opened"] is not None]]])
+                      for tried in [[r for r in rows if r["kind"] == kind and r["opened"] is not None]]
+                      for forces in [[r["max_force_n"] for r in tried if r["max_force_n"] is not None]]])
         report.heading("Errors per class")
         errors = []
         for kind in ("prismatic", "revolute"):

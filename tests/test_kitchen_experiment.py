@@ -1,0 +1,89 @@
+"""kitchen-fronts experiment: an episode end to end through the CLI, the PartNet-Mobility path,
+and the scoring of an axis against the truth."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from partnet_model import write_partnet_model
+
+from manipercept.cli import main
+from manipercept.experiments.kitchen_fronts import (
+    FAILURE_CAUSES,
+    KitchenFrontsExperiment,
+    axis_position_error_mm,
+)
+from manipercept.sim.scenarios.kitchen_fronts import FrontTruth
+from manipercept.viz.recording import Recorder
+
+METRICS = ("fronts_estimated_fraction", "handles_estimated_fraction", "translation_axes_estimated_fraction",
+           "rotation_axes_estimated_fraction", "axis_direction_error_deg_median",
+           "rotation_axis_position_error_mm_median", "handle_position_error_mm_median", "open_success_rate",
+           "object_estimation_ms_median")
+
+
+def _door(axis_point=(0.0, -0.3, 0.4), axis=(0.0, 0.0, 1.0)) -> FrontTruth:
+    """A 0.6 x 0.8 m door facing +x, hinged on its -y edge."""
+    return FrontTruth("door", 0, 0, "j", "revolute", np.array(axis_point, float), np.array(axis, float), (0.0, 1.9),
+                      np.array([0.0, 0.0, 0.4]), np.array([1.0, 0.0, 0.0]), (0.6, 0.8), np.array([0.03, 0.25, 0.4]),
+                      "bar", "left", "front_rotational", 0, 1, 1, 2, "generated")
+
+
+def test_axis_position_error_is_the_mean_distance_over_the_front_height():
+    door = _door()
+    assert axis_position_error_mm(door, np.array([0.0, -0.3, 2.0]), np.array([0.0, 0.0, -1.0])) == pytest.approx(0.0)
+    # Shifted 10 mm across: 10 mm everywhere, whatever point of the line is given.
+    assert axis_position_error_mm(door, np.array([0.01, -0.3, -5.0]), np.array([0.0, 0.0, 1.0])) == pytest.approx(10.0)
+    # Tilted about the front's mid height by 0.05 rad: 0 at the middle, 20 mm at the ends (h/2 tan).
+    tilted = np.array([np.sin(0.05), 0.0, np.cos(0.05)])
+    error = axis_position_error_mm(door, np.array([0.0, -0.3, 0.4]), tilted)
+    ends = 0.4 * np.tan(0.05) * 1e3
+    assert error == pytest.approx(ends * np.mean(np.abs(np.linspace(-1, 1, 11))), rel=1e-3)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("kitchen")
+    assert main(["eval", "kitchen-fronts", "--episodes", "1", "--seed", "0", "--out", str(out)]) == 0
+    return out, json.loads((out / "metrics.json").read_text())
+
+
+@pytest.mark.slow
+def test_an_episode_writes_every_metric_with_sane_values(run):
+    out, metrics = run
+    for key in METRICS:
+        assert key in metrics, key
+    for key in METRICS[:4] + ("open_success_rate",):
+        assert metrics[key] is None or 0.0 <= metrics[key] <= 1.0, key
+    assert metrics["fronts_in_view"] >= 1 and metrics["open_attempts"] >= 1
+    assert 0.0 < metrics["object_estimation_ms_median"] < 1000.0
+    assert metrics["axis_direction_error_deg_median"] < 10.0  # most axes are right
+    rows = [row for line in (out / "episodes.jsonl").read_text().splitlines() for row in json.loads(line)["fronts"]]
+    assert len(rows) == metrics["fronts_in_view"]
+    for row in rows:
+        assert row["cause"] is None or row["cause"] in FAILURE_CAUSES
+        assert (row["cause"] is None) == bool(row["opened"])
+    report = (out / "report.md").read_text()
+    for title in ("Table 6", "Table 7", "Table 8", "Failures by cause"):
+        assert title in report
+    assert (out / "recording.rrd").stat().st_size > 10_000  # the view, detections and estimates
+
+
+@pytest.mark.slow
+def test_a_partnet_model_in_the_scene_is_estimated_and_opened(tmp_path):
+    folder = write_partnet_model(tmp_path / "cabinet_7128")
+    experiment = KitchenFrontsExperiment()
+    config = experiment.default_config()
+    config = experiment.resolve_config(dataclasses.replace(config, scene=dataclasses.replace(
+        config.scene, extra_models=(str(folder),), extra_model_height=0.8, units_min=1, units_max=1)))
+    result = experiment.run_episode(config, 4, Recorder(None), lambda text: None)  # seed 4: the model fills the view
+    rows = {row["name"].split(":")[1]: row for row in result["fronts"] if row["source"] == str(folder)}
+    door, drawer = rows["joint_0"], rows["joint_1"]
+    assert door["kind"] == "revolute" and drawer["kind"] == "prismatic"
+    assert not drawer["has_handle"]  # the model's drawer has no handle part: no handle to score
+    for row in (door, drawer):
+        if row["detected"] and row["estimated_kind"] == row["kind"]:
+            assert row["axis_direction_error_deg"] < 5.0
+        assert row["opened"] is not None  # the arm tried every matched front
+    assert json.dumps(result)  # an episodes.jsonl line
