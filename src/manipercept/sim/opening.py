@@ -10,7 +10,8 @@ compliance is what lets a pull along a slightly wrong axis still open the front,
 wrong one stretches the spring and builds force. The force measured is the grip constraint's
 reaction (``getConstraintState``), its largest norm over the pull; the pull stops as soon as it
 passes ``force_limit_n``. The jaws themselves do not collide with the front's link (the
-constraint stands in for their contact with the handle).
+constraint stands in for their contact with the handle); nor do links fixed to it (a handle
+link of its own).
 """
 
 from __future__ import annotations
@@ -134,8 +135,10 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
                                     q_seed=arm.rest_pose)
         except UnreachableError:
             return result("unreachable")
+        held = _rigidly_attached(world, body_id, joint_index)
         for link in range(-1, p.getNumJoints(arm.body_id, physicsClientId=c)):
-            p.setCollisionFilterPair(arm.body_id, body_id, link, joint_index, 0, physicsClientId=c)
+            for front_link in held:
+                p.setCollisionFilterPair(arm.body_id, body_id, link, front_link, 0, physicsClientId=c)
         arm.reset_joints(q_path[0])
         arm.move_joints(world, q_path[1], wrist.approach_s)
         with _CompliantGrasp(world, arm, T_flange_tool, body_id, joint_index, wrist) as grasp:
@@ -156,7 +159,20 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
             p.removeBody(arm.body_id, physicsClientId=c)
         else:
             for link in range(-1, p.getNumJoints(arm.body_id, physicsClientId=c)):
-                p.setCollisionFilterPair(arm.body_id, body_id, link, joint_index, 1, physicsClientId=c)
+                for front_link in _rigidly_attached(world, body_id, joint_index):
+                    p.setCollisionFilterPair(arm.body_id, body_id, link, front_link, 1, physicsClientId=c)
+
+
+def _rigidly_attached(world: World, body_id: int, link: int) -> list[int]:
+    """``link`` and the links fixed to it (a handle on its own link, as ``sim/models/kitchen.py``
+    builds fronts): the jaws hold the handle, so none of them collides with the arm."""
+    c = world.client
+    infos = [p.getJointInfo(body_id, j, physicsClientId=c) for j in range(p.getNumJoints(body_id, physicsClientId=c))]
+    links = [link]
+    for joint in infos:  # PyBullet orders links after their parents
+        if joint[2] == p.JOINT_FIXED and joint[16] in links:
+            links.append(int(joint[0]))
+    return links
 
 
 class _CompliantGrasp:
