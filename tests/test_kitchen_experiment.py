@@ -35,10 +35,11 @@ def test_axis_position_error_is_the_mean_distance_over_the_front_height():
     assert axis_position_error_mm(door, np.array([0.0, -0.3, 2.0]), np.array([0.0, 0.0, -1.0])) == pytest.approx(0.0)
     # Shifted 10 mm across: 10 mm everywhere, whatever point of the line is given.
     assert axis_position_error_mm(door, np.array([0.01, -0.3, -5.0]), np.array([0.0, 0.0, 1.0])) == pytest.approx(10.0)
-    # Tilted about the front's mid height by 0.05 rad: 0 at the middle, 20 mm at the ends (h/2 tan).
+    # Tilted about the front's mid height by 0.05 rad: 0 at the middle, growing to the ends; the
+    # estimated line's point nearest to the truth's at s from the middle lies s sin cos off it.
     tilted = np.array([np.sin(0.05), 0.0, np.cos(0.05)])
     error = axis_position_error_mm(door, np.array([0.0, -0.3, 0.4]), tilted)
-    ends = 0.4 * np.tan(0.05) * 1e3
+    ends = 0.4 * np.sin(0.05) * np.cos(0.05) * 1e3
     assert error == pytest.approx(ends * np.mean(np.abs(np.linspace(-1, 1, 11))), rel=1e-3)
 
 
