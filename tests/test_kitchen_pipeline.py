@@ -67,12 +67,20 @@ def test_scene_cloud_colours_fronts_by_class_and_handles():
 def test_ajar_door_in_a_row_steps_most_at_its_free_edge():
     frame, detections, truth = render_front("revolute", "left", view_yaw_deg=15.0, opening=0.1, neighbours=True,
                                             noise=True)
-    # The handle detection dropped: only the gap tells the hinge.
-    model = KitchenFrontsPipeline().run(frame, detections[:1])
+    # The handle detection dropped and not looked for in the depth: only the gap tells the hinge.
+    model = KitchenFrontsPipeline(KitchenFrontsConfig(handle_from_depth=False)).run(frame, detections[:1])
     front = model.fronts[0]
     assert front.skip_reason == "no handle" and front.grasp_pose is None
     assert front.hinge_side == "right" == _camera_side(frame, truth)
     assert _line_distance(truth.axis_point, truth.axis_direction, front.axis_point) < 0.010
+
+
+def test_a_handle_the_detector_missed_is_found_standing_out_of_the_front():
+    frame, detections, truth = render_front("revolute", "left", view_yaw_deg=15.0, noise=True)
+    front = KitchenFrontsPipeline().run(frame, detections[:1]).fronts[0]
+    assert front.skip_reason is None and front.grasp_pose is not None
+    assert np.linalg.norm(front.handle_position - truth.handle_position) < 0.015
+    assert front.hinge_side == _camera_side(frame, truth)
 
 
 def test_closed_door_without_neighbours_gives_no_gap_cue():
