@@ -23,6 +23,7 @@ from manipercept.core.stats import summary
 from manipercept.core.timing import StageTimer
 from manipercept.detect.oracle import OracleConfig, OracleDetector, fixed_truth
 from manipercept.errors import InputError
+from manipercept.estimate.front_plane import FrontPlaneConfig
 from manipercept.eval.matching import match_detections
 from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment, once_per_process
@@ -74,7 +75,10 @@ class KitchenFrontsExperimentConfig:
     oracle: the oracle's errors (jitter, misses, false positives, label confusion, ragged masks).
     pipeline: the per-front estimation. Its hinge pivot lies on the front's outer face
         (``hinge.panel_thickness_m`` 0), where an overlay door's hinge turns in this scene's
-        units (``sim/models/cabinets.py`` puts it behind the panel: the pipeline's default).
+        units (``sim/models/cabinets.py`` puts it behind the panel: the pipeline's default);
+        the outline is the mask's on-plane pixels, not grown (``plane.outline_grow_px`` 0):
+        kitchen fronts stand flush beside each other, so a grown mask runs onto the neighbour
+        and moves the hinge edge out (12.6 mm median axis position error with 3 px, 4.9 with 0).
     opening: the plan, force limit and success fraction of the opening; drawers are pulled
         0.2 m (the kitchen's drawers travel up to 0.45 m, of which the fraction needs 0.135).
     wrist: the arm's compliant grasp (its ``base_height`` and ``reach`` are set per front
@@ -88,8 +92,8 @@ class KitchenFrontsExperimentConfig:
     image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
     detector: Literal["oracle"] = "oracle"
     oracle: OracleConfig = field(default_factory=OracleConfig)
-    pipeline: KitchenFrontsConfig = field(
-        default_factory=lambda: KitchenFrontsConfig(hinge=HingeConfig(panel_thickness_m=0.0)))
+    pipeline: KitchenFrontsConfig = field(default_factory=lambda: KitchenFrontsConfig(
+        plane=FrontPlaneConfig(outline_grow_px=0), hinge=HingeConfig(panel_thickness_m=0.0)))
     opening: OpeningConfig = field(default_factory=lambda: OpeningConfig(pull_distance=0.2))
     wrist: WristConfig = field(default_factory=WristConfig)
     open_fronts: bool = True
