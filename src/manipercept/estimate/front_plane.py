@@ -142,8 +142,13 @@ def front_outline_pixels(point_map: np.ndarray, mask: np.ndarray | None, box: np
     """
     height, width = point_map.shape[:2]
     grow = config.outline_grow_px
-    c0, r0 = max(int(np.floor(box[0])) - grow - 1, 0), max(int(np.floor(box[1])) - grow - 1, 0)
-    c1, r1 = min(int(np.ceil(box[2])) + grow + 1, width), min(int(np.ceil(box[3])) + grow + 1, height)
+    extent = np.asarray(box, dtype=np.float64)
+    if mask is not None:  # a mask may reach beyond its box (a jittered box): the window holds both
+        x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+        if w > 0 and h > 0:
+            extent = np.array([min(extent[0], x), min(extent[1], y), max(extent[2], x + w), max(extent[3], y + h)])
+    c0, r0 = max(int(np.floor(extent[0])) - grow - 1, 0), max(int(np.floor(extent[1])) - grow - 1, 0)
+    c1, r1 = min(int(np.ceil(extent[2])) + grow + 1, width), min(int(np.ceil(extent[3])) + grow + 1, height)
     window = point_map[r0:r1, c0:c1]
     if mask is not None:
         allowed: np.ndarray = mask[r0:r1, c0:c1].view(np.uint8)

@@ -60,7 +60,8 @@ has a joint path through the whole plan: a mobile manipulator with a lift stands
 reaches the handle (the base never below the floor). Chosen from the plan alone."""
 
 FAILURE_CAUSES = ("missed detection", "wrong class", "no plane", "no handle", "wrong hinge side",
-                  "handle near hinge", "axis off", "no plan", "force limit", "unreachable", "short")
+                  "handle near hinge", "cut by the image border", "axis off", "no plan", "force limit", "unreachable",
+                  "short")
 """Why a visible front was not opened, first cause that applies, in this order (see ``_cause``)."""
 
 
@@ -277,7 +278,8 @@ class KitchenFrontsExperiment(Experiment):
         report.text("First cause that applies, in this order: the detector missed the front; its label gave "
                     "the wrong joint kind; no plane or rectangle; no handle (no grasp); the hinge on the "
                     "wrong edge (or, where the true handle sits by the hinge, 'handle near hinge', the "
-                    "paper's failure case); the axis beyond the tolerances; no opening plan; and the "
+                    "paper's failure case); the axis beyond the tolerances, on a front the image border cuts "
+                    "(its hinge edge may be out of view) or not; no opening plan; and the "
                     f"opening's own outcome: stopped at the {OpeningConfig().force_limit_n:g} N force limit, "
                     "no IK path, or opened less than the fraction. The paper reports no opening.")
         report.heading("Opening, per class")
@@ -330,6 +332,8 @@ def _score_view(view: KitchenView, detections, matched: list[int | None], estima
             continue
         row = _score_front(front, estimate_of.get(front.front_instance_id))
         row["handle_detected"] = front.handle_instance_id is not None and front.handle_instance_id in matched
+        pixels = view.instance_mask == front.front_instance_id
+        row["cut_by_border"] = bool(pixels[0].any() or pixels[-1].any() or pixels[:, 0].any() or pixels[:, -1].any())
         rows.append(row)
     return rows, false_fronts
 
@@ -420,7 +424,7 @@ def _cause(row: dict) -> str | None:
     if row["hinge_side_ok"] is False:
         return "handle near hinge" if row["handle_near_hinge"] else "wrong hinge side"
     if not row["axis_ok"]:
-        return "axis off"
+        return "cut by the image border" if row["cut_by_border"] else "axis off"
     return row["open_reason"]
 
 
