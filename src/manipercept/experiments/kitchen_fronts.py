@@ -290,6 +290,17 @@ class KitchenFrontsExperiment(Experiment):
                       for kind in ("prismatic", "revolute")
                       for tried in [[r for r in rows if r["kind"] == kind and r["opened"] is not None]]
                       for forces in [[r["max_force_n"] for r in tried if r["max_force_n"] is not None]]])
+        sources = sorted({r["source"] for r in rows})
+        if len(sources) > 1:
+            report.heading("Per source (generated units, extra models)")
+            report.table(["source", "class", "fronts in view", "estimated", "axes", "handles", "opened"],
+                         [[source, kind, len(selected), sum(bool(r["estimated"]) for r in selected),
+                           sum(bool(r["axis_ok"]) for r in selected),
+                           f"{sum(bool(r['handle_ok']) for r in selected)}/{sum(r['has_handle'] for r in selected)}",
+                           sum(bool(r["opened"]) for r in selected)]
+                          for source in sources for kind in ("prismatic", "revolute")
+                          for selected in [[r for r in rows if r["source"] == source and r["kind"] == kind]]
+                          if selected])
         report.heading("Errors per class")
         errors = []
         for kind in ("prismatic", "revolute"):
