@@ -54,14 +54,19 @@ PAPER_TABLE8 = {"prismatic": {"fronts": (31, 32), "axes": (31, 32), "handles": (
 PAPER_TABLE7_MS = {"front": 37.4, "handle": 16.7, "rotation axis": 38.6, "translation axis": 35.4}
 """The paper's Table 7: mean estimation time per object, milliseconds."""
 
+GRASP_TOLERANCE_M = 0.02
+"""A grasp holds when its point lies this close to the true handle (its link's bounding box);
+farther, the jaws close on the flat front and nothing is pulled (``sim/opening.py`` holds the
+front by a constraint wherever the grasp is, so the experiment checks this first)."""
+
 ARM_PLACEMENTS = ((-0.3, 0.55), (-0.5, 0.55), (-0.1, 0.55), (-0.3, 0.45), (-0.3, 0.65), (-0.5, 0.45))
 """(base height relative to the estimated handle, reach) of the arm, tried in order until one
 has a joint path through the whole plan: a mobile manipulator with a lift stands where its arm
 reaches the handle (the base never below the floor). Chosen from the plan alone."""
 
 FAILURE_CAUSES = ("missed detection", "wrong class", "no plane", "no handle", "wrong hinge side",
-                  "handle near hinge", "cut by the image border", "axis off", "no plan", "force limit", "unreachable",
-                  "short")
+                  "handle near hinge", "cut by the image border", "axis off", "no plan", "missed the handle",
+                  "force limit", "unreachable", "short")
 """Why a visible front was not opened, first cause that applies, in this order (see ``_cause``)."""
 
 
@@ -279,7 +284,8 @@ class KitchenFrontsExperiment(Experiment):
                     "the wrong joint kind; no plane or rectangle; no handle (no grasp); the hinge on the "
                     "wrong edge (or, where the true handle sits by the hinge, 'handle near hinge', the "
                     "paper's failure case); the axis beyond the tolerances, on a front the image border cuts "
-                    "(its hinge edge may be out of view) or not; no opening plan; and the "
+                    "(its hinge edge may be out of view) or not; no opening plan; the grasp point more than "
+                    f"{GRASP_TOLERANCE_M * 1e3:g} mm from the true handle; and the "
                     f"opening's own outcome: stopped at the {OpeningConfig().force_limit_n:g} N force limit, "
                     "no IK path, or opened less than the fraction. The paper reports no opening.")
         report.heading("Opening, per class")
@@ -406,6 +412,9 @@ def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig) ->
         except InputError:
             row.update(opened=False, open_reason="no plan")
         else:
+            if scene.distance_to_handle(world, truth, plan.T_world_grasp[:3, 3]) > GRASP_TOLERANCE_M:
+                row.update(opened=False, open_reason="missed the handle")  # the jaws close on the flat front
+                return
             handle_z = float(plan.T_world_grasp[2, 3])
             for height, reach in ARM_PLACEMENTS:  # an unreachable plan moves nothing: try the next
                 placement = dataclasses.replace(wrist, base_height=max(handle_z + height, 0.0), reach=reach)

@@ -297,6 +297,17 @@ class KitchenScene:
         """Every front's truth now (after a robot moved some)."""
         return [_truth_now(world, model) for model in self._models.values()]
 
+    def distance_to_handle(self, world: World, front: FrontTruth | str, point: np.ndarray) -> float:
+        """Metres from ``point`` (world) to the front's handle now: to its link's bounding box
+        (a bar is grasped anywhere along it), or without a handle link to the grasp point."""
+        model = self._models[_name(front)]
+        point = np.asarray(point, dtype=np.float64)
+        if model.handle_link_index is None:
+            T_world_link = link_frame_pose(world, model.body_id, model.joint_index)
+            return float(np.linalg.norm(point - apply(T_world_link, model.handle_link[None])[0]))
+        low, high = p.getAABB(model.body_id, model.handle_link_index, physicsClientId=world.client)
+        return float(np.linalg.norm(point - np.clip(point, low, high)))
+
     def robot_base_pose(self, front: FrontTruth) -> np.ndarray:
         """T_world_base on the floor ``robot_standoff`` in front of the (closed) front's center,
         x toward it: where an arm can stand to open it."""
