@@ -14,7 +14,7 @@ from manipercept.experiments.kitchen_fronts import (
     KitchenFrontsExperiment,
     axis_position_error_mm,
 )
-from manipercept.sim.scenarios.kitchen_fronts import FrontTruth
+from manipercept.sim.scenarios.kitchen_fronts import FrontTruth, KitchenSceneConfig, simulate_kitchen
 from manipercept.viz.recording import Recorder
 
 METRICS = ("fronts_estimated_fraction", "handles_estimated_fraction", "translation_axes_estimated_fraction",
@@ -88,3 +88,21 @@ def test_a_partnet_model_in_the_scene_is_estimated_and_opened(tmp_path):
             assert row["axis_direction_error_deg"] < 5.0
         assert row["opened"] is not None  # the arm tried every matched front
     assert json.dumps(result)  # an episodes.jsonl line
+
+
+def test_a_grasp_holds_along_a_handle_but_not_beside_it(tmp_path):
+    folder = write_partnet_model(tmp_path / "cabinet")
+    config = KitchenSceneConfig(extra_models=(str(folder),), extra_model_height=0.8, units_min=1, units_max=1)
+    world, scene, _ = simulate_kitchen(config, 4)
+    try:
+        fronts = {front.name: front for front in scene.fronts}
+        door = fronts["cabinet:joint_0"]  # a vertical visual-only handle, 13 cm long at this scale
+        along, beside = door.handle_center_world + [0, 0, 0.05], door.handle_center_world + [0, 0.05, 0]
+        assert scene.distance_to_handle(world, door, along) < 1e-6 < 0.03 < scene.distance_to_handle(world, door, beside)
+        drawer = next(front for front in scene.fronts if front.source == "generated" and front.kind == "prismatic"
+                      and front.handle_kind == "bar")  # a horizontal bar on a collision link
+        center = drawer.handle_center_world
+        assert scene.distance_to_handle(world, drawer, center + [0, 0.04, 0]) < 1e-6
+        assert scene.distance_to_handle(world, drawer, center + [0, 0, 0.05]) > 0.03
+    finally:
+        world.close()

@@ -253,6 +253,7 @@ class _FrontModel:
     handle_instance_id: int | None
     source: str
     joint_sign: float = 1.0  # front joint coordinate = joint_sign * PyBullet's joint position
+    handle_box_link: np.ndarray | None = None  # (2, 3) low, high of a visual-only handle (PartNet)
 
 
 @dataclass
@@ -302,8 +303,11 @@ class KitchenScene:
         (a bar is grasped anywhere along it), or without a handle link to the grasp point."""
         model = self._models[_name(front)]
         point = np.asarray(point, dtype=np.float64)
+        T_world_link = link_frame_pose(world, model.body_id, model.joint_index)
+        if model.handle_box_link is not None:  # PartNet handles are visuals: no collision AABB
+            local = apply(invert(T_world_link), point[None])[0]
+            return float(np.linalg.norm(local - np.clip(local, *model.handle_box_link)))
         if model.handle_link_index is None:
-            T_world_link = link_frame_pose(world, model.body_id, model.joint_index)
             return float(np.linalg.norm(point - apply(T_world_link, model.handle_link[None])[0]))
         low, high = p.getAABB(model.body_id, model.handle_link_index, physicsClientId=world.client)
         return float(np.linalg.norm(point - np.clip(point, low, high)))
@@ -590,7 +594,9 @@ def _add_extra_model(world: World, scene: KitchenScene, config: KitchenSceneConf
         scene._models[f"{name}:{part.joint_name}"] = _FrontModel(
             f"{name}:{part.joint_name}", model.body_id, part.joint_index, part.joint_name, part.kind,  # type: ignore[arg-type]
             part.limits, axis, normal, part.front_points_link, handle, handle_kind, part.handle_link_index, next_id,
-            handle_id, str(path), part.sign)
+            handle_id, str(path), part.sign,
+            np.stack([part.handle_points_link.min(axis=0), part.handle_points_link.max(axis=0)])
+            if part.handle_points_link.shape[0] else None)
         next_id += 2
     return model.body_id, y_start + float(high[1] - low[1]), next_id
 
