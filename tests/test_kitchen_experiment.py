@@ -84,9 +84,11 @@ def test_a_partnet_model_in_the_scene_is_estimated_and_opened(tmp_path):
     assert door["kind"] == "revolute" and drawer["kind"] == "prismatic"
     assert not drawer["has_handle"]  # the model's drawer has no handle part: no handle to score
     for row in (door, drawer):
-        if row["detected"] and row["estimated_kind"] == row["kind"]:
-            assert row["axis_direction_error_deg"] < 5.0
+        assert row["detected"] and row["estimated_kind"] == row["kind"]
+        assert row["axis_direction_error_deg"] < 2.0
         assert row["opened"] is not None  # the arm tried every matched front
+    assert door["axis_position_error_mm"] < 10.0 and door["opened"]
+    assert drawer["cause"] == "no handle"  # nothing to grasp on a flat drawer front
     assert json.dumps(result)  # an episodes.jsonl line
 
 
