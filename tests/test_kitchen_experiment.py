@@ -100,7 +100,8 @@ def test_a_grasp_holds_along_a_handle_but_not_beside_it(tmp_path):
         fronts = {front.name: front for front in scene.fronts}
         door = fronts["cabinet:joint_0"]  # a vertical visual-only handle, 13 cm long at this scale
         along, beside = door.handle_center_world + [0, 0, 0.05], door.handle_center_world + [0, 0.05, 0]
-        assert scene.distance_to_handle(world, door, along) < 1e-6 < 0.03 < scene.distance_to_handle(world, door, beside)
+        assert scene.distance_to_handle(world, door, along) < 1e-6
+        assert scene.distance_to_handle(world, door, beside) > 0.03
         drawer = next(front for front in scene.fronts if front.source == "generated" and front.kind == "prismatic"
                       and front.handle_kind == "bar")  # a horizontal bar on a collision link
         center = drawer.handle_center_world
