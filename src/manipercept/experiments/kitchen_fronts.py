@@ -18,6 +18,7 @@ from typing import Literal
 
 import numpy as np
 
+from manipercept.core.records import Detection, FrontEstimate
 from manipercept.core.se3 import angle_between
 from manipercept.core.stats import summary
 from manipercept.core.timing import StageTimer
@@ -138,9 +139,7 @@ class KitchenFrontsExperiment(Experiment):
 
     def run_episode(self, config: KitchenFrontsExperimentConfig, seed: int, recorder: Recorder, progress) -> dict:
         """One kitchen of seed ``seed``: every view estimated and its matched fronts opened."""
-        start = time.perf_counter()
         world, scene, views = simulate_kitchen(config.scene, seed)
-        build_s = time.perf_counter() - start
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
         timer = StageTimer()
         pipeline = KitchenFrontsPipeline(config.pipeline, timer)
@@ -157,7 +156,7 @@ class KitchenFrontsExperiment(Experiment):
                 model = pipeline.run(view.frame, detections)
                 frame_ms.append((time.perf_counter_ns() - clock) / 1e6)
                 matched = match_detections(detections, view.instance_mask, view.labels)
-                view_rows, view_false = _score_view(view, detections, matched, model.fronts)
+                view_rows, view_false = _score_view(view, matched, model.fronts)
                 for row in view_rows:
                     if config.open_fronts:
                         _open(world, scene, row, config.opening, config.wrist)
@@ -170,7 +169,7 @@ class KitchenFrontsExperiment(Experiment):
                          f"{sum(r['opened'] is True for r in view_rows)} opened")
         finally:
             world.close()
-        return {"fronts": rows, "false_fronts": false_fronts, "frame_ms": frame_ms, "build_s": build_s,
+        return {"fronts": rows, "false_fronts": false_fronts, "frame_ms": frame_ms,
                 "stage_ms": {name: list(values) for name, values in timer.samples_ms.items()}}
 
     def metrics(self, episodes: list[dict]) -> dict[str, float]:
@@ -189,8 +188,8 @@ class KitchenFrontsExperiment(Experiment):
         revolute = [r for r in rows if r["kind"] == "revolute"]
         with_handle = [r for r in rows if r["has_handle"]]
         attempts = [r for r in rows if r["opened"] is not None]
-        times = [t for r in rows if r["estimated"] for t in [r["estimation_ms"]]]
-        metrics: dict[str, float] = {
+        times = [r["estimation_ms"] for r in rows if r["estimated"]]
+        return {
             "fronts_in_view": len(rows),
             "fronts_estimated_fraction": fraction(rows, "estimated"),
             "handles_estimated_fraction": fraction(with_handle, "handle_ok"),
@@ -208,7 +207,6 @@ class KitchenFrontsExperiment(Experiment):
             "frame_estimation_ms_median": median([t for e in episodes for t in e["frame_ms"]]),
             "false_front_estimates": sum(len(e["false_fronts"]) for e in episodes),
         }
-        return metrics
 
     def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
@@ -273,8 +271,8 @@ class KitchenFrontsExperiment(Experiment):
                           ("rotation axis", kinds["revolute"], PAPER_TABLE7_MS["rotation axis"]),
                           ("translation axis", kinds["prismatic"], PAPER_TABLE7_MS["translation axis"]),
                           ("per object, all", stage["total"], float("nan")))])
-        report.text("Ours: one of 2 shared cores, numba kernels compiled in the first front of each process "
-                    "(in the p95). Paper: AMD Ryzen 3 3100, per object.")
+        report.text("Ours: the pipeline's own per-front timings on a machine of 2 cores shared with other jobs "
+                    "(numba's kernels compiled before, untimed). Paper: AMD Ryzen 3 3100, per object.")
         report.heading("Failures by cause (fronts in view not opened)")
         causes = [r["cause"] for r in rows if r["cause"] is not None]
         report.table(["cause", "fronts", "share of fronts in view"],
@@ -325,17 +323,18 @@ class KitchenFrontsExperiment(Experiment):
                             "Axis direction error per class")
 
 
-def _compile_once(config: KitchenFrontsConfig, view: KitchenView, detections) -> None:
+def _compile_once(config: KitchenFrontsConfig, view: KitchenView, detections: list[Detection]) -> None:
     """Runs the pipeline once per process, untimed: the first run compiles numba's kernels,
     which is no estimation time."""
     once_per_process("kitchen-fronts compiled", lambda: KitchenFrontsPipeline(config).run(view.frame, detections))
 
 
-def _score_view(view: KitchenView, detections, matched: list[int | None], estimates) -> tuple[list[dict], list[dict]]:
+def _score_view(view: KitchenView, matched: list[int | None],
+                estimates: list[FrontEstimate]) -> tuple[list[dict], list[dict]]:
     """A row per true front in view (its estimate's errors, or why there is none) and a row per
     front estimate that matched no true front."""
     by_instance = {front.front_instance_id: front for front in view.fronts}
-    estimate_of: dict[int, object] = {}
+    estimate_of: dict[int, FrontEstimate] = {}
     false_fronts = []
     for estimate in estimates:
         instance = matched[estimate.detection]
@@ -355,7 +354,7 @@ def _score_view(view: KitchenView, detections, matched: list[int | None], estima
     return rows, false_fronts
 
 
-def _score_front(truth: FrontTruth, estimate) -> dict:
+def _score_front(truth: FrontTruth, estimate: FrontEstimate | None) -> dict:
     """Errors of one true front's estimate (None: not detected)."""
     row: dict = {"name": truth.name, "source": truth.source, "kind": truth.kind, "handle_kind": truth.handle_kind,
                  "has_handle": truth.handle_instance_id is not None, "true_hinge_side": truth.hinge_side,
@@ -373,7 +372,8 @@ def _score_front(truth: FrontTruth, estimate) -> dict:
     if estimate.handle_position is not None:
         row["handle_error_mm"] = float(np.linalg.norm(estimate.handle_position - truth.handle_center_world) * 1e3)
         row["handle_ok"] = row["handle_error_mm"] <= HANDLE_MAX_MM
-    if not row["estimated"] or estimate.kind != truth.kind:
+    if (not row["estimated"] or estimate.kind != truth.kind or estimate.axis_point is None
+            or estimate.axis_direction is None):
         return row
     direction_deg = float(np.degrees(angle_between(estimate.axis_direction, truth.axis_direction_world,
                                                    undirected=True)))
@@ -423,7 +423,8 @@ def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig) ->
                     break
             row.update(opened=result.success, open_reason=result.reason, opened_fraction=result.opened_fraction,
                        max_force_n=result.max_force_n)
-            scene.set_joint(world, truth, truth.limits[0])
+            for front in scene.fronts:  # closed again, the neighbours too (the arm may have bumped them)
+                scene.set_joint(world, front, front.limits[0])
     elif estimate is not None:
         row.update(opened=False, open_reason="no handle" if estimate.axis_point is not None else "no plane")
 
