@@ -149,7 +149,7 @@ SHIFTS_M = (0.0, 0.010, 0.025, 0.050)
 
 def success_sweep(trials: int = 4) -> dict[tuple[str, str, float], list[OpeningResult]]:
     """Outcomes per (front, "tilt_deg" | "shift_m", error) over ``trials`` random error directions;
-    the table in docs/kitchen-fronts-opening.md."""
+    the table in docs/kitchen-fronts.md (opening section)."""
     outcomes = {}
     for kind in ("drawer", "door-left", "door-right"):
         for tilt in TILTS_DEG:
