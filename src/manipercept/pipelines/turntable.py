@@ -1,0 +1,398 @@
+"""turntable-occlusion (seed 001): online segmentation, tracking and modelling of rigid bodies.
+
+Per ``StereoFrame``: the front end's keypoints (``stereo/keypoints.py``); the live tracks of the
+previous frame placed in this one (``match_frames``: GMS + Lucas-Kanade) give the 2D-3D
+correspondences; on the first pair and whenever a tracked body keeps fewer than
+``segmentation.resegment_points`` points, ``segment_motions`` (Algorithm 1) splits them into
+bodies, matched to the tracked bodies by their points; otherwise each body's motion is its
+tracks' PnP, and a correspondence belongs to the body whose motion reprojects it within
+``segmentation.inlier_px`` (a track keeps its body while that body explains it). Each track's
+stereo observation in the new frame comes from Lucas-Kanade between the rectified left and
+right images, started at the previous frame's disparity; every body's ``BodyTracker`` takes
+them (local BA per frame, loop closure and global BA after a full turn). New triangulated
+keypoints away from the live tracks start new tracks; they join a body on the next frame.
+
+Everything is in the rectified left camera frame (``StereoKeypoints.T_left_camera`` takes it
+to the original left camera).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+from typing import Annotated
+
+import cv2
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from manipercept.calibrate import StereoCalibration
+from manipercept.core.config import Range
+from manipercept.core.records import StereoFrame, StereoKeypoints
+from manipercept.core.se3 import apply, invert, make_T
+from manipercept.core.timing import StageTimer
+from manipercept.errors import InputError
+from manipercept.reconstruct.factor_graph import BodyTracker, BodyTrackerConfig
+from manipercept.reconstruct.model import ModelConfig, fuse_model, measure_relative_pose
+from manipercept.segment.motion_segmentation import MotionSegmentationConfig, needs_resegmentation, segment_motions
+from manipercept.stereo.dense import to_grey
+from manipercept.stereo.keypoints import KeypointFrontendConfig, match_frames, stereo_keypoints
+from manipercept.stereo.rectify import Rectifier
+
+
+@dataclass(frozen=True)
+class TurntableConfig:
+    """Pipeline settings.
+
+    Attributes:
+        frontend: keypoints, stereo block correlation, frame-to-frame matching.
+        segmentation: Algorithm 1 and its re-segmentation trigger (``resegment_points``).
+        tracker: each body's factor graph (local/global BA, loop closure).
+        model: fusion of a body's points into its model.
+        new_track_px: a triangulated keypoint farther than this from every live track starts
+            a new track.
+        stereo_backtrack_px: a track's left-to-right Lucas-Kanade must track back within this.
+        stereo_row_px: ... and end within this of its row (the pair is rectified).
+        min_pnp_points: a tracked body needs this many correspondences for its PnP motion.
+        seed: the segmentation's sampling.
+    """
+
+    frontend: KeypointFrontendConfig = field(default_factory=KeypointFrontendConfig)
+    segmentation: MotionSegmentationConfig = field(default_factory=MotionSegmentationConfig)
+    tracker: BodyTrackerConfig = field(default_factory=BodyTrackerConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    new_track_px: Annotated[float, Range(0.0, 100.0)] = 2.0
+    stereo_backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
+    stereo_row_px: Annotated[float, Range(0.0, 100.0)] = 0.5
+    min_pnp_points: Annotated[int, Range(6, 10**6)] = 12
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TurntableFrameResult:
+    """One frame's output.
+
+    Attributes:
+        index: frame number (0 = the first frame given to the pipeline).
+        poses: body id -> T_camera_object of the bodies tracked in this frame (as estimated
+            online; ``TurntablePipeline.poses`` gives them after the global BA).
+        track_pixels: (N, 2) the correspondences' pixels in this frame (rectified left image).
+        track_labels: (N,) their body ids, -1 none.
+        segmented: the segmentation ran on this frame's correspondences.
+        bodies_found: bodies the segmentation found (0 when it did not run).
+    """
+
+    index: int
+    poses: dict[int, np.ndarray]
+    track_pixels: np.ndarray
+    track_labels: np.ndarray
+    segmented: bool
+    bodies_found: int
+
+
+@dataclass
+class _Tracks:
+    """The live tracks in the current frame (rows aligned)."""
+
+    ids: np.ndarray  # (N,) int64
+    pixels: np.ndarray  # (N, 2) rectified left
+    right_u: np.ndarray  # (N,) rectified right u as the tracker takes it (u_left - f b / z)
+    points: np.ndarray  # (N, 3) rectified left camera
+    descriptors: np.ndarray  # (N, D) uint8, from the keypoint that started the track
+    labels: np.ndarray  # (N,) body id, -1 none
+
+    def take(self, rows: np.ndarray) -> _Tracks:
+        return _Tracks(self.ids[rows], self.pixels[rows], self.right_u[rows], self.points[rows],
+                       self.descriptors[rows], self.labels[rows])
+
+    @staticmethod
+    def concat(a: _Tracks, b: _Tracks) -> _Tracks:
+        return _Tracks(*(np.concatenate([x, y]) for x, y in zip(
+            (a.ids, a.pixels, a.right_u, a.points, a.descriptors, a.labels),
+            (b.ids, b.pixels, b.right_u, b.points, b.descriptors, b.labels))))
+
+
+@dataclass
+class _Body:
+    tracker: BodyTracker
+    T_camera_object: np.ndarray  # last frame's
+    clouds: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> its tracked points (camera)
+    lost: bool = False
+
+
+class TurntablePipeline:
+    """Segments, tracks and models the rigid bodies of a stereo sequence, frame by frame."""
+
+    def __init__(self, calibration: StereoCalibration, config: TurntableConfig | None = None) -> None:
+        self.config = config or TurntableConfig()
+        self.rectifier = Rectifier(calibration)
+        self.intrinsics = self.rectifier.intrinsics
+        self.K = self.intrinsics.K
+        P1, P2 = calibration.P1, calibration.P2
+        self._cx_offset = float(P1[0, 2] - P2[0, 2])  # rectified principal points' difference
+        self.timer = StageTimer()
+        self.bodies: dict[int, _Body] = {}
+        self._rng = np.random.default_rng(self.config.seed)
+        self._tracks: _Tracks | None = None
+        self._image: np.ndarray | None = None
+        self._keypoints: StereoKeypoints | None = None
+        self._ids = itertools.count()
+        self._body_ids = itertools.count()
+        self._index = -1
+
+    def process(self, frame: StereoFrame) -> TurntableFrameResult:
+        """Runs one stereo frame through the pipeline.
+
+        Raises:
+            InputError: the images do not have the calibration's size.
+        """
+        self._index += 1
+        k = self._index
+        config = self.config
+        with self.timer.stage("front_end"):
+            keypoints = stereo_keypoints(frame, self.rectifier, config.frontend)
+            _, right = self.rectifier.rectify(to_grey(frame.left), to_grey(frame.right))
+            tracks, correspondences = self._advance(keypoints, right)
+        empty = TurntableFrameResult(k, {}, np.zeros((0, 2)), np.zeros(0, np.int64), False, 0)
+        if tracks is None:
+            self._start_tracks(keypoints, None, right)
+            return empty
+        segmented, found = False, 0
+        start = time.perf_counter_ns()
+        motions = self._track_motions(correspondences, tracks)
+        if motions:
+            self._label(correspondences, tracks, motions)
+        tracking_ms = (time.perf_counter_ns() - start) / 1e6
+        # The paper's trigger (a tracked body keeps too few points), and as many points as a
+        # body needs that no tracked body explains (a body the last segmentation missed).
+        counts = [int(np.sum(tracks.labels == b)) for b in motions]
+        if (needs_resegmentation(counts, config.segmentation) or len(motions) < sum(not b.lost for b in self.bodies.values())
+                or np.sum(tracks.labels < 0) >= config.segmentation.resegment_points):
+            with self.timer.stage("segmentation"):
+                segmentation = segment_motions(correspondences[0], correspondences[1], self.K, config.segmentation,
+                                               self._rng)
+            segmented, found = True, len(segmentation.bodies)
+            motions = self._adopt(segmentation.labels, [b.T_curr_prev for b in segmentation.bodies], tracks)
+            self._label(correspondences, tracks, motions)
+        start = time.perf_counter_ns()
+        poses = self._update_bodies(k, tracks, motions)
+        self.timer.add("tracking", tracking_ms + (time.perf_counter_ns() - start) / 1e6)
+        result = TurntableFrameResult(k, poses, tracks.pixels.copy(), tracks.labels.copy(), segmented, found)
+        self._start_tracks(keypoints, tracks, right)
+        return result
+
+    # -- tracks --------------------------------------------------------------------------------
+    def _advance(self, keypoints: StereoKeypoints, right: np.ndarray
+                 ) -> tuple[_Tracks | None, tuple[np.ndarray, np.ndarray]]:
+        """The live tracks placed in the new frame with their stereo observation there, and the
+        correspondences (previous points, new pixels) rows aligned with them."""
+        none = (np.zeros((0, 3)), np.zeros((0, 2)))
+        if self._tracks is None or self._keypoints is None:
+            return None, none
+        previous = self._tracks
+        record = StereoKeypoints(pixels=previous.pixels, points_camera=previous.points,
+                                 descriptors=previous.descriptors, intrinsics=self.intrinsics,
+                                 T_left_camera=keypoints.T_left_camera, image=self._keypoints.image)
+        matched = match_frames(record, keypoints, self.config.frontend)
+        rows = matched.index_prev
+        tracks = previous.take(rows)
+        tracks.pixels = matched.pixels_curr
+        stereo_ok, right_u, points = self._stereo(keypoints.image, right, tracks.pixels, previous.right_u[rows],
+                                                  previous.pixels[rows, 0])
+        points_prev, pixels_curr = matched.points_prev[stereo_ok], matched.pixels_curr[stereo_ok]
+        tracks = tracks.take(np.flatnonzero(stereo_ok))
+        tracks.right_u, tracks.points = right_u[stereo_ok], points[stereo_ok]
+        return tracks, (points_prev, pixels_curr)
+
+    def _stereo(self, left: np.ndarray, right: np.ndarray, pixels: np.ndarray, right_u_prev: np.ndarray,
+                left_u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each tracked pixel's match in the rectified right image: Lucas-Kanade from the
+        previous frame's disparity, checked by tracking back and by the row.
+
+        Returns:
+            (N,) ok, (N,) right u as the tracker takes it, (N, 3) triangulated points.
+        """
+        n = len(pixels)
+        if n == 0:
+            return np.zeros(0, bool), np.zeros(0), np.zeros((0, 3))
+        side = 2 * self.config.frontend.patch_radius + 1
+        start = pixels.astype(np.float32)
+        # In the right image's own pixels: u_r = right_u - (cx1 - cx2).
+        guess = np.column_stack([pixels[:, 0] - (left_u_prev - right_u_prev) - self._cx_offset,
+                                 pixels[:, 1]]).astype(np.float32)
+        forward, status, _ = cv2.calcOpticalFlowPyrLK(left, right, start, guess, winSize=(side, side), maxLevel=1,
+                                                      flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        back, status_back, _ = cv2.calcOpticalFlowPyrLK(right, left, forward, start.copy(), winSize=(side, side),
+                                                        maxLevel=1, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        forward = forward.astype(np.float64)
+        right_u = forward[:, 0] + self._cx_offset
+        disparity = pixels[:, 0] - right_u
+        f = self.K[0, 0]
+        ok = ((status.ravel() == 1) & (status_back.ravel() == 1) & (disparity > 0.5)
+              & (np.linalg.norm(back - start, axis=1) <= self.config.stereo_backtrack_px)
+              & (np.abs(forward[:, 1] - pixels[:, 1]) <= self.config.stereo_row_px))
+        z = np.where(ok, f * self.rectifier.baseline / np.where(ok, disparity, 1.0), np.nan)
+        near, far = self.config.frontend.depth_range
+        ok &= (z >= near) & (z <= far)
+        points = np.column_stack([(pixels[:, 0] - self.K[0, 2]) * z / f, (pixels[:, 1] - self.K[1, 2]) * z / f, z])
+        return ok, right_u, points
+
+    def _start_tracks(self, keypoints: StereoKeypoints, tracks: _Tracks | None, right: np.ndarray) -> None:
+        """New tracks from the triangulated keypoints away from the live tracks; keeps the frame."""
+        has = np.flatnonzero(keypoints.has_point)
+        if tracks is not None and len(tracks.ids):
+            distance, _ = cKDTree(tracks.pixels).query(keypoints.pixels[has])
+            has = has[distance > self.config.new_track_px]
+        points = keypoints.points_camera[has]
+        pixels = keypoints.pixels[has]
+        new = _Tracks(np.array([next(self._ids) for _ in has], dtype=np.int64), pixels,
+                      pixels[:, 0] - self.K[0, 0] * self.rectifier.baseline / points[:, 2], points,
+                      keypoints.descriptors[has], np.full(len(has), -1, np.int64))
+        self._tracks = new if tracks is None else _Tracks.concat(tracks, new)
+        self._keypoints = keypoints
+
+    # -- bodies --------------------------------------------------------------------------------
+    def _adopt(self, labels: np.ndarray, motions: list[np.ndarray], tracks: _Tracks) -> dict[int, np.ndarray]:
+        """Names the segmentation's bodies by the tracked bodies whose points they hold most of
+        (a new id otherwise); the tracks take the new labels. Returns body id -> T_curr_prev."""
+        named: dict[int, np.ndarray] = {}
+        new_labels = np.full(len(labels), -1, np.int64)
+        for index, motion in enumerate(motions):
+            members = labels == index
+            previous = tracks.labels[members]
+            previous = previous[(previous >= 0) & ~np.isin(previous, list(named))]
+            if len(previous):
+                values, counts = np.unique(previous, return_counts=True)
+                body_id = int(values[np.argmax(counts)])
+                if self.bodies[body_id].lost or counts.max() < 0.5 * len(previous):
+                    body_id = next(self._body_ids)
+            else:
+                body_id = next(self._body_ids)
+            named[body_id] = motion
+            new_labels[members] = body_id
+        tracks.labels = new_labels
+        return named
+
+    def _track_motions(self, correspondences: tuple[np.ndarray, np.ndarray], tracks: _Tracks) -> dict[int, np.ndarray]:
+        """Each tracked body's motion from its own correspondences (PnP RANSAC + LM refinement)."""
+        points, pixels = correspondences
+        motions: dict[int, np.ndarray] = {}
+        inlier_px = self.config.segmentation.inlier_px
+        for body_id, body in self.bodies.items():
+            rows = np.flatnonzero(tracks.labels == body_id)
+            if body.lost or len(rows) < self.config.min_pnp_points:
+                continue
+            found, rvec, tvec, inliers = cv2.solvePnPRansac(points[rows], pixels[rows], self.K, None,
+                                                            reprojectionError=inlier_px, iterationsCount=100,
+                                                            flags=cv2.SOLVEPNP_SQPNP)
+            if not found or inliers is None or len(inliers) < self.config.min_pnp_points:
+                continue
+            inliers = rows[inliers.ravel()]
+            rvec, tvec = cv2.solvePnPRefineLM(points[inliers], pixels[inliers], self.K, None, rvec, tvec)
+            motions[body_id] = make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())
+        return motions
+
+    def _label(self, correspondences: tuple[np.ndarray, np.ndarray], tracks: _Tracks,
+               motions: dict[int, np.ndarray]) -> None:
+        """A track keeps its body while that body's motion explains it; an unlabelled track
+        joins the body that explains it best (within ``inlier_px``)."""
+        points, pixels = correspondences
+        ids = np.array(list(motions))
+        residual = np.stack([_reprojection_error(self.K, motions[b], points, pixels) for b in ids], axis=1)
+        inlier = residual <= self.config.segmentation.inlier_px
+        own = np.array([np.flatnonzero(ids == label)[0] if label in motions else -1 for label in tracks.labels])
+        keeps = (own >= 0) & inlier[np.arange(len(own)), np.maximum(own, 0)]
+        best = np.argmin(residual, axis=1)
+        joins = (tracks.labels < 0) & inlier[np.arange(len(best)), best]
+        labels = np.full(len(own), -1, np.int64)
+        labels[keeps] = tracks.labels[keeps]
+        labels[joins] = ids[best[joins]]
+        tracks.labels = labels
+
+    def _update_bodies(self, k: int, tracks: _Tracks, motions: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+        """Each body's tracker takes its tracks' stereo observations of frame k (new bodies also
+        frame k-1's, which defines their frame); bodies without motion are lost."""
+        poses: dict[int, np.ndarray] = {}
+        previous = self._tracks
+        assert previous is not None
+        for body_id, motion in motions.items():
+            rows = np.flatnonzero(tracks.labels == body_id)
+            body = self.bodies.get(body_id)
+            try:
+                if body is None:
+                    body = _Body(BodyTracker(self.intrinsics, self.rectifier.baseline, self.config.tracker), np.eye(4))
+                    before = np.flatnonzero(np.isin(previous.ids, tracks.ids[rows]))
+                    self._observe(body, k - 1, previous.take(before), np.eye(4))
+                    self.bodies[body_id] = body
+                poses[body_id] = self._observe(body, k, tracks.take(rows), motion @ body.T_camera_object)
+            except InputError:  # too few stereo observations: the body is no longer tracked
+                if body_id in self.bodies:
+                    self.bodies[body_id].lost = True
+                tracks.labels[rows] = -1
+        for body_id, body in self.bodies.items():
+            if body_id not in poses:
+                body.lost = True
+        return poses
+
+    @staticmethod
+    def _observe(body: _Body, k: int, tracks: _Tracks, T_init: np.ndarray) -> np.ndarray:
+        right = np.column_stack([tracks.right_u, tracks.pixels[:, 1]])
+        body.T_camera_object = body.tracker.add_frame(k, tracks.ids, tracks.pixels, right, T_init,
+                                                      tracks.descriptors)
+        body.clouds[k] = tracks.points
+        return body.T_camera_object
+
+    # -- results -------------------------------------------------------------------------------
+    def poses(self, body_id: int) -> dict[int, np.ndarray]:
+        """frame -> T_camera_object of a body after the trackers' last optimisation."""
+        return self.bodies[body_id].tracker.poses()
+
+    def model(self, body_id: int) -> np.ndarray:
+        """The body's fused model (its frame: the camera at its first frame, as the tracker's)."""
+        body = self.bodies[body_id]
+        poses = body.tracker.poses()
+        frames = sorted(body.clouds)
+        return fuse_model([body.clouds[f] for f in frames], [poses[f] for f in frames], self.config.model)
+
+    def clouds(self, body_id: int) -> dict[int, np.ndarray]:
+        """frame -> the body's tracked points in that frame (camera frame): the segmented clouds."""
+        return dict(self.bodies[body_id].clouds)
+
+
+def _reprojection_error(K: np.ndarray, T: np.ndarray, points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    moved = apply(T, points)
+    error = np.full(len(points), np.inf)
+    ahead = moved[:, 2] > 1e-6
+    projected = moved[ahead, :2] / moved[ahead, 2:] @ K[:2, :2].T + K[:2, 2]
+    error[ahead] = np.linalg.norm(projected - pixels[ahead], axis=1)
+    return error
+
+
+def measure_move(model_a: np.ndarray, model_b: np.ndarray, voxel_size: float = 0.001,
+                 seed: int = 0) -> np.ndarray:
+    """The motion between two acquisitions of a body from their models, both in the camera
+    frame: a global FPFH + RANSAC registration (Open3D) for the start, then
+    ``measure_relative_pose``'s point-to-plane ICP (Table 3's measurement).
+
+    Returns:
+        T (4, 4) with model_b ~ T model_a.
+    """
+    registration = o3d.pipelines.registration
+    clouds = []
+    for points in (model_a, model_b):
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+        cloud = cloud.voxel_down_sample(voxel_size)
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel_size, max_nn=30))
+        features = registration.compute_fpfh_feature(
+            cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=6 * voxel_size, max_nn=100))
+        clouds.append((cloud, features))
+    o3d.utility.random.seed(seed)
+    coarse = registration.registration_ransac_based_on_feature_matching(
+        clouds[1][0], clouds[0][0], clouds[1][1], clouds[0][1], True, 2 * voxel_size,
+        registration.TransformationEstimationPointToPoint(False), 3,
+        [registration.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+         registration.CorrespondenceCheckerBasedOnDistance(2 * voxel_size)],
+        registration.RANSACConvergenceCriteria(100000, 0.999))
+    return measure_relative_pose(model_a, model_b, invert(np.asarray(coarse.transformation)))
