@@ -14,8 +14,10 @@ def registry() -> dict[str, Experiment]:
     from manipercept.experiments.pellet_bin import PelletBinExperiment
     from manipercept.experiments.rail_block import RailBlockExperiment
     from manipercept.experiments.tabletop import TabletopExperiment
+    from manipercept.experiments.turntable_occlusion import TurntableOcclusionExperiment
 
     experiments: list[Experiment] = [
-        TabletopExperiment(), RailBlockExperiment(), ConveyorStereoExperiment(), PelletBinExperiment()
+        TabletopExperiment(), RailBlockExperiment(), ConveyorStereoExperiment(), PelletBinExperiment(),
+        TurntableOcclusionExperiment(),
     ]
     return {experiment.name: experiment for experiment in experiments}

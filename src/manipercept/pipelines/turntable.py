@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Annotated
 
 import cv2
+import gtsam
 import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
@@ -56,6 +57,10 @@ class TurntableConfig:
         stereo_backtrack_px: a track's left-to-right Lucas-Kanade must track back within this.
         stereo_row_px: ... and end within this of its row (the pair is rectified).
         min_pnp_points: a tracked body needs this many correspondences for its PnP motion.
+        max_unseen_frames: a body without correspondences (hidden by another) waits this many
+            frames to be found again, then it is lost.
+        relink_distance: metres; a newly segmented body is a waiting one when its points, moved
+            by that body's constant-velocity pose, lie this close to its landmarks (median).
         seed: the segmentation's sampling.
     """
 
@@ -67,6 +72,8 @@ class TurntableConfig:
     stereo_backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
     stereo_row_px: Annotated[float, Range(0.0, 100.0)] = 0.5
     min_pnp_points: Annotated[int, Range(6, 10**6)] = 12
+    max_unseen_frames: Annotated[int, Range(0, 10**6)] = 10
+    relink_distance: Annotated[float, Range(0.0, 1.0)] = 0.002
     seed: int = 0
 
 
@@ -78,7 +85,8 @@ class TurntableFrameResult:
         index: frame number (0 = the first frame given to the pipeline).
         poses: body id -> T_camera_object of the bodies tracked in this frame (as estimated
             online; ``TurntablePipeline.poses`` gives them after the global BA).
-        track_pixels: (N, 2) the correspondences' pixels in this frame (rectified left image).
+        track_pixels: (N, 2) the live tracks' pixels in this frame (rectified left image).
+        track_points: (N, 3) their points in this frame (camera frame): the unsegmented cloud.
         track_labels: (N,) their body ids, -1 none.
         segmented: the segmentation ran on this frame's correspondences.
         bodies_found: bodies the segmentation found (0 when it did not run).
@@ -87,6 +95,7 @@ class TurntableFrameResult:
     index: int
     poses: dict[int, np.ndarray]
     track_pixels: np.ndarray
+    track_points: np.ndarray
     track_labels: np.ndarray
     segmented: bool
     bodies_found: int
@@ -118,8 +127,20 @@ class _Tracks:
 class _Body:
     tracker: BodyTracker
     T_camera_object: np.ndarray  # last frame's
+    last_seen: int
     clouds: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> its tracked points (camera)
     lost: bool = False
+    relinked: bool = False  # found again after hiding: its new tracks start on the previous frame
+
+    def predicted(self, k: int, span: int = 5) -> np.ndarray:
+        """T_camera_object at frame k by the mean velocity of the last ``span`` tracked frames
+        (the tracker's optimised poses; one PnP motion of a half-hidden body is not enough)."""
+        poses = self.tracker.poses()
+        first = max((f for f in poses if f <= self.last_seen - span), default=min(poses))
+        if first == self.last_seen:
+            return self.T_camera_object
+        step = gtsam.Pose3.Logmap(gtsam.Pose3(poses[self.last_seen] @ invert(poses[first]))) / (self.last_seen - first)
+        return gtsam.Pose3.Expmap(step * (k - self.last_seen)).matrix() @ poses[self.last_seen]
 
 
 class TurntablePipeline:
@@ -155,7 +176,7 @@ class TurntablePipeline:
             keypoints = stereo_keypoints(frame, self.rectifier, config.frontend)
             _, right = self.rectifier.rectify(to_grey(frame.left), to_grey(frame.right))
             tracks, correspondences = self._advance(keypoints, right)
-        empty = TurntableFrameResult(k, {}, np.zeros((0, 2)), np.zeros(0, np.int64), False, 0)
+        empty = TurntableFrameResult(k, {}, np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, np.int64), False, 0)
         if tracks is None:
             self._start_tracks(keypoints, None, right)
             return empty
@@ -174,12 +195,13 @@ class TurntablePipeline:
                 segmentation = segment_motions(correspondences[0], correspondences[1], self.K, config.segmentation,
                                                self._rng)
             segmented, found = True, len(segmentation.bodies)
-            motions = self._adopt(segmentation.labels, [b.T_curr_prev for b in segmentation.bodies], tracks)
+            motions = self._adopt(segmentation.labels, [b.T_curr_prev for b in segmentation.bodies], tracks, motions)
             self._label(correspondences, tracks, motions)
         start = time.perf_counter_ns()
         poses = self._update_bodies(k, tracks, motions)
         self.timer.add("tracking", tracking_ms + (time.perf_counter_ns() - start) / 1e6)
-        result = TurntableFrameResult(k, poses, tracks.pixels.copy(), tracks.labels.copy(), segmented, found)
+        result = TurntableFrameResult(k, poses, tracks.pixels.copy(), tracks.points.copy(), tracks.labels.copy(), segmented,
+                                      found)
         self._start_tracks(keypoints, tracks, right)
         return result
 
@@ -254,26 +276,45 @@ class TurntablePipeline:
         self._keypoints = keypoints
 
     # -- bodies --------------------------------------------------------------------------------
-    def _adopt(self, labels: np.ndarray, motions: list[np.ndarray], tracks: _Tracks) -> dict[int, np.ndarray]:
-        """Names the segmentation's bodies by the tracked bodies whose points they hold most of
-        (a new id otherwise); the tracks take the new labels. Returns body id -> T_curr_prev."""
-        named: dict[int, np.ndarray] = {}
-        new_labels = np.full(len(labels), -1, np.int64)
+    def _adopt(self, labels: np.ndarray, motions: list[np.ndarray], tracks: _Tracks,
+               tracked: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+        """Joins the segmentation's bodies to the tracked ones: a segmented body most of whose
+        points belong to a tracked body is that body (its unlabelled points join it), any other
+        is a new body. Tracked bodies keep their own motion and points, found or not.
+
+        Returns:
+            body id -> T_curr_prev.
+        """
+        named = dict(tracked)
         for index, motion in enumerate(motions):
             members = labels == index
             previous = tracks.labels[members]
-            previous = previous[(previous >= 0) & ~np.isin(previous, list(named))]
+            previous = previous[previous >= 0]
             if len(previous):
                 values, counts = np.unique(previous, return_counts=True)
                 body_id = int(values[np.argmax(counts)])
-                if self.bodies[body_id].lost or counts.max() < 0.5 * len(previous):
-                    body_id = next(self._body_ids)
+            if len(previous) and counts.max() >= 0.5 * members.sum() and not self.bodies[body_id].lost:
+                named.setdefault(body_id, motion)
             else:
-                body_id = next(self._body_ids)
-            named[body_id] = motion
-            new_labels[members] = body_id
-        tracks.labels = new_labels
+                body_id = self._waiting_body(tracks.points[members], set(named))
+                named[body_id] = motion
+            tracks.labels[members & (tracks.labels < 0)] = body_id
         return named
+
+    def _waiting_body(self, points: np.ndarray, taken: set[int]) -> int:
+        """The waiting (hidden) body whose predicted pose puts its landmarks where ``points`` are,
+        its pose set to the prediction of the previous frame; else a new body id."""
+        k = self._index
+        for body_id, body in self.bodies.items():
+            if body.lost or body_id in taken or body.last_seen >= k - 1 or not body.tracker.landmarks:
+                continue
+            landmarks = np.array(list(body.tracker.landmarks.values()))
+            distance, _ = cKDTree(landmarks).query(apply(invert(body.predicted(k)), points))
+            if np.median(distance) <= self.config.relink_distance:
+                body.T_camera_object, body.last_seen = body.predicted(k - 1), k - 1
+                body.relinked = True
+                return body_id
+        return next(self._body_ids)
 
     def _track_motions(self, correspondences: tuple[np.ndarray, np.ndarray], tracks: _Tracks) -> dict[int, np.ndarray]:
         """Each tracked body's motion from its own correspondences (PnP RANSAC + LM refinement)."""
@@ -299,6 +340,9 @@ class TurntablePipeline:
         """A track keeps its body while that body's motion explains it; an unlabelled track
         joins the body that explains it best (within ``inlier_px``)."""
         points, pixels = correspondences
+        if not motions:
+            tracks.labels[:] = -1
+            return
         ids = np.array(list(motions))
         residual = np.stack([_reprojection_error(self.K, motions[b], points, pixels) for b in ids], axis=1)
         inlier = residual <= self.config.segmentation.inlier_px
@@ -313,27 +357,29 @@ class TurntablePipeline:
 
     def _update_bodies(self, k: int, tracks: _Tracks, motions: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
         """Each body's tracker takes its tracks' stereo observations of frame k (new bodies also
-        frame k-1's, which defines their frame); bodies without motion are lost."""
+        frame k-1's, which defines their frame)."""
         poses: dict[int, np.ndarray] = {}
         previous = self._tracks
         assert previous is not None
         for body_id, motion in motions.items():
             rows = np.flatnonzero(tracks.labels == body_id)
             body = self.bodies.get(body_id)
+            before = previous.take(np.flatnonzero(np.isin(previous.ids, tracks.ids[rows])))
             try:
                 if body is None:
-                    body = _Body(BodyTracker(self.intrinsics, self.rectifier.baseline, self.config.tracker), np.eye(4))
-                    before = np.flatnonzero(np.isin(previous.ids, tracks.ids[rows]))
-                    self._observe(body, k - 1, previous.take(before), np.eye(4))
+                    body = _Body(BodyTracker(self.intrinsics, self.rectifier.baseline, self.config.tracker), np.eye(4),
+                                 k - 1)
+                    self._observe(body, k - 1, before, np.eye(4))
                     self.bodies[body_id] = body
+                elif body.relinked:
+                    body.relinked = False
+                    self._observe(body, k - 1, before, body.T_camera_object)
                 poses[body_id] = self._observe(body, k, tracks.take(rows), motion @ body.T_camera_object)
-            except InputError:  # too few stereo observations: the body is no longer tracked
-                if body_id in self.bodies:
-                    self.bodies[body_id].lost = True
+                body.last_seen = k
+            except InputError:  # too few stereo observations: the body is not tracked in this frame
                 tracks.labels[rows] = -1
-        for body_id, body in self.bodies.items():
-            if body_id not in poses:
-                body.lost = True
+        for body in self.bodies.values():
+            body.lost |= k - body.last_seen > self.config.max_unseen_frames
         return poses
 
     @staticmethod
