@@ -14,6 +14,7 @@ from manipercept.commands import (
     dataset,
     eval_detector,
     info,
+    reconstruct,
     report,
     run,
     stereo,
@@ -135,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_parser(commands)
     dataset.add_parser(commands)
     eval_detector.add_parser(commands)
+    reconstruct.add_parser(commands)
     return parser
 
 
