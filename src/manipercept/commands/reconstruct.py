@@ -60,6 +60,10 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     T_left_right = np.linalg.inv(make_T(calibration.R, calibration.T))
     left_camera = CameraIntrinsics(calibration.K_left, width, height)
     right_camera = CameraIntrinsics(calibration.K_right, width, height)
+    # Every image is checked before anything is written (a read costs little beside a frame's work).
+    for path in (*lefts, *rights):
+        image = read_gray(path)
+        pipeline.rectifier.check_size((image.shape[1], image.shape[0]), path)
     out.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(out / "recording.rrd", "manipercept-reconstruct")
     recorder.camera("camera", pipeline.intrinsics, np.eye(4))
@@ -67,8 +71,6 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     frames = []
     for index, (left_path, right_path) in enumerate(zip(lefts, rights)):
         left, right = read_gray(left_path), read_gray(right_path)
-        for path, image in ((left_path, left), (right_path, right)):
-            pipeline.rectifier.check_size((image.shape[1], image.shape[0]), path)
         frame = StereoFrame(left, right, left_camera, right_camera, T_left_right, float(index), Path(left_path).stem)
         result = pipeline.process(frame)
         frames.append({"name": frame.name, "segmented": result.segmented, "bodies_found": result.bodies_found})

@@ -264,8 +264,8 @@ def _acquire(episode: TurntableEpisode, indices: list[int], config: TurntableOcc
                    "first_frame": f0, "loops": len(tracker.loops), "keyframes": len(tracker.keyframes),
                    "loop_closure_ms": float(np.mean(loop_ms)) if loop_ms else None})
     mesh = episode.workpiece_mesh
+    record["rmse_mm"]["ours"] = 1e3 * registration_rmse(model, mesh.vertices, mesh.faces, T_mesh_model)
     if phase == "turn":
-        record["rmse_mm"]["ours"] = 1e3 * registration_rmse(model, mesh.vertices, mesh.faces, T_mesh_model)
         segmented = [clouds[f] for f in frames]
         for baseline in BASELINES:
             method = "icp" if baseline == "icp_unsegmented" else baseline
