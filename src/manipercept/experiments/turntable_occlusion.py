@@ -29,15 +29,20 @@ from manipercept.experiments.base import Experiment
 from manipercept.pipelines.turntable import TurntableConfig, TurntablePipeline, measure_move
 from manipercept.reconstruct.model import pose_measurement_stats, registration_rmse
 from manipercept.reconstruct.registration import RegistrationConfig, register_sequence
-from manipercept.sim.scenarios.turntable_occlusion import PAPER_MOVES, TurntableEpisode, TurntableSceneConfig, simulate_turntable
+from manipercept.sim.scenarios.turntable_occlusion import (
+    PAPER_MOVES,
+    TurntableEpisode,
+    TurntableSceneConfig,
+    simulate_turntable,
+)
 from manipercept.viz.recording import Recorder
 
 BASELINES = ("open_loop", "icp", "gicp", "icp_unsegmented")
 BASELINE_NAMES = {"open_loop": "incremental open-loop", "icp": "ICP (Open3D)", "gicp": "GICP (small_gicp)",
                   "icp_unsegmented": "ICP, unsegmented clouds"}
 # Table 2 (W_a, W_b, W_c) and Table 1 (ms) of the paper.
-PAPER_RMSE = {"ours": (0.06, 0.07, 0.08), "open_loop": (0.22, 0.35, 0.18), "icp": (0.54, 0.32, 0.19),
-              "gicp": (0.13, 0.18, 0.11)}
+PAPER_RMSE: dict[str, tuple[float, float, float]] = {
+    "ours": (0.06, 0.07, 0.08), "open_loop": (0.22, 0.35, 0.18), "icp": (0.54, 0.32, 0.19), "gicp": (0.13, 0.18, 0.11)}
 PAPER_LOCAL_BA_MS = (21.77, 37.79, 55.23)
 PAPER_LOOP_MS = (855.72, 1432.44, 2060.28)
 WORKPIECE, TOOL = 1, 2  # TurntableTruth.mask_left values
@@ -150,13 +155,13 @@ class TurntableOcclusionExperiment(Experiment):
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
         """Tables 1-3 beside the paper's."""
         report.heading("Table 1: run time per frame (ms)")
-        rows = []
-        for stage, paper in (("tracking", "38-72 (tracking, pose, update)"),
+        rows: list[list] = []
+        for stage, paper_ms in (("tracking", "38-72 (tracking, pose, update)"),
                              ("local_ba", f"{PAPER_LOCAL_BA_MS[0]}-{PAPER_LOCAL_BA_MS[2]}"),
                              ("segmentation", "-"), ("front_end", "-")):
             values = [t for e in episodes for a in e["acquisitions"].values() for t in a["stage_ms"].get(stage, [])]
             rows.append([stage, float(np.median(values)) if values else "-",
-                         float(np.percentile(values, 95)) if values else "-", len(values), paper])
+                         float(np.percentile(values, 95)) if values else "-", len(values), paper_ms])
         loops = [e["acquisitions"]["turn"]["loop_closure_ms"] for e in episodes]
         rows.append(["loop closure (detection + global BA)", _mean(loops), "-", len(loops),
                      f"{PAPER_LOOP_MS[0]}-{PAPER_LOOP_MS[2]}"])
@@ -165,14 +170,13 @@ class TurntableOcclusionExperiment(Experiment):
                     "body's BodyTracker.add_frame (local BA, and at a loop the global BA); `local_ba` is the "
                     "local BA alone, per body and frame. The front end and the segmentation are outside it.")
         report.heading("Table 2: registration error of the workpiece model (mm)")
-        rows = [["ours", *(e["acquisitions"]["turn"]["rmse_mm"].get("ours") for e in episodes),
-                 metrics["registration_rmse_mm"], "%.2f-%.2f" % (min(PAPER_RMSE["ours"]), max(PAPER_RMSE["ours"]))]]
-        for baseline in BASELINES:
-            paper = PAPER_RMSE.get(baseline)
-            rows.append([BASELINE_NAMES[baseline],
-                         *(e["acquisitions"]["turn"]["rmse_mm"].get(baseline) for e in episodes),
-                         metrics[f"registration_rmse_mm_{baseline}"],
-                         "-" if paper is None else "%.2f-%.2f" % (min(paper), max(paper))])
+        rows = []
+        for method in ("ours", *BASELINES):
+            paper = PAPER_RMSE.get(method)
+            rows.append([BASELINE_NAMES.get(method, "ours (factor graph, loop closure)"),
+                         *(e["acquisitions"]["turn"]["rmse_mm"].get(method) for e in episodes),
+                         metrics["registration_rmse_mm" + ("" if method == "ours" else f"_{method}")],
+                         "-" if paper is None else f"{min(paper):.2f}-{max(paper):.2f}"])
         report.table(["method", *(f"ep {i} ({e['workpiece_shape']})" for i, e in enumerate(episodes)), "mean",
                       "paper"], rows)
         report.heading("Table 3: relative pose measurement (camera frame)")
@@ -212,13 +216,17 @@ def _acquire(episode: TurntableEpisode, indices: list[int], config: TurntableOcc
     pipeline = TurntablePipeline(episode.stereo_calibration, config.pipeline)
     rectifier = pipeline.rectifier
     T_rect_left = invert(rectifier.T_left_rectleft)
-    f1, f1_workpiece, f1_tool, clusters_correct = [], [], [], []
+    f1: list[float] = []
+    f1_workpiece: list[float] = []
+    f1_tool: list[float] = []
+    clusters_correct: list[bool] = []
     on_workpiece: dict[int, int] = {}
     unsegmented: dict[int, np.ndarray] = {}
     minimum = config.pipeline.segmentation.min_body_points
     for k, index in enumerate(indices):
         result = pipeline.process(episode.frames[index])
-        if not len(result.track_pixels):
+        unsegmented[k] = result.track_points
+        if k == 0:  # no correspondences yet
             continue
         mask = rectifier.rectify_mask(episode.truth[index].mask_left)
         pixels = np.clip(np.round(result.track_pixels).astype(np.int64), 0, [mask.shape[1] - 1, mask.shape[0] - 1])
@@ -235,7 +243,6 @@ def _acquire(episode: TurntableEpisode, indices: list[int], config: TurntableOcc
         for body_id in np.unique(result.track_labels[(result.track_labels >= 0) & (truth == 0)]):
             on_workpiece[int(body_id)] = on_workpiece.get(int(body_id), 0) + int(
                 np.sum((result.track_labels == body_id) & (truth == 0)))
-        unsegmented[k] = result.track_points
         if recorder.enabled:
             recorder.set_time(float(index), index)
             recorder.image(f"{phase}/left_rectified", rectifier.rectify(episode.frames[index].left,

@@ -176,10 +176,12 @@ class TurntablePipeline:
             keypoints = stereo_keypoints(frame, self.rectifier, config.frontend)
             _, right = self.rectifier.rectify(to_grey(frame.left), to_grey(frame.right))
             tracks, correspondences = self._advance(keypoints, right)
-        empty = TurntableFrameResult(k, {}, np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0, np.int64), False, 0)
-        if tracks is None:
+        if tracks is None:  # the first frame: its triangulated keypoints start the tracks
             self._start_tracks(keypoints, None, right)
-            return empty
+            started = self._tracks
+            assert started is not None
+            return TurntableFrameResult(k, {}, started.pixels.copy(), started.points.copy(), started.labels.copy(),
+                                        False, 0)
         segmented, found = False, 0
         start = time.perf_counter_ns()
         motions = self._track_motions(correspondences, tracks)
@@ -189,7 +191,8 @@ class TurntablePipeline:
         # The paper's trigger (a tracked body keeps too few points), and as many points as a
         # body needs that no tracked body explains (a body the last segmentation missed).
         counts = [int(np.sum(tracks.labels == b)) for b in motions]
-        if (needs_resegmentation(counts, config.segmentation) or len(motions) < sum(not b.lost for b in self.bodies.values())
+        waiting = sum(not body.lost for body in self.bodies.values()) - len(motions)  # hidden bodies
+        if (needs_resegmentation(counts, config.segmentation) or waiting > 0
                 or np.sum(tracks.labels < 0) >= config.segmentation.resegment_points):
             with self.timer.stage("segmentation"):
                 segmentation = segment_motions(correspondences[0], correspondences[1], self.K, config.segmentation,
@@ -200,8 +203,8 @@ class TurntablePipeline:
         start = time.perf_counter_ns()
         poses = self._update_bodies(k, tracks, motions)
         self.timer.add("tracking", tracking_ms + (time.perf_counter_ns() - start) / 1e6)
-        result = TurntableFrameResult(k, poses, tracks.pixels.copy(), tracks.points.copy(), tracks.labels.copy(), segmented,
-                                      found)
+        result = TurntableFrameResult(k, poses, tracks.pixels.copy(), tracks.points.copy(), tracks.labels.copy(),
+                                      segmented, found)
         self._start_tracks(keypoints, tracks, right)
         return result
 
@@ -431,7 +434,7 @@ def measure_move(model_a: np.ndarray, model_b: np.ndarray, voxel_size: float = 0
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
         cloud = cloud.voxel_down_sample(voxel_size)
         cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel_size, max_nn=30))
-        features = registration.compute_fpfh_feature(
+        features = registration.compute_fpfh_feature(  # type: ignore[call-arg]  # indices is optional
             cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=6 * voxel_size, max_nn=100))
         clouds.append((cloud, features))
     o3d.utility.random.seed(seed)
