@@ -126,6 +126,8 @@ class TurntableOcclusionExperiment(Experiment):
             metrics[f"pose_translation_error_mm_mean_{phase}"] = _mean([m["translation_error_mm"] for m in these])
         frame_ms = [t for a in acquisitions for t in a["frame_ms"]]
         metrics["frame_time_ms_median"] = float(np.median(frame_ms)) if frame_ms else float("nan")
+        frame_cpu_ms = [t for a in acquisitions for t in a["frame_cpu_ms"]]
+        metrics["frame_time_cpu_ms_median"] = float(np.median(frame_cpu_ms)) if frame_cpu_ms else float("nan")
         metrics["loop_closure_ms"] = _mean([t["loop_closure_ms"] for t in turns])
         metrics["loop_closed_fraction"] = float(np.mean([t["loops"] > 0 for t in turns]))
         front = [t for a in acquisitions for t in a["front_end_ms"]]
@@ -146,6 +148,7 @@ class TurntableOcclusionExperiment(Experiment):
             ("pose_rotation_error_deg_mean", Target("<=", 0.2, "deg"), "T1-T3  [paper: 0.07-0.27 deg]"),
             ("pose_translation_error_mm_mean", Target("<=", 0.1, "mm"), "T1-T3  [paper: 0.03-0.07 mm]"),
             ("frame_time_ms_median", Target("<=", 50, "ms"), "tracking + local BA  [paper: ~70 ms]"),
+            ("frame_time_cpu_ms_median", None, "the same, process CPU time (wall time counts the load)"),
             ("loop_closure_ms", Target("<=", 500, "ms"), "detection + global BA  [paper: 855-2060 ms]"),
             ("loop_closed_fraction", None, "turns with a loop closure"),
             ("front_end_ms_median", None, "stereo keypoints + matching, not in the frame time"),
@@ -251,6 +254,7 @@ def _acquire(episode: TurntableEpisode, indices: list[int], config: TurntableOcc
     local_ba = [t for body in pipeline.bodies.values() for t in body.tracker.timer.samples_ms.get("local_ba", [])]
     record: dict = {"frames": len(indices), "bodies": len(pipeline.bodies), "f1": f1, "f1_workpiece": f1_workpiece,
                     "f1_tool": f1_tool, "clusters_correct": clusters_correct, "frame_ms": stats.get("tracking", []),
+                    "frame_cpu_ms": stats.get("tracking_cpu", []),
                     "front_end_ms": stats.get("front_end", []),
                     "stage_ms": {"tracking": stats.get("tracking", []), "segmentation": stats.get("segmentation", []),
                                  "front_end": stats.get("front_end", []), "local_ba": local_ba},

@@ -183,11 +183,12 @@ class TurntablePipeline:
             return TurntableFrameResult(k, {}, started.pixels.copy(), started.points.copy(), started.labels.copy(),
                                         False, 0)
         segmented, found = False, 0
-        start = time.perf_counter_ns()
+        start, start_cpu = time.perf_counter_ns(), time.process_time_ns()
         motions = self._track_motions(correspondences, tracks)
         if motions:
             self._label(correspondences, tracks, motions)
         tracking_ms = (time.perf_counter_ns() - start) / 1e6
+        tracking_cpu_ms = (time.process_time_ns() - start_cpu) / 1e6
         # The paper's trigger (a tracked body keeps too few points), and as many points as a
         # body needs that no tracked body explains (a body the last segmentation missed).
         counts = [int(np.sum(tracks.labels == b)) for b in motions]
@@ -200,9 +201,11 @@ class TurntablePipeline:
             segmented, found = True, len(segmentation.bodies)
             motions = self._adopt(segmentation.labels, [b.T_curr_prev for b in segmentation.bodies], tracks, motions)
             self._label(correspondences, tracks, motions)
-        start = time.perf_counter_ns()
+        start, start_cpu = time.perf_counter_ns(), time.process_time_ns()
         poses = self._update_bodies(k, tracks, motions)
         self.timer.add("tracking", tracking_ms + (time.perf_counter_ns() - start) / 1e6)
+        # The process's CPU time beside it: wall time on a shared machine counts the others' work.
+        self.timer.add("tracking_cpu", tracking_cpu_ms + (time.process_time_ns() - start_cpu) / 1e6)
         result = TurntableFrameResult(k, poses, tracks.pixels.copy(), tracks.points.copy(), tracks.labels.copy(),
                                       segmented, found)
         self._start_tracks(keypoints, tracks, right)

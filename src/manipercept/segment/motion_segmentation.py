@@ -21,8 +21,7 @@ body (the static background, the turning workpiece, the tool) maps its points by
    is labelled by its smallest reprojection residual.
 
 Choices the paper leaves open, and why (numbers: ``bench turntable`` and the tests, synthetic
-2000 workpiece + 500 tool points, 25 % of the matches wrong; ``docs/turntable-occlusion-
-segmentation.md``):
+2000 workpiece + 500 tool points, 25 % of the matches wrong; ``docs/turntable-occlusion.md``):
 
 - First-stage samples are local: a random point and the 3 nearest to it in 3-D of
   ``sample_candidates`` random others (about its 3 N / 16 nearest neighbours). Uniform
