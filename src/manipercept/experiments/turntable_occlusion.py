@@ -78,7 +78,7 @@ class TurntableOcclusionExperiment(Experiment):
         episode = simulate_turntable(config.scene, seed, progress)
         render_s = time.perf_counter() - started
         row: dict = {"workpiece_shape": episode.workpiece_shape, "render_s": render_s, "acquisitions": {}}
-        models: dict[str, tuple[np.ndarray, int, np.ndarray]] = {}  # phase -> model (camera, f0), f0, T_rect_mesh(f0)
+        models: dict[str, tuple] = {}  # phase -> model, landmarks (camera at f0), T_camera_mesh(f0)
         for phase in ("turn", *(name for name in PAPER_MOVES if name in episode.phases)):
             indices = [i for i, p in enumerate(episode.phases) if p == phase]
             acquisition, model = _acquire(episode, indices, config, recorder, phase)
@@ -88,13 +88,13 @@ class TurntableOcclusionExperiment(Experiment):
             progress(f"{phase}: {acquisition['bodies']} bodies, workpiece model {acquisition['model_points']} points")
         row["moves"] = {}
         if "turn" in models:
-            model_a, _, T_a = models["turn"]
+            model_a, landmarks_a, T_a = models["turn"]
             for phase in PAPER_MOVES:
                 if phase not in models:
                     continue
-                model_b, _, T_b = models[phase]
+                model_b, landmarks_b, T_b = models[phase]
                 truth = T_b @ invert(T_a)
-                measured = measure_move(model_a, model_b)
+                measured = measure_move(model_a, model_b, landmarks_a, landmarks_b)
                 stats = pose_measurement_stats([measured], truth)
                 row["moves"][phase] = {"measured": measured.tolist(), "truth": truth.tolist(),
                                        "rotation_error_deg": stats["rotation_error_deg_mean"],
@@ -208,13 +208,13 @@ class TurntableOcclusionExperiment(Experiment):
 
 
 def _acquire(episode: TurntableEpisode, indices: list[int], config: TurntableOcclusionConfig, recorder: Recorder,
-             phase: str) -> tuple[dict, tuple[np.ndarray, int, np.ndarray] | None]:
+             phase: str) -> tuple[dict, tuple | None]:
     """One acquisition through a fresh pipeline: segmentation scores, the workpiece model and
     (the turn) the baselines.
 
     Returns:
-        The record, and the workpiece model in the camera at its first frame f0 with f0 and
-        T_camera_mesh(f0) (None where no body holds the workpiece).
+        The record, and the workpiece model and landmarks (points, descriptors) in the camera
+        at its first frame f0 with T_camera_mesh(f0) (None where no body holds the workpiece).
     """
     pipeline = TurntablePipeline(episode.stereo_calibration, config.pipeline)
     rectifier = pipeline.rectifier
@@ -288,7 +288,8 @@ def _acquire(episode: TurntableEpisode, indices: list[int], config: TurntableOcc
                                                                   mesh.faces, T_mesh_model)
     if recorder.enabled:
         recorder.points(f"{phase}/workpiece_model", apply(poses[f0], model), radius=0.0003)
-    return record, (apply(poses[f0], model), f0, T_camera_mesh)
+    points, descriptors = pipeline.landmarks(body_id)
+    return record, (apply(poses[f0], model), (apply(poses[f0], points), descriptors), T_camera_mesh)
 
 
 def _T_left_mesh(episode: TurntableEpisode, index: int) -> np.ndarray:

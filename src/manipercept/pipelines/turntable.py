@@ -56,6 +56,8 @@ class TurntableConfig:
             a new track.
         stereo_backtrack_px: a track's left-to-right Lucas-Kanade must track back within this.
         stereo_row_px: ... and end within this of its row (the pair is rectified).
+        unexplained_points: this many correspondences that no tracked body explains are
+            segmented on their own.
         min_pnp_points: a tracked body needs this many correspondences for its PnP motion.
         max_unseen_frames: a body without correspondences (hidden by another) waits this many
             frames to be found again, then it is lost.
@@ -71,6 +73,7 @@ class TurntableConfig:
     new_track_px: Annotated[float, Range(0.0, 100.0)] = 2.0
     stereo_backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
     stereo_row_px: Annotated[float, Range(0.0, 100.0)] = 0.5
+    unexplained_points: Annotated[int, Range(4, 10**6)] = 40
     min_pnp_points: Annotated[int, Range(6, 10**6)] = 12
     max_unseen_frames: Annotated[int, Range(0, 10**6)] = 10
     relink_distance: Annotated[float, Range(0.0, 1.0)] = 0.002
@@ -88,8 +91,10 @@ class TurntableFrameResult:
         track_pixels: (N, 2) the live tracks' pixels in this frame (rectified left image).
         track_points: (N, 3) their points in this frame (camera frame): the unsegmented cloud.
         track_labels: (N,) their body ids, -1 none.
-        segmented: the segmentation ran on this frame's correspondences.
-        bodies_found: bodies the segmentation found (0 when it did not run).
+        segmented: the segmentation ran on this frame's correspondences (all, or those no
+            tracked body explains).
+        bodies_found: bodies after the segmentation: the tracked ones and those it found (0
+            when it did not run).
     """
 
     index: int
@@ -162,6 +167,7 @@ class TurntablePipeline:
         self._ids = itertools.count()
         self._body_ids = itertools.count()
         self._index = -1
+        self._descriptors: dict[int, np.ndarray] = {}  # track id -> descriptor (the landmarks')
 
     def process(self, frame: StereoFrame) -> TurntableFrameResult:
         """Runs one stereo frame through the pipeline.
@@ -189,17 +195,27 @@ class TurntablePipeline:
             self._label(correspondences, tracks, motions)
         tracking_ms = (time.perf_counter_ns() - start) / 1e6
         tracking_cpu_ms = (time.process_time_ns() - start_cpu) / 1e6
-        # The paper's trigger (a tracked body keeps too few points), and as many points as a
-        # body needs that no tracked body explains (a body the last segmentation missed).
+        # The paper's trigger (a tracked body keeps too few points) or a hidden body: segment all
+        # correspondences; enough that no tracked body explains (a body the last segmentation
+        # missed, or one coming into view): segment those alone, where a small body is no longer
+        # small beside the others (Algorithm 1 misses bodies under ~6 % of the matches).
         counts = [int(np.sum(tracks.labels == b)) for b in motions]
-        waiting = sum(not body.lost for body in self.bodies.values()) - len(motions)  # hidden bodies
-        if (needs_resegmentation(counts, config.segmentation) or waiting > 0
-                or np.sum(tracks.labels < 0) >= config.segmentation.resegment_points):
+        waiting = sum(not body.lost for body in self.bodies.values()) - len(motions)
+        unexplained = np.flatnonzero(tracks.labels < 0)
+        if needs_resegmentation(counts, config.segmentation) or waiting > 0:
+            rows = np.arange(len(tracks.labels))
+        elif len(unexplained) >= config.unexplained_points:
+            rows = unexplained
+        else:
+            rows = None
+        if rows is not None:
             with self.timer.stage("segmentation"):
-                segmentation = segment_motions(correspondences[0], correspondences[1], self.K, config.segmentation,
-                                               self._rng)
-            segmented, found = True, len(segmentation.bodies)
-            motions = self._adopt(segmentation.labels, [b.T_curr_prev for b in segmentation.bodies], tracks, motions)
+                segmentation = segment_motions(correspondences[0][rows], correspondences[1][rows], self.K,
+                                               config.segmentation, self._rng)
+            labels = np.full(len(tracks.labels), -1, np.int64)
+            labels[rows] = segmentation.labels
+            motions = self._adopt(labels, [b.T_curr_prev for b in segmentation.bodies], tracks, motions)
+            segmented, found = True, len(motions)
             self._label(correspondences, tracks, motions)
         start, start_cpu = time.perf_counter_ns(), time.process_time_ns()
         poses = self._update_bodies(k, tracks, motions)
@@ -278,6 +294,7 @@ class TurntablePipeline:
         new = _Tracks(np.array([next(self._ids) for _ in has], dtype=np.int64), pixels,
                       pixels[:, 0] - self.K[0, 0] * self.rectifier.baseline / points[:, 2], points,
                       keypoints.descriptors[has], np.full(len(has), -1, np.int64))
+        self._descriptors.update(zip(new.ids.tolist(), new.descriptors))
         self._tracks = new if tracks is None else _Tracks.concat(tracks, new)
         self._keypoints = keypoints
 
@@ -408,6 +425,12 @@ class TurntablePipeline:
         frames = sorted(body.clouds)
         return fuse_model([body.clouds[f] for f in frames], [poses[f] for f in frames], self.config.model)
 
+    def landmarks(self, body_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """The body's landmarks (body frame, after the last optimisation) and their descriptors."""
+        landmarks = self.bodies[body_id].tracker.landmarks
+        ids = list(landmarks)
+        return np.array([landmarks[i] for i in ids]).reshape(-1, 3), np.array([self._descriptors[i] for i in ids])
+
     def clouds(self, body_id: int) -> dict[int, np.ndarray]:
         """frame -> the body's tracked points in that frame (camera frame): the segmented clouds."""
         return dict(self.bodies[body_id].clouds)
@@ -422,29 +445,41 @@ def _reprojection_error(K: np.ndarray, T: np.ndarray, points: np.ndarray, pixels
     return error
 
 
-def measure_move(model_a: np.ndarray, model_b: np.ndarray, voxel_size: float = 0.001,
+def measure_move(model_a: np.ndarray, model_b: np.ndarray, landmarks_a: tuple[np.ndarray, np.ndarray],
+                 landmarks_b: tuple[np.ndarray, np.ndarray], ratio: float = 0.8, inlier_distance: float = 0.002,
                  seed: int = 0) -> np.ndarray:
-    """The motion between two acquisitions of a body from their models, both in the camera
-    frame: a global FPFH + RANSAC registration (Open3D) for the start, then
-    ``measure_relative_pose``'s point-to-plane ICP (Table 3's measurement).
+    """The motion between two acquisitions of a body from their models, all in the camera frame.
+
+    The start: the landmarks' descriptors matched (Hamming, ratio test) into 3-D-3-D pairs and
+    a RANSAC rigid fit of them (Open3D); the surface texture tells apart the poses a symmetric
+    shape cannot (an FPFH start turned a hexagonal prism by a sixth of a turn). Then
+    ``measure_relative_pose``'s point-to-plane ICP of the models (Table 3's measurement).
+
+    Args:
+        model_a, model_b: (N, 3) models at the first and the second position.
+        landmarks_a, landmarks_b: (points (M, 3), descriptors (M, D) uint8) of each.
+        ratio: Lowe's ratio of the descriptor matches.
+        inlier_distance: metres, RANSAC's inlier distance.
+        seed: Open3D's RANSAC sampling.
 
     Returns:
         T (4, 4) with model_b ~ T model_a.
+
+    Raises:
+        InputError: fewer than 3 descriptor matches.
     """
+    (points_a, descriptors_a), (points_b, descriptors_b) = landmarks_a, landmarks_b
+    knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(descriptors_b, descriptors_a, k=2)
+    pairs = np.array([(m[0].queryIdx, m[0].trainIdx) for m in knn if len(m) == 2
+                      and m[0].distance < ratio * m[1].distance], dtype=np.int32).reshape(-1, 2)
+    if len(pairs) < 3:
+        raise InputError("pose measurement", f"{len(pairs)} landmark matches between the acquisitions")
     registration = o3d.pipelines.registration
-    clouds = []
-    for points in (model_a, model_b):
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
-        cloud = cloud.voxel_down_sample(voxel_size)
-        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel_size, max_nn=30))
-        features = registration.compute_fpfh_feature(  # type: ignore[call-arg]  # indices is optional
-            cloud, o3d.geometry.KDTreeSearchParamHybrid(radius=6 * voxel_size, max_nn=100))
-        clouds.append((cloud, features))
     o3d.utility.random.seed(seed)
-    coarse = registration.registration_ransac_based_on_feature_matching(
-        clouds[1][0], clouds[0][0], clouds[1][1], clouds[0][1], True, 2 * voxel_size,
-        registration.TransformationEstimationPointToPoint(False), 3,
-        [registration.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-         registration.CorrespondenceCheckerBasedOnDistance(2 * voxel_size)],
+    coarse = registration.registration_ransac_based_on_correspondence(
+        o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_b)),
+        o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_a)),
+        o3d.utility.Vector2iVector(pairs), inlier_distance,
+        registration.TransformationEstimationPointToPoint(False), 3, [],
         registration.RANSACConvergenceCriteria(100000, 0.999))
     return measure_relative_pose(model_a, model_b, invert(np.asarray(coarse.transformation)))
