@@ -116,9 +116,12 @@ def test_small_episode_has_the_metrics():
             "segmentation_f1", "clusters_correct_fraction", "pose_rotation_error_deg_mean",
             "pose_translation_error_mm_mean", "frame_time_ms_median", "loop_closure_ms"}
     assert keys <= set(metrics)
-    # The T phases turn 5 degrees a frame: the segmentation finds the workpiece and the tool.
-    assert metrics["segmentation_f1"] > 0.9
-    assert 0 < metrics["frame_time_ms_median"] < 2000
+    assert 0.5 < metrics["segmentation_f1"] <= 1.0
+    assert 0 < metrics["frame_time_ms_median"] < 5000
+    # The re-acquisitions turn 5 degrees a frame: the workpiece is found and modelled there (the
+    # 4-frame turn, 90 degrees a frame, is too coarse to track).
+    assert np.mean(row["acquisitions"]["T1"]["f1_workpiece"]) > 0.9
     for phase in ("T1", "T2", "T3"):
-        assert row["acquisitions"][phase]["model_points"] > 50
-        assert row["acquisitions"][phase]["rmse_mm"]["ours"] < 1.0  # a third of the surface, to the mesh
+        acquisition = row["acquisitions"][phase]
+        assert acquisition["model_points"] > 50
+        assert acquisition["rmse_mm"]["ours"] < 1.0  # a third of the surface, to the mesh

@@ -19,6 +19,7 @@ to the original left camera).
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Annotated
@@ -56,6 +57,8 @@ class TurntableConfig:
             a new track.
         stereo_backtrack_px: a track's left-to-right Lucas-Kanade must track back within this.
         stereo_row_px: ... and end within this of its row (the pair is rectified).
+        ba_points: a body's tracker (local and global BA, loop closure) takes about this many
+            of its tracks per frame (all, when it has fewer); its model takes all of them.
         unexplained_points: this many correspondences that no tracked body explains are
             segmented on their own.
         min_pnp_points: a tracked body needs this many correspondences for its PnP motion.
@@ -73,6 +76,7 @@ class TurntableConfig:
     new_track_px: Annotated[float, Range(0.0, 100.0)] = 2.0
     stereo_backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
     stereo_row_px: Annotated[float, Range(0.0, 100.0)] = 0.5
+    ba_points: Annotated[int, Range(8, 10**6)] = 300
     unexplained_points: Annotated[int, Range(4, 10**6)] = 40
     min_pnp_points: Annotated[int, Range(6, 10**6)] = 12
     max_unseen_frames: Annotated[int, Range(0, 10**6)] = 10
@@ -146,6 +150,9 @@ class _Body:
             return self.T_camera_object
         step = gtsam.Pose3.Logmap(gtsam.Pose3(poses[self.last_seen] @ invert(poses[first]))) / (self.last_seen - first)
         return gtsam.Pose3.Expmap(step * (k - self.last_seen)).matrix() @ poses[self.last_seen]
+
+
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 
 class TurntablePipeline:
@@ -405,11 +412,16 @@ class TurntablePipeline:
             body.lost |= k - body.last_seen > self.config.max_unseen_frames
         return poses
 
-    @staticmethod
-    def _observe(body: _Body, k: int, tracks: _Tracks, T_init: np.ndarray) -> np.ndarray:
-        right = np.column_stack([tracks.right_u, tracks.pixels[:, 1]])
-        body.T_camera_object = body.tracker.add_frame(k, tracks.ids, tracks.pixels, right, T_init,
-                                                      tracks.descriptors)
+    def _observe(self, body: _Body, k: int, tracks: _Tracks, T_init: np.ndarray) -> np.ndarray:
+        """The body's tracker takes a share of its tracks (at most about ``ba_points``); the
+        model takes all of them. A track is in the share when the fractional part of its id
+        times the golden ratio is below the share: a fixed, spread choice, so a landmark stays in
+        while the share changes a little from frame to frame."""
+        share = min(1.0, self.config.ba_points / max(len(tracks.ids), 1))
+        chosen = tracks.take(np.flatnonzero((tracks.ids * _GOLDEN) % 1.0 < share))
+        right = np.column_stack([chosen.right_u, chosen.pixels[:, 1]])
+        body.T_camera_object = body.tracker.add_frame(k, chosen.ids, chosen.pixels, right, T_init,
+                                                      chosen.descriptors)
         body.clouds[k] = tracks.points
         return body.T_camera_object
 
