@@ -76,7 +76,7 @@ class TurntableConfig:
     new_track_px: Annotated[float, Range(0.0, 100.0)] = 2.0
     stereo_backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
     stereo_row_px: Annotated[float, Range(0.0, 100.0)] = 0.5
-    ba_points: Annotated[int, Range(8, 10**6)] = 300
+    ba_points: Annotated[int, Range(8, 10**6)] = 500
     unexplained_points: Annotated[int, Range(4, 10**6)] = 40
     min_pnp_points: Annotated[int, Range(6, 10**6)] = 12
     max_unseen_frames: Annotated[int, Range(0, 10**6)] = 10
@@ -138,6 +138,7 @@ class _Body:
     T_camera_object: np.ndarray  # last frame's
     last_seen: int
     clouds: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> its tracked points (camera)
+    cloud_ids: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> their track ids
     lost: bool = False
     relinked: bool = False  # found again after hiding: its new tracks start on the previous frame
 
@@ -422,7 +423,7 @@ class TurntablePipeline:
         right = np.column_stack([chosen.right_u, chosen.pixels[:, 1]])
         body.T_camera_object = body.tracker.add_frame(k, chosen.ids, chosen.pixels, right, T_init,
                                                       chosen.descriptors)
-        body.clouds[k] = tracks.points
+        body.clouds[k], body.cloud_ids[k] = tracks.points, tracks.ids
         return body.T_camera_object
 
     # -- results -------------------------------------------------------------------------------
@@ -438,10 +439,21 @@ class TurntablePipeline:
         return fuse_model([body.clouds[f] for f in frames], [poses[f] for f in frames], self.config.model)
 
     def landmarks(self, body_id: int) -> tuple[np.ndarray, np.ndarray]:
-        """The body's landmarks (body frame, after the last optimisation) and their descriptors."""
-        landmarks = self.bodies[body_id].tracker.landmarks
-        ids = list(landmarks)
-        return np.array([landmarks[i] for i in ids]).reshape(-1, 3), np.array([self._descriptors[i] for i in ids])
+        """Every track of the body (not only the tracker's share): its mean position in the body
+        frame over the frames it was seen (the optimised poses) and its descriptor.
+
+        Returns:
+            (M, 3) points and (M, D) descriptors.
+        """
+        body = self.bodies[body_id]
+        poses = body.tracker.poses()
+        frames = sorted(body.clouds)
+        ids = np.concatenate([body.cloud_ids[f] for f in frames])
+        points = np.concatenate([apply(invert(poses[f]), body.clouds[f]) for f in frames])
+        unique, inverse, counts = np.unique(ids, return_inverse=True, return_counts=True)
+        sums = np.zeros((len(unique), 3))
+        np.add.at(sums, inverse, points)
+        return sums / counts[:, None], np.array([self._descriptors[int(i)] for i in unique])
 
     def clouds(self, body_id: int) -> dict[int, np.ndarray]:
         """frame -> the body's tracked points in that frame (camera frame): the segmented clouds."""
