@@ -235,10 +235,12 @@ def _acquire(episode: TurntableEpisode, indices: list[int], config: TurntableOcc
         pixels = np.clip(np.round(result.track_pixels).astype(np.int64), 0, [mask.shape[1] - 1, mask.shape[0] - 1])
         true_class = mask[pixels[:, 1], pixels[:, 0]].astype(np.int64)
         truth = np.select([true_class == WORKPIECE, true_class == TOOL], [0, 1], -1)
+        # A body holding fewer than min_body_points correspondences is below what the
+        # segmentation may find (a few tracks on the thin tool's edge): left out.
+        truth = np.where(np.isin(truth, [b for b in (0, 1) if np.sum(truth == b) >= minimum]), truth, -1)
         scores, _ = body_f1(result.track_labels, truth)
-        present = np.unique(truth[truth >= 0])
         f1.extend(scores.tolist())
-        for body, score in zip(present, scores):
+        for body, score in zip(np.unique(truth[truth >= 0]), scores):
             (f1_workpiece if body == 0 else f1_tool).append(float(score))
         if result.segmented:
             expected = sum(int(np.sum(true_class == c)) >= minimum for c in (WORKPIECE, TOOL, 3))
