@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from manipercept.calibrate import StereoCalibration
-from manipercept.core.config import Range
+from manipercept.core.config import SEED, Range
 from manipercept.core.records import StereoFrame, StereoKeypoints
 from manipercept.core.se3 import apply, invert, make_T
 from manipercept.core.timing import StageTimer
@@ -82,7 +82,7 @@ class TurntableConfig:
     min_pnp_points: Annotated[int, Range(6, 10**6)] = 12
     max_unseen_frames: Annotated[int, Range(0, 10**6)] = 10
     relink_distance: Annotated[float, Range(0.0, 1.0)] = 0.002
-    seed: int = 0
+    seed: Annotated[int, SEED] = 0
 
 
 @dataclass(frozen=True)
