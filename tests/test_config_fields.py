@@ -151,8 +151,8 @@ def test_run_validates_a_config_built_in_code_before_writing(tmp_path):
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_print_config_is_still_json_and_fields_lists_every_key(capsys, name):
-    assert main(["eval", name, "--print-config", "--set", "oracle.miss_probability=0.5"
-                 if name != "pellet-bin" else "policy.min_confidence=0.5"]) == 0
+    override = {"pellet-bin": "policy.min_confidence=0.5", "turntable-occlusion": "pipeline.ba_points=300"}
+    assert main(["eval", name, "--print-config", "--set", override.get(name, "oracle.miss_probability=0.5")]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert isinstance(printed, dict) and "scene" in printed
     assert main(["eval", name, "--fields"]) == 0
