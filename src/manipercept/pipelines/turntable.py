@@ -29,7 +29,6 @@ import gtsam
 import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from manipercept.calibrate import StereoCalibration
 from manipercept.core.config import SEED, Range
@@ -507,21 +506,4 @@ def measure_move(model_a: np.ndarray, model_b: np.ndarray, landmarks_a: tuple[np
         o3d.utility.Vector2iVector(pairs), inlier_distance,
         registration.TransformationEstimationPointToPoint(False), 3, [],
         registration.RANSACConvergenceCriteria(100000, 0.999))
-    # RANSAC's pose is that of three pairs; a least-squares fit of the pairs it explains within
-    # a quarter of its threshold, twice, fixes what point-to-plane ICP on flat faces cannot (the
-    # slide along a prism's faces).
-    T_a_b = np.asarray(coarse.transformation)  # maps b's points onto a's
-    for _ in range(2):
-        residual = np.linalg.norm(apply(T_a_b, points_b[pairs[:, 0]]) - points_a[pairs[:, 1]], axis=1)
-        inliers = pairs[residual < inlier_distance / 4]
-        if len(inliers) < 3:
-            break
-        T_a_b = _kabsch(points_b[inliers[:, 0]], points_a[inliers[:, 1]])
-    return measure_relative_pose(model_a, model_b, invert(T_a_b))
-
-
-def _kabsch(points_from: np.ndarray, points_to: np.ndarray) -> np.ndarray:
-    """T with points_to ~ T points_from (least squares)."""
-    center_from, center_to = points_from.mean(axis=0), points_to.mean(axis=0)
-    rotation, _ = Rotation.align_vectors(points_to - center_to, points_from - center_from)
-    return make_T(rotation.as_matrix(), center_to - rotation.as_matrix() @ center_from)
+    return measure_relative_pose(model_a, model_b, invert(np.asarray(coarse.transformation)))
