@@ -194,7 +194,7 @@ class TurntablePipeline:
             _, right = self.rectifier.rectify(to_grey(frame.left), to_grey(frame.right))
             tracks, correspondences = self._advance(keypoints, right)
         if tracks is None:  # the first frame: its triangulated keypoints start the tracks
-            self._start_tracks(keypoints, None, right)
+            self._start_tracks(keypoints, None)
             started = self._tracks
             assert started is not None
             return TurntableFrameResult(k, {}, started.pixels.copy(), started.points.copy(), started.labels.copy(),
@@ -235,7 +235,7 @@ class TurntablePipeline:
         self.timer.add("tracking_cpu", tracking_cpu_ms + (time.process_time_ns() - start_cpu) / 1e6)
         result = TurntableFrameResult(k, poses, tracks.pixels.copy(), tracks.points.copy(), tracks.labels.copy(),
                                       segmented, found)
-        self._start_tracks(keypoints, tracks, right)
+        self._start_tracks(keypoints, tracks)
         return result
 
     # -- tracks --------------------------------------------------------------------------------
@@ -294,7 +294,7 @@ class TurntablePipeline:
         points = np.column_stack([(pixels[:, 0] - self.K[0, 2]) * z / f, (pixels[:, 1] - self.K[1, 2]) * z / f, z])
         return ok, right_u, points
 
-    def _start_tracks(self, keypoints: StereoKeypoints, tracks: _Tracks | None, right: np.ndarray) -> None:
+    def _start_tracks(self, keypoints: StereoKeypoints, tracks: _Tracks | None) -> None:
         """New tracks from the triangulated keypoints away from the live tracks; keeps the frame."""
         has = np.flatnonzero(keypoints.has_point)
         if tracks is not None and len(tracks.ids):
