@@ -959,10 +959,32 @@ def articulation_cases() -> Iterator[Case]:
     yield from _output_cases("articulation", argv[:-1], inputs, "MODEL.json")
 
 
+def reconstruct_cases() -> Iterator[Case]:
+    """reconstruct on the stereo pairs and their calibration: every refusal comes before the pipeline runs."""
+    argv = ("reconstruct", "--left", "{in}/stereo/L*.png", "--right", "{in}/stereo/R*.png",
+            "--calib", "{in}/calib.json", "--out", "{out}/model")
+    inputs = ("stereo", "calib.json", "calib.maps.npz")
+    for name, corrupt in _CORRUPTIONS.items():
+        yield Case(f"reconstruct-left-{name}", "image-reader", argv, inputs, corrupt("in/stereo/L2.png"),
+                   mentions="L2.png")
+    yield Case("reconstruct-sizes-differ", "image-reader", argv, inputs,
+               image("in/stereo/R2.png", np.zeros((120, 160), np.uint8)), mentions="R2.png")
+    yield Case("reconstruct-counts-differ", "options", argv, inputs, removed("in/stereo/R5.png"), mentions="--right")
+    yield Case("reconstruct-glob-matches-nothing", "options", argv[:2] + ("{in}/stereo/none*.png",) + argv[3:],
+               inputs, mentions="--left")
+    for name, (edit, mentions) in _calibration_breaks().items():
+        yield Case(f"reconstruct-calib-{name}", "calibration-file", argv, inputs, edit, mentions=mentions)
+    yield Case("reconstruct-out-under-a-file", "output-path", argv[:-1] + ("{out}/file/model",), inputs,
+               text("out/file", "a file, not a folder\n"), mentions="file")
+    yield Case("reconstruct-out-is-a-file", "output-path", argv, inputs, text("out/model", "a file\n"),
+               mentions="model")
+
+
 def all_cases() -> list[Case]:
     """Every case, ids unique."""
     cases = [*frame_cases(), *stereo_cases(), *calibrate_cases(), *bin_scan_cases(), *usage_cases(), *run_cases(),
-             *set_cases(), *dataset_cases(), *eval_detector_cases(), *articulation_cases()]
+             *set_cases(), *dataset_cases(), *eval_detector_cases(), *articulation_cases(),
+             *reconstruct_cases()]
     ids = [case.id for case in cases]
     duplicates = sorted({case_id for case_id in ids if ids.count(case_id) > 1})
     if duplicates:
