@@ -1,0 +1,117 @@
+"""The built-in learned detector: a CenterNet-style network with instance masks, trained from
+scratch on the simulator's renders (``manipercept train-detector``, ``train/``), shipped as
+ONNX in ``detect/models/`` and run with onnxruntime alone on one thread.
+
+The ONNX file (``train/training.py: export_onnx``) takes one letterboxed RGB image
+``[1, 3, h, w]`` and gives, on the grid of stride 4: ``peaks`` ``[1, C, h/4, w/4]`` (the class
+heatmaps, zero except at 3x3 maxima), ``boxes`` ``[1, 4, h/4, w/4]`` (distances from the cell's
+centre to the box's left, top, right, bottom sides, input pixels), ``coefficients``
+``[1, K, h/4, w/4]`` and ``prototypes`` ``[1, K, h/4, w/4]``. Its metadata holds ``names`` (the
+classes) and ``recipe`` (how it was trained). A detection is a peak above the score threshold
+(the best ``max_detections``); its mask is sigmoid(coefficients . prototypes) > 0.5 inside its
+box, as ``onnx:PATH`` makes YOLO masks.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import onnxruntime as ort
+
+from manipercept.core.config import Range
+from manipercept.core.records import Detection, RGBDFrame
+from manipercept.detect.onnx_model import _ORT_ERRORS, _masks, _ort_reason, letterbox
+from manipercept.errors import InputError
+
+BUILTIN_MODEL = Path(__file__).parent / "models" / "tabletop.onnx"
+STRIDE = 4
+OUTPUTS = ("peaks", "boxes", "coefficients", "prototypes")
+
+
+@dataclass(frozen=True)
+class LearnedDetectorConfig:
+    """How peaks become detections.
+
+    Attributes:
+        score_threshold: peaks at or below this heatmap value are not objects (in [0, 1]).
+        max_detections: most detections per image, highest score first.
+    """
+
+    score_threshold: Annotated[float, Range(0.0, 1.0)] = 0.3
+    max_detections: Annotated[int, Range(1, 10000)] = 100
+
+
+class LearnedDetector:
+    """Boxes, classes and masks of a ``train-detector`` model on a frame's colour image.
+
+    Args:
+        path: the ONNX file (the built-in tabletop model by default).
+        config: thresholds.
+
+    Raises:
+        InputError: the file is missing, not ONNX, or not a model of ``train-detector``.
+    """
+
+    def __init__(self, path: str | Path = BUILTIN_MODEL, config: LearnedDetectorConfig = LearnedDetectorConfig()) -> None:
+        self.path, self.config = Path(path), config
+        self.session = _one_thread_session(self.path)
+        inputs, outputs = self.session.get_inputs(), [item.name for item in self.session.get_outputs()]
+        if len(inputs) != 1 or len(inputs[0].shape) != 4 or tuple(outputs) != OUTPUTS:
+            raise InputError(self.path, f"not a train-detector model: expected one image input and outputs "
+                                        f"{', '.join(OUTPUTS)}, it has {len(inputs)} inputs and {', '.join(outputs)}")
+        self.input_name, self.input_hw = inputs[0].name, tuple(int(side) for side in inputs[0].shape[2:])
+        metadata = self.session.get_modelmeta().custom_metadata_map
+        try:
+            names = ast.literal_eval(metadata.get("names", ""))
+            self.recipe = json.loads(metadata.get("recipe", "{}"))
+        except (ValueError, SyntaxError):
+            names = None
+        if not (isinstance(names, list) and names and all(isinstance(name, str) for name in names)):
+            raise InputError(self.path, "not a train-detector model: its metadata 'names' is not a list of class names")
+        self.names: list[str] = names
+
+    def detect(self, frame: RGBDFrame) -> list[Detection]:
+        """Detections of ``frame``'s colour image (depth is not used)."""
+        return self.detect_image(frame.color, frame.name or "frame")
+
+    def detect_image(self, color: np.ndarray, source: str | Path) -> list[Detection]:
+        """Detections of an ``(H, W, 3)`` uint8 RGB image; ``source`` names it in errors."""
+        if color.dtype != np.uint8 or color.ndim != 3 or color.shape[2] != 3:
+            raise InputError(source, f"image is {color.dtype} {color.shape}; the learned detector needs "
+                                     "(H, W, 3) uint8 RGB")
+        tensor, placement = letterbox(color, self.input_hw)
+        peaks, distances, coefficients, protos = self.session.run(None, {self.input_name: tensor})
+        classes, grid_h, grid_w = peaks.shape[1:]
+        flat = peaks[0].reshape(-1)
+        count = min(self.config.max_detections, flat.size)
+        best = np.argpartition(-flat, count - 1)[:count]
+        best = best[flat[best] > self.config.score_threshold]
+        best = best[np.argsort(-flat[best])]
+        class_ids, cells = np.divmod(best, grid_h * grid_w)
+        rows, cols = np.divmod(cells, grid_w)
+        centres = np.stack([(cols + 0.5) * STRIDE, (rows + 0.5) * STRIDE], axis=1)
+        sides = distances[0][:, rows, cols].T  # (n, 4): left, top, right, bottom
+        boxes = placement.boxes_to_frame(np.hstack([centres - sides[:, :2], centres + sides[:, 2:]]),
+                                         (color.shape[1], color.shape[0]))
+        masks = _masks(coefficients[0][:, rows, cols].T, protos[0], boxes, placement, self.input_hw,
+                       (color.shape[1], color.shape[0]))
+        return [Detection(box, self.names[class_id], float(flat[index]), mask)
+                for box, class_id, index, mask in zip(boxes, class_ids, best, masks)]
+
+
+def _one_thread_session(path: Path) -> ort.InferenceSession:
+    """onnxruntime's CPU session of ``path`` on one thread (the 30 ms target is for one core)."""
+    if not path.is_file():
+        raise InputError(path, "file is missing")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1
+    options.log_severity_level = 4  # fatal only: errors become one InputError, not stray lines
+    try:
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except _ORT_ERRORS as error:
+        raise InputError(path, f"not an ONNX model onnxruntime can load ({_ort_reason(error)})") from None
