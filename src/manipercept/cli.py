@@ -17,6 +17,7 @@ from manipercept.commands import (
     report,
     run,
     stereo,
+    train_detector,
 )
 
 DESCRIPTION = """\
@@ -135,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_parser(commands)
     dataset.add_parser(commands)
     eval_detector.add_parser(commands)
+    train_detector.add_parser(commands)
     return parser
 
 

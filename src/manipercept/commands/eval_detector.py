@@ -19,6 +19,7 @@ SEED_OFFSET = 1000
 made with ``dataset export --seed`` below 1000 never share a scene with it."""
 OUTPUTS = ("metrics.json", "report.md")
 EXAMPLE = ("example:\n  manipercept eval-detector tabletop --detector geometric --images 20 --out runs/geometric\n"
+           "  manipercept eval-detector tabletop --images 50 --out runs/learned\n"
            "  manipercept eval-detector tabletop --detector onnx:models/tabletop.onnx --images 200 --out runs/yolo")
 
 
@@ -27,7 +28,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser(
         "eval-detector", help="a detector's mAP per class on freshly rendered scenes",
         description="Renders fresh domain-randomised scenes of a scenario (the renderer of dataset export), runs "
-                    "a detector on each image and writes DIR/metrics.json (map50_<class> and map75_<class> by "
+                    "a detector (the built-in learned model unless --detector or --model) on each image and writes DIR/metrics.json (map50_<class> and map75_<class> by "
                     "pycocotools, also map50_segm_<class> when the detector gives masks; their means map50, "
                     "map75; detections_per_image_mean, inference_ms_median on one thread, images) and "
                     "DIR/report.md. Seeds never used in training: --seed S renders the data set seed 1000 + S, "
@@ -38,9 +39,13 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("scenario", metavar="SCENARIO",
                         help="tabletop (classes box, cylinder, sphere, irregular), rail-block (block, bearing, "
                              "rod) or conveyor-stereo (cube)")
-    parser.add_argument("--detector", required=True, metavar="NAME",
-                        help="geometric (objects on the support, from depth) or onnx:PATH (a YOLO model "
+    parser.add_argument("--detector", default="learned", metavar="NAME",
+                        help="learned (the built-in model, the default), learned:PATH (a train-detector model), "
+                             "geometric (objects on the support, from depth) or onnx:PATH (a YOLO model "
                              "exported to ONNX)")
+    parser.add_argument("--model", type=Path, metavar="PATH",
+                        help="a train-detector model instead of the built-in one (the same as --detector "
+                             "learned:PATH)")
     parser.add_argument("--classes", type=Path, metavar="FILE",
                         help="class names, one per line, for an ONNX model without names in its metadata")
     parser.add_argument("--images", type=int, required=True, metavar="N", help="images to render, at least 1")
@@ -69,6 +74,10 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
     out = check_output_folder(args.out, "--out")
     if out.is_dir() and any(out.iterdir()) and not args.overwrite:
         raise InputError("--out", f"'{out}' is not empty; give --overwrite to replace the results in it")
+    if args.model is not None:
+        if args.detector != "learned":
+            raise InputError("--model", f"is a learned model; it cannot go with --detector {args.detector}")
+        args.detector = f"learned:{args.model}"
     detector = make_detector(args.detector, args.classes)
     scenario_classes = CLASSES[args.scenario]
     if isinstance(detector, GeometricDetector):
@@ -77,9 +86,10 @@ def cmd_eval_detector(args: argparse.Namespace) -> int:
         notes = [f"Class-agnostic: the geometric detector labels everything '{LABEL}', so every truth class "
                  f"({', '.join(scenario_classes)}) is counted as '{LABEL}'."]
     else:
+        from manipercept.detect.learned import LearnedDetector
         from manipercept.detect.onnx_model import OnnxDetector
 
-        assert isinstance(detector, OnnxDetector)  # make_detector's other kind
+        assert isinstance(detector, OnnxDetector | LearnedDetector)  # make_detector's other kinds
         classes, truth_label, notes = scenario_classes, None, []
         if sorted(detector.names) != sorted(scenario_classes):
             raise InputError("--detector", f"the classes of {args.detector} ({', '.join(detector.names)}) are not "

@@ -1,4 +1,4 @@
-"""A detector named on the command line: ``geometric`` or ``onnx:PATH``."""
+"""A detector named on the command line: ``geometric``, ``learned[:PATH]`` or ``onnx:PATH``."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ from pathlib import Path
 from manipercept.detect.base import Detector
 from manipercept.errors import InputError
 
-DETECTOR_NAMES = ("geometric", "onnx:PATH")
+DETECTOR_NAMES = ("geometric", "learned", "learned:PATH", "onnx:PATH")
 
 
 def make_detector(name: str, classes: str | Path | None = None) -> Detector:
-    """The detector ``name`` names; onnxruntime is loaded only for ``onnx:PATH``.
+    """The detector ``name`` names; onnxruntime is loaded only for the learned and ONNX ones.
 
     Args:
         name: ``geometric`` (objects on the support, from depth) or ``onnx:PATH`` (a YOLO
@@ -28,6 +28,12 @@ def make_detector(name: str, classes: str | Path | None = None) -> Detector:
         from manipercept.detect.geometric import GeometricDetector
 
         return GeometricDetector()
+    if name == "learned" or name.startswith("learned:"):
+        if classes is not None:
+            raise InputError("--classes", "only an onnx:PATH detector takes a class-names file")
+        from manipercept.detect.learned import BUILTIN_MODEL, LearnedDetector
+
+        return LearnedDetector(name.removeprefix("learned:") if ":" in name else BUILTIN_MODEL)
     if name.startswith("onnx:") and len(name) > len("onnx:"):
         from manipercept.detect.onnx_model import OnnxDetector
 

@@ -3,10 +3,10 @@ scratch on the simulator's renders (``manipercept train-detector``, ``train/``),
 ONNX in ``detect/models/`` and run with onnxruntime alone on one thread.
 
 The ONNX file (``train/training.py: export_onnx``) takes one letterboxed RGB image
-``[1, 3, h, w]`` and gives, on the grid of stride 4: ``peaks`` ``[1, C, h/4, w/4]`` (the class
-heatmaps, zero except at 3x3 maxima), ``boxes`` ``[1, 4, h/4, w/4]`` (distances from the cell's
-centre to the box's left, top, right, bottom sides, input pixels), ``coefficients``
-``[1, K, h/4, w/4]`` and ``prototypes`` ``[1, K, h/4, w/4]``. Its metadata holds ``names`` (the
+``[1, 3, h, w]`` and gives, on the heads' grid (stride s, 8 for the built-in model): ``peaks`` ``[1, C, h/s, w/s]`` (the
+class heatmaps, zero except at 3x3 maxima), ``boxes`` ``[1, 4, h/s, w/s]`` (distances from the
+cell's centre to the box's left, top, right, bottom sides, input pixels), ``coefficients``
+``[1, K, h/s, w/s]``; and ``prototypes`` ``[1, K, Hm, Wm]`` (stride 4 for the built-in model). Its metadata holds ``names`` (the
 classes) and ``recipe`` (how it was trained). A detection is a peak above the score threshold
 (the best ``max_detections``); its mask is sigmoid(coefficients . prototypes) > 0.5 inside its
 box, as ``onnx:PATH`` makes YOLO masks.
@@ -29,7 +29,6 @@ from manipercept.detect.onnx_model import _ORT_ERRORS, _masks, _ort_reason, lett
 from manipercept.errors import InputError
 
 BUILTIN_MODEL = Path(__file__).parent / "models" / "tabletop.onnx"
-STRIDE = 4
 OUTPUTS = ("peaks", "boxes", "coefficients", "prototypes")
 
 
@@ -94,7 +93,8 @@ class LearnedDetector:
         best = best[np.argsort(-flat[best])]
         class_ids, cells = np.divmod(best, grid_h * grid_w)
         rows, cols = np.divmod(cells, grid_w)
-        centres = np.stack([(cols + 0.5) * STRIDE, (rows + 0.5) * STRIDE], axis=1)
+        stride = self.input_hw[0] / grid_h  # the heads' cells, input pixels
+        centres = np.stack([(cols + 0.5) * stride, (rows + 0.5) * stride], axis=1)
         sides = distances[0][:, rows, cols].T  # (n, 4): left, top, right, bottom
         boxes = placement.boxes_to_frame(np.hstack([centres - sides[:, :2], centres + sides[:, 2:]]),
                                          (color.shape[1], color.shape[0]))

@@ -17,7 +17,9 @@ import numpy as np
 from manipercept.core.se3 import apply, invert
 from manipercept.core.stats import summary
 from manipercept.core.timing import StageTimer
+from manipercept.detect.base import Detector
 from manipercept.detect.geometric import GeometricConfig, GeometricDetector
+from manipercept.detect.learned import LearnedDetector
 from manipercept.detect.oracle import OracleConfig, OracleDetector, fixed_truth
 from manipercept.estimate.centroid import CENTROID_METHODS
 from manipercept.eval.matching import match_detections
@@ -45,7 +47,8 @@ class TabletopConfig:
     scene: the table, objects and views.
     depth_noise / image_noise: the RGB-D camera's noise.
     detector: where the boxes and masks come from: "oracle" (the truth, with the errors of
-        ``oracle``) or "geometric" (``detect/geometric.py`` on the depth image, with ``geometric``).
+        ``oracle``), "geometric" (``detect/geometric.py`` on the depth image, with ``geometric``)
+        or "learned" (the built-in model of ``detect/learned.py`` on the colour image).
     oracle: the oracle's errors.
     geometric: the geometric detector's settings.
     pipeline: segmentation and centroid.
@@ -54,7 +57,7 @@ class TabletopConfig:
     scene: TabletopSceneConfig = field(default_factory=TabletopSceneConfig)
     depth_noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
     image_noise: ImageNoiseConfig = field(default_factory=ImageNoiseConfig)
-    detector: Literal["oracle", "geometric"] = "oracle"
+    detector: Literal["oracle", "geometric", "learned"] = "oracle"
     oracle: OracleConfig = field(default_factory=OracleConfig)
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
     pipeline: TabletopPipelineConfig = field(default_factory=TabletopPipelineConfig)
@@ -80,19 +83,20 @@ class TabletopExperiment(Experiment):
                                 "box_only_skipped"), 0)
         box_only_rows: list[dict] = []
         mask_ious: list[tuple[float, float]] = []  # against the object's pixels, and those with depth
-        geometric = GeometricDetector(config.geometric) if config.detector == "geometric" else None
+        detector: Detector | None = (GeometricDetector(config.geometric) if config.detector == "geometric"
+                                     else LearnedDetector() if config.detector == "learned" else None)
         detector_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
         for view, world, frame, capture, labels in simulate_views(config.scene, config.depth_noise,
                                                                   config.image_noise, seed):
             mask = capture.instance_mask
             assert mask is not None and frame.T_world_camera is not None  # simulated views have both
-            if geometric is None:
+            if detector is None:
                 # One detector rng across the views: the oracle's draws follow the views' order.
                 detections = OracleDetector(fixed_truth(mask, labels), detector_rng, config.oracle).detect(frame)
                 matched = match_detections(detections, mask, labels)
             else:
                 with timer.stage("detector"):
-                    detections = geometric.detect(frame)
+                    detections = detector.detect(frame)
                 matched = match_detections(detections, mask, labels, min_iou=GEOMETRIC_MATCH_IOU)
                 has_depth = frame.depth_image() > 0  # False for NaN too
                 mask_ious += [(_mask_iou(d.mask, mask == body), _mask_iou(d.mask, (mask == body) & has_depth))
@@ -104,7 +108,7 @@ class TabletopExperiment(Experiment):
             counts["detections"] += len(detections)
             counts["found"] += len({m for m in matched if m is not None} & visible)
             counts["false_positives"] += sum(m is None for m in matched)
-            if geometric is None:  # the geometric detector's label is "object", never a class
+            if config.detector != "geometric":  # the geometric detector's label is "object", never a class
                 counts["label_errors"] += sum(m is not None and d.label != labels[m]
                                               for d, m in zip(detections, matched))
             for method, pipeline in pipelines.items():
@@ -161,8 +165,9 @@ class TabletopExperiment(Experiment):
         metrics["detection_recall"] = counts["found"] / max(counts["visible"], 1)
         metrics["false_positives_per_frame"] = counts["false_positives"] / max(metrics["frames"], 1)
         metrics["label_error_rate"] = counts["label_errors"] / max(counts["detections"], 1)
-        if episodes[0].get("detector") == "geometric":
-            metrics["label_error_rate"] = float("nan")  # class-agnostic: every label is "object"
+        if episodes[0].get("detector") in ("geometric", "learned"):
+            if episodes[0]["detector"] == "geometric":
+                metrics["label_error_rate"] = float("nan")  # class-agnostic: every label is "object"
             metrics["detection_precision"] = 1 - counts["false_positives"] / max(counts["detections"], 1)
             ious = np.array([iou for e in episodes for iou in e["mask_ious"]]).reshape(-1, 2)
             metrics["detection_mask_iou_mean"] = float(np.mean(ious[:, 0])) if len(ious) else float("nan")
@@ -192,8 +197,9 @@ class TabletopExperiment(Experiment):
 
     def headline(self, metrics: dict[str, float]) -> list[Headline]:
         """(metric key, target and paper figure) rows of the printed results table."""
-        geometric = "detection_precision" in metrics  # issue 15's targets of the geometric detector
-        detector = f"geometric detector, box IoU >= {GEOMETRIC_MATCH_IOU}" if geometric else "oracle detector"
+        kind = _detector_kind(metrics)
+        geometric = kind != "oracle"  # a real detector: issue 15's figures and targets
+        detector = f"{kind} detector, box IoU >= {GEOMETRIC_MATCH_IOU}" if geometric else "oracle detector"
         return [("centroid_error_3d_mm_mean", None, "mean 3-D error, primary method (camera frame)"),
                 ("centroid_error_3d_mm_max", None, "worst 3-D error"),
                 ("centroid_error_3d_mm_mean_mean", None, "point mean (surface-biased)"),
@@ -205,9 +211,10 @@ class TabletopExperiment(Experiment):
                 ("box_only_centroid_error_3d_mm_median", Target("<=", 15, "mm"), "median 3-D error, boxes only"),
                 ("false_positives_per_frame", None, f"{detector} false positives"),
                 *([("detection_precision", Target(">=", 0.95), detector),
-                   ("detection_mask_iou_mean", None, "geometric masks against the true visible pixels"),
+                   ("detection_mask_iou_mean", None, f"{kind} masks against the true visible pixels"),
                    ("detection_mask_iou_with_depth_mean", None, "... those with a depth reading"),
-                   ("detector_time_ms_median", Target("<=", 15, "ms"), "geometric detector per frame")]
+                   ("detector_time_ms_median", Target("<=", 15 if kind == "geometric" else 30, "ms"),
+                    f"{kind} detector per frame")]
                   if geometric else []),
                 ("frames", None, ""), ("estimates", None, ""),
                 ("frame_time_ms_median", None, "perception per frame, detector excluded"),
@@ -247,8 +254,9 @@ class TabletopExperiment(Experiment):
                       ["boxes only", metrics["box_only_estimates"], metrics["box_only_skipped_detections"],
                        metrics["box_only_recall"], metrics["box_only_centroid_error_3d_mm_median"],
                        metrics["box_only_centroid_error_3d_mm_mean"], metrics["box_only_centroid_error_3d_mm_max"]]])
-        report.heading("Detector (oracle with realistic errors)" if "detection_precision" not in metrics
-                       else f"Detector (geometric; found: box IoU >= {GEOMETRIC_MATCH_IOU} with the true box)")
+        kind = _detector_kind(metrics)
+        report.heading("Detector (oracle with realistic errors)" if kind == "oracle"
+                       else f"Detector ({kind}; found: box IoU >= {GEOMETRIC_MATCH_IOU} with the true box)")
         report.table(["recall", "false positives / frame", "label error rate", "skipped detections"],
                      [[metrics["detection_recall"], metrics["false_positives_per_frame"],
                        metrics["label_error_rate"], metrics["skipped_detections"]]])
@@ -296,3 +304,10 @@ def _errors(episodes: list[dict], method: str, shape: str | None = None) -> tupl
     estimates = np.array([r["estimate"] for r in rows]).reshape(-1, 3)
     truths = np.array([r["truth"] for r in rows]).reshape(-1, 3)
     return estimates, truths
+
+
+def _detector_kind(metrics: dict[str, float]) -> str:
+    """oracle, geometric (class-agnostic: no label error rate) or learned, from the metrics."""
+    if "detection_precision" not in metrics:
+        return "oracle"
+    return "geometric" if np.isnan(metrics["label_error_rate"]) else "learned"

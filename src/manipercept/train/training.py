@@ -19,7 +19,6 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Annotated
 
 import cv2
 import numpy as np
@@ -28,48 +27,14 @@ from pycocotools import mask as coco_mask
 from torch.nn import functional
 from torchvision.ops import generalized_box_iou_loss
 
-from manipercept.core.config import Range
 from manipercept.detect.onnx_model import Letterbox, letterbox
 from manipercept.errors import InputError
+from manipercept.train.config import TrainConfig
 from manipercept.train.model import HEAD_STRIDE, PROTO_STRIDE, CenterMaskNet, ExportGraph
 
 GAUSSIAN_ALPHA = 0.54  # TTFNet's heatmap Gaussian, x box size / 6
 BOX_REGION = 0.3  # pixels whose Gaussian exceeds this train the box sides
 GIOU_WEIGHT = 5.0
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """How the detector is trained.
-
-    Attributes:
-        input_width / input_height: the network's input, pixels (multiples of 16); frames are
-            letterboxed into it.
-        width: channels of the network's first stage.
-        coefficients: mask prototypes K.
-        epochs: passes over the training images.
-        batch: images per step.
-        learning_rate: AdamW's peak rate (one-cycle schedule, cosine down to 1/100).
-        weight_decay: AdamW's decoupled weight decay.
-        seed: initial weights, batch order and augmentation.
-        threads: torch CPU threads.
-    """
-
-    input_width: Annotated[int, Range(32, 2048)] = 320
-    input_height: Annotated[int, Range(32, 2048)] = 240
-    width: Annotated[int, Range(4, 128)] = 16
-    coefficients: Annotated[int, Range(1, 64)] = 8
-    epochs: Annotated[int, Range(1, 10000)] = 30
-    batch: Annotated[int, Range(1, 512)] = 16
-    learning_rate: Annotated[float, Range(0.0, 1.0, low_open=True)] = 3e-3
-    weight_decay: Annotated[float, Range(0.0, 1.0)] = 1e-4
-    seed: int = 0
-    threads: Annotated[int, Range(1, 256)] = 2
-
-    def __post_init__(self) -> None:
-        if self.input_width % 16 or self.input_height % 16:
-            raise ValueError(f"the input must be a multiple of 16 on each side, got "
-                             f"{self.input_width}x{self.input_height}")
 
 
 @dataclass(frozen=True)
@@ -221,15 +186,20 @@ def augment(image: np.ndarray, rng: np.random.Generator, flip: bool) -> np.ndarr
     return np.ascontiguousarray(out.clip(0.0, 1.0).transpose(2, 0, 1), dtype=np.float32)
 
 
-def train(data: Path, config: TrainConfig, log: Callable[[str], None] = print,
-          max_steps: int | None = None) -> tuple[CenterMaskNet, list[str], dict]:
-    """Trains a network on ``data`` (a COCO set of ``dataset export``, its train split).
+def train(data: list[Path], config: TrainConfig, log: Callable[[str], None] = print,
+          max_steps: int | None = None,
+          checkpoint: Callable[[CenterMaskNet, list[str], dict], None] | None = None,
+          ) -> tuple[CenterMaskNet, list[str], dict]:
+    """Trains a network on ``data`` (COCO sets of ``dataset export`` with the same classes, both
+    splits of each: the scenes it is measured on are eval-detector's, from seeds no training set
+    uses).
 
     Args:
-        data: the data set's folder.
+        data: the data sets' folders.
         config: the recipe.
         log: receives a line per epoch.
         max_steps: stop after this many steps (a smoke test), else every epoch.
+        checkpoint: called after each epoch with the network (eval mode), names and recipe so far.
 
     Returns:
         The trained network (eval mode), its class names and the recipe with the final losses.
@@ -238,9 +208,17 @@ def train(data: Path, config: TrainConfig, log: Callable[[str], None] = print,
     torch.set_num_threads(config.threads)
     rng = np.random.default_rng(config.seed)
     input_hw = (config.input_height, config.input_width)
-    examples, names = load_coco(data, "train", input_hw)
+    examples: list[Example] = []
+    names: list[str] = []
+    for folder in data:
+        for split in ("train", "val"):  # the unseen scenes are eval-detector's
+            found, found_names = load_coco(folder, split, input_hw)
+            if names and found_names != names:
+                raise InputError(folder, f"its classes ({', '.join(found_names)}) are not those of "
+                                         f"{data[0]} ({', '.join(names)})")
+            examples, names = examples + found, found_names
     if not examples:
-        raise InputError(data, "the train split has no images")
+        raise InputError(data[0], "the data set has no images")
     # Channels-last runs the CPU's convolutions about twice as fast here (oneDNN's layout).
     net = CenterMaskNet(len(names), config.coefficients, config.width).to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
@@ -272,13 +250,15 @@ def train(data: Path, config: TrainConfig, log: Callable[[str], None] = print,
                 break
         log(f"epoch {epoch + 1}/{config.epochs}: " + ", ".join(f"{k} {v:.4f}" for k, v in sums.items())
             + f", {time.perf_counter() - started:.0f} s")
+        recipe = {**asdict(config), "data": [str(folder) for folder in data], "train_images": len(examples), "epochs_done": epoch + 1,
+                  "steps": step, "final_losses": {k: round(v, 4) for k, v in sums.items()},
+                  "train_seconds": round(time.perf_counter() - started, 1)}
+        if checkpoint is not None and step < total:
+            checkpoint(net.eval(), names, recipe)
+            net.train()
         if step == total:
             break
-    net.eval()
-    recipe = {**asdict(config), "data": str(data), "train_images": len(examples), "steps": step,
-              "final_losses": {k: round(v, 4) for k, v in sums.items()},
-              "train_seconds": round(time.perf_counter() - started, 1)}
-    return net, names, recipe
+    return net.eval(), names, recipe
 
 
 def export_onnx(net: CenterMaskNet, names: list[str], recipe: dict, out: Path) -> None:

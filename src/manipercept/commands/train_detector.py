@@ -1,0 +1,58 @@
+"""``manipercept train-detector``: trains the built-in detector on a data set of ``dataset export``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from manipercept.commands.run import seed
+from manipercept.train.config import TrainConfig
+
+EXAMPLE = ("example:\n  manipercept dataset export tabletop --images 1400 --format coco --out data/tabletop\n"
+           "  manipercept train-detector --data data/tabletop --out tabletop.onnx --epochs 30\n"
+           "  manipercept eval-detector tabletop --model tabletop.onnx --images 50 --out runs/learned")
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Adds ``train-detector`` to the CLI's subcommands."""
+    parser = commands.add_parser(
+        "train-detector", help="train the built-in detector (boxes, classes, masks) on exported scenes",
+        description="Trains the built-in learned detector (a CenterNet-style network with instance masks, from "
+                    "scratch, on the CPU) on a COCO data set of 'manipercept dataset export', and writes it as "
+                    "ONNX with its class names and recipe in the metadata; run it with --detector learned:PATH. "
+                    "Needs the train extra: pip install manipercept[train] (docs/detectors.md).",
+        epilog=EXAMPLE)
+    parser.add_argument("--data", type=Path, nargs="+", required=True, metavar="DIR",
+                        help="COCO data sets of dataset export (annotations/instances_{train,val}.json), one or "
+                             "more with the same classes; every image of both splits trains")
+    parser.add_argument("--out", type=Path, required=True, metavar="MODEL.onnx", help="the model file to write")
+    parser.add_argument("--epochs", type=int, default=TrainConfig.epochs, metavar="N", help="passes over the images")
+    parser.add_argument("--batch", type=int, default=TrainConfig.batch, metavar="N", help="images per step")
+    parser.add_argument("--lr", type=float, default=TrainConfig.learning_rate, metavar="RATE",
+                        help="AdamW's peak learning rate (one cycle)")
+    parser.add_argument("--threads", type=int, default=TrainConfig.threads, metavar="N", help="torch CPU threads")
+    parser.add_argument("--seed", type=seed, default=0, metavar="S", help="initial weights, batch order, augmentation")
+    parser.set_defaults(command=cmd_train_detector)
+
+
+def cmd_train_detector(args: argparse.Namespace) -> int:
+    from manipercept.errors import InputError
+
+    try:
+        from manipercept.train.training import export_onnx, train
+    except ImportError as error:
+        raise InputError("train-detector", f"needs the train extra (pip install manipercept[train]): {error}") from None
+    for name, value in (("--epochs", args.epochs), ("--batch", args.batch), ("--threads", args.threads)):
+        if value < 1:
+            raise InputError(name, f"must be at least 1, got {value}")
+    if not args.lr > 0:
+        raise InputError("--lr", f"must be above 0, got {args.lr}")
+    config = TrainConfig(epochs=args.epochs, batch=args.batch, learning_rate=args.lr, threads=args.threads,
+                         seed=args.seed)
+    # The model so far is written after every epoch: a long run stopped early leaves one.
+    net, names, recipe = train(args.data, config, log=lambda line: print(f"[train-detector] {line}", flush=True),
+                               checkpoint=lambda *model: export_onnx(*model, args.out))
+    export_onnx(net, names, recipe, args.out)
+    print(f"{len(names)} classes ({', '.join(names)}), {recipe['train_images']} images, {recipe['steps']} steps "
+          f"in {recipe['train_seconds']:.0f} s; {args.out}")
+    return 0
