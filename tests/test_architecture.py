@@ -12,7 +12,7 @@ PACKAGE = Path(manipercept.__file__).parent
 # The data flow: each stage may import the ones before it, never one after it.
 STAGES = ["errors", "core", "io", "calibrate", "stereo", "detect", "segment", "estimate", "track", "kinematics",
           "reconstruct", "manipulation", "viz"]
-ABOVE_STAGES = {"pipelines", "experiments", "bench", "eval", "commands", "cli"}
+ABOVE_STAGES = {"pipelines", "experiments", "bench", "eval", "commands", "cli", "train"}
 
 
 def _module_name(path: Path) -> str:

@@ -2,7 +2,6 @@
 a rendered tabletop scene with masks inside their boxes, bad model files are one-line errors,
 and ``train-detector`` trains and exports a model that the detector runs (skipped without torch)."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -28,13 +28,14 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser(
         "eval-detector", help="a detector's mAP per class on freshly rendered scenes",
         description="Renders fresh domain-randomised scenes of a scenario (the renderer of dataset export), runs "
-                    "a detector (the built-in learned model unless --detector or --model) on each image and writes DIR/metrics.json (map50_<class> and map75_<class> by "
-                    "pycocotools, also map50_segm_<class> when the detector gives masks; their means map50, "
-                    "map75; detections_per_image_mean, inference_ms_median on one thread, images) and "
-                    "DIR/report.md. Seeds never used in training: --seed S renders the data set seed 1000 + S, "
-                    "so a training set made with dataset export --seed 0 to 999 never shares a scene with it. "
-                    "The geometric detector labels everything 'object': it is scored class-agnostically "
-                    "(map50_object); an ONNX model's class names must be the scenario's (docs/detectors.md).",
+                    "a detector (the built-in learned model unless --detector or --model) on each image and "
+                    "writes DIR/metrics.json (map50_<class> and map75_<class> by pycocotools, also "
+                    "map50_segm_<class> when the detector gives masks; their means map50, map75; "
+                    "detections_per_image_mean, inference_ms_median on one thread, images) and DIR/report.md. "
+                    "Seeds never used in training: --seed S renders the data set seed 1000 + S, so a training "
+                    "set made with dataset export --seed 0 to 999 never shares a scene with it. The geometric "
+                    "detector labels everything 'object': it is scored class-agnostically (map50_object); an "
+                    "ONNX or learned model's class names must be the scenario's (docs/detectors.md).",
         epilog=EXAMPLE)
     parser.add_argument("scenario", metavar="SCENARIO",
                         help="tabletop (classes box, cylinder, sphere, irregular), rail-block (block, bearing, "

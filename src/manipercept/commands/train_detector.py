@@ -51,7 +51,7 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
                          seed=args.seed)
     # The model so far is written after every epoch: a long run stopped early leaves one.
     net, names, recipe = train(args.data, config, log=lambda line: print(f"[train-detector] {line}", flush=True),
-                               checkpoint=lambda *model: export_onnx(*model, args.out))
+                               checkpoint=lambda net, names, recipe: export_onnx(net, names, recipe, args.out))
     export_onnx(net, names, recipe, args.out)
     print(f"{len(names)} classes ({', '.join(names)}), {recipe['train_images']} images, {recipe['steps']} steps "
           f"in {recipe['train_seconds']:.0f} s; {args.out}")

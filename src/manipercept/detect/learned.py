@@ -3,10 +3,11 @@ scratch on the simulator's renders (``manipercept train-detector``, ``train/``),
 ONNX in ``detect/models/`` and run with onnxruntime alone on one thread.
 
 The ONNX file (``train/training.py: export_onnx``) takes one letterboxed RGB image
-``[1, 3, h, w]`` and gives, on the heads' grid (stride s, 8 for the built-in model): ``peaks`` ``[1, C, h/s, w/s]`` (the
-class heatmaps, zero except at 3x3 maxima), ``boxes`` ``[1, 4, h/s, w/s]`` (distances from the
-cell's centre to the box's left, top, right, bottom sides, input pixels), ``coefficients``
-``[1, K, h/s, w/s]``; and ``prototypes`` ``[1, K, Hm, Wm]`` (stride 4 for the built-in model). Its metadata holds ``names`` (the
+``[1, 3, h, w]`` and gives, on the heads' grid (stride s, 8 for the built-in model):
+``peaks`` ``[1, C, h/s, w/s]`` (the class heatmaps, zero except at 3x3 maxima), ``boxes``
+``[1, 4, h/s, w/s]`` (distances from the cell's centre to the box's left, top, right, bottom
+sides, input pixels), ``coefficients`` ``[1, K, h/s, w/s]``; and ``prototypes``
+``[1, K, Hm, Wm]`` (stride 4 for the built-in model). Its metadata holds ``names`` (the
 classes) and ``recipe`` (how it was trained). A detection is a peak above the score threshold
 (the best ``max_detections``); its mask is sigmoid(coefficients . prototypes) > 0.5 inside its
 box, as ``onnx:PATH`` makes YOLO masks.
@@ -56,14 +57,16 @@ class LearnedDetector:
         InputError: the file is missing, not ONNX, or not a model of ``train-detector``.
     """
 
-    def __init__(self, path: str | Path = BUILTIN_MODEL, config: LearnedDetectorConfig = LearnedDetectorConfig()) -> None:
+    def __init__(self, path: str | Path = BUILTIN_MODEL,
+                 config: LearnedDetectorConfig = LearnedDetectorConfig()) -> None:
         self.path, self.config = Path(path), config
         self.session = _one_thread_session(self.path)
         inputs, outputs = self.session.get_inputs(), [item.name for item in self.session.get_outputs()]
         if len(inputs) != 1 or len(inputs[0].shape) != 4 or tuple(outputs) != OUTPUTS:
             raise InputError(self.path, f"not a train-detector model: expected one image input and outputs "
                                         f"{', '.join(OUTPUTS)}, it has {len(inputs)} inputs and {', '.join(outputs)}")
-        self.input_name, self.input_hw = inputs[0].name, tuple(int(side) for side in inputs[0].shape[2:])
+        self.input_name = inputs[0].name
+        self.input_hw: tuple[int, int] = (int(inputs[0].shape[2]), int(inputs[0].shape[3]))
         metadata = self.session.get_modelmeta().custom_metadata_map
         try:
             names = ast.literal_eval(metadata.get("names", ""))

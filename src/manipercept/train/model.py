@@ -1,5 +1,6 @@
 """The built-in detector's network: a small convolutional backbone trained from scratch, a
-CenterNet-style head and YOLACT-style mask prototypes, the heads at an eighth of the input's size, the prototypes at a quarter.
+CenterNet-style head at an eighth of the input's size and YOLACT-style mask prototypes at a
+quarter.
 
 Per output cell (stride 8) it predicts a heatmap per class (an object's centre peaks), the
 distances from the pixel to its object's box sides (left, top, right, bottom, input pixels:

@@ -164,7 +164,7 @@ def losses(outputs: tuple[torch.Tensor, ...], batch: list[dict[str, np.ndarray]]
         inside = torch.from_numpy(_box_masks(item["boxes"] / PROTO_STRIDE, proto_h, proto_w))
         bce = functional.binary_cross_entropy_with_logits(mask_logits, torch.from_numpy(item["masks"]),
                                                           reduction="none")
-        mask_terms.append(((bce * inside).sum((1, 2)) / inside.sum((1, 2)).clamp(min=1)))
+        mask_terms.append((bce * inside).sum((1, 2)) / inside.sum((1, 2)).clamp(min=1))
     mask_loss = torch.cat(mask_terms).mean() if mask_terms else logits.sum() * 0
     return {"heatmap": focal_loss(logits, heat), "box": GIOU_WEIGHT * box_loss, "mask": mask_loss}
 
@@ -250,8 +250,8 @@ def train(data: list[Path], config: TrainConfig, log: Callable[[str], None] = pr
                 break
         log(f"epoch {epoch + 1}/{config.epochs}: " + ", ".join(f"{k} {v:.4f}" for k, v in sums.items())
             + f", {time.perf_counter() - started:.0f} s")
-        recipe = {**asdict(config), "data": [str(folder) for folder in data], "train_images": len(examples), "epochs_done": epoch + 1,
-                  "steps": step, "final_losses": {k: round(v, 4) for k, v in sums.items()},
+        recipe = {**asdict(config), "data": [str(folder) for folder in data], "train_images": len(examples),
+                  "epochs_done": epoch + 1, "steps": step, "final_losses": {k: round(v, 4) for k, v in sums.items()},
                   "train_seconds": round(time.perf_counter() - started, 1)}
         if checkpoint is not None and step < total:
             checkpoint(net.eval(), names, recipe)
