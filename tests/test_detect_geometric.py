@@ -217,7 +217,8 @@ def test_centroids_chooses_its_detector_by_name(tmp_path, capsys):
     frames = "tests/data/example_frames"
     assert main(["centroids", "--frames", frames, "--detector", "banana", "--out", str(out)]) == 2
     assert capsys.readouterr().err.splitlines() == [
-        "manipercept: error: --detector: unknown detector 'banana'; choose from geometric, onnx:PATH"]
+        "manipercept: error: --detector: unknown detector 'banana'; choose from geometric, learned, learned:PATH, "
+        "onnx:PATH"]
     assert main(["centroids", "--frames", frames, "--detector", "geometric", "--detections",
                  f"{frames}/detections.json", "--out", str(out)]) == 2
     assert "give either --detections or a detector" in capsys.readouterr().err

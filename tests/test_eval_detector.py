@@ -152,7 +152,8 @@ def error_line(capsys) -> str:
     ({1: "banana"}, "manipercept: error: SCENARIO: unknown scenario 'banana'; choose one of tabletop, rail-block, "
                     "conveyor-stereo"),
     ({5: "0"}, "manipercept: error: --images: must be at least 1, got 0"),
-    ({3: "yolo"}, "manipercept: error: --detector: unknown detector 'yolo'; choose from geometric, onnx:PATH"),
+    ({3: "yolo"}, "manipercept: error: --detector: unknown detector 'yolo'; choose from geometric, learned, "
+                  "learned:PATH, onnx:PATH"),
     ({7: "160by120"}, "manipercept: error: --size: expected WxH pixels, 16 to 8192 each, e.g. 640x480; got "
                       "'160by120'"),
 ], ids=["scenario", "images", "detector", "size"])

@@ -27,8 +27,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                                 "'object' and estimated as blocks; map it to another role with --labels, e.g. "
                                 "rod=object)")
     centroids.add_argument("--detector", metavar="NAME",
-                           help="detector to run when --detections is not given: geometric (the default) or "
-                                "onnx:MODEL.onnx, your YOLO v5/v8/v11 export (docs/detectors.md)")
+                           help="detector to run when --detections is not given: geometric (the default), learned "
+                                "(the built-in model), learned:MODEL.onnx or onnx:MODEL.onnx, your YOLO v5/v8/v11 "
+                                "export (docs/detectors.md)")
     centroids.add_argument("--classes", type=Path, metavar="FILE",
                            help="class names of an onnx:MODEL.onnx detector, one per line (default: the model's)")
     centroids.add_argument("--out", type=Path, required=True, metavar="OUT.json",
