@@ -15,6 +15,7 @@ from manipercept.eval.matching import box_iou
 from manipercept.sim.dataset import CLASSES, DatasetConfig, find_objects, render_sample
 
 
+@pytest.mark.slow
 def test_the_shipped_model_finds_the_objects_of_an_unseen_tabletop_scene():
     detector = make_detector("learned")
     assert isinstance(detector, LearnedDetector) and detector.path == BUILTIN_MODEL

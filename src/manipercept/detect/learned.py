@@ -9,7 +9,8 @@ The ONNX file (``train/training.py: export_onnx``) takes one letterboxed RGB ima
 sides, input pixels), ``coefficients`` ``[1, K, h/s, w/s]``; and ``prototypes``
 ``[1, K, Hm, Wm]`` (stride 4 for the built-in model). Its metadata holds ``names`` (the
 classes) and ``recipe`` (how it was trained). A detection is a peak above the score threshold
-(the best ``max_detections``); its mask is sigmoid(coefficients . prototypes) > 0.5 inside its
+(the best ``max_detections``), of two of one class overlapping by more than ``iou_threshold``
+the better (OpenCV's NMS); its mask is sigmoid(coefficients . prototypes) > 0.5 inside its
 box, as ``onnx:PATH`` makes YOLO masks.
 """
 
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
+import cv2
 import numpy as np
 import onnxruntime as ort
 
@@ -39,10 +41,13 @@ class LearnedDetectorConfig:
 
     Attributes:
         score_threshold: peaks at or below this heatmap value are not objects (in [0, 1]).
+        iou_threshold: of two detections of one class whose boxes overlap by more than this
+            (IoU), the lower-scoring one goes (in [0, 1]): a large object can peak in two cells.
         max_detections: most detections per image, highest score first.
     """
 
     score_threshold: Annotated[float, Range(0.0, 1.0)] = 0.3
+    iou_threshold: Annotated[float, Range(0.0, 1.0)] = 0.6
     max_detections: Annotated[int, Range(1, 10000)] = 100
 
 
@@ -88,7 +93,7 @@ class LearnedDetector:
                                      "(H, W, 3) uint8 RGB")
         tensor, placement = letterbox(color, self.input_hw)
         peaks, distances, coefficients, protos = self.session.run(None, {self.input_name: tensor})
-        classes, grid_h, grid_w = peaks.shape[1:]
+        grid_h, grid_w = peaks.shape[2:]
         flat = peaks[0].reshape(-1)
         count = min(self.config.max_detections, flat.size)
         best = np.argpartition(-flat, count - 1)[:count]
@@ -101,6 +106,11 @@ class LearnedDetector:
         sides = distances[0][:, rows, cols].T  # (n, 4): left, top, right, bottom
         boxes = placement.boxes_to_frame(np.hstack([centres - sides[:, :2], centres + sides[:, 2:]]),
                                          (color.shape[1], color.shape[0]))
+        keep = np.array(cv2.dnn.NMSBoxesBatched(np.hstack([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]]).tolist(),
+                                                flat[best].tolist(), class_ids.tolist(), 0.0,
+                                                self.config.iou_threshold), dtype=int).reshape(-1)
+        keep.sort()  # best score first, as ranked
+        best, boxes, class_ids, rows, cols = best[keep], boxes[keep], class_ids[keep], rows[keep], cols[keep]
         masks = _masks(coefficients[0][:, rows, cols].T, protos[0], boxes, placement, self.input_hw,
                        (color.shape[1], color.shape[0]))
         return [Detection(box, self.names[class_id], float(flat[index]), mask)
