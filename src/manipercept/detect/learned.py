@@ -9,9 +9,9 @@ The ONNX file (``train/training.py: export_onnx``) takes one letterboxed RGB ima
 sides, input pixels), ``coefficients`` ``[1, K, h/s, w/s]``; and ``prototypes``
 ``[1, K, Hm, Wm]`` (stride 4 for the built-in model). Its metadata holds ``names`` (the
 classes) and ``recipe`` (how it was trained). A detection is a peak above the score threshold
-(the best ``max_detections``), of two of one class overlapping by more than ``iou_threshold``
-the better (OpenCV's NMS); its mask is sigmoid(coefficients . prototypes) > 0.5 inside its
-box, as ``onnx:PATH`` makes YOLO masks.
+(the best ``max_detections``), of two overlapping by more than ``iou_threshold`` the better
+(OpenCV's NMS; across classes unless ``class_agnostic`` is off); its mask is
+sigmoid(coefficients . prototypes) > 0.5 inside its box, as ``onnx:PATH`` makes YOLO masks.
 """
 
 from __future__ import annotations
@@ -41,13 +41,17 @@ class LearnedDetectorConfig:
 
     Attributes:
         score_threshold: peaks at or below this heatmap value are not objects (in [0, 1]).
-        iou_threshold: of two detections of one class whose boxes overlap by more than this
-            (IoU), the lower-scoring one goes (in [0, 1]): a large object can peak in two cells.
+        iou_threshold: of two detections whose boxes overlap by more than this (IoU), the
+            lower-scoring one goes (in [0, 1]).
+        class_agnostic: suppress across classes (one detection per object: an object often
+            peaks in two class heatmaps, e.g. cylinder and irregular), else within each class
+            only (COCO's per-class AP scores the second guess as a hit of its class).
         max_detections: most detections per image, highest score first.
     """
 
     score_threshold: Annotated[float, Range(0.0, 1.0)] = 0.3
     iou_threshold: Annotated[float, Range(0.0, 1.0)] = 0.6
+    class_agnostic: bool = True
     max_detections: Annotated[int, Range(1, 10000)] = 100
 
 
@@ -106,8 +110,9 @@ class LearnedDetector:
         sides = distances[0][:, rows, cols].T  # (n, 4): left, top, right, bottom
         boxes = placement.boxes_to_frame(np.hstack([centres - sides[:, :2], centres + sides[:, 2:]]),
                                          (color.shape[1], color.shape[0]))
+        groups = np.zeros_like(class_ids) if self.config.class_agnostic else class_ids
         keep = np.array(cv2.dnn.NMSBoxesBatched(np.hstack([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]]).tolist(),
-                                                flat[best].tolist(), class_ids.tolist(), 0.0,
+                                                flat[best].tolist(), groups.tolist(), 0.0,
                                                 self.config.iou_threshold), dtype=int).reshape(-1)
         keep.sort()  # best score first, as ranked
         best, boxes, class_ids, rows, cols = best[keep], boxes[keep], class_ids[keep], rows[keep], cols[keep]
