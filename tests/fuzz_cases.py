@@ -980,11 +980,24 @@ def reconstruct_cases() -> Iterator[Case]:
                mentions="model")
 
 
+def train_detector_cases() -> Iterator[Case]:
+    """train-detector: options and output paths are refused before training (with or without torch)."""
+    argv = ("train-detector", "--data", "{in}/frames", "--out", "{out}/M.onnx")
+    inputs = ("frames",)
+    for option, value in (("--epochs", "0"), ("--batch", "-1"), ("--threads", "0"), ("--lr", "0"), ("--lr", "nan")):
+        yield Case(f"train-detector{option}-{value}", "options", argv + (option, value), inputs, mentions=option)
+    yield Case("train-detector-data-not-a-data-set", "options", argv, inputs, mentions="")
+    yield Case("train-detector-out-is-a-folder", "output-path", argv, inputs, folder_at("out/M.onnx"),
+               mentions="M.onnx")
+    yield Case("train-detector-out-under-a-file", "output-path", argv[:-1] + ("{out}/file/M.onnx",), inputs,
+               text("out/file", "a file, not a folder\n"), mentions="file")
+
+
 def all_cases() -> list[Case]:
     """Every case, ids unique."""
     cases = [*frame_cases(), *stereo_cases(), *calibrate_cases(), *bin_scan_cases(), *usage_cases(), *run_cases(),
              *set_cases(), *dataset_cases(), *eval_detector_cases(), *articulation_cases(),
-             *reconstruct_cases()]
+             *reconstruct_cases(), *train_detector_cases()]
     ids = [case.id for case in cases]
     duplicates = sorted({case_id for case_id in ids if ids.count(case_id) > 1})
     if duplicates:

@@ -17,7 +17,7 @@ from manipercept.cli import build_parser, main, version
 
 DATA = Path(__file__).parent / "data"
 EXAMPLE = DATA / "example_frames"
-UNITS = ("metres", "pixels", "px", "units per metre", "seconds", "deg")
+UNITS = ("metres", "pixels", "px", "units per metre", "seconds", "deg", "dimensionless")
 
 
 def subcommands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
@@ -37,7 +37,7 @@ def test_every_command_is_walked():
         "info", "centroids", "calibrate", "calibrate stereo", "stereo", "stereo disparity", "stereo locate",
         "bin-scan", "demo", "eval", "bench", "report", "dataset",
         "dataset export", "eval-detector",
-        "articulation", "reconstruct"}
+        "articulation", "reconstruct", "train-detector"}
 
 
 @pytest.mark.parametrize("path", list(SUBCOMMANDS), ids=" ".join)

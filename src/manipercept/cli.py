@@ -18,6 +18,7 @@ from manipercept.commands import (
     report,
     run,
     stereo,
+    train_detector,
 )
 
 DESCRIPTION = """\
@@ -137,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_parser(commands)
     eval_detector.add_parser(commands)
     reconstruct.add_parser(commands)
+    train_detector.add_parser(commands)
     return parser
 
 
