@@ -2,7 +2,9 @@
 
 The folder holds ``mobility.urdf`` and ``textured_objs/*.obj``, as PartNet-Mobility models do:
 a carcass, a door (revolute, hinge on its left edge seen from the front, a visual named
-"handle") and a drawer above it (prismatic, no handle part). Sizes are normalised to a height
+"handle") and a drawer above it (prismatic, a horizontal bar visual named "handle", as most
+real PartNet-Mobility drawers have; ``drawer_handle=False`` leaves it out: the limitation case of
+a flat drawer front, nothing to grasp). Sizes are normalised to a height
 of 1, the front faces +x, z is up. ``DOOR`` and ``DRAWER`` give the truth in those units.
 """
 
@@ -16,7 +18,7 @@ import numpy as np
 DOOR = {"joint": "joint_0", "origin": (0.02, -0.49, 0.35), "axis": (0.0, 0.0, -1.0), "limits": (0.0, 1.57),
         "size": (0.98, 0.68), "center": (0.02, 0.0, 0.35), "handle_center": (0.02 + 0.02, -0.49 + 0.875, 0.35)}
 DRAWER = {"joint": "joint_1", "origin": (0.02, 0.0, 0.85), "axis": (1.0, 0.0, 0.0), "limits": (0.0, 0.4),
-          "size": (0.98, 0.28), "center": (0.02, 0.0, 0.85)}
+          "size": (0.98, 0.28), "center": (0.02, 0.0, 0.85), "handle_center": (0.02 + 0.02, 0.0, 0.85)}
 
 
 def _box_obj(low, high) -> str:
@@ -35,10 +37,11 @@ def _visual(name: str, mesh: str) -> str:
             f'<collision><origin xyz="0 0 0"/>{geometry}</collision>')
 
 
-def write_partnet_model(folder: Path, door_flipped: bool = False) -> Path:
+def write_partnet_model(folder: Path, door_flipped: bool = False, drawer_handle: bool = True) -> Path:
     """Writes the model into ``folder`` (created); returns it. ``door_flipped``: the door's
     joint has axis +z and limits (-1.57, 0), the same motion as ``DOOR`` with the closed state
-    at its upper limit, as some PartNet-Mobility models have."""
+    at its upper limit, as some PartNet-Mobility models have. ``drawer_handle``: the drawer
+    carries its bar (20 cm x 3 cm, 4 cm deep in model units)."""
     meshes = folder / "textured_objs"
     meshes.mkdir(parents=True, exist_ok=True)
     boxes = {
@@ -46,6 +49,7 @@ def write_partnet_model(folder: Path, door_flipped: bool = False) -> Path:
         "original-2.obj": ((-0.02, 0.0, -0.34), (0.0, 0.98, 0.34)),  # door panel, hinge edge at y = 0
         "original-3.obj": ((0.0, 0.86, -0.08), (0.04, 0.89, 0.08)),  # door handle
         "original-4.obj": ((-0.02, -0.49, -0.14), (0.0, 0.49, 0.14)),  # drawer front
+        "original-5.obj": ((0.0, -0.1, -0.015), (0.04, 0.1, 0.015)),  # drawer handle
     }
     for name, (low, high) in boxes.items():
         (meshes / name).write_text(_box_obj(low, high))
@@ -65,7 +69,8 @@ def write_partnet_model(folder: Path, door_flipped: bool = False) -> Path:
         joint("joint_0", "revolute", "link_2", "link_0", DOOR["origin"],
               np.negative(DOOR["axis"]) if door_flipped else DOOR["axis"],
               (-DOOR["limits"][1], -DOOR["limits"][0]) if door_flipped else DOOR["limits"]),
-        f'<link name="link_1">{_visual("drawer_front-4", "original-4.obj")}</link>',
+        f'<link name="link_1">{_visual("drawer_front-4", "original-4.obj")}'
+        f'{_visual("handle-5", "original-5.obj") if drawer_handle else ""}</link>',
         joint("joint_1", "prismatic", "link_2", "link_1", DRAWER["origin"], DRAWER["axis"], DRAWER["limits"]),
         "</robot>",
     ])

@@ -144,9 +144,9 @@ def test_fronts_open_under_a_pull_and_stop_at_their_limits(episode):
     scene.set_joint(world, drawer, drawer.limits[0])
 
 
-@pytest.mark.parametrize("door_flipped", [False, True])
-def test_extra_partnet_model_loads_with_its_truth(tmp_path, door_flipped):
-    folder = write_partnet_model(tmp_path / "cabinet_7128", door_flipped)
+@pytest.mark.parametrize("door_flipped, drawer_handle", [(False, True), (True, False)])
+def test_extra_partnet_model_loads_with_its_truth(tmp_path, door_flipped, drawer_handle):
+    folder = write_partnet_model(tmp_path / "cabinet_7128", door_flipped, drawer_handle)
     config = dataclasses.replace(CLEAN, extra_models=(str(folder),), extra_model_height=0.8, units_min=1,
                                  units_max=1)
     world, scene, views = simulate_kitchen(config, seed=2)
@@ -161,8 +161,13 @@ def test_extra_partnet_model_loads_with_its_truth(tmp_path, door_flipped):
         np.testing.assert_allclose(door.front_normal_world, [1.0, 0.0, 0.0], atol=1e-9)
         offset = np.multiply(DOOR["handle_center"], scale) - np.multiply(DOOR["center"], scale)
         np.testing.assert_allclose(door.handle_center_world - door.front_center_world, offset, atol=1e-6)
-        assert drawer.kind == "prismatic" and drawer.hinge_side is None and drawer.handle_kind == "none"
-        assert drawer.handle_instance_id is None
+        assert drawer.kind == "prismatic" and drawer.hinge_side is None
+        if drawer_handle:
+            assert drawer.handle_kind == "mesh" and drawer.handle_instance_id is not None
+            np.testing.assert_allclose(drawer.handle_center_world - drawer.front_center_world,
+                                       np.subtract(DRAWER["handle_center"], DRAWER["center"]) * scale, atol=1e-6)
+        else:  # the limitation case: a flat drawer front
+            assert drawer.handle_kind == "none" and drawer.handle_instance_id is None
         np.testing.assert_allclose(drawer.limits, np.multiply(DRAWER["limits"], scale))
         np.testing.assert_allclose(drawer.front_size, np.multiply(DRAWER["size"], scale), atol=1e-6)
         np.testing.assert_allclose(drawer.front_center_world - door.front_center_world,

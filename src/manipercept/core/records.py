@@ -174,6 +174,22 @@ class ObjectEstimate:
 
 
 @dataclass(frozen=True)
+class JointHypothesis:
+    """A front's joint as another reading of the same cues (the next one a robot tries), world frame.
+
+    Attributes:
+        kind: "prismatic" or "revolute".
+        axis_point, axis_direction: (3,) the axis, as in :class:`FrontEstimate`.
+        hinge_side: the hinge edge (revolute), None for a drawer.
+    """
+
+    kind: str
+    axis_point: np.ndarray
+    axis_direction: np.ndarray
+    hinge_side: str | None = None
+
+
+@dataclass(frozen=True)
 class FrontEstimate:
     """One cabinet front's articulation, world frame (the camera frame when the pose is unknown).
 
@@ -196,6 +212,12 @@ class FrontEstimate:
             "no handle" keeps the joint but no grasp; "hinge edge at the image border" keeps
             the joint, whose axis lies on the image's edge rather than the front's.
         timings_ms: milliseconds per stage of this front ("plane", "axis", "handle", "total").
+        source: "detected" (a front detection) or "recovered" (a handle detection no front held:
+            the front recovered from depth around it; ``detection`` is then the handle's).
+        label_conflict: the detector's class contradicted strong geometric cues (a bar's
+            orientation and position), and ``kind`` is the cues' (``KitchenFrontsConfig.relabel_by_cues``).
+        alternatives: the next joint hypotheses, best first (a door's other hinge edge, the
+            other joint kind): what a robot tries when the first pull fails.
     """
 
     detection: int
@@ -214,6 +236,9 @@ class FrontEstimate:
     grasp_pose: np.ndarray | None = None
     skip_reason: str | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    source: str = "detected"
+    label_conflict: bool = False
+    alternatives: tuple[JointHypothesis, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -92,6 +92,10 @@ class KitchenFrontsExperimentConfig:
         from :data:`ARM_PLACEMENTS`).
     open_fronts: open every matched front with the arm (the closing of the loop; off: only
         the estimation is scored).
+    retry_opening: interactive verification (the paper's Conclusions): a pull the force limit
+        stops is tried once more along the estimate's first alternative (a door's other hinge
+        edge, a drawer's best hinge); ``open_success_rate`` counts both attempts,
+        ``open_success_rate_first_attempt`` the first alone.
     """
 
     scene: KitchenSceneConfig = field(default_factory=KitchenSceneConfig)
@@ -104,6 +108,7 @@ class KitchenFrontsExperimentConfig:
     opening: OpeningConfig = field(default_factory=lambda: OpeningConfig(pull_distance=0.2))
     wrist: WristConfig = field(default_factory=WristConfig)
     open_fronts: bool = True
+    retry_opening: bool = True
 
 
 def axis_position_error_mm(truth: FrontTruth, point: np.ndarray, direction: np.ndarray) -> float:
@@ -159,7 +164,7 @@ class KitchenFrontsExperiment(Experiment):
                 view_rows, view_false = _score_view(view, matched, model.fronts)
                 for row in view_rows:
                     if config.open_fronts:
-                        _open(world, scene, row, config.opening, config.wrist)
+                        _open(world, scene, row, config.opening, config.wrist, config.retry_opening)
                     row["cause"] = _cause(row)
                     row.pop("estimate")
                 rows += [dict(row, view=number) for row in view_rows]
@@ -202,6 +207,10 @@ class KitchenFrontsExperiment(Experiment):
                                                     "hinge_side_ok"),
             "open_attempts": len(attempts),
             "open_success_rate": fraction(attempts, "opened"),
+            "open_success_rate_first_attempt": fraction(attempts, "opened_first_attempt"),
+            "rotation_axes_after_interaction_fraction": fraction(revolute, "axis_ok_after_interaction"),
+            "recovered_fronts": sum(r["estimate_source"] == "recovered" for r in rows),
+            "label_conflicts": sum(bool(r["label_conflict"]) for r in rows),
             "opened_of_fronts_in_view": fraction(rows, "opened"),
             "object_estimation_ms_median": median(times),
             "frame_estimation_ms_median": median([t for e in episodes for t in e["frame_ms"]]),
@@ -219,10 +228,15 @@ class KitchenFrontsExperiment(Experiment):
                 ("rotation_axis_position_error_mm_median", Target("<=", 10.0, "mm"), "[paper: not given]"),
                 ("handle_position_error_mm_median", None, "[paper: not given]"),
                 ("hinge_side_correct_fraction", None, "doors with an estimated axis"),
-                ("open_success_rate", Target(">=", 0.95), "of the matched fronts the arm tried  [paper: none]"),
+                ("rotation_axes_after_interaction_fraction", None, "the hypothesis that opened the door"),
+                ("open_success_rate", Target(">=", 0.95), "of the matched fronts the arm tried, at most 2 "
+                 "attempts  [paper: none]"),
+                ("open_success_rate_first_attempt", None, "the first attempt alone"),
                 ("opened_of_fronts_in_view", None, "misses and skips counted as failures"),
                 ("object_estimation_ms_median", Target("<=", 5.0, "ms"), "plane + handle + axis  [paper: 37-39 ms]"),
                 ("fronts_in_view", None, ""), ("open_attempts", None, ""),
+                ("recovered_fronts", None, "fronts in view recovered from depth around an orphan handle"),
+                ("label_conflicts", None, "front classes overridden by strong cues"),
                 ("false_front_estimates", None, "estimates on no true front")]
 
     def write_report(self, report: Report, episodes: list[dict], metrics: dict[str, float]) -> None:
@@ -338,6 +352,8 @@ def _score_view(view: KitchenView, matched: list[int | None],
     false_fronts = []
     for estimate in estimates:
         instance = matched[estimate.detection]
+        if estimate.source == "recovered" and instance is not None:  # its detection is the handle's
+            instance = view.front_of_handle.get(instance)
         if instance in by_instance:
             estimate_of[instance] = estimate
         else:
@@ -356,17 +372,20 @@ def _score_view(view: KitchenView, matched: list[int | None],
 
 def _score_front(truth: FrontTruth, estimate: FrontEstimate | None) -> dict:
     """Errors of one true front's estimate (None: not detected)."""
-    row: dict = {"name": truth.name, "source": truth.source, "kind": truth.kind, "handle_kind": truth.handle_kind,
+    row: dict = {"name": truth.name, "kind": truth.kind, "handle_kind": truth.handle_kind,
                  "has_handle": truth.handle_instance_id is not None, "true_hinge_side": truth.hinge_side,
                  "handle_near_hinge": _handle_near_hinge(truth), "detected": estimate is not None,
                  "estimated_kind": None, "skip_reason": None, "estimated": False,
                  "axis_direction_error_deg": None, "axis_position_error_mm": None, "handle_error_mm": None,
                  "axis_ok": False, "handle_ok": False, "hinge_side": None, "hinge_side_ok": None,
                  "estimation_ms": None, "axis_ms": None, "opened": None, "open_reason": None, "opened_fraction": None,
-                 "max_force_n": None, "estimate": estimate}
+                 "max_force_n": None, "source": truth.source, "estimate_source": None, "label_conflict": None,
+                 "opened_first_attempt": None, "retried": False, "axis_ok_after_interaction": False,
+                 "estimate": estimate}
     if estimate is None:
         return row
-    row.update(estimated_kind=estimate.kind, skip_reason=estimate.skip_reason,
+    row.update(estimated_kind=estimate.kind, skip_reason=estimate.skip_reason, estimate_source=estimate.source,
+               label_conflict=estimate.label_conflict,
                estimated=estimate.plane_point is not None and estimate.axis_point is not None,
                estimation_ms=estimate.timings_ms.get("total"), axis_ms=estimate.timings_ms.get("axis"))
     if estimate.handle_position is not None:
@@ -375,16 +394,23 @@ def _score_front(truth: FrontTruth, estimate: FrontEstimate | None) -> dict:
     if (not row["estimated"] or estimate.kind != truth.kind or estimate.axis_point is None
             or estimate.axis_direction is None):
         return row
-    direction_deg = float(np.degrees(angle_between(estimate.axis_direction, truth.axis_direction_world,
-                                                   undirected=True)))
+    direction_deg, position_mm, row["axis_ok"] = _axis_errors(truth, estimate.axis_point, estimate.axis_direction)
     row["axis_direction_error_deg"] = direction_deg
-    row["axis_ok"] = direction_deg <= AXIS_MAX_DEG
+    row["axis_ok_after_interaction"] = row["axis_ok"]
     if truth.kind == "revolute":
-        position_mm = axis_position_error_mm(truth, estimate.axis_point, estimate.axis_direction)
         row.update(axis_position_error_mm=position_mm, hinge_side=estimate.hinge_side,
                    hinge_side_ok=estimate.hinge_side == truth.hinge_side)
-        row["axis_ok"] = row["axis_ok"] and position_mm <= AXIS_MAX_MM
     return row
+
+
+def _axis_errors(truth: FrontTruth, point: np.ndarray, direction: np.ndarray) -> tuple[float, float | None, bool]:
+    """(direction error deg, rotation axis position error mm or None for a drawer, within the
+    tolerances) of an estimated axis of the true front's kind."""
+    direction_deg = float(np.degrees(angle_between(direction, truth.axis_direction_world, undirected=True)))
+    if truth.kind != "revolute":
+        return direction_deg, None, direction_deg <= AXIS_MAX_DEG
+    position_mm = axis_position_error_mm(truth, point, direction)
+    return direction_deg, position_mm, direction_deg <= AXIS_MAX_DEG and position_mm <= AXIS_MAX_MM
 
 
 def _handle_near_hinge(truth: FrontTruth) -> bool:
@@ -400,33 +426,53 @@ def _handle_near_hinge(truth: FrontTruth) -> bool:
     return lever(truth.handle_center_world) < lever(truth.front_center_world)
 
 
-def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig) -> None:
-    """Opens the row's true front along its estimated motion from the first arm placement that
-    reaches the whole plan, records the outcome and puts the front back closed."""
+def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig, retry: bool) -> None:
+    """Opens the row's true front along its estimated motion; ``retry``: after a pull stopped by
+    the force limit, once more along the estimate's first alternative (interactive
+    verification). Records the outcome; the fronts are put back closed after each attempt."""
     estimate = row["estimate"]
     truth = next(front for front in scene.fronts if front.name == row["name"])
     if estimate is not None and estimate.grasp_pose is not None and estimate.axis_point is not None:
-        try:
-            plan = plan_opening(estimate.kind, estimate.axis_point, estimate.axis_direction,
-                                estimate.handle_position, estimate.plane_normal, estimate.grasp_pose, config)
-        except InputError:
-            row.update(opened=False, open_reason="no plan")
-        else:
-            if scene.distance_to_handle(world, truth, plan.T_world_grasp[:3, 3]) > GRASP_TOLERANCE_M:
-                row.update(opened=False, open_reason="missed the handle")  # the jaws close on the flat front
-                return
-            handle_z = float(plan.T_world_grasp[2, 3])
-            for height, reach in ARM_PLACEMENTS:  # an unreachable plan moves nothing: try the next
-                placement = dataclasses.replace(wrist, base_height=max(handle_z + height, 0.0), reach=reach)
-                result = execute_opening(world, truth.body_id, truth.joint_index, plan, config, wrist=placement)
-                if result.reason != "unreachable":
-                    break
-            row.update(opened=result.success, open_reason=result.reason, opened_fraction=result.opened_fraction,
-                       max_force_n=result.max_force_n)
-            for front in scene.fronts:  # closed again, the neighbours too (the arm may have bumped them)
-                scene.set_joint(world, front, front.limits[0])
+        result = _attempt(world, scene, truth, estimate.kind, estimate.axis_point, estimate.axis_direction,
+                          estimate, config, wrist)
+        row["opened_first_attempt"] = result[0]
+        if retry and result[1] == "force limit" and estimate.alternatives:
+            # The pull stalled: the robot feels the front resist and tries the next reading.
+            other = estimate.alternatives[0]
+            result = _attempt(world, scene, truth, other.kind, other.axis_point, other.axis_direction, estimate,
+                              config, wrist)
+            row["retried"] = True
+            if result[0]:  # the interaction tells which hypothesis was right
+                row["axis_ok_after_interaction"] = other.kind == truth.kind and _axis_errors(
+                    truth, other.axis_point, other.axis_direction)[2]
+        row.update(opened=result[0], open_reason=result[1], opened_fraction=result[2], max_force_n=result[3])
     elif estimate is not None:
         row.update(opened=False, open_reason="no handle" if estimate.axis_point is not None else "no plane")
+
+
+def _attempt(world, scene, truth: FrontTruth, kind: str, axis_point: np.ndarray, axis_direction: np.ndarray,
+             estimate: FrontEstimate, config: OpeningConfig,
+             wrist: WristConfig) -> tuple[bool, str, float | None, float | None]:
+    """(success, reason, opened fraction, largest force) of one pull along the given joint
+    hypothesis, from the first arm placement that reaches the whole plan; the fronts closed after."""
+    assert estimate.handle_position is not None and estimate.plane_normal is not None
+    assert estimate.grasp_pose is not None and kind in ("prismatic", "revolute")
+    try:
+        plan = plan_opening(kind, axis_point, axis_direction, estimate.handle_position,  # type: ignore[arg-type]
+                            estimate.plane_normal, estimate.grasp_pose, config)
+    except InputError:
+        return False, "no plan", None, None
+    if scene.distance_to_handle(world, truth, plan.T_world_grasp[:3, 3]) > GRASP_TOLERANCE_M:
+        return False, "missed the handle", None, None  # the jaws close on the flat front
+    handle_z = float(plan.T_world_grasp[2, 3])
+    for height, reach in ARM_PLACEMENTS:  # an unreachable plan moves nothing: try the next
+        placement = dataclasses.replace(wrist, base_height=max(handle_z + height, 0.0), reach=reach)
+        result = execute_opening(world, truth.body_id, truth.joint_index, plan, config, wrist=placement)
+        if result.reason != "unreachable":
+            break
+    for front in scene.fronts:  # closed again, the neighbours too (the arm may have bumped them)
+        scene.set_joint(world, front, front.limits[0])
+    return result.success, result.reason, result.opened_fraction, result.max_force_n
 
 
 def _cause(row: dict) -> str | None:

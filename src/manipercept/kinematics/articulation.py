@@ -39,6 +39,11 @@ HingeSide = Literal["left", "right", "bottom", "top"]
 
 SIDES: tuple[HingeSide, ...] = ("left", "right", "bottom", "top")
 
+OPPOSITE: dict[HingeSide, HingeSide] = {"left": "right", "right": "left", "bottom": "top", "top": "bottom"}
+
+DRAWER_MAX_HEIGHT_M = 0.45
+"""The tallest drawer front the strong bar cue accepts (``kind_from_cues``)."""
+
 GAP_FLUSH_TOLERANCE_M = 0.01
 """A surround up to this far in front of the front's plane still counts as flush (depth noise)."""
 
@@ -143,7 +148,6 @@ def hinge_scores(rectangle: FrontRectangle, handle: HandleEstimate | None, steps
                  config: HingeConfig) -> dict[str, float]:
     """Each candidate edge's score (higher: more likely the hinge); see the module docstring."""
     sides = SIDES if config.allow_flaps else SIDES[:2]
-    opposite = {"left": "right", "right": "left", "bottom": "top", "top": "bottom"}
     scores: dict[str, float] = {}
     for side in sides:
         middle, direction, outward, length = _edge(rectangle, side)
@@ -154,7 +158,7 @@ def hinge_scores(rectangle: FrontRectangle, handle: HandleEstimate | None, steps
             if handle.elongation >= config.bar_elongation:
                 score += config.orientation_weight * abs(float(handle.direction @ direction))
         score += config.shape_weight * float(length >= across)
-        step, other = steps.get(side, np.nan), steps.get(opposite[side], np.nan)
+        step, other = steps.get(side, np.nan), steps.get(OPPOSITE[side], np.nan)
         # A surround in front of the plane (the floor below a base unit, an occluder) is no
         # gap: only steps from flush to gap_max_m behind the front compare.
         if (np.isfinite(step) and np.isfinite(other) and min(step, other) >= -GAP_FLUSH_TOLERANCE_M
@@ -165,22 +169,46 @@ def hinge_scores(rectangle: FrontRectangle, handle: HandleEstimate | None, steps
 
 
 def revolute_joint(plane: FrontPlane, rectangle: FrontRectangle, handle: HandleEstimate | None,
-                   steps: dict[str, float], config: HingeConfig) -> JointEstimate:
-    """The door's (or flap's) hinge: the best-scored edge, in 3-D, behind the outer face."""
+                   steps: dict[str, float], config: HingeConfig, side: HingeSide | None = None) -> JointEstimate:
+    """The door's (or flap's) hinge: the best-scored edge (or the given ``side``), in 3-D,
+    behind the outer face."""
     scores = hinge_scores(rectangle, handle, steps, config)
-    side = max((s for s in SIDES if s in scores), key=scores.__getitem__)
-    middle, direction, outward, _ = _edge(rectangle, side)
+    hinge: HingeSide = max((s for s in SIDES if s in scores), key=scores.__getitem__) if side is None else side
+    middle, direction, outward, _ = _edge(rectangle, hinge)
     # The free edge lies inward of the hinge; a positive angle moves it toward the camera.
     if np.cross(direction, -outward) @ plane.normal < 0:
         direction = -direction
     point = middle - config.panel_thickness_m * plane.normal
-    return JointEstimate("revolute", point, direction, side, (0.0, config.max_angle_rad), scores)
+    return JointEstimate("revolute", point, direction, hinge, (0.0, config.max_angle_rad), scores)
 
 
 def prismatic_joint(plane: FrontPlane, rectangle: FrontRectangle, config: HingeConfig) -> JointEstimate:
     """The drawer's slide: along the front's normal, out of the front, through its center."""
     return JointEstimate("prismatic", rectangle.center.copy(), plane.normal.copy(), None,
                          (0.0, config.drawer_travel_m), {})
+
+
+def kind_from_cues(rectangle: FrontRectangle, handle: HandleEstimate | None,
+                   config: HingeConfig) -> tuple[str, bool]:
+    """(joint kind, strong) a front's geometry suggests, as a detector's cues would.
+
+    Strong: a bar (``bar_elongation``) within 30 deg of the vertical is a door's (drawers carry
+    horizontal bars); a horizontal bar centred across a front no taller than
+    ``DRAWER_MAX_HEIGHT_M`` and wider than tall is a drawer's (a flap's bar sits by its free
+    edge on a taller front). Weak otherwise: a handle in the middle third across the front is
+    a drawer's, off it a door's; without a handle a front wider than tall is a drawer.
+    """
+    if handle is None:
+        return ("prismatic" if rectangle.width >= rectangle.height else "revolute"), False
+    across = float(rectangle.coordinates(handle.position[None])[0, 0])
+    centred = abs(across) <= rectangle.width / 6
+    if handle.elongation >= config.bar_elongation:
+        if abs(float(handle.direction @ rectangle.up)) >= np.cos(np.radians(30.0)):
+            return "revolute", True
+        if (abs(float(handle.direction @ rectangle.right)) >= np.cos(np.radians(30.0)) and centred
+                and rectangle.height <= min(DRAWER_MAX_HEIGHT_M, rectangle.width)):
+            return "prismatic", True
+    return ("prismatic" if centred else "revolute"), False
 
 
 def grasp_pose(handle: HandleEstimate, normal: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.config import Range
-from manipercept.core.records import Detection, EnvironmentModel, FrontEstimate, RGBDFrame
+from manipercept.core.records import Detection, EnvironmentModel, FrontEstimate, JointHypothesis, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.front_plane import (
     FrontPlane,
@@ -33,16 +33,25 @@ from manipercept.estimate.front_plane import (
     front_rectangle,
 )
 from manipercept.kinematics.articulation import (
+    OPPOSITE,
     HingeConfig,
     JointEstimate,
     edge_at_border,
     grasp_pose,
+    kind_from_cues,
     prismatic_joint,
     revolute_joint,
     surround_steps,
 )
 from manipercept.segment.detection_points import ObjectPointsConfig, SkipReason, box_pixels, object_points
-from manipercept.segment.fronts import FRONT_KINDS, assign_handles, front_points
+from manipercept.segment.fronts import FRONT_KINDS, HANDLE_LABEL, assign_handles, front_points, recover_front_mask
+
+KIND_LABELS = {kind: label for label, kind in FRONT_KINDS.items()}
+"""Joint kind -> its front label."""
+
+RECOVERED_SIZE_M = (0.08, 1.3)
+"""A recovered front's sides lie in this range (metres), else it is no front (a wall, a
+false handle detection)."""
 
 CLASS_COLORS = {"prismatic": (40, 90, 230), "revolute": (40, 200, 70), "handle": (230, 40, 40)}
 """RGB of the scene cloud's front points by joint kind, and of handle points."""
@@ -66,6 +75,12 @@ class KitchenFrontsConfig:
     handle_margin_m: the blob must lie this far inside the front's rectangle (the floor, a counter
         top's overhang or a neighbour stand proud along its edges).
     handle_min_pixels: a smaller blob is noise, not a handle.
+    recover_fronts: a handle detection no front holds gets its front recovered from depth
+        (``segment/fronts.recover_front_mask``), its kind from ``kinematics/articulation.kind_from_cues``
+        (``FrontEstimate.source`` "recovered").
+    relabel_by_cues: where a front detection's class contradicts a strong cue (a vertical bar:
+        a door; a horizontal bar centred on a low wide front: a drawer), the cue's kind is taken
+        and ``FrontEstimate.label_conflict`` set.
     cloud_stride_px: the scene cloud keeps every this-many-th pixel in each direction.
     """
 
@@ -81,6 +96,8 @@ class KitchenFrontsConfig:
     handle_protrusion_m: Annotated[tuple[float, float], Range(0.0, 0.5)] = (0.012, 0.08)
     handle_margin_m: Annotated[float, Range(0.0, 0.2)] = 0.03
     handle_min_pixels: Annotated[int, Range(1, 10_000)] = 8
+    recover_fronts: bool = True
+    relabel_by_cues: bool = True
     cloud_stride_px: Annotated[int, Range(1, 64)] = 4
 
 
@@ -109,11 +126,45 @@ class KitchenFrontsPipeline:
         T = np.eye(4) if frame.T_world_camera is None else np.asarray(frame.T_world_camera, dtype=np.float64)
         up_camera = T[:3, :3].T @ [0.0, 0.0, 1.0] if frame.T_world_camera is not None else np.array([0.0, -1.0, 0.0])
         handles = assign_handles(detections, cfg.min_handle_overlap)
-        fronts = [self._front(frame, point_map, detections, index, handles[index], up_camera, T, rng)
-                  for index in sorted(handles)]
+        fronts = [self._front(frame, point_map, detections, detections[index], index, handles[index], up_camera,
+                              T, rng) for index in sorted(handles)]
+        if cfg.recover_fronts:
+            fronts += self._recovered(frame, point_map, detections, handles, up_camera, T, rng)
         points, colors = self._scene_cloud(frame, point_map, detections, fronts, T)
         return EnvironmentModel(frame.name, fronts, points, colors, "camera" if frame.T_world_camera is None
                                 else "world")
+
+    def _recovered(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
+                   handles: dict[int, list[int]], up_camera: np.ndarray, T: np.ndarray,
+                   rng: np.random.Generator) -> list[FrontEstimate]:
+        """Fronts recovered from depth around the handle detections no front holds (``recover_fronts``)."""
+        owned = {h for indices in handles.values() for h in indices}
+        orphans = [i for i, d in enumerate(detections) if d.label == HANDLE_LABEL and i not in owned]
+        if not orphans:
+            return []
+        height, width = point_map.shape[:2]
+        taken = np.zeros((height, width), bool)
+        for index in handles:
+            mask = detections[index].mask
+            if mask is not None and mask.shape == taken.shape:
+                taken |= mask
+            else:
+                x0, y0, x1, y1 = np.rint(detections[index].box).astype(int)
+                taken[max(y0, 0):y1, max(x0, 0):x1] = True
+        recovered = []
+        for index in orphans:
+            mask = recover_front_mask(point_map, detections[index].box, taken, frame.intrinsics.K, up_camera, rng)
+            if mask is None:
+                continue
+            x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+            front = Detection(np.array([x, y, x + w, y + h], float), "front_rotational", detections[index].score, mask)
+            estimate = self._front(frame, point_map, detections, front, index, [index], up_camera, T, rng,
+                                   recovered=True)
+            if estimate.size is not None and all(RECOVERED_SIZE_M[0] <= side <= RECOVERED_SIZE_M[1]
+                                                  for side in estimate.size):
+                recovered.append(estimate)
+                taken |= mask
+        return recovered
 
     def _timed(self, name: str, timings: dict[str, float], start_ns: int) -> int:
         now = time.perf_counter_ns()
@@ -121,11 +172,12 @@ class KitchenFrontsPipeline:
         self.timer.add(f"front_{name}", timings[name])
         return now
 
-    def _front(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection], index: int,
-               handle_indices: list[int], up_camera: np.ndarray, T: np.ndarray,
-               rng: np.random.Generator) -> FrontEstimate:
+    def _front(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection], detection: Detection,
+               index: int, handle_indices: list[int], up_camera: np.ndarray, T: np.ndarray,
+               rng: np.random.Generator, recovered: bool = False) -> FrontEstimate:
+        """One front's estimate; ``recovered``: ``detection`` is a mask recovered around the
+        handle detection ``index``, its label provisional (the cues give the kind)."""
         cfg = self.config
-        detection = detections[index]
         kind = FRONT_KINDS[detection.label]
         timings: dict[str, float] = {}
         start = clock = time.perf_counter_ns()
@@ -149,12 +201,22 @@ class KitchenFrontsPipeline:
         elif cfg.handle_from_depth and (proud := self._proud_blob(point_map, detection.box, plane, rectangle)):
             handle = estimate_handle(*proud, plane, rectangle, frame.intrinsics, cfg.handle)
         clock = self._timed("handle", timings, clock)
+        label, conflict = detection.label, False
+        cue_kind, strong = kind_from_cues(rectangle, handle, cfg.hinge)
+        if recovered:
+            kind, label = cue_kind, KIND_LABELS[cue_kind]
+        elif cfg.relabel_by_cues and strong and cue_kind != kind:
+            kind, conflict = cue_kind, True
+        steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
         joint: JointEstimate
         if kind == "prismatic":
             joint = prismatic_joint(plane, rectangle, cfg.hinge)
+            others = [revolute_joint(plane, rectangle, handle, steps, cfg.hinge)]
         else:
-            steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
             joint = revolute_joint(plane, rectangle, handle, steps, cfg.hinge)
+            assert joint.hinge_side is not None
+            others = [revolute_joint(plane, rectangle, handle, steps, cfg.hinge, OPPOSITE[joint.hinge_side]),
+                      prismatic_joint(plane, rectangle, cfg.hinge)]
         clock = self._timed("axis", timings, clock)
         grasp = None if handle is None else T @ grasp_pose(handle, plane.normal)
         skip: str | None = None if handle is not None else "no handle"
@@ -162,8 +224,10 @@ class KitchenFrontsPipeline:
             skip = "hinge edge at the image border"
         self._timed("total", timings, start)
         R = T[:3, :3]
+        alternatives = tuple(JointHypothesis(other.kind, _to_world(T, other.axis_point), R @ other.axis_direction,
+                                             other.hinge_side) for other in others)
         return FrontEstimate(
-            index, detection.label, kind,
+            index, label, kind,
             plane_point=_to_world(T, rectangle.center), plane_normal=R @ plane.normal,
             size=(rectangle.width, rectangle.height),
             axis_point=_to_world(T, joint.axis_point), axis_direction=R @ joint.axis_direction,
@@ -171,7 +235,8 @@ class KitchenFrontsPipeline:
             handle_position=None if handle is None else _to_world(T, handle.position),
             handle_direction=None if handle is None else R @ handle.direction,
             handle_detection=handle_indices[0] if handle_indices else None, grasp_pose=grasp,
-            skip_reason=skip, timings_ms=timings)
+            skip_reason=skip, timings_ms=timings, source="recovered" if recovered else "detected",
+            label_conflict=conflict, alternatives=alternatives)
 
     def _proud_blob(self, point_map: np.ndarray, box: np.ndarray, plane: FrontPlane,
                     rectangle: FrontRectangle) -> tuple[np.ndarray, np.ndarray] | None:

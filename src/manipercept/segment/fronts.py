@@ -10,6 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from manipercept.core.planes import far_side_of_depth_steps, fit_plane_ransac, plane_tolerance
 from manipercept.core.records import Detection
 from manipercept.segment.detection_points import ObjectPointsConfig, SkipReason, box_pixels, object_points
 
@@ -75,3 +76,100 @@ def assign_handles(detections: list[Detection], min_overlap: float = 0.5) -> dic
         if share >= min_overlap:
             handles[best].append((share, h))
     return {f: [h for _, h in sorted(found, key=lambda item: (-item[0], item[1]))] for f, found in handles.items()}
+
+
+
+def _grow_rectangle(free: np.ndarray, start: list[int], min_free: float) -> list[int]:
+    """[c0, r0, c1, r1] grown from ``start`` one line at a time on each side while the new
+    line, over the current span, is at least ``min_free`` free (a front's cells)."""
+    c0, r0, c1, r1 = start
+    rows, cols = free.shape
+    grown = True
+    while grown:
+        grown = False
+        if c0 > 0 and free[r0:r1, c0 - 1].mean() >= min_free:
+            c0, grown = c0 - 1, True
+        if c1 < cols and free[r0:r1, c1].mean() >= min_free:
+            c1, grown = c1 + 1, True
+        if r0 > 0 and free[r0 - 1, c0:c1].mean() >= min_free:
+            r0, grown = r0 - 1, True
+        if r1 < rows and free[r1, c0:c1].mean() >= min_free:
+            r1, grown = r1 + 1, True
+    return [c0, r0, c1, r1]
+
+
+def recover_front_mask(point_map: np.ndarray, handle_box: np.ndarray, taken: np.ndarray, K: np.ndarray,
+                       up_camera: np.ndarray, rng: np.random.Generator, distance_at_1m_m: float = 0.004,
+                       ring_px: int = 8, cell_m: float = 0.005, extent_m: float = 1.2,
+                       min_free: float = 0.5) -> np.ndarray | None:
+    """(H, W) bool mask of the front a handle sits on, from depth alone, or None.
+
+    For a handle no front detection holds (the detector missed its front). The front's plane
+    is the RANSAC plane of a ring of pixels around the handle's box. Its free pixels are those
+    on that plane (``distance_at_1m_m``, depth-scaled as ``core/planes.plane_tolerance``) that
+    are not the farther side of a depth step and not ``taken`` by another front's mask. A
+    2-4 mm gap between flush fronts is too narrow for depth to separate them pixel by pixel,
+    but a front is a rectangle: the free mask is warped onto the plane (a ``cell_m`` grid, the
+    world's up as its vertical) and a rectangle is grown from the handle, a line at a time,
+    while each new line is at least ``min_free`` free; it stops at a neighbour's mask, the
+    carcass or the background behind an edge, and the image border. The mask is that
+    rectangle's free pixels.
+
+    Args:
+        point_map: (H, W, 3) organised camera-frame points (NaN without depth).
+        handle_box: (4,) the handle's box, pixels.
+        taken: (H, W) bool pixels of other fronts.
+        K: (3, 3) the camera matrix.
+        up_camera: (3,) the world's up in the camera frame.
+        rng: draws the RANSAC samples.
+        distance_at_1m_m: a pixel lies on the plane within this distance at 1 m.
+        ring_px: the ring's width around the handle's box.
+        cell_m: the plane grid's cell.
+        extent_m: the grid reaches this far from the handle each way (the largest front).
+        min_free: share of a line's cells that must be free for the rectangle to take it.
+    """
+    height, width = point_map.shape[:2]
+    pixels = box_pixels(handle_box, height, width)
+    if isinstance(pixels, SkipReason):
+        return None
+    c0, r0, c1, r1 = pixels
+    ring = np.zeros((height, width), bool)
+    ring[max(r0 - ring_px, 0):r1 + ring_px, max(c0 - ring_px, 0):c1 + ring_px] = True
+    ring[max(r0 - 2, 0):r1 + 2, max(c0 - 2, 0):c1 + 2] = False
+    z = point_map[..., 2]
+    seed = point_map[ring & ~taken & np.isfinite(z)]
+    if len(seed) < 16:
+        return None
+    plane = fit_plane_ransac(seed, 0.006, 64, rng, 0.4)
+    if plane is None:
+        return None
+    with np.errstate(invalid="ignore"):  # NaN pixels compare False
+        free = np.abs(point_map @ plane[:3] + plane[3]) <= plane_tolerance(z, distance_at_1m_m)
+    free &= ~taken & ~far_side_of_depth_steps(z, 0.01, 2)
+    # The plane's grid: origin where the handle box's center ray meets the plane, axes right and up.
+    normal = plane[:3]
+    up = up_camera - (up_camera @ normal) * normal
+    up /= np.linalg.norm(up)
+    right = np.cross(up, normal)
+    ray = np.linalg.solve(K, [(c0 + c1) / 2 - 0.5, (r0 + r1) / 2 - 0.5, 1.0])
+    origin = ray * (-plane[3] / (normal @ ray))
+    cells = int(round(extent_m / cell_m))
+    # Grid cell (i, j) -> plane point origin + (i - cells) cell right - (j - cells) cell up -> pixel.
+    grid_to_plane = np.array([[cell_m, 0.0, -cells * cell_m], [0.0, -cell_m, cells * cell_m], [0.0, 0.0, 1.0]])
+    H = K @ np.column_stack([right, up, origin]) @ grid_to_plane
+    grid = cv2.warpPerspective(free.view(np.uint8), H, (2 * cells + 1, 2 * cells + 1),
+                               flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP).astype(bool)
+    corners = np.array([[c0 - 0.5, r0 - 0.5, 1], [c1 - 0.5, r0 - 0.5, 1], [c1 - 0.5, r1 - 0.5, 1],
+                        [c0 - 0.5, r1 - 0.5, 1]]) @ np.linalg.inv(H).T
+    corners = corners[:, :2] / corners[:, 2:]
+    margin = int(np.ceil(0.02 / cell_m))  # the handle's own cells stand out of the plane
+    low, high = np.floor(corners.min(axis=0)) - margin, np.ceil(corners.max(axis=0)) + margin
+    start = np.clip(np.concatenate([low, high]), 0, 2 * cells + 1).astype(int).tolist()
+    g0, h0, g1, h1 = _grow_rectangle(grid, start, min_free)
+    polygon = np.array([[g0, h0, 1], [g1, h0, 1], [g1, h1, 1], [g0, h1, 1]], float) - [0.5, 0.5, 0]
+    projected = polygon @ H.T
+    outline = np.rint(projected[:, :2] / projected[:, 2:]).astype(np.int32)
+    region = np.zeros((height, width), np.uint8)
+    cv2.fillPoly(region, [outline], 1)
+    mask = region.view(bool) & free
+    return mask if np.count_nonzero(mask) >= 16 else None
