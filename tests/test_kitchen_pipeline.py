@@ -12,7 +12,13 @@ from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection
 from manipercept.core.se3 import angle_between, apply, invert, look_at
 from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
-from manipercept.kinematics.articulation import HingeConfig, hinge_scores, revolute_joint, surround_steps
+from manipercept.kinematics.articulation import (
+    HingeConfig,
+    hinge_scores,
+    kind_from_cues,
+    revolute_joint,
+    surround_steps,
+)
 from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
 from manipercept.segment.fronts import assign_handles
 
@@ -259,3 +265,63 @@ def test_a_row_of_a_drawer_and_two_doors_each_with_its_handle():
         errors = score_front(truth, front.axis_point, front.axis_direction, front.plane_normal, front.handle_position)
         assert front.skip_reason is None and errors["axis_deg"] < 2.0 and errors["handle_mm"] < 10.0
         assert not errors["axis_position_mm"] >= 10.0  # NaN for the drawer
+
+
+def _row():
+    from manipercept.bench.kitchen_fronts import Unit, render_units
+
+    units = [Unit("prismatic", y=-0.46), Unit("revolute", "right"), Unit("revolute", "left", y=0.46)]
+    return render_units(units, look_at([-0.3, 0.1, 1.0], [0.78, 0.0, 0.3]), noise=True, seed=1, neighbours=True)
+
+
+@pytest.mark.parametrize("missed", [0, 2])  # the drawer's front detection, the middle door's
+def test_a_front_the_detector_missed_is_recovered_around_its_handle(missed):
+    from manipercept.bench.kitchen_fronts import score_front
+
+    frame, detections, truths = _row()
+    kept = [d for i, d in enumerate(detections) if i != missed]
+    model = KitchenFrontsPipeline().run(frame, kept)
+    recovered = [front for front in model.fronts if front.source == "recovered"]
+    assert len(model.fronts) == 3 and len(recovered) == 1
+    front, truth = recovered[0], truths[missed // 2]
+    assert kept[front.detection].label == "handle" and front.handle_detection == front.detection
+    assert front.kind == ("prismatic" if missed == 0 else "revolute") and front.skip_reason is None
+    errors = score_front(truth, front.axis_point, front.axis_direction, front.plane_normal, front.handle_position)
+    assert errors["axis_deg"] < 2.0 and errors["handle_mm"] < 10.0
+    assert not errors["axis_position_mm"] >= 20.0  # NaN for the drawer
+    off = KitchenFrontsPipeline(KitchenFrontsConfig(recover_fronts=False)).run(frame, kept)
+    assert len(off.fronts) == 2
+
+
+def test_a_front_class_contradicting_its_bar_is_overridden_and_said():
+    frame, detections, truths = _row()
+    wrong = [dataclasses.replace(d, label="front_translational") if i == 2 else d for i, d in enumerate(detections)]
+    fronts = KitchenFrontsPipeline().run(frame, wrong).fronts
+    assert fronts[1].kind == "revolute" and fronts[1].label_conflict  # a vertical bar: a door
+    assert fronts[1].label == "front_translational"  # the detector's class stays on record
+    assert not fronts[0].label_conflict and not fronts[2].label_conflict
+    kept = KitchenFrontsPipeline(KitchenFrontsConfig(relabel_by_cues=False)).run(frame, wrong).fronts
+    assert kept[1].kind == "prismatic" and not kept[1].label_conflict
+
+
+def test_each_front_carries_its_next_joint_hypotheses():
+    frame, detections, _ = _row()
+    drawer, door, _ = KitchenFrontsPipeline().run(frame, detections).fronts
+    assert [a.kind for a in door.alternatives] == ["revolute", "prismatic"]
+    assert door.alternatives[0].hinge_side == {"left": "right", "right": "left"}[door.hinge_side]
+    assert np.linalg.norm(door.alternatives[0].axis_point - door.axis_point) > 0.3  # the other edge
+    assert [a.kind for a in drawer.alternatives] == ["revolute"]
+
+
+@pytest.mark.parametrize(("handle", "size", "expected"), [
+    (_handle(0.15, 0.0, True), (0.4, 0.6), ("revolute", True)),  # a vertical bar: a door's
+    (_handle(0.0, 0.0, True), (0.6, 0.2), ("revolute", True)),
+    (_handle(0.0, 0.05, False), (0.6, 0.2), ("prismatic", True)),  # horizontal, centred, low and wide
+    (_handle(0.0, 0.25, False), (0.6, 0.6), ("prismatic", False)),  # too tall for a drawer: a flap's?
+    (dataclasses.replace(_handle(0.0, 0.0, False), elongation=1.0), (0.6, 0.2), ("prismatic", False)),  # knob
+    (dataclasses.replace(_handle(0.15, 0.0, False), elongation=1.0), (0.4, 0.6), ("revolute", False)),
+    (None, (0.6, 0.2), ("prismatic", False)),
+])
+def test_kind_from_cues_reads_the_bar_and_its_place(handle, size, expected):
+    rectangle = dataclasses.replace(_rectangle(), width=size[0], height=size[1])
+    assert kind_from_cues(rectangle, handle, HingeConfig()) == expected
