@@ -20,7 +20,8 @@ from manipercept.viz.recording import Recorder
 METRICS = ("fronts_estimated_fraction", "handles_estimated_fraction", "translation_axes_estimated_fraction",
            "rotation_axes_estimated_fraction", "axis_direction_error_deg_median",
            "rotation_axis_position_error_mm_median", "handle_position_error_mm_median", "open_success_rate",
-           "object_estimation_ms_median")
+           "object_estimation_ms_median", "open_success_rate_first_attempt",
+           "rotation_axes_after_interaction_fraction")
 
 
 def _door(axis_point=(0.0, -0.3, 0.4), axis=(0.0, 0.0, 1.0)) -> FrontTruth:
@@ -55,8 +56,11 @@ def test_an_episode_writes_every_metric_with_sane_values(run):
     out, metrics = run
     for key in METRICS:
         assert key in metrics, key
-    for key in METRICS[:4] + ("open_success_rate",):
+    for key in METRICS[:4] + METRICS[-2:] + ("open_success_rate",):
         assert metrics[key] is None or 0.0 <= metrics[key] <= 1.0, key
+    # The retry can only add successes; the interaction only corrects axes.
+    assert metrics["open_success_rate"] >= metrics["open_success_rate_first_attempt"]
+    assert metrics["rotation_axes_after_interaction_fraction"] >= metrics["rotation_axes_estimated_fraction"]
     assert metrics["fronts_in_view"] >= 1 and metrics["open_attempts"] >= 1
     assert 0.0 < metrics["object_estimation_ms_median"] < 1000.0
     assert metrics["axis_direction_error_deg_median"] < 10.0  # most axes are right
@@ -72,8 +76,9 @@ def test_an_episode_writes_every_metric_with_sane_values(run):
 
 
 @pytest.mark.slow
-def test_a_partnet_model_in_the_scene_is_estimated_and_opened(tmp_path):
-    folder = write_partnet_model(tmp_path / "cabinet_7128")
+@pytest.mark.parametrize("drawer_handle", [True, False])  # False: the limitation case, a flat drawer front
+def test_a_partnet_model_in_the_scene_is_estimated_and_opened(tmp_path, drawer_handle):
+    folder = write_partnet_model(tmp_path / "cabinet_7128", drawer_handle=drawer_handle)
     experiment = KitchenFrontsExperiment()
     config = experiment.default_config()
     config = experiment.resolve_config(dataclasses.replace(config, scene=dataclasses.replace(
@@ -82,13 +87,16 @@ def test_a_partnet_model_in_the_scene_is_estimated_and_opened(tmp_path):
     rows = {row["name"].split(":")[1]: row for row in result["fronts"] if row["source"] == str(folder)}
     door, drawer = rows["joint_0"], rows["joint_1"]
     assert door["kind"] == "revolute" and drawer["kind"] == "prismatic"
-    assert not drawer["has_handle"]  # the model's drawer has no handle part: no handle to score
+    assert drawer["has_handle"] == drawer_handle
     for row in (door, drawer):
         assert row["detected"] and row["estimated_kind"] == row["kind"]
         assert row["axis_direction_error_deg"] < 2.0
         assert row["opened"] is not None  # the arm tried every matched front
     assert door["axis_position_error_mm"] < 10.0 and door["opened"]
-    assert drawer["cause"] == "no handle"  # nothing to grasp on a flat drawer front
+    if drawer_handle:
+        assert drawer["handle_ok"] and drawer["opened"]
+    else:
+        assert drawer["cause"] == "no handle"  # nothing to grasp on a flat drawer front
     assert json.dumps(result)  # an episodes.jsonl line
 
 
