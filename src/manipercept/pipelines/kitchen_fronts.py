@@ -207,12 +207,13 @@ class KitchenFrontsPipeline:
             kind, label = cue_kind, KIND_LABELS[cue_kind]
         elif cfg.relabel_by_cues and strong and cue_kind != kind:
             kind, conflict = cue_kind, True
-        steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
         joint: JointEstimate
         if kind == "prismatic":
             joint = prismatic_joint(plane, rectangle, cfg.hinge)
-            others = [revolute_joint(plane, rectangle, handle, steps, cfg.hinge)]
+            # The door reading without the gap cue: a drawer's time stays a drawer's (0.2 ms less).
+            others = [revolute_joint(plane, rectangle, handle, {}, cfg.hinge)]
         else:
+            steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
             joint = revolute_joint(plane, rectangle, handle, steps, cfg.hinge)
             assert joint.hinge_side is not None
             others = [revolute_joint(plane, rectangle, handle, steps, cfg.hinge, OPPOSITE[joint.hinge_side]),
