@@ -25,6 +25,12 @@ from manipercept.core.config import Range
 from manipercept.core.planes import MIN_PLANE_DISTANCE_M, fit_plane_open3d, fit_plane_ransac, plane_tolerance
 
 
+def cross3(a, b) -> np.ndarray:
+    """The cross product of two 3-vectors: written out, ~20x faster than ``np.cross``'s general
+    broadcasting (a front's estimation takes eight)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 @dataclass(frozen=True)
 class FrontPlaneConfig:
     """Attributes:
@@ -223,18 +229,18 @@ def front_rectangle(plane: FrontPlane, outline_pixels: np.ndarray, intrinsics: C
         return None
     normal = plane.normal
     # Any in-plane basis for the 2-D fit; the rectangle's axes replace it.
-    first = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    first = cross3(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
     first /= np.linalg.norm(first)
-    second = np.cross(normal, first)
+    second = cross3(normal, first)
     flat = (points - plane.point) @ np.column_stack([first, second])
     (_, _), (_, _), angle = cv2.minAreaRect(flat.astype(np.float32))
     a = np.radians(angle)
     axis_a = np.cos(a) * first + np.sin(a) * second
-    axis_b = np.cross(normal, axis_a)
+    axis_b = cross3(normal, axis_a)
     up = axis_a if abs(axis_a @ up_camera) >= abs(axis_b @ up_camera) else axis_b
     if up @ up_camera < 0:
         up = -up
-    right = np.cross(up, normal)
+    right = cross3(up, normal)
     coords = (points - plane.point) @ np.column_stack([right, up])
     low, high = np.quantile(coords, [quantile, 1.0 - quantile], axis=0)
     # Half a pixel at the outline's depth, on each side.

@@ -32,7 +32,7 @@ import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.config import Range
-from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
+from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate, cross3
 
 HingeSide = Literal["left", "right", "bottom", "top"]
 """The hinge edge as the camera sees the front (left = the image's left)."""
@@ -128,11 +128,13 @@ def surround_steps(point_map: np.ndarray, intrinsics: CameraIntrinsics, plane: F
     seen = np.full((len(samples), 3), np.nan)
     seen[inside] = point_map[pixels[inside, 1], pixels[inside, 0]]
     behind = -plane.distance(seen).reshape(len(SIDES), -1)
-    steps: dict[str, float] = {}
-    for side, values in zip(SIDES, behind):
-        values = values[np.isfinite(values)]
-        steps[side] = float(np.median(values)) if len(values) else float("nan")
-    return steps
+    # The four sides' medians of their finite values in one sort (NaN sorts last): np.median per
+    # side, or np.nanmedian, cost 3-10x as much.
+    ordered = np.sort(behind, axis=1)
+    count = np.isfinite(ordered).sum(axis=1)
+    rows = np.arange(len(SIDES))
+    medians = (ordered[rows, np.maximum(count - 1, 0) // 2] + ordered[rows, count // 2]) / 2
+    return {side: float(value) for side, value in zip(SIDES, medians)}  # NaN where no depth
 
 
 def edge_at_border(rectangle: FrontRectangle, side: HingeSide, intrinsics: CameraIntrinsics,
@@ -169,17 +171,28 @@ def hinge_scores(rectangle: FrontRectangle, handle: HandleEstimate | None, steps
 
 
 def revolute_joint(plane: FrontPlane, rectangle: FrontRectangle, handle: HandleEstimate | None,
-                   steps: dict[str, float], config: HingeConfig, side: HingeSide | None = None) -> JointEstimate:
-    """The door's (or flap's) hinge: the best-scored edge (or the given ``side``), in 3-D,
-    behind the outer face."""
+                   steps: dict[str, float], config: HingeConfig) -> JointEstimate:
+    """The door's (or flap's) hinge: the best-scored edge, in 3-D, behind the outer face."""
     scores = hinge_scores(rectangle, handle, steps, config)
-    hinge: HingeSide = max((s for s in SIDES if s in scores), key=scores.__getitem__) if side is None else side
-    middle, direction, outward, _ = _edge(rectangle, hinge)
+    return _hinge_joint(plane, rectangle, max((s for s in SIDES if s in scores), key=scores.__getitem__), scores,
+                        config)
+
+
+def other_hinge(joint: JointEstimate, plane: FrontPlane, rectangle: FrontRectangle,
+                config: HingeConfig) -> JointEstimate:
+    """The same front hinged on the edge opposite ``joint``'s (the next hypothesis to try)."""
+    assert joint.hinge_side is not None
+    return _hinge_joint(plane, rectangle, OPPOSITE[joint.hinge_side], joint.scores, config)
+
+
+def _hinge_joint(plane: FrontPlane, rectangle: FrontRectangle, side: HingeSide, scores: dict[str, float],
+                 config: HingeConfig) -> JointEstimate:
+    middle, direction, outward, _ = _edge(rectangle, side)
     # The free edge lies inward of the hinge; a positive angle moves it toward the camera.
-    if np.cross(direction, -outward) @ plane.normal < 0:
+    if cross3(direction, -outward) @ plane.normal < 0:
         direction = -direction
     point = middle - config.panel_thickness_m * plane.normal
-    return JointEstimate("revolute", point, direction, hinge, (0.0, config.max_angle_rad), scores)
+    return JointEstimate("revolute", point, direction, side, (0.0, config.max_angle_rad), scores)
 
 
 def prismatic_joint(plane: FrontPlane, rectangle: FrontRectangle, config: HingeConfig) -> JointEstimate:
@@ -215,8 +228,8 @@ def grasp_pose(handle: HandleEstimate, normal: np.ndarray) -> np.ndarray:
     """(4, 4) T_camera_grasp at the handle: z along -normal (the approach), y across the bar
     (the fingers' closing direction, ``sim/grippers.py``'s convention), x = y x z."""
     z = -np.asarray(normal, dtype=np.float64)
-    y = np.cross(normal, handle.direction)
+    y = cross3(normal, handle.direction)
     y /= np.linalg.norm(y)
     T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, handle.position
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = cross3(y, z), y, z, handle.position
     return T

@@ -33,12 +33,12 @@ from manipercept.estimate.front_plane import (
     front_rectangle,
 )
 from manipercept.kinematics.articulation import (
-    OPPOSITE,
     HingeConfig,
     JointEstimate,
     edge_at_border,
     grasp_pose,
     kind_from_cues,
+    other_hinge,
     prismatic_joint,
     revolute_joint,
     surround_steps,
@@ -215,9 +215,7 @@ class KitchenFrontsPipeline:
         else:
             steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
             joint = revolute_joint(plane, rectangle, handle, steps, cfg.hinge)
-            assert joint.hinge_side is not None
-            others = [revolute_joint(plane, rectangle, handle, steps, cfg.hinge, OPPOSITE[joint.hinge_side]),
-                      prismatic_joint(plane, rectangle, cfg.hinge)]
+            others = [other_hinge(joint, plane, rectangle, cfg.hinge), prismatic_joint(plane, rectangle, cfg.hinge)]
         clock = self._timed("axis", timings, clock)
         grasp = None if handle is None else T @ grasp_pose(handle, plane.normal)
         skip: str | None = None if handle is not None else "no handle"
