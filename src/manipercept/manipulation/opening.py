@@ -39,6 +39,10 @@ class OpeningConfig:
         force_limit_n: largest force in newtons the gripper may pull the handle with; a pull
             that needs more stops and fails.
         pull_speed: metres per second of the grasp point along the pull path.
+        pull_angular_speed: radians per second a door or flap swings at most: its joint's
+            friction and damping act through the handle's lever, so a handle near the hinge
+            (a 5 cm lever at 0.1 m/s: 2 rad/s, over 40 N) is pulled slower; a handle 0.33 m
+            or more from the hinge keeps ``pull_speed``.
     """
 
     open_fraction: Annotated[float, Range(0.01, 1.0)] = 0.3
@@ -48,6 +52,7 @@ class OpeningConfig:
     approach_offset: Annotated[float, Range(0.0, 1.0)] = 0.08
     force_limit_n: Annotated[float, Range(0.1, 10000.0)] = 40.0
     pull_speed: Annotated[float, Range(0.001, 2.0)] = 0.1
+    pull_angular_speed: Annotated[float, Range(0.001, 10.0)] = 0.3
 
 
 @dataclass(frozen=True)

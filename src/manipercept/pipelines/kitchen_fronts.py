@@ -44,10 +44,22 @@ from manipercept.kinematics.articulation import (
     surround_steps,
 )
 from manipercept.segment.detection_points import ObjectPointsConfig, SkipReason, box_pixels, object_points
-from manipercept.segment.fronts import FRONT_KINDS, HANDLE_LABEL, assign_handles, front_points, recover_front_mask
+from manipercept.segment.fronts import (
+    FRONT_KINDS,
+    HANDLE_LABEL,
+    assign_handles,
+    box_overlap,
+    front_points,
+    proud_blobs,
+    recover_front_mask,
+)
 
 KIND_LABELS = {kind: label for label, kind in FRONT_KINDS.items()}
 """Joint kind -> its front label."""
+
+PARALLEL_COS = float(np.cos(np.radians(10.0)))
+"""A front recovered around a handle seen in depth alone lies within 10 deg of a detected
+front's plane; planes this parallel and within 1 cm are one."""
 
 RECOVERED_SIZE_M = (0.08, 1.3)
 """A recovered front's sides lie in this range (metres), else it is no front (a wall, a
@@ -78,6 +90,11 @@ class KitchenFrontsConfig:
     recover_fronts: a handle detection no front holds gets its front recovered from depth
         (``segment/fronts.recover_front_mask``), its kind from ``kinematics/articulation.kind_from_cues``
         (``FrontEstimate.source`` "recovered").
+    recover_from_depth_handles: with ``recover_fronts``, so does a handle-like blob standing
+        ``handle_protrusion_m`` out of a detected front's plane outside every detection
+        (``segment/fronts.proud_blobs``: the front and its handle both missed); kept only when
+        the recovered front is within 10 deg of that plane and has a handle
+        (``FrontEstimate.detection`` -1).
     relabel_by_cues: where a front detection's class contradicts a strong cue (a vertical bar:
         a door; a horizontal bar centred on a low wide front: a drawer), the cue's kind is taken
         and ``FrontEstimate.label_conflict`` set.
@@ -97,6 +114,7 @@ class KitchenFrontsConfig:
     handle_margin_m: Annotated[float, Range(0.0, 0.2)] = 0.03
     handle_min_pixels: Annotated[int, Range(1, 10_000)] = 8
     recover_fronts: bool = True
+    recover_from_depth_handles: bool = True
     relabel_by_cues: bool = True
     cloud_stride_px: Annotated[int, Range(1, 64)] = 4
 
@@ -129,19 +147,20 @@ class KitchenFrontsPipeline:
         fronts = [self._front(frame, point_map, detections, detections[index], index, handles[index], up_camera,
                               T, rng) for index in sorted(handles)]
         if cfg.recover_fronts:
-            fronts += self._recovered(frame, point_map, detections, handles, up_camera, T, rng)
+            fronts += self._recovered(frame, point_map, detections, handles, fronts, up_camera, T, rng)
         points, colors = self._scene_cloud(frame, point_map, detections, fronts, T)
         return EnvironmentModel(frame.name, fronts, points, colors, "camera" if frame.T_world_camera is None
                                 else "world")
 
     def _recovered(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
-                   handles: dict[int, list[int]], up_camera: np.ndarray, T: np.ndarray,
+                   handles: dict[int, list[int]], fronts: list[FrontEstimate], up_camera: np.ndarray, T: np.ndarray,
                    rng: np.random.Generator) -> list[FrontEstimate]:
-        """Fronts recovered from depth around the handle detections no front holds (``recover_fronts``)."""
+        """Fronts recovered from depth (``recover_fronts``) around the handle detections no front
+        holds and, with ``recover_from_depth_handles``, around handles standing out of a detected
+        front's plane outside every detection (front and handle both missed)."""
+        cfg = self.config
         owned = {h for indices in handles.values() for h in indices}
-        orphans = [i for i, d in enumerate(detections) if d.label == HANDLE_LABEL and i not in owned]
-        if not orphans:
-            return []
+        seeds = [(i, d.box) for i, d in enumerate(detections) if d.label == HANDLE_LABEL and i not in owned]
         height, width = point_map.shape[:2]
         taken = np.zeros((height, width), bool)
         for index in handles:
@@ -151,20 +170,46 @@ class KitchenFrontsPipeline:
             else:
                 x0, y0, x1, y1 = np.rint(detections[index].box).astype(int)
                 taken[max(y0, 0):y1, max(x0, 0):x1] = True
+        planes = self._planes(fronts, T) if cfg.recover_from_depth_handles else []
+        for plane_point, plane_normal in planes:
+            boxes = proud_blobs(point_map, plane_point, plane_normal, cfg.handle_protrusion_m, taken,
+                                frame.intrinsics.fx, cfg.handle_min_pixels)
+            # Not a detected front's own handle, nor a detected handle.
+            seeds += [(-1, box) for box in boxes
+                      if all(box_overlap(box, d.box) < 0.5 for d in detections) and not any(
+                          np.allclose(box, other) for _, other in seeds)]
         recovered = []
-        for index in orphans:
-            mask = recover_front_mask(point_map, detections[index].box, taken, frame.intrinsics.K, up_camera, rng)
+        for index, box in seeds:
+            mask = recover_front_mask(point_map, box, taken, frame.intrinsics.K, up_camera, rng)
             if mask is None:
                 continue
             x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
-            front = Detection(np.array([x, y, x + w, y + h], float), "front_rotational", detections[index].score, mask)
-            estimate = self._front(frame, point_map, detections, front, index, [index], up_camera, T, rng,
-                                   recovered=True)
-            if estimate.size is not None and all(RECOVERED_SIZE_M[0] <= side <= RECOVERED_SIZE_M[1]
-                                                  for side in estimate.size):
-                recovered.append(estimate)
-                taken |= mask
+            score = detections[index].score if index >= 0 else 0.0
+            front = Detection(np.array([x, y, x + w, y + h], float), "front_rotational", score, mask)
+            estimate = self._front(frame, point_map, detections, front, index, [index] if index >= 0 else [],
+                                   up_camera, T, rng, recovered=True)
+            if estimate.size is None or not all(RECOVERED_SIZE_M[0] <= side <= RECOVERED_SIZE_M[1]
+                                                for side in estimate.size):
+                continue
+            if index < 0 and (estimate.handle_position is None or estimate.plane_normal is None or max(
+                    abs(float(estimate.plane_normal @ (T[:3, :3] @ normal))) for _, normal in planes) < PARALLEL_COS):
+                continue  # a depth-only seed must give a handled front flush with a detected one
+            recovered.append(estimate)
+            taken |= mask
         return recovered
+
+    @staticmethod
+    def _planes(fronts: list[FrontEstimate], T: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The distinct planes (camera frame: point, unit normal) of the estimated fronts (a row of
+        flush fronts shares one)."""
+        planes: list[tuple[np.ndarray, np.ndarray]] = []
+        for front in fronts:
+            if front.plane_point is None or front.plane_normal is None:
+                continue
+            point, normal = T[:3, :3].T @ (front.plane_point - T[:3, 3]), T[:3, :3].T @ front.plane_normal
+            if not any(normal @ other > PARALLEL_COS and abs((point - at) @ other) < 0.01 for at, other in planes):
+                planes.append((point, normal))
+        return planes
 
     def _timed(self, name: str, timings: dict[str, float], start_ns: int) -> int:
         now = time.perf_counter_ns()
@@ -269,7 +314,7 @@ class KitchenFrontsPipeline:
         step = self.config.cloud_stride_px
         colors = frame.color[::step, ::step].copy()
         for front in fronts:
-            mask = detections[front.detection].mask
+            mask = detections[front.detection].mask if front.detection >= 0 else None
             if mask is not None and front.axis_point is not None:
                 colors[mask[::step, ::step]] = CLASS_COLORS[front.kind]
             handle_mask = None if front.handle_detection is None else detections[front.handle_detection].mask

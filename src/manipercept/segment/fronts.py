@@ -173,3 +173,37 @@ def recover_front_mask(point_map: np.ndarray, handle_box: np.ndarray, taken: np.
     cv2.fillPoly(region, [outline], 1)
     mask = region.view(bool) & free
     return mask if np.count_nonzero(mask) >= 16 else None
+
+
+def proud_blobs(point_map: np.ndarray, plane_point: np.ndarray, plane_normal: np.ndarray,
+                protrusion_m: tuple[float, float], taken: np.ndarray, fx: float, min_pixels: int,
+                size_m: tuple[float, float] = (0.02, 0.35), max_width_m: float = 0.06) -> list[np.ndarray]:
+    """Boxes (x0, y0, x1, y1) of handle-like blobs standing out of a plane outside ``taken``.
+
+    The plane is a detected front's; a front beside it that the detector missed (and its
+    handle with it) is mostly flush with it, its bar or knob ``protrusion_m`` in front. A blob
+    is a connected set of such pixels of at least ``min_pixels``, its longer side in
+    ``size_m`` and its shorter at most ``max_width_m`` at its depth (a handle, not the floor or a
+    wall crossing the band).
+
+    Args:
+        point_map: (H, W, 3) organised camera-frame points.
+        plane_point, plane_normal: (3,) the plane, its unit normal toward the camera.
+        protrusion_m: (min, max) height in front of the plane.
+        taken: (H, W) bool pixels left out (detected fronts and handles).
+        fx: the focal length in pixels (sizes from pixels at the blob's depth).
+        min_pixels: a smaller blob is noise.
+        size_m, max_width_m: a handle's longer side range and its largest width.
+    """
+    with np.errstate(invalid="ignore"):  # NaN pixels compare False
+        height = (point_map - plane_point.astype(np.float32)) @ plane_normal.astype(np.float32)
+        band = (height >= protrusion_m[0]) & (height <= protrusion_m[1]) & ~taken
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(band.view(np.uint8), connectivity=8)
+    boxes = []
+    for label in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_pixels) + 1:  # a few blobs, not pixels
+        x, y, w, h = stats[label, :4]
+        depth = float(np.nanmedian(point_map[y:y + h, x:x + w, 2][labels[y:y + h, x:x + w] == label]))
+        long_m, short_m = max(w, h) * depth / fx, min(w, h) * depth / fx
+        if size_m[0] <= long_m <= size_m[1] and short_m <= max_width_m:
+            boxes.append(np.array([x, y, x + w, y + h], dtype=np.float64))
+    return boxes

@@ -148,7 +148,10 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
             def over_limit() -> bool:
                 return grasp.max_force_n > config.force_limit_n
 
-            if not arm.move_along(world, q_path[1:], max(length / config.pull_speed, world.time_step), over_limit):
+            duration = length / config.pull_speed
+            if plan.kind == "revolute":
+                duration = max(duration, config.pull_angle_rad / config.pull_angular_speed)
+            if not arm.move_along(world, q_path[1:], max(duration, world.time_step), over_limit):
                 return result("force limit", grasp.max_force_n)
             arm.dwell(world, wrist.dwell_s)
             if over_limit():
