@@ -325,3 +325,22 @@ def test_each_front_carries_its_next_joint_hypotheses():
 def test_kind_from_cues_reads_the_bar_and_its_place(handle, size, expected):
     rectangle = dataclasses.replace(_rectangle(), width=size[0], height=size[1])
     assert kind_from_cues(rectangle, handle, HingeConfig()) == expected
+
+
+def test_a_front_missed_with_its_handle_is_recovered_from_the_handle_in_depth():
+    from manipercept.bench.kitchen_fronts import score_front
+
+    frame, detections, truths = _row()
+    kept = [d for i, d in enumerate(detections) if i not in (2, 3)]  # the middle door and its handle
+    fronts = KitchenFrontsPipeline().run(frame, kept).fronts
+    recovered = [front for front in fronts if front.source == "recovered"]
+    assert len(fronts) == 3 and len(recovered) == 1
+    front = recovered[0]
+    assert front.detection == -1 and front.handle_detection is None and front.kind == "revolute"
+    errors = score_front(truths[1], front.axis_point, front.axis_direction, front.plane_normal,
+                         front.handle_position)
+    assert errors["axis_deg"] < 2.0 and errors["axis_position_mm"] < 20.0 and errors["handle_mm"] < 15.0
+    off = KitchenFrontsPipeline(KitchenFrontsConfig(recover_from_depth_handles=False)).run(frame, kept)
+    assert len(off.fronts) == 2
+    # Every front and handle detected: nothing stands out beside them, nothing is recovered.
+    assert all(front.source == "detected" for front in KitchenFrontsPipeline().run(frame, detections).fronts)

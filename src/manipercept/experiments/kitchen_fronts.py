@@ -300,6 +300,20 @@ class KitchenFrontsExperiment(Experiment):
                     f"{GRASP_TOLERANCE_M * 1e3:g} mm from the true handle; and the "
                     f"opening's own outcome: stopped at the {OpeningConfig().force_limit_n:g} N force limit, "
                     "no IK path, or opened less than the fraction. The paper reports no opening.")
+        report.heading("Recovered fronts, label conflicts, interaction")
+        recovered = [r for r in rows if r["estimate_source"] == "recovered"]
+        conflicts = [r for r in rows if r["label_conflict"]]
+        retried = [r for r in rows if r["retried"]]
+        report.table(["", "fronts in view", "kind right", "axis within tolerance", "opened"],
+                     [[name, len(selected), sum(r["estimated_kind"] == r["kind"] for r in selected),
+                       sum(bool(r["axis_ok"]) for r in selected), sum(bool(r["opened"]) for r in selected)]
+                      for name, selected in (("recovered from depth (detector missed the front)", recovered),
+                                             ("class overridden by a strong cue", conflicts),
+                                             ("retried after a stalled pull", retried))])
+        report.text("Recovered: around a handle detection no front held, or a handle standing out of a detected "
+                    "front's plane outside every detection; kind from the cues. Retried: the first pull stopped at "
+                    "the force limit and the arm pulled along the estimate's next hypothesis (a door's other "
+                    "hinge edge, a drawer's best hinge); 'axis within tolerance' is the single-frame estimate's.")
         report.heading("Opening, per class")
         report.table(["class", "attempts", "opened", "rate", "max force median (N)"],
                      [[kind, len(tried), sum(bool(r["opened"]) for r in tried),

@@ -39,6 +39,10 @@ def front_record(front: FrontEstimate) -> dict:
             "detection": front.handle_detection, "position": front.handle_position,
             "direction": front.handle_direction},
         "grasp_pose": front.grasp_pose,
+        "source": front.source,
+        "label_conflict": front.label_conflict,
+        "alternatives": [{"joint_type": a.kind, "origin": a.axis_point, "direction": a.axis_direction,
+                          "hinge_side": a.hinge_side} for a in front.alternatives],
         "timings_ms": front.timings_ms,
     }
 
