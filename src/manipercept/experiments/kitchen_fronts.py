@@ -365,9 +365,8 @@ def _score_view(view: KitchenView, matched: list[int | None],
     estimate_of: dict[int, FrontEstimate] = {}
     false_fronts = []
     for estimate in estimates:
-        instance = matched[estimate.detection]
-        if estimate.source == "recovered" and instance is not None:  # its detection is the handle's
-            instance = view.front_of_handle.get(instance)
+        instance = _recovered_instance(view, estimate) if estimate.source == "recovered" else matched[
+            estimate.detection]
         if instance in by_instance:
             estimate_of[instance] = estimate
         else:
@@ -382,6 +381,21 @@ def _score_view(view: KitchenView, matched: list[int | None],
         row["cut_by_border"] = bool(pixels[0].any() or pixels[-1].any() or pixels[:, 0].any() or pixels[:, -1].any())
         rows.append(row)
     return rows, false_fronts
+
+
+def _recovered_instance(view: KitchenView, estimate: FrontEstimate) -> int | None:
+    """The true front a recovered estimate lies on (it has no front detection to match): the
+    instance at its rectangle's center in the view, or its handle's front there."""
+    if estimate.plane_point is None or view.frame.T_world_camera is None:
+        return None
+    T_camera_world = np.linalg.inv(view.frame.T_world_camera)
+    u, v = np.rint(view.frame.intrinsics.project((T_camera_world[:3, :3] @ estimate.plane_point
+                                                  + T_camera_world[:3, 3])[None])[0]).astype(int)
+    height, width = view.instance_mask.shape
+    if not (0 <= u < width and 0 <= v < height):
+        return None
+    instance = int(view.instance_mask[v, u])
+    return view.front_of_handle.get(instance, instance)
 
 
 def _score_front(truth: FrontTruth, estimate: FrontEstimate | None) -> dict:

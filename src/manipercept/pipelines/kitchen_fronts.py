@@ -160,7 +160,9 @@ class KitchenFrontsPipeline:
         front's plane outside every detection (front and handle both missed)."""
         cfg = self.config
         owned = {h for indices in handles.values() for h in indices}
-        seeds = [(i, d.box) for i, d in enumerate(detections) if d.label == HANDLE_LABEL and i not in owned]
+        # (handle detection or -1, handle box, the plane the front lies near or None)
+        seeds: list[tuple[int, np.ndarray, np.ndarray | None]] = [
+            (i, d.box, None) for i, d in enumerate(detections) if d.label == HANDLE_LABEL and i not in owned]
         height, width = point_map.shape[:2]
         taken = np.zeros((height, width), bool)
         for index in handles:
@@ -175,12 +177,14 @@ class KitchenFrontsPipeline:
             boxes = proud_blobs(point_map, plane_point, plane_normal, cfg.handle_protrusion_m, taken,
                                 frame.intrinsics.fx, cfg.handle_min_pixels)
             # Not a detected front's own handle, nor a detected handle.
-            seeds += [(-1, box) for box in boxes
+            hint = np.append(plane_normal, -plane_normal @ plane_point)
+            seeds += [(-1, box, hint) for box in boxes
                       if all(box_overlap(box, d.box) < 0.5 for d in detections) and not any(
-                          np.allclose(box, other) for _, other in seeds)]
+                          np.allclose(box, other) for _, other, _ in seeds)]
         recovered = []
-        for index, box in seeds:
-            mask = recover_front_mask(point_map, box, taken, frame.intrinsics.K, up_camera, rng)
+        for index, box, plane_hint in seeds:
+            mask = recover_front_mask(point_map, box, taken, frame.intrinsics.K, up_camera, rng,
+                                      plane_hint=plane_hint)
             if mask is None:
                 continue
             x, y, w, h = cv2.boundingRect(mask.view(np.uint8))

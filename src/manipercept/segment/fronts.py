@@ -100,8 +100,9 @@ def _grow_rectangle(free: np.ndarray, start: list[int], min_free: float) -> list
 
 def recover_front_mask(point_map: np.ndarray, handle_box: np.ndarray, taken: np.ndarray, K: np.ndarray,
                        up_camera: np.ndarray, rng: np.random.Generator, distance_at_1m_m: float = 0.004,
-                       ring_px: int = 8, cell_m: float = 0.005, extent_m: float = 1.2,
-                       min_free: float = 0.5) -> np.ndarray | None:
+                       ring_px: int = 16, cell_m: float = 0.005, extent_m: float = 1.2,
+                       min_free: float = 0.5, plane_hint: np.ndarray | None = None,
+                       hint_m: float = 0.03) -> np.ndarray | None:
     """(H, W) bool mask of the front a handle sits on, from depth alone, or None.
 
     For a handle no front detection holds (the detector missed its front). The front's plane
@@ -127,6 +128,11 @@ def recover_front_mask(point_map: np.ndarray, handle_box: np.ndarray, taken: np.
         cell_m: the plane grid's cell.
         extent_m: the grid reaches this far from the handle each way (the largest front).
         min_free: share of a line's cells that must be free for the rectangle to take it.
+        plane_hint: (4,) a plane (unit normal, offset) the front is known to lie near (a
+            detected neighbour's, for a handle seen in depth): only ring points within
+            ``hint_m`` of it seed the fit, so a carcass side seen past the front's edge beside a
+            knob cannot take the ring.
+        hint_m: see ``plane_hint``.
     """
     height, width = point_map.shape[:2]
     pixels = box_pixels(handle_box, height, width)
@@ -135,9 +141,11 @@ def recover_front_mask(point_map: np.ndarray, handle_box: np.ndarray, taken: np.
     c0, r0, c1, r1 = pixels
     ring = np.zeros((height, width), bool)
     ring[max(r0 - ring_px, 0):r1 + ring_px, max(c0 - ring_px, 0):c1 + ring_px] = True
-    ring[max(r0 - 2, 0):r1 + 2, max(c0 - 2, 0):c1 + 2] = False
+    ring[max(r0 - 4, 0):r1 + 4, max(c0 - 4, 0):c1 + 4] = False  # clear of the handle and its flying pixels
     z = point_map[..., 2]
     seed = point_map[ring & ~taken & np.isfinite(z)]
+    if plane_hint is not None:
+        seed = seed[np.abs(seed @ plane_hint[:3] + plane_hint[3]) <= hint_m]
     if len(seed) < 16:
         return None
     plane = fit_plane_ransac(seed, 0.006, 64, rng, 0.4)
@@ -177,14 +185,16 @@ def recover_front_mask(point_map: np.ndarray, handle_box: np.ndarray, taken: np.
 
 def proud_blobs(point_map: np.ndarray, plane_point: np.ndarray, plane_normal: np.ndarray,
                 protrusion_m: tuple[float, float], taken: np.ndarray, fx: float, min_pixels: int,
-                size_m: tuple[float, float] = (0.02, 0.35), max_width_m: float = 0.06) -> list[np.ndarray]:
+                size_m: tuple[float, float] = (0.02, 0.35), max_width_m: float = 0.06, ring_px: int = 6,
+                flush_m: float = 0.01) -> list[np.ndarray]:
     """Boxes (x0, y0, x1, y1) of handle-like blobs standing out of a plane outside ``taken``.
 
     The plane is a detected front's; a front beside it that the detector missed (and its
     handle with it) is mostly flush with it, its bar or knob ``protrusion_m`` in front. A blob
     is a connected set of such pixels of at least ``min_pixels``, its longer side in
-    ``size_m`` and its shorter at most ``max_width_m`` at its depth (a handle, not the floor or a
-    wall crossing the band).
+    ``size_m`` and its shorter at most ``max_width_m`` at its depth, and at least half of a
+    ``ring_px`` ring around its box within ``flush_m`` of the plane (a handle on a flush face,
+    not a fragment of the floor or of a wall crossing the band).
 
     Args:
         point_map: (H, W, 3) organised camera-frame points.
@@ -194,16 +204,27 @@ def proud_blobs(point_map: np.ndarray, plane_point: np.ndarray, plane_normal: np
         fx: the focal length in pixels (sizes from pixels at the blob's depth).
         min_pixels: a smaller blob is noise.
         size_m, max_width_m: a handle's longer side range and its largest width.
+        ring_px, flush_m: the ring around a blob and the distance from the plane it counts as flush.
     """
     with np.errstate(invalid="ignore"):  # NaN pixels compare False
         height = (point_map - plane_point.astype(np.float32)) @ plane_normal.astype(np.float32)
         band = (height >= protrusion_m[0]) & (height <= protrusion_m[1]) & ~taken
     count, labels, stats, _ = cv2.connectedComponentsWithStats(band.view(np.uint8), connectivity=8)
     boxes = []
+    rows, cols = band.shape
     for label in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_pixels) + 1:  # a few blobs, not pixels
         x, y, w, h = stats[label, :4]
         depth = float(np.nanmedian(point_map[y:y + h, x:x + w, 2][labels[y:y + h, x:x + w] == label]))
         long_m, short_m = max(w, h) * depth / fx, min(w, h) * depth / fx
-        if size_m[0] <= long_m <= size_m[1] and short_m <= max_width_m:
+        if not (size_m[0] <= long_m <= size_m[1] and short_m <= max_width_m):
+            continue
+        # A handle sits on a face flush with the plane: most of a ring around it lies on the plane
+        # (a fragment of the floor or a wall crossing the band does not).
+        y0, x0 = max(y - ring_px, 0), max(x - ring_px, 0)
+        around = height[y0:min(y + h + ring_px, rows), x0:min(x + w + ring_px, cols)].copy()
+        around[y - y0:y - y0 + h, x - x0:x - x0 + w] = np.nan
+        with np.errstate(invalid="ignore"):
+            flush = np.count_nonzero(np.abs(around) <= flush_m)
+        if flush >= 0.5 * np.count_nonzero(np.isfinite(around)):
             boxes.append(np.array([x, y, x + w, y + h], dtype=np.float64))
     return boxes
