@@ -100,7 +100,7 @@ def _grow_rectangle(free: np.ndarray, start: list[int], min_free: float) -> list
 
 def recover_front_mask(point_map: np.ndarray, handle_box: np.ndarray, taken: np.ndarray, K: np.ndarray,
                        up_camera: np.ndarray, rng: np.random.Generator, distance_at_1m_m: float = 0.004,
-                       ring_px: int = 16, cell_m: float = 0.005, extent_m: float = 1.2,
+                       ring_px: int = 8, cell_m: float = 0.005, extent_m: float = 1.2,
                        min_free: float = 0.5, plane_hint: np.ndarray | None = None,
                        hint_m: float = 0.03) -> np.ndarray | None:
     """(H, W) bool mask of the front a handle sits on, from depth alone, or None.
@@ -141,7 +141,7 @@ def recover_front_mask(point_map: np.ndarray, handle_box: np.ndarray, taken: np.
     c0, r0, c1, r1 = pixels
     ring = np.zeros((height, width), bool)
     ring[max(r0 - ring_px, 0):r1 + ring_px, max(c0 - ring_px, 0):c1 + ring_px] = True
-    ring[max(r0 - 4, 0):r1 + 4, max(c0 - 4, 0):c1 + 4] = False  # clear of the handle and its flying pixels
+    ring[max(r0 - 2, 0):r1 + 2, max(c0 - 2, 0):c1 + 2] = False
     z = point_map[..., 2]
     seed = point_map[ring & ~taken & np.isfinite(z)]
     if plane_hint is not None:
