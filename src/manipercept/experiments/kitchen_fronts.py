@@ -367,7 +367,7 @@ def _score_view(view: KitchenView, matched: list[int | None],
     for estimate in estimates:
         instance = _recovered_instance(view, estimate) if estimate.source == "recovered" else matched[
             estimate.detection]
-        if instance in by_instance:
+        if instance in by_instance and instance not in estimate_of:  # detected fronts come first
             estimate_of[instance] = estimate
         else:
             false_fronts.append({"estimated_kind": estimate.kind, "skip_reason": estimate.skip_reason})
