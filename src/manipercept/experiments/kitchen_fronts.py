@@ -370,7 +370,8 @@ def _score_view(view: KitchenView, matched: list[int | None],
         if instance in by_instance and instance not in estimate_of:  # detected fronts come first
             estimate_of[instance] = estimate
         else:
-            false_fronts.append({"estimated_kind": estimate.kind, "skip_reason": estimate.skip_reason})
+            false_fronts.append({"estimated_kind": estimate.kind, "skip_reason": estimate.skip_reason,
+                                 "source": estimate.source, "on_instance": instance})
     rows = []
     for front in view.fronts:
         if front.name not in view.visible_fronts:

@@ -204,11 +204,12 @@ class KitchenFrontsPipeline:
 
     @staticmethod
     def _planes(fronts: list[FrontEstimate], T: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The distinct planes (camera frame: point, unit normal) of the estimated fronts (a row of
-        flush fronts shares one)."""
+        """The distinct planes (camera frame: point, unit normal) of the estimated fronts with a
+        handle (a row of flush fronts shares one; a detector's false positive on a wall has no
+        handle, and clutter before the wall is no front's handle)."""
         planes: list[tuple[np.ndarray, np.ndarray]] = []
         for front in fronts:
-            if front.plane_point is None or front.plane_normal is None:
+            if front.plane_point is None or front.plane_normal is None or front.handle_position is None:
                 continue
             point, normal = T[:3, :3].T @ (front.plane_point - T[:3, 3]), T[:3, :3].T @ front.plane_normal
             if not any(normal @ other > PARALLEL_COS and abs((point - at) @ other) < 0.01 for at, other in planes):
