@@ -344,3 +344,22 @@ def test_a_front_missed_with_its_handle_is_recovered_from_the_handle_in_depth():
     assert len(off.fronts) == 2
     # Every front and handle detected: nothing stands out beside them, nothing is recovered.
     assert all(front.source == "detected" for front in KitchenFrontsPipeline().run(frame, detections).fronts)
+
+
+def test_proud_blobs_are_handles_on_a_flush_face():
+    from manipercept.segment.fronts import proud_blobs
+
+    fx = 525.0
+    depth = np.full((480, 640), 1.0, np.float32)  # a face 1 m away, facing the camera
+    depth[200:210, 300:360] = 0.97  # a bar 3 cm proud, 11 cm long at 1 m
+    depth[400:480, 0:640] = 0.95  # a band across the bottom 5 cm proud, no face around: not a handle
+    u, v = np.meshgrid(np.arange(640) - 319.5, np.arange(480) - 239.5)
+    point_map = np.dstack([u / fx * depth, v / fx * depth, depth]).astype(np.float32)
+    taken = np.zeros((480, 640), bool)
+    boxes = proud_blobs(point_map, np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]), (0.012, 0.08), taken,
+                        fx, 8)
+    assert len(boxes) == 1
+    np.testing.assert_allclose(boxes[0], [300, 200, 360, 210])
+    taken[195:215, 290:370] = True  # a detected front's pixels are left out
+    assert proud_blobs(point_map, np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]), (0.012, 0.08), taken,
+                       fx, 8) == []

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -29,7 +29,7 @@ from manipercept.eval.matching import match_detections
 from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.kinematics.articulation import HingeConfig
-from manipercept.manipulation.opening import OpeningConfig, plan_opening
+from manipercept.manipulation.opening import JointKind, OpeningConfig, plan_opening
 from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.opening import WristConfig, execute_opening
@@ -485,9 +485,9 @@ def _attempt(world, scene, truth: FrontTruth, kind: str, axis_point: np.ndarray,
     """(success, reason, opened fraction, largest force) of one pull along the given joint
     hypothesis, from the first arm placement that reaches the whole plan; the fronts closed after."""
     assert estimate.handle_position is not None and estimate.plane_normal is not None
-    assert estimate.grasp_pose is not None and kind in ("prismatic", "revolute")
+    assert estimate.grasp_pose is not None
     try:
-        plan = plan_opening(kind, axis_point, axis_direction, estimate.handle_position,  # type: ignore[arg-type]
+        plan = plan_opening(cast(JointKind, kind), axis_point, axis_direction, estimate.handle_position,
                             estimate.plane_normal, estimate.grasp_pose, config)
     except InputError:
         return False, "no plan", None, None
