@@ -363,3 +363,17 @@ def test_proud_blobs_are_handles_on_a_flush_face():
     taken[195:215, 290:370] = True  # a detected front's pixels are left out
     assert proud_blobs(point_map, np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]), (0.012, 0.08), taken,
                        fx, 8) == []
+
+
+def test_a_front_labelled_handle_is_taken_as_a_front_by_its_size():
+    frame, detections, _ = _row()
+    wrong = [dataclasses.replace(d, label="handle") if i == 2 else d for i, d in enumerate(detections)]
+    fronts = KitchenFrontsPipeline().run(frame, wrong).fronts
+    assert [front.detection for front in fronts] == [0, 2, 4]
+    middle = fronts[1]
+    assert middle.label_conflict and middle.source == "detected" and middle.kind == "revolute"
+    assert middle.label == "front_rotational" and middle.handle_detection == 3
+    # Without: the front is an orphan handle's, recovered around its real handle instead.
+    kept = KitchenFrontsPipeline(KitchenFrontsConfig(relabel_by_cues=False)).run(frame, wrong).fronts
+    assert not any(front.label_conflict for front in kept)
+    assert any(front.detection == 3 and front.source == "recovered" for front in kept)

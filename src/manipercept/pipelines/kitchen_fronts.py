@@ -10,6 +10,7 @@ model does. See docs/kitchen-fronts.md.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Annotated
@@ -97,7 +98,8 @@ class KitchenFrontsConfig:
         (``FrontEstimate.detection`` -1).
     relabel_by_cues: where a front detection's class contradicts a strong cue (a vertical bar:
         a door; a horizontal bar centred on a low wide front: a drawer), the cue's kind is taken
-        and ``FrontEstimate.label_conflict`` set.
+        and ``FrontEstimate.label_conflict`` set; a "handle" detection of a front's size
+        (:data:`FRONT_SIZED_HANDLE_M`) is a front, its kind from the cues, its label set to it.
     cloud_stride_px: the scene cloud keeps every this-many-th pixel in each direction.
     """
 
@@ -117,6 +119,27 @@ class KitchenFrontsConfig:
     recover_from_depth_handles: bool = True
     relabel_by_cues: bool = True
     cloud_stride_px: Annotated[int, Range(1, 64)] = 4
+
+
+FRONT_SIZED_HANDLE_M = 0.08
+"""A "handle" detection whose box's shorter side spans more than this (metres at its median
+depth) is a front (bars are up to 2 cm thick, knobs 3.6 cm, grips 2.4 cm)."""
+
+
+def _front_sized_handles(point_map: np.ndarray, detections: list[Detection], fx: float) -> set[int]:
+    """Indices of the "handle" detections with a front's size (:data:`FRONT_SIZED_HANDLE_M`)."""
+    found = set()
+    for index, detection in enumerate(detections):
+        if detection.label != HANDLE_LABEL:
+            continue
+        pixels = box_pixels(detection.box, *point_map.shape[:2])
+        if isinstance(pixels, SkipReason):
+            continue
+        c0, r0, c1, r1 = pixels
+        depth = point_map[r0:r1:4, c0:c1:4, 2]  # a median needs no more
+        if np.isfinite(depth).any() and min(c1 - c0, r1 - r0) * float(np.nanmedian(depth)) / fx > FRONT_SIZED_HANDLE_M:
+            found.add(index)
+    return found
 
 
 def _to_world(T: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -143,11 +166,15 @@ class KitchenFrontsPipeline:
         point_map = depth_to_point_map(frame.depth_image(), frame.intrinsics)
         T = np.eye(4) if frame.T_world_camera is None else np.asarray(frame.T_world_camera, dtype=np.float64)
         up_camera = T[:3, :3].T @ [0.0, 0.0, 1.0] if frame.T_world_camera is not None else np.array([0.0, -1.0, 0.0])
-        handles = assign_handles(detections, cfg.min_handle_overlap)
-        fronts = [self._front(frame, point_map, detections, detections[index], index, handles[index], up_camera,
-                              T, rng) for index in sorted(handles)]
+        # A "handle" as large as a front is a front whose label the detector confused.
+        relabelled = _front_sized_handles(point_map, detections, frame.intrinsics.fx) if cfg.relabel_by_cues else set()
+        work = [dataclasses.replace(d, label="front_rotational") if i in relabelled else d
+                for i, d in enumerate(detections)]
+        handles = assign_handles(work, cfg.min_handle_overlap)
+        fronts = [self._front(frame, point_map, work, work[index], index, handles[index], up_camera, T, rng,
+                              relabelled=index in relabelled) for index in sorted(handles)]
         if cfg.recover_fronts:
-            fronts += self._recovered(frame, point_map, detections, handles, fronts, up_camera, T, rng)
+            fronts += self._recovered(frame, point_map, work, handles, fronts, up_camera, T, rng)
         points, colors = self._scene_cloud(frame, point_map, detections, fronts, T)
         return EnvironmentModel(frame.name, fronts, points, colors, "camera" if frame.T_world_camera is None
                                 else "world")
@@ -224,9 +251,10 @@ class KitchenFrontsPipeline:
 
     def _front(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection], detection: Detection,
                index: int, handle_indices: list[int], up_camera: np.ndarray, T: np.ndarray,
-               rng: np.random.Generator, recovered: bool = False) -> FrontEstimate:
+               rng: np.random.Generator, recovered: bool = False, relabelled: bool = False) -> FrontEstimate:
         """One front's estimate; ``recovered``: ``detection`` is a mask recovered around the
-        handle detection ``index``, its label provisional (the cues give the kind)."""
+        handle detection ``index``; ``relabelled``: a front-sized "handle" detection. Either
+        label is provisional: the cues give the kind."""
         cfg = self.config
         kind = FRONT_KINDS[detection.label]
         timings: dict[str, float] = {}
@@ -253,8 +281,8 @@ class KitchenFrontsPipeline:
         clock = self._timed("handle", timings, clock)
         label, conflict = detection.label, False
         cue_kind, strong = kind_from_cues(rectangle, handle, cfg.hinge)
-        if recovered:
-            kind, label = cue_kind, KIND_LABELS[cue_kind]
+        if recovered or relabelled:
+            kind, label, conflict = cue_kind, KIND_LABELS[cue_kind], relabelled
         elif cfg.relabel_by_cues and strong and cue_kind != kind:
             kind, conflict = cue_kind, True
         joint: JointEstimate
