@@ -99,7 +99,8 @@ class KitchenFrontsConfig:
     relabel_by_cues: where a front detection's class contradicts a strong cue (a vertical bar:
         a door; a horizontal bar centred on a low wide front: a drawer), the cue's kind is taken
         and ``FrontEstimate.label_conflict`` set; a "handle" detection of a front's size
-        (:data:`FRONT_SIZED_HANDLE_M`) is a front, its kind from the cues, its label set to it.
+        (:data:`FRONT_SIZED_HANDLE_M`) is a front, its kind from the cues, its label set to it,
+        kept only with a handle of its own (a detector's false positive has none).
     cloud_stride_px: the scene cloud keeps every this-many-th pixel in each direction.
     """
 
@@ -173,6 +174,8 @@ class KitchenFrontsPipeline:
         handles = assign_handles(work, cfg.min_handle_overlap)
         fronts = [self._front(frame, point_map, work, work[index], index, handles[index], up_camera, T, rng,
                               relabelled=index in relabelled) for index in sorted(handles)]
+        # A relabelled "handle" without a handle of its own is a false positive, not a front.
+        fronts = [f for f in fronts if not (f.detection in relabelled and f.handle_position is None)]
         if cfg.recover_fronts:
             fronts += self._recovered(frame, point_map, work, handles, fronts, up_camera, T, rng)
         points, colors = self._scene_cloud(frame, point_map, detections, fronts, T)
