@@ -32,12 +32,17 @@ import numpy as np
 
 from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.config import Range
-from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
+from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate, cross3
 
 HingeSide = Literal["left", "right", "bottom", "top"]
 """The hinge edge as the camera sees the front (left = the image's left)."""
 
 SIDES: tuple[HingeSide, ...] = ("left", "right", "bottom", "top")
+
+OPPOSITE: dict[HingeSide, HingeSide] = {"left": "right", "right": "left", "bottom": "top", "top": "bottom"}
+
+DRAWER_MAX_HEIGHT_M = 0.45
+"""The tallest drawer front the strong bar cue accepts (``kind_from_cues``)."""
 
 GAP_FLUSH_TOLERANCE_M = 0.01
 """A surround up to this far in front of the front's plane still counts as flush (depth noise)."""
@@ -123,11 +128,13 @@ def surround_steps(point_map: np.ndarray, intrinsics: CameraIntrinsics, plane: F
     seen = np.full((len(samples), 3), np.nan)
     seen[inside] = point_map[pixels[inside, 1], pixels[inside, 0]]
     behind = -plane.distance(seen).reshape(len(SIDES), -1)
-    steps: dict[str, float] = {}
-    for side, values in zip(SIDES, behind):
-        values = values[np.isfinite(values)]
-        steps[side] = float(np.median(values)) if len(values) else float("nan")
-    return steps
+    # The four sides' medians of their finite values in one sort (NaN sorts last): np.median per
+    # side, or np.nanmedian, cost 3-10x as much.
+    ordered = np.sort(behind, axis=1)
+    count = np.isfinite(ordered).sum(axis=1)
+    rows = np.arange(len(SIDES))
+    medians = (ordered[rows, np.maximum(count - 1, 0) // 2] + ordered[rows, count // 2]) / 2
+    return {side: float(value) for side, value in zip(SIDES, medians)}  # NaN where no depth
 
 
 def edge_at_border(rectangle: FrontRectangle, side: HingeSide, intrinsics: CameraIntrinsics,
@@ -143,7 +150,6 @@ def hinge_scores(rectangle: FrontRectangle, handle: HandleEstimate | None, steps
                  config: HingeConfig) -> dict[str, float]:
     """Each candidate edge's score (higher: more likely the hinge); see the module docstring."""
     sides = SIDES if config.allow_flaps else SIDES[:2]
-    opposite = {"left": "right", "right": "left", "bottom": "top", "top": "bottom"}
     scores: dict[str, float] = {}
     for side in sides:
         middle, direction, outward, length = _edge(rectangle, side)
@@ -154,7 +160,7 @@ def hinge_scores(rectangle: FrontRectangle, handle: HandleEstimate | None, steps
             if handle.elongation >= config.bar_elongation:
                 score += config.orientation_weight * abs(float(handle.direction @ direction))
         score += config.shape_weight * float(length >= across)
-        step, other = steps.get(side, np.nan), steps.get(opposite[side], np.nan)
+        step, other = steps.get(side, np.nan), steps.get(OPPOSITE[side], np.nan)
         # A surround in front of the plane (the floor below a base unit, an occluder) is no
         # gap: only steps from flush to gap_max_m behind the front compare.
         if (np.isfinite(step) and np.isfinite(other) and min(step, other) >= -GAP_FLUSH_TOLERANCE_M
@@ -168,10 +174,22 @@ def revolute_joint(plane: FrontPlane, rectangle: FrontRectangle, handle: HandleE
                    steps: dict[str, float], config: HingeConfig) -> JointEstimate:
     """The door's (or flap's) hinge: the best-scored edge, in 3-D, behind the outer face."""
     scores = hinge_scores(rectangle, handle, steps, config)
-    side = max((s for s in SIDES if s in scores), key=scores.__getitem__)
+    return _hinge_joint(plane, rectangle, max((s for s in SIDES if s in scores), key=scores.__getitem__), scores,
+                        config)
+
+
+def other_hinge(joint: JointEstimate, plane: FrontPlane, rectangle: FrontRectangle,
+                config: HingeConfig) -> JointEstimate:
+    """The same front hinged on the edge opposite ``joint``'s (the next hypothesis to try)."""
+    assert joint.hinge_side is not None
+    return _hinge_joint(plane, rectangle, OPPOSITE[joint.hinge_side], joint.scores, config)
+
+
+def _hinge_joint(plane: FrontPlane, rectangle: FrontRectangle, side: HingeSide, scores: dict[str, float],
+                 config: HingeConfig) -> JointEstimate:
     middle, direction, outward, _ = _edge(rectangle, side)
     # The free edge lies inward of the hinge; a positive angle moves it toward the camera.
-    if np.cross(direction, -outward) @ plane.normal < 0:
+    if cross3(direction, -outward) @ plane.normal < 0:
         direction = -direction
     point = middle - config.panel_thickness_m * plane.normal
     return JointEstimate("revolute", point, direction, side, (0.0, config.max_angle_rad), scores)
@@ -183,12 +201,35 @@ def prismatic_joint(plane: FrontPlane, rectangle: FrontRectangle, config: HingeC
                          (0.0, config.drawer_travel_m), {})
 
 
+def kind_from_cues(rectangle: FrontRectangle, handle: HandleEstimate | None,
+                   config: HingeConfig) -> tuple[str, bool]:
+    """(joint kind, strong) a front's geometry suggests, as a detector's cues would.
+
+    Strong: a bar (``bar_elongation``) within 30 deg of the vertical is a door's (drawers carry
+    horizontal bars); a horizontal bar centred across a front no taller than
+    ``DRAWER_MAX_HEIGHT_M`` and wider than tall is a drawer's (a flap's bar sits by its free
+    edge on a taller front). Weak otherwise: a handle in the middle third across the front is
+    a drawer's, off it a door's; without a handle a front wider than tall is a drawer.
+    """
+    if handle is None:
+        return ("prismatic" if rectangle.width >= rectangle.height else "revolute"), False
+    across = float(rectangle.coordinates(handle.position[None])[0, 0])
+    centred = abs(across) <= rectangle.width / 6
+    if handle.elongation >= config.bar_elongation:
+        if abs(float(handle.direction @ rectangle.up)) >= np.cos(np.radians(30.0)):
+            return "revolute", True
+        if (abs(float(handle.direction @ rectangle.right)) >= np.cos(np.radians(30.0)) and centred
+                and rectangle.height <= min(DRAWER_MAX_HEIGHT_M, rectangle.width)):
+            return "prismatic", True
+    return ("prismatic" if centred else "revolute"), False
+
+
 def grasp_pose(handle: HandleEstimate, normal: np.ndarray) -> np.ndarray:
     """(4, 4) T_camera_grasp at the handle: z along -normal (the approach), y across the bar
     (the fingers' closing direction, ``sim/grippers.py``'s convention), x = y x z."""
     z = -np.asarray(normal, dtype=np.float64)
-    y = np.cross(normal, handle.direction)
+    y = cross3(normal, handle.direction)
     y /= np.linalg.norm(y)
     T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, handle.position
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = cross3(y, z), y, z, handle.position
     return T

@@ -10,6 +10,7 @@ model does. See docs/kitchen-fronts.md.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Annotated
@@ -19,7 +20,7 @@ import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.config import Range
-from manipercept.core.records import Detection, EnvironmentModel, FrontEstimate, RGBDFrame
+from manipercept.core.records import Detection, EnvironmentModel, FrontEstimate, JointHypothesis, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.front_plane import (
     FrontPlane,
@@ -37,12 +38,33 @@ from manipercept.kinematics.articulation import (
     JointEstimate,
     edge_at_border,
     grasp_pose,
+    kind_from_cues,
+    other_hinge,
     prismatic_joint,
     revolute_joint,
     surround_steps,
 )
 from manipercept.segment.detection_points import ObjectPointsConfig, SkipReason, box_pixels, object_points
-from manipercept.segment.fronts import FRONT_KINDS, assign_handles, front_points
+from manipercept.segment.fronts import (
+    FRONT_KINDS,
+    HANDLE_LABEL,
+    assign_handles,
+    box_overlap,
+    front_points,
+    proud_blobs,
+    recover_front_mask,
+)
+
+KIND_LABELS = {kind: label for label, kind in FRONT_KINDS.items()}
+"""Joint kind -> its front label."""
+
+PARALLEL_COS = float(np.cos(np.radians(10.0)))
+"""A front recovered around a handle seen in depth alone lies within 10 deg of a detected
+front's plane; planes this parallel and within 1 cm are one."""
+
+RECOVERED_SIZE_M = (0.08, 1.3)
+"""A recovered front's sides lie in this range (metres), else it is no front (a wall, a
+false handle detection)."""
 
 CLASS_COLORS = {"prismatic": (40, 90, 230), "revolute": (40, 200, 70), "handle": (230, 40, 40)}
 """RGB of the scene cloud's front points by joint kind, and of handle points."""
@@ -66,6 +88,19 @@ class KitchenFrontsConfig:
     handle_margin_m: the blob must lie this far inside the front's rectangle (the floor, a counter
         top's overhang or a neighbour stand proud along its edges).
     handle_min_pixels: a smaller blob is noise, not a handle.
+    recover_fronts: a handle detection no front holds gets its front recovered from depth
+        (``segment/fronts.recover_front_mask``), its kind from ``kinematics/articulation.kind_from_cues``
+        (``FrontEstimate.source`` "recovered").
+    recover_from_depth_handles: with ``recover_fronts``, so does a handle-like blob standing
+        ``handle_protrusion_m`` out of a detected front's plane outside every detection
+        (``segment/fronts.proud_blobs``: the front and its handle both missed); kept only when
+        the recovered front is within 10 deg of that plane and has a handle
+        (``FrontEstimate.detection`` -1).
+    relabel_by_cues: where a front detection's class contradicts a strong cue (a vertical bar:
+        a door; a horizontal bar centred on a low wide front: a drawer), the cue's kind is taken
+        and ``FrontEstimate.label_conflict`` set; a "handle" detection of a front's size
+        (:data:`FRONT_SIZED_HANDLE_M`) is a front, its kind from the cues, its label set to it,
+        kept only with a handle of its own (a detector's false positive has none).
     cloud_stride_px: the scene cloud keeps every this-many-th pixel in each direction.
     """
 
@@ -81,7 +116,31 @@ class KitchenFrontsConfig:
     handle_protrusion_m: Annotated[tuple[float, float], Range(0.0, 0.5)] = (0.012, 0.08)
     handle_margin_m: Annotated[float, Range(0.0, 0.2)] = 0.03
     handle_min_pixels: Annotated[int, Range(1, 10_000)] = 8
+    recover_fronts: bool = True
+    recover_from_depth_handles: bool = True
+    relabel_by_cues: bool = True
     cloud_stride_px: Annotated[int, Range(1, 64)] = 4
+
+
+FRONT_SIZED_HANDLE_M = 0.08
+"""A "handle" detection whose box's shorter side spans more than this (metres at its median
+depth) is a front (bars are up to 2 cm thick, knobs 3.6 cm, grips 2.4 cm)."""
+
+
+def _front_sized_handles(point_map: np.ndarray, detections: list[Detection], fx: float) -> set[int]:
+    """Indices of the "handle" detections with a front's size (:data:`FRONT_SIZED_HANDLE_M`)."""
+    found = set()
+    for index, detection in enumerate(detections):
+        if detection.label != HANDLE_LABEL:
+            continue
+        pixels = box_pixels(detection.box, *point_map.shape[:2])
+        if isinstance(pixels, SkipReason):
+            continue
+        c0, r0, c1, r1 = pixels
+        depth = point_map[r0:r1:4, c0:c1:4, 2]  # a median needs no more
+        if np.isfinite(depth).any() and min(c1 - c0, r1 - r0) * float(np.nanmedian(depth)) / fx > FRONT_SIZED_HANDLE_M:
+            found.add(index)
+    return found
 
 
 def _to_world(T: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -108,12 +167,84 @@ class KitchenFrontsPipeline:
         point_map = depth_to_point_map(frame.depth_image(), frame.intrinsics)
         T = np.eye(4) if frame.T_world_camera is None else np.asarray(frame.T_world_camera, dtype=np.float64)
         up_camera = T[:3, :3].T @ [0.0, 0.0, 1.0] if frame.T_world_camera is not None else np.array([0.0, -1.0, 0.0])
-        handles = assign_handles(detections, cfg.min_handle_overlap)
-        fronts = [self._front(frame, point_map, detections, index, handles[index], up_camera, T, rng)
-                  for index in sorted(handles)]
+        # A "handle" as large as a front is a front whose label the detector confused.
+        relabelled = _front_sized_handles(point_map, detections, frame.intrinsics.fx) if cfg.relabel_by_cues else set()
+        work = [dataclasses.replace(d, label="front_rotational") if i in relabelled else d
+                for i, d in enumerate(detections)]
+        handles = assign_handles(work, cfg.min_handle_overlap)
+        fronts = [self._front(frame, point_map, work, work[index], index, handles[index], up_camera, T, rng,
+                              relabelled=index in relabelled) for index in sorted(handles)]
+        # A relabelled "handle" without a handle of its own is a false positive, not a front.
+        fronts = [f for f in fronts if not (f.detection in relabelled and f.handle_position is None)]
+        if cfg.recover_fronts:
+            fronts += self._recovered(frame, point_map, work, handles, fronts, up_camera, T, rng)
         points, colors = self._scene_cloud(frame, point_map, detections, fronts, T)
         return EnvironmentModel(frame.name, fronts, points, colors, "camera" if frame.T_world_camera is None
                                 else "world")
+
+    def _recovered(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
+                   handles: dict[int, list[int]], fronts: list[FrontEstimate], up_camera: np.ndarray, T: np.ndarray,
+                   rng: np.random.Generator) -> list[FrontEstimate]:
+        """Fronts recovered from depth (``recover_fronts``) around the handle detections no front
+        holds and, with ``recover_from_depth_handles``, around handles standing out of a detected
+        front's plane outside every detection (front and handle both missed)."""
+        cfg = self.config
+        owned = {h for indices in handles.values() for h in indices}
+        # (handle detection or -1, handle box, the plane the front lies near or None)
+        seeds: list[tuple[int, np.ndarray, np.ndarray | None]] = [
+            (i, d.box, None) for i, d in enumerate(detections) if d.label == HANDLE_LABEL and i not in owned]
+        height, width = point_map.shape[:2]
+        taken = np.zeros((height, width), bool)
+        for index in handles:
+            mask = detections[index].mask
+            if mask is not None and mask.shape == taken.shape:
+                taken |= mask
+            else:
+                x0, y0, x1, y1 = np.rint(detections[index].box).astype(int)
+                taken[max(y0, 0):y1, max(x0, 0):x1] = True
+        planes = self._planes(fronts, T) if cfg.recover_from_depth_handles else []
+        for plane_point, plane_normal in planes:
+            boxes = proud_blobs(point_map, plane_point, plane_normal, cfg.handle_protrusion_m, taken,
+                                frame.intrinsics.fx, cfg.handle_min_pixels)
+            # Not a detected front's own handle, nor a detected handle.
+            hint = np.append(plane_normal, -plane_normal @ plane_point)
+            seeds += [(-1, box, hint) for box in boxes
+                      if all(box_overlap(box, d.box) < 0.5 for d in detections) and not any(
+                          np.allclose(box, other) for _, other, _ in seeds)]
+        recovered = []
+        for index, box, plane_hint in seeds:
+            mask = recover_front_mask(point_map, box, taken, frame.intrinsics.K, up_camera, rng,
+                                      plane_hint=plane_hint)
+            if mask is None:
+                continue
+            x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+            score = detections[index].score if index >= 0 else 0.0
+            front = Detection(np.array([x, y, x + w, y + h], float), "front_rotational", score, mask)
+            estimate = self._front(frame, point_map, detections, front, index, [index] if index >= 0 else [],
+                                   up_camera, T, rng, recovered=True)
+            if estimate.size is None or not all(RECOVERED_SIZE_M[0] <= side <= RECOVERED_SIZE_M[1]
+                                                for side in estimate.size):
+                continue
+            if index < 0 and (estimate.handle_position is None or estimate.plane_normal is None or max(
+                    abs(float(estimate.plane_normal @ (T[:3, :3] @ normal))) for _, normal in planes) < PARALLEL_COS):
+                continue  # a depth-only seed must give a handled front flush with a detected one
+            recovered.append(estimate)
+            taken |= mask
+        return recovered
+
+    @staticmethod
+    def _planes(fronts: list[FrontEstimate], T: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The distinct planes (camera frame: point, unit normal) of the estimated fronts with a
+        handle (a row of flush fronts shares one; a detector's false positive on a wall has no
+        handle, and clutter before the wall is no front's handle)."""
+        planes: list[tuple[np.ndarray, np.ndarray]] = []
+        for front in fronts:
+            if front.plane_point is None or front.plane_normal is None or front.handle_position is None:
+                continue
+            point, normal = T[:3, :3].T @ (front.plane_point - T[:3, 3]), T[:3, :3].T @ front.plane_normal
+            if not any(normal @ other > PARALLEL_COS and abs((point - at) @ other) < 0.01 for at, other in planes):
+                planes.append((point, normal))
+        return planes
 
     def _timed(self, name: str, timings: dict[str, float], start_ns: int) -> int:
         now = time.perf_counter_ns()
@@ -121,11 +252,13 @@ class KitchenFrontsPipeline:
         self.timer.add(f"front_{name}", timings[name])
         return now
 
-    def _front(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection], index: int,
-               handle_indices: list[int], up_camera: np.ndarray, T: np.ndarray,
-               rng: np.random.Generator) -> FrontEstimate:
+    def _front(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection], detection: Detection,
+               index: int, handle_indices: list[int], up_camera: np.ndarray, T: np.ndarray,
+               rng: np.random.Generator, recovered: bool = False, relabelled: bool = False) -> FrontEstimate:
+        """One front's estimate; ``recovered``: ``detection`` is a mask recovered around the
+        handle detection ``index``; ``relabelled``: a front-sized "handle" detection. Either
+        label is provisional: the cues give the kind."""
         cfg = self.config
-        detection = detections[index]
         kind = FRONT_KINDS[detection.label]
         timings: dict[str, float] = {}
         start = clock = time.perf_counter_ns()
@@ -149,12 +282,21 @@ class KitchenFrontsPipeline:
         elif cfg.handle_from_depth and (proud := self._proud_blob(point_map, detection.box, plane, rectangle)):
             handle = estimate_handle(*proud, plane, rectangle, frame.intrinsics, cfg.handle)
         clock = self._timed("handle", timings, clock)
+        label, conflict = detection.label, False
+        cue_kind, strong = kind_from_cues(rectangle, handle, cfg.hinge)
+        if recovered or relabelled:
+            kind, label, conflict = cue_kind, KIND_LABELS[cue_kind], relabelled
+        elif cfg.relabel_by_cues and strong and cue_kind != kind:
+            kind, conflict = cue_kind, True
         joint: JointEstimate
         if kind == "prismatic":
             joint = prismatic_joint(plane, rectangle, cfg.hinge)
+            # The door reading without the gap cue: a drawer's time stays a drawer's (0.2 ms less).
+            others = [revolute_joint(plane, rectangle, handle, {}, cfg.hinge)]
         else:
             steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
             joint = revolute_joint(plane, rectangle, handle, steps, cfg.hinge)
+            others = [other_hinge(joint, plane, rectangle, cfg.hinge), prismatic_joint(plane, rectangle, cfg.hinge)]
         clock = self._timed("axis", timings, clock)
         grasp = None if handle is None else T @ grasp_pose(handle, plane.normal)
         skip: str | None = None if handle is not None else "no handle"
@@ -162,8 +304,10 @@ class KitchenFrontsPipeline:
             skip = "hinge edge at the image border"
         self._timed("total", timings, start)
         R = T[:3, :3]
+        alternatives = tuple(JointHypothesis(other.kind, _to_world(T, other.axis_point), R @ other.axis_direction,
+                                             other.hinge_side) for other in others)
         return FrontEstimate(
-            index, detection.label, kind,
+            index, label, kind,
             plane_point=_to_world(T, rectangle.center), plane_normal=R @ plane.normal,
             size=(rectangle.width, rectangle.height),
             axis_point=_to_world(T, joint.axis_point), axis_direction=R @ joint.axis_direction,
@@ -171,7 +315,8 @@ class KitchenFrontsPipeline:
             handle_position=None if handle is None else _to_world(T, handle.position),
             handle_direction=None if handle is None else R @ handle.direction,
             handle_detection=handle_indices[0] if handle_indices else None, grasp_pose=grasp,
-            skip_reason=skip, timings_ms=timings)
+            skip_reason=skip, timings_ms=timings, source="recovered" if recovered else "detected",
+            label_conflict=conflict, alternatives=alternatives)
 
     def _proud_blob(self, point_map: np.ndarray, box: np.ndarray, plane: FrontPlane,
                     rectangle: FrontRectangle) -> tuple[np.ndarray, np.ndarray] | None:
@@ -205,7 +350,7 @@ class KitchenFrontsPipeline:
         step = self.config.cloud_stride_px
         colors = frame.color[::step, ::step].copy()
         for front in fronts:
-            mask = detections[front.detection].mask
+            mask = detections[front.detection].mask if front.detection >= 0 else None
             if mask is not None and front.axis_point is not None:
                 colors[mask[::step, ::step]] = CLASS_COLORS[front.kind]
             handle_mask = None if front.handle_detection is None else detections[front.handle_detection].mask
