@@ -18,9 +18,10 @@ of Eq. 14:
 Every frame is optimised with the last ``window - 1`` keyframes by Levenberg-Marquardt (the
 oldest of them held fixed: the gauge), then kept as a keyframe when it has turned or lost
 enough landmarks since the last one. Frames that are not kept follow their keyframe rigidly
-after later optimisations. ``global_ba`` optimises all keyframes with the loop factors that
-``find_loop`` verified (stereo factors of the current keyframe's observations on the early
-keyframe's landmarks).
+after later optimisations. A loop that ``find_loop`` verified (stereo factors of the current
+keyframe's observations on the early keyframe's landmarks) is closed by a pose graph over the
+keyframes, the landmarks following their keyframes (milliseconds, where the batch BA takes
+seconds); ``global_ba`` optimises all keyframes and landmarks with the loop factors.
 """
 
 from __future__ import annotations
@@ -59,6 +60,10 @@ class BodyTrackerConfig:
             object-motion factor (Eq. 12).
         smoothness_sigma_rotation, smoothness_sigma_translation: radians and metres per
             frame, noise of the smoothness factor (Eq. 13).
+        keyframe_sigma_rotation, keyframe_sigma_translation: radians and metres, noise of the
+            relative pose of consecutive keyframes in the loop's pose graph (the local BA's
+            poses hold about 0.05 mm between keyframes; the Eq. 12 sigmas let a loop of 17 PnP
+            inliers pull the turn 1.3 mm off, these 0.7 mm, the batch BA 0.66 mm).
         window: frames in the local BA: the last window - 1 keyframes and the current frame.
         keyframe_rotation: radians turned since the last keyframe that make a keyframe.
         keyframe_overlap: a frame that sees less than this fraction of the last keyframe's
@@ -67,7 +72,8 @@ class BodyTrackerConfig:
         init_reprojection_error: pixels; a T_init that projects the known landmarks with a
             larger median error is replaced by solvePnPRansac on them (same threshold).
         iterations: Levenberg-Marquardt iterations of a local BA, at most.
-        global_iterations: Levenberg-Marquardt iterations of the global BA, at most.
+        global_iterations: Levenberg-Marquardt iterations of the global BA and of the loop's
+            pose graph, at most.
         relative_error_tolerance: an optimisation stops when an iteration lowers the error
             by less than this fraction (1e-3 cuts a third of the local BA time against GTSAM's
             1e-5 for the same poses on the synthetic turntable).
@@ -80,6 +86,8 @@ class BodyTrackerConfig:
     motion_sigma_translation: Annotated[float, Range(1e-7, 1.0)] = 0.002
     smoothness_sigma_rotation: Annotated[float, Range(1e-6, 1.0)] = 0.01
     smoothness_sigma_translation: Annotated[float, Range(1e-7, 1.0)] = 0.002
+    keyframe_sigma_rotation: Annotated[float, Range(1e-7, 1.0)] = 5e-4
+    keyframe_sigma_translation: Annotated[float, Range(1e-8, 1.0)] = 5e-5
     window: Annotated[int, Range(2, 100)] = 6
     keyframe_rotation: Annotated[float, Range(0.0, math.pi)] = math.radians(10.0)
     keyframe_overlap: Annotated[float, Range(0.0, 1.0)] = 0.6
@@ -174,6 +182,9 @@ class BodyTracker:
         self._smooth_noise = gtsam.noiseModel.Diagonal.Sigmas(
             np.r_[np.full(3, c.smoothness_sigma_rotation), np.full(3, c.smoothness_sigma_translation)])
         self._gauge_noise = gtsam.noiseModel.Isotropic.Sigma(6, _GAUGE_SIGMA)
+        self._landmark_noise = gtsam.noiseModel.Isotropic.Sigma(3, _GAUGE_SIGMA)
+        self._keyframe_noise = gtsam.noiseModel.Diagonal.Sigmas(
+            np.r_[np.full(3, c.keyframe_sigma_rotation), np.full(3, c.keyframe_sigma_translation)])
         self.landmarks: dict[int, np.ndarray] = {}  # id -> (3,) in the object frame
         self.keyframes: list[_GraphFrame] = []
         self._pending: _GraphFrame | None = None
@@ -367,10 +378,7 @@ class BodyTracker:
         for landmark_id in seen:
             point = self.landmarks.get(landmark_id)
             values.insert(_key_landmark(landmark_id), point if point is not None else self._pending_new[landmark_id])
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(iterations)
-        params.setRelativeErrorTol(self.config.relative_error_tolerance)
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, self._params(iterations)).optimize()
         for frame in frames:
             frame.pose = result.atPose3(_key_pose(frame.index))
         for landmark_id in seen:
@@ -413,4 +421,65 @@ class BodyTracker:
                 _key_landmark(int(landmark_id)), self._calibration))
         self.loops.append(loop)
         self._rotation_at_last_loop = self.accumulated_rotation
-        self.global_ba()
+        self._pose_graph(frame, loop)
+
+    def _loop_pose(self, frame: _GraphFrame, loop: LoopMatch) -> tuple[gtsam.Pose3, np.ndarray]:
+        """The current keyframe's pose on the early landmarks alone, and its (6, 6) covariance.
+
+        The loop's stereo factors with those landmarks held by tight priors, from the PnP pose.
+        """
+        key = _key_pose(frame.index)
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        values.insert(key, gtsam.Pose3(invert(loop.T_camera_object)))
+        for factor, landmark_id in zip(self._loop_factors[-len(loop.observations):], loop.matched_landmark_ids):
+            graph.add(factor)
+            point = self.landmarks[int(landmark_id)]
+            graph.add(gtsam.PriorFactorPoint3(_key_landmark(int(landmark_id)), point, self._landmark_noise))
+            values.insert(_key_landmark(int(landmark_id)), point)
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, self._params(self.config.global_iterations)).optimize()
+        return result.atPose3(key), gtsam.Marginals(graph, result).marginalCovariance(key)
+
+    def _pose_graph(self, frame: _GraphFrame, loop: LoopMatch) -> None:
+        """Closes the loop on the keyframe poses alone, then moves the landmarks with them.
+
+        A batch BA over every keyframe and landmark costs seconds (``global_ba``); the pose
+        graph (the tracked relative poses of consecutive keyframes, the loop's pose on the
+        early landmarks) spreads the loop's error along the turn in milliseconds. Each
+        landmark then follows the keyframes that observe it (the mean of their corrections).
+        """
+        loop_pose, covariance = self._loop_pose(frame, loop)
+        early = next(kf for kf in self.keyframes if kf.index == loop.matched_frame_index)
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        first = self.keyframes[0]
+        graph.add(gtsam.PriorFactorPose3(_key_pose(first.index), first.pose, self._gauge_noise))
+        for previous, keyframe in zip(self.keyframes, self.keyframes[1:]):
+            graph.add(gtsam.BetweenFactorPose3(_key_pose(previous.index), _key_pose(keyframe.index),
+                                               previous.pose.between(keyframe.pose), self._keyframe_noise))
+        graph.add(gtsam.BetweenFactorPose3(_key_pose(early.index), _key_pose(frame.index), early.pose.between(loop_pose),
+                                           gtsam.noiseModel.Gaussian.Covariance(covariance)))
+        for keyframe in self.keyframes:
+            values.insert(_key_pose(keyframe.index), keyframe.pose)
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, self._params(self.config.global_iterations)).optimize()
+        corrections = []
+        for keyframe in self.keyframes:
+            pose = result.atPose3(_key_pose(keyframe.index))
+            corrections.append(pose.matrix() @ invert(keyframe.pose.matrix()))
+            keyframe.pose = pose
+        ids = np.concatenate([kf.landmark_ids for kf in self.keyframes])
+        owner = np.concatenate([np.full(len(kf.landmark_ids), k) for k, kf in enumerate(self.keyframes)])
+        unique, inverse = np.unique(ids, return_inverse=True)
+        points = np.array([self.landmarks[int(i)] for i in unique])
+        D = np.asarray(corrections)[owner]
+        moved = np.einsum("nij,nj->ni", D[:, :3, :3], points[inverse]) + D[:, :3, 3]
+        total = np.zeros_like(points)
+        np.add.at(total, inverse, moved)
+        total /= np.bincount(inverse)[:, None]
+        self.landmarks.update({int(i): p for i, p in zip(unique, total)})
+
+    def _params(self, iterations: int) -> gtsam.LevenbergMarquardtParams:
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(iterations)
+        params.setRelativeErrorTol(self.config.relative_error_tolerance)
+        return params
