@@ -437,7 +437,8 @@ class BodyTracker:
             point = self.landmarks[int(landmark_id)]
             graph.add(gtsam.PriorFactorPoint3(_key_landmark(int(landmark_id)), point, self._landmark_noise))
             values.insert(_key_landmark(int(landmark_id)), point)
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, self._params(self.config.global_iterations)).optimize()
+        params = self._params(self.config.global_iterations)
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
         return result.atPose3(key), gtsam.Marginals(graph, result).marginalCovariance(key)
 
     def _pose_graph(self, frame: _GraphFrame, loop: LoopMatch) -> None:
@@ -457,11 +458,13 @@ class BodyTracker:
         for previous, keyframe in zip(self.keyframes, self.keyframes[1:]):
             graph.add(gtsam.BetweenFactorPose3(_key_pose(previous.index), _key_pose(keyframe.index),
                                                previous.pose.between(keyframe.pose), self._keyframe_noise))
-        graph.add(gtsam.BetweenFactorPose3(_key_pose(early.index), _key_pose(frame.index), early.pose.between(loop_pose),
-                                           gtsam.noiseModel.Gaussian.Covariance(covariance)))
+        loop_noise = gtsam.noiseModel.Gaussian.Covariance(covariance)
+        graph.add(gtsam.BetweenFactorPose3(_key_pose(early.index), _key_pose(frame.index),
+                                           early.pose.between(loop_pose), loop_noise))
         for keyframe in self.keyframes:
             values.insert(_key_pose(keyframe.index), keyframe.pose)
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values, self._params(self.config.global_iterations)).optimize()
+        params = self._params(self.config.global_iterations)
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
         corrections = []
         for keyframe in self.keyframes:
             pose = result.atPose3(_key_pose(keyframe.index))
