@@ -61,9 +61,10 @@ class BodyTrackerConfig:
         smoothness_sigma_rotation, smoothness_sigma_translation: radians and metres per
             frame, noise of the smoothness factor (Eq. 13).
         keyframe_sigma_rotation, keyframe_sigma_translation: radians and metres, noise of the
-            relative pose of consecutive keyframes in the loop's pose graph (the local BA's
-            poses hold about 0.05 mm between keyframes; the Eq. 12 sigmas let a loop of 17 PnP
-            inliers pull the turn 1.3 mm off, these 0.7 mm, the batch BA 0.66 mm).
+            relative pose of consecutive keyframes in the loop's pose graph. Measured on the
+            turntable episode (seed 0), where the loop's pose (17 PnP inliers) is 2.8 mm off and
+            the turn's drift 0.6 mm: model RMSE 0.160 mm with these, 0.163 with twice them, 0.195
+            with 5e-4 / 5e-5; the batch BA 0.159, no loop 0.158.
         window: frames in the local BA: the last window - 1 keyframes and the current frame.
         keyframe_rotation: radians turned since the last keyframe that make a keyframe.
         keyframe_overlap: a frame that sees less than this fraction of the last keyframe's
@@ -86,8 +87,8 @@ class BodyTrackerConfig:
     motion_sigma_translation: Annotated[float, Range(1e-7, 1.0)] = 0.002
     smoothness_sigma_rotation: Annotated[float, Range(1e-6, 1.0)] = 0.01
     smoothness_sigma_translation: Annotated[float, Range(1e-7, 1.0)] = 0.002
-    keyframe_sigma_rotation: Annotated[float, Range(1e-7, 1.0)] = 5e-4
-    keyframe_sigma_translation: Annotated[float, Range(1e-8, 1.0)] = 5e-5
+    keyframe_sigma_rotation: Annotated[float, Range(1e-7, 1.0)] = 1e-4
+    keyframe_sigma_translation: Annotated[float, Range(1e-8, 1.0)] = 1e-5
     window: Annotated[int, Range(2, 100)] = 6
     keyframe_rotation: Annotated[float, Range(0.0, math.pi)] = math.radians(10.0)
     keyframe_overlap: Annotated[float, Range(0.0, 1.0)] = 0.6
