@@ -31,9 +31,9 @@ from manipercept.reconstruct.model import (
 from manipercept.reconstruct.registration import RegistrationConfig, register_sequence
 
 
-def _track(sequence, observations, descriptors: bool):
+def _track(sequence, observations, descriptors: bool, global_ba: bool = True):
     """Runs a tracker with the segmentation's T_init (PnP motion on the last estimate) and
-    the open-loop chain of the same motions."""
+    the open-loop chain of the same motions; then, with ``global_ba``, the batch BA."""
     tracker = BodyTracker(INTRINSICS, BASELINE)
     chain = [make_T(t=triangulate(observations[0]).mean(axis=0))]
     T_estimate = chain[0]
@@ -44,7 +44,8 @@ def _track(sequence, observations, descriptors: bool):
             T_estimate = motion @ T_estimate
         T_estimate = tracker.add_frame(k, obs.ids, obs.left, obs.right, T_estimate,
                                        obs.descriptors if descriptors else None)
-    tracker.global_ba()
+    if global_ba:
+        tracker.global_ba()
     return tracker, chain
 
 
@@ -88,6 +89,25 @@ def test_loop_closes_after_a_full_turn_and_reduces_drift(turntable):
     open_, _ = relative_errors(_poses(without_loop, frames), sequence.T_camera_object)
     assert closed[loop.frame_index:].mean() < open_[loop.frame_index:].mean()
     assert closed.mean() < open_.mean()
+
+
+@pytest.mark.slow
+def test_the_loops_pose_graph_moves_the_landmarks_with_their_keyframes(turntable):
+    sequence, _, without_loop, _ = turntable
+    tracker, _ = _track(sequence, sequence.box, descriptors=True, global_ba=False)
+    assert len(tracker.loops) == 1
+    # Every keyframe's triangulated points still lie on the landmarks it observed.
+    offsets = np.concatenate([
+        np.linalg.norm(apply(kf.pose.matrix(), kf.points_camera)
+                       - np.array([tracker.landmarks[int(i)] for i in kf.landmark_ids]), axis=1)
+        for kf in tracker.keyframes])
+    print(f"landmark offsets mm median {1e3 * np.median(offsets):.3f}")
+    assert np.median(offsets) < 0.35e-3
+    frames = len(sequence.box)
+    closed, _ = relative_errors(_poses(tracker, frames), sequence.T_camera_object)
+    open_, _ = relative_errors(_poses(without_loop, frames), sequence.T_camera_object)
+    print(f"rotation error deg mean closed {closed.mean():.3f} open {open_.mean():.3f}")
+    assert closed.mean() < 1.1 * open_.mean()
 
 
 @pytest.mark.slow
