@@ -149,7 +149,7 @@ class TurntableOcclusionExperiment(Experiment):
             ("pose_translation_error_mm_mean", Target("<=", 0.1, "mm"), "T1-T3  [paper: 0.03-0.07 mm]"),
             ("frame_time_ms_median", Target("<=", 50, "ms"), "tracking + local BA  [paper: ~70 ms]"),
             ("frame_time_cpu_ms_median", None, "the same, process CPU time (wall time counts the load)"),
-            ("loop_closure_ms", Target("<=", 500, "ms"), "detection + global BA  [paper: 855-2060 ms]"),
+            ("loop_closure_ms", Target("<=", 500, "ms"), "detection + pose graph  [paper: 855-2060 ms]"),
             ("loop_closed_fraction", None, "turns with a loop closure"),
             ("front_end_ms_median", None, "stereo keypoints + matching, not in the frame time"),
             ("episodes", None, ""),
@@ -166,11 +166,11 @@ class TurntableOcclusionExperiment(Experiment):
             rows.append([stage, float(np.median(values)) if values else "-",
                          float(np.percentile(values, 95)) if values else "-", len(values), paper_ms])
         loops = [e["acquisitions"]["turn"]["loop_closure_ms"] for e in episodes]
-        rows.append(["loop closure (detection + global BA)", _mean(loops), "-", len(loops),
+        rows.append(["loop closure (detection + pose graph)", _mean(loops), "-", len(loops),
                      f"{PAPER_LOOP_MS[0]}-{PAPER_LOOP_MS[2]}"])
         report.table(["stage", "median", "p95", "samples", "paper (W_a-W_c)"], rows)
         report.text("`tracking` is the frame time: per-body PnP motion, labels, stereo observations and each "
-                    "body's BodyTracker.add_frame (local BA, and at a loop the global BA); `local_ba` is the "
+                    "body's BodyTracker.add_frame (local BA, and at a loop the pose graph); `local_ba` is the "
                     "local BA alone, per body and frame. The front end and the segmentation are outside it.")
         report.heading("Table 2: registration error of the workpiece model (mm)")
         rows = []
