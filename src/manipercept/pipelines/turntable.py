@@ -51,8 +51,9 @@ class TurntableConfig:
     Attributes:
         frontend: keypoints, stereo block correlation, frame-to-frame matching.
         segmentation: Algorithm 1 and its re-segmentation trigger (``resegment_points``).
-        tracker: each body's factor graph (local/global BA, loop closure); window 4 and 5
-            global iterations here (see below).
+        tracker: each body's factor graph (local/global BA, loop closure); window 4, 2
+            local and 5 global iterations here (see below; 2 local iterations against 5: CPU
+            frame time 48 against 78 ms, model RMSE 0.1605 against 0.1604 mm on the turn).
         model: fusion of a body's points into its model.
         new_track_px: a triangulated keypoint farther than this from every live track starts
             a new track.
@@ -74,7 +75,8 @@ class TurntableConfig:
     segmentation: MotionSegmentationConfig = field(default_factory=MotionSegmentationConfig)
     # A window of 4 and 5 global iterations: on seed 0's turn the same model RMSE and move
     # errors as 6 and 20, with a fifth off the frame time and half off the loop closure.
-    tracker: BodyTrackerConfig = field(default_factory=lambda: BodyTrackerConfig(window=4, global_iterations=5))
+    tracker: BodyTrackerConfig = field(
+        default_factory=lambda: BodyTrackerConfig(window=4, iterations=2, global_iterations=5))
     model: ModelConfig = field(default_factory=ModelConfig)
     new_track_px: Annotated[float, Range(0.0, 100.0)] = 2.0
     stereo_backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
