@@ -238,9 +238,9 @@ def train(data: list[Path], config: TrainConfig, log: Callable[[str], None] = pr
                 memory_format=torch.channels_last)
             batch = [targets(e, len(names), bool(f)) for e, f in zip(chosen, flips)]
             parts = losses(net(images), batch)
-            loss = sum(parts.values())
+            loss = torch.stack(list(parts.values())).sum()
             optimizer.zero_grad()
-            loss.backward()  # type: ignore[union-attr]
+            loss.backward()
             optimizer.step()
             schedule.step()
             for key, value in parts.items():
