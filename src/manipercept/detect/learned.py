@@ -24,11 +24,10 @@ from typing import Annotated
 
 import cv2
 import numpy as np
-import onnxruntime as ort
 
 from manipercept.core.config import Range
 from manipercept.core.records import Detection, RGBDFrame
-from manipercept.detect.onnx_model import _ORT_ERRORS, _masks, _ort_reason, letterbox
+from manipercept.detect.onnx_model import instance_masks, letterbox, open_session
 from manipercept.errors import InputError
 
 BUILTIN_MODEL = Path(__file__).parent / "models" / "tabletop.onnx"
@@ -69,7 +68,7 @@ class LearnedDetector:
     def __init__(self, path: str | Path = BUILTIN_MODEL,
                  config: LearnedDetectorConfig = LearnedDetectorConfig()) -> None:
         self.path, self.config = Path(path), config
-        self.session = _one_thread_session(self.path)
+        self.session = open_session(self.path, threads=1)  # the 30 ms target is for one core
         inputs, outputs = self.session.get_inputs(), [item.name for item in self.session.get_outputs()]
         if len(inputs) != 1 or len(inputs[0].shape) != 4 or tuple(outputs) != OUTPUTS:
             raise InputError(self.path, f"not a train-detector model: expected one image input and outputs "
@@ -116,20 +115,7 @@ class LearnedDetector:
                                                 self.config.iou_threshold), dtype=int).reshape(-1)
         keep.sort()  # best score first, as ranked
         best, boxes, class_ids, rows, cols = best[keep], boxes[keep], class_ids[keep], rows[keep], cols[keep]
-        masks = _masks(coefficients[0][:, rows, cols].T, protos[0], boxes, placement, self.input_hw,
+        masks = instance_masks(coefficients[0][:, rows, cols].T, protos[0], boxes, placement, self.input_hw,
                        (color.shape[1], color.shape[0]))
         return [Detection(box, self.names[class_id], float(flat[index]), mask)
                 for box, class_id, index, mask in zip(boxes, class_ids, best, masks)]
-
-
-def _one_thread_session(path: Path) -> ort.InferenceSession:
-    """onnxruntime's CPU session of ``path`` on one thread (the 30 ms target is for one core)."""
-    if not path.is_file():
-        raise InputError(path, "file is missing")
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = options.inter_op_num_threads = 1
-    options.log_severity_level = 4  # fatal only: errors become one InputError, not stray lines
-    try:
-        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    except _ORT_ERRORS as error:
-        raise InputError(path, f"not an ONNX model onnxruntime can load ({_ort_reason(error)})") from None

@@ -165,7 +165,7 @@ class OnnxDetector:
                  classes_path: str | Path | None = None) -> None:
         self.path = Path(path)
         self.config = config
-        self.session = _open_session(self.path)
+        self.session = open_session(self.path)
         self.input_name, self.input_hw = _model_input(self.session, self.path, config.input_size)
         grey = np.full((1, 3, *self.input_hw), LETTERBOX_GREY / 255.0, dtype=np.float32)
         self.layout = _output_layout(self.path, [output.shape for output in self._run(grey)], config.layout)
@@ -198,7 +198,7 @@ class OnnxDetector:
         masks: list[np.ndarray | None] = [None] * len(keep)
         if self.layout.protos_output is not None:
             protos = outputs[self.layout.protos_output][0]
-            masks = list(_masks(coefficients[keep], protos, boxes, placement, self.input_hw, frame_size))
+            masks = list(instance_masks(coefficients[keep], protos, boxes, placement, self.input_hw, frame_size))
         return [Detection(box, self.names[class_ids[i]], float(scores[i]), mask)
                 for i, box, mask in zip(keep, boxes, masks)]
 
@@ -236,7 +236,7 @@ class OnnxDetector:
                                         f"({_ort_reason(error)})") from None
 
 
-def _masks(coefficients: np.ndarray, protos: np.ndarray, boxes: np.ndarray, placement: Letterbox,
+def instance_masks(coefficients: np.ndarray, protos: np.ndarray, boxes: np.ndarray, placement: Letterbox,
            input_hw: tuple[int, int], frame_size: tuple[int, int]) -> list[np.ndarray]:
     """(H, W) bool masks of the boxes from their (n, K) coefficients and the (K, Hm, Wm)
     prototypes: sigmoid(coefficients @ prototypes) > 0.5 on the pixels whose centres lie in
@@ -266,10 +266,14 @@ def _masks(coefficients: np.ndarray, protos: np.ndarray, boxes: np.ndarray, plac
     return masks
 
 
-def _open_session(path: Path) -> ort.InferenceSession:
+def open_session(path: Path, threads: int | None = None) -> ort.InferenceSession:
+    """onnxruntime's CPU session of ``path`` (on ``threads`` threads, onnxruntime's choice when
+    None); a missing file or one onnxruntime cannot load is an InputError."""
     if not path.is_file():
         raise InputError(path, "file is missing")
     options = ort.SessionOptions()
+    if threads is not None:
+        options.intra_op_num_threads = options.inter_op_num_threads = threads
     options.log_severity_level = 4  # fatal only: errors become one InputError, not stray lines
     try:
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
