@@ -384,7 +384,7 @@ def test_eval_detector_is_the_config_field(capsys):
     assert json.loads(capsys.readouterr().out)["detector"] == "geometric"
     assert main(["eval", "tabletop", "--detector", "banana", "--print-config"]) == 2
     assert capsys.readouterr().err.splitlines() == [
-        "manipercept: error: --set detector: expected one of oracle, geometric, got 'banana'"]
+        "manipercept: error: --set detector: expected one of oracle, geometric, learned, got 'banana'"]
     assert main(["eval", "rail-block", "--detector", "geometric", "--print-config"]) == 2
     assert capsys.readouterr().err.splitlines() == [
         "manipercept: error: --detector: rail-block takes its boxes from the oracle only"]
