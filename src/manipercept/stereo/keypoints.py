@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 from manipercept.core.config import Range, require_order
 from manipercept.core.records import Correspondences, StereoFrame, StereoKeypoints
 from manipercept.stereo.dense import to_grey
+from manipercept.stereo.geometry import disparity_from_depth, points_from_disparity
 from manipercept.stereo.rectify import Rectifier
 
 
@@ -141,7 +142,7 @@ def stereo_keypoints(frame: StereoFrame, rectifier: Rectifier,
     """
     left, right = rectifier.rectify(to_grey(frame.left), to_grey(frame.right))
     P1, P2 = rectifier.calibration.P1, rectifier.calibration.P2
-    f, cx1, cy1, cx2 = float(P1[0, 0]), float(P1[0, 2]), float(P1[1, 2]), float(P2[0, 2])
+    f, cx1, cx2 = float(P1[0, 0]), float(P1[0, 2]), float(P2[0, 2])
     baseline = rectifier.baseline
     foreground = _foreground(left, config)
     uv_left, descriptors = _describe(left, foreground, config)
@@ -164,7 +165,8 @@ def stereo_keypoints(frame: StereoFrame, rectifier: Rectifier,
     height, width = left.shape
     left_half, right_half = cv2.pyrDown(left), cv2.pyrDown(right)
     half_height, half_width = left_half.shape
-    lowest, highest = (f * baseline / far + cx1 - cx2) / 2.0, (f * baseline / near + cx1 - cx2) / 2.0
+    d_far, d_near = disparity_from_depth(far, f, baseline), disparity_from_depth(near, f, baseline)
+    lowest, highest = (d_far + cx1 - cx2) / 2.0, (d_near + cx1 - cx2) / 2.0
     u_l, v = pixels[:, 0], pixels[:, 1]
     u_h, v_h = (u_l + 1) // 2, (v + 1) // 2
     u_r0 = np.full(len(pixels), -1, np.int64)
@@ -200,10 +202,9 @@ def stereo_keypoints(frame: StereoFrame, rectifier: Rectifier,
     keep = (s_best >= config.min_ncc) & (np.abs(offset) <= 0.5)
     u_r = u_r0 + shifts[best] + offset
     d = (u_l - cx1) - (u_r - cx2)
-    keep &= (d >= f * baseline / far) & (d <= f * baseline / near)
+    keep &= (d >= d_far) & (d <= d_near)
     q, u_l, v, d = q[keep], u_l[keep], v[keep], d[keep]
-    z = f * baseline / d
-    points[q] = np.column_stack([(u_l - cx1) * z / f, (v - cy1) * z / f, z])
+    points[q] = points_from_disparity(u_l, v, d, intrinsics, baseline)
     return record
 
 
