@@ -969,7 +969,8 @@ def reconstruct_cases() -> Iterator[Case]:
                    mentions="L2.png")
     yield Case("reconstruct-sizes-differ", "image-reader", argv, inputs,
                image("in/stereo/R2.png", np.zeros((120, 160), np.uint8)), mentions="R2.png")
-    yield Case("reconstruct-counts-differ", "options", argv, inputs, removed("in/stereo/R5.png"), mentions="--right")
+    yield Case("reconstruct-counts-differ", "options", argv, inputs, removed("in/stereo/R5.png"),
+               mentions="--left/--right")
     yield Case("reconstruct-glob-matches-nothing", "options", argv[:2] + ("{in}/stereo/none*.png",) + argv[3:],
                inputs, mentions="--left")
     for name, (edit, mentions) in _calibration_breaks().items():

@@ -81,8 +81,8 @@ def bad_inputs(tmp_path):
 
 
 @pytest.mark.parametrize("left, right, calib, problem", [
-    ("X*.png", "R*.png", "calib.json", "no files match"),
-    ("L*.png", "R0.png", "calib.json", "1 right images for 2 left images"),
+    ("X*.png", "R*.png", "calib.json", "matches no file"),
+    ("L*.png", "R0.png", "calib.json", "2 left and 1 right images"),
     ("L0.png", "B0.png", "calib.json", "B0.png"),
     ("L*.png", "R*.png", "missing.json", "missing.json"),
     ("L*.png", "R*.png", "corrupt.json", "corrupt.json"),

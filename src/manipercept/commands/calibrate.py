@@ -50,13 +50,7 @@ def cmd_calibrate_stereo(args: argparse.Namespace) -> int:
     board = BoardSpec(int(match[1]), int(match[2]), args.square)
     check_output_file(args.out, "--out")
 
-    left_paths, right_paths = sorted(glob.glob(args.left)), sorted(glob.glob(args.right))
-    for option, pattern, paths in (("--left", args.left, left_paths), ("--right", args.right, right_paths)):
-        if not paths:
-            raise InputError(option, f"'{pattern}' matches no file")
-    if len(left_paths) != len(right_paths):
-        raise InputError("--left/--right", f"{len(left_paths)} left and {len(right_paths)} right images; "
-                         "they are paired in sorted order, so the counts must match")
+    left_paths, right_paths = image_pairs(args.left, args.right)
     pairs = []
     for left_path, right_path in zip(left_paths, right_paths):
         left, right = read_gray(left_path), read_gray(right_path)
@@ -105,3 +99,21 @@ def _detector_summary(names: list[str], detectors: list[tuple[str, str]]) -> str
         listed = "" if index == 0 else f" ({', '.join(images)})"
         parts.append(f"{detector} {len(images)} image{'s' if len(images) > 1 else ''}{listed}")
     return ", ".join(parts)
+
+
+def image_pairs(left_pattern: str, right_pattern: str) -> tuple[list[str], list[str]]:
+    """The files of ``--left`` and ``--right``, each sorted: paired in that order.
+
+    Raises:
+        InputError: a pattern matches no file, or the counts differ.
+    """
+    from manipercept.errors import InputError
+
+    left_paths, right_paths = sorted(glob.glob(left_pattern)), sorted(glob.glob(right_pattern))
+    for option, pattern, paths in (("--left", left_pattern, left_paths), ("--right", right_pattern, right_paths)):
+        if not paths:
+            raise InputError(option, f"'{pattern}' matches no file")
+    if len(left_paths) != len(right_paths):
+        raise InputError("--left/--right", f"{len(left_paths)} left and {len(right_paths)} right images; "
+                         "they are paired in sorted order, so the counts must match")
+    return left_paths, right_paths

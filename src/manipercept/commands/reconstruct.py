@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import glob
 from pathlib import Path
 
 
@@ -35,25 +34,20 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     import numpy as np
 
     from manipercept.calibrate import StereoCalibration
+    from manipercept.commands.calibrate import image_pairs
     from manipercept.core.camera import CameraIntrinsics
     from manipercept.core.config import apply_overrides
     from manipercept.core.files import atomic_write_json, check_output_folder
     from manipercept.core.progress import Progress
     from manipercept.core.records import StereoFrame
     from manipercept.core.se3 import apply, make_T
-    from manipercept.errors import InputError
     from manipercept.io.images import read_gray
     from manipercept.pipelines.turntable import TurntableConfig, TurntablePipeline
     from manipercept.reconstruct.model import write_model
     from manipercept.viz.recording import Recorder
 
     out = check_output_folder(args.out, "--out")
-    lefts, rights = sorted(glob.glob(args.left)), sorted(glob.glob(args.right))
-    for option, files, pattern in (("--left", lefts, args.left), ("--right", rights, args.right)):
-        if not files:
-            raise InputError(option, f"no files match {pattern!r}")
-    if len(lefts) != len(rights):
-        raise InputError("--right", f"{len(rights)} right images for {len(lefts)} left images")
+    lefts, rights = image_pairs(args.left, args.right)
     calibration = StereoCalibration.from_json(args.calib)
     pipeline = TurntablePipeline(calibration, apply_overrides(TurntableConfig(), args.set))
     width, height = calibration.image_size
