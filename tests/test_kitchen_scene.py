@@ -225,16 +225,6 @@ def test_config_rules():
         KitchenSceneConfig(handle_weights=(0.0, 0.0, 0.0))
 
 
-def test_robot_base_stands_in_front_of_each_front_facing_it(episode):
-    _, scene, _ = episode
-    for front in scene.fronts:
-        T = scene.robot_base_pose(front)
-        assert T[2, 3] == 0.0
-        to_front = front.front_center_world[:2] - T[:2, 3]
-        assert np.linalg.norm(to_front) == pytest.approx(scene.robot_standoff, abs=1e-9)
-        np.testing.assert_allclose(T[:2, 0], to_front / np.linalg.norm(to_front), atol=1e-9)
-
-
 def test_extra_model_folder_errors_are_input_errors(tmp_path):
     missing = dataclasses.replace(CLEAN, extra_models=(str(tmp_path / "nothing"),))
     with pytest.raises(InputError, match="no mobility.urdf"):

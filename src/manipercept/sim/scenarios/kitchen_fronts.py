@@ -80,8 +80,6 @@ class KitchenSceneConfig:
     side_wall_distance_min / side_wall_distance_max: horizontal distance of each side wall from
         the row's ends.
     clutter_min / clutter_max: boxes and cylinders standing on the counter.
-    robot_standoff: distance in front of a front where an arm base stands
-        (:meth:`KitchenScene.robot_base_pose`); nothing is placed there.
     standoff_min / standoff_max: camera distance from its look-at point on the fronts.
     yaw_deg_max: largest horizontal angle of the camera from the fronts' normal, either side.
     pitch_deg_min / pitch_deg_max: camera looking down by this angle (negative: up).
@@ -140,7 +138,6 @@ class KitchenSceneConfig:
     side_wall_distance_max: Annotated[float, Range(0.0, 10.0)] = 1.5
     clutter_min: Annotated[int, Range(0, 30)] = 0
     clutter_max: Annotated[int, Range(0, 30)] = 5
-    robot_standoff: Annotated[float, Range(0.1, 3.0)] = 0.65
     standoff_min: Annotated[float, Range(0.3, 6.0)] = 0.8
     standoff_max: Annotated[float, Range(0.3, 6.0)] = 2.0
     yaw_deg_max: Annotated[float, Range(0.0, 80.0)] = 35.0
@@ -267,7 +264,6 @@ class KitchenScene:
         extra_bodies: body ids of the PartNet-Mobility models.
         scenery: walls, counter and clutter (static, unlabelled).
         lighting: the episode's light.
-        robot_standoff: see :class:`KitchenSceneConfig`.
         room_y: (min, max) world y between the side walls (infinite without walls); cameras
             stay 10 cm inside.
     """
@@ -278,7 +274,6 @@ class KitchenScene:
     extra_bodies: list[int]
     scenery: list[int]
     lighting: LightingConfig
-    robot_standoff: float
     room_y: tuple[float, float] = (-np.inf, np.inf)
     _models: dict[str, _FrontModel] = field(default_factory=dict, repr=False)
 
@@ -311,15 +306,6 @@ class KitchenScene:
             return float(np.linalg.norm(point - apply(T_world_link, model.handle_link[None])[0]))
         low, high = p.getAABB(model.body_id, model.handle_link_index, physicsClientId=world.client)
         return float(np.linalg.norm(point - np.clip(point, low, high)))
-
-    def robot_base_pose(self, front: FrontTruth) -> np.ndarray:
-        """T_world_base on the floor ``robot_standoff`` in front of the (closed) front's center,
-        x toward it: where an arm can stand to open it."""
-        normal = np.array([*front.front_normal_world[:2], 0.0])
-        normal = normal / max(float(np.linalg.norm(normal)), 1e-9)
-        origin = front.front_center_world + self.robot_standoff * normal
-        R = rotation_from_axis_angle([0.0, 0.0, 1.0], float(np.arctan2(-normal[1], -normal[0])))
-        return make_T(R, [origin[0], origin[1], 0.0])
 
 
 @dataclass(frozen=True)
@@ -525,7 +511,7 @@ def build_kitchen(world: World, config: KitchenSceneConfig, rng: np.random.Gener
         if rng.random() < config.wall_unit_probability:
             T = make_T(None, [config.wall_unit_depth - base_depth, center_y, wall_bottom])
             add_unit(f"wall{k}", (config.wall_unit_depth, float(width), wall_height), T, True)
-    scene = KitchenScene([], [], specs, [], [], _lighting(rng, config), config.robot_standoff)
+    scene = KitchenScene([], [], specs, [], [], _lighting(rng, config))
     next_id = 1
     for spec in specs:
         model = kitchen_unit(world, spec)
