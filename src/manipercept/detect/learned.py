@@ -22,12 +22,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
-import cv2
 import numpy as np
 
 from manipercept.core.config import Range
 from manipercept.core.records import Detection, RGBDFrame
-from manipercept.detect.onnx_model import instance_masks, letterbox, open_session
+from manipercept.detect.onnx_model import instance_masks, letterbox, open_session, suppress
 from manipercept.errors import InputError
 
 BUILTIN_MODEL = Path(__file__).parent / "models" / "tabletop.onnx"
@@ -110,12 +109,10 @@ class LearnedDetector:
         boxes = placement.boxes_to_frame(np.hstack([centres - sides[:, :2], centres + sides[:, 2:]]),
                                          (color.shape[1], color.shape[0]))
         groups = np.zeros_like(class_ids) if self.config.class_agnostic else class_ids
-        keep = np.array(cv2.dnn.NMSBoxesBatched(np.hstack([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]]).tolist(),
-                                                flat[best].tolist(), groups.tolist(), 0.0,
-                                                self.config.iou_threshold), dtype=int).reshape(-1)
+        keep = suppress(boxes, flat[best], groups, 0.0, self.config.iou_threshold)
         keep.sort()  # best score first, as ranked
         best, boxes, class_ids, rows, cols = best[keep], boxes[keep], class_ids[keep], rows[keep], cols[keep]
         masks = instance_masks(coefficients[0][:, rows, cols].T, protos[0], boxes, placement, self.input_hw,
-                       (color.shape[1], color.shape[0]))
+                               (color.shape[1], color.shape[0]))
         return [Detection(box, self.names[class_id], float(flat[index]), mask)
                 for box, class_id, index, mask in zip(boxes, class_ids, best, masks)]

@@ -223,10 +223,8 @@ class OnnxDetector:
     def _suppress(self, corners: np.ndarray, scores: np.ndarray, class_ids: np.ndarray) -> np.ndarray:
         """Indices of the boxes kept by class-wise NMS (OpenCV's), highest score first, at most
         ``max_detections`` (OpenCV's ``top_k`` would cut the candidates before suppression)."""
-        top_left_sizes = np.column_stack([corners[:, :2], corners[:, 2:] - corners[:, :2]])
-        keep = cv2.dnn.NMSBoxesBatched(top_left_sizes.tolist(), scores.tolist(), class_ids.tolist(),
-                                       self.config.score_threshold, self.config.iou_threshold)
-        return np.asarray(keep, dtype=np.int64).reshape(-1)[:self.config.max_detections]
+        keep = suppress(corners, scores, class_ids, self.config.score_threshold, self.config.iou_threshold)
+        return keep[:self.config.max_detections]
 
     def _run(self, tensor: np.ndarray) -> list[np.ndarray]:
         try:
@@ -237,7 +235,7 @@ class OnnxDetector:
 
 
 def instance_masks(coefficients: np.ndarray, protos: np.ndarray, boxes: np.ndarray, placement: Letterbox,
-           input_hw: tuple[int, int], frame_size: tuple[int, int]) -> list[np.ndarray]:
+                   input_hw: tuple[int, int], frame_size: tuple[int, int]) -> list[np.ndarray]:
     """(H, W) bool masks of the boxes from their (n, K) coefficients and the (K, Hm, Wm)
     prototypes: sigmoid(coefficients @ prototypes) > 0.5 on the pixels whose centres lie in
     the box.
@@ -264,6 +262,15 @@ def instance_masks(coefficients: np.ndarray, protos: np.ndarray, boxes: np.ndarr
                                                 borderMode=cv2.BORDER_REPLICATE) > MASK_THRESHOLD
         masks.append(full)
     return masks
+
+
+def suppress(corners: np.ndarray, scores: np.ndarray, groups: np.ndarray, score_threshold: float,
+             iou_threshold: float) -> np.ndarray:
+    """Indices of the (x0, y0, x1, y1) boxes OpenCV's NMS keeps within each group, highest score first."""
+    top_left_sizes = np.column_stack([corners[:, :2], corners[:, 2:] - corners[:, :2]])
+    keep = cv2.dnn.NMSBoxesBatched(top_left_sizes.tolist(), scores.tolist(), groups.tolist(), score_threshold,
+                                   iou_threshold)
+    return np.asarray(keep, dtype=np.int64).reshape(-1)
 
 
 def open_session(path: Path, threads: int | None = None) -> ort.InferenceSession:
