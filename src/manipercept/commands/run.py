@@ -8,6 +8,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from manipercept.commands.worker_options import add_worker_options, workers_of
+
 if TYPE_CHECKING:
     from manipercept.core.config import ConfigField
 
@@ -51,7 +53,8 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
         epilog="examples:\n"
                "  manipercept eval --list\n"
                "  manipercept eval tabletop --print-config\n"
-               "  manipercept eval tabletop --episodes 5 --seed 3 --out runs/tt --set scene.views=2")
+               "  manipercept eval tabletop --episodes 5 --seed 3 --out runs/tt --set scene.views=2\n"
+               "  manipercept eval pellet-bin --episodes 100 --ray auto --out runs/pb --resume")
     evaluate.add_argument("scenario", nargs="?", help="scenario name (without one: list the scenarios, exit 2)")
     evaluate.add_argument("--list", action="store_true", help="name the scenarios with their summaries and exit")
     evaluate.add_argument("--episodes", type=int, default=5, metavar="N", help="number of episodes")
@@ -74,9 +77,7 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
                           help="list every --set key with its type, default and allowed range or choices, and exit "
                                "(also with --print-config)")
     evaluate.add_argument("--no-record", action="store_true", help="skip the rerun recording (recording.rrd)")
-    evaluate.add_argument("--jobs", type=int, default=1, metavar="N",
-                          help="episodes run at once, one process each; the results are the same, the timings "
-                               "share the cores")
+    add_worker_options(evaluate, "episodes")
     evaluate.set_defaults(command=cmd_eval)
 
     bench = commands.add_parser(
@@ -131,10 +132,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise InputError("--out", "eval needs an output folder")
     if args.episodes < 1:
         raise InputError("--episodes", "must be at least 1")
-    if args.jobs < 1:
-        raise InputError("--jobs", "must be at least 1")
+    workers = workers_of(args)
     mode = "overwrite" if args.overwrite else "resume" if args.resume else "new"
-    result = run(experiment, config, args.episodes, args.seed, args.out, record=not args.no_record, jobs=args.jobs,
+    result = run(experiment, config, args.episodes, args.seed, args.out, record=not args.no_record, workers=workers,
                  mode=mode)
     print(headline_table(experiment, result.metrics))
     print(f"\nrun folder: {result.out_dir}")

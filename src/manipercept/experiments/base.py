@@ -13,6 +13,7 @@ import os
 import shutil
 import signal
 import sys
+import tempfile
 import threading
 import uuid
 from collections.abc import Callable, Iterator, Mapping
@@ -23,6 +24,7 @@ from typing import Any, Protocol, TypeVar
 
 from manipercept.core.config import to_dict, validate
 from manipercept.core.files import atomic_write_json, check_output_folder, json_text, read_json_object
+from manipercept.core.parallel import Workers, open_pool
 from manipercept.core.progress import Progress
 from manipercept.errors import InputError
 from manipercept.eval.report import Headline, Report, format_number
@@ -91,8 +93,8 @@ _PER_PROCESS: dict[str, Any] = {}
 
 def once_per_process(key: str, make: Callable[[], T]) -> T:
     """``make()``'s result, computed once per process for each ``key`` (a repr of what it
-    depends on): a cell's calibration serves every episode of a run, and each worker of
-    ``--jobs`` calibrates once."""
+    depends on): a cell's calibration serves every episode of a run, and each worker process
+    (``--jobs``, ``--ray``) calibrates once."""
     if key not in _PER_PROCESS:
         _PER_PROCESS[key] = make()
     return _PER_PROCESS[key]
@@ -157,8 +159,23 @@ def read_episodes(path: Path) -> tuple[list[dict], bool]:
     return sorted(episodes, key=lambda episode: episode["episode"]), truncated
 
 
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of :func:`run_all`: ``episodes`` episodes of ``experiment`` on ``config`` from
+    ``seed`` into the run folder ``out_dir``; ``record`` writes the first episode's recording,
+    ``mode`` is one of :data:`RUN_MODES` (see :func:`check_run_folder`)."""
+
+    experiment: Experiment
+    config: Any
+    episodes: int
+    seed: int
+    out_dir: Path
+    record: bool = True
+    mode: str = "new"
+
+
 def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: Path, record: bool = True,
-        log: Callable[[str], None] = log_to_stderr, jobs: int = 1, mode: str = "new") -> RunResult:
+        log: Callable[[str], None] = log_to_stderr, workers: Workers = Workers(), mode: str = "new") -> RunResult:
     """Runs episodes into the run folder ``out_dir``, keeping each finished one; SIGINT or
     SIGTERM ends the run with the episodes done.
 
@@ -169,70 +186,109 @@ def run(experiment: Experiment, config: Any, episodes: int, seed: int, out_dir: 
     them, so that ``manipercept report`` rebuilds the same figures.
 
     Args:
-        jobs: episodes run at once, each in its own process (``spawn``: PyBullet and the
-            thread pools start clean). The results do not depend on it: each episode has its
+        workers: where the episodes run (``core/parallel.py``: this process, ``--jobs`` local
+            processes or a Ray cluster). The results do not depend on it: each episode has its
             own seed and world; a per-run cache (a calibration) is rebuilt once per process.
             Workers write their progress to stderr, not to ``log``.
         mode: see :func:`check_run_folder`; ``resume`` keeps the finished episodes of the
             run in ``out_dir`` (its configuration must be this one) and runs the others.
 
     Raises:
-        InputError: ``out_dir`` is refused (:func:`check_run_folder`), or ``resume`` finds a
-            run of another configuration.
+        InputError: ``out_dir`` is refused (:func:`check_run_folder`), ``resume`` finds a
+            run of another configuration, or the workers cannot start (Ray missing).
     """
-    validate(config)
-    check_run_folder(out_dir, mode)
-    config = experiment.resolve_config(config)
-    header = json.loads(json_text({"scenario": experiment.name, "episodes": episodes, "seed": seed,
-                                   **to_dict(config)}))
-    kept = _resumable_episodes(out_dir, header, log) if mode == "resume" else []
-    partial = out_dir.absolute().parent / f".{out_dir.name}.partial-{uuid.uuid4().hex[:8]}"
-    partial.mkdir(parents=True)
+    return run_all([RunSpec(experiment, config, episodes, seed, out_dir, record, mode)], log, workers)[0]
+
+
+def run_all(specs: list[RunSpec], log: Callable[[str], None] = log_to_stderr,
+            workers: Workers = Workers()) -> list[RunResult]:
+    """The runs ``specs`` (as :func:`run` runs one), their episodes on one pool of ``workers``
+    together; an interrupt ends them all with their finished episodes kept. Every run folder is
+    checked before the first episode starts."""
+    for spec in specs:
+        validate(spec.config)
+        check_run_folder(spec.out_dir, spec.mode)
+    runs: list[_PartialRun] = []
     try:
-        atomic_write_json(partial / "config.json", header)
-        episodes_log = partial / "episodes.jsonl"
-        episodes_log.write_text("".join(json_text(episode, indent=None) + "\n" for episode in kept))
-        results = list(kept)
-        if kept and kept[0]["episode"] == 0 and (out_dir / "recording.rrd").is_file():
-            shutil.copy2(out_dir / "recording.rrd", partial / "recording.rrd")
-        todo = sorted(set(range(episodes)) - {episode["episode"] for episode in kept})
-        if kept:
-            log(f"[{experiment.name}] resuming: {len(kept)} finished episode(s) kept, {len(todo)} to run")
-        progress = Progress(len(todo), experiment.name, log)
-
-        def keep(result: dict) -> None:
-            line = json_text(result, indent=None)
-            with episodes_log.open("a") as stream:
-                stream.write(line + "\n")
-            results.append(json.loads(line))  # as the file holds it: NaN is null there
-            progress.done += 1
-            log(f"[{experiment.name}] episode {result['episode'] + 1}/{episodes} done "
-                f"({len(results)}/{episodes} finished{progress.time_left()})")
-
-        recording = {episode: partial / "recording.rrd" if record and episode == 0 else None for episode in todo}
+        for spec in specs:
+            runs.append(_PartialRun(spec, log, f"{spec.experiment.name}/{spec.out_dir.name}" if len(specs) > 1
+                                    else spec.experiment.name))
+        tasks = [(run_index, episode) for run_index, partial in enumerate(runs) for episode in partial.todo]
+        task_log = log if workers.in_process else log_to_stderr
+        calls = ((runs[r].spec.experiment, runs[r].config, runs[r].spec.seed, episode, runs[r].spec.episodes,
+                  runs[r].spec.record and episode == 0, task_log) for r, episode in tasks)
         interrupted_by = None
-        with _interrupts() as caught:
+        with open_pool(workers) as pool, _interrupts() as caught:
             try:
-                if jobs <= 1:
-                    for episode in todo:
-                        keep(_run_episode(experiment, config, seed, episode, episodes, recording[episode], log))
-                        if caught.signal is not None:  # an interrupt some library caught and swallowed
-                            raise KeyboardInterrupt
-                else:
-                    _run_in_workers(experiment, config, seed, todo, episodes, recording, jobs, keep)
+                for index, (result, recording) in pool.imap_unordered(_run_episode, calls):
+                    runs[tasks[index][0]].keep(result, recording)
+                    if caught.signal is not None:  # an interrupt some library caught and swallowed
+                        raise KeyboardInterrupt
             except (KeyboardInterrupt, SystemError) as error:
                 if not _is_interrupt(error):
                     raise
                 interrupted_by = caught.signal or signal.SIGINT
-                log(f"[{experiment.name}] interrupted ({signal.Signals(interrupted_by).name}): keeping "
-                    f"{len(results)} finished episode(s)")
-        metrics = write_results(experiment, partial, sorted(results, key=lambda result: result["episode"]),
-                                seed, episodes)
-        _replace_folder(partial, out_dir)
+                for partial in runs:
+                    log(f"[{partial.label}] interrupted ({signal.Signals(interrupted_by).name}): keeping "
+                        f"{len(partial.results)} finished episode(s)")
+        return [partial.finish(interrupted_by) for partial in runs]
     except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
+        for partial in runs:
+            partial.discard()
         raise
-    return RunResult(metrics, len(results), out_dir, interrupted_by)
+
+
+class _PartialRun:
+    """A run being written into its hidden sibling folder (``.NAME.partial-XXXXXXXX``): its
+    configuration and kept episodes first, then each episode as it finishes."""
+
+    def __init__(self, spec: RunSpec, log: Callable[[str], None], label: str):
+        self.spec, self.log, self.label = spec, log, label
+        self.config = spec.experiment.resolve_config(spec.config)
+        header = json.loads(json_text({"scenario": spec.experiment.name, "episodes": spec.episodes,
+                                       "seed": spec.seed, **to_dict(self.config)}))
+        out_dir = spec.out_dir
+        kept = _resumable_episodes(out_dir, header, log) if spec.mode == "resume" else []
+        self.folder = out_dir.absolute().parent / f".{out_dir.name}.partial-{uuid.uuid4().hex[:8]}"
+        self.folder.mkdir(parents=True)
+        try:
+            atomic_write_json(self.folder / "config.json", header)
+            self.episodes_log = self.folder / "episodes.jsonl"
+            self.episodes_log.write_text("".join(json_text(episode, indent=None) + "\n" for episode in kept))
+            if kept and kept[0]["episode"] == 0 and (out_dir / "recording.rrd").is_file():
+                shutil.copy2(out_dir / "recording.rrd", self.folder / "recording.rrd")
+        except BaseException:
+            self.discard()
+            raise
+        self.results = list(kept)
+        self.todo = sorted(set(range(spec.episodes)) - {episode["episode"] for episode in kept})
+        if kept:
+            log(f"[{label}] resuming: {len(kept)} finished episode(s) kept, {len(self.todo)} to run")
+        self.progress = Progress(len(self.todo), label, log)
+
+    def keep(self, result: dict, recording: bytes | None) -> None:
+        """Appends a finished episode to ``episodes.jsonl`` (and its recording) and says so."""
+        if recording is not None:
+            (self.folder / "recording.rrd").write_bytes(recording)
+        line = json_text(result, indent=None)
+        with self.episodes_log.open("a") as stream:
+            stream.write(line + "\n")
+        self.results.append(json.loads(line))  # as the file holds it: NaN is null there
+        self.progress.done += 1
+        episodes = self.spec.episodes
+        self.log(f"[{self.label}] episode {result['episode'] + 1}/{episodes} done "
+                 f"({len(self.results)}/{episodes} finished{self.progress.time_left()})")
+
+    def finish(self, interrupted_by: int | None) -> RunResult:
+        """Writes the metrics and the report and puts the run in its folder."""
+        spec = self.spec
+        metrics = write_results(spec.experiment, self.folder, sorted(self.results, key=lambda result: result["episode"]),
+                                spec.seed, spec.episodes)
+        _replace_folder(self.folder, spec.out_dir)
+        return RunResult(metrics, len(self.results), spec.out_dir, interrupted_by)
+
+    def discard(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def write_results(experiment: Experiment, out_dir: Path, results: list[dict], seed: int,
@@ -303,26 +359,6 @@ def _flat(data: Mapping, prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def _run_in_workers(experiment: Experiment, config: Any, seed: int, todo: list[int], episodes: int,
-                    recording: dict[int, Path | None], jobs: int, keep: Callable[[dict], None]) -> None:
-    """The episodes ``todo`` in ``jobs`` worker processes, each finished one handed to ``keep``;
-    on an interrupt the workers are stopped at once (a SIGTERM reaches only this process)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(_run_episode, experiment, config, seed, episode, episodes, recording[episode],
-                               log_to_stderr) for episode in todo]
-        try:
-            for future in as_completed(futures):
-                keep(future.result())
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            for child in multiprocessing.active_children():
-                child.terminate()
-            raise
-
-
 @dataclass
 class _Caught:
     signal: int | None = None
@@ -373,18 +409,22 @@ def _replace_folder(partial: Path, out_dir: Path) -> None:
     shutil.rmtree(old)
 
 
-def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, episodes: int,
-                 recording: Path | None, log: Callable[[str], None]) -> dict:
-    """One episode with its recorder (``recording`` None: none)."""
-    recorder = Recorder(recording)
-    try:
-        prefix = f"[{experiment.name}] episode {episode + 1}/{episodes}"
-        result = experiment.run_episode(config, episode_seed(seed, episode), recorder,
-                                        lambda text: log(f"{prefix}: {text}"))
-    finally:
-        recorder.close()
+def _run_episode(experiment: Experiment, config: Any, seed: int, episode: int, episodes: int, record: bool,
+                 log: Callable[[str], None]) -> tuple[dict, bytes | None]:
+    """One episode (a task of :func:`run_all`'s pool) and, with ``record``, its recording's
+    bytes: recorded in the worker's temporary folder, since a worker on another machine cannot
+    write into the run folder."""
+    with tempfile.TemporaryDirectory(prefix="manipercept-episode-") as folder:
+        recorder = Recorder(Path(folder) / "recording.rrd" if record else None)
+        try:
+            prefix = f"[{experiment.name}] episode {episode + 1}/{episodes}"
+            result = experiment.run_episode(config, episode_seed(seed, episode), recorder,
+                                            lambda text: log(f"{prefix}: {text}"))
+        finally:
+            recorder.close()
+        recording = (Path(folder) / "recording.rrd").read_bytes() if record else None
     result["episode"] = episode
-    return result
+    return result, recording
 
 
 def headline_table(experiment: Experiment, metrics: dict[str, float]) -> str:
