@@ -18,6 +18,7 @@ from manipercept.commands import (
     report,
     run,
     stereo,
+    sweep,
     train_detector,
 )
 
@@ -27,8 +28,8 @@ estimates a manipulator can act on: 3-D centroids, oriented boxes, axes, permiss
 pellet poses and approach directions. Units are metres, radians and seconds; poses are 4x4
 T_a_b matrices.
 
-info, centroids, calibrate, stereo and bin-scan work on your recordings and files; demo, eval
-and bench run simulated scenarios, whose ground truth measures every estimate."""
+info, centroids, calibrate, stereo and bin-scan work on your recordings and files; demo, eval,
+sweep and bench run simulated scenarios, whose ground truth measures every estimate."""
 
 EPILOG = """\
 Every input file and every JSON a command writes: docs/inputs.md (a worked example folder is
@@ -134,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     stereo.add_parser(commands)
     bin_scan.add_parser(commands)
     run.add_parsers(commands)
+    sweep.add_parser(commands)
     report.add_parser(commands)
     dataset.add_parser(commands)
     eval_detector.add_parser(commands)

@@ -1,0 +1,156 @@
+"""Episodes on a local Ray cluster (``--ray``): the same metrics as in this process, a worker
+killed mid-episode retried with each episode kept once, interrupts and ``--resume``, and a
+clear error without Ray installed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from manipercept.cli import main
+from manipercept.core.parallel import Workers
+from manipercept.experiments.base import episode_seed, run
+
+ray = pytest.importorskip("ray")
+ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+ON_RAY = Workers(0, "")  # the cluster of the fixture
+# A tabletop episode of a second or two: one small view, no walls.
+SMALL = ["--set", "scene.views=1", "--set", "scene.width=160", "--set", "scene.height=120",
+         "--set", "scene.background_walls=false"]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning")
+    yield
+    ray.shutdown()
+
+
+@dataclass(frozen=True)
+class CountConfig:
+    """A scenario of no work: each episode draws one number from its seed."""
+
+    scale: float = 1.0
+
+
+@dataclass
+class CountExperiment:
+    """An experiment whose episode ``die_at`` kills its worker process the first time it runs
+    (``marks`` holds a file per first attempt, with its pid) and whose episode 1 sends SIGINT to
+    the driver ``interrupt_driver`` (a pid; 0: none)."""
+
+    marks: Path
+    die_at: int | None = None
+    interrupt_driver: int = 0
+    name: str = "count"
+    summary: str = "test experiment"
+    derived_keys = {}
+
+    def default_config(self) -> CountConfig:
+        return CountConfig()
+
+    def resolve_config(self, config: CountConfig) -> CountConfig:
+        return config
+
+    def run_episode(self, config, seed, recorder, progress) -> dict:
+        import time
+
+        import numpy as np
+
+        mark = self.marks / f"{seed}"
+        if not mark.exists():
+            mark.write_text(str(os.getpid()))
+            if self.die_at is not None and seed == episode_seed(0, self.die_at):
+                os._exit(1)  # the worker process dies mid-episode
+        if self.interrupt_driver and seed == episode_seed(0, 1):
+            os.kill(self.interrupt_driver, signal.SIGINT)
+            time.sleep(5)  # still running when the driver stops
+        return {"value": float(np.random.default_rng(seed).random()) * config.scale, "pid": os.getpid()}
+
+    def metrics(self, episodes: list[dict]) -> dict[str, float]:
+        return {"value_sum": sum(episode["value"] for episode in episodes)}
+
+    def headline(self, metrics):
+        return [("value_sum", None, "")]
+
+    def write_report(self, report, episodes, metrics) -> None:
+        pass
+
+
+def episodes_of(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "episodes.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.slow
+def test_ray_gives_the_metrics_of_one_process(cluster, tmp_path, capsys):
+    metrics = {}
+    for name, option in (("one", ["--jobs", "1"]), ("ray", ["--ray"])):
+        out = tmp_path / name
+        assert main(["eval", "tabletop", "--episodes", "2", "--seed", "5", "--out", str(out), *SMALL, *option]) == 0
+        metrics[name] = json.loads((out / "metrics.json").read_text())
+        assert sorted(episode["episode"] for episode in episodes_of(out)) == [0, 1]
+        assert (out / "recording.rrd").stat().st_size > 1000  # episode 0's, sent back from its worker
+    capsys.readouterr()
+    timings = {key for key in metrics["one"] if "time" in key}
+    assert metrics["one"]["frames"] == 2 and metrics["one"]["detection_recall"] > 0
+    assert {k: v for k, v in metrics["one"].items() if k not in timings} == \
+        {k: v for k, v in metrics["ray"].items() if k not in timings}
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_episode_is_retried_and_each_episode_kept_once(cluster, tmp_path):
+    (tmp_path / "marks").mkdir()
+    (tmp_path / "marks-plain").mkdir()
+    killed = run(CountExperiment(tmp_path / "marks", die_at=2), CountConfig(), 5, 0, tmp_path / "killed",
+                 record=False, workers=ON_RAY)
+    plain = run(CountExperiment(tmp_path / "marks-plain"), CountConfig(), 5, 0, tmp_path / "plain", record=False)
+    episodes = episodes_of(tmp_path / "killed")
+    assert sorted(episode["episode"] for episode in episodes) == [0, 1, 2, 3, 4]
+    assert killed.metrics == plain.metrics and killed.episodes_done == 5
+    killed_pid = int((tmp_path / "marks" / str(episode_seed(0, 2))).read_text())
+    assert episodes[[episode["episode"] for episode in episodes].index(2)]["pid"] != killed_pid  # ran again
+
+
+@pytest.mark.slow
+def test_an_interrupted_run_resumed_on_ray_gives_the_uninterrupted_metrics(cluster, tmp_path):
+    (tmp_path / "marks").mkdir()
+    whole = run(CountExperiment(tmp_path / "marks"), CountConfig(), 6, 0, tmp_path / "whole", record=False)
+    interrupted = run(CountExperiment(tmp_path / "marks", interrupt_driver=os.getpid()), CountConfig(), 6, 0,
+                      tmp_path / "run", record=False, workers=ON_RAY)
+    assert interrupted.interrupted_by == signal.SIGINT and interrupted.exit_code == 130
+    kept = episodes_of(tmp_path / "run")
+    assert len(kept) == interrupted.episodes_done < 6
+    assert len({episode["episode"] for episode in kept}) == len(kept)
+    resumed = run(CountExperiment(tmp_path / "marks"), CountConfig(), 6, 0, tmp_path / "run", record=False,
+                  workers=ON_RAY, mode="resume")
+    assert resumed.episodes_done == 6 and resumed.metrics == whole.metrics
+    assert sorted(episode["episode"] for episode in episodes_of(tmp_path / "run")) == list(range(6))
+
+
+def test_ray_options_are_checked_before_anything_runs(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "deep" / "run"
+    assert main(["eval", "tabletop", "--episodes", "1", "--out", str(out), "--ray", "auto", "--jobs", "2"]) == 2
+    assert "--jobs: sizes a local cluster only" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed: `import ray` raises ImportError
+    assert main(["eval", "tabletop", "--episodes", "1", "--out", str(out), "--ray"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == ["manipercept: error: --ray: Ray is not installed; install it with "
+                     "`pip install manipercept[ray]`"]
+    assert not (tmp_path / "deep").exists()
+
+
+def test_the_command_line_never_imports_ray():
+    code = ("import sys; from manipercept.cli import build_parser; build_parser().parse_args(['eval', 'tabletop']); "
+            "import manipercept.experiments.base, manipercept.core.parallel; print('ray' in sys.modules)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                            env={**os.environ, "PYTHONPATH": str(SRC)})
+    assert result.stdout.strip() == "False", result.stderr
