@@ -37,7 +37,7 @@ def test_every_command_is_walked():
         "info", "centroids", "calibrate", "calibrate stereo", "stereo", "stereo disparity", "stereo locate",
         "bin-scan", "demo", "eval", "bench", "report", "dataset",
         "dataset export", "eval-detector",
-        "articulation", "reconstruct", "train-detector"}
+        "articulation", "reconstruct", "train-detector", "sweep"}
 
 
 @pytest.mark.parametrize("path", list(SUBCOMMANDS), ids=" ".join)

@@ -4,7 +4,9 @@ Inputs (metres, world frame: z up, the scanner above the bin):
 
 - ``--cloud SCAN.ply|.pcd``: the scan's points in the world frame. The NaN / infinite points
   of an organised cloud (a PCD grid, NaN where the sensor had no reading) are dropped and
-  counted; an unorganised cloud with such points is refused.
+  counted; an unorganised cloud with such points is refused. ``--cloud DIR``: every scan in the
+  folder (of the same bin, without an image), each to ``--out DIR/SCAN.json``, on ``--jobs``
+  processes or a Ray cluster (``--ray``).
 - ``--image IMG --camera CAM.json --calib CALIB.json`` (optional, all three): the camera
   image for Algorithm 2. CAM.json is Open3D's ``PinholeCameraIntrinsic`` JSON (``width``,
   ``height``, ``intrinsic_matrix`` column-major, optional ``distortion``; see
@@ -52,6 +54,8 @@ import math
 import sys
 from pathlib import Path
 
+from manipercept.commands.worker_options import add_worker_options, workers_of
+
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     """Adds ``bin-scan`` to the CLI's subcommands."""
@@ -62,9 +66,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                     "(docs/inputs.md).",
         epilog="examples:\n  manipercept bin-scan --cloud scan.ply --bin bin.json --out POSES.json\n"
                "  manipercept bin-scan --cloud scan.pcd --image cam.png --camera cam.json --calib calib.json \\\n"
-               "      --radius 0.006 --height 0.014:0.017 --out POSES.json")
-    scan.add_argument("--cloud", required=True, type=Path, metavar="SCAN.ply|SCAN.pcd",
-                      help="SCAN.ply or SCAN.pcd: the scan's points in the world frame (z up), metres")
+               "      --radius 0.006 --height 0.014:0.017 --out POSES.json\n"
+               "  manipercept bin-scan --cloud scans/ --bin bin.json --out poses/ --ray")
+    scan.add_argument("--cloud", required=True, type=Path, metavar="SCAN.ply|SCAN.pcd|DIR",
+                      help="SCAN.ply or SCAN.pcd: the scan's points in the world frame (z up), metres; or a "
+                           "folder of such scans (one bin), each to --out DIR/SCAN.json")
     scan.add_argument("--image", type=Path, metavar="IMAGE",
                       help="camera image for the image refinement (needs --camera, --calib)")
     scan.add_argument("--camera", type=Path, metavar="CAM.json",
@@ -76,15 +82,70 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     scan.add_argument("--bin", type=Path, metavar="BIN.json",
                       help="BIN.json: inner_min, inner_max [x, y], floor_z, wall_top_z, metres (default: the "
                            "cloud's xy bounds, floor at its lowest point, no walls)")
-    scan.add_argument("--out", required=True, type=Path, metavar="POSES.json", help="POSES.json to write")
+    scan.add_argument("--out", required=True, type=Path, metavar="POSES.json|DIR",
+                      help="POSES.json to write; with a folder of scans, the folder for their SCAN.json files")
+    add_worker_options(scan, "scans")
     scan.set_defaults(command=cmd_bin_scan)
 
 
 def cmd_bin_scan(args: argparse.Namespace) -> int:
+    from manipercept.core.files import atomic_write_json, check_output_file, check_output_folder
+    from manipercept.core.parallel import open_pool
+    from manipercept.core.progress import Progress
+    from manipercept.errors import InputError
+    from manipercept.io.clouds import CLOUD_SUFFIXES
+
+    if not 0 < args.radius <= MAX_PELLET_M:  # NaN fails too
+        raise InputError("--radius", f"must be a positive number of metres up to {MAX_PELLET_M:g}, got {args.radius}")
+    height = _height_range(args.height)
+    batch = args.cloud.is_dir()
+    if batch:
+        check_output_folder(args.out, "--out")
+        clouds = sorted(path for path in args.cloud.iterdir() if path.suffix.lower() in CLOUD_SUFFIXES)
+        if not clouds:
+            raise InputError(args.cloud, "holds no .ply or .pcd scan")
+        stems = [path.stem for path in clouds]
+        twice = next((stem for stem in stems if stems.count(stem) > 1), None)
+        if twice is not None:
+            raise InputError(args.cloud, f"holds two scans named {twice!r} (their POSES would share {twice}.json)")
+        if args.image is not None:
+            raise InputError("--image", "refines one scan; it is not taken with a folder of scans")
+    else:
+        check_output_file(args.out, "--out")
+        clouds = [args.cloud]
+    bin_geometry = _read_bin(args.bin) if args.bin is not None else None
+    image = _read_camera(args)
+    workers = workers_of(args)
+    outputs = [args.out / f"{path.stem}.json" if batch else args.out for path in clouds]
+    calls = [(cloud, bin_geometry, args.bin, args.radius, height, image) for cloud in clouds]
+    progress = Progress(len(calls), "bin-scan")
+    with open_pool(workers) as pool:
+        # Each scan's POSES.json is written as it finishes: a bad scan later ends the command
+        # (exit 2, naming it) with the finished ones kept.
+        for index, (poses, line) in pool.imap_unordered(scan_bin, calls):
+            atomic_write_json(outputs[index], poses)
+            print(f"{line} -> {outputs[index]}")
+            if batch:
+                progress.step("scans")
+    return 0
+
+
+def scan_bin(cloud: Path, bin_geometry, bin_path: Path | None, radius: float, height: tuple[float, float],
+             image) -> tuple[dict, str]:
+    """One scan's POSES.json content and its summary line (a task of ``bin-scan``'s pool);
+    its warnings go to stderr as they are found.
+
+    Args:
+        bin_geometry: the bin (``BIN.json``), or None: the cloud's bounds.
+        image: the camera image for Algorithm 2 (``_read_camera``), or None.
+
+    Raises:
+        InputError: the cloud is unreadable, has non-finite points where it may not, or no
+            points in the bin.
+    """
     import numpy as np
 
     from manipercept.core.config import to_dict
-    from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.core.records import RangeScan
     from manipercept.errors import InputError
     from manipercept.estimate.pellets import PelletGeometry
@@ -93,35 +154,31 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     from manipercept.pipelines.pellet_bin import PelletBinPipeline, PelletBinPipelineConfig, pellet_warnings
     from manipercept.segment.cloud_conditioning import crop_to_bin, scene_warnings
 
-    if not 0 < args.radius <= MAX_PELLET_M:  # NaN fails too
-        raise InputError("--radius", f"must be a positive number of metres up to {MAX_PELLET_M:g}, got {args.radius}")
-    height_min, height_max = _height_range(args.height)
-    check_output_file(args.out, "--out")
-    points, _ = read_cloud(args.cloud)
-    header = read_cloud_header(args.cloud)
+    points, _ = read_cloud(cloud)
+    header = read_cloud_header(cloud)
     dropped = header.num_points - len(points)
     if dropped and header.height == 1:
-        raise InputError(args.cloud, f"{dropped} points have NaN or infinite coordinates (in an unorganised cloud, "
-                                     "where no grid needs them as place holders)")
+        raise InputError(cloud, f"{dropped} points have NaN or infinite coordinates (in an unorganised cloud, "
+                                "where no grid needs them as place holders)")
     if dropped:
-        print(f"dropped {dropped} non-finite points of the organised cloud ({header.width}x{header.height})")
+        print(f"{cloud.name}: dropped {dropped} non-finite points of the organised cloud "
+              f"({header.width}x{header.height})", flush=True)
     if not len(points):
-        raise InputError(args.cloud, "no finite points")
-    bin_geometry = _read_bin(args.bin) if args.bin is not None else _bin_of_cloud(points)
-    image = _read_camera(args)
+        raise InputError(cloud, "no finite points")
+    if bin_geometry is None:
+        bin_geometry = _bin_of_cloud(points)
     config = PelletBinPipelineConfig(bin_geometry=bin_geometry,
-                                     pellet=PelletGeometry(radius=args.radius, height_min=height_min,
-                                                           height_max=height_max))
+                                     pellet=PelletGeometry(radius=radius, height_min=height[0], height_max=height[1]))
     inside = crop_to_bin(points, bin_geometry, config.wall_margin, config.floor_margin)
     if not inside.any():
-        raise InputError(args.cloud, f"no points inside the bin ({args.bin or 'the cloud bounds'})")
+        raise InputError(cloud, f"no points inside the bin ({bin_path or 'the cloud bounds'})")
     warnings = scene_warnings(points, inside)
-    _warn(args.cloud, warnings)  # before the run: on a scene that is no bin it can take a minute
+    _warn(cloud, warnings)  # before the run: on a scene that is no bin it can take a minute
     result = PelletBinPipeline(config).process(RangeScan(points, np.eye(4)), image)  # the cloud is in the world frame
     late_warnings = pellet_warnings(result, config.pellet.radius)
-    _warn(args.cloud, late_warnings)
+    _warn(cloud, late_warnings)
     warnings += late_warnings
-    policy = PickPolicy(pellet_radius=args.radius)
+    policy = PickPolicy(pellet_radius=radius)
     candidates = list(policy.candidates(result))
     pellets = [{"position": p.center, "axis": p.axis, "approach_normal": p.approach_normal,
                 "pick_point": p.surface_point, "surface": p.surface, "status": p.status,
@@ -129,15 +186,13 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
                 "adjusted_normal": a.adjusted_normal, "reason": a.reason, "skip": candidate.skip}
                for p, a, graspable, candidate in zip(result.pellets, result.approach, result.graspable, candidates)]
     pick_order = [candidate.index for candidate in candidates if candidate.skip is None]
-    atomic_write_json(args.out, {"pellets": pellets, "pick_order": pick_order, "patches": result.patch_count,
-                                 "points_used": result.points_used, "dropped_non_finite": dropped,
-                                 "warnings": warnings, "timings_ms": result.timings_ms,
-                                 "config": to_dict(config), "policy": to_dict(policy.config)})
+    poses = {"pellets": pellets, "pick_order": pick_order, "patches": result.patch_count,
+             "points_used": result.points_used, "dropped_non_finite": dropped, "warnings": warnings,
+             "timings_ms": result.timings_ms, "config": to_dict(config), "policy": to_dict(policy.config)}
     qualified = sum(p["status"] == "qualified" for p in pellets)
     reachable = sum(bool(p["approachable"] and p["graspable"]) for p in pellets)
-    print(f"{len(pellets)} pellets ({qualified} qualified, {reachable} pickable) from {result.patch_count} patches "
-          f"in {sum(result.timings_ms.values()):.0f} ms -> {args.out}")
-    return 0
+    return poses, (f"{len(pellets)} pellets ({qualified} qualified, {reachable} pickable) from "
+                   f"{result.patch_count} patches in {sum(result.timings_ms.values()):.0f} ms")
 
 
 # No pellet is a metre long: a larger --radius or --height is millimetres given as metres.

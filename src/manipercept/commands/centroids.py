@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from manipercept.commands.frame_options import add_frame_options, frame_options
+from manipercept.commands.worker_options import add_worker_options, workers_of
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -40,14 +43,14 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     centroids.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                            help="override a pipeline config field, e.g. --set centroid_method=obb (repeatable)")
     add_frame_options(centroids)
+    add_worker_options(centroids, "frames")
     centroids.set_defaults(command=cmd_centroids)
 
 
 def cmd_centroids(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from manipercept.core.config import apply_overrides
     from manipercept.core.files import atomic_write_json, check_output_file
+    from manipercept.core.parallel import open_pool, ordered
     from manipercept.core.progress import Progress
     from manipercept.detect.base import check_masks, detections_from_json
     from manipercept.detect.choice import make_detector
@@ -65,24 +68,36 @@ def cmd_centroids(args: argparse.Namespace) -> int:
         raise InputError("--detector", "give either --detections or a detector to run, not both")
     check_output_file(args.out, "--out")
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
+    # Built here to check the detector's name and model before any frame is read.
     detector = make_detector(args.detector or "geometric", args.classes) if args.detections is None else None
     if args.detections is None and args.detector in (None, "geometric") and "object" not in role_of:
         role_of["object"] = "block"  # what stands on the support, estimated as a box
     frames = open_frames(args.frames, **frame_options(args))
     detections = detections_from_json(args.detections) if args.detections else None
-    records, seen = [], set()
+    workers = workers_of(args)
+    setup = (pipeline.config, None if detector is None else (args.detector or "geometric", args.classes), role_of)
+    _BUILT.clear()
+    _BUILT[repr(setup)] = (RailBlockPipeline(pipeline.config), detector)  # measure_frame in this process
+    seen: set[str] = set()
+
+    def calls() -> Iterator[tuple]:
+        """The frames read here, in order (a worker needs no access to the recording)."""
+        for frame in frames:
+            items = None
+            if detections is not None:
+                items = detections.get(frame.name, [])
+                seen.add(frame.name)
+                check_masks(items, (frame.intrinsics.width, frame.intrinsics.height), args.detections, frame.name)
+            yield setup, frame, items
+
+    records = []
     progress = Progress(len(frames), "centroids")
-    for frame in frames:
-        if detector is not None:
-            items = detector.detect(frame)
-        elif detections is not None:
-            items = detections.get(frame.name, [])
-            seen.add(frame.name)
-            check_masks(items, (frame.intrinsics.width, frame.intrinsics.height), args.detections, frame.name)
-        # Unknown labels pass through unchanged: the pipeline reports them as skipped.
-        items = [dataclasses.replace(d, label=role_of.get(d.label, d.label)) for d in items]
-        records.append(frame_record(frame.name, items, pipeline.process(frame, items)))
-        progress.step("frames")
+    with open_pool(workers) as pool:
+        # Segmenting and estimating hold no state: the frames are measured in parallel and
+        # tracked here, in order.
+        for name, stamp, items, parts in ordered(pool.imap_unordered(measure_frame, calls())):
+            records.append(frame_record(name, items, pipeline.track(parts, stamp)))
+            progress.step("frames")
     absent = sorted((detections or {}).keys() - seen)
     if detections and len(absent) == len(detections):
         raise InputError(args.detections, f"names none of the {len(frames)} frames in {args.frames}")
@@ -93,3 +108,36 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     print(f"{len(records)} frames, {sum(len(r['objects']) for r in records)} objects, "
           f"{sum(len(r['skipped']) for r in records)} skipped -> {args.out}")
     return 0
+
+
+_BUILT: dict[str, Any] = {}
+
+
+def measure_frame(setup: tuple, frame, items: list | None) -> tuple:
+    """Steps 1-3 of one frame (a task of ``centroids``' pool): its detections (given, or found
+    by the detector of ``setup``), labels mapped to roles, and the pipeline's stateless part.
+
+    Args:
+        setup: (pipeline config, (detector name, classes file) or None, label -> role); the
+            pipeline and the detector are built once per worker process.
+        items: the frame's given detections, or None: run the detector.
+
+    Returns:
+        (frame name, stamp, detections, ``FrameParts``).
+    """
+    import dataclasses
+
+    from manipercept.detect.choice import make_detector
+    from manipercept.pipelines.rail_block import RailBlockPipeline
+
+    config, detector_spec, role_of = setup
+    key = repr(setup)
+    if key not in _BUILT:  # a worker process's first frame
+        _BUILT.clear()
+        _BUILT[key] = (RailBlockPipeline(config), None if detector_spec is None else make_detector(*detector_spec))
+    pipeline, detector = _BUILT[key]
+    if items is None:
+        items = detector.detect(frame)
+    # Unknown labels pass through unchanged: the pipeline reports them as skipped.
+    items = [dataclasses.replace(d, label=role_of.get(d.label, d.label)) for d in items]
+    return frame.name, frame.stamp, items, pipeline.measure(frame, items)

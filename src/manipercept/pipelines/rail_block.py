@@ -114,6 +114,17 @@ class BlockMotion:
 
 
 @dataclass(frozen=True)
+class FrameParts:
+    """Steps 2-3 of one frame: the kept parts' estimates (tracking frame) with their detection
+    indices, the skipped detections (index, reason) and the camera's pose in the tracking frame."""
+
+    estimates: list[ObjectEstimate]
+    indices: list[int]
+    skipped: list[tuple[int, str]]
+    T_tracking_camera: np.ndarray
+
+
+@dataclass(frozen=True)
 class RailBlockResult:
     """What one frame gives.
 
@@ -145,6 +156,11 @@ class RailBlockPipeline:
 
     def process(self, frame: RGBDFrame, detections: list[Detection]) -> RailBlockResult:
         """Steps 2-5 on one frame's detections (step 1): segment, estimate, filter, motion model."""
+        return self.track(self.measure(frame, detections), frame.stamp)
+
+    def measure(self, frame: RGBDFrame, detections: list[Detection]) -> FrameParts:
+        """Steps 2-3 (segment, estimate): they hold no state between frames, so the frames of a
+        recording can be measured in parallel and then tracked in order (``centroids --jobs``)."""
         known = [i for i, d in enumerate(detections) if d.label in ROLES]
         skipped = [(i, f"unknown label {d.label!r}") for i, d in enumerate(detections) if d.label not in ROLES]
         # The robot's kinematics give the camera pose, and with it gravity; a static camera
@@ -165,14 +181,18 @@ class RailBlockPipeline:
                     continue
                 estimates.append(estimate)
                 indices.append(index)
+        return FrameParts(estimates, indices, sorted(skipped), T_tracking_camera)
+
+    def track(self, parts: FrameParts, stamp: float) -> RailBlockResult:
+        """Steps 4-5 (filter, motion model) on a frame's measured parts, frames in order."""
         with self.timer.stage("filter"):
-            tracks = self.tracker.update(estimates, frame.stamp)
+            tracks = self.tracker.update(parts.estimates, stamp)
             track_ids = list(self.tracker.last_track_ids)
         with self.timer.stage("motion"):
             models = estimate_motion_models(tracks, self.config.motion)
             motions = [self._with_push_plan(model, tracks) for model in models]
-        parts = [PartEstimate(i, e, t) for i, e, t in zip(indices, estimates, track_ids)]
-        return RailBlockResult(parts, tracks, motions, sorted(skipped), invert(T_tracking_camera))
+        estimates = [PartEstimate(i, e, t) for i, e, t in zip(parts.indices, parts.estimates, track_ids)]
+        return RailBlockResult(estimates, tracks, motions, parts.skipped, invert(parts.T_tracking_camera))
 
     def _segment(self, frame: RGBDFrame, detections: list[Detection]) -> list[tuple[np.ndarray, SkipReason | None]]:
         """Each detection's points in the camera frame: from its own mask, or from depth-edge
