@@ -92,14 +92,18 @@ def episodes_of(run_dir: Path) -> list[dict]:
 
 @pytest.mark.slow
 def test_ray_gives_the_metrics_of_one_process(cluster, tmp_path, capsys):
-    metrics = {}
-    for name, option in (("one", ["--jobs", "1"]), ("ray", ["--ray"])):
-        out = tmp_path / name
-        assert main(["eval", "tabletop", "--episodes", "2", "--seed", "5", "--out", str(out), *SMALL, *option]) == 0
-        metrics[name] = json.loads((out / "metrics.json").read_text())
-        assert sorted(episode["episode"] for episode in episodes_of(out)) == [0, 1]
-        assert (out / "recording.rrd").stat().st_size > 1000  # episode 0's, sent back from its worker
+    eval_small = ["eval", "tabletop", "--episodes", "2", "--seed", "5", *SMALL]
+    # With one OpenMP thread, as Ray gives each task: Open3D's RANSAC (segment_plane) can pick
+    # another plane from one run to the next on several threads.
+    subprocess.run([sys.executable, "-m", "manipercept.cli", *eval_small, "--out", str(tmp_path / "one"), "--jobs",
+                    "1"], env={**os.environ, "PYTHONPATH": str(SRC), "OMP_NUM_THREADS": "1"}, check=True,
+                   capture_output=True, timeout=120)
+    assert main([*eval_small, "--out", str(tmp_path / "ray"), "--ray"]) == 0
     capsys.readouterr()
+    metrics = {name: json.loads((tmp_path / name / "metrics.json").read_text()) for name in ("one", "ray")}
+    for name in metrics:
+        assert sorted(episode["episode"] for episode in episodes_of(tmp_path / name)) == [0, 1]
+        assert (tmp_path / name / "recording.rrd").stat().st_size > 1000  # Ray's: sent back from its worker
     timings = {key for key in metrics["one"] if "time" in key}
     assert metrics["one"]["frames"] == 2 and metrics["one"]["detection_recall"] > 0
     assert {k: v for k, v in metrics["one"].items() if k not in timings} == \

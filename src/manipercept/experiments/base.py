@@ -282,8 +282,8 @@ class _PartialRun:
     def finish(self, interrupted_by: int | None) -> RunResult:
         """Writes the metrics and the report and puts the run in its folder."""
         spec = self.spec
-        metrics = write_results(spec.experiment, self.folder, sorted(self.results, key=lambda result: result["episode"]),
-                                spec.seed, spec.episodes)
+        results = sorted(self.results, key=lambda result: result["episode"])
+        metrics = write_results(spec.experiment, self.folder, results, spec.seed, spec.episodes)
         _replace_folder(self.folder, spec.out_dir)
         return RunResult(metrics, len(self.results), spec.out_dir, interrupted_by)
 

@@ -67,10 +67,10 @@ def grid_points(experiment: Experiment, base: Any, overrides: Sequence[str], gri
     """
     apply_overrides(base, list(overrides), experiment.derived_keys)  # a bad --set is named as such
     set_keys = {override.partition("=")[0].strip() for override in overrides}
-    for key, values in grid.items():
+    for key, texts in grid.items():
         if key in set_keys:
             raise InputError(f"--grid {key}", "is also given to --set")
-        for value in values:
+        for value in texts:
             try:
                 apply_overrides(base, [*overrides, f"{key}={value}"], experiment.derived_keys)
             except InputError as error:
@@ -136,7 +136,7 @@ def write_summary(experiment: Experiment, points: list[GridPoint], results: list
     metrics) and ``METRIC.png`` per headline metric against the swept keys."""
     keys = [key for key, _ in points[0].values]
     metrics = list(dict.fromkeys(key for result in results for key, _, _ in experiment.headline(result.metrics)))
-    rows = [[value for _, value in point.values] + [result.episodes_done] +
+    rows: list[list[Any]] = [[value for _, value in point.values] + [result.episodes_done] +
             [_number(result.metrics.get(metric)) for metric in metrics] for point, result in zip(points, results)]
     headers = [*keys, "episodes", *metrics]
     text = io.StringIO()
@@ -145,7 +145,7 @@ def write_summary(experiment: Experiment, points: list[GridPoint], results: list
     writer.writerows([cell if not (isinstance(cell, float) and math.isnan(cell)) else "" for cell in row]
                      for row in rows)
     atomic_write_text(out_dir / "summary.csv", text.getvalue())
-    plots = [_plot(out_dir, metric, keys, points, [row[len(keys) + 1 + i] for row in rows])
+    plots = [_plot(out_dir, metric, keys, points, [float(row[len(keys) + 1 + i]) for row in rows])
              for i, metric in enumerate(metrics)]
     atomic_write_text(out_dir / "summary.md", "\n".join([
         f"# Sweep of {experiment.name}: {experiment.summary}", "",
