@@ -67,7 +67,7 @@ class Case:
     def timeout_s(self) -> float:
         """A simulated run still going after this started work on a bad input; a command on
         recorded data gets time for its first numba compile on a loaded machine."""
-        return 15.0 if self.argv[0] in ("demo", "eval", "bench") else 60.0
+        return 15.0 if self.argv[0] in ("demo", "eval", "sweep", "bench") else 60.0
 
     def command_line(self, folder: Path) -> list[str]:
         """``argv`` with the case folder's paths filled in."""
@@ -146,6 +146,8 @@ def build_inputs(folder: Path) -> None:
     heap = pellet_heap(count=4, seed=0, spacing=0.001)
     write_cloud(folder / "scan.ply", heap.points_world)
     write_cloud(folder / "scan.pcd", heap.points_world)
+    write_cloud(folder / "scans" / "scan1.ply", heap.points_world)  # a folder of scans (bin-scan --cloud DIR)
+    write_cloud(folder / "scans" / "scan2.pcd", heap.points_world)
     _write_json(folder / "bin.json", {"inner_min": list(HEAP_BIN.inner_min), "inner_max": list(HEAP_BIN.inner_max),
                                       "floor_z": HEAP_BIN.floor_z, "wall_top_z": HEAP_BIN.wall_top_z})
     _write_json(folder / "cam.json", {"width": width, "height": height,
@@ -994,11 +996,70 @@ def train_detector_cases() -> Iterator[Case]:
                text("out/file", "a file, not a folder\n"), mentions="file")
 
 
+def scale_out_cases() -> Iterator[Case]:
+    """``--jobs`` and ``--ray`` of eval, sweep, centroids and bin-scan; sweep's grid and folder;
+    bin-scan on a folder of scans. Every refusal comes before any work or cluster start."""
+    quick = ("--episodes", "1", "--no-record")
+    eval_run = ("eval", "tabletop", *quick, "--out", "{out}/run")
+    sweep = ("sweep", "tabletop", *quick, "--out", "{out}/sw")
+    centroids = ("centroids", "--frames", "{in}/frames", "--detections", "{in}/dets.json", "--out", "{out}/OUT.json")
+    scans = ("bin-scan", "--cloud", "{in}/scans", "--bin", "{in}/bin.json", "--out", "{out}/poses")
+    frame_inputs = ("frames", "dets.json", "mask.png")
+    scan_inputs = ("scans", "bin.json", "scan_image.png", "cam.json", "pose.json")
+    for name, argv in {"eval": eval_run, "sweep": (*sweep, "--grid", "scene.views=1,2"), "centroids": centroids,
+                       "bin-scan": scans}.items():
+        inputs = frame_inputs if name == "centroids" else scan_inputs if name == "bin-scan" else ()
+        yield Case(f"{name}-jobs-zero", "counts", argv + ("--jobs", "0"), inputs, mentions="--jobs")
+        yield Case(f"{name}-ray-address-with-jobs", "options", argv + ("--ray", "auto", "--jobs", "2"), inputs,
+                   mentions="--jobs")
+        yield Case(f"{name}-ray-address-malformed", "options", argv + ("--ray", "banana"), inputs, mentions="--ray")
+        yield Case(f"{name}-ray-nobody-listens", "options", argv + ("--ray", "127.0.0.1:1"), inputs,
+                   mentions="127.0.0.1:1")
+    yield Case("centroids-jobs-valid", "baseline", centroids + ("--jobs", "2"), frame_inputs, exit_code=0,
+               output="OUT.json")
+    yield Case("bin-scan-folder-valid", "baseline", scans, scan_inputs, exit_code=0, output="poses/scan2.json")
+    yield Case("bin-scan-folder-without-scans", "cloud", scans, scan_inputs,
+               edits(removed("in/scans"), folder_at("in/scans")), mentions="scans")
+    yield Case("bin-scan-folder-first-scan-bad", "cloud", scans, scan_inputs, text("in/scans/scan0.ply", "ply\n"),
+               mentions="scan0.ply")
+    yield Case("bin-scan-folder-stem-twice", "cloud", scans, scan_inputs,
+               lambda folder: shutil.copy(folder / "in/scans/scan1.ply", folder / "in/scans/scan2.ply"),
+               mentions="scan2")
+    yield Case("bin-scan-folder-with-image", "options", scans[:-2] + ("--image", "{in}/scan_image.png", "--camera",
+                                                                      "{in}/cam.json", "--calib", "{in}/pose.json",
+                                                                      "--out", "{out}/poses"),
+               scan_inputs, mentions="--image")
+    yield Case("bin-scan-folder-out-is-a-file", "output-path", scans, scan_inputs, text("out/poses", "a file\n"),
+               mentions="poses")
+    grids = {"no-equals": ("scene.views", "--grid"), "no-value": ("scene.views=", "--grid"),
+             "unknown-key": ("banana=1,2", "--grid banana"), "value-out-of-range": ("scene.views=0,2", "scene.views"),
+             "value-not-a-number": ("scene.views=two", "scene.views"), "value-twice": ("scene.views=2,2", "scene.views")}
+    for name, (grid, mentions) in grids.items():
+        yield Case(f"sweep-grid-{name}", "options", (*sweep, "--grid", grid), mentions=mentions)
+    yield Case("sweep-grid-key-twice", "options", (*sweep, "--grid", "scene.views=1", "--grid", "scene.views=2"),
+               mentions="scene.views")
+    yield Case("sweep-grid-key-also-set", "options", (*sweep, "--grid", "scene.views=1,2", "--set", "scene.views=3"),
+               mentions="scene.views")
+    yield Case("sweep-set-bad", "options", (*sweep, "--grid", "scene.views=1,2", "--set", "scene.width=0"),
+               mentions="--set scene.width")
+    yield Case("sweep-no-grid", "argparse", sweep, mentions="--grid")
+    yield Case("sweep-unknown-scenario", "names", ("sweep", "banana", *quick, "--grid", "x=1", "--out", "{out}/sw"),
+               mentions="banana")
+    yield Case("sweep-episodes-0", "counts", ("sweep", "tabletop", "--episodes", "0", "--grid", "scene.views=1",
+                                              "--out", "{out}/sw"), mentions="--episodes")
+    yield Case("sweep-out-not-empty", "run-folder", (*sweep, "--grid", "scene.views=1"),
+               edit=text("out/sw/notes.txt", "someone's notes\n"), mentions="sw")
+    yield Case("sweep-resume-not-a-sweep", "run-folder", (*sweep, "--grid", "scene.views=1", "--resume"),
+               edit=text("out/sw/notes.txt", "someone's notes\n"), mentions="sw")
+    yield Case("sweep-out-is-a-file", "output-path", (*sweep, "--grid", "scene.views=1"),
+               edit=text("out/sw", "a file\n"), mentions="sw")
+
+
 def all_cases() -> list[Case]:
     """Every case, ids unique."""
     cases = [*frame_cases(), *stereo_cases(), *calibrate_cases(), *bin_scan_cases(), *usage_cases(), *run_cases(),
              *set_cases(), *dataset_cases(), *eval_detector_cases(), *articulation_cases(),
-             *reconstruct_cases(), *train_detector_cases()]
+             *reconstruct_cases(), *train_detector_cases(), *scale_out_cases()]
     ids = [case.id for case in cases]
     duplicates = sorted({case_id for case_id in ids if ids.count(case_id) > 1})
     if duplicates:

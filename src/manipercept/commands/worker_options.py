@@ -26,10 +26,10 @@ def workers_of(args: argparse.Namespace) -> Workers:
     """The parsed ``--jobs`` and ``--ray``, checked before any work.
 
     Raises:
-        InputError: ``--jobs`` below 1, ``--jobs`` with a cluster address, or ``--ray``
-            without Ray installed.
+        InputError: ``--jobs`` below 1, ``--jobs`` with a cluster address, ``--ray`` without
+            Ray installed, or an address where no cluster answers.
     """
-    from manipercept.core.parallel import Workers, require_ray
+    from manipercept.core.parallel import Workers, check_ray_address, require_ray
     from manipercept.errors import InputError
 
     if args.jobs is not None and args.jobs < 1:
@@ -39,4 +39,6 @@ def workers_of(args: argparse.Namespace) -> Workers:
     if args.ray and args.jobs is not None:
         raise InputError("--jobs", f"sizes a local cluster only; the cluster at {args.ray!r} has its own")
     require_ray()
+    if args.ray:
+        check_ray_address(args.ray)
     return Workers(args.jobs or 0, args.ray)

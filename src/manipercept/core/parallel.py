@@ -183,6 +183,26 @@ def require_ray() -> Any:
     return ray
 
 
+def check_ray_address(address: str) -> None:
+    """Refuses a ``HOST:PORT`` address where nothing listens (Ray itself would retry for
+    minutes); "auto" and ``ray://`` addresses are left to Ray.
+
+    Raises:
+        InputError: (source ``--ray``) the address is not HOST:PORT or nothing answers there.
+    """
+    if address == "auto" or "://" in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError("--ray", f"expected auto, HOST:PORT or ray://HOST:PORT, got {address!r}")
+    import socket
+
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as error:
+        raise InputError("--ray", f"no Ray cluster answers at {address} ({error.strerror or error})") from None
+
+
 @contextmanager
 def _ray_pool(workers: Workers) -> Iterator[_RayPool]:
     """The Ray cluster at ``workers.ray``, or a local one of ``workers.jobs`` CPUs (all: 0)."""
