@@ -1033,7 +1033,8 @@ def scale_out_cases() -> Iterator[Case]:
                mentions="poses")
     grids = {"no-equals": ("scene.views", "--grid"), "no-value": ("scene.views=", "--grid"),
              "unknown-key": ("banana=1,2", "--grid banana"), "value-out-of-range": ("scene.views=0,2", "scene.views"),
-             "value-not-a-number": ("scene.views=two", "scene.views"), "value-twice": ("scene.views=2,2", "scene.views")}
+             "value-not-a-number": ("scene.views=two", "scene.views"),
+             "value-twice": ("scene.views=2,2", "scene.views")}
     for name, (grid, mentions) in grids.items():
         yield Case(f"sweep-grid-{name}", "options", (*sweep, "--grid", grid), mentions=mentions)
     yield Case("sweep-grid-key-twice", "options", (*sweep, "--grid", "scene.views=1", "--grid", "scene.views=2"),
