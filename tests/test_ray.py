@@ -155,3 +155,39 @@ def test_the_command_line_never_imports_ray():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                             env={**os.environ, "PYTHONPATH": str(SRC)})
     assert result.stdout.strip() == "False", result.stderr
+
+
+EXAMPLE = Path(__file__).parent / "data" / "example_frames"
+
+
+@pytest.mark.slow
+def test_centroids_on_workers_writes_what_one_process_writes(cluster, tmp_path, capsys):
+    argv = ["centroids", "--frames", str(EXAMPLE), "--detections", str(EXAMPLE / "detections.json")]
+    assert main([*argv, "--out", str(tmp_path / "one.json")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "ray.json"), "--ray"]) == 0
+    one = json.loads((tmp_path / "one.json").read_text())
+    assert [frame["frame"] for frame in one["frames"]] == ["000000", "000001"]  # input order
+    assert one["frames"][1]["objects"][0]["track_id"] is not None  # tracked across the frames
+    assert (tmp_path / "ray.json").read_text() == (tmp_path / "one.json").read_text()
+    capsys.readouterr()
+
+
+@pytest.mark.slow
+def test_bin_scan_of_a_folder_writes_each_scan_as_one_scan_does(cluster, tmp_path, capsys):
+    from manipercept.io import write_cloud
+    from manipercept.sim.pellet_heap import pellet_heap
+
+    scans = tmp_path / "scans"
+    for seed in (0, 1):
+        write_cloud(scans / f"heap{seed}.ply", pellet_heap(count=4, seed=seed, spacing=0.001).points_world)
+    assert main(["bin-scan", "--cloud", str(scans), "--out", str(tmp_path / "poses"), "--ray"]) == 0
+    for seed in (0, 1):
+        alone_json = tmp_path / f"{seed}.json"
+        assert main(["bin-scan", "--cloud", str(scans / f"heap{seed}.ply"), "--out", str(alone_json)]) == 0
+        alone, batch = (json.loads(path.read_text()) for path in (alone_json, tmp_path / "poses" / f"heap{seed}.json"))
+        assert len(batch["pellets"]) >= 3
+        assert [p["position"] for p in batch["pellets"]] == [p["position"] for p in alone["pellets"]]
+    (scans / "heap2.ply").write_text("ply\n")  # the last scan cannot be read: the others are kept
+    assert main(["bin-scan", "--cloud", str(scans), "--out", str(tmp_path / "kept")]) == 2
+    assert "heap2.ply" in capsys.readouterr().err
+    assert sorted(path.name for path in (tmp_path / "kept").iterdir()) == ["heap0.json", "heap1.json"]
