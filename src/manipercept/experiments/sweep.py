@@ -164,7 +164,8 @@ def summary_table(out_dir: Path) -> str:
 
 
 def _number(value: Any) -> float:
-    return math.nan if value is None else float(value)
+    """A metric as ``metrics.json`` holds it (a count stays an integer); None (no value) is NaN."""
+    return math.nan if value is None else value
 
 
 def _plot(out_dir: Path, metric: str, keys: list[str], points: list[GridPoint], values: list[float]) -> str:
