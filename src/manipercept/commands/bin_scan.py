@@ -52,6 +52,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from manipercept.commands.worker_options import add_worker_options, workers_of
@@ -90,7 +91,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 def cmd_bin_scan(args: argparse.Namespace) -> int:
     from manipercept.core.files import atomic_write_json, check_output_file, check_output_folder
-    from manipercept.core.parallel import open_pool
+    from manipercept.core.parallel import Pool, open_pool, ordered
     from manipercept.core.progress import Progress
     from manipercept.errors import InputError
     from manipercept.io.clouds import CLOUD_SUFFIXES
@@ -119,14 +120,19 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
     outputs = [args.out / f"{path.stem}.json" if batch else args.out for path in clouds]
     calls = [(cloud, bin_geometry, args.bin, args.radius, height, image) for cloud in clouds]
     progress = Progress(len(calls), "bin-scan")
-    with open_pool(workers) as pool:
-        # Each scan's POSES.json is written as it finishes: a bad scan later ends the command
-        # (exit 2, naming it) with the finished ones kept.
+
+    def written(pool: Pool) -> Iterator[tuple[int, str]]:
+        """Each scan's POSES.json written as it finishes: a bad scan later ends the command
+        (exit 2, naming it) with the finished ones kept."""
         for index, (poses, line) in pool.imap_unordered(scan_bin, calls):
             atomic_write_json(outputs[index], poses)
-            print(f"{line} -> {outputs[index]}")
             if batch:
                 progress.step("scans")
+            yield index, f"{line} -> {outputs[index]}"
+
+    with open_pool(workers) as pool:
+        for line in ordered(written(pool)):  # said in input order
+            print(line)
     return 0
 
 
