@@ -173,10 +173,7 @@ def _plot(out_dir: Path, metric: str, keys: list[str], points: list[GridPoint], 
     its file name, or "" when no point has a value."""
     if all(math.isnan(value) for value in values):
         return ""
-    import matplotlib
-
-    matplotlib.use("Agg")  # headless
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # headless: eval.report chose the Agg backend
 
     xs = list(dict.fromkeys(dict(point.values)[keys[0]] for point in points))
     numeric = all(_is_number(x) for x in xs)
