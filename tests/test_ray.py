@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from manipercept.cli import main
-from manipercept.core.parallel import Workers
+from manipercept.core.parallel import TASKS_PER_WORKER, Workers, open_pool, ordered
 from manipercept.experiments.base import episode_seed, run
 
 ray = pytest.importorskip("ray")
@@ -84,6 +84,29 @@ class CountExperiment:
 
     def write_report(self, report, episodes, metrics) -> None:
         pass
+
+
+def square(value: int) -> int:
+    return value * value
+
+
+@pytest.mark.slow  # starts the cluster
+def test_a_pool_holds_a_window_of_tasks_and_orders_their_results(cluster):
+    drawn = []
+
+    def calls():
+        for value in range(40):
+            drawn.append(value)
+            yield (value,)
+
+    with open_pool(ON_RAY) as pool:
+        assert pool.workers == 2
+        results = pool.imap_unordered(square, calls())
+        first = next(results)
+        assert len(drawn) <= TASKS_PER_WORKER * pool.workers + 1  # not all 40 submitted at once
+        rest = list(results)
+    assert sorted([first, *rest]) == [(value, value * value) for value in range(40)]
+    assert list(ordered(iter([(2, "c"), (0, "a"), (1, "b")]))) == ["a", "b", "c"]
 
 
 def episodes_of(run_dir: Path) -> list[dict]:
