@@ -208,6 +208,20 @@ def test_a_failed_run_leaves_the_old_run_as_it_was(tmp_path, monkeypatch):
     assert snapshot(out) == before
 
 
+def test_a_failed_new_run_keeps_its_finished_episodes_for_resume(tmp_path, monkeypatch, capsys):
+    fake_episodes(monkeypatch, fail_at=2, error=RuntimeError("the simulator broke"))
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="the simulator broke"):
+        main(["eval", "tabletop", "--episodes", "4", "--out", str(out), "--no-record"])
+    assert [json.loads(line)["episode"] for line in (out / "episodes.jsonl").read_text().splitlines()] == [0, 1]
+    assert json.loads((out / "metrics.json").read_text())["episodes"] == 2
+    assert "failed: 2 finished episode(s) kept" in capsys.readouterr().err
+    resumed = fake_episodes(monkeypatch)
+    assert main(["eval", "tabletop", "--episodes", "4", "--out", str(out), "--no-record", "--resume"]) == 0
+    assert len(resumed) == 2 and json.loads((out / "metrics.json").read_text())["episodes"] == 4
+    assert not list(tmp_path.glob(".run.partial-*"))
+
+
 def test_resume_runs_only_the_missing_episodes_of_the_same_configuration(tmp_path, monkeypatch, capsys):
     calls = fake_episodes(monkeypatch, fail_at=1, error=KeyboardInterrupt())
     out = tmp_path / "run"

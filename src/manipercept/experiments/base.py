@@ -231,11 +231,29 @@ def run_all(specs: list[RunSpec], log: Callable[[str], None] = log_to_stderr,
                 for partial in runs:
                     log(f"[{partial.label}] interrupted ({signal.Signals(interrupted_by).name}): keeping "
                         f"{len(partial.results)} finished episode(s)")
+            except Exception:
+                _keep_finished(runs)
+                raise
         return [partial.finish(interrupted_by) for partial in runs]
     except BaseException:
         for partial in runs:
             partial.discard()
         raise
+
+
+def _keep_finished(runs: list[_PartialRun]) -> None:
+    """After an episode failed: the finished episodes of each run that replaces nothing but
+    itself (a new run, or a resumed one, which holds the old run's episodes) are put in its
+    folder with their metrics, so that ``--resume`` continues from them; an ``--overwrite``
+    run leaves the old run as it was."""
+    for partial in runs:
+        if partial.results and partial.spec.mode != "overwrite":
+            try:
+                partial.finish(None)
+            except Exception:  # the episode's error is the one to report
+                continue
+            partial.log(f"[{partial.label}] failed: {len(partial.results)} finished episode(s) kept in "
+                        f"{partial.spec.out_dir} (--resume runs the others)")
 
 
 class _PartialRun:
