@@ -218,6 +218,10 @@ class FrontEstimate:
             orientation and position), and ``kind`` is the cues' (``KitchenFrontsConfig.relabel_by_cues``).
         alternatives: the next joint hypotheses, best first (a door's other hinge edge, the
             other joint kind): what a robot tries when the first pull fails.
+        handle_cue: where the handle came from: "detection", "depth" (a blob standing out of
+            the front), "grip" (a groove's pixels: dark, or behind the front), None without one.
+        hinge_visible: False when the chosen hinge edge lies on the image border (the front is
+            cut there: the edge seen is the image's, the axis position a guess).
     """
 
     detection: int
@@ -239,6 +243,8 @@ class FrontEstimate:
     source: str = "detected"
     label_conflict: bool = False
     alternatives: tuple[JointHypothesis, ...] = ()
+    handle_cue: str | None = None
+    hinge_visible: bool = True
 
 
 @dataclass(frozen=True)

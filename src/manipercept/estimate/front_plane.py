@@ -311,6 +311,25 @@ def estimate_handle(points: np.ndarray, box: np.ndarray, plane: FrontPlane, rect
         center_px = np.array([[(box[0] + box[2]) / 2 - 0.5, (box[1] + box[3]) / 2 - 0.5]])
         position = plane.intersect_rays(center_px, intrinsics)[0]
         return HandleEstimate(position, rectangle.up, 1.0, 0.0, 0)
+    return _handle_from(chosen, chosen_height, plane, rectangle, config)
+
+
+def estimate_grip(pixels: np.ndarray, plane: FrontPlane, rectangle: FrontRectangle, intrinsics: CameraIntrinsics,
+                  config: HandleConfig) -> HandleEstimate | None:
+    """A grip seen in the image (a groove's dark pixels) from its (N, 2) pixels (column, row):
+    their rays meet the front's plane, where the fingers reach into it; the middle of their
+    extent, long direction and elongation as for a bar. None when fewer than
+    ``config.min_points`` rays meet the plane."""
+    points = plane.intersect_rays(np.asarray(pixels, dtype=np.float64), intrinsics)
+    points = points[np.isfinite(points[:, 2])]
+    if len(points) < config.min_points:
+        return None
+    return _handle_from(points, np.zeros(len(points)), plane, rectangle, config)
+
+
+def _handle_from(chosen: np.ndarray, chosen_height: np.ndarray, plane: FrontPlane, rectangle: FrontRectangle,
+                 config: HandleConfig) -> HandleEstimate:
+    """The handle of its (N, 3) points and their heights over the plane (see :func:`estimate_handle`)."""
     flat = rectangle.coordinates(chosen)
     center_2d = np.median(flat, axis=0)
     long_2d = np.linalg.eigh((flat - center_2d).T @ (flat - center_2d))[1][:, 1]

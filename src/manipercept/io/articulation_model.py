@@ -34,10 +34,11 @@ def front_record(front: FrontEstimate) -> dict:
         "size": front.size,
         "axis": None if front.axis_point is None else {"origin": front.axis_point, "direction": front.axis_direction},
         "hinge_side": front.hinge_side,
+        "hinge_visible": front.hinge_visible,
         "limits_guess": front.limits_guess,
         "handle": None if front.handle_position is None else {
             "detection": front.handle_detection, "position": front.handle_position,
-            "direction": front.handle_direction},
+            "direction": front.handle_direction, "cue": front.handle_cue},
         "grasp_pose": front.grasp_pose,
         "source": front.source,
         "label_conflict": front.label_conflict,

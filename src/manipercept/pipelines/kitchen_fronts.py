@@ -20,6 +20,7 @@ import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.config import Range
+from manipercept.core.planes import plane_tolerance
 from manipercept.core.records import Detection, EnvironmentModel, FrontEstimate, JointHypothesis, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.front_plane import (
@@ -28,6 +29,7 @@ from manipercept.estimate.front_plane import (
     FrontRectangle,
     HandleConfig,
     HandleEstimate,
+    estimate_grip,
     estimate_handle,
     fit_front_plane,
     front_outline_pixels,
@@ -50,7 +52,9 @@ from manipercept.segment.fronts import (
     HANDLE_LABEL,
     assign_handles,
     box_overlap,
+    front_extent,
     front_points,
+    handle_blob,
     proud_blobs,
     recover_front_mask,
 )
@@ -81,13 +85,21 @@ class KitchenFrontsConfig:
     hinge: a door's hinge edge, axis and the limits guesses.
     min_handle_overlap: a handle belongs to the front holding this share of its box.
     handle_from_depth: a front no handle detection belongs to takes, as its handle, the largest
-        connected blob of its box's pixels standing ``handle_protrusion_m`` out of its plane
-        inside its rectangle (a bar or knob the detector missed; a recessed grip has no such
-        step and stays missing).
+        handle-sized blob (2-35 cm long, at most 6 cm wide, fragments closed by 1 px) of its
+        box's pixels standing ``handle_protrusion_m`` out of its plane inside its rectangle (a
+        bar or knob the detector missed; ``FrontEstimate.handle_cue`` "depth").
     handle_protrusion_m: (min, max) height of those pixels in front of the plane, metres.
     handle_margin_m: the blob must lie this far inside the front's rectangle (the floor, a counter
         top's overhang or a neighbour stand proud along its edges).
     handle_min_pixels: a smaller blob is noise, not a handle.
+    handle_from_grip: without such a blob, the same search on the pixels of a grip: behind the
+        plane by more than the RANSAC tolerance (``plane.distance_at_1m_m``, depth-scaled) and
+        at most ``grip_depth_m`` (a groove's step into the face), or darker than
+        ``grip_dark_ratio`` of the front's median luma (a groove's shadow, a black slot, a dark
+        bar whose depth dropped out); its rays meet the plane where the fingers go
+        (``estimate/front_plane.estimate_grip``; ``handle_cue`` "grip").
+    grip_depth_m: deepest step into the face a grip's pixels may show, metres.
+    grip_dark_ratio: a grip's pixels are at most this share of the front's median luma.
     recover_fronts: a handle detection no front holds gets its front recovered from depth
         (``segment/fronts.recover_front_mask``), its kind from ``kinematics/articulation.kind_from_cues``
         (``FrontEstimate.source`` "recovered").
@@ -116,6 +128,9 @@ class KitchenFrontsConfig:
     handle_protrusion_m: Annotated[tuple[float, float], Range(0.0, 0.5)] = (0.012, 0.08)
     handle_margin_m: Annotated[float, Range(0.0, 0.2)] = 0.03
     handle_min_pixels: Annotated[int, Range(1, 10_000)] = 8
+    handle_from_grip: bool = True
+    grip_depth_m: Annotated[float, Range(0.0, 0.2)] = 0.05
+    grip_dark_ratio: Annotated[float, Range(0.0, 1.0)] = 0.5
     recover_fronts: bool = True
     recover_from_depth_handles: bool = True
     relabel_by_cues: bool = True
@@ -274,13 +289,15 @@ class KitchenFrontsPipeline:
             return FrontEstimate(index, detection.label, kind, skip_reason="no outline")
         clock = self._timed("plane", timings, clock)
         handle: HandleEstimate | None = None
+        handle_cue: str | None = None
         if handle_indices:
             handle_detection = detections[handle_indices[0]]
             handle_points, _ = object_points(point_map, handle_detection, cfg.handle_points)
             handle = estimate_handle(handle_points, handle_detection.box, plane, rectangle, frame.intrinsics,
                                      cfg.handle)
-        elif cfg.handle_from_depth and (proud := self._proud_blob(point_map, detection.box, plane, rectangle)):
-            handle = estimate_handle(*proud, plane, rectangle, frame.intrinsics, cfg.handle)
+            handle_cue = "detection"
+        elif found := self._handle_from_cues(frame, point_map, front_extent(detection), plane, rectangle):
+            handle, handle_cue = found
         clock = self._timed("handle", timings, clock)
         label, conflict = detection.label, False
         cue_kind, strong = kind_from_cues(rectangle, handle, cfg.hinge)
@@ -300,7 +317,8 @@ class KitchenFrontsPipeline:
         clock = self._timed("axis", timings, clock)
         grasp = None if handle is None else T @ grasp_pose(handle, plane.normal)
         skip: str | None = None if handle is not None else "no handle"
-        if joint.hinge_side is not None and edge_at_border(rectangle, joint.hinge_side, frame.intrinsics):
+        hinge_visible = joint.hinge_side is None or not edge_at_border(rectangle, joint.hinge_side, frame.intrinsics)
+        if not hinge_visible:
             skip = "hinge edge at the image border"
         self._timed("total", timings, start)
         R = T[:3, :3]
@@ -316,33 +334,60 @@ class KitchenFrontsPipeline:
             handle_direction=None if handle is None else R @ handle.direction,
             handle_detection=handle_indices[0] if handle_indices else None, grasp_pose=grasp,
             skip_reason=skip, timings_ms=timings, source="recovered" if recovered else "detected",
-            label_conflict=conflict, alternatives=alternatives)
+            label_conflict=conflict, alternatives=alternatives, handle_cue=handle_cue, hinge_visible=hinge_visible)
 
-    def _proud_blob(self, point_map: np.ndarray, box: np.ndarray, plane: FrontPlane,
-                    rectangle: FrontRectangle) -> tuple[np.ndarray, np.ndarray] | None:
-        """(points, pixel box) of the largest blob standing out of the front inside its
-        rectangle (``handle_from_depth``), or None."""
+    def _handle_from_cues(self, frame: RGBDFrame, point_map: np.ndarray, box: np.ndarray, plane: FrontPlane,
+                          rectangle: FrontRectangle) -> tuple[HandleEstimate, str] | None:
+        """(handle, cue) of a front no handle detection belongs to, or None: the largest
+        handle-sized blob (``segment/fronts.handle_blob``) of its box's pixels inside its
+        rectangle that stand out of its plane (``handle_from_depth``: a bar or knob, cue
+        "depth"), else of those that are a grip (``handle_from_grip``, cue "grip"): behind the
+        plane (a groove's step into the face) or dark against the front (a groove's shadow,
+        an unlit slot; a dark bar whose depth was lost)."""
         cfg = self.config
         pixels = box_pixels(box, *point_map.shape[:2])
         if isinstance(pixels, SkipReason):
             return None
         c0, r0, c1, r1 = pixels
+        shape = (r1 - r0, c1 - c0)
         region = point_map[r0:r1, c0:c1].reshape(-1, 3)
-        low, high = cfg.handle_protrusion_m
         with np.errstate(invalid="ignore"):  # NaN pixels (no depth) compare False
             height = plane.distance(region)
-            flat = np.abs(rectangle.coordinates(region))
-            proud = ((height >= low) & (height <= high) & (flat[:, 0] <= rectangle.width / 2 - cfg.handle_margin_m)
-                     & (flat[:, 1] <= rectangle.height / 2 - cfg.handle_margin_m))
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(proud.reshape(r1 - r0, c1 - c0).view(np.uint8))
-        if count < 2:
+            rays = np.column_stack([(np.tile(np.arange(c0, c1), r1 - r0) - frame.intrinsics.cx) / frame.intrinsics.fx,
+                                    (np.repeat(np.arange(r0, r1), c1 - c0) - frame.intrinsics.cy) / frame.intrinsics.fy,
+                                    np.ones(region.shape[0])])
+        # Inside the rectangle by the pixels' rays (a grip's dark pixels may have no depth).
+        flat = np.abs(rectangle.coordinates(rays * ((plane.point @ plane.normal) / (rays @ plane.normal))[:, None]))
+        inside = ((flat[:, 0] <= rectangle.width / 2 - cfg.handle_margin_m)
+                  & (flat[:, 1] <= rectangle.height / 2 - cfg.handle_margin_m))
+        metres_per_px = float(rectangle.center[2]) / frame.intrinsics.fx
+        with np.errstate(invalid="ignore"):
+            # The depth noise's reach (the RANSAC tolerance, depth-scaled): 24 mm at 2 m, where the
+            # noise's 1/8 px disparity steps alone are 13 mm; nearer, the fixed minimum rules.
+            noise = plane_tolerance(region[:, 2], cfg.plane.distance_at_1m_m)
+        if cfg.handle_from_depth:
+            low, high = cfg.handle_protrusion_m
+            proud = inside & (height >= np.maximum(low, noise)) & (height <= high)
+            blob = handle_blob(proud.reshape(shape), metres_per_px, cfg.handle_min_pixels)
+            if blob is not None:
+                chosen = blob.reshape(-1) & proud
+                rows, cols = np.nonzero(blob)
+                blob_box = np.array([c0 + cols.min(), r0 + rows.min(), c0 + cols.max() + 1, r0 + rows.max() + 1], float)
+                return estimate_handle(region[chosen], blob_box, plane, rectangle, frame.intrinsics,
+                                       cfg.handle), "depth"
+        if not cfg.handle_from_grip or not inside.any():
             return None
-        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        if stats[best, cv2.CC_STAT_AREA] < cfg.handle_min_pixels:
+        luma = cv2.cvtColor(np.ascontiguousarray(frame.color[r0:r1, c0:c1]), cv2.COLOR_RGB2GRAY).reshape(-1)
+        face = float(np.median(luma[inside]))
+        with np.errstate(invalid="ignore"):
+            behind = (-height >= noise) & (-height <= cfg.grip_depth_m)
+        grip = inside & (behind | (luma <= cfg.grip_dark_ratio * face))
+        blob = handle_blob(grip.reshape(shape), metres_per_px, cfg.handle_min_pixels)
+        if blob is None:
             return None
-        x, y, w, h = stats[best, :4]
-        blob_box = np.array([c0 + x, r0 + y, c0 + x + w, r0 + y + h], dtype=np.float64)
-        return region[labels.reshape(-1) == best], blob_box
+        rows, cols = np.nonzero(blob & grip.reshape(shape))
+        handle = estimate_grip(np.column_stack([c0 + cols, r0 + rows]), plane, rectangle, frame.intrinsics, cfg.handle)
+        return None if handle is None else (handle, "grip")
 
     def _scene_cloud(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
                      fronts: list[FrontEstimate], T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

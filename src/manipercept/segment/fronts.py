@@ -60,18 +60,32 @@ def box_overlap(inner: np.ndarray, outer: np.ndarray) -> float:
     return common / area if area > 0 else 0.0
 
 
+def front_extent(detection: Detection) -> np.ndarray:
+    """(4,) the detection's box grown to hold its mask: a detector's box and mask disagree by a
+    few pixels, and a handle by the front's edge (a door's bar 3.5 cm from it) lies outside a
+    box that is too small."""
+    if detection.mask is None:
+        return detection.box
+    x, y, w, h = cv2.boundingRect(detection.mask.view(np.uint8))
+    if w == 0 or h == 0:
+        return detection.box
+    return np.concatenate([np.minimum(detection.box[:2], [x, y]), np.maximum(detection.box[2:], [x + w, y + h])])
+
+
 def assign_handles(detections: list[Detection], min_overlap: float = 0.5) -> dict[int, list[int]]:
     """Front detection index -> its handle detection indices, best contained first.
 
-    A handle joins the front holding at least ``min_overlap`` of its box, the most of it
-    (ties: the smaller front); a handle no front holds is left out.
+    A handle joins the front whose extent (:func:`front_extent`: its box and mask) holds at
+    least ``min_overlap`` of the handle's box, the most of it (ties: the smaller front); a
+    handle no front holds is left out.
     """
     fronts = [i for i, d in enumerate(detections) if d.label in FRONT_KINDS]
+    extents = {f: front_extent(detections[f]) for f in fronts}
     handles: dict[int, list[tuple[float, int]]] = {i: [] for i in fronts}
     for h, handle in enumerate(detections):
         if handle.label != HANDLE_LABEL or not fronts:
             continue
-        overlaps = [(box_overlap(handle.box, detections[f].box), -_area(detections[f].box), f) for f in fronts]
+        overlaps = [(box_overlap(handle.box, extents[f]), -_area(extents[f]), f) for f in fronts]
         share, _, best = max(overlaps)
         if share >= min_overlap:
             handles[best].append((share, h))
@@ -228,3 +242,28 @@ def proud_blobs(point_map: np.ndarray, plane_point: np.ndarray, plane_normal: np
         if flush >= 0.5 * np.count_nonzero(np.isfinite(around)):
             boxes.append(np.array([x, y, x + w, y + h], dtype=np.float64))
     return boxes
+
+
+def handle_blob(candidates: np.ndarray, metres_per_px: float, min_pixels: int,
+                size_m: tuple[float, float] = (0.02, 0.35), max_width_m: float = 0.06,
+                close_px: int = 1) -> np.ndarray | None:
+    """(h, w) bool: the largest connected blob of ``candidates`` with a handle's size, or None.
+
+    The candidates (a front's pixels that stand out of it, or a grip's dark pixels) are closed
+    by ``close_px`` first: depth dropouts along a bar's edges split its pixels into fragments,
+    and the largest fragment alone puts the handle off its middle. A blob counts with at least
+    ``min_pixels``, its longer side in ``size_m`` and its shorter at most ``max_width_m``
+    (``metres_per_px`` at the front's depth): a single noisy pixel or a speck is no handle.
+    """
+    mask = candidates.view(np.uint8)
+    if close_px > 0:
+        size = 2 * close_px + 1
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_RECT, (size, size)))
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    for label in 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA]):  # largest first; a few blobs, not pixels
+        if stats[label, cv2.CC_STAT_AREA] < min_pixels:
+            break
+        w, h = stats[label, cv2.CC_STAT_WIDTH], stats[label, cv2.CC_STAT_HEIGHT]
+        if size_m[0] <= max(w, h) * metres_per_px <= size_m[1] and min(w, h) * metres_per_px <= max_width_m:
+            return labels == label
+    return None
