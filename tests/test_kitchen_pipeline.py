@@ -12,6 +12,7 @@ from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection
 from manipercept.core.se3 import angle_between, apply, invert, look_at
 from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
+from manipercept.io.articulation_model import front_record
 from manipercept.kinematics.articulation import (
     HingeConfig,
     hinge_scores,
@@ -247,6 +248,7 @@ def test_a_hinge_edge_on_the_image_border_is_reported():
     frame, detections, _ = render_front("revolute", "left", standoff=0.6, size=(0.4, 0.7, 0.5))
     front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
     assert front.skip_reason == "hinge edge at the image border" and front.axis_point is not None
+    assert front.hinge_visible is False and front_record(front)["hinge_visible"] is False
 
 
 def test_a_row_of_a_drawer_and_two_doors_each_with_its_handle():
@@ -377,3 +379,70 @@ def test_a_front_labelled_handle_is_taken_as_a_front_by_its_size():
     kept = KitchenFrontsPipeline(KitchenFrontsConfig(relabel_by_cues=False)).run(frame, wrong).fronts
     assert not any(front.label_conflict for front in kept)
     assert any(front.detection == 3 and front.source == "recovered" for front in kept)
+
+
+def _grip_front(groove_m: float, dark: bool, seed: int = 0):
+    """A synthetic frame: a 0.4 x 0.6 m door facing the camera 1.2 m away, before a wall 0.3 m
+    behind it, with depth noise (2 mm) and a textured face; its grip, 12 x 2.4 cm vertical, 4 cm
+    from the right edge, ``groove_m`` deep into the face and near black when ``dark``. One
+    front detection (its mask), no handle detection."""
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+    from manipercept.core.records import RGBDFrame
+
+    rng = np.random.default_rng(seed)
+    K = INTRINSICS
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(np.float64)
+    x, y = (u - K.cx) / K.fx, (v - K.cy) / K.fy  # ray directions at z = 1
+    face_z, wall_z = 1.2, 1.5
+    on_front = (np.abs(x * face_z) <= 0.2) & (np.abs(y * face_z) <= 0.3)
+    grip = (np.abs(x * face_z - 0.14) <= 0.012) & (np.abs(y * face_z) <= 0.06)
+    depth = np.where(on_front, face_z, wall_z) + np.where(grip, groove_m, 0.0) + rng.normal(0.0, 0.002, x.shape)
+    texture = rng.uniform(0.85, 1.15, x.shape)[..., None]
+    color = np.where(on_front[..., None], [200, 190, 170], [120, 120, 120]) * texture
+    if dark:
+        color[grip] = 12
+    frame = RGBDFrame(np.clip(color, 0, 255).astype(np.uint8), depth.astype(np.float32), K, name="grip")
+    mask = on_front & ~grip
+    rows, cols = np.nonzero(on_front)
+    box = np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], float)
+    return frame, [Detection(box, "front_rotational", 0.9, mask)], np.array([0.14, 0.0, face_z])
+
+
+@pytest.mark.parametrize(("groove_m", "dark"), [(0.015, False), (0.0, True)])
+def test_a_recessed_grip_is_found_by_its_step_or_its_dark_groove(groove_m, dark):
+    frame, detections, grip = _grip_front(groove_m, dark)
+    front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
+    assert front.handle_cue == "grip" and front.skip_reason is None and front.grasp_pose is not None
+    assert np.linalg.norm(front.handle_position - grip) < 0.01
+    assert abs(front.handle_direction[1]) > 0.95  # vertical, as the groove
+    assert front.hinge_side == "left"  # the far edge from the grip
+    # Without the grip cue there is nothing to hold.
+    plain = KitchenFrontsPipeline(KitchenFrontsConfig(handle_from_grip=False)).run(frame, detections).fronts[0]
+    assert plain.skip_reason == "no handle" and plain.handle_cue is None
+
+
+def test_a_plain_textured_front_has_no_grip():
+    frame, detections, _ = _grip_front(0.0, dark=False)
+    front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
+    assert front.skip_reason == "no handle" and front.handle_position is None
+
+
+def test_handle_blob_merges_a_bars_fragments_and_drops_noise():
+    from manipercept.segment.fronts import handle_blob
+
+    rng = np.random.default_rng(1)
+    candidates = rng.random((120, 160)) < 0.01  # scattered noise pixels
+    candidates[60:64, 30:130] = True
+    candidates[60:64, 70:72] = False  # a dropout across the bar, 2 px
+    blob = handle_blob(candidates, 0.002, 8)  # 2 mm per pixel: the bar 20 cm x 8 mm
+    assert blob is not None and blob[61, 31] and blob[61, 128] and np.count_nonzero(blob) < 600
+    assert handle_blob(rng.random((120, 160)) < 0.01, 0.002, 8) is None
+
+
+def test_a_handle_outside_its_fronts_box_but_on_its_mask_joins_it():
+    mask = np.zeros((100, 100), bool)
+    mask[10:90, 10:60] = True
+    front = Detection(np.array([20.0, 10.0, 60.0, 90.0]), "front_rotational", 0.9, mask)  # box cut short
+    handle = Detection(np.array([12.0, 30.0, 19.0, 60.0]), "handle", 0.9)
+    assert assign_handles([front, handle]) == {0: [1]}
+    assert assign_handles([dataclasses.replace(front, mask=None), handle]) == {0: []}
