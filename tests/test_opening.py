@@ -16,6 +16,8 @@ from manipercept.sim.robot import Arm, ArmConfig
 from manipercept.sim.world import World
 
 CONFIG = OpeningConfig()
+FLOOR = WristConfig(placements=((-10.0, 0.55),))
+"""The arm on the floor 0.55 m from the pull, where the tables of docs/kitchen-fronts.md were measured."""
 
 
 def _estimate(world: World, model, joint: str, tilt_deg: float, shift_m: float, rng: np.random.Generator,
@@ -45,7 +47,8 @@ def _estimate(world: World, model, joint: str, tilt_deg: float, shift_m: float, 
 
 
 def open_front(kind: str, tilt_deg: float = 0.0, shift_m: float = 0.0, seed: int = 0, other_side: bool = False,
-               tilt_across_front: bool = False, friction: float = 2.0, own_arm: bool = False) -> OpeningResult:
+               tilt_across_front: bool = False, friction: float = 2.0, own_arm: bool = False,
+               wrist: WristConfig = FLOOR) -> OpeningResult:
     """Loads a drawer or a door ("door-left", "door-right") and opens it from a perturbed
     estimate; ``own_arm`` passes an arm loaded here instead of letting the execution load one."""
     with World(seed) as world:
@@ -56,9 +59,9 @@ def open_front(kind: str, tilt_deg: float = 0.0, shift_m: float = 0.0, seed: int
             model, joint = door(world, CabinetConfig(hinge_side=kind.split("-")[1], friction=friction)), "hinge"
         estimate = _estimate(world, model, joint, tilt_deg, shift_m, world.rng, other_side, tilt_across_front)
         plan = plan_opening(*estimate, CONFIG)
-        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, WristConfig())) \
+        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, wrist.placements[0])) \
             if own_arm else None
-        result = execute_opening(world, model.body_id, model.joint_index[joint], plan, CONFIG, arm)
+        result = execute_opening(world, model.body_id, model.joint_index[joint], plan, CONFIG, arm, wrist)
         if arm is not None:  # the arm stays, and its jaws around the handle collide with it again
             world.step()
             assert p.getContactPoints(arm.body_id, model.body_id, physicsClientId=world.client)
@@ -170,3 +173,9 @@ def test_success_falls_with_the_axis_error():
         assert rate[(kind, "tilt_deg", 20.0)] <= 0.25
     assert rate[("drawer", "shift_m", 0.050)] == 1.0  # a line's position does not matter
     assert rate[("door-left", "shift_m", 0.050)] < 1.0
+
+
+def test_the_arm_stands_at_the_first_placement_that_reaches_the_plan():
+    far = (-10.0, 1.0)  # on the floor 1 m from the pull: beyond the xArm6's reach
+    assert open_front("drawer", wrist=WristConfig(placements=(far,))).reason == "unreachable"
+    assert open_front("drawer", wrist=WristConfig(placements=(far, (-0.3, 0.55)))).success

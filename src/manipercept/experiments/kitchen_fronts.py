@@ -60,11 +60,6 @@ GRASP_TOLERANCE_M = 0.02
 farther, the jaws close on the flat front and nothing is pulled (``sim/opening.py`` holds the
 front by a constraint wherever the grasp is, so the experiment checks this first)."""
 
-ARM_PLACEMENTS = ((-0.3, 0.55), (-0.5, 0.55), (-0.1, 0.55), (-0.3, 0.45), (-0.3, 0.65), (-0.5, 0.45))
-"""(base height relative to the estimated handle, reach) of the arm, tried in order until one
-has a joint path through the whole plan: a mobile manipulator with a lift stands where its arm
-reaches the handle (the base never below the floor). Chosen from the plan alone."""
-
 FAILURE_CAUSES = ("missed detection", "wrong class", "no plane", "no handle", "wrong hinge side",
                   "handle near hinge", "cut by the image border", "axis off", "no plan", "missed the handle",
                   "force limit", "unreachable", "short")
@@ -88,8 +83,8 @@ class KitchenFrontsExperimentConfig:
         and moves the hinge edge out (12.6 mm median axis position error with 3 px, 4.9 with 0).
     opening: the plan, force limit and success fraction of the opening; drawers are pulled
         0.2 m (the kitchen's drawers travel up to 0.45 m, of which the fraction needs 0.135).
-    wrist: the arm's compliant grasp (its ``base_height`` and ``reach`` are set per front
-        from :data:`ARM_PLACEMENTS`).
+    wrist: the arm's compliant grasp and where it stands (``sim/opening.ARM_PLACEMENTS``: a
+        mobile base with a lift, placed per front from the plan).
     open_fronts: open every matched front with the arm (the closing of the loop; off: only
         the estimation is scored).
     retry_opening: interactive verification (the paper's Conclusions): a pull the force limit
@@ -483,7 +478,8 @@ def _attempt(world, scene, truth: FrontTruth, kind: str, axis_point: np.ndarray,
              estimate: FrontEstimate, config: OpeningConfig,
              wrist: WristConfig) -> tuple[bool, str, float | None, float | None]:
     """(success, reason, opened fraction, largest force) of one pull along the given joint
-    hypothesis, from the first arm placement that reaches the whole plan; the fronts closed after."""
+    hypothesis (the arm at the first of ``wrist.placements`` that reaches the whole plan); the
+    fronts closed after."""
     assert estimate.handle_position is not None and estimate.plane_normal is not None
     assert estimate.grasp_pose is not None
     try:
@@ -493,12 +489,7 @@ def _attempt(world, scene, truth: FrontTruth, kind: str, axis_point: np.ndarray,
         return False, "no plan", None, None
     if scene.distance_to_handle(world, truth, plan.T_world_grasp[:3, 3]) > GRASP_TOLERANCE_M:
         return False, "missed the handle", None, None  # the jaws close on the flat front
-    handle_z = float(plan.T_world_grasp[2, 3])
-    for height, reach in ARM_PLACEMENTS:  # an unreachable plan moves nothing: try the next
-        placement = dataclasses.replace(wrist, base_height=max(handle_z + height, 0.0), reach=reach)
-        result = execute_opening(world, truth.body_id, truth.joint_index, plan, config, wrist=placement)
-        if result.reason != "unreachable":
-            break
+    result = execute_opening(world, truth.body_id, truth.joint_index, plan, config, wrist=wrist)
     for front in scene.fronts:  # closed again, the neighbours too (the arm may have bumped them)
         scene.set_joint(world, front, front.limits[0])
     return result.success, result.reason, result.opened_fraction, result.max_force_n

@@ -23,13 +23,19 @@ import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation
 
-from manipercept.core.config import Range
+from manipercept.core.config import ConfigRule, Range
 from manipercept.core.se3 import invert, make_T
 from manipercept.manipulation.opening import OpeningConfig, OpeningPlan
 from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
 from manipercept.sim.world import T_to_pose, World, pose_to_T
 
 _COUPLER_MASS = 0.05  # kg: light, so its reaction equals the spring's pull to within its inertia
+
+ARM_PLACEMENTS = ((-0.3, 0.55), (-0.5, 0.55), (-0.1, 0.55), (-0.3, 0.45), (-0.3, 0.65), (-0.5, 0.45))
+"""(base height relative to the grasp, reach) of the arm, tried in order until one has a joint
+path through the whole plan: a mobile manipulator with a lift stands where its arm reaches the
+handle (the base never below the floor; from the floor the xArm6 reaches neither a kitchen's
+wall units nor its low drawers). Chosen from the plan alone."""
 
 
 @dataclass(frozen=True)
@@ -42,8 +48,10 @@ class WristConfig:
         damping_n_s_per_m: translational damping on the relative velocity.
         rotational_damping: N m s per radian.
         grip_force_n: strongest force the grip constraint holds the handle with.
-        reach: metres from the arm base to the middle of the pull path, horizontally.
-        base_height: metres of the arm base above the floor (z = 0).
+        placements: where the arm loaded by :func:`execute_opening` stands, tried in order until
+            one reaches the whole plan: (base height relative to the grasp, clipped at the floor
+            z = 0; reach, metres from the base to the middle of the pull path, horizontally).
+            :data:`ARM_PLACEMENTS` by default; ``((-10.0, 0.55),)`` stands it on the floor.
         approach_s: seconds from the pre-grasp to the grasp.
         dwell_s: seconds held at the end of the pull before the joint is read.
     """
@@ -53,10 +61,14 @@ class WristConfig:
     damping_n_s_per_m: Annotated[float, Range(0.0, 1e4)] = 60.0
     rotational_damping: Annotated[float, Range(0.0, 1e3)] = 0.5
     grip_force_n: Annotated[float, Range(1.0, 1e5)] = 500.0
-    reach: Annotated[float, Range(0.1, 1.0)] = 0.55
-    base_height: Annotated[float, Range(0.0, 2.0)] = 0.0
+    placements: Annotated[tuple[tuple[float, float], ...], Range(-10.0, 10.0)] = ARM_PLACEMENTS
     approach_s: Annotated[float, Range(0.05, 10.0)] = 0.4
     dwell_s: Annotated[float, Range(0.0, 10.0)] = 0.3
+
+    def __post_init__(self) -> None:
+        if not self.placements or any(not 0.1 <= reach <= 1.0 for _, reach in self.placements):
+            raise ConfigRule(("placements",), f"placements needs at least one, each reach in [0.1, 1.0] m, "
+                                              f"got {self.placements}")
 
 
 @dataclass(frozen=True)
@@ -80,16 +92,18 @@ class OpeningResult:
     reason: str
 
 
-def arm_base_pose(plan: OpeningPlan, wrist: WristConfig) -> np.ndarray:
-    """T_world_base of an arm standing ``reach`` in front of the middle of the pull path, facing it."""
+def arm_base_pose(plan: OpeningPlan, placement: tuple[float, float]) -> np.ndarray:
+    """T_world_base of an arm standing at ``placement`` (see ``WristConfig.placements``): ``reach``
+    in front of the middle of the pull path, facing it, its base ``height`` from the grasp's."""
+    height, reach = placement
     normal = plan.front_normal.copy()
     normal[2] = 0.0
     normal /= np.linalg.norm(normal)
     middle = np.mean(np.concatenate([[plan.T_world_grasp], plan.T_world_path])[:, :3, 3], axis=0)
     x = -normal  # the base's x axis points at the front
     R = np.column_stack([x, np.cross([0.0, 0.0, 1.0], x), [0.0, 0.0, 1.0]])
-    position = middle + wrist.reach * normal
-    position[2] = wrist.base_height
+    position = middle + reach * normal
+    position[2] = max(float(plan.T_world_grasp[2, 3]) + height, 0.0)
     return make_T(R, position)
 
 
@@ -103,9 +117,10 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
         joint_index: its joint to open, away from the nearer of its limits.
         plan: from :func:`manipercept.manipulation.opening.plan_opening`.
         config: the force limit, pull speed and success fraction.
-        arm: an "xarm6_jaws" arm (or any with a "jaw_grasp" link); None: one is loaded at
-            :func:`arm_base_pose` and removed afterwards.
-        wrist: compliance, grip and arm placement.
+        arm: an "xarm6_jaws" arm (or any with a "jaw_grasp" link); None: one is loaded at the
+            first of ``wrist.placements`` (:func:`arm_base_pose`) that has a joint path through
+            the whole plan, and removed afterwards ("unreachable" when none has).
+        wrist: compliance, grip and arm placements.
 
     Returns:
         The outcome; the front stays where the pull left it.
@@ -117,10 +132,6 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
     q_start = float(p.getJointState(body_id, joint_index, physicsClientId=c)[0])
     # A front opens away from the limit it is closed at (the lower one in sim/models/cabinets.py).
     opens = 1.0 if q_start - lower <= upper - q_start else -1.0
-    own_arm = arm is None
-    if arm is None:
-        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, wrist))
-    T_flange_tool = arm.T_flange_link("jaw_grasp")
 
     def result(reason: str, max_force: float = 0.0) -> OpeningResult:
         travel = opens * (float(p.getJointState(body_id, joint_index, physicsClientId=c)[0]) - q_start)
@@ -129,12 +140,19 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
             reason = "short"
         return OpeningResult(reason == "opened", fraction, travel, max_force, reason)
 
-    try:
+    own_arm = arm is None
+    if arm is None:
+        reaching = _reaching_arm(world, plan, wrist)
+        if reaching is None:
+            return result("unreachable")
+        arm, q_path = reaching
+    else:
         try:
-            q_path = arm.solve_path([plan.T_world_pregrasp, plan.T_world_grasp, *plan.T_world_path], T_flange_tool,
-                                    q_seed=arm.rest_pose)
+            q_path = _joint_path(arm, plan)
         except UnreachableError:
             return result("unreachable")
+    T_flange_tool = arm.T_flange_link("jaw_grasp")
+    try:
         held = _rigidly_attached(world, body_id, joint_index)
         for link in range(-1, p.getNumJoints(arm.body_id, physicsClientId=c)):
             for front_link in held:
@@ -164,6 +182,24 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
             for link in range(-1, p.getNumJoints(arm.body_id, physicsClientId=c)):
                 for front_link in _rigidly_attached(world, body_id, joint_index):
                     p.setCollisionFilterPair(arm.body_id, body_id, link, front_link, 1, physicsClientId=c)
+
+
+def _joint_path(arm: Arm, plan: OpeningPlan) -> list[np.ndarray]:
+    """The arm's joint path through pre-grasp, grasp and every pull pose (``UnreachableError``)."""
+    return arm.solve_path([plan.T_world_pregrasp, plan.T_world_grasp, *plan.T_world_path],
+                          arm.T_flange_link("jaw_grasp"), q_seed=arm.rest_pose)
+
+
+def _reaching_arm(world: World, plan: OpeningPlan, wrist: WristConfig) -> tuple[Arm, list[np.ndarray]] | None:
+    """The arm loaded at the first of ``wrist.placements`` with a joint path through the whole
+    plan, and that path; None when none has (each unreachable arm is removed: nothing moved)."""
+    for placement in wrist.placements:
+        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, placement))
+        try:
+            return arm, _joint_path(arm, plan)
+        except UnreachableError:
+            p.removeBody(arm.body_id, physicsClientId=world.client)
+    return None
 
 
 def _rigidly_attached(world: World, body_id: int, link: int) -> list[int]:
