@@ -52,6 +52,7 @@ from manipercept.segment.fronts import (
     HANDLE_LABEL,
     assign_handles,
     box_overlap,
+    dark_blobs,
     front_extent,
     front_points,
     handle_blob,
@@ -85,7 +86,7 @@ class KitchenFrontsConfig:
     hinge: a door's hinge edge, axis and the limits guesses.
     min_handle_overlap: a handle belongs to the front holding this share of its box.
     handle_from_depth: a front no handle detection belongs to takes, as its handle, the largest
-        handle-sized blob (2-35 cm long, at most 6 cm wide, fragments closed by 1 px) of its
+        handle-sized blob (1.5-35 cm long, at most 6 cm wide, fragments closed by 1 px) of its
         box's pixels standing ``handle_protrusion_m`` out of its plane inside its rectangle (a
         bar or knob the detector missed; ``FrontEstimate.handle_cue`` "depth").
     handle_protrusion_m: (min, max) height of those pixels in front of the plane, metres.
@@ -205,9 +206,11 @@ class KitchenFrontsPipeline:
         front's plane outside every detection (front and handle both missed)."""
         cfg = self.config
         owned = {h for indices in handles.values() for h in indices}
-        # (handle detection or -1, handle box, the plane the front lies near or None)
-        seeds: list[tuple[int, np.ndarray, np.ndarray | None]] = [
-            (i, d.box, None) for i, d in enumerate(detections) if d.label == HANDLE_LABEL and i not in owned]
+        # (handle detection or -1, handle box, the plane the front lies near or None, the cue
+        # that saw the handle: "detection", "depth" or "grip")
+        seeds: list[tuple[int, np.ndarray, np.ndarray | None, str]] = [
+            (i, d.box, None, "detection") for i, d in enumerate(detections)
+            if d.label == HANDLE_LABEL and i not in owned]
         height, width = point_map.shape[:2]
         taken = np.zeros((height, width), bool)
         for index in handles:
@@ -219,15 +222,20 @@ class KitchenFrontsPipeline:
                 taken[max(y0, 0):y1, max(x0, 0):x1] = True
         planes = self._planes(fronts, T) if cfg.recover_from_depth_handles else []
         for plane_point, plane_normal in planes:
-            boxes = proud_blobs(point_map, plane_point, plane_normal, cfg.handle_protrusion_m, taken,
-                                frame.intrinsics.fx, cfg.handle_min_pixels)
+            found = [(box, "depth") for box in proud_blobs(point_map, plane_point, plane_normal,
+                                                           cfg.handle_protrusion_m, taken, frame.intrinsics.fx,
+                                                           cfg.handle_min_pixels)]
+            if cfg.handle_from_grip:
+                found += [(box, "grip") for box in dark_blobs(frame.color, point_map, plane_point, plane_normal, taken,
+                                                              frame.intrinsics, cfg.grip_dark_ratio,
+                                                              cfg.handle_min_pixels)]
             # Not a detected front's own handle, nor a detected handle.
             hint = np.append(plane_normal, -plane_normal @ plane_point)
-            seeds += [(-1, box, hint) for box in boxes
+            seeds += [(-1, box, hint, cue) for box, cue in found
                       if all(box_overlap(box, d.box) < 0.5 for d in detections) and not any(
-                          np.allclose(box, other) for _, other, _ in seeds)]
+                          np.allclose(box, other) for _, other, _, _ in seeds)]
         recovered = []
-        for index, box, plane_hint in seeds:
+        for index, box, plane_hint, cue in seeds:
             mask = recover_front_mask(point_map, box, taken, frame.intrinsics.K, up_camera, rng,
                                       plane_hint=plane_hint)
             if mask is None:
@@ -236,13 +244,13 @@ class KitchenFrontsPipeline:
             score = detections[index].score if index >= 0 else 0.0
             front = Detection(np.array([x, y, x + w, y + h], float), "front_rotational", score, mask)
             estimate = self._front(frame, point_map, detections, front, index, [index] if index >= 0 else [],
-                                   up_camera, T, rng, recovered=True)
+                                   up_camera, T, rng, recovered=True, grip_cue=cue != "depth")
             if estimate.size is None or not all(RECOVERED_SIZE_M[0] <= side <= RECOVERED_SIZE_M[1]
                                                 for side in estimate.size):
                 continue
-            if index < 0 and (estimate.handle_position is None or estimate.plane_normal is None or max(
+            if index < 0 and (estimate.handle_cue != cue or estimate.plane_normal is None or max(
                     abs(float(estimate.plane_normal @ (T[:3, :3] @ normal))) for _, normal in planes) < PARALLEL_COS):
-                continue  # a depth-only seed must give a handled front flush with a detected one
+                continue  # a seed without a detection: a front flush with a detected one, its handle seen alike
             recovered.append(estimate)
             taken |= mask
         return recovered
@@ -269,7 +277,8 @@ class KitchenFrontsPipeline:
 
     def _front(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection], detection: Detection,
                index: int, handle_indices: list[int], up_camera: np.ndarray, T: np.ndarray,
-               rng: np.random.Generator, recovered: bool = False, relabelled: bool = False) -> FrontEstimate:
+               rng: np.random.Generator, recovered: bool = False, relabelled: bool = False,
+               grip_cue: bool = True) -> FrontEstimate:
         """One front's estimate; ``recovered``: ``detection`` is a mask recovered around the
         handle detection ``index``; ``relabelled``: a front-sized "handle" detection. Either
         label is provisional: the cues give the kind."""
@@ -296,7 +305,8 @@ class KitchenFrontsPipeline:
             handle = estimate_handle(handle_points, handle_detection.box, plane, rectangle, frame.intrinsics,
                                      cfg.handle)
             handle_cue = "detection"
-        elif found := self._handle_from_cues(frame, point_map, front_extent(detection), plane, rectangle):
+        elif found := self._handle_from_cues(frame, point_map, front_extent(detection), plane, rectangle,
+                                             grip_cue=grip_cue and not relabelled):
             handle, handle_cue = found
         clock = self._timed("handle", timings, clock)
         label, conflict = detection.label, False
@@ -337,13 +347,14 @@ class KitchenFrontsPipeline:
             label_conflict=conflict, alternatives=alternatives, handle_cue=handle_cue, hinge_visible=hinge_visible)
 
     def _handle_from_cues(self, frame: RGBDFrame, point_map: np.ndarray, box: np.ndarray, plane: FrontPlane,
-                          rectangle: FrontRectangle) -> tuple[HandleEstimate, str] | None:
+                          rectangle: FrontRectangle, grip_cue: bool) -> tuple[HandleEstimate, str] | None:
         """(handle, cue) of a front no handle detection belongs to, or None: the largest
         handle-sized blob (``segment/fronts.handle_blob``) of its box's pixels inside its
         rectangle that stand out of its plane (``handle_from_depth``: a bar or knob, cue
         "depth"), else of those that are a grip (``handle_from_grip``, cue "grip"): behind the
         plane (a groove's step into the face) or dark against the front (a groove's shadow,
-        an unlit slot; a dark bar whose depth was lost)."""
+        an unlit slot; a dark bar whose depth was lost). ``grip_cue`` False: the depth alone (a
+        front whose handle must prove it: a depth-seeded recovery, a relabelled "handle")."""
         cfg = self.config
         pixels = box_pixels(box, *point_map.shape[:2])
         if isinstance(pixels, SkipReason):
@@ -351,36 +362,50 @@ class KitchenFrontsPipeline:
         c0, r0, c1, r1 = pixels
         shape = (r1 - r0, c1 - c0)
         region = point_map[r0:r1, c0:c1].reshape(-1, 3)
+        half_w, half_h = rectangle.width / 2 - cfg.handle_margin_m, rectangle.height / 2 - cfg.handle_margin_m
+        if half_w <= 0 or half_h <= 0:
+            return None
         with np.errstate(invalid="ignore"):  # NaN pixels (no depth) compare False
             height = plane.distance(region)
-            rays = np.column_stack([(np.tile(np.arange(c0, c1), r1 - r0) - frame.intrinsics.cx) / frame.intrinsics.fx,
-                                    (np.repeat(np.arange(r0, r1), c1 - c0) - frame.intrinsics.cy) / frame.intrinsics.fy,
-                                    np.ones(region.shape[0])])
-        # Inside the rectangle by the pixels' rays (a grip's dark pixels may have no depth).
-        flat = np.abs(rectangle.coordinates(rays * ((plane.point @ plane.normal) / (rays @ plane.normal))[:, None]))
-        inside = ((flat[:, 0] <= rectangle.width / 2 - cfg.handle_margin_m)
-                  & (flat[:, 1] <= rectangle.height / 2 - cfg.handle_margin_m))
         metres_per_px = float(rectangle.center[2]) / frame.intrinsics.fx
-        with np.errstate(invalid="ignore"):
-            # The depth noise's reach (the RANSAC tolerance, depth-scaled): 24 mm at 2 m, where the
-            # noise's 1/8 px disparity steps alone are 13 mm; nearer, the fixed minimum rules.
-            noise = plane_tolerance(region[:, 2], cfg.plane.distance_at_1m_m)
+        # The depth noise's reach, the RANSAC tolerance (6 mm at 1 m, depth-scaled: 24 mm at 2 m,
+        # where the 1/8 px disparity steps alone are 13 mm and a whole patch of the face may
+        # read one step proud).
+        noise = plane_tolerance(float(rectangle.center[2]), cfg.plane.distance_at_1m_m)
         if cfg.handle_from_depth:
             low, high = cfg.handle_protrusion_m
-            proud = inside & (height >= np.maximum(low, noise)) & (height <= high)
-            blob = handle_blob(proud.reshape(shape), metres_per_px, cfg.handle_min_pixels)
+            with np.errstate(invalid="ignore"):
+                # Inside by the points themselves: a bar stands out, its pixels' rays meet the
+                # plane beside it (2.5 cm for 3.5 cm proud seen at 35 deg).
+                flat = np.abs(rectangle.coordinates(region))
+                proud = (flat[:, 0] <= half_w) & (flat[:, 1] <= half_h) & (height >= low) & (height <= high)
+            peak = max(2.0 * low, 0.75 * noise)
+
+            def stands_out(blob: np.ndarray) -> bool:  # a bar's outer surface, not a patch one step proud
+                return float(np.quantile(height[blob.reshape(-1) & proud], 0.75)) >= peak
+
+            blob = handle_blob(proud.reshape(shape), metres_per_px, cfg.handle_min_pixels, accept=stands_out)
             if blob is not None:
                 chosen = blob.reshape(-1) & proud
                 rows, cols = np.nonzero(blob)
                 blob_box = np.array([c0 + cols.min(), r0 + rows.min(), c0 + cols.max() + 1, r0 + rows.max() + 1], float)
                 return estimate_handle(region[chosen], blob_box, plane, rectangle, frame.intrinsics,
                                        cfg.handle), "depth"
-        if not cfg.handle_from_grip or not inside.any():
+        if not (cfg.handle_from_grip and grip_cue):
+            return None
+        # A grip lies on (or in) the face, and its dark pixels may have no depth: inside by the
+        # rectangle's corners less the margin, projected, as a filled polygon.
+        corners = rectangle.center + np.outer([-1, 1, 1, -1], half_w * rectangle.right) + np.outer(
+            [-1, -1, 1, 1], half_h * rectangle.up)
+        inside_image = np.zeros(shape, np.uint8)
+        cv2.fillConvexPoly(inside_image, np.rint(frame.intrinsics.project(corners) - [c0, r0]).astype(np.int32), 1)
+        inside = inside_image.reshape(-1).view(bool)
+        if not inside.any():
             return None
         luma = cv2.cvtColor(np.ascontiguousarray(frame.color[r0:r1, c0:c1]), cv2.COLOR_RGB2GRAY).reshape(-1)
         face = float(np.median(luma[inside]))
         with np.errstate(invalid="ignore"):
-            behind = (-height >= noise) & (-height <= cfg.grip_depth_m)
+            behind = (-height >= max(noise, cfg.handle.min_protrusion_m)) & (-height <= cfg.grip_depth_m)
         grip = inside & (behind | (luma <= cfg.grip_dark_ratio * face))
         blob = handle_blob(grip.reshape(shape), metres_per_px, cfg.handle_min_pixels)
         if blob is None:

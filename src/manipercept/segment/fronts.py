@@ -7,9 +7,12 @@ flap); a "handle" detection belongs to the front whose box holds most of the han
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 
+from manipercept.core.camera import CameraIntrinsics
 from manipercept.core.planes import far_side_of_depth_steps, fit_plane_ransac, plane_tolerance
 from manipercept.core.records import Detection
 from manipercept.segment.detection_points import ObjectPointsConfig, SkipReason, box_pixels, object_points
@@ -225,35 +228,86 @@ def proud_blobs(point_map: np.ndarray, plane_point: np.ndarray, plane_normal: np
         band = (height >= protrusion_m[0]) & (height <= protrusion_m[1]) & ~taken
     count, labels, stats, _ = cv2.connectedComponentsWithStats(band.view(np.uint8), connectivity=8)
     boxes = []
-    rows, cols = band.shape
     for label in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_pixels) + 1:  # a few blobs, not pixels
         x, y, w, h = stats[label, :4]
         depth = float(np.nanmedian(point_map[y:y + h, x:x + w, 2][labels[y:y + h, x:x + w] == label]))
         long_m, short_m = max(w, h) * depth / fx, min(w, h) * depth / fx
         if not (size_m[0] <= long_m <= size_m[1] and short_m <= max_width_m):
             continue
-        # A handle sits on a face flush with the plane: most of a ring around it lies on the plane
-        # (a fragment of the floor or a wall crossing the band does not).
-        y0, x0 = max(y - ring_px, 0), max(x - ring_px, 0)
-        around = height[y0:min(y + h + ring_px, rows), x0:min(x + w + ring_px, cols)].copy()
-        around[y - y0:y - y0 + h, x - x0:x - x0 + w] = np.nan
-        with np.errstate(invalid="ignore"):
-            flush = np.count_nonzero(np.abs(around) <= flush_m)
-        if flush >= 0.5 * np.count_nonzero(np.isfinite(around)):
+        if _on_a_flush_face(height, x, y, w, h, ring_px, flush_m):
+            boxes.append(np.array([x, y, x + w, y + h], dtype=np.float64))
+    return boxes
+
+
+def _on_a_flush_face(height: np.ndarray, x: int, y: int, w: int, h: int, ring_px: int, flush_m: float) -> bool:
+    """Whether most of a ``ring_px`` ring around the box (x, y, w, h) lies within ``flush_m`` of
+    the plane (``height``: each pixel's distance from it): a handle sits on a face flush with
+    the plane; a fragment of the floor or a wall crossing the plane does not."""
+    rows, cols = height.shape
+    y0, x0 = max(y - ring_px, 0), max(x - ring_px, 0)
+    around = height[y0:min(y + h + ring_px, rows), x0:min(x + w + ring_px, cols)].copy()
+    around[y - y0:y - y0 + h, x - x0:x - x0 + w] = np.nan
+    with np.errstate(invalid="ignore"):
+        flush = np.count_nonzero(np.abs(around) <= flush_m)
+    return bool(flush >= 0.5 * np.count_nonzero(np.isfinite(around)))
+
+
+def dark_blobs(color: np.ndarray, point_map: np.ndarray, plane_point: np.ndarray, plane_normal: np.ndarray,
+               taken: np.ndarray, intrinsics: CameraIntrinsics, dark_ratio: float, min_pixels: int,
+               size_m: tuple[float, float] = (0.04, 0.35), max_width_m: float = 0.05, window_px: int = 31,
+               ring_px: int = 6, flush_m: float = 0.01) -> list[np.ndarray]:
+    """Boxes (x0, y0, x1, y1) of grip-like blobs, dark on a plane's face, outside ``taken``.
+
+    The grip counterpart of :func:`proud_blobs` (a front missed with its recessed grip): a
+    pixel is dark at most ``dark_ratio`` of its surround's mean luma (a ``window_px`` box) and
+    lies within ``flush_m`` of the plane or has no depth (dark surfaces lose it). A blob is a
+    connected set of at least ``min_pixels`` such pixels, a slot: the longer side of its
+    minimal-area rectangle in ``size_m``, the shorter at most ``max_width_m`` and half the
+    longer, and most of a ``ring_px`` ring around it on the plane.
+
+    Args:
+        color: (H, W, 3) uint8 RGB registered to the depth.
+        point_map: (H, W, 3) organised camera-frame points.
+        plane_point, plane_normal: (3,) the plane, its unit normal toward the camera.
+        taken: (H, W) bool pixels left out (detected fronts).
+        intrinsics: the camera (sizes at the blob's depth on the plane).
+        dark_ratio, min_pixels, size_m, max_width_m, window_px, ring_px, flush_m: see above.
+    """
+    luma = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
+    surround = cv2.blur(luma, (window_px, window_px))
+    with np.errstate(invalid="ignore"):  # NaN pixels compare False
+        height = (point_map - plane_point.astype(np.float32)) @ plane_normal.astype(np.float32)
+        near = (np.abs(height) <= flush_m) | np.isnan(height)
+    dark = (luma.astype(np.float32) <= dark_ratio * surround) & near & ~taken
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(dark.view(np.uint8), connectivity=8)
+    boxes = []
+    for label in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_pixels) + 1:  # a few blobs, not pixels
+        x, y, w, h = stats[label, :4]
+        rows, cols = np.nonzero(labels[y:y + h, x:x + w] == label)
+        sides = cv2.minAreaRect(np.column_stack([cols, rows]).astype(np.float32))[1]
+        long_px, short_px = max(sides), min(sides)
+        # Its depth on the plane: the ray through its center (its own pixels may have none).
+        ray = np.array([(x + w / 2 - 0.5 - intrinsics.cx) / intrinsics.fx,
+                        (y + h / 2 - 0.5 - intrinsics.cy) / intrinsics.fy, 1.0])
+        depth = float(plane_point @ plane_normal / (ray @ plane_normal))
+        long_m, short_m = (long_px + 1) * depth / intrinsics.fx, (short_px + 1) * depth / intrinsics.fx
+        if (size_m[0] <= long_m <= size_m[1] and short_m <= min(max_width_m, long_m / 2)
+                and _on_a_flush_face(height, x, y, w, h, ring_px, flush_m)):
             boxes.append(np.array([x, y, x + w, y + h], dtype=np.float64))
     return boxes
 
 
 def handle_blob(candidates: np.ndarray, metres_per_px: float, min_pixels: int,
-                size_m: tuple[float, float] = (0.02, 0.35), max_width_m: float = 0.06,
-                close_px: int = 1) -> np.ndarray | None:
+                size_m: tuple[float, float] = (0.015, 0.35), max_width_m: float = 0.06, close_px: int = 1,
+                accept: Callable[[np.ndarray], bool] | None = None) -> np.ndarray | None:
     """(h, w) bool: the largest connected blob of ``candidates`` with a handle's size, or None.
 
     The candidates (a front's pixels that stand out of it, or a grip's dark pixels) are closed
     by ``close_px`` first: depth dropouts along a bar's edges split its pixels into fragments,
     and the largest fragment alone puts the handle off its middle. A blob counts with at least
-    ``min_pixels``, its longer side in ``size_m`` and its shorter at most ``max_width_m``
-    (``metres_per_px`` at the front's depth): a single noisy pixel or a speck is no handle.
+    ``min_pixels``, the longer side of its minimal-area rectangle in ``size_m`` and the shorter
+    at most ``max_width_m`` (``metres_per_px`` at the front's depth): a single noisy pixel or a speck is no handle;
+    ``accept`` (given the blob's mask) may refuse it further.
     """
     mask = candidates.view(np.uint8)
     if close_px > 0:
@@ -263,7 +317,12 @@ def handle_blob(candidates: np.ndarray, metres_per_px: float, min_pixels: int,
     for label in 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA]):  # largest first; a few blobs, not pixels
         if stats[label, cv2.CC_STAT_AREA] < min_pixels:
             break
-        w, h = stats[label, cv2.CC_STAT_WIDTH], stats[label, cv2.CC_STAT_HEIGHT]
+        blob = labels == label
+        rows, cols = np.nonzero(blob)
+        # Its sides along and across itself: a bar seen at an angle runs diagonally in the image.
+        w, h = cv2.minAreaRect(np.column_stack([cols, rows]).astype(np.float32))[1]
+        w, h = w + 1.0, h + 1.0  # pixel centers to pixel edges
         if size_m[0] <= max(w, h) * metres_per_px <= size_m[1] and min(w, h) * metres_per_px <= max_width_m:
-            return labels == label
+            if accept is None or accept(blob):
+                return blob
     return None
