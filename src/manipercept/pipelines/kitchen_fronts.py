@@ -138,6 +138,10 @@ class KitchenFrontsConfig:
     cloud_stride_px: Annotated[int, Range(1, 64)] = 4
 
 
+HANDLE_PEAK_M = 0.03
+"""A handle seen in depth stands this far out of its front (3/4 of its pixels at least as far as
+the depth noise reaches, up to this): bars 3.1-4.5 cm, knobs 2.5-3.5 cm in these kitchens."""
+
 FRONT_SIZED_HANDLE_M = 0.08
 """A "handle" detection whose box's shorter side spans more than this (metres at its median
 depth) is a front (bars are up to 2 cm thick, knobs 3.6 cm, grips 2.4 cm)."""
@@ -379,7 +383,9 @@ class KitchenFrontsPipeline:
                 # plane beside it (2.5 cm for 3.5 cm proud seen at 35 deg).
                 flat = np.abs(rectangle.coordinates(region))
                 proud = (flat[:, 0] <= half_w) & (flat[:, 1] <= half_h) & (height >= low) & (height <= high)
-            peak = max(2.0 * low, 0.75 * noise)
+            # A bar's outer surface stands 3 cm or more out; farther than 2 m the noise reaches as
+            # far, and only a blob's shape tells (the peak capped there).
+            peak = min(max(2.0 * low, 0.75 * noise), HANDLE_PEAK_M)
 
             def stands_out(blob: np.ndarray) -> bool:  # a bar's outer surface, not a patch one step proud
                 return float(np.quantile(height[blob.reshape(-1) & proud], 0.75)) >= peak
