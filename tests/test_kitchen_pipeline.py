@@ -446,3 +446,52 @@ def test_a_handle_outside_its_fronts_box_but_on_its_mask_joins_it():
     handle = Detection(np.array([12.0, 30.0, 19.0, 60.0]), "handle", 0.9)
     assert assign_handles([front, handle]) == {0: [1]}
     assert assign_handles([dataclasses.replace(front, mask=None), handle]) == {0: []}
+
+
+def test_dark_blobs_are_grips_on_the_plane():
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+    from manipercept.segment.fronts import dark_blobs
+
+    frame, detections, grip = _grip_front(0.0, dark=True)
+    point_map = depth_to_point_map(frame.depth, frame.intrinsics)
+    plane_point, normal = np.array([0.0, 0.0, 1.2]), np.array([0.0, 0.0, -1.0])
+    none = np.zeros(frame.depth.shape, bool)
+    boxes = dark_blobs(frame.color, point_map, plane_point, normal, none, INTRINSICS, 0.5, 8)
+    assert len(boxes) == 1
+    center = INTRINSICS.project(grip[None])[0]
+    assert boxes[0][0] <= center[0] <= boxes[0][2] and boxes[0][1] <= center[1] <= boxes[0][3]
+    # Taken by a detected front, or on another plane: no seed.
+    assert not dark_blobs(frame.color, point_map, plane_point, normal, detections[0].mask | (frame.color[..., 0] < 50),
+                          INTRINSICS, 0.5, 8)
+    assert not dark_blobs(frame.color, point_map, plane_point + [0, 0, 0.1], normal, none, INTRINSICS, 0.5, 8)
+
+
+def test_a_front_missed_with_its_grip_is_recovered_around_the_dark_slot():
+    # Two flush doors: the left one detected with its bar's handle detection, the right one
+    # (a dark grip, no handle detection) missed by the detector.
+    frame, detections, grip = _grip_front(0.0, dark=True)
+    K = frame.intrinsics
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(np.float64)
+    x, y = (u - K.cx) / K.fx * 1.2, (v - K.cy) / K.fy * 1.2
+    left = (x >= -0.602) & (x <= -0.202) & (np.abs(y) <= 0.3)  # 4 mm gap to the right door
+    bar = (np.abs(x + 0.26) <= 0.01) & (np.abs(y) <= 0.1)
+    depth = np.where(left, 1.2 + np.random.default_rng(2).normal(0.0, 0.002, x.shape), frame.depth)
+    depth = np.where(bar, 1.165, depth).astype(np.float32)
+    color = frame.color.copy()
+    color[left] = (200, 190, 170)
+    color[bar] = (150, 150, 150)
+    frame = dataclasses.replace(frame, color=color, depth=depth)
+
+    def box(mask):
+        rows, cols = np.nonzero(mask)
+        return np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], float)
+
+    seen = [Detection(box(left), "front_rotational", 0.9, left & ~bar), Detection(box(bar), "handle", 0.9, bar)]
+    fronts = KitchenFrontsPipeline().run(frame, seen).fronts
+    recovered = [front for front in fronts if front.source == "recovered"]
+    assert len(fronts) == 2 and len(recovered) == 1
+    front = recovered[0]
+    assert front.detection == -1 and front.handle_cue == "grip" and front.kind == "revolute"
+    assert np.linalg.norm(front.handle_position - grip) < 0.015 and front.hinge_side == "left"
+    off = KitchenFrontsPipeline(KitchenFrontsConfig(handle_from_grip=False)).run(frame, seen).fronts
+    assert len(off) == 1
