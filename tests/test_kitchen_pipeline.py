@@ -495,3 +495,20 @@ def test_a_front_missed_with_its_grip_is_recovered_around_the_dark_slot():
     assert np.linalg.norm(front.handle_position - grip) < 0.015 and front.hinge_side == "left"
     off = KitchenFrontsPipeline(KitchenFrontsConfig(handle_from_grip=False)).run(frame, seen).fronts
     assert len(off) == 1
+
+
+def test_a_surround_of_two_depths_gives_no_gap_cue():
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+
+    # A door 1 m away with a flush neighbour on its right; past its left edge (a row's end) the
+    # carcass's side 6 cm behind, then the room 11 cm behind: no one surface, no ajar gap.
+    K = INTRINSICS
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(np.float64)
+    x = (u - K.cx) / K.fx
+    z = np.where(x < -0.23, 1.11, np.where(x < -0.2, 1.06, 1.0))
+    point_map = np.stack([x * z, (v - K.cy) / K.fy * z, z], axis=-1)
+    rectangle = _rectangle()
+    plane = FrontPlane(rectangle.center, np.array([0.0, 0.0, -1.0]), 100)
+    steps = surround_steps(point_map, K, plane, rectangle, 0.02, agree_m=0.015)
+    assert np.isnan(steps["left"]) and abs(steps["right"]) < 0.001
+    assert surround_steps(point_map, K, plane, rectangle, 0.02)["left"] > 0.05  # without the check: a "gap"

@@ -60,6 +60,9 @@ class HingeConfig:
     gap_scale_m: step difference that earns the full gap score.
     gap_max_m: a step beyond this is the background, not the front's surround: no gap cue.
     gap_band_m: the surround is measured this far (and twice this far) outside each edge.
+    gap_agree_m: the two bands' steps must agree this closely (one surface beside the edge:
+        an ajar door's neighbour differs by 2 band tan(angle), 1.1 cm at 30 deg) or the edge
+        gives no gap cue (past a row's end the carcass's side and the room behind it).
     panel_thickness_m: the hinge pivot's depth behind the front's outer face.
     max_angle_rad: the revolute limits guess is (0, this).
     drawer_travel_m: the prismatic limits guess is (0, this).
@@ -73,6 +76,7 @@ class HingeConfig:
     gap_scale_m: Annotated[float, Range(0.001, 1.0)] = 0.03
     gap_max_m: Annotated[float, Range(0.001, 10.0)] = 0.12
     gap_band_m: Annotated[float, Range(0.002, 0.2)] = 0.02
+    gap_agree_m: Annotated[float, Range(0.0, 1.0)] = 0.015
     panel_thickness_m: Annotated[float, Range(0.0, 0.1)] = 0.018
     max_angle_rad: Annotated[float, Range(0.0, 3.1416)] = float(np.radians(90.0))
     drawer_travel_m: Annotated[float, Range(0.0, 2.0)] = 0.3
@@ -111,11 +115,12 @@ def _edge(rectangle: FrontRectangle, side: HingeSide) -> tuple[np.ndarray, np.nd
 
 
 def surround_steps(point_map: np.ndarray, intrinsics: CameraIntrinsics, plane: FrontPlane,
-                   rectangle: FrontRectangle, band_m: float) -> dict[str, float]:
+                   rectangle: FrontRectangle, band_m: float, agree_m: float = np.inf) -> dict[str, float]:
     """How far behind the front's plane the surround lies just outside each edge (median, metres).
 
     Points on the plane at ``band_m`` and ``2 band_m`` outside each edge, along its middle
-    80 %, are projected into the image and their depth read; NaN where none has depth.
+    80 %, are projected into the image and their depth read; NaN where none has depth, or
+    where the two bands' medians differ by more than ``agree_m`` (no one surface there).
     """
     height, width = point_map.shape[:2]
     along = np.linspace(-0.4, 0.4, 24)
@@ -127,14 +132,20 @@ def surround_steps(point_map: np.ndarray, intrinsics: CameraIntrinsics, plane: F
     inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < width) & (pixels[:, 1] >= 0) & (pixels[:, 1] < height)
     seen = np.full((len(samples), 3), np.nan)
     seen[inside] = point_map[pixels[inside, 1], pixels[inside, 0]]
-    behind = -plane.distance(seen).reshape(len(SIDES), -1)
-    # The four sides' medians of their finite values in one sort (NaN sorts last): np.median per
-    # side, or np.nanmedian, cost 3-10x as much.
-    ordered = np.sort(behind, axis=1)
-    count = np.isfinite(ordered).sum(axis=1)
-    rows = np.arange(len(SIDES))
-    medians = (ordered[rows, np.maximum(count - 1, 0) // 2] + ordered[rows, count // 2]) / 2
+    behind = -plane.distance(seen).reshape(len(SIDES), 2, -1)
+    medians = _finite_medians(behind.reshape(len(SIDES), -1))
+    near, far = _finite_medians(behind[:, 0]), _finite_medians(behind[:, 1])
+    medians[np.abs(far - near) > agree_m] = np.nan
     return {side: float(value) for side, value in zip(SIDES, medians)}  # NaN where no depth
+
+
+def _finite_medians(values: np.ndarray) -> np.ndarray:
+    """Each row's median of its finite values (NaN for none), in one sort (NaN sorts last):
+    np.median per row, or np.nanmedian, cost 3-10x as much."""
+    ordered = np.sort(values, axis=1)
+    count = np.isfinite(ordered).sum(axis=1)
+    rows = np.arange(len(values))
+    return (ordered[rows, np.maximum(count - 1, 0) // 2] + ordered[rows, count // 2]) / 2
 
 
 def edge_at_border(rectangle: FrontRectangle, side: HingeSide, intrinsics: CameraIntrinsics,

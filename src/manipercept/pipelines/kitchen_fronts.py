@@ -325,7 +325,8 @@ class KitchenFrontsPipeline:
             # The door reading without the gap cue: a drawer's time stays a drawer's (0.2 ms less).
             others = [revolute_joint(plane, rectangle, handle, {}, cfg.hinge)]
         else:
-            steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
+            steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m,
+                                   cfg.hinge.gap_agree_m)
             joint = revolute_joint(plane, rectangle, handle, steps, cfg.hinge)
             others = [other_hinge(joint, plane, rectangle, cfg.hinge), prismatic_joint(plane, rectangle, cfg.hinge)]
         clock = self._timed("axis", timings, clock)
