@@ -306,10 +306,10 @@ def handle_blob(candidates: np.ndarray, metres_per_px: float, min_pixels: int,
     by ``close_px`` first: depth dropouts along a bar's edges split its pixels into fragments,
     and the largest fragment alone puts the handle off its middle. A blob counts with at least
     ``min_pixels``, the longer side of its minimal-area rectangle in ``size_m`` and the shorter
-    at most ``max_width_m`` (``metres_per_px`` at the front's depth): a single noisy pixel or a speck is no handle;
-    ``accept`` (given the blob's mask) may refuse it further.
+    at most ``max_width_m`` (``metres_per_px`` at the front's depth): a single noisy pixel or
+    a speck is no handle; ``accept`` (given the blob's mask) may refuse it further.
     """
-    mask = candidates.view(np.uint8)
+    mask: np.ndarray = candidates.view(np.uint8)
     if close_px > 0:
         size = 2 * close_px + 1
         mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_RECT, (size, size)))
