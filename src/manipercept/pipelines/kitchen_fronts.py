@@ -371,7 +371,7 @@ class KitchenFrontsPipeline:
         if half_w <= 0 or half_h <= 0:
             return None
         with np.errstate(invalid="ignore"):  # NaN pixels (no depth) compare False
-            height = plane.distance(region)
+            height = (region - plane.point.astype(np.float32)) @ plane.normal.astype(np.float32)
         metres_per_px = float(rectangle.center[2]) / frame.intrinsics.fx
         # The depth noise's reach, the RANSAC tolerance (6 mm at 1 m, depth-scaled: 24 mm at 2 m,
         # where the 1/8 px disparity steps alone are 13 mm and a whole patch of the face may
@@ -380,10 +380,12 @@ class KitchenFrontsPipeline:
         if cfg.handle_from_depth:
             low, high = cfg.handle_protrusion_m
             with np.errstate(invalid="ignore"):
-                # Inside by the points themselves: a bar stands out, its pixels' rays meet the
-                # plane beside it (2.5 cm for 3.5 cm proud seen at 35 deg).
-                flat = np.abs(rectangle.coordinates(region))
-                proud = (flat[:, 0] <= half_w) & (flat[:, 1] <= half_h) & (height >= low) & (height <= high)
+                band = np.flatnonzero((height >= low) & (height <= high))
+            # Inside by the points themselves: a bar stands out, its pixels' rays meet the plane
+            # beside it (2.5 cm for 3.5 cm proud seen at 35 deg).
+            flat = np.abs(rectangle.coordinates(region[band]))
+            proud = np.zeros(len(region), bool)
+            proud[band[(flat[:, 0] <= half_w) & (flat[:, 1] <= half_h)]] = True
             # A bar's outer surface stands 3 cm or more out; farther than 2 m the noise reaches as
             # far, and only a blob's shape tells (the peak capped there).
             peak = min(max(2.0 * low, 0.75 * noise), HANDLE_PEAK_M)

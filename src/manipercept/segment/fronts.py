@@ -317,12 +317,17 @@ def handle_blob(candidates: np.ndarray, metres_per_px: float, min_pixels: int,
     for label in 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA]):  # largest first; a few blobs, not pixels
         if stats[label, cv2.CC_STAT_AREA] < min_pixels:
             break
-        blob = labels == label
-        rows, cols = np.nonzero(blob)
+        x, y, w, h = stats[label, :4]
+        if np.hypot(w, h) * metres_per_px < size_m[0]:
+            continue  # even its box's diagonal is too short (most noise specks: no pixel work)
+        local = labels[y:y + h, x:x + w] == label
+        rows, cols = np.nonzero(local)
         # Its sides along and across itself: a bar seen at an angle runs diagonally in the image.
-        w, h = cv2.minAreaRect(np.column_stack([cols, rows]).astype(np.float32))[1]
-        w, h = w + 1.0, h + 1.0  # pixel centers to pixel edges
-        if size_m[0] <= max(w, h) * metres_per_px <= size_m[1] and min(w, h) * metres_per_px <= max_width_m:
+        sides = cv2.minAreaRect(np.column_stack([cols, rows]).astype(np.float32))[1]
+        long_m, short_m = (max(sides) + 1.0) * metres_per_px, (min(sides) + 1.0) * metres_per_px  # to pixel edges
+        if size_m[0] <= long_m <= size_m[1] and short_m <= max_width_m:
+            blob = np.zeros(labels.shape, bool)
+            blob[y:y + h, x:x + w] = local
             if accept is None or accept(blob):
                 return blob
     return None
