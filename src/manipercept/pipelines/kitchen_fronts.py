@@ -106,9 +106,10 @@ class KitchenFrontsConfig:
         (``FrontEstimate.source`` "recovered").
     recover_from_depth_handles: with ``recover_fronts``, so does a handle-like blob standing
         ``handle_protrusion_m`` out of a detected front's plane outside every detection
-        (``segment/fronts.proud_blobs``: the front and its handle both missed); kept only when
-        the recovered front is within 10 deg of that plane and has a handle
-        (``FrontEstimate.detection`` -1).
+        (``segment/fronts.proud_blobs``: the front and its handle both missed) and, with
+        ``handle_from_grip``, a dark slot on that plane (``segment/fronts.dark_blobs``: a front
+        missed with its recessed grip); kept only when the recovered front is within 10 deg of
+        that plane and its handle is found by the cue that seeded it (``FrontEstimate.detection`` -1).
     relabel_by_cues: where a front detection's class contradicts a strong cue (a vertical bar:
         a door; a horizontal bar centred on a low wide front: a drawer), the cue's kind is taken
         and ``FrontEstimate.label_conflict`` set; a "handle" detection of a front's size
