@@ -12,6 +12,7 @@ from manipercept.core.camera import depth_to_point_map
 from manipercept.core.records import Detection
 from manipercept.core.se3 import angle_between, apply, invert, look_at
 from manipercept.estimate.front_plane import FrontPlane, FrontRectangle, HandleEstimate
+from manipercept.io.articulation_model import front_record
 from manipercept.kinematics.articulation import (
     HingeConfig,
     hinge_scores,
@@ -247,6 +248,7 @@ def test_a_hinge_edge_on_the_image_border_is_reported():
     frame, detections, _ = render_front("revolute", "left", standoff=0.6, size=(0.4, 0.7, 0.5))
     front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
     assert front.skip_reason == "hinge edge at the image border" and front.axis_point is not None
+    assert front.hinge_visible is False and front_record(front)["hinge_visible"] is False
 
 
 def test_a_row_of_a_drawer_and_two_doors_each_with_its_handle():
@@ -377,3 +379,136 @@ def test_a_front_labelled_handle_is_taken_as_a_front_by_its_size():
     kept = KitchenFrontsPipeline(KitchenFrontsConfig(relabel_by_cues=False)).run(frame, wrong).fronts
     assert not any(front.label_conflict for front in kept)
     assert any(front.detection == 3 and front.source == "recovered" for front in kept)
+
+
+def _grip_front(groove_m: float, dark: bool, seed: int = 0):
+    """A synthetic frame: a 0.4 x 0.6 m door facing the camera 1.2 m away, before a wall 0.3 m
+    behind it, with depth noise (2 mm) and a textured face; its grip, 12 x 2.4 cm vertical, 4 cm
+    from the right edge, ``groove_m`` deep into the face and near black when ``dark``. One
+    front detection (its mask), no handle detection."""
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+    from manipercept.core.records import RGBDFrame
+
+    rng = np.random.default_rng(seed)
+    K = INTRINSICS
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(np.float64)
+    x, y = (u - K.cx) / K.fx, (v - K.cy) / K.fy  # ray directions at z = 1
+    face_z, wall_z = 1.2, 1.5
+    on_front = (np.abs(x * face_z) <= 0.2) & (np.abs(y * face_z) <= 0.3)
+    grip = (np.abs(x * face_z - 0.14) <= 0.012) & (np.abs(y * face_z) <= 0.06)
+    depth = np.where(on_front, face_z, wall_z) + np.where(grip, groove_m, 0.0) + rng.normal(0.0, 0.002, x.shape)
+    texture = rng.uniform(0.85, 1.15, x.shape)[..., None]
+    color = np.where(on_front[..., None], [200, 190, 170], [120, 120, 120]) * texture
+    if dark:
+        color[grip] = 12
+    frame = RGBDFrame(np.clip(color, 0, 255).astype(np.uint8), depth.astype(np.float32), K, name="grip")
+    mask = on_front & ~grip
+    rows, cols = np.nonzero(on_front)
+    box = np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], float)
+    return frame, [Detection(box, "front_rotational", 0.9, mask)], np.array([0.14, 0.0, face_z])
+
+
+@pytest.mark.parametrize(("groove_m", "dark"), [(0.015, False), (0.0, True)])
+def test_a_recessed_grip_is_found_by_its_step_or_its_dark_groove(groove_m, dark):
+    frame, detections, grip = _grip_front(groove_m, dark)
+    front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
+    assert front.handle_cue == "grip" and front.skip_reason is None and front.grasp_pose is not None
+    assert np.linalg.norm(front.handle_position - grip) < 0.01
+    assert abs(front.handle_direction[1]) > 0.95  # vertical, as the groove
+    assert front.hinge_side == "left"  # the far edge from the grip
+    # Without the grip cue there is nothing to hold.
+    plain = KitchenFrontsPipeline(KitchenFrontsConfig(handle_from_grip=False)).run(frame, detections).fronts[0]
+    assert plain.skip_reason == "no handle" and plain.handle_cue is None
+
+
+def test_a_plain_textured_front_has_no_grip():
+    frame, detections, _ = _grip_front(0.0, dark=False)
+    front = KitchenFrontsPipeline().run(frame, detections).fronts[0]
+    assert front.skip_reason == "no handle" and front.handle_position is None
+
+
+def test_handle_blob_merges_a_bars_fragments_and_drops_noise():
+    from manipercept.segment.fronts import handle_blob
+
+    rng = np.random.default_rng(1)
+    candidates = rng.random((120, 160)) < 0.01  # scattered noise pixels
+    candidates[60:64, 30:130] = True
+    candidates[60:64, 70:72] = False  # a dropout across the bar, 2 px
+    blob = handle_blob(candidates, 0.002, 8)  # 2 mm per pixel: the bar 20 cm x 8 mm
+    assert blob is not None and blob[61, 31] and blob[61, 128] and np.count_nonzero(blob) < 600
+    assert handle_blob(rng.random((120, 160)) < 0.01, 0.002, 8) is None
+
+
+def test_a_handle_outside_its_fronts_box_but_on_its_mask_joins_it():
+    mask = np.zeros((100, 100), bool)
+    mask[10:90, 10:60] = True
+    front = Detection(np.array([20.0, 10.0, 60.0, 90.0]), "front_rotational", 0.9, mask)  # box cut short
+    handle = Detection(np.array([12.0, 30.0, 19.0, 60.0]), "handle", 0.9)
+    assert assign_handles([front, handle]) == {0: [1]}
+    assert assign_handles([dataclasses.replace(front, mask=None), handle]) == {0: []}
+
+
+def test_dark_blobs_are_grips_on_the_plane():
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+    from manipercept.segment.fronts import dark_blobs
+
+    frame, detections, grip = _grip_front(0.0, dark=True)
+    point_map = depth_to_point_map(frame.depth, frame.intrinsics)
+    plane_point, normal = np.array([0.0, 0.0, 1.2]), np.array([0.0, 0.0, -1.0])
+    none = np.zeros(frame.depth.shape, bool)
+    boxes = dark_blobs(frame.color, point_map, plane_point, normal, none, INTRINSICS, 0.5, 8)
+    assert len(boxes) == 1
+    center = INTRINSICS.project(grip[None])[0]
+    assert boxes[0][0] <= center[0] <= boxes[0][2] and boxes[0][1] <= center[1] <= boxes[0][3]
+    # Taken by a detected front, or on another plane: no seed.
+    assert not dark_blobs(frame.color, point_map, plane_point, normal, detections[0].mask | (frame.color[..., 0] < 50),
+                          INTRINSICS, 0.5, 8)
+    assert not dark_blobs(frame.color, point_map, plane_point + [0, 0, 0.1], normal, none, INTRINSICS, 0.5, 8)
+
+
+def test_a_front_missed_with_its_grip_is_recovered_around_the_dark_slot():
+    # Two flush doors: the left one detected with its bar's handle detection, the right one
+    # (a dark grip, no handle detection) missed by the detector.
+    frame, detections, grip = _grip_front(0.0, dark=True)
+    K = frame.intrinsics
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(np.float64)
+    x, y = (u - K.cx) / K.fx * 1.2, (v - K.cy) / K.fy * 1.2
+    left = (x >= -0.602) & (x <= -0.202) & (np.abs(y) <= 0.3)  # 4 mm gap to the right door
+    bar = (np.abs(x + 0.26) <= 0.01) & (np.abs(y) <= 0.1)
+    depth = np.where(left, 1.2 + np.random.default_rng(2).normal(0.0, 0.002, x.shape), frame.depth)
+    depth = np.where(bar, 1.165, depth).astype(np.float32)
+    color = frame.color.copy()
+    color[left] = (200, 190, 170)
+    color[bar] = (150, 150, 150)
+    frame = dataclasses.replace(frame, color=color, depth=depth)
+
+    def box(mask):
+        rows, cols = np.nonzero(mask)
+        return np.array([cols.min(), rows.min(), cols.max() + 1, rows.max() + 1], float)
+
+    seen = [Detection(box(left), "front_rotational", 0.9, left & ~bar), Detection(box(bar), "handle", 0.9, bar)]
+    fronts = KitchenFrontsPipeline().run(frame, seen).fronts
+    recovered = [front for front in fronts if front.source == "recovered"]
+    assert len(fronts) == 2 and len(recovered) == 1
+    front = recovered[0]
+    assert front.detection == -1 and front.handle_cue == "grip" and front.kind == "revolute"
+    assert np.linalg.norm(front.handle_position - grip) < 0.015 and front.hinge_side == "left"
+    off = KitchenFrontsPipeline(KitchenFrontsConfig(handle_from_grip=False)).run(frame, seen).fronts
+    assert len(off) == 1
+
+
+def test_a_surround_of_two_depths_gives_no_gap_cue():
+    from manipercept.bench.kitchen_fronts import INTRINSICS
+
+    # A door 1 m away with a flush neighbour on its right; past its left edge (a row's end) the
+    # carcass's side 6 cm behind, then the room 11 cm behind: no one surface, no ajar gap.
+    K = INTRINSICS
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(np.float64)
+    x = (u - K.cx) / K.fx
+    z = np.where(x < -0.23, 1.11, np.where(x < -0.2, 1.06, 1.0))
+    point_map = np.stack([x * z, (v - K.cy) / K.fy * z, z], axis=-1)
+    rectangle = _rectangle()
+    plane = FrontPlane(rectangle.center, np.array([0.0, 0.0, -1.0]), 100)
+    steps = surround_steps(point_map, K, plane, rectangle, 0.02, agree_m=0.015)
+    assert np.isnan(steps["left"]) and abs(steps["right"]) < 0.001
+    assert surround_steps(point_map, K, plane, rectangle, 0.02)["left"] > 0.05  # without the check: a "gap"

@@ -20,6 +20,7 @@ import numpy as np
 
 from manipercept.core.camera import depth_to_point_map
 from manipercept.core.config import Range
+from manipercept.core.planes import plane_tolerance
 from manipercept.core.records import Detection, EnvironmentModel, FrontEstimate, JointHypothesis, RGBDFrame
 from manipercept.core.timing import StageTimer
 from manipercept.estimate.front_plane import (
@@ -28,6 +29,7 @@ from manipercept.estimate.front_plane import (
     FrontRectangle,
     HandleConfig,
     HandleEstimate,
+    estimate_grip,
     estimate_handle,
     fit_front_plane,
     front_outline_pixels,
@@ -50,7 +52,10 @@ from manipercept.segment.fronts import (
     HANDLE_LABEL,
     assign_handles,
     box_overlap,
+    dark_blobs,
+    front_extent,
     front_points,
+    handle_blob,
     proud_blobs,
     recover_front_mask,
 )
@@ -81,21 +86,30 @@ class KitchenFrontsConfig:
     hinge: a door's hinge edge, axis and the limits guesses.
     min_handle_overlap: a handle belongs to the front holding this share of its box.
     handle_from_depth: a front no handle detection belongs to takes, as its handle, the largest
-        connected blob of its box's pixels standing ``handle_protrusion_m`` out of its plane
-        inside its rectangle (a bar or knob the detector missed; a recessed grip has no such
-        step and stays missing).
+        handle-sized blob (1.5-35 cm long, at most 6 cm wide, fragments closed by 1 px) of its
+        box's pixels standing ``handle_protrusion_m`` out of its plane inside its rectangle (a
+        bar or knob the detector missed; ``FrontEstimate.handle_cue`` "depth").
     handle_protrusion_m: (min, max) height of those pixels in front of the plane, metres.
     handle_margin_m: the blob must lie this far inside the front's rectangle (the floor, a counter
         top's overhang or a neighbour stand proud along its edges).
     handle_min_pixels: a smaller blob is noise, not a handle.
+    handle_from_grip: without such a blob, the same search on the pixels of a grip: behind the
+        plane by more than the RANSAC tolerance (``plane.distance_at_1m_m``, depth-scaled) and
+        at most ``grip_depth_m`` (a groove's step into the face), or darker than
+        ``grip_dark_ratio`` of the front's median luma (a groove's shadow, a black slot, a dark
+        bar whose depth dropped out); its rays meet the plane where the fingers go
+        (``estimate/front_plane.estimate_grip``; ``handle_cue`` "grip").
+    grip_depth_m: deepest step into the face a grip's pixels may show, metres.
+    grip_dark_ratio: a grip's pixels are at most this share of the front's median luma.
     recover_fronts: a handle detection no front holds gets its front recovered from depth
         (``segment/fronts.recover_front_mask``), its kind from ``kinematics/articulation.kind_from_cues``
         (``FrontEstimate.source`` "recovered").
     recover_from_depth_handles: with ``recover_fronts``, so does a handle-like blob standing
         ``handle_protrusion_m`` out of a detected front's plane outside every detection
-        (``segment/fronts.proud_blobs``: the front and its handle both missed); kept only when
-        the recovered front is within 10 deg of that plane and has a handle
-        (``FrontEstimate.detection`` -1).
+        (``segment/fronts.proud_blobs``: the front and its handle both missed) and, with
+        ``handle_from_grip``, a dark slot on that plane (``segment/fronts.dark_blobs``: a front
+        missed with its recessed grip); kept only when the recovered front is within 10 deg of
+        that plane and its handle is found by the cue that seeded it (``FrontEstimate.detection`` -1).
     relabel_by_cues: where a front detection's class contradicts a strong cue (a vertical bar:
         a door; a horizontal bar centred on a low wide front: a drawer), the cue's kind is taken
         and ``FrontEstimate.label_conflict`` set; a "handle" detection of a front's size
@@ -116,11 +130,18 @@ class KitchenFrontsConfig:
     handle_protrusion_m: Annotated[tuple[float, float], Range(0.0, 0.5)] = (0.012, 0.08)
     handle_margin_m: Annotated[float, Range(0.0, 0.2)] = 0.03
     handle_min_pixels: Annotated[int, Range(1, 10_000)] = 8
+    handle_from_grip: bool = True
+    grip_depth_m: Annotated[float, Range(0.0, 0.2)] = 0.05
+    grip_dark_ratio: Annotated[float, Range(0.0, 1.0)] = 0.5
     recover_fronts: bool = True
     recover_from_depth_handles: bool = True
     relabel_by_cues: bool = True
     cloud_stride_px: Annotated[int, Range(1, 64)] = 4
 
+
+HANDLE_PEAK_M = 0.03
+"""A handle seen in depth stands this far out of its front (3/4 of its pixels at least as far as
+the depth noise reaches, up to this): bars 3.1-4.5 cm, knobs 2.5-3.5 cm in these kitchens."""
 
 FRONT_SIZED_HANDLE_M = 0.08
 """A "handle" detection whose box's shorter side spans more than this (metres at its median
@@ -190,9 +211,11 @@ class KitchenFrontsPipeline:
         front's plane outside every detection (front and handle both missed)."""
         cfg = self.config
         owned = {h for indices in handles.values() for h in indices}
-        # (handle detection or -1, handle box, the plane the front lies near or None)
-        seeds: list[tuple[int, np.ndarray, np.ndarray | None]] = [
-            (i, d.box, None) for i, d in enumerate(detections) if d.label == HANDLE_LABEL and i not in owned]
+        # (handle detection or -1, handle box, the plane the front lies near or None, the cue
+        # that saw the handle: "detection", "depth" or "grip")
+        seeds: list[tuple[int, np.ndarray, np.ndarray | None, str]] = [
+            (i, d.box, None, "detection") for i, d in enumerate(detections)
+            if d.label == HANDLE_LABEL and i not in owned]
         height, width = point_map.shape[:2]
         taken = np.zeros((height, width), bool)
         for index in handles:
@@ -204,15 +227,20 @@ class KitchenFrontsPipeline:
                 taken[max(y0, 0):y1, max(x0, 0):x1] = True
         planes = self._planes(fronts, T) if cfg.recover_from_depth_handles else []
         for plane_point, plane_normal in planes:
-            boxes = proud_blobs(point_map, plane_point, plane_normal, cfg.handle_protrusion_m, taken,
-                                frame.intrinsics.fx, cfg.handle_min_pixels)
+            found = [(box, "depth") for box in proud_blobs(point_map, plane_point, plane_normal,
+                                                           cfg.handle_protrusion_m, taken, frame.intrinsics.fx,
+                                                           cfg.handle_min_pixels)]
+            if cfg.handle_from_grip:
+                found += [(box, "grip") for box in dark_blobs(frame.color, point_map, plane_point, plane_normal, taken,
+                                                              frame.intrinsics, cfg.grip_dark_ratio,
+                                                              cfg.handle_min_pixels)]
             # Not a detected front's own handle, nor a detected handle.
             hint = np.append(plane_normal, -plane_normal @ plane_point)
-            seeds += [(-1, box, hint) for box in boxes
+            seeds += [(-1, box, hint, cue) for box, cue in found
                       if all(box_overlap(box, d.box) < 0.5 for d in detections) and not any(
-                          np.allclose(box, other) for _, other, _ in seeds)]
+                          np.allclose(box, other) for _, other, _, _ in seeds)]
         recovered = []
-        for index, box, plane_hint in seeds:
+        for index, box, plane_hint, cue in seeds:
             mask = recover_front_mask(point_map, box, taken, frame.intrinsics.K, up_camera, rng,
                                       plane_hint=plane_hint)
             if mask is None:
@@ -221,13 +249,13 @@ class KitchenFrontsPipeline:
             score = detections[index].score if index >= 0 else 0.0
             front = Detection(np.array([x, y, x + w, y + h], float), "front_rotational", score, mask)
             estimate = self._front(frame, point_map, detections, front, index, [index] if index >= 0 else [],
-                                   up_camera, T, rng, recovered=True)
+                                   up_camera, T, rng, recovered=True, grip_cue=cue != "depth")
             if estimate.size is None or not all(RECOVERED_SIZE_M[0] <= side <= RECOVERED_SIZE_M[1]
                                                 for side in estimate.size):
                 continue
-            if index < 0 and (estimate.handle_position is None or estimate.plane_normal is None or max(
+            if index < 0 and (estimate.handle_cue != cue or estimate.plane_normal is None or max(
                     abs(float(estimate.plane_normal @ (T[:3, :3] @ normal))) for _, normal in planes) < PARALLEL_COS):
-                continue  # a depth-only seed must give a handled front flush with a detected one
+                continue  # a seed without a detection: a front flush with a detected one, its handle seen alike
             recovered.append(estimate)
             taken |= mask
         return recovered
@@ -254,7 +282,8 @@ class KitchenFrontsPipeline:
 
     def _front(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection], detection: Detection,
                index: int, handle_indices: list[int], up_camera: np.ndarray, T: np.ndarray,
-               rng: np.random.Generator, recovered: bool = False, relabelled: bool = False) -> FrontEstimate:
+               rng: np.random.Generator, recovered: bool = False, relabelled: bool = False,
+               grip_cue: bool = True) -> FrontEstimate:
         """One front's estimate; ``recovered``: ``detection`` is a mask recovered around the
         handle detection ``index``; ``relabelled``: a front-sized "handle" detection. Either
         label is provisional: the cues give the kind."""
@@ -274,13 +303,16 @@ class KitchenFrontsPipeline:
             return FrontEstimate(index, detection.label, kind, skip_reason="no outline")
         clock = self._timed("plane", timings, clock)
         handle: HandleEstimate | None = None
+        handle_cue: str | None = None
         if handle_indices:
             handle_detection = detections[handle_indices[0]]
             handle_points, _ = object_points(point_map, handle_detection, cfg.handle_points)
             handle = estimate_handle(handle_points, handle_detection.box, plane, rectangle, frame.intrinsics,
                                      cfg.handle)
-        elif cfg.handle_from_depth and (proud := self._proud_blob(point_map, detection.box, plane, rectangle)):
-            handle = estimate_handle(*proud, plane, rectangle, frame.intrinsics, cfg.handle)
+            handle_cue = "detection"
+        elif found := self._handle_from_cues(frame, point_map, front_extent(detection), plane, rectangle,
+                                             grip_cue=grip_cue and not relabelled):
+            handle, handle_cue = found
         clock = self._timed("handle", timings, clock)
         label, conflict = detection.label, False
         cue_kind, strong = kind_from_cues(rectangle, handle, cfg.hinge)
@@ -294,13 +326,15 @@ class KitchenFrontsPipeline:
             # The door reading without the gap cue: a drawer's time stays a drawer's (0.2 ms less).
             others = [revolute_joint(plane, rectangle, handle, {}, cfg.hinge)]
         else:
-            steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m)
+            steps = surround_steps(point_map, frame.intrinsics, plane, rectangle, cfg.hinge.gap_band_m,
+                                   cfg.hinge.gap_agree_m)
             joint = revolute_joint(plane, rectangle, handle, steps, cfg.hinge)
             others = [other_hinge(joint, plane, rectangle, cfg.hinge), prismatic_joint(plane, rectangle, cfg.hinge)]
         clock = self._timed("axis", timings, clock)
         grasp = None if handle is None else T @ grasp_pose(handle, plane.normal)
         skip: str | None = None if handle is not None else "no handle"
-        if joint.hinge_side is not None and edge_at_border(rectangle, joint.hinge_side, frame.intrinsics):
+        hinge_visible = joint.hinge_side is None or not edge_at_border(rectangle, joint.hinge_side, frame.intrinsics)
+        if not hinge_visible:
             skip = "hinge edge at the image border"
         self._timed("total", timings, start)
         R = T[:3, :3]
@@ -316,33 +350,79 @@ class KitchenFrontsPipeline:
             handle_direction=None if handle is None else R @ handle.direction,
             handle_detection=handle_indices[0] if handle_indices else None, grasp_pose=grasp,
             skip_reason=skip, timings_ms=timings, source="recovered" if recovered else "detected",
-            label_conflict=conflict, alternatives=alternatives)
+            label_conflict=conflict, alternatives=alternatives, handle_cue=handle_cue, hinge_visible=hinge_visible)
 
-    def _proud_blob(self, point_map: np.ndarray, box: np.ndarray, plane: FrontPlane,
-                    rectangle: FrontRectangle) -> tuple[np.ndarray, np.ndarray] | None:
-        """(points, pixel box) of the largest blob standing out of the front inside its
-        rectangle (``handle_from_depth``), or None."""
+    def _handle_from_cues(self, frame: RGBDFrame, point_map: np.ndarray, box: np.ndarray, plane: FrontPlane,
+                          rectangle: FrontRectangle, grip_cue: bool) -> tuple[HandleEstimate, str] | None:
+        """(handle, cue) of a front no handle detection belongs to, or None: the largest
+        handle-sized blob (``segment/fronts.handle_blob``) of its box's pixels inside its
+        rectangle that stand out of its plane (``handle_from_depth``: a bar or knob, cue
+        "depth"), else of those that are a grip (``handle_from_grip``, cue "grip"): behind the
+        plane (a groove's step into the face) or dark against the front (a groove's shadow,
+        an unlit slot; a dark bar whose depth was lost). ``grip_cue`` False: the depth alone (a
+        front whose handle must prove it: a depth-seeded recovery, a relabelled "handle")."""
         cfg = self.config
         pixels = box_pixels(box, *point_map.shape[:2])
         if isinstance(pixels, SkipReason):
             return None
         c0, r0, c1, r1 = pixels
+        shape = (r1 - r0, c1 - c0)
         region = point_map[r0:r1, c0:c1].reshape(-1, 3)
-        low, high = cfg.handle_protrusion_m
+        half_w, half_h = rectangle.width / 2 - cfg.handle_margin_m, rectangle.height / 2 - cfg.handle_margin_m
+        if half_w <= 0 or half_h <= 0:
+            return None
         with np.errstate(invalid="ignore"):  # NaN pixels (no depth) compare False
-            height = plane.distance(region)
-            flat = np.abs(rectangle.coordinates(region))
-            proud = ((height >= low) & (height <= high) & (flat[:, 0] <= rectangle.width / 2 - cfg.handle_margin_m)
-                     & (flat[:, 1] <= rectangle.height / 2 - cfg.handle_margin_m))
-        count, labels, stats, _ = cv2.connectedComponentsWithStats(proud.reshape(r1 - r0, c1 - c0).view(np.uint8))
-        if count < 2:
+            height = (region - plane.point.astype(np.float32)) @ plane.normal.astype(np.float32)
+        metres_per_px = float(rectangle.center[2]) / frame.intrinsics.fx
+        # The depth noise's reach, the RANSAC tolerance (6 mm at 1 m, depth-scaled: 24 mm at 2 m,
+        # where the 1/8 px disparity steps alone are 13 mm and a whole patch of the face may
+        # read one step proud).
+        noise = plane_tolerance(float(rectangle.center[2]), cfg.plane.distance_at_1m_m)
+        if cfg.handle_from_depth:
+            low, high = cfg.handle_protrusion_m
+            with np.errstate(invalid="ignore"):
+                band = np.flatnonzero((height >= low) & (height <= high))
+            # Inside by the points themselves: a bar stands out, its pixels' rays meet the plane
+            # beside it (2.5 cm for 3.5 cm proud seen at 35 deg).
+            flat = np.abs(rectangle.coordinates(region[band]))
+            proud = np.zeros(len(region), bool)
+            proud[band[(flat[:, 0] <= half_w) & (flat[:, 1] <= half_h)]] = True
+            # A bar's outer surface stands 3 cm or more out; farther than 2 m the noise reaches as
+            # far, and only a blob's shape tells (the peak capped there).
+            peak = min(max(2.0 * low, 0.75 * noise), HANDLE_PEAK_M)
+
+            def stands_out(blob: np.ndarray) -> bool:  # a bar's outer surface, not a patch one step proud
+                return float(np.quantile(height[blob.reshape(-1) & proud], 0.75)) >= peak
+
+            blob = handle_blob(proud.reshape(shape), metres_per_px, cfg.handle_min_pixels, accept=stands_out)
+            if blob is not None:
+                chosen = blob.reshape(-1) & proud
+                rows, cols = np.nonzero(blob)
+                blob_box = np.array([c0 + cols.min(), r0 + rows.min(), c0 + cols.max() + 1, r0 + rows.max() + 1], float)
+                return estimate_handle(region[chosen], blob_box, plane, rectangle, frame.intrinsics,
+                                       cfg.handle), "depth"
+        if not (cfg.handle_from_grip and grip_cue):
             return None
-        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        if stats[best, cv2.CC_STAT_AREA] < cfg.handle_min_pixels:
+        # A grip lies on (or in) the face, and its dark pixels may have no depth: inside by the
+        # rectangle's corners less the margin, projected, as a filled polygon.
+        corners = rectangle.center + np.outer([-1, 1, 1, -1], half_w * rectangle.right) + np.outer(
+            [-1, -1, 1, 1], half_h * rectangle.up)
+        inside_image = np.zeros(shape, np.uint8)
+        cv2.fillConvexPoly(inside_image, np.rint(frame.intrinsics.project(corners) - [c0, r0]).astype(np.int32), 1)
+        inside = inside_image.reshape(-1).view(bool)
+        if not inside.any():
             return None
-        x, y, w, h = stats[best, :4]
-        blob_box = np.array([c0 + x, r0 + y, c0 + x + w, r0 + y + h], dtype=np.float64)
-        return region[labels.reshape(-1) == best], blob_box
+        luma = cv2.cvtColor(np.ascontiguousarray(frame.color[r0:r1, c0:c1]), cv2.COLOR_RGB2GRAY).reshape(-1)
+        face = float(np.median(luma[inside]))
+        with np.errstate(invalid="ignore"):
+            behind = (-height >= max(noise, cfg.handle.min_protrusion_m)) & (-height <= cfg.grip_depth_m)
+        grip = inside & (behind | (luma <= cfg.grip_dark_ratio * face))
+        blob = handle_blob(grip.reshape(shape), metres_per_px, cfg.handle_min_pixels)
+        if blob is None:
+            return None
+        rows, cols = np.nonzero(blob & grip.reshape(shape))
+        handle = estimate_grip(np.column_stack([c0 + cols, r0 + rows]), plane, rectangle, frame.intrinsics, cfg.handle)
+        return None if handle is None else (handle, "grip")
 
     def _scene_cloud(self, frame: RGBDFrame, point_map: np.ndarray, detections: list[Detection],
                      fronts: list[FrontEstimate], T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
