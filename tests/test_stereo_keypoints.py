@@ -3,11 +3,13 @@ truth meshes, 2D-3D correspondences that follow the true motion."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import open3d as o3d
 import pytest
 
-from manipercept.core.records import StereoFrame
+from manipercept.core.camera import CameraIntrinsics
+from manipercept.core.records import StereoFrame, StereoKeypoints
 from manipercept.core.se3 import invert
 from manipercept.errors import InputError
 from manipercept.sim.scenarios.turntable_occlusion import (
@@ -90,3 +92,48 @@ def test_pair_of_the_wrong_size_is_refused():
                         T_left_right=cell.T_left_right)
     with pytest.raises(InputError):
         stereo_keypoints(small, rectifier)
+
+
+def _moving_rod(step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two images of a textured background shifted 1 px and a textured 30 px band (a rod in
+    front of it) shifted ``step`` px to the right."""
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (240, 400)).astype(np.float32), (0, 0), 1.5)
+    rod = cv2.GaussianBlur(rng.uniform(0, 255, (240, 30)).astype(np.float32), (0, 0), 1.5)
+    images = []
+    for shift, rod_u in ((0, 150), (1, 150 + step)):
+        image = np.roll(texture, shift, axis=1)
+        image[:, rod_u:rod_u + 30] = rod
+        images.append(np.clip(image, 0, 255).astype(np.uint8))
+    return images[0], images[1]
+
+
+def _keypoints(image: np.ndarray, pixels: np.ndarray) -> StereoKeypoints:
+    keypoints, descriptors = cv2.ORB.create().compute(image, cv2.KeyPoint.convert(pixels.astype(np.float32)))
+    pixels = np.array([k.pt for k in keypoints])
+    intrinsics = CameraIntrinsics(np.array([[500.0, 0, 200], [0, 500.0, 120], [0, 0, 1]]), 400, 240)
+    return StereoKeypoints(pixels, np.column_stack([pixels, np.full(len(pixels), 500.0)]) / 1000.0, descriptors,
+                           intrinsics, np.eye(4), image)
+
+
+def test_points_without_a_gms_match_are_tracked_by_the_pyramid():
+    """The rod's points (no GMS match lands on them, the background's are 15 px off) are lost
+    by the seeded tracking and placed by the unseeded pyramid."""
+    before, after = _moving_rod(15)
+    grid = np.stack(np.meshgrid(np.arange(40, 360, 8), np.arange(40, 200, 8)), axis=-1).reshape(-1, 2)
+    background = grid[(grid[:, 0] < 135) | (grid[:, 0] > 200)]
+    rod = np.stack(np.meshgrid([158, 165, 172], np.arange(40, 200, 10)), axis=-1).reshape(-1, 2)
+    previous = _keypoints(before, np.vstack([background, rod]))
+    current = _keypoints(after, background + [1, 0])  # only the background is detected again
+    on_rod = (previous.pixels[:, 0] > 150) & (previous.pixels[:, 0] < 180)
+    placed = {}
+    for levels in (0, 3):
+        matches = match_frames(previous, current, KeypointFrontendConfig(unseeded_levels=levels))
+        mine = on_rod[matches.index_prev]
+        motion = matches.pixels_curr[mine] - previous.pixels[matches.index_prev[mine]]
+        placed[levels] = np.linalg.norm(motion - [15, 0], axis=1) < 0.5
+        background_motion = matches.pixels_curr[~mine] - previous.pixels[matches.index_prev[~mine]]
+        assert np.median(np.linalg.norm(background_motion - [1, 0], axis=1)) < 0.1
+    assert placed[0].sum() <= 2
+    # Tracking back rejects most wrong placements, not all (the PnP of the body does the rest).
+    assert placed[3].sum() >= 0.5 * on_rod.sum() and placed[3].mean() >= 0.8

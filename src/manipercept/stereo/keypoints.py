@@ -55,6 +55,8 @@ class KeypointFrontendConfig:
         GMS match's displacement put it is dropped.
     seed_radius_px: a point takes the displacement of the nearest GMS match within this.
     backtrack_px: tracking the point back must return within this of where it started.
+    unseeded_levels: pyramid levels of a second Lucas-Kanade, from the point's own pixel, for
+        the points the seeded one lost (0: none); checked by tracking back only.
     """
 
     detector: Literal["orb", "akaze"] = "orb"
@@ -72,6 +74,7 @@ class KeypointFrontendConfig:
     refine_px: Annotated[float, Range(0.0, 100.0)] = 3.0
     seed_radius_px: Annotated[float, Range(0.0, 10000.0)] = 40.0
     backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
+    unseeded_levels: Annotated[int, Range(0, 6)] = 3
 
     def __post_init__(self) -> None:
         require_order(self, "depth_range")
@@ -216,8 +219,10 @@ def match_frames(previous: StereoKeypoints, current: StereoKeypoints,
     to all current ones, those GMS accepts. Block correlation then places every triangulated
     previous keypoint: its patch tracked into the current image (pyramidal Lucas-Kanade) from
     the displacement of the nearest GMS match, kept when tracking back returns within
-    ``backtrack_px`` and it moved at most ``refine_px`` from that start. ``index_curr`` names the
-    current keypoint a GMS match landed on, -1 for a point placed by tracking alone.
+    ``backtrack_px`` and it moved at most ``refine_px`` from that start. A point this loses (no
+    GMS match near it, or only another body's) is tracked again through ``unseeded_levels``
+    pyramid levels from its own pixel, kept when tracking back returns. ``index_curr`` names
+    the current keypoint a GMS match landed on, -1 for a point placed by tracking alone.
     """
     empty = Correspondences(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.int64))
     if not previous.has_point.any() or len(current.pixels) == 0:
@@ -230,32 +235,46 @@ def match_frames(previous: StereoKeypoints, current: StereoKeypoints,
                                     cv2.KeyPoint.convert(current.pixels.astype(np.float32)),  # type: ignore[call-overload]
                                     matches,
                                     withRotation=False, withScale=False, thresholdFactor=config.gms_threshold)
-    if not kept:
-        return empty
-    seed_previous = np.array([m.queryIdx for m in kept], dtype=np.int64)
-    seed_current = np.array([m.trainIdx for m in kept], dtype=np.int64)
-    flow = current.pixels[seed_current] - previous.pixels[seed_previous]
     index_previous = np.flatnonzero(previous.has_point)
     start = previous.pixels[index_previous]
-    distance, nearest = cKDTree(previous.pixels[seed_previous]).query(start)
-    close = distance <= config.seed_radius_px
-    index_previous, start, nearest = index_previous[close], start[close], nearest[close]
-    guess = start + flow[nearest]
     index_current = np.full(len(index_previous), -1, np.int64)
-    lookup = dict(zip(seed_previous.tolist(), seed_current.tolist()))
-    for row, index in enumerate(index_previous.tolist()):
-        index_current[row] = lookup.get(index, -1)
-    side = 2 * config.patch_radius + 1
-    forward, status, _ = cv2.calcOpticalFlowPyrLK(previous.image, current.image, start.astype(np.float32),
-                                                  guess.astype(np.float32), winSize=(side, side), maxLevel=1,
-                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-    back, status_back, _ = cv2.calcOpticalFlowPyrLK(current.image, previous.image, forward, start.astype(np.float32),
-                                                    winSize=(side, side), maxLevel=1,
-                                                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
-    forward = forward.astype(np.float64)
-    keep = ((status.ravel() == 1) & (status_back.ravel() == 1)
-            & (np.linalg.norm(back - start, axis=1) <= config.backtrack_px)
-            & (np.linalg.norm(forward - guess, axis=1) <= config.refine_px))
+    forward, keep = start.copy(), np.zeros(len(start), bool)
+    if kept:
+        seed_previous = np.array([m.queryIdx for m in kept], dtype=np.int64)
+        seed_current = np.array([m.trainIdx for m in kept], dtype=np.int64)
+        flow = current.pixels[seed_current] - previous.pixels[seed_previous]
+        distance, nearest = cKDTree(previous.pixels[seed_previous]).query(start)
+        seeded = np.flatnonzero(distance <= config.seed_radius_px)
+        guess = start[seeded] + flow[nearest[seeded]]
+        lookup = dict(zip(seed_previous.tolist(), seed_current.tolist()))
+        index_current[seeded] = [lookup.get(index, -1) for index in index_previous[seeded].tolist()]
+        placed, found = _track(previous.image, current.image, start[seeded], guess, 1, config)
+        found &= np.linalg.norm(placed - guess, axis=1) <= config.refine_px
+        forward[seeded], keep[seeded] = placed, found
+    lost = np.flatnonzero(~keep)
+    index_current[lost] = -1
+    if config.unseeded_levels and len(lost):
+        # A body that no GMS match lands on (the thin tool moving 10-20 px a frame: its points'
+        # nearest match is the workpiece's) is followed by the image pyramid alone.
+        placed, found = _track(previous.image, current.image, start[lost], start[lost], config.unseeded_levels,
+                               config)
+        forward[lost[found]], keep[lost[found]] = placed[found], True
     index_previous = index_previous[keep]
     return Correspondences(points_prev=previous.points_camera[index_previous], pixels_curr=forward[keep],
                            index_prev=index_previous, index_curr=index_current[keep])
+
+
+def _track(previous: np.ndarray, current: np.ndarray, start: np.ndarray, guess: np.ndarray, levels: int,
+           config: KeypointFrontendConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal Lucas-Kanade of the patches at ``start`` from ``guess``, checked by tracking
+    back: (N, 2) placed pixels and (N,) ok."""
+    side = 2 * config.patch_radius + 1
+    first = start.astype(np.float32)
+    forward, status, _ = cv2.calcOpticalFlowPyrLK(previous, current, first, guess.astype(np.float32),
+                                                  winSize=(side, side), maxLevel=levels,
+                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(current, previous, forward, first.copy(), winSize=(side, side),
+                                                    maxLevel=levels, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    ok = ((status.ravel() == 1) & (status_back.ravel() == 1)
+          & (np.linalg.norm(back - first, axis=1) <= config.backtrack_px))
+    return forward.astype(np.float64), ok
