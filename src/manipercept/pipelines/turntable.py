@@ -40,7 +40,7 @@ from manipercept.reconstruct.factor_graph import BodyTracker, BodyTrackerConfig
 from manipercept.reconstruct.model import ModelConfig, fuse_model, measure_relative_pose
 from manipercept.segment.motion_segmentation import MotionSegmentationConfig, needs_resegmentation, segment_motions
 from manipercept.stereo.dense import to_grey
-from manipercept.stereo.keypoints import KeypointFrontendConfig, match_frames, stereo_keypoints
+from manipercept.stereo.keypoints import KeypointFrontendConfig, describe_at, match_frames, stereo_keypoints
 from manipercept.stereo.rectify import Rectifier
 
 
@@ -231,7 +231,7 @@ class TurntablePipeline:
             segmented, found = True, len(motions)
             self._label(correspondences, tracks, motions)
         start, start_cpu = time.perf_counter_ns(), time.process_time_ns()
-        poses = self._update_bodies(k, tracks, motions)
+        poses = self._update_bodies(k, tracks, motions, keypoints.image)
         self.timer.add("tracking", tracking_ms + (time.perf_counter_ns() - start) / 1e6)
         # The process's CPU time beside it: wall time on a shared machine counts the others' work.
         self.timer.add("tracking_cpu", tracking_cpu_ms + (time.process_time_ns() - start_cpu) / 1e6)
@@ -391,12 +391,14 @@ class TurntablePipeline:
         labels[joins] = ids[best[joins]]
         tracks.labels = labels
 
-    def _update_bodies(self, k: int, tracks: _Tracks, motions: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    def _update_bodies(self, k: int, tracks: _Tracks, motions: dict[int, np.ndarray], image: np.ndarray
+                       ) -> dict[int, np.ndarray]:
         """Each body's tracker takes its tracks' stereo observations of frame k (new bodies also
-        frame k-1's, which defines their frame)."""
+        frame k-1's, which defines their frame); ``image``: frame k's rectified left image."""
         poses: dict[int, np.ndarray] = {}
         previous = self._tracks
-        assert previous is not None
+        assert previous is not None and self._keypoints is not None
+        image_previous = self._keypoints.image
         for body_id, motion in motions.items():
             rows = np.flatnonzero(tracks.labels == body_id)
             body = self.bodies.get(body_id)
@@ -405,12 +407,12 @@ class TurntablePipeline:
                 if body is None:
                     body = _Body(BodyTracker(self.intrinsics, self.rectifier.baseline, self.config.tracker), np.eye(4),
                                  k - 1)
-                    self._observe(body, k - 1, before, np.eye(4))
+                    self._observe(body, k - 1, before, np.eye(4), image_previous)
                     self.bodies[body_id] = body
                 elif body.relinked:
                     body.relinked = False
-                    self._observe(body, k - 1, before, body.T_camera_object)
-                poses[body_id] = self._observe(body, k, tracks.take(rows), motion @ body.T_camera_object)
+                    self._observe(body, k - 1, before, body.T_camera_object, image_previous)
+                poses[body_id] = self._observe(body, k, tracks.take(rows), motion @ body.T_camera_object, image)
                 body.last_seen = k
             except InputError:  # too few stereo observations: the body is not tracked in this frame
                 tracks.labels[rows] = -1
@@ -418,16 +420,19 @@ class TurntablePipeline:
             body.lost |= k - body.last_seen > self.config.max_unseen_frames
         return poses
 
-    def _observe(self, body: _Body, k: int, tracks: _Tracks, T_init: np.ndarray) -> np.ndarray:
+    def _observe(self, body: _Body, k: int, tracks: _Tracks, T_init: np.ndarray, image: np.ndarray) -> np.ndarray:
         """The body's tracker takes a share of its tracks (at most about ``ba_points``); the
         model takes all of them. A track is in the share when the fractional part of its id
         times the golden ratio is below the share: a fixed, spread choice, so a landmark stays in
-        while the share changes a little from frame to frame."""
+        while the share changes a little from frame to frame. Their descriptors (the loop
+        closure's) are of the frame's ``image``: a track followed for 100 degrees of the turn no
+        longer looks like the keypoint that started it, and with such descriptors no loop closed."""
         share = min(1.0, self.config.ba_points / max(len(tracks.ids), 1))
         chosen = tracks.take(np.flatnonzero((tracks.ids * _GOLDEN) % 1.0 < share))
         right = np.column_stack([chosen.right_u, chosen.pixels[:, 1]])
-        body.T_camera_object = body.tracker.add_frame(k, chosen.ids, chosen.pixels, right, T_init,
-                                                      chosen.descriptors)
+        descriptors, described = describe_at(image, chosen.pixels, self.config.frontend)
+        descriptors[~described] = chosen.descriptors[~described]
+        body.T_camera_object = body.tracker.add_frame(k, chosen.ids, chosen.pixels, right, T_init, descriptors)
         body.clouds[k], body.cloud_ids[k] = tracks.points, tracks.ids
         return body.T_camera_object
 

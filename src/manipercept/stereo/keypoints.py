@@ -116,6 +116,27 @@ def _describe(grey: np.ndarray, mask: np.ndarray, config: KeypointFrontendConfig
     return np.array([k.pt for k in keypoints], dtype=np.float64), descriptors
 
 
+def describe_at(image: np.ndarray, pixels: np.ndarray, config: KeypointFrontendConfig = KeypointFrontendConfig()
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The detector's descriptors of patches at given pixels, upright (angle 0), so that a point
+    tracked for many frames can be described as it looks now.
+
+    Returns:
+        (N, D) uint8 descriptors (zeros where none) and (N,) bool: described (the detector
+        leaves out patches at the image border).
+    """
+    detector = _detector(config)
+    side = 31.0
+    given = [cv2.KeyPoint(float(u), float(v), side, 0.0, 0.0, 0, i) for i, (u, v) in enumerate(pixels)]
+    kept, descriptors = detector.compute(image, given)
+    ok = np.zeros(len(pixels), bool)
+    out = np.zeros((len(pixels), detector.descriptorSize()), np.uint8)
+    if descriptors is not None and kept:
+        rows = np.array([k.class_id for k in kept])
+        ok[rows], out[rows] = True, descriptors
+    return out, ok
+
+
 def _patches(image: np.ndarray, u: np.ndarray, v: np.ndarray, radius: int) -> np.ndarray:
     """(N, P) float32 square patches centred on integer pixels (u, v), zero-mean, unit-norm."""
     offsets = np.arange(-radius, radius + 1)
