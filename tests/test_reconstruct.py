@@ -22,6 +22,7 @@ from manipercept.errors import InputError
 from manipercept.reconstruct.factor_graph import BodyTracker, _smoothness_error
 from manipercept.reconstruct.loop_closure import KeyframeDescriptors, LoopClosureConfig, find_loop
 from manipercept.reconstruct.model import (
+    ModelConfig,
     fuse_model,
     measure_relative_pose,
     pose_measurement_stats,
@@ -275,3 +276,15 @@ def test_a_wrong_initial_pose_is_replaced_by_pnp_on_the_known_landmarks():
     rotation, translation = relative_errors(_poses(tracker, 10), sequence.T_camera_object)
     assert tracker.replaced_initial_poses == [6]
     assert rotation.max() < 0.3 and translation.max() < 0.2
+
+
+def test_the_fused_model_is_projected_onto_its_local_planes():
+    """Stereo-like noise along the normals of a box's surface: the plane projection takes most
+    of it off; without it the voxel averaging keeps it."""
+    vertices, faces = box_mesh()
+    rng = np.random.default_rng(5)
+    points, normals = sample_surface(vertices, faces, 60000, rng)
+    noisy = points + rng.normal(scale=1.5e-4, size=(len(points), 1)) * normals
+    rough = registration_rmse(fuse_model([noisy], [np.eye(4)], ModelConfig(plane_radius=0.0)), vertices, faces)
+    smooth = registration_rmse(fuse_model([noisy], [np.eye(4)], ModelConfig()), vertices, faces)
+    assert rough > 1.2e-4 and smooth < 0.5 * rough
