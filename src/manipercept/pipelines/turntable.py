@@ -382,7 +382,9 @@ class TurntablePipeline:
         ids = np.array(list(motions))
         residual = np.stack([_reprojection_error(self.K, motions[b], points, pixels) for b in ids], axis=1)
         inlier = residual <= self.config.segmentation.inlier_px
-        own = np.array([np.flatnonzero(ids == label)[0] if label in motions else -1 for label in tracks.labels])
+        order = np.argsort(ids)
+        at = order[np.minimum(np.searchsorted(ids, tracks.labels, sorter=order), len(ids) - 1)]
+        own = np.where(ids[at] == tracks.labels, at, -1)  # each track's column in ids, -1 none
         keeps = (own >= 0) & inlier[np.arange(len(own)), np.maximum(own, 0)]
         best = np.argmin(residual, axis=1)
         joins = (tracks.labels < 0) & inlier[np.arange(len(best)), best]
