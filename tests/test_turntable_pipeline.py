@@ -114,7 +114,8 @@ def test_small_episode_has_the_metrics():
     keys = {"registration_rmse_mm", *(f"registration_rmse_mm_{b}" for b in ("open_loop", "icp", "gicp",
                                                                           "icp_unsegmented")),
             "segmentation_f1", "clusters_correct_fraction", "pose_rotation_error_deg_mean",
-            "pose_translation_error_mm_mean", "frame_time_ms_median", "loop_closure_ms"}
+            "pose_translation_error_mm_mean", "pose_centroid_error_mm_mean", "frame_time_ms_median",
+            "loop_closure_ms"}
     assert keys <= set(metrics)
     assert 0.5 < metrics["segmentation_f1"] <= 1.0
     assert 0 < metrics["frame_time_ms_median"] < 5000

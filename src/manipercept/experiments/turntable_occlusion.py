@@ -96,9 +96,15 @@ class TurntableOcclusionExperiment(Experiment):
                 truth = T_b @ invert(T_a)
                 measured = measure_move(model_a, model_b, landmarks_a, landmarks_b)
                 stats = pose_measurement_stats([measured], truth)
+                # Where the measured move puts the workpiece's initial centroid (the meshes are
+                # centred on it): the moves are translations of it. The motion's own translation
+                # (camera frame) also carries the rotation error times the 0.35 m to the camera.
+                centroid = T_a[:3, 3]
+                centroid_error = 1e3 * np.abs(apply(measured, centroid[None]) - apply(truth, centroid[None]))[0]
                 row["moves"][phase] = {"measured": measured.tolist(), "truth": truth.tolist(),
                                        "rotation_error_deg": stats["rotation_error_deg_mean"],
-                                       "translation_error_mm": stats["translation_error_mm_mean"]}
+                                       "translation_error_mm": stats["translation_error_mm_mean"],
+                                       "centroid_error_mm": float(centroid_error.mean())}
         row["seconds"] = time.perf_counter() - started
         return row
 
@@ -120,10 +126,12 @@ class TurntableOcclusionExperiment(Experiment):
         moves = [m for e in episodes for m in e["moves"].values()]
         metrics["pose_rotation_error_deg_mean"] = _mean([m["rotation_error_deg"] for m in moves])
         metrics["pose_translation_error_mm_mean"] = _mean([m["translation_error_mm"] for m in moves])
+        metrics["pose_centroid_error_mm_mean"] = _mean([m.get("centroid_error_mm") for m in moves])
         for phase in PAPER_MOVES:
             these = [e["moves"][phase] for e in episodes if phase in e["moves"]]
             metrics[f"pose_rotation_error_deg_mean_{phase}"] = _mean([m["rotation_error_deg"] for m in these])
             metrics[f"pose_translation_error_mm_mean_{phase}"] = _mean([m["translation_error_mm"] for m in these])
+            metrics[f"pose_centroid_error_mm_mean_{phase}"] = _mean([m.get("centroid_error_mm") for m in these])
         frame_ms = [t for a in acquisitions for t in a["frame_ms"]]
         metrics["frame_time_ms_median"] = float(np.median(frame_ms)) if frame_ms else float("nan")
         frame_cpu_ms = [t for a in acquisitions for t in a["frame_cpu_ms"]]
@@ -147,6 +155,7 @@ class TurntableOcclusionExperiment(Experiment):
             ("clusters_correct_fraction", None, "frames the segmentation found every body"),
             ("pose_rotation_error_deg_mean", Target("<=", 0.2, "deg"), "T1-T3  [paper: 0.07-0.27 deg]"),
             ("pose_translation_error_mm_mean", Target("<=", 0.1, "mm"), "T1-T3  [paper: 0.03-0.07 mm]"),
+            ("pose_centroid_error_mm_mean", None, "T1-T3, at the workpiece's centroid (mean abs per axis)"),
             ("frame_time_ms_median", Target("<=", 50, "ms"), "tracking + local BA  [paper: ~70 ms]"),
             ("frame_time_cpu_ms_median", None, "the same, process CPU time (wall time counts the load)"),
             ("loop_closure_ms", Target("<=", 500, "ms"), "detection + pose graph  [paper: 855-2060 ms]"),

@@ -3,7 +3,8 @@
 Per ``StereoFrame``: the front end's keypoints (``stereo/keypoints.py``); the live tracks of the
 previous frame placed in this one (``match_frames``: GMS + Lucas-Kanade) give the 2D-3D
 correspondences; on the first pair and whenever a tracked body keeps fewer than
-``segmentation.resegment_points`` points, ``segment_motions`` (Algorithm 1) splits them into
+``segmentation.resegment_points`` points (and fewer than ``resegment_share`` of those after its
+last segmentation), ``segment_motions`` (Algorithm 1) splits them into
 bodies, matched to the tracked bodies by their points; otherwise each body's motion is its
 tracks' PnP, and a correspondence belongs to the body whose motion reprojects it within
 ``segmentation.inlier_px`` (a track keeps its body while that body explains it). Each track's
@@ -63,6 +64,10 @@ class TurntableConfig:
             of its tracks per frame (all, when it has fewer); its model takes all of them.
         unexplained_points: this many correspondences that no tracked body explains are
             segmented on their own.
+        resegment_share: a tracked body asks for a new segmentation of all correspondences
+            when it keeps fewer than ``segmentation.resegment_points`` points and fewer than
+            this share of those it held after its last segmentation (a small body that keeps
+            its points, the tool's 30-150, is tracked, not segmented every frame).
         min_pnp_points: a tracked body needs this many correspondences for its PnP motion.
         max_unseen_frames: a body without correspondences (hidden by another) waits this many
             frames to be found again, then it is lost.
@@ -83,6 +88,7 @@ class TurntableConfig:
     stereo_row_px: Annotated[float, Range(0.0, 100.0)] = 0.5
     ba_points: Annotated[int, Range(8, 10**6)] = 500
     unexplained_points: Annotated[int, Range(4, 10**6)] = 40
+    resegment_share: Annotated[float, Range(0.0, 1.0)] = 0.5
     min_pnp_points: Annotated[int, Range(6, 10**6)] = 12
     max_unseen_frames: Annotated[int, Range(0, 10**6)] = 10
     relink_distance: Annotated[float, Range(0.0, 1.0)] = 0.002
@@ -144,6 +150,7 @@ class _Body:
     last_seen: int
     clouds: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> its tracked points (camera)
     cloud_ids: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> their track ids
+    segmented_points: int = 0  # its points after the last segmentation
     lost: bool = False
     relinked: bool = False  # found again after hiding: its new tracks start on the previous frame
 
@@ -208,14 +215,16 @@ class TurntablePipeline:
             self._label(correspondences, tracks, motions)
         tracking_ms = (time.perf_counter_ns() - start) / 1e6
         tracking_cpu_ms = (time.process_time_ns() - start_cpu) / 1e6
-        # The paper's trigger (a tracked body keeps too few points) or a hidden body: segment all
-        # correspondences; enough that no tracked body explains (a body the last segmentation
-        # missed, or one coming into view): segment those alone, where a small body is no longer
-        # small beside the others (Algorithm 1 misses bodies under ~6 % of the matches).
-        counts = [int(np.sum(tracks.labels == b)) for b in motions]
+        # The paper's trigger (a tracked body keeps too few points: too few of its own, since
+        # its last segmentation) or a hidden body: segment all correspondences; enough that no
+        # tracked body explains (a body the last segmentation missed, or one coming into view):
+        # segment those alone, where a small body is no longer small beside the others
+        # (Algorithm 1 misses bodies under ~6 % of the matches).
+        dropped = [count for body_id, count in ((b, int(np.sum(tracks.labels == b))) for b in motions)
+                   if count < config.resegment_share * self.bodies[body_id].segmented_points]
         waiting = sum(not body.lost for body in self.bodies.values()) - len(motions)
         unexplained = np.flatnonzero(tracks.labels < 0)
-        if needs_resegmentation(counts, config.segmentation) or waiting > 0:
+        if not motions or (dropped and needs_resegmentation(dropped, config.segmentation)) or waiting > 0:
             rows = np.arange(len(tracks.labels))
         elif len(unexplained) >= config.unexplained_points:
             rows = unexplained
@@ -230,6 +239,9 @@ class TurntablePipeline:
             motions = self._adopt(labels, [b.T_curr_prev for b in segmentation.bodies], tracks, motions)
             segmented, found = True, len(motions)
             self._label(correspondences, tracks, motions)
+            for body_id in motions:
+                if body_id in self.bodies:
+                    self.bodies[body_id].segmented_points = int(np.sum(tracks.labels == body_id))
         start, start_cpu = time.perf_counter_ns(), time.process_time_ns()
         poses = self._update_bodies(k, tracks, motions, keypoints.image)
         self.timer.add("tracking", tracking_ms + (time.perf_counter_ns() - start) / 1e6)
@@ -408,7 +420,7 @@ class TurntablePipeline:
             try:
                 if body is None:
                     body = _Body(BodyTracker(self.intrinsics, self.rectifier.baseline, self.config.tracker), np.eye(4),
-                                 k - 1)
+                                 k - 1, segmented_points=len(rows))
                     self._observe(body, k - 1, before, np.eye(4), image_previous)
                     self.bodies[body_id] = body
                 elif body.relinked:
