@@ -444,9 +444,13 @@ class TurntablePipeline:
         share = min(1.0, self.config.ba_points / max(len(tracks.ids), 1))
         chosen = tracks.take(np.flatnonzero((tracks.ids * _GOLDEN) % 1.0 < share))
         right = np.column_stack([chosen.right_u, chosen.pixels[:, 1]])
-        descriptors, described = describe_at(image, chosen.pixels, self.config.frontend)
-        descriptors[~described] = chosen.descriptors[~described]
-        body.T_camera_object = body.tracker.add_frame(k, chosen.ids, chosen.pixels, right, T_init, descriptors)
+
+        def describe() -> np.ndarray:  # for a keyframe only
+            descriptors, described = describe_at(image, chosen.pixels, self.config.frontend)
+            descriptors[~described] = chosen.descriptors[~described]
+            return descriptors
+
+        body.T_camera_object = body.tracker.add_frame(k, chosen.ids, chosen.pixels, right, T_init, describe)
         body.clouds[k], body.cloud_ids[k] = tracks.points, tracks.ids
         return body.T_camera_object
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -208,7 +209,7 @@ class BodyTracker:
         pixels_left: np.ndarray,
         pixels_right: np.ndarray,
         T_init: np.ndarray,
-        descriptors: np.ndarray | None = None,
+        descriptors: np.ndarray | Callable[[], np.ndarray] | None = None,
     ) -> np.ndarray:
         """Adds one frame's stereo observations of the body and runs the local BA.
 
@@ -218,20 +219,17 @@ class BodyTracker:
             pixels_left, pixels_right: (N, 2) rectified pixels (u, v); v is taken from the left.
             T_init: initial T_camera_object, e.g. the segmentation's T_curr_prev composed with
                 the previous pose; on the first frame it defines the body frame.
-            descriptors: optional (N, D) uint8 descriptors; with them, keyframes are checked
-                for a loop closure.
+            descriptors: optional (N, D) uint8 descriptors, or a function that gives them
+                (called only when the frame becomes a keyframe: describing costs); with them,
+                keyframes are checked for a loop closure.
 
         Returns:
             The optimised T_camera_object of this frame.
         """
         start = time.perf_counter_ns()
         frame, valid = self._observe(frame_index, landmark_ids, pixels_left, pixels_right, T_init)
-        if descriptors is not None:
-            descriptors = np.asarray(descriptors)
-            if len(descriptors) != len(valid):
-                raise InputError(f"frame {frame_index}",
-                                 f"{len(descriptors)} descriptors for {len(valid)} observations")
-            descriptors = descriptors[valid]
+        if descriptors is not None and not callable(descriptors):
+            descriptors = _valid_descriptors(descriptors, valid, frame_index)
         frame.pose = self._checked_initial_pose(frame)
         self._pending = frame
         self._pending_new = {int(i): frame.pose.transformFrom(p) for i, p in
@@ -244,7 +242,8 @@ class BodyTracker:
             self.accumulated_rotation += rotation_angle(self._last_pose.between(frame.pose).rotation().matrix())
         self._last_pose, self._last_index = frame.pose, frame_index
         if self._is_keyframe(frame):
-            self._commit(frame, descriptors)
+            self._commit(frame, _valid_descriptors(descriptors(), valid, frame_index) if callable(descriptors)
+                         else descriptors)
         else:
             keyframe = self.keyframes[-1]
             self._followers[frame_index] = (keyframe.index, keyframe.pose.between(frame.pose))
@@ -487,3 +486,11 @@ class BodyTracker:
         params.setMaxIterations(iterations)
         params.setRelativeErrorTol(self.config.relative_error_tolerance)
         return params
+
+
+def _valid_descriptors(descriptors: np.ndarray, valid: np.ndarray, frame_index: int) -> np.ndarray:
+    """The descriptors of the observations kept (``valid``), after checking their count."""
+    descriptors = np.asarray(descriptors)
+    if len(descriptors) != len(valid):
+        raise InputError(f"frame {frame_index}", f"{len(descriptors)} descriptors for {len(valid)} observations")
+    return descriptors[valid]
