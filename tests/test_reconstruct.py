@@ -288,3 +288,20 @@ def test_the_fused_model_is_projected_onto_its_local_planes():
     rough = registration_rmse(fuse_model([noisy], [np.eye(4)], ModelConfig(plane_radius=0.0)), vertices, faces)
     smooth = registration_rmse(fuse_model([noisy], [np.eye(4)], ModelConfig()), vertices, faces)
     assert rough > 1.2e-4 and smooth < 0.5 * rough
+
+
+def test_descriptors_given_as_a_function_are_asked_for_at_keyframes_only():
+    sequence = turntable_sequence(frames=8, landmarks=80)
+    tracker = BodyTracker(INTRINSICS, BASELINE)
+    asked: list[int] = []
+    T_estimate = make_T(t=triangulate(sequence.box[0]).mean(axis=0))
+    for k, obs in enumerate(sequence.box):
+        if k > 0:
+            T_estimate = frame_motion(sequence.box[k - 1], obs) @ T_estimate
+
+        def describe(k=k, obs=obs):
+            asked.append(k)
+            return obs.descriptors
+
+        T_estimate = tracker.add_frame(k, obs.ids, obs.left, obs.right, T_estimate, describe)
+    assert asked == tracker.keyframe_indices and 1 < len(asked) < len(sequence.box)

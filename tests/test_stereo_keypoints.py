@@ -19,7 +19,7 @@ from manipercept.sim.scenarios.turntable_occlusion import (
     TurntableSceneConfig,
 )
 from manipercept.sim.world import World
-from manipercept.stereo.keypoints import KeypointFrontendConfig, match_frames, stereo_keypoints
+from manipercept.stereo.keypoints import KeypointFrontendConfig, describe_at, match_frames, stereo_keypoints
 from manipercept.stereo.rectify import Rectifier
 
 CONFIG = TurntableSceneConfig()  # default resolution and rig; 5 degrees a frame
@@ -137,3 +137,13 @@ def test_points_without_a_gms_match_are_tracked_by_the_pyramid():
     assert placed[0].sum() <= 2
     # Tracking back rejects most wrong placements, not all (the PnP of the body does the rest).
     assert placed[3].sum() >= 0.5 * on_rod.sum() and placed[3].mean() >= 0.8
+
+
+def test_describe_at_gives_the_detectors_upright_descriptors():
+    image, _ = _moving_rod(0)
+    pixels = np.array([[100.0, 100.0], [200.5, 120.25], [5.0, 5.0]])  # the last: at the border
+    descriptors, described = describe_at(image, pixels)
+    assert described.tolist() == [True, True, False] and not descriptors[2].any()
+    upright = [cv2.KeyPoint(float(u), float(v), 31.0, 0.0) for u, v in pixels[:2]]
+    _, expected = cv2.ORB.create(edgeThreshold=31, patchSize=31).compute(image, upright)
+    np.testing.assert_array_equal(descriptors[:2], expected)
