@@ -52,7 +52,7 @@ class TurntableConfig:
     Attributes:
         frontend: keypoints, stereo block correlation, frame-to-frame matching.
         segmentation: Algorithm 1 and its re-segmentation trigger (``resegment_points``).
-        tracker: each body's factor graph (local/global BA, loop closure); window 4, 2
+        tracker: each body's factor graph (local/global BA, loop closure); window 3, 2
             local and 5 global iterations here (see below; 2 local iterations against 5: CPU
             frame time 48 against 78 ms, model RMSE 0.1605 against 0.1604 mm on the turn).
         model: fusion of a body's points into its model.
@@ -78,10 +78,12 @@ class TurntableConfig:
 
     frontend: KeypointFrontendConfig = field(default_factory=KeypointFrontendConfig)
     segmentation: MotionSegmentationConfig = field(default_factory=MotionSegmentationConfig)
-    # A window of 4 and 5 global iterations: on seed 0's turn the same model RMSE and move
-    # errors as 6 and 20, with a fifth off the frame time and half off the loop closure.
+    # 5 global iterations: on seed 0's turn the same model RMSE and move errors as 20, half
+    # off the loop closure. A window of 3: with the tool tracked in every frame, the same RMSE
+    # (0.091 mm), rotation (0.079 against 0.077 deg) and loop as 4, at 31 against 39 ms CPU a
+    # frame (the turn's first 40 frames side by side; 6 -> 4 took a fifth off before).
     tracker: BodyTrackerConfig = field(
-        default_factory=lambda: BodyTrackerConfig(window=4, iterations=2, global_iterations=5))
+        default_factory=lambda: BodyTrackerConfig(window=3, iterations=2, global_iterations=5))
     model: ModelConfig = field(default_factory=ModelConfig)
     new_track_px: Annotated[float, Range(0.0, 100.0)] = 2.0
     stereo_backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
