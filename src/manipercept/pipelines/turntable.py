@@ -3,7 +3,8 @@
 Per ``StereoFrame``: the front end's keypoints (``stereo/keypoints.py``); the live tracks of the
 previous frame placed in this one (``match_frames``: GMS + Lucas-Kanade) give the 2D-3D
 correspondences; on the first pair and whenever a tracked body keeps fewer than
-``segmentation.resegment_points`` points, ``segment_motions`` (Algorithm 1) splits them into
+``segmentation.resegment_points`` points (and fewer than ``resegment_share`` of those after its
+last segmentation), ``segment_motions`` (Algorithm 1) splits them into
 bodies, matched to the tracked bodies by their points; otherwise each body's motion is its
 tracks' PnP, and a correspondence belongs to the body whose motion reprojects it within
 ``segmentation.inlier_px`` (a track keeps its body while that body explains it). Each track's
@@ -40,7 +41,7 @@ from manipercept.reconstruct.factor_graph import BodyTracker, BodyTrackerConfig
 from manipercept.reconstruct.model import ModelConfig, fuse_model, measure_relative_pose
 from manipercept.segment.motion_segmentation import MotionSegmentationConfig, needs_resegmentation, segment_motions
 from manipercept.stereo.dense import to_grey
-from manipercept.stereo.keypoints import KeypointFrontendConfig, match_frames, stereo_keypoints
+from manipercept.stereo.keypoints import KeypointFrontendConfig, describe_at, match_frames, stereo_keypoints
 from manipercept.stereo.rectify import Rectifier
 
 
@@ -51,7 +52,7 @@ class TurntableConfig:
     Attributes:
         frontend: keypoints, stereo block correlation, frame-to-frame matching.
         segmentation: Algorithm 1 and its re-segmentation trigger (``resegment_points``).
-        tracker: each body's factor graph (local/global BA, loop closure); window 4, 2
+        tracker: each body's factor graph (local/global BA, loop closure); window 3, 2
             local and 5 global iterations here (see below; 2 local iterations against 5: CPU
             frame time 48 against 78 ms, model RMSE 0.1605 against 0.1604 mm on the turn).
         model: fusion of a body's points into its model.
@@ -63,6 +64,10 @@ class TurntableConfig:
             of its tracks per frame (all, when it has fewer); its model takes all of them.
         unexplained_points: this many correspondences that no tracked body explains are
             segmented on their own.
+        resegment_share: a tracked body asks for a new segmentation of all correspondences
+            when it keeps fewer than ``segmentation.resegment_points`` points and fewer than
+            this share of those it held after its last segmentation (a small body that keeps
+            its points, the tool's 30-150, is tracked, not segmented every frame).
         min_pnp_points: a tracked body needs this many correspondences for its PnP motion.
         max_unseen_frames: a body without correspondences (hidden by another) waits this many
             frames to be found again, then it is lost.
@@ -73,16 +78,19 @@ class TurntableConfig:
 
     frontend: KeypointFrontendConfig = field(default_factory=KeypointFrontendConfig)
     segmentation: MotionSegmentationConfig = field(default_factory=MotionSegmentationConfig)
-    # A window of 4 and 5 global iterations: on seed 0's turn the same model RMSE and move
-    # errors as 6 and 20, with a fifth off the frame time and half off the loop closure.
+    # 5 global iterations: on seed 0's turn the same model RMSE and move errors as 20, half
+    # off the loop closure. A window of 3: with the tool tracked in every frame, the same RMSE
+    # (0.091 mm), rotation (0.079 against 0.077 deg) and loop as 4, at 31 against 39 ms CPU a
+    # frame (the turn's first 40 frames side by side; 6 -> 4 took a fifth off before).
     tracker: BodyTrackerConfig = field(
-        default_factory=lambda: BodyTrackerConfig(window=4, iterations=2, global_iterations=5))
+        default_factory=lambda: BodyTrackerConfig(window=3, iterations=2, global_iterations=5))
     model: ModelConfig = field(default_factory=ModelConfig)
     new_track_px: Annotated[float, Range(0.0, 100.0)] = 2.0
     stereo_backtrack_px: Annotated[float, Range(0.0, 100.0)] = 0.5
     stereo_row_px: Annotated[float, Range(0.0, 100.0)] = 0.5
     ba_points: Annotated[int, Range(8, 10**6)] = 500
     unexplained_points: Annotated[int, Range(4, 10**6)] = 40
+    resegment_share: Annotated[float, Range(0.0, 1.0)] = 0.5
     min_pnp_points: Annotated[int, Range(6, 10**6)] = 12
     max_unseen_frames: Annotated[int, Range(0, 10**6)] = 10
     relink_distance: Annotated[float, Range(0.0, 1.0)] = 0.002
@@ -144,6 +152,7 @@ class _Body:
     last_seen: int
     clouds: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> its tracked points (camera)
     cloud_ids: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> their track ids
+    segmented_points: int = 0  # its points after the last segmentation
     lost: bool = False
     relinked: bool = False  # found again after hiding: its new tracks start on the previous frame
 
@@ -208,14 +217,16 @@ class TurntablePipeline:
             self._label(correspondences, tracks, motions)
         tracking_ms = (time.perf_counter_ns() - start) / 1e6
         tracking_cpu_ms = (time.process_time_ns() - start_cpu) / 1e6
-        # The paper's trigger (a tracked body keeps too few points) or a hidden body: segment all
-        # correspondences; enough that no tracked body explains (a body the last segmentation
-        # missed, or one coming into view): segment those alone, where a small body is no longer
-        # small beside the others (Algorithm 1 misses bodies under ~6 % of the matches).
-        counts = [int(np.sum(tracks.labels == b)) for b in motions]
+        # The paper's trigger (a tracked body keeps too few points: too few of its own, since
+        # its last segmentation) or a hidden body: segment all correspondences; enough that no
+        # tracked body explains (a body the last segmentation missed, or one coming into view):
+        # segment those alone, where a small body is no longer small beside the others
+        # (Algorithm 1 misses bodies under ~6 % of the matches).
+        dropped = [count for body_id, count in ((b, int(np.sum(tracks.labels == b))) for b in motions)
+                   if count < config.resegment_share * self.bodies[body_id].segmented_points]
         waiting = sum(not body.lost for body in self.bodies.values()) - len(motions)
         unexplained = np.flatnonzero(tracks.labels < 0)
-        if needs_resegmentation(counts, config.segmentation) or waiting > 0:
+        if not motions or (dropped and needs_resegmentation(dropped, config.segmentation)) or waiting > 0:
             rows = np.arange(len(tracks.labels))
         elif len(unexplained) >= config.unexplained_points:
             rows = unexplained
@@ -230,8 +241,11 @@ class TurntablePipeline:
             motions = self._adopt(labels, [b.T_curr_prev for b in segmentation.bodies], tracks, motions)
             segmented, found = True, len(motions)
             self._label(correspondences, tracks, motions)
+            for body_id in motions:
+                if body_id in self.bodies:
+                    self.bodies[body_id].segmented_points = int(np.sum(tracks.labels == body_id))
         start, start_cpu = time.perf_counter_ns(), time.process_time_ns()
-        poses = self._update_bodies(k, tracks, motions)
+        poses = self._update_bodies(k, tracks, motions, keypoints.image)
         self.timer.add("tracking", tracking_ms + (time.perf_counter_ns() - start) / 1e6)
         # The process's CPU time beside it: wall time on a shared machine counts the others' work.
         self.timer.add("tracking_cpu", tracking_cpu_ms + (time.process_time_ns() - start_cpu) / 1e6)
@@ -382,7 +396,9 @@ class TurntablePipeline:
         ids = np.array(list(motions))
         residual = np.stack([_reprojection_error(self.K, motions[b], points, pixels) for b in ids], axis=1)
         inlier = residual <= self.config.segmentation.inlier_px
-        own = np.array([np.flatnonzero(ids == label)[0] if label in motions else -1 for label in tracks.labels])
+        order = np.argsort(ids)
+        at = order[np.minimum(np.searchsorted(ids, tracks.labels, sorter=order), len(ids) - 1)]
+        own = np.where(ids[at] == tracks.labels, at, -1)  # each track's column in ids, -1 none
         keeps = (own >= 0) & inlier[np.arange(len(own)), np.maximum(own, 0)]
         best = np.argmin(residual, axis=1)
         joins = (tracks.labels < 0) & inlier[np.arange(len(best)), best]
@@ -391,12 +407,14 @@ class TurntablePipeline:
         labels[joins] = ids[best[joins]]
         tracks.labels = labels
 
-    def _update_bodies(self, k: int, tracks: _Tracks, motions: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    def _update_bodies(self, k: int, tracks: _Tracks, motions: dict[int, np.ndarray], image: np.ndarray
+                       ) -> dict[int, np.ndarray]:
         """Each body's tracker takes its tracks' stereo observations of frame k (new bodies also
-        frame k-1's, which defines their frame)."""
+        frame k-1's, which defines their frame); ``image``: frame k's rectified left image."""
         poses: dict[int, np.ndarray] = {}
         previous = self._tracks
-        assert previous is not None
+        assert previous is not None and self._keypoints is not None
+        image_previous = self._keypoints.image
         for body_id, motion in motions.items():
             rows = np.flatnonzero(tracks.labels == body_id)
             body = self.bodies.get(body_id)
@@ -404,13 +422,13 @@ class TurntablePipeline:
             try:
                 if body is None:
                     body = _Body(BodyTracker(self.intrinsics, self.rectifier.baseline, self.config.tracker), np.eye(4),
-                                 k - 1)
-                    self._observe(body, k - 1, before, np.eye(4))
+                                 k - 1, segmented_points=len(rows))
+                    self._observe(body, k - 1, before, np.eye(4), image_previous)
                     self.bodies[body_id] = body
                 elif body.relinked:
                     body.relinked = False
-                    self._observe(body, k - 1, before, body.T_camera_object)
-                poses[body_id] = self._observe(body, k, tracks.take(rows), motion @ body.T_camera_object)
+                    self._observe(body, k - 1, before, body.T_camera_object, image_previous)
+                poses[body_id] = self._observe(body, k, tracks.take(rows), motion @ body.T_camera_object, image)
                 body.last_seen = k
             except InputError:  # too few stereo observations: the body is not tracked in this frame
                 tracks.labels[rows] = -1
@@ -418,16 +436,23 @@ class TurntablePipeline:
             body.lost |= k - body.last_seen > self.config.max_unseen_frames
         return poses
 
-    def _observe(self, body: _Body, k: int, tracks: _Tracks, T_init: np.ndarray) -> np.ndarray:
+    def _observe(self, body: _Body, k: int, tracks: _Tracks, T_init: np.ndarray, image: np.ndarray) -> np.ndarray:
         """The body's tracker takes a share of its tracks (at most about ``ba_points``); the
         model takes all of them. A track is in the share when the fractional part of its id
         times the golden ratio is below the share: a fixed, spread choice, so a landmark stays in
-        while the share changes a little from frame to frame."""
+        while the share changes a little from frame to frame. Their descriptors (the loop
+        closure's) are of the frame's ``image``: a track followed for 100 degrees of the turn no
+        longer looks like the keypoint that started it, and with such descriptors no loop closed."""
         share = min(1.0, self.config.ba_points / max(len(tracks.ids), 1))
         chosen = tracks.take(np.flatnonzero((tracks.ids * _GOLDEN) % 1.0 < share))
         right = np.column_stack([chosen.right_u, chosen.pixels[:, 1]])
-        body.T_camera_object = body.tracker.add_frame(k, chosen.ids, chosen.pixels, right, T_init,
-                                                      chosen.descriptors)
+
+        def describe() -> np.ndarray:  # for a keyframe only
+            descriptors, described = describe_at(image, chosen.pixels, self.config.frontend)
+            descriptors[~described] = chosen.descriptors[~described]
+            return descriptors
+
+        body.T_camera_object = body.tracker.add_frame(k, chosen.ids, chosen.pixels, right, T_init, describe)
         body.clouds[k], body.cloud_ids[k] = tracks.points, tracks.ids
         return body.T_camera_object
 
