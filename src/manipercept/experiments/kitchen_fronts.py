@@ -29,7 +29,7 @@ from manipercept.eval.matching import match_detections
 from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.kinematics.articulation import HingeConfig
-from manipercept.manipulation.opening import JointKind, OpeningConfig, plan_opening
+from manipercept.manipulation.opening import JointKind, MechanismFit, OpeningConfig, plan_opening
 from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.opening import WristConfig, execute_opening
@@ -204,6 +204,12 @@ class KitchenFrontsExperiment(Experiment):
             "open_success_rate": fraction(attempts, "opened"),
             "open_success_rate_first_attempt": fraction(attempts, "opened_first_attempt"),
             "rotation_axes_after_interaction_fraction": fraction(revolute, "axis_ok_after_interaction"),
+            "translation_axes_after_opening_fraction": fraction(prismatic, "axis_ok_after_opening"),
+            "rotation_axes_after_opening_fraction": fraction(revolute, "axis_ok_after_opening"),
+            "axis_after_opening_direction_error_deg_median": median(
+                [r["axis_after_opening_direction_error_deg"] for r in rows]),
+            "rotation_axis_after_opening_position_error_mm_median": median(
+                [r["axis_after_opening_position_error_mm"] for r in revolute]),
             "recovered_fronts": sum(r["estimate_source"] == "recovered" for r in rows),
             "label_conflicts": sum(bool(r["label_conflict"]) for r in rows),
             "opened_of_fronts_in_view": fraction(rows, "opened"),
@@ -224,6 +230,10 @@ class KitchenFrontsExperiment(Experiment):
                 ("handle_position_error_mm_median", None, "[paper: not given]"),
                 ("hinge_side_correct_fraction", None, "doors with an estimated axis"),
                 ("rotation_axes_after_interaction_fraction", None, "the hypothesis that opened the door"),
+                ("translation_axes_after_opening_fraction", None, "the line fitted to the pull's trajectory"),
+                ("rotation_axes_after_opening_fraction", None, "the circle fitted to the pull's trajectory"),
+                ("axis_after_opening_direction_error_deg_median", None, "the fitted axes"),
+                ("rotation_axis_after_opening_position_error_mm_median", None, "the fitted circles' axes"),
                 ("open_success_rate", Target(">=", 0.95), "of the matched fronts the arm tried, at most 2 "
                  "attempts  [paper: none]"),
                 ("open_success_rate_first_attempt", None, "the first attempt alone"),
@@ -405,6 +415,8 @@ def _score_front(truth: FrontTruth, estimate: FrontEstimate | None) -> dict:
                  "estimation_ms": None, "axis_ms": None, "opened": None, "open_reason": None, "opened_fraction": None,
                  "max_force_n": None, "source": truth.source, "estimate_source": None, "label_conflict": None,
                  "opened_first_attempt": None, "retried": False, "axis_ok_after_interaction": False,
+                 "axis_after_opening": None, "axis_after_opening_direction_error_deg": None,
+                 "axis_after_opening_position_error_mm": None, "axis_ok_after_opening": False,
                  "estimate": estimate}
     if estimate is None:
         return row
@@ -470,29 +482,36 @@ def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig, re
                 row["axis_ok_after_interaction"] = other.kind == truth.kind and _axis_errors(
                     truth, other.axis_point, other.axis_direction)[2]
         row.update(opened=result[0], open_reason=result[1], opened_fraction=result[2], max_force_n=result[3])
+        fit = result[4]
+        if fit is not None:  # the axis the last pull's trajectory gave (the pull's own estimate)
+            row["axis_after_opening"] = (fit.axis_point.tolist(), fit.axis_direction.tolist())
+            if fit.kind == truth.kind:
+                direction_deg, position_mm, ok = _axis_errors(truth, fit.axis_point, fit.axis_direction)
+                row.update(axis_after_opening_direction_error_deg=direction_deg,
+                           axis_after_opening_position_error_mm=position_mm, axis_ok_after_opening=ok)
     elif estimate is not None:
         row.update(opened=False, open_reason="no handle" if estimate.axis_point is not None else "no plane")
 
 
 def _attempt(world, scene, truth: FrontTruth, kind: str, axis_point: np.ndarray, axis_direction: np.ndarray,
              estimate: FrontEstimate, config: OpeningConfig,
-             wrist: WristConfig) -> tuple[bool, str, float | None, float | None]:
-    """(success, reason, opened fraction, largest force) of one pull along the given joint
-    hypothesis (the arm at the first of ``wrist.placements`` that reaches the whole plan); the
-    fronts closed after."""
+             wrist: WristConfig) -> tuple[bool, str, float | None, float | None, MechanismFit | None]:
+    """(success, reason, opened fraction, largest force, the mechanism fitted to the handle's
+    trajectory) of one pull along the given joint hypothesis (the arm at the first of
+    ``wrist.placements`` that reaches the whole plan); the fronts closed after."""
     assert estimate.handle_position is not None and estimate.plane_normal is not None
     assert estimate.grasp_pose is not None
     try:
         plan = plan_opening(cast(JointKind, kind), axis_point, axis_direction, estimate.handle_position,
                             estimate.plane_normal, estimate.grasp_pose, config)
     except InputError:
-        return False, "no plan", None, None
+        return False, "no plan", None, None, None
     if scene.distance_to_handle(world, truth, plan.T_world_grasp[:3, 3]) > GRASP_TOLERANCE_M:
-        return False, "missed the handle", None, None  # the jaws close on the flat front
+        return False, "missed the handle", None, None, None  # the jaws close on the flat front
     result = execute_opening(world, truth.body_id, truth.joint_index, plan, config, wrist=wrist)
     for front in scene.fronts:  # closed again, the neighbours too (the arm may have bumped them)
         scene.set_joint(world, front, front.limits[0])
-    return result.success, result.reason, result.opened_fraction, result.max_force_n
+    return result.success, result.reason, result.opened_fraction, result.max_force_n, result.fit
 
 
 def _cause(row: dict) -> str | None:

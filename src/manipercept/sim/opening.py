@@ -12,6 +12,13 @@ reaction (``getConstraintState``), its largest norm over the pull; the pull stop
 passes ``force_limit_n``. The jaws themselves do not collide with the front's link (the
 constraint stands in for their contact with the handle); nor do links fixed to it (a handle
 link of its own).
+
+The pull is equilibrium point control (``manipulation/opening.EquilibriumPointPull``): every
+``control_period_s`` the grasp's sensed pose is read, the handle's trajectory refitted and the
+arm sent (IK, seeded by its last solution) to the next equilibrium point. The sensed pose is the
+coupler's: the jaws' pose as the arm's forward kinematics composed with the wrist's deflection
+gives it (a robot reads both, encoders and wrist sensor); the force is the grip's reaction, the
+wrist sensor's reading. Neither the joint's angle nor its axis enters the pull.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from manipercept.core.config import ConfigRule, Range
 from manipercept.core.se3 import invert, make_T
-from manipercept.manipulation.opening import OpeningConfig, OpeningPlan
+from manipercept.manipulation.opening import EquilibriumPointPull, MechanismFit, OpeningConfig, OpeningPlan
 from manipercept.sim.robot import Arm, ArmConfig, UnreachableError
 from manipercept.sim.world import T_to_pose, World, pose_to_T
 
@@ -82,7 +89,10 @@ class OpeningResult:
         joint_travel: metres or radians the joint moved, positive away from the nearer limit
             it started at (opening).
         max_force_n: largest grip force measured during the pull.
-        reason: "opened", "force limit", "short" (stopped below the fraction) or "unreachable".
+        reason: "opened", "force limit", "short" (stopped below the fraction: stalled, or the
+            followed motion left the arm's reach) or "unreachable" (no placement reaches the plan).
+        fit: the mechanism fitted to the handle's sensed trajectory at the end of the pull (the
+            axis after opening), None when the handle moved too little to fit.
     """
 
     success: bool
@@ -90,6 +100,7 @@ class OpeningResult:
     joint_travel: float
     max_force_n: float
     reason: str
+    fit: MechanismFit | None = None
 
 
 def arm_base_pose(plan: OpeningPlan, placement: tuple[float, float]) -> np.ndarray:
@@ -133,12 +144,14 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
     # A front opens away from the limit it is closed at (the lower one in sim/models/cabinets.py).
     opens = 1.0 if q_start - lower <= upper - q_start else -1.0
 
+    pull = EquilibriumPointPull(plan, config)
+
     def result(reason: str, max_force: float = 0.0) -> OpeningResult:
         travel = opens * (float(p.getJointState(body_id, joint_index, physicsClientId=c)[0]) - q_start)
         fraction = travel / (upper - lower) if upper > lower else 0.0
         if reason == "opened" and fraction < config.open_fraction:
             reason = "short"
-        return OpeningResult(reason == "opened", fraction, travel, max_force, reason)
+        return OpeningResult(reason == "opened", fraction, travel, max_force, reason, pull.fit)
 
     own_arm = arm is None
     if arm is None:
@@ -160,17 +173,19 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
         arm.reset_joints(q_path[0])
         arm.move_joints(world, q_path[1], wrist.approach_s)
         with _CompliantGrasp(world, arm, T_flange_tool, body_id, joint_index, wrist) as grasp:
-            waypoints = np.concatenate([[plan.T_world_grasp], plan.T_world_path])[:, :3, 3]
-            length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
 
             def over_limit() -> bool:
                 return grasp.max_force_n > config.force_limit_n
 
-            duration = length / config.pull_speed
-            if plan.kind == "revolute":
-                duration = max(duration, config.pull_angle_rad / config.pull_angular_speed)
-            if not arm.move_along(world, q_path[1:], max(duration, world.time_step), over_limit):
-                return result("force limit", grasp.max_force_n)
+            q, T_setpoint, start = q_path[1], plan.T_world_grasp, world.time
+            while not pull.done() and world.time - start < config.max_duration_s:
+                T_setpoint = pull.setpoint(grasp.T_world_jaws(), T_setpoint)
+                q_next = arm.solve_ik(T_setpoint, T_flange_tool, q_seed=q)
+                if q_next is None or np.max(np.abs(q_next - q)) > 0.3:  # no IK, or the wrist would flip
+                    break  # the pull ends where the arm's reach does
+                if not arm.servo(world, q, q_next, config.control_period_s, over_limit):
+                    return result("force limit", grasp.max_force_n)
+                q = q_next
             arm.dwell(world, wrist.dwell_s)
             if over_limit():
                 return result("force limit", grasp.max_force_n)
@@ -250,6 +265,11 @@ class _CompliantGrasp:
         self.world.remove_before_step(self._spring)
         p.removeConstraint(self.grip, physicsClientId=self.world.client)
         p.removeBody(self.coupler, physicsClientId=self.world.client)
+
+    def T_world_jaws(self) -> np.ndarray:
+        """(4, 4) the jaws' pose at the handle: the coupler's (module docstring)."""
+        position, quat = p.getBasePositionAndOrientation(self.coupler, physicsClientId=self.world.client)
+        return pose_to_T(position, quat)
 
     def _spring(self, world: World) -> None:
         """Reads the grip reaction of the last step and applies the wrist's spring for the next."""

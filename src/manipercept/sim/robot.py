@@ -464,6 +464,21 @@ class Arm:
                 return False
         return True
 
+    def servo(self, world: World, q_from: np.ndarray, q_to: np.ndarray, duration_s: float,
+              stop: Callable[[], bool] | None = None) -> bool:
+        """One period of a servo loop: from joint targets ``q_from`` to ``q_to`` at constant joint
+        velocity, so that consecutive periods join without stopping; ``stop`` and the return
+        value as in :meth:`move_along`."""
+        q_from, q_to = np.asarray(q_from, dtype=np.float64), np.asarray(q_to, dtype=np.float64)
+        n_steps = max(1, int(round(duration_s / world.time_step)))
+        for i in range(1, n_steps + 1):
+            self._command(q_from + i / n_steps * (q_to - q_from), (q_to - q_from) / (n_steps * world.time_step))
+            world.step()
+            if stop is not None and stop():
+                self._command(self.joint_positions(), np.zeros(self.dof))
+                return False
+        return True
+
     def _track(self, world: World, q_goal: np.ndarray, T_goal: np.ndarray, duration_s: float,
                callback: TickCallback | None, callback_hz: float | None) -> MotionResult:
         """Follows a minimum-jerk path to ``q_goal``; errors are measured to flange pose ``T_goal``."""
