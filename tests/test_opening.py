@@ -1,5 +1,6 @@
-"""Opening fronts with the simulated arm: plans from the true axis open the drawer and both
-doors; an axis 20 deg off or a hinge on the wrong side fails by force; small errors still open."""
+"""Opening fronts with the simulated arm: the pull follows the handle (equilibrium point control
+on the trajectory fitted online), so the true axis and axes 10-20 deg off open the drawer and
+both doors; a hinge on the wrong side or a stuck front fails by force."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 
 from manipercept.core.se3 import make_T, rotation_from_axis_angle
 from manipercept.errors import InputError
-from manipercept.manipulation.opening import OpeningConfig, plan_opening
+from manipercept.manipulation.opening import EquilibriumPointPull, OpeningConfig, fit_circle, fit_line, plan_opening
 from manipercept.sim.models.cabinets import CabinetConfig, door, drawer
 from manipercept.sim.opening import OpeningResult, WristConfig, arm_base_pose, execute_opening
 from manipercept.sim.robot import Arm, ArmConfig
@@ -77,18 +78,81 @@ def test_true_axis_opens_the_front_with_little_force(kind):
     assert 0.5 < result.max_force_n < 0.25 * CONFIG.force_limit_n
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["drawer", "door-left", "door-right"])
-def test_axis_20_deg_wrong_fails_by_force(kind):
-    result = open_front(kind, tilt_deg=20.0, tilt_across_front=True)
-    assert not result.success and result.reason == "force limit"
-    assert result.max_force_n > CONFIG.force_limit_n
-    assert result.opened_fraction < CONFIG.open_fraction  # stopped, the front was not dragged open
+def test_an_axis_10_deg_wrong_opens_and_the_pull_finds_the_true_axis(kind):
+    # Open loop along the estimated arc or line this failed by force (docs/kitchen-fronts.md).
+    result = open_front(kind, tilt_deg=10.0, tilt_across_front=True)
+    assert result.success, result
+    assert result.max_force_n < 0.5 * CONFIG.force_limit_n
+    with World(0) as world:  # the truth, to score the fit against
+        model = drawer(world, CabinetConfig()) if kind == "drawer" else door(world, CabinetConfig(
+            hinge_side=kind.split("-")[1]))
+        axis = model.joint_axis_world(world, "drawer_slide" if kind == "drawer" else "hinge")
+    assert result.fit is not None and result.fit.kind == axis.kind
+    assert abs(result.fit.axis_direction @ axis.direction_world) > np.cos(np.radians(1.0))
+    if kind != "drawer":
+        offset = result.fit.axis_point - axis.point_world
+        assert np.linalg.norm(offset - (offset @ axis.direction_world) * axis.direction_world) < 0.005
 
 
 @pytest.mark.parametrize("kind", ["door-left", "door-right"])
 def test_hinge_on_the_wrong_side_fails_by_force(kind):
     result = open_front(kind, other_side=True)
     assert result.reason == "force limit" and result.opened_fraction < 0.05
+    assert result.max_force_n > CONFIG.force_limit_n
+
+
+def _arc(rng: np.random.Generator, noise_m: float, degrees: float = 45.0):
+    """Positions on ``degrees`` of a 0.35 m circle about a tilted axis, with noise; (points, centre, axis)."""
+    axis = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
+    centre = np.array([0.4, -0.1, 0.9])
+    start = np.cross(axis, [1.0, 0.0, 0.0])
+    start = 0.35 * start / np.linalg.norm(start)
+    points = [centre + rotation_from_axis_angle(axis, a) @ start for a in np.radians(np.linspace(0.0, degrees, 30))]
+    return np.array(points) + rng.normal(scale=noise_m, size=(30, 3)), centre, axis
+
+
+def test_the_circle_fit_recovers_a_noisy_arc_and_signs_its_axis_along_the_motion():
+    points, centre, axis = _arc(np.random.default_rng(0), 0.0005)
+    fit = fit_circle(points)
+    assert fit.kind == "revolute" and fit.radius == pytest.approx(0.35, abs=0.01)
+    assert fit.axis_direction @ axis > np.cos(np.radians(2.0))  # positive rotation continues the arc
+    assert np.linalg.norm(np.cross(fit.axis_point - centre, axis)) < 0.01
+    assert 0.0002 < fit.rms_m < 0.002
+    assert fit_circle(points[::-1]).axis_direction @ axis < -0.99  # the other way round: the other sign
+    with pytest.raises(InputError, match="collinear"):
+        fit_circle(np.outer(np.linspace(0.0, 0.1, 5), [1.0, 2.0, 0.0]))
+
+
+def test_the_line_fit_recovers_a_noisy_slide():
+    direction = np.array([-0.6, 0.8, 0.0])
+    points = np.array([0.2, 0.1, 0.5]) + np.outer(np.linspace(0.0, 0.1, 20), direction)
+    fit = fit_line(points + np.random.default_rng(1).normal(scale=0.0005, size=points.shape))
+    assert fit.kind == "prismatic" and fit.axis_direction @ direction > np.cos(np.radians(1.0))
+    assert fit.rms_m < 0.001 and fit.radius == np.inf
+    with pytest.raises(InputError, match="one place"):
+        fit_line(np.zeros((4, 3)))
+
+
+def test_the_setpoint_follows_the_sensed_arc_not_the_estimated_axis():
+    points, centre, axis = _arc(np.random.default_rng(2), 0.0, 25.0)
+    wrong = rotation_from_axis_angle([1.0, 0.0, 0.0], np.radians(10.0)) @ axis  # the estimate, 10 deg off
+    normal = np.cross(axis, points[0] - centre)  # a front whose handle starts moving out of it
+    grasp = make_T(None, points[0])
+    plan = plan_opening("revolute", centre, wrong, points[0], normal / np.linalg.norm(normal), grasp, CONFIG)
+    pull = EquilibriumPointPull(plan, CONFIG)
+    early = pull.setpoint(grasp, grasp)  # nothing fitted yet: the estimate leads
+    assert pull.fit is None and np.linalg.norm(early[:3, 3] - points[0]) > 0.0
+    for point in points[1:]:
+        setpoint = pull.setpoint(make_T(None, point), make_T(None, point))
+    assert pull.fit is not None and pull.fit.axis_direction @ axis > np.cos(np.radians(0.5))
+    # One period's advance ahead of the last sensed handle, on the true circle.
+    assert np.linalg.norm(setpoint[:3, 3] - centre - (setpoint[:3, 3] - centre) @ axis * axis) == \
+        pytest.approx(0.35, abs=1e-4)
+    ahead = np.linalg.norm(setpoint[:3, 3] - points[-1])
+    assert ahead == pytest.approx(CONFIG.pull_speed * CONFIG.control_period_s, rel=0.05)
+    assert pull.travel() == pytest.approx(np.radians(25.0), abs=1e-3) and not pull.done()
 
 
 @pytest.mark.parametrize("kind", ["drawer", "door-left", "door-right"])
