@@ -62,7 +62,7 @@ front by a constraint wherever the grasp is, so the experiment checks this first
 
 FAILURE_CAUSES = ("missed detection", "wrong class", "no plane", "no handle", "wrong hinge side",
                   "handle near hinge", "cut by the image border", "axis off", "no plan", "missed the handle",
-                  "force limit", "unreachable", "short")
+                  "force limit", "stalled", "unreachable", "short")
 """Why a visible front was not opened, first cause that applies, in this order (see ``_cause``)."""
 
 
@@ -88,7 +88,7 @@ class KitchenFrontsExperimentConfig:
     open_fronts: open every matched front with the arm (the closing of the loop; off: only
         the estimation is scored).
     retry_opening: interactive verification (the paper's Conclusions): a pull the force limit
-        stops is tried once more along the estimate's first alternative (a door's other hinge
+        stops, or that stalls under it, is tried once more along the estimate's first alternative (a door's other hinge
         edge, a drawer's best hinge); ``open_success_rate`` counts both attempts,
         ``open_success_rate_first_attempt`` the first alone.
     """
@@ -304,7 +304,7 @@ class KitchenFrontsExperiment(Experiment):
                     "(its hinge edge may be out of view) or not; no opening plan; the grasp point more than "
                     f"{GRASP_TOLERANCE_M * 1e3:g} mm from the true handle; and the "
                     f"opening's own outcome: stopped at the {OpeningConfig().force_limit_n:g} N force limit, "
-                    "no IK path, or opened less than the fraction. The paper reports no opening.")
+                    "stalled under it, no IK path, or opened less than the fraction. The paper reports no opening.")
         report.heading("Recovered fronts, label conflicts, interaction")
         recovered = [r for r in rows if r["estimate_source"] == "recovered"]
         conflicts = [r for r in rows if r["label_conflict"]]
@@ -317,8 +317,9 @@ class KitchenFrontsExperiment(Experiment):
                                              ("retried after a stalled pull", retried))])
         report.text("Recovered: around a handle detection no front held, or a handle standing out of a detected "
                     "front's plane outside every detection; kind from the cues. Retried: the first pull stopped at "
-                    "the force limit and the arm pulled along the estimate's next hypothesis (a door's other "
-                    "hinge edge, a drawer's best hinge); 'axis within tolerance' is the single-frame estimate's.")
+                    "the force limit (or stalled under it) and the arm pulled along the estimate's next "
+                    "hypothesis (a door's other hinge edge, a drawer's best hinge); 'axis within tolerance' is the "
+                    "single-frame estimate's.")
         report.heading("Opening, per class")
         report.table(["class", "attempts", "opened", "rate", "max force median (N)"],
                      [[kind, len(tried), sum(bool(r["opened"]) for r in tried),
@@ -464,7 +465,7 @@ def _handle_near_hinge(truth: FrontTruth) -> bool:
 
 def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig, retry: bool) -> None:
     """Opens the row's true front along its estimated motion; ``retry``: after a pull stopped by
-    the force limit, once more along the estimate's first alternative (interactive
+    the force limit or stalled under it, once more along the estimate's first alternative (interactive
     verification). Records the outcome; the fronts are put back closed after each attempt."""
     estimate = row["estimate"]
     truth = next(front for front in scene.fronts if front.name == row["name"])
@@ -472,7 +473,7 @@ def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig, re
         result = _attempt(world, scene, truth, estimate.kind, estimate.axis_point, estimate.axis_direction,
                           estimate, config, wrist)
         row["opened_first_attempt"] = result[0]
-        if retry and result[1] == "force limit" and estimate.alternatives:
+        if retry and result[1] in ("force limit", "stalled") and estimate.alternatives:
             # The pull stalled: the robot feels the front resist and tries the next reading.
             other = estimate.alternatives[0]
             result = _attempt(world, scene, truth, other.kind, other.axis_point, other.axis_direction, estimate,

@@ -59,8 +59,9 @@ class OpeningConfig:
             2000 N/m: 30 N, enough for a 1 N m hinge friction at a 5 cm lever).
         fit_min_travel: metres the handle moves from the grasp before its trajectory is fitted
             (until then the estimated axis leads the pull).
-        max_duration_s: the pull stops after this long even when it has not swung or slid its
-            full angle or distance (a front that stalls under the force limit).
+        max_duration_s: the pull stops after this long when it has not swung or slid its full
+            angle or distance: the front stalled under the force limit (the capped lead holds
+            the force there), which the robot feels as it does the limit.
     """
 
     open_fraction: Annotated[float, Range(0.01, 1.0)] = 0.3
@@ -74,7 +75,7 @@ class OpeningConfig:
     control_period_s: Annotated[float, Range(0.001, 1.0)] = 0.05
     max_lead: Annotated[float, Range(0.0001, 0.5)] = 0.015
     fit_min_travel: Annotated[float, Range(0.001, 1.0)] = 0.03
-    max_duration_s: Annotated[float, Range(0.1, 120.0)] = 8.0
+    max_duration_s: Annotated[float, Range(0.1, 120.0)] = 5.0
 
 
 @dataclass(frozen=True)

@@ -89,8 +89,10 @@ class OpeningResult:
         joint_travel: metres or radians the joint moved, positive away from the nearer limit
             it started at (opening).
         max_force_n: largest grip force measured during the pull.
-        reason: "opened", "force limit", "short" (stopped below the fraction: stalled, or the
-            followed motion left the arm's reach) or "unreachable" (no placement reaches the plan).
+        reason: "opened", "force limit", "stalled" (the pull ran ``max_duration_s`` without its
+            full angle or distance: the front resisted under the limit), "short" (stopped below
+            the fraction: the followed motion left the arm's reach, or the full pull fell short)
+            or "unreachable" (no placement reaches the plan).
         fit: the mechanism fitted to the handle's sensed trajectory at the end of the pull (the
             axis after opening), None when the handle moved too little to fit.
     """
@@ -149,6 +151,8 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
     def result(reason: str, max_force: float = 0.0) -> OpeningResult:
         travel = opens * (float(p.getJointState(body_id, joint_index, physicsClientId=c)[0]) - q_start)
         fraction = travel / (upper - lower) if upper > lower else 0.0
+        if reason == "stalled" and fraction >= config.open_fraction:
+            reason = "opened"  # the success rule alone: the fraction within the force limit
         if reason == "opened" and fraction < config.open_fraction:
             reason = "short"
         return OpeningResult(reason == "opened", fraction, travel, max_force, reason, pull.fit)
@@ -186,10 +190,11 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
                 if not arm.servo(world, q, q_next, config.control_period_s, over_limit):
                     return result("force limit", grasp.max_force_n)
                 q = q_next
+            stalled = world.time - start >= config.max_duration_s
             arm.dwell(world, wrist.dwell_s)
             if over_limit():
                 return result("force limit", grasp.max_force_n)
-            return result("opened", grasp.max_force_n)
+            return result("stalled" if stalled else "opened", grasp.max_force_n)
     finally:
         if own_arm:
             p.removeBody(arm.body_id, physicsClientId=c)
