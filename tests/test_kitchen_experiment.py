@@ -21,7 +21,8 @@ METRICS = ("fronts_estimated_fraction", "handles_estimated_fraction", "translati
            "rotation_axes_estimated_fraction", "axis_direction_error_deg_median",
            "rotation_axis_position_error_mm_median", "handle_position_error_mm_median", "open_success_rate",
            "object_estimation_ms_median", "open_success_rate_first_attempt",
-           "rotation_axes_after_interaction_fraction")
+           "rotation_axes_after_interaction_fraction", "translation_axes_after_opening_fraction",
+           "rotation_axes_after_opening_fraction", "axis_after_opening_direction_error_deg_median")
 
 
 def _door(axis_point=(0.0, -0.3, 0.4), axis=(0.0, 0.0, 1.0)) -> FrontTruth:
@@ -56,7 +57,7 @@ def test_an_episode_writes_every_metric_with_sane_values(run):
     out, metrics = run
     for key in METRICS:
         assert key in metrics, key
-    for key in METRICS[:4] + METRICS[-2:] + ("open_success_rate",):
+    for key in METRICS[:4] + METRICS[-5:-1] + ("open_success_rate",):
         assert metrics[key] is None or 0.0 <= metrics[key] <= 1.0, key
     # The retry can only add successes; the interaction only corrects axes.
     assert metrics["open_success_rate"] >= metrics["open_success_rate_first_attempt"]
@@ -93,6 +94,8 @@ def test_a_partnet_model_in_the_scene_is_estimated_and_opened(tmp_path, drawer_h
         assert row["axis_direction_error_deg"] < 2.0
         assert row["opened"] is not None  # the arm tried every matched front
     assert door["axis_position_error_mm"] < 10.0 and door["opened"]
+    # The circle fitted to the pull's trajectory is an axis estimate of its own, after opening.
+    assert door["axis_ok_after_opening"] and door["axis_after_opening_direction_error_deg"] < 1.0
     if drawer_handle:
         assert drawer["handle_ok"] and drawer["opened"]
     else:

@@ -171,7 +171,7 @@ def test_force_is_the_fronts_resistance_and_a_stuck_front_fails():
     assert stiff.success and 25.0 <= stiff.max_force_n < 32.0  # joint friction plus inertia, measured
     stuck = open_front("drawer", friction=60.0)
     # The equilibrium point's capped lead keeps the pull under the limit: it stalls, not drags.
-    assert stuck.reason == "short" and stuck.opened_fraction < 0.05
+    assert stuck.reason == "stalled" and stuck.opened_fraction < 0.05
     assert stuck.max_force_n < CONFIG.force_limit_n
 
 
