@@ -229,16 +229,18 @@ def success_sweep(trials: int = 4) -> dict[tuple[str, str, float], list[OpeningR
 
 
 @pytest.mark.slow
-def test_success_falls_with_the_axis_error():
+def test_the_followed_pull_tolerates_the_axis_error():
     outcomes = success_sweep()
     for key, results in outcomes.items():
         print(key, [(r.reason, round(r.max_force_n, 1)) for r in results])
     rate = {key: np.mean([r.success for r in results]) for key, results in outcomes.items()}
     for kind in ("drawer", "door-left", "door-right"):
-        assert rate[(kind, "tilt_deg", 0.0)] == rate[(kind, "tilt_deg", 2.0)] == rate[(kind, "shift_m", 0.010)] == 1.0
-        assert rate[(kind, "tilt_deg", 20.0)] <= 0.25
-    assert rate[("drawer", "shift_m", 0.050)] == 1.0  # a line's position does not matter
-    assert rate[("door-left", "shift_m", 0.050)] < 1.0
+        for cell in (("tilt_deg", 0.0), ("tilt_deg", 2.0), ("tilt_deg", 10.0), ("shift_m", 0.010), ("shift_m", 0.025)):
+            assert rate[(kind, *cell)] == 1.0, (kind, cell)  # open loop: 0.0-0.3 at 10 deg
+        # What is left at 20 deg is the tilted plan's reach (no arm placement), not the pull.
+        assert all(r.success or r.reason == "unreachable" for r in outcomes[(kind, "tilt_deg", 20.0)])
+    assert all(r.max_force_n < 0.5 * CONFIG.force_limit_n for results in outcomes.values() for r in results
+               if r.success)
 
 
 def test_the_arm_stands_at_the_first_placement_that_reaches_the_plan():
