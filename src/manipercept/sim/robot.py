@@ -436,39 +436,21 @@ class Arm:
         for q in path:
             self.move_joints_at_speed(world, q, speed, joint_speed, callback=callback, callback_hz=callback_hz)
 
-    def move_along(self, world: World, path: list[np.ndarray], duration_s: float,
-                   stop: Callable[[], bool] | None = None) -> bool:
-        """Moves through joint waypoints without stopping at them: piecewise linear in joint
-        space, one minimum-jerk time law over the whole path (a pull that must not jerk).
+    def servo(self, world: World, q_from: np.ndarray, q_to: np.ndarray, duration_s: float,
+              stop: Callable[[], bool] | None = None) -> bool:
+        """One period of a servo loop: from joint targets ``q_from`` to ``q_to`` at constant joint
+        velocity, so that consecutive periods join without stopping.
 
         Args:
             world: the world to step.
-            path: (n,) joint angles per waypoint, the first one where the motion starts from.
-            duration_s: time of the whole motion.
+            q_from: (n,) the joint targets the period starts from (the last period's ``q_to``).
+            q_to: (n,) the joint targets it ends at.
+            duration_s: the period.
             stop: checked after every physics step; the arm holds where it is once it says True.
 
         Returns:
             False if ``stop`` ended the motion early, else True.
         """
-        knots = np.asarray(path, dtype=np.float64)
-        n_steps = max(1, int(round(duration_s / world.time_step)))
-        for i in range(1, n_steps + 1):
-            progress, rate = min_jerk(i / n_steps)
-            position = float(progress) * (len(knots) - 1)
-            k = min(int(position), len(knots) - 2)
-            segment = knots[k + 1] - knots[k]
-            self._command(knots[k] + (position - k) * segment, float(rate) * (len(knots) - 1) / duration_s * segment)
-            world.step()
-            if stop is not None and stop():
-                self._command(self.joint_positions(), np.zeros(self.dof))
-                return False
-        return True
-
-    def servo(self, world: World, q_from: np.ndarray, q_to: np.ndarray, duration_s: float,
-              stop: Callable[[], bool] | None = None) -> bool:
-        """One period of a servo loop: from joint targets ``q_from`` to ``q_to`` at constant joint
-        velocity, so that consecutive periods join without stopping; ``stop`` and the return
-        value as in :meth:`move_along`."""
         q_from, q_to = np.asarray(q_from, dtype=np.float64), np.asarray(q_to, dtype=np.float64)
         n_steps = max(1, int(round(duration_s / world.time_step)))
         for i in range(1, n_steps + 1):
