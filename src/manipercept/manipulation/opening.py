@@ -206,7 +206,7 @@ def fit_circle(positions: np.ndarray) -> MechanismFit:
     points = _trajectory(positions, 3)
     mean = points.mean(axis=0)
     _, singular, Vt = np.linalg.svd(points - mean)
-    if singular[1] < 1e-9 * max(singular[0], 1e-12) or singular[1] < 1e-9:
+    if singular[1] < 1e-9:
         raise InputError("circle fit", "the positions are collinear: no circle")
     u, v, normal = Vt
     xy = (points - mean) @ np.column_stack([u, v])
