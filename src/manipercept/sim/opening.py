@@ -204,21 +204,25 @@ def execute_opening(world: World, body_id: int, joint_index: int, plan: OpeningP
                     p.setCollisionFilterPair(arm.body_id, body_id, link, front_link, 1, physicsClientId=c)
 
 
-def _joint_path(arm: Arm, plan: OpeningPlan) -> list[np.ndarray]:
-    """The arm's joint path through pre-grasp, grasp and every pull pose (``UnreachableError``)."""
-    return arm.solve_path([plan.T_world_pregrasp, plan.T_world_grasp, *plan.T_world_path],
+def _joint_path(arm: Arm, plan: OpeningPlan, poses: int | None = None) -> list[np.ndarray]:
+    """The arm's joint path through pre-grasp, grasp and the first ``poses`` pull poses (None:
+    every one; ``UnreachableError``)."""
+    return arm.solve_path([plan.T_world_pregrasp, plan.T_world_grasp, *plan.T_world_path[:poses]],
                           arm.T_flange_link("jaw_grasp"), q_seed=arm.rest_pose)
 
 
 def _reaching_arm(world: World, plan: OpeningPlan, wrist: WristConfig) -> tuple[Arm, list[np.ndarray]] | None:
     """The arm loaded at the first of ``wrist.placements`` with a joint path through the whole
-    plan, and that path; None when none has (each unreachable arm is removed: nothing moved)."""
-    for placement in wrist.placements:
-        arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, placement))
-        try:
-            return arm, _joint_path(arm, plan)
-        except UnreachableError:
-            p.removeBody(arm.body_id, physicsClientId=world.client)
+    plan, and that path; where none has, at the first through its first half (the followed pull
+    goes on as far as the arm reaches: the front's own arc, not the estimate's, decides); None
+    when none has that either (each unreachable arm is removed: nothing moved)."""
+    for poses in (None, max(1, len(plan.T_world_path) // 2)):
+        for placement in wrist.placements:
+            arm = Arm(world, ArmConfig(model="xarm6_jaws", settle_s=0.05), arm_base_pose(plan, placement))
+            try:
+                return arm, _joint_path(arm, plan, poses)
+            except UnreachableError:
+                p.removeBody(arm.body_id, physicsClientId=world.client)
     return None
 
 
