@@ -96,6 +96,14 @@ def test_an_axis_10_deg_wrong_opens_and_the_pull_finds_the_true_axis(kind):
         assert np.linalg.norm(offset - (offset @ axis.direction_world) * axis.direction_world) < 0.005
 
 
+@pytest.mark.slow
+def test_a_plan_reached_only_halfway_is_still_pulled_and_opens():
+    # Seed 0's 20 deg tilt puts the planned arc's second half beyond the floor arm's reach; the
+    # followed pull stays on the door's own arc, which it reaches.
+    result = open_front("door-left", tilt_deg=20.0, seed=0)
+    assert result.success, result
+
+
 @pytest.mark.parametrize("kind", ["door-left", "door-right"])
 def test_hinge_on_the_wrong_side_fails_by_force(kind):
     result = open_front(kind, other_side=True)
@@ -234,11 +242,8 @@ def test_the_followed_pull_tolerates_the_axis_error():
     for key, results in outcomes.items():
         print(key, [(r.reason, round(r.max_force_n, 1)) for r in results])
     rate = {key: np.mean([r.success for r in results]) for key, results in outcomes.items()}
-    for kind in ("drawer", "door-left", "door-right"):
-        for cell in (("tilt_deg", 0.0), ("tilt_deg", 2.0), ("tilt_deg", 10.0), ("shift_m", 0.010), ("shift_m", 0.025)):
-            assert rate[(kind, *cell)] == 1.0, (kind, cell)  # open loop: 0.0-0.3 at 10 deg
-        # What is left at 20 deg is the tilted plan's reach (no arm placement), not the pull.
-        assert all(r.success or r.reason == "unreachable" for r in outcomes[(kind, "tilt_deg", 20.0)])
+    for key, value in rate.items():
+        assert value == 1.0, key  # open loop: 0.0-0.3 at 10 deg, 0.0-0.2 at 20 deg
     assert all(r.max_force_n < 0.5 * CONFIG.force_limit_n for results in outcomes.values() for r in results
                if r.success)
 
