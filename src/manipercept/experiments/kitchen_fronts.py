@@ -29,7 +29,7 @@ from manipercept.eval.matching import match_detections
 from manipercept.eval.report import Headline, Report, Target
 from manipercept.experiments.base import Experiment, once_per_process
 from manipercept.kinematics.articulation import HingeConfig
-from manipercept.manipulation.opening import JointKind, OpeningConfig, plan_opening
+from manipercept.manipulation.opening import JointKind, MechanismFit, OpeningConfig, plan_opening
 from manipercept.pipelines.kitchen_fronts import KitchenFrontsConfig, KitchenFrontsPipeline
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.opening import WristConfig, execute_opening
@@ -62,7 +62,7 @@ front by a constraint wherever the grasp is, so the experiment checks this first
 
 FAILURE_CAUSES = ("missed detection", "wrong class", "no plane", "no handle", "wrong hinge side",
                   "handle near hinge", "cut by the image border", "axis off", "no plan", "missed the handle",
-                  "force limit", "unreachable", "short")
+                  "force limit", "stalled", "unreachable", "short")
 """Why a visible front was not opened, first cause that applies, in this order (see ``_cause``)."""
 
 
@@ -88,7 +88,7 @@ class KitchenFrontsExperimentConfig:
     open_fronts: open every matched front with the arm (the closing of the loop; off: only
         the estimation is scored).
     retry_opening: interactive verification (the paper's Conclusions): a pull the force limit
-        stops is tried once more along the estimate's first alternative (a door's other hinge
+        stops, or that stalls under it, is tried once more along the estimate's first alternative (a door's other hinge
         edge, a drawer's best hinge); ``open_success_rate`` counts both attempts,
         ``open_success_rate_first_attempt`` the first alone.
     """
@@ -204,6 +204,12 @@ class KitchenFrontsExperiment(Experiment):
             "open_success_rate": fraction(attempts, "opened"),
             "open_success_rate_first_attempt": fraction(attempts, "opened_first_attempt"),
             "rotation_axes_after_interaction_fraction": fraction(revolute, "axis_ok_after_interaction"),
+            "translation_axes_after_opening_fraction": fraction(prismatic, "axis_ok_after_opening"),
+            "rotation_axes_after_opening_fraction": fraction(revolute, "axis_ok_after_opening"),
+            "axis_after_opening_direction_error_deg_median": median(
+                [r["axis_after_opening_direction_error_deg"] for r in rows]),
+            "rotation_axis_after_opening_position_error_mm_median": median(
+                [r["axis_after_opening_position_error_mm"] for r in revolute]),
             "recovered_fronts": sum(r["estimate_source"] == "recovered" for r in rows),
             "label_conflicts": sum(bool(r["label_conflict"]) for r in rows),
             "opened_of_fronts_in_view": fraction(rows, "opened"),
@@ -224,6 +230,10 @@ class KitchenFrontsExperiment(Experiment):
                 ("handle_position_error_mm_median", None, "[paper: not given]"),
                 ("hinge_side_correct_fraction", None, "doors with an estimated axis"),
                 ("rotation_axes_after_interaction_fraction", None, "the hypothesis that opened the door"),
+                ("translation_axes_after_opening_fraction", None, "the line fitted to the pull's trajectory"),
+                ("rotation_axes_after_opening_fraction", None, "the circle fitted to the pull's trajectory"),
+                ("axis_after_opening_direction_error_deg_median", None, "the fitted axes"),
+                ("rotation_axis_after_opening_position_error_mm_median", None, "the fitted circles' axes"),
                 ("open_success_rate", Target(">=", 0.95), "of the matched fronts the arm tried, at most 2 "
                  "attempts  [paper: none]"),
                 ("open_success_rate_first_attempt", None, "the first attempt alone"),
@@ -294,7 +304,7 @@ class KitchenFrontsExperiment(Experiment):
                     "(its hinge edge may be out of view) or not; no opening plan; the grasp point more than "
                     f"{GRASP_TOLERANCE_M * 1e3:g} mm from the true handle; and the "
                     f"opening's own outcome: stopped at the {OpeningConfig().force_limit_n:g} N force limit, "
-                    "no IK path, or opened less than the fraction. The paper reports no opening.")
+                    "stalled under it, no IK path, or opened less than the fraction. The paper reports no opening.")
         report.heading("Recovered fronts, label conflicts, interaction")
         recovered = [r for r in rows if r["estimate_source"] == "recovered"]
         conflicts = [r for r in rows if r["label_conflict"]]
@@ -307,8 +317,9 @@ class KitchenFrontsExperiment(Experiment):
                                              ("retried after a stalled pull", retried))])
         report.text("Recovered: around a handle detection no front held, or a handle standing out of a detected "
                     "front's plane outside every detection; kind from the cues. Retried: the first pull stopped at "
-                    "the force limit and the arm pulled along the estimate's next hypothesis (a door's other "
-                    "hinge edge, a drawer's best hinge); 'axis within tolerance' is the single-frame estimate's.")
+                    "the force limit (or stalled under it) and the arm pulled along the estimate's next "
+                    "hypothesis (a door's other hinge edge, a drawer's best hinge); 'axis within tolerance' is the "
+                    "single-frame estimate's.")
         report.heading("Opening, per class")
         report.table(["class", "attempts", "opened", "rate", "max force median (N)"],
                      [[kind, len(tried), sum(bool(r["opened"]) for r in tried),
@@ -405,6 +416,8 @@ def _score_front(truth: FrontTruth, estimate: FrontEstimate | None) -> dict:
                  "estimation_ms": None, "axis_ms": None, "opened": None, "open_reason": None, "opened_fraction": None,
                  "max_force_n": None, "source": truth.source, "estimate_source": None, "label_conflict": None,
                  "opened_first_attempt": None, "retried": False, "axis_ok_after_interaction": False,
+                 "axis_after_opening": None, "axis_after_opening_direction_error_deg": None,
+                 "axis_after_opening_position_error_mm": None, "axis_ok_after_opening": False,
                  "estimate": estimate}
     if estimate is None:
         return row
@@ -452,7 +465,7 @@ def _handle_near_hinge(truth: FrontTruth) -> bool:
 
 def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig, retry: bool) -> None:
     """Opens the row's true front along its estimated motion; ``retry``: after a pull stopped by
-    the force limit, once more along the estimate's first alternative (interactive
+    the force limit or stalled under it, once more along the estimate's first alternative (interactive
     verification). Records the outcome; the fronts are put back closed after each attempt."""
     estimate = row["estimate"]
     truth = next(front for front in scene.fronts if front.name == row["name"])
@@ -460,7 +473,7 @@ def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig, re
         result = _attempt(world, scene, truth, estimate.kind, estimate.axis_point, estimate.axis_direction,
                           estimate, config, wrist)
         row["opened_first_attempt"] = result[0]
-        if retry and result[1] == "force limit" and estimate.alternatives:
+        if retry and result[1] in ("force limit", "stalled") and estimate.alternatives:
             # The pull stalled: the robot feels the front resist and tries the next reading.
             other = estimate.alternatives[0]
             result = _attempt(world, scene, truth, other.kind, other.axis_point, other.axis_direction, estimate,
@@ -470,29 +483,36 @@ def _open(world, scene, row: dict, config: OpeningConfig, wrist: WristConfig, re
                 row["axis_ok_after_interaction"] = other.kind == truth.kind and _axis_errors(
                     truth, other.axis_point, other.axis_direction)[2]
         row.update(opened=result[0], open_reason=result[1], opened_fraction=result[2], max_force_n=result[3])
+        fit = result[4]
+        if fit is not None:  # the axis the last pull's trajectory gave (the pull's own estimate)
+            row["axis_after_opening"] = (fit.axis_point.tolist(), fit.axis_direction.tolist())
+            if fit.kind == truth.kind:
+                direction_deg, position_mm, ok = _axis_errors(truth, fit.axis_point, fit.axis_direction)
+                row.update(axis_after_opening_direction_error_deg=direction_deg,
+                           axis_after_opening_position_error_mm=position_mm, axis_ok_after_opening=ok)
     elif estimate is not None:
         row.update(opened=False, open_reason="no handle" if estimate.axis_point is not None else "no plane")
 
 
 def _attempt(world, scene, truth: FrontTruth, kind: str, axis_point: np.ndarray, axis_direction: np.ndarray,
              estimate: FrontEstimate, config: OpeningConfig,
-             wrist: WristConfig) -> tuple[bool, str, float | None, float | None]:
-    """(success, reason, opened fraction, largest force) of one pull along the given joint
-    hypothesis (the arm at the first of ``wrist.placements`` that reaches the whole plan); the
-    fronts closed after."""
+             wrist: WristConfig) -> tuple[bool, str, float | None, float | None, MechanismFit | None]:
+    """(success, reason, opened fraction, largest force, the mechanism fitted to the handle's
+    trajectory) of one pull along the given joint hypothesis (the arm at the first of
+    ``wrist.placements`` that reaches the whole plan); the fronts closed after."""
     assert estimate.handle_position is not None and estimate.plane_normal is not None
     assert estimate.grasp_pose is not None
     try:
         plan = plan_opening(cast(JointKind, kind), axis_point, axis_direction, estimate.handle_position,
                             estimate.plane_normal, estimate.grasp_pose, config)
     except InputError:
-        return False, "no plan", None, None
+        return False, "no plan", None, None, None
     if scene.distance_to_handle(world, truth, plan.T_world_grasp[:3, 3]) > GRASP_TOLERANCE_M:
-        return False, "missed the handle", None, None  # the jaws close on the flat front
+        return False, "missed the handle", None, None, None  # the jaws close on the flat front
     result = execute_opening(world, truth.body_id, truth.joint_index, plan, config, wrist=wrist)
     for front in scene.fronts:  # closed again, the neighbours too (the arm may have bumped them)
         scene.set_joint(world, front, front.limits[0])
-    return result.success, result.reason, result.opened_fraction, result.max_force_n
+    return result.success, result.reason, result.opened_fraction, result.max_force_n, result.fit
 
 
 def _cause(row: dict) -> str | None:
