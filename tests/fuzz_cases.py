@@ -716,6 +716,10 @@ def run_cases() -> Iterator[Case]:
     yield Case("demo-episodes-negative", "counts", ("demo", "tabletop", "--episodes", "-1", "--out", "{out}/demo"),
                mentions="--episodes")
     yield Case("demo-unknown-scenario", "names", ("demo", "banana", "--out", "{out}/demo"), mentions="banana")
+    yield Case("demo-detector-unknown", "names", ("demo", "tabletop", "--detector", "banana", "--out", "{out}/demo"),
+               mentions="detector")
+    yield Case("demo-detector-not-offered", "names", ("demo", "rail-block", "--detector", "geometric", "--out",
+                                                      "{out}/demo"), mentions="--detector")
     yield Case("demo-out-is-a-file", "output-path", ("demo", "tabletop", "--episodes", "1", "--out", "{out}/demo"),
                edit=text("out/demo", "a file\n"), mentions="demo")
     yield Case("demo-existing-run-folder", "run-folder",
@@ -958,6 +962,16 @@ def articulation_cases() -> Iterator[Case]:
     yield Case("articulation-detections-no-front", "detections", argv, inputs,
                json_replace("in/fronts.json", lambda data: {stem: items[1:] for stem, items in data.items()}),
                mentions="fronts.json")
+    # --detector instead of --detections (issue 15): a model with the pipeline's classes.
+    detect = ("articulation", "--frames", "{in}/frames", "--out", "{out}/MODEL.json")
+    yield Case("articulation-no-detections-nor-detector", "detector", detect, ("frames",), mentions="--detections")
+    yield Case("articulation-detector-and-detections", "detector", (*argv, "--detector", "onnx:{in}/model.onnx"),
+               inputs, mentions="--detector")
+    yield Case("articulation-detector-geometric", "detector", (*detect, "--detector", "geometric"), ("frames",),
+               mentions="--detector")
+    for name, edit in {"missing": None, "not-onnx": text("in/model.onnx", "not a model")}.items():
+        yield Case(f"articulation-onnx-model-{name}", "detector", (*detect, "--detector", "onnx:{in}/model.onnx"),
+                   ("frames",), edit, mentions="model.onnx")
     yield from _output_cases("articulation", argv[:-1], inputs, "MODEL.json")
 
 

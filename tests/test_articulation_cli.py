@@ -122,3 +122,52 @@ def test_ply_needs_one_frame_and_set_reaches_the_hinge_config(door_folder, tmp_p
     fronts = [record["fronts"][0] for record in json.loads(out.read_text())["frames"]]
     assert len(fronts) == 2 and all(front["limits_guess"] == [0.0, 1.2] for front in fronts)
     assert _run(["--frames", frames, "--detections", detections, "--out", out, "--set", "hinge.nope=1"]) == 2
+
+
+def _front_model(path: Path, frame, detections) -> Path:
+    """A v8-style ONNX head ([1, 4 + classes, N], xywh in the frame's own 640 x 480 input) that
+    always finds the door and its handle of ``detections``, named by its metadata."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    names = ["front_rotational", "handle", "plant"]
+    head = np.zeros((1, 4 + len(names), 16), np.float32)
+    for index, detection in enumerate(detections):
+        x0, y0, x1, y1 = detection.box
+        head[0, :4, index] = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
+        head[0, 4 + names.index(detection.label), index] = 0.9
+    height, width = frame.depth.shape
+    graph = helper.make_graph(
+        [helper.make_node("Constant", [], ["output0"], value=numpy_helper.from_array(head, "output0"))], "yolo",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, height, width])],
+        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(head.shape))])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    helper.set_model_props(model, {"names": repr(dict(enumerate(names)))})
+    onnx.save(model, str(path))
+    return path
+
+
+def test_articulation_runs_the_users_onnx_model_instead_of_detections(door_folder, tmp_path, capsys):
+    folder, frame, truth = door_folder
+    _, detections, _ = render_front("revolute", "left", view_yaw_deg=15.0, noise=True)
+    model = _front_model(tmp_path / "fronts.onnx", frame, detections)
+    out = tmp_path / "m.json"
+    assert _run(["--frames", folder / "frames", "--detector", f"onnx:{model}", "--out", out]) == 0
+    assert "1 frame(s), 1 fronts, 1 joints, 1 handles" in capsys.readouterr().out
+    front = json.loads(out.read_text())["frames"][0]["fronts"][0]
+    assert front["joint_type"] == "revolute" and front["hinge_side"] == "right"
+    direction = invert(frame.T_world_camera)[:3, :3] @ truth.axis_direction
+    assert np.degrees(angle_between(front["axis"]["direction"], direction)) < 2.0
+    for extra, source, wording in (
+            (["--detections", folder / "frames" / "detections.json"], "--detector", "not both"),
+            (["--frame", "999"], "--frame", "no frame '999'")):
+        assert _run(["--frames", folder / "frames", "--detector", f"onnx:{model}", *extra,
+                     "--out", tmp_path / "x.json"]) == 2
+        error = capsys.readouterr().err
+        assert error.startswith(f"manipercept: error: {source}: ") and wording in error
+    assert _run(["--frames", folder / "frames", "--detector", "geometric", "--out", tmp_path / "x.json"]) == 2
+    assert "the model detects none of front_translational" in capsys.readouterr().err
+    assert _run(["--frames", folder / "frames", "--out", tmp_path / "x.json"]) == 2
+    assert "give either --detections or --detector" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()

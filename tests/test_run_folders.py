@@ -402,3 +402,20 @@ def test_eval_detector_is_the_config_field(capsys):
     assert main(["eval", "rail-block", "--detector", "geometric", "--print-config"]) == 2
     assert capsys.readouterr().err.splitlines() == [
         "manipercept: error: --detector: rail-block takes its boxes from the oracle only"]
+
+
+def test_demo_detector_reaches_the_scenarios_that_offer_one(tmp_path, monkeypatch, capsys):
+    configs = []
+
+    def fake_run(experiment, config, episodes, seed, out_dir, **kwargs):
+        configs.append((experiment.name, getattr(config, "detector", None)))
+        raise KeyboardInterrupt  # stop the tour at its first scenario
+
+    monkeypatch.setattr("manipercept.experiments.base.run", fake_run)
+    with pytest.raises(KeyboardInterrupt):
+        main(["demo", "--detector", "geometric", "--out", str(tmp_path / "demo")])
+    assert configs == [("tabletop", "geometric")]
+    assert main(["demo", "rail-block", "--detector", "geometric", "--out", str(tmp_path / "d2")]) == 2
+    assert "rail-block takes its boxes from the oracle only" in capsys.readouterr().err
+    assert main(["demo", "tabletop", "--detector", "banana", "--out", str(tmp_path / "d3")]) == 2
+    assert "expected one of oracle, geometric, learned" in capsys.readouterr().err

@@ -406,7 +406,7 @@ def test_cli_locate_runs_an_onnx_detector_on_the_left_image(tmp_path, pair_files
     assert found["label"] == "cube" and error_mm(np.array(found["position"]), center_scene.centroid_camera) < 3.0
     for extra, message in ((["--detector", "geometric"], "geometric needs a depth image"), ([], "give either"),
                            (["--classes", str(tmp_path / "c.txt"), "--detections", str(tmp_path / "d.json")],
-                            "only an onnx")):
+                            "not both")):
         with pytest.raises(InputError, match=message):
             run_cli([*pair, *extra, "--out", str(tmp_path / "other.json")])
     assert not (tmp_path / "other.json").exists()

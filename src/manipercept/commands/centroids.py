@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from manipercept.commands.detector_options import add_detector_options, chosen_detector
 from manipercept.commands.frame_options import add_frame_options, frame_options
 from manipercept.commands.worker_options import add_worker_options, workers_of
 
@@ -29,12 +30,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                                 "without it --detector finds the objects (geometric: on the support, labelled "
                                 "'object' and estimated as blocks; map it to another role with --labels, e.g. "
                                 "rod=object)")
-    centroids.add_argument("--detector", metavar="NAME",
-                           help="detector to run when --detections is not given: geometric (the default), learned "
-                                "(the built-in model), learned:MODEL.onnx or onnx:MODEL.onnx, your YOLO v5/v8/v11 "
-                                "export (docs/detectors.md)")
-    centroids.add_argument("--classes", type=Path, metavar="FILE",
-                           help="class names of an onnx:MODEL.onnx detector, one per line (default: the model's)")
+    add_detector_options(centroids, "detector to run when --detections is not given: geometric (the default), learned "
+                                    "(the built-in model), learned:MODEL.onnx or onnx:MODEL.onnx, your YOLO "
+                                    "v5/v8/v11 export (docs/detectors.md)")
     centroids.add_argument("--out", type=Path, required=True, metavar="OUT.json",
                            help="OUT.json to write: each frame's objects in its camera frame, metres")
     centroids.add_argument("--labels", default="block=block,bearing=bearing,rod=rod", metavar="ROLE=LABEL,...",
@@ -53,7 +51,6 @@ def cmd_centroids(args: argparse.Namespace) -> int:
     from manipercept.core.parallel import open_pool, ordered
     from manipercept.core.progress import Progress
     from manipercept.detect.base import check_masks, detections_from_json
-    from manipercept.detect.choice import make_detector
     from manipercept.errors import InputError
     from manipercept.io import open_frames
     from manipercept.pipelines.rail_block import ROLES, RailBlockPipeline, RailBlockPipelineConfig, frame_record
@@ -64,12 +61,9 @@ def cmd_centroids(args: argparse.Namespace) -> int:
         if role not in ROLES or not label:
             raise InputError("--labels", f"expected ROLE=LABEL with ROLE one of {', '.join(ROLES)}, got {pair!r}")
         role_of[label] = role
-    if args.detections is not None and (args.detector or args.classes):
-        raise InputError("--detector", "give either --detections or a detector to run, not both")
+    detector = chosen_detector(args, default="geometric")
     check_output_file(args.out, "--out")
     pipeline = RailBlockPipeline(apply_overrides(RailBlockPipelineConfig(), args.set))
-    # Built here to check the detector's name and model before any frame is read.
-    detector = make_detector(args.detector or "geometric", args.classes) if args.detections is None else None
     if args.detections is None and args.detector in (None, "geometric") and "object" not in role_of:
         role_of["object"] = "block"  # what stands on the support, estimated as a box
     frames = open_frames(args.frames, **frame_options(args))

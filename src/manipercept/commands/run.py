@@ -43,6 +43,10 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), metavar="DIR",
                       help="parent folder: one run folder DIR/SCENARIO, which must be empty unless --overwrite")
     demo.add_argument("--overwrite", action="store_true", help="replace an earlier run in DIR/SCENARIO")
+    demo.add_argument("--detector", metavar="NAME",
+                      help="where the boxes come from in the scenarios that offer it (tabletop: oracle, "
+                           "geometric or learned; the other scenarios of the tour keep the oracle); a named scenario "
+                           "must offer it")
     demo.set_defaults(command=cmd_demo)
 
     evaluate = commands.add_parser(
@@ -102,9 +106,33 @@ def _experiment(name: str | None):
     return experiments[name]
 
 
-def cmd_eval(args: argparse.Namespace) -> int:
+def _with_detector(experiment, detector: str | None, required: bool):
+    """The experiment's default config with ``detector`` (``--detector``) set where it offers it.
+
+    Raises:
+        InputError: ``required`` and the experiment has no detector choice, or not this one.
+    """
     import dataclasses
 
+    from manipercept.core.config import apply_overrides
+    from manipercept.errors import InputError
+
+    config = experiment.default_config()
+    if detector is None:
+        return config
+    if "detector" not in {f.name for f in dataclasses.fields(config)}:
+        if required:
+            raise InputError("--detector", f"{experiment.name} takes its boxes from the oracle only")
+        return config
+    try:
+        return apply_overrides(config, [f"detector={detector}"], experiment.derived_keys)
+    except InputError:
+        if required:
+            raise
+        return config  # a scenario of the tour without that detector keeps its own
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
     from manipercept.core.config import apply_overrides, config_fields, to_dict
     from manipercept.errors import InputError
     from manipercept.experiments import registry
@@ -118,10 +146,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
             return 0
         raise InputError("scenario", f"missing; choose one of {', '.join(experiments)}")
     experiment = _experiment(args.scenario)
-    overrides = ([f"detector={args.detector}"] if args.detector else []) + args.set
-    if args.detector and "detector" not in {f.name for f in dataclasses.fields(experiment.default_config())}:
-        raise InputError("--detector", f"{experiment.name} takes its boxes from the oracle only")
-    config = apply_overrides(experiment.default_config(), overrides, experiment.derived_keys)
+    config = apply_overrides(_with_detector(experiment, args.detector, required=True), args.set,
+                             experiment.derived_keys)
     if args.fields:
         print(_fields_table(config_fields(config), experiment.derived_keys))
         return 0
@@ -162,11 +188,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise InputError("--episodes", f"must be at least 1, got {args.episodes}")
     experiments = {name: _experiment(name) for name in ([args.scenario] if args.scenario else DEMO_SCENARIOS)}
     mode = "overwrite" if args.overwrite else "new"
+    configs = {name: _with_detector(experiment, args.detector, required=args.scenario is not None)
+               for name, experiment in experiments.items()}
     for name in experiments:  # every run folder of the tour, before the first episode
         check_run_folder(args.out / name, mode)
     for name, experiment in experiments.items():
         episodes = args.episodes or DEMO_SCENARIOS.get(name, 1)
-        result = run(experiment, experiment.default_config(), episodes, args.seed, args.out / name, mode=mode)
+        result = run(experiment, configs[name], episodes, args.seed, args.out / name, mode=mode)
         print(f"\n== {name}: {experiment.summary} ({result.episodes_done} episodes, seed {args.seed})")
         print(headline_table(experiment, result.metrics))
         print(f"run folder: {result.out_dir} (report.md, metrics.json, config.json, recording.rrd)")

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from manipercept.commands.detector_options import add_detector_options, chosen_detector
+
 DISPARITY_SUFFIXES = (".pfm", ".npy")
 
 
@@ -47,11 +49,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     locate.add_argument("--detections", type=Path, metavar="DETS.json",
                         help="DETS.json: left image stem -> [{label, box: [x0, y0, x1, y1] px, score, mask: PNG}] "
                              "in the original left image (or --detector)")
-    locate.add_argument("--detector", metavar="onnx:MODEL.onnx",
-                        help="instead of --detections: your YOLO v5/v8/v11 ONNX export, run on the left image "
-                             "(docs/detectors.md)")
-    locate.add_argument("--classes", type=Path, metavar="FILE",
-                        help="class names of the --detector model, one per line (default: the model's)")
+    add_detector_options(locate, "instead of --detections: onnx:MODEL.onnx, your YOLO v5/v8/v11 ONNX export, run "
+                                 "on the left image (docs/detectors.md)")
     locate.add_argument("--method", choices=("dense", "feature", "block_matching"), default="dense",
                         help="dense: SGBM + the cube's top face (its centroid); feature / block_matching: "
                              "seed 003's Algorithms 1 / 2 (the visible surface)")
@@ -115,21 +114,16 @@ def cmd_stereo_locate(args: argparse.Namespace) -> int:
     from manipercept.core.files import atomic_write_json, check_output_file
     from manipercept.core.se3 import apply
     from manipercept.detect.base import check_masks, detections_from_json
-    from manipercept.detect.choice import make_detector
     from manipercept.errors import InputError
     from manipercept.stereo.locate import locate
 
-    if (args.detections is None) == (args.detector is None):
-        raise InputError("--detections", "give either --detections or --detector onnx:MODEL.onnx")
-    if args.classes is not None and args.detector is None:
-        raise InputError("--classes", "only an onnx:MODEL.onnx detector takes a class-names file")
+    detector = chosen_detector(args)
     check_output_file(args.out, "--out")
     left, right = _read_pair(args.left, args.right)
     rectifier = _rectifier(args.calib, left)
-    if args.detector is not None:
+    if detector is not None:
         from manipercept.detect.onnx_model import OnnxDetector  # onnxruntime only when a model runs
 
-        detector = make_detector(args.detector, args.classes)
         if not isinstance(detector, OnnxDetector):
             raise InputError("--detector", f"stereo locate runs an onnx:MODEL.onnx detector on the left image, "
                                            f"got {args.detector!r} (geometric needs a depth image)")
