@@ -179,7 +179,7 @@ def test_a_run_folder_is_refused_unless_overwrite_and_then_replaced(tmp_path, mo
     before = snapshot(out)
     capsys.readouterr()
     assert main(["eval", "tabletop", "--episodes", "3", "--out", str(out), "--no-record"]) == 2
-    assert "is not empty; give --overwrite to replace it or --resume" in one_error_line(capsys, "--out")
+    assert "is not empty; give --overwrite to replace its run or --resume" in one_error_line(capsys, "--out")
     assert snapshot(out) == before and len(calls) == 2
     assert main(["eval", "tabletop", "--episodes", "3", "--out", str(out), "--no-record", "--overwrite"]) == 0
     assert json.loads((out / "metrics.json").read_text())["episodes"] == 3 and len(calls) == 5

@@ -45,13 +45,14 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from manipercept.commands.run import _experiment
     from manipercept.errors import InputError
-    from manipercept.experiments.sweep import check_sweep_folder, grid_points, parse_grid, run_sweep, summary_table
+    from manipercept.experiments.base import check_run_folder
+    from manipercept.experiments.sweep import grid_points, parse_grid, run_sweep, summary_table
 
     experiment = _experiment(args.scenario)
     if args.episodes < 1:
         raise InputError("--episodes", f"must be at least 1, got {args.episodes}")
     mode = "overwrite" if args.overwrite else "resume" if args.resume else "new"
-    check_sweep_folder(args.out, mode)
+    check_run_folder(args.out, mode, "sweep", "sweep.json")
     grid = parse_grid(args.grid)
     points = grid_points(experiment, experiment.default_config(), args.set, grid, args.out)
     workers = workers_of(args)

@@ -110,26 +110,26 @@ def log_to_stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def check_run_folder(out_dir: Path, mode: str = "new") -> None:
+def check_run_folder(out_dir: Path, mode: str = "new", holds: str = "run", marker: str = "config.json") -> None:
     """Refuses a run folder that cannot be written, or that holds files ``mode`` must not touch.
 
     Args:
         mode: one of :data:`RUN_MODES`. ``new`` takes only a missing or empty folder;
-            ``overwrite`` and ``resume`` also take a folder holding a run (its ``config.json``),
-            never one holding something else.
+            ``overwrite`` and ``resume`` also take a folder holding a ``holds`` (a run, a
+            sweep: its file ``marker``), never one holding something else.
 
     Raises:
         InputError: (source ``--out``) the folder is a file, not writable, not empty for a
-            new run, or not a run folder.
+            new run, or not a folder of a ``holds``.
     """
     check_output_folder(out_dir, "--out")
     if not out_dir.is_dir() or not any(out_dir.iterdir()):
         return
     if mode == "new":
-        raise InputError("--out", f"'{out_dir}' is not empty; give --overwrite to replace it or --resume to "
-                                  "continue its episodes")
-    if not (out_dir / "config.json").is_file():
-        raise InputError("--out", f"'{out_dir}' holds no run (no config.json); refusing to {mode} it")
+        raise InputError("--out", f"'{out_dir}' is not empty; give --overwrite to replace its {holds} or --resume "
+                                  "to continue it")
+    if not (out_dir / marker).is_file():
+        raise InputError("--out", f"'{out_dir}' holds no {holds} (no {marker}); refusing to {mode} it")
 
 
 def read_episodes(path: Path) -> tuple[list[dict], bool]:

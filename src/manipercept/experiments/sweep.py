@@ -19,11 +19,19 @@ from pathlib import Path
 from typing import Any
 
 from manipercept.core.config import apply_overrides
-from manipercept.core.files import atomic_path, atomic_write_json, atomic_write_text, check_output_folder
+from manipercept.core.files import atomic_path, atomic_write_json, atomic_write_text
 from manipercept.core.parallel import Workers
 from manipercept.errors import InputError
 from manipercept.eval.report import format_number, markdown_table
-from manipercept.experiments.base import RUN_MODES, Experiment, RunResult, RunSpec, log_to_stderr, run_all
+from manipercept.experiments.base import (
+    RUN_MODES,
+    Experiment,
+    RunResult,
+    RunSpec,
+    check_run_folder,
+    log_to_stderr,
+    run_all,
+)
 
 
 @dataclass(frozen=True)
@@ -93,23 +101,6 @@ def point_name(values: Sequence[tuple[str, str]]) -> str:
     return re.sub(r"[^A-Za-z0-9._=,+-]", "_", ",".join(f"{key}={value}" for key, value in values))
 
 
-def check_sweep_folder(out_dir: Path, mode: str) -> None:
-    """A new sweep needs a missing or empty folder; ``overwrite`` and ``resume`` one holding a
-    sweep (its ``sweep.json``).
-
-    Raises:
-        InputError: (source ``--out``) the folder cannot be written or holds something else.
-    """
-    check_output_folder(out_dir, "--out")
-    if not out_dir.is_dir() or not any(out_dir.iterdir()):
-        return
-    if mode == "new":
-        raise InputError("--out", f"'{out_dir}' is not empty; give --overwrite to replace its sweep or --resume to "
-                                  "continue it")
-    if not (out_dir / "sweep.json").is_file():
-        raise InputError("--out", f"'{out_dir}' holds no sweep (no sweep.json); refusing to {mode} it")
-
-
 def run_sweep(experiment: Experiment, points: list[GridPoint], grid: dict[str, list[str]], episodes: int,
               seed: int, out_dir: Path, workers: Workers = Workers(), mode: str = "new", record: bool = True,
               log: Callable[[str], None] = log_to_stderr) -> list[RunResult]:
@@ -117,11 +108,11 @@ def run_sweep(experiment: Experiment, points: list[GridPoint], grid: dict[str, l
     and writes the summary, also of a sweep ended by an interrupt (the finished episodes).
 
     Raises:
-        InputError: ``out_dir`` or a point's run folder is refused (:func:`check_sweep_folder`,
+        InputError: ``out_dir`` or a point's run folder is refused (:func:`check_run_folder`,
             ``check_run_folder``).
     """
     assert mode in RUN_MODES
-    check_sweep_folder(out_dir, mode)
+    check_run_folder(out_dir, mode, "sweep", "sweep.json")
     specs = [RunSpec(experiment, point.config, episodes, seed, point.out_dir, record, mode) for point in points]
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out_dir / "sweep.json", {"scenario": experiment.name, "grid": grid, "episodes": episodes,
