@@ -123,9 +123,7 @@ def test_ray_gives_the_metrics_of_one_process(cluster, tmp_path, capsys):
         assert sorted(episode["episode"] for episode in episodes_of(out)) == [0, 1]
         assert (out / "recording.rrd").stat().st_size > 1000  # Ray's: sent back from its worker
     capsys.readouterr()
-    # Not compared: timings, and the box-only figures, whose plane is Open3D's multi-threaded
-    # RANSAC (core/planes.py: fit_plane_open3d), which can differ between two runs in one process.
-    same = {key for key in metrics["one"] if "time" not in key and not key.startswith("box_only")}
+    same = {key for key in metrics["one"] if "time" not in key}  # every figure but the timings
     assert metrics["one"]["frames"] == 2 and metrics["one"]["detection_recall"] > 0 and len(same) > 10
     assert {key: metrics["one"][key] for key in same} == {key: metrics["ray"][key] for key in same}
 

@@ -13,10 +13,12 @@ that share the box. Per box, on the organized point map of the box and a ring ar
    region; smaller framed pieces at the object's own depth join it (a hole or a dark patch
    in the depth splits a surface).
 
-The plane fit is Open3D's ``segment_plane`` (``core.planes.fit_plane_open3d``): on 10k ring
-points, 100 hypotheses, it took 3.8-7 ms against 24 ms for a vectorised numpy RANSAC scoring
-every point (2.4-6 ms scoring a 2000-point subsample), whose matrix products and SVD wait on
-BLAS threads on a loaded machine.
+The plane fit is ``core.planes.fit_plane_ransac`` (numpy) on 1000 of the ring's points drawn
+from ``seed``: reproducible, where Open3D's ``segment_plane`` draws its hypotheses on several
+threads and could pick another plane from run to run. Measured on a 10k-point ring with 100
+hypotheses (median of 20, load average 6-8): Open3D on every point 11.4 ms, numpy on 1000
+points 0.6 ms, on 2000 points 2.2-12 ms (its (2000 x 100) products wait on BLAS threads);
+tabletop's box-only figures were unchanged (4 episodes, seed 0: 12.66 mm median both ways).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import cv2
 import numpy as np
 
 from manipercept.core.config import PIXEL_COUNT, SEED, Range
-from manipercept.core.planes import far_side_of_depth_steps, fit_plane_open3d, plane_tolerance
+from manipercept.core.planes import far_side_of_depth_steps, fit_plane_ransac, plane_tolerance
 
 
 @dataclass(frozen=True)
@@ -49,8 +51,8 @@ class BoxPointsConfig:
     join_depth_margin_m: a framed piece joins the object when its median depth lies within
         the object's depth range widened by this.
     min_component_px: components smaller than this are noise.
-    seed: Open3D's RANSAC seed (its hypotheses run on several threads, so the plane, and a box's
-        points near it, can still differ slightly between runs; core/planes.py).
+    plane_sample_points: the plane is fitted on at most this many of the ring's points, drawn at random.
+    seed: the draws of the sample and of RANSAC's hypotheses (the same box, the same points).
     """
 
     ring_fraction: Annotated[float, Range(0.0, 2.0)] = 0.15
@@ -58,6 +60,7 @@ class BoxPointsConfig:
     plane_distance_m: Annotated[float, Range(0.0, 1.0)] = 0.008
     plane_iterations: Annotated[int, Range(1, 100000)] = 100
     plane_min_inlier_fraction: Annotated[float, Range(0.0, 1.0)] = 0.3
+    plane_sample_points: Annotated[int, PIXEL_COUNT] = 1000
     depth_jump_rel: Annotated[float, Range(0.0, 10.0)] = 0.03
     center_fraction: Annotated[float, Range(0.01, 1.0)] = 0.5
     min_framed_fraction: Annotated[float, Range(0.0, 1.0)] = 0.6
@@ -107,7 +110,11 @@ def box_object_points(point_map: np.ndarray, box: tuple[int, int, int, int],
     inside[r0 - f0:r1 - f0, c0 - e0:c1 - e0] = True
 
     # 1. The support: a plane through the ring, its inliers dropped everywhere in the window.
-    plane = fit_plane_open3d(window[valid & ~inside], config.plane_distance_m, config.plane_iterations, config.seed,
+    ring_points = window[valid & ~inside]
+    rng = np.random.default_rng(config.seed)
+    if len(ring_points) > config.plane_sample_points:
+        ring_points = ring_points[rng.choice(len(ring_points), config.plane_sample_points, replace=False)]
+    plane = fit_plane_ransac(ring_points, config.plane_distance_m, config.plane_iterations, rng,
                              config.plane_min_inlier_fraction)
     keep = valid.copy()
     if plane is not None:
