@@ -31,6 +31,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("--batch", type=int, metavar="N", help="images per step (default: the recipe's)")
     parser.add_argument("--lr", type=float, metavar="RATE",
                         help="AdamW's peak learning rate (one cycle), dimensionless (default: the recipe's)")
+    parser.add_argument("--inputs", choices=("rgbd", "rgb"),
+                        help="what the model sees: rgbd the colour and depth images (the default), rgb colour "
+                             "alone, for frames without depth")
     parser.add_argument("--threads", type=int, metavar="N", help="torch CPU threads (default: the recipe's)")
     parser.add_argument("--seed", type=seed, default=0, metavar="S", help="initial weights, batch order, augmentation")
     parser.set_defaults(command=cmd_train_detector)
@@ -51,7 +54,8 @@ def cmd_train_detector(args: argparse.Namespace) -> int:
         from manipercept.train.training import export_onnx, train
     except ImportError as error:
         raise InputError("train-detector", f"needs the train extra (pip install manipercept[train]): {error}") from None
-    given = {"epochs": args.epochs, "batch": args.batch, "learning_rate": args.lr, "threads": args.threads}
+    given = {"epochs": args.epochs, "batch": args.batch, "learning_rate": args.lr, "threads": args.threads,
+             "inputs": args.inputs}
     config = TrainConfig(seed=args.seed, **{key: value for key, value in given.items() if value is not None})
     # The model so far is written after every epoch: a long run stopped early leaves one.
     net, names, recipe = train(args.data, config, log=lambda line: print(f"[train-detector] {line}", flush=True),

@@ -2,8 +2,11 @@
 scratch on the simulator's renders (``manipercept train-detector``, ``train/``), shipped as
 ONNX in ``detect/models/`` and run with onnxruntime alone on one thread.
 
-The ONNX file (``train/training.py: export_onnx``) takes one letterboxed RGB image
-``[1, 3, h, w]`` and gives, on the heads' grid (stride s, 8 for the built-in model):
+The ONNX file (``train/training.py: export_onnx``) takes one letterboxed RGB image ``image``
+``[1, 3, h, w]`` and, where the model was trained on RGB-D (the built-in one), the depth
+letterboxed the same way as ``depth`` ``[1, 1, h, w]`` (``depth_input``: metres about the
+frame's median depth); its metadata ``inputs`` names them. It gives, on the heads' grid
+(stride s, 8 for the built-in model):
 ``peaks`` ``[1, C, h/s, w/s]`` (the class heatmaps, zero except at 3x3 maxima), ``boxes``
 ``[1, 4, h/s, w/s]`` (distances from the cell's centre to the box's left, top, right, bottom
 sides, input pixels), ``coefficients`` ``[1, K, h/s, w/s]``; and ``prototypes``
@@ -22,15 +25,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
+import cv2
 import numpy as np
 
 from manipercept.core.config import Range
 from manipercept.core.records import Detection, RGBDFrame
-from manipercept.detect.onnx_model import instance_masks, letterbox, open_session, suppress
+from manipercept.detect.onnx_model import Letterbox, instance_masks, letterbox, open_session, suppress
 from manipercept.errors import InputError
 
 BUILTIN_MODEL = Path(__file__).parent / "models" / "tabletop.onnx"
 OUTPUTS = ("peaks", "boxes", "coefficients", "prototypes")
+INPUTS = (("image",), ("image", "depth"))  # an RGB model's, an RGB-D model's
+DEPTH_GAIN = 3.0  # the depth input's units per metre about the median: objects' relief of cm is ~0.1
 
 
 @dataclass(frozen=True)
@@ -69,10 +75,11 @@ class LearnedDetector:
         self.path, self.config = Path(path), config
         self.session = open_session(self.path, threads=1)  # the 30 ms target is for one core
         inputs, outputs = self.session.get_inputs(), [item.name for item in self.session.get_outputs()]
-        if len(inputs) != 1 or len(inputs[0].shape) != 4 or tuple(outputs) != OUTPUTS:
-            raise InputError(self.path, f"not a train-detector model: expected one image input and outputs "
-                                        f"{', '.join(OUTPUTS)}, it has {len(inputs)} inputs and {', '.join(outputs)}")
-        self.input_name = inputs[0].name
+        names_in = tuple(item.name for item in inputs)
+        if names_in not in INPUTS or len(inputs[0].shape) != 4 or tuple(outputs) != OUTPUTS:
+            raise InputError(self.path, f"not a train-detector model: expected inputs image (and depth) and outputs "
+                                        f"{', '.join(OUTPUTS)}, it has {', '.join(names_in)} and {', '.join(outputs)}")
+        self.wants_depth = names_in == INPUTS[1]
         self.input_hw: tuple[int, int] = (int(inputs[0].shape[2]), int(inputs[0].shape[3]))
         metadata = self.session.get_modelmeta().custom_metadata_map
         try:
@@ -85,16 +92,31 @@ class LearnedDetector:
         self.names: list[str] = names
 
     def detect(self, frame: RGBDFrame) -> list[Detection]:
-        """Detections of ``frame``'s colour image (depth is not used)."""
-        return self.detect_image(frame.color, frame.name or "frame")
+        """Detections of ``frame``'s colour image, and of its depth where the model takes it."""
+        return self.detect_image(frame.color, frame.name or "frame", frame.depth)
 
-    def detect_image(self, color: np.ndarray, source: str | Path) -> list[Detection]:
-        """Detections of an ``(H, W, 3)`` uint8 RGB image; ``source`` names it in errors."""
+    def detect_image(self, color: np.ndarray, source: str | Path, depth: np.ndarray | None = None) -> list[Detection]:
+        """Detections of an ``(H, W, 3)`` uint8 RGB image and its ``(H, W)`` depth in metres (0 or
+        NaN: no reading; needed by an RGB-D model, else not used); ``source`` names it in errors.
+
+        Raises:
+            InputError: the image is not uint8 RGB; the model takes depth and there is none, or
+                it is not the image's size.
+        """
         if color.dtype != np.uint8 or color.ndim != 3 or color.shape[2] != 3:
             raise InputError(source, f"image is {color.dtype} {color.shape}; the learned detector needs "
                                      "(H, W, 3) uint8 RGB")
         tensor, placement = letterbox(color, self.input_hw)
-        peaks, distances, coefficients, protos = self.session.run(None, {self.input_name: tensor})
+        feed = {"image": tensor}
+        if self.wants_depth:
+            if depth is None:
+                raise InputError(source, f"the model {self.path.name} takes colour and depth (RGB-D); this frame "
+                                         "has no depth image")
+            if depth.shape != color.shape[:2]:
+                raise InputError(source, f"depth is {depth.shape[1]}x{depth.shape[0]}, the colour image "
+                                         f"{color.shape[1]}x{color.shape[0]}")
+            feed["depth"] = depth_input(depth, placement, self.input_hw)[None, None]
+        peaks, distances, coefficients, protos = self.session.run(None, feed)
         grid_h, grid_w = peaks.shape[2:]
         flat = peaks[0].reshape(-1)
         count = min(self.config.max_detections, flat.size)
@@ -116,3 +138,23 @@ class LearnedDetector:
                                (color.shape[1], color.shape[0]))
         return [Detection(box, self.names[class_id], float(flat[index]), mask)
                 for box, class_id, index, mask in zip(boxes, class_ids, best, masks)]
+
+
+def depth_input(depth: np.ndarray, placement: Letterbox, input_hw: tuple[int, int]) -> np.ndarray:
+    """The ``(h, w)`` float32 depth input of an RGB-D model: the frame's depth (metres) placed as
+    ``letterbox`` places its colour image, as ``DEPTH_GAIN`` x (depth - its median) clipped to
+    [-1, 1]; 0 where there is no reading and in the padding.
+
+    About the median, so that the input is the scene's relief (an object's shape), not how far
+    the camera stands; nearest-neighbour scaling keeps missing readings and edges unblended.
+    """
+    height, width = depth.shape
+    scaled_w, scaled_h = round(width * placement.scale), round(height * placement.scale)
+    scaled = cv2.resize(np.nan_to_num(depth.astype(np.float32), nan=0.0, posinf=0.0), (scaled_w, scaled_h),
+                        interpolation=cv2.INTER_NEAREST)
+    valid = scaled > 0
+    median = float(np.median(scaled[valid])) if valid.any() else 0.0
+    out = np.zeros(input_hw, dtype=np.float32)
+    out[placement.top:placement.top + scaled_h, placement.left:placement.left + scaled_w] = np.where(
+        valid, ((scaled - median) * DEPTH_GAIN).clip(-1.0, 1.0), 0.0)
+    return out

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Literal
 
 from manipercept.core.config import Range
 
@@ -17,6 +17,8 @@ class TrainConfig:
             letterboxed into it.
         width: channels of the network's first stage.
         coefficients: mask prototypes K.
+        inputs: what the network sees: ``rgbd`` the colour image and the depth image (the
+            data set's ``depth/``), ``rgb`` colour alone (a model for frames without depth).
         epochs: passes over the training images.
         batch: images per step.
         learning_rate: AdamW's peak rate (one-cycle schedule, cosine down to 1/100).
@@ -29,6 +31,7 @@ class TrainConfig:
     input_height: Annotated[int, Range(32, 2048)] = 240
     width: Annotated[int, Range(4, 128)] = 16
     coefficients: Annotated[int, Range(1, 64)] = 8
+    inputs: Literal["rgb", "rgbd"] = "rgbd"
     epochs: Annotated[int, Range(1, 10000)] = 30
     batch: Annotated[int, Range(1, 512)] = 16
     learning_rate: Annotated[float, Range(0.0, 1.0, low_open=True)] = 3e-3

@@ -31,19 +31,21 @@ def _conv(cin: int, cout: int, stride: int = 1, dilation: int = 1) -> nn.Sequent
 
 
 class CenterMaskNet(nn.Module):
-    """Input (B, 3, H, W) RGB in [0, 1], H and W multiples of 16; outputs at (H/4, W/4).
+    """Input (B, 3, H, W) RGB in [0, 1], or (B, 4, H, W) with the depth input
+    (``detect/learned.py: depth_input``) as the fourth channel; H and W multiples of 16.
 
     Args:
         classes: number of classes C.
+        channels: input channels, 3 (RGB) or 4 (RGB-D).
         coefficients: number of mask prototypes K.
         width: channels of the first stage; the others are multiples of it.
     """
 
-    def __init__(self, classes: int, coefficients: int = 8, width: int = 16) -> None:
+    def __init__(self, classes: int, coefficients: int = 8, width: int = 16, channels: int = 3) -> None:
         super().__init__()
         c1, c2, c3, c4 = width, 3 * width // 2, 3 * width, 6 * width
-        self.classes, self.coefficients = classes, coefficients
-        self.stage4 = nn.Sequential(_conv(3, c1, 2), _conv(c1, c2, 2))
+        self.classes, self.coefficients, self.channels = classes, coefficients, channels
+        self.stage4 = nn.Sequential(_conv(channels, c1, 2), _conv(c1, c2, 2))
         self.stage8 = nn.Sequential(_conv(c2, c3, 2), _conv(c3, c3))
         # Dilated convolutions widen the view at 1/16 to the largest objects (~half the input).
         self.stage16 = nn.Sequential(_conv(c3, c4, 2), _conv(c4, c4), _conv(c4, c4, dilation=2),
@@ -71,14 +73,15 @@ class CenterMaskNet(nn.Module):
 
 
 class ExportGraph(nn.Module):
-    """What the ONNX file holds: the network, the heatmap's sigmoid and its 3x3 peak filter."""
+    """What the ONNX file holds: the network (its colour and, for RGB-D, depth inputs joined),
+    the heatmap's sigmoid and its 3x3 peak filter."""
 
     def __init__(self, net: CenterMaskNet) -> None:
         super().__init__()
         self.net = net
 
-    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        logits, boxes, coefficients, protos = self.net(image)
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        logits, boxes, coefficients, protos = self.net(torch.cat(inputs, dim=1))
         heat = torch.sigmoid(logits)
         peaks = heat * (functional.max_pool2d(heat, 3, 1, 1) == heat).to(heat.dtype)
         return peaks, boxes, coefficients, protos

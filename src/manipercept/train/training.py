@@ -1,14 +1,14 @@
 """Trains the built-in detector (``train/model.py``) on a COCO data set of ``dataset export``
 and exports it to ONNX (``manipercept train-detector``; needs the ``train`` extra: torch).
 
-Images are letterboxed to the model's input exactly as ``detect/learned.py`` does at
-inference. Targets (TTFNet): per class a heatmap with an elliptical Gaussian at each box's
-centre (standard deviations ``GAUSSIAN_ALPHA`` x the box's width and height / 6, peak 1 at the
-centre pixel); the box sides regressed with a GIoU loss on every pixel where the object's
-Gaussian exceeds ``BOX_REGION`` (smaller objects win where two overlap), weighted by the
-Gaussian and log(box area); masks by binary cross-entropy inside the box on the prototype
-grid, from the coefficients at the centre pixel. Losses: CenterNet's penalty-reduced focal
-loss + 5 GIoU + mask.
+Images (and, for an RGB-D model, their depth images) are letterboxed to the model's input
+exactly as ``detect/learned.py`` does at inference. Targets (TTFNet): per class a heatmap with
+an elliptical Gaussian at each box's centre (standard deviations ``GAUSSIAN_ALPHA`` x the box's
+width and height / 6, peak 1 at the centre pixel); the box sides regressed with a GIoU loss on
+every pixel where the object's Gaussian exceeds ``BOX_REGION`` (smaller objects win where two
+overlap), weighted by the Gaussian and log(box area); masks by binary cross-entropy inside the
+box on the prototype grid, from the coefficients at the centre pixel. Losses: CenterNet's
+penalty-reduced focal loss + 5 GIoU + mask.
 """
 
 from __future__ import annotations
@@ -27,8 +27,10 @@ from pycocotools import mask as coco_mask
 from torch.nn import functional
 from torchvision.ops import generalized_box_iou_loss
 
+from manipercept.detect.learned import depth_input
 from manipercept.detect.onnx_model import Letterbox, letterbox
 from manipercept.errors import InputError
+from manipercept.io.images import read_depth
 from manipercept.train.config import TrainConfig
 from manipercept.train.model import HEAD_STRIDE, PROTO_STRIDE, CenterMaskNet, ExportGraph
 
@@ -40,20 +42,25 @@ GIOU_WEIGHT = 5.0
 @dataclass(frozen=True)
 class Example:
     """One letterboxed training image: (h, w, 3) uint8, (n, 4) boxes in input pixels, (n,)
-    class indices, (n, h/4, w/4) float32 masks on the prototype grid."""
+    class indices, (n, h/4, w/4) float32 masks on the prototype grid, and the (h, w) float16
+    depth input (``depth_input``) or None for an RGB model."""
 
     image: np.ndarray
     boxes: np.ndarray
     classes: np.ndarray
     masks: np.ndarray
+    depth: np.ndarray | None
 
 
-def load_coco(folder: Path, split: str, input_hw: tuple[int, int]) -> tuple[list[Example], list[str]]:
-    """The images of ``folder/annotations/instances_SPLIT.json`` letterboxed to ``input_hw``,
-    and the class names in category-id order.
+def load_coco(folder: Path, split: str, input_hw: tuple[int, int],
+              with_depth: bool) -> tuple[list[Example], list[str]]:
+    """The images of ``folder/annotations/instances_SPLIT.json`` letterboxed to ``input_hw``
+    (with their depth images ``folder/depth/SPLIT/`` if ``with_depth``), and the class names in
+    category-id order.
 
     Raises:
-        InputError: the annotation file is missing or not a COCO set of ``dataset export``.
+        InputError: the annotation file is missing or not a COCO set of ``dataset export``, or
+            an image or depth image cannot be read.
     """
     path = folder / "annotations" / f"instances_{split}.json"
     if not path.is_file():
@@ -75,6 +82,10 @@ def load_coco(folder: Path, split: str, input_hw: tuple[int, int]) -> tuple[list
         if color is None:
             raise InputError(folder, f"cannot read image images/{split}/{image['file_name']}")
         tensor, place = letterbox(cv2.cvtColor(color, cv2.COLOR_BGR2RGB), input_hw)
+        depth = None
+        if with_depth:  # where dataset export writes it, millimetres
+            depth = depth_input(read_depth(folder / "depth" / split / image["file_name"], 1000.0), place,
+                                input_hw).astype(np.float16)
         items = by_image[image["id"]]
         boxes = np.array([[x, y, x + w, y + h] for x, y, w, h in (item["bbox"] for item in items)],
                          dtype=np.float32).reshape(-1, 4) * place.scale + [place.left, place.top] * 2
@@ -83,7 +94,8 @@ def load_coco(folder: Path, split: str, input_hw: tuple[int, int]) -> tuple[list
             rle = coco_mask.frPyObjects(item["segmentation"], image["height"], image["width"])
             masks[k] = _grid_mask(coco_mask.decode(rle).astype(np.float32), place, input_hw)
         examples.append(Example((tensor[0].transpose(1, 2, 0) * 255).round().astype(np.uint8), boxes,
-                                np.array([ids[item["category_id"]] for item in items], dtype=np.int64), masks))
+                                np.array([ids[item["category_id"]] for item in items], dtype=np.int64), masks,
+                                depth))
     return examples, names
 
 
@@ -177,13 +189,16 @@ def _box_masks(boxes: np.ndarray, height: int, width: int) -> np.ndarray:
     return (inside_y[:, :, None] & inside_x[:, None, :]).astype(np.float32)
 
 
-def augment(image: np.ndarray, rng: np.random.Generator, flip: bool) -> np.ndarray:
-    """(3, h, w) float32 of an example's image: mirrored, with brightness and contrast jitter."""
-    pixels = image[:, ::-1] if flip else image
+def augment(example: Example, rng: np.random.Generator, flip: bool) -> np.ndarray:
+    """(3, h, w) float32 of an example's image, mirrored, with brightness and contrast jitter;
+    (4, h, w) with its depth input (mirrored alike) as the fourth channel where it has one."""
+    pixels = example.image[:, ::-1] if flip else example.image
     gain, offset = rng.uniform(0.75, 1.25), rng.uniform(-0.08, 0.08)
     mean = pixels.mean() / 255.0
-    out = (pixels.astype(np.float32) / 255.0 - mean) * gain + mean + offset
-    return np.ascontiguousarray(out.clip(0.0, 1.0).transpose(2, 0, 1), dtype=np.float32)
+    out = ((pixels.astype(np.float32) / 255.0 - mean) * gain + mean + offset).clip(0.0, 1.0).transpose(2, 0, 1)
+    if example.depth is not None:
+        out = np.concatenate([out, (example.depth[:, ::-1] if flip else example.depth)[None]])
+    return np.ascontiguousarray(out, dtype=np.float32)
 
 
 def train(data: list[Path], config: TrainConfig, log: Callable[[str], None] = print,
@@ -212,7 +227,7 @@ def train(data: list[Path], config: TrainConfig, log: Callable[[str], None] = pr
     names: list[str] = []
     for folder in data:
         for split in ("train", "val"):  # the unseen scenes are eval-detector's
-            found, found_names = load_coco(folder, split, input_hw)
+            found, found_names = load_coco(folder, split, input_hw, config.inputs == "rgbd")
             if names and found_names != names:
                 raise InputError(folder, f"its classes ({', '.join(found_names)}) are not those of "
                                          f"{data[0]} ({', '.join(names)})")
@@ -220,7 +235,8 @@ def train(data: list[Path], config: TrainConfig, log: Callable[[str], None] = pr
     if not examples:
         raise InputError(data[0], "the data set has no images")
     # Channels-last runs the CPU's convolutions about twice as fast here (oneDNN's layout).
-    net = CenterMaskNet(len(names), config.coefficients, config.width).to(memory_format=torch.channels_last)
+    net = CenterMaskNet(len(names), config.coefficients, config.width, 4 if config.inputs == "rgbd" else 3).to(
+        memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     steps_per_epoch = math.ceil(len(examples) / config.batch)
     total = config.epochs * steps_per_epoch if max_steps is None else max_steps
@@ -234,7 +250,7 @@ def train(data: list[Path], config: TrainConfig, log: Callable[[str], None] = pr
         for first in range(0, len(order), config.batch):
             chosen = [examples[k] for k in order[first:first + config.batch]]
             flips = rng.random(len(chosen)) < 0.5
-            images = torch.from_numpy(np.stack([augment(e.image, rng, f) for e, f in zip(chosen, flips)])).to(
+            images = torch.from_numpy(np.stack([augment(e, rng, f) for e, f in zip(chosen, flips)])).to(
                 memory_format=torch.channels_last)
             batch = [targets(e, len(names), bool(f)) for e, f in zip(chosen, flips)]
             parts = losses(net(images), batch)
@@ -262,21 +278,24 @@ def train(data: list[Path], config: TrainConfig, log: Callable[[str], None] = pr
 
 
 def export_onnx(net: CenterMaskNet, names: list[str], recipe: dict, out: Path) -> None:
-    """Writes ``net`` with its peak filter to ``out`` (opset 17): input ``image`` (1, 3, H, W),
-    outputs ``peaks``, ``boxes``, ``coefficients``, ``prototypes``; metadata ``names`` (a list
-    literal, as ``onnx:PATH`` reads it), ``recipe`` (JSON) and ``producer`` notes."""
+    """Writes ``net`` with its peak filter to ``out`` (opset 17): inputs ``image`` (1, 3, H, W)
+    and, for an RGB-D network, ``depth`` (1, 1, H, W); outputs ``peaks``, ``boxes``,
+    ``coefficients``, ``prototypes``; metadata ``names`` (a list literal, as ``onnx:PATH``
+    reads it), ``inputs`` (``image`` or ``image,depth``), ``recipe`` (JSON) and ``format``."""
     import onnx
 
     graph = ExportGraph(net).eval()
-    dummy = torch.zeros(1, 3, recipe["input_height"], recipe["input_width"])
+    hw = (recipe["input_height"], recipe["input_width"])
+    inputs = ["image", "depth"] if net.channels == 4 else ["image"]
+    dummies = (torch.zeros(1, 3, *hw), torch.zeros(1, 1, *hw))[:len(inputs)]
     out.parent.mkdir(parents=True, exist_ok=True)
     temporary = out.with_name(out.name + ".tmp")
     with torch.no_grad():
-        torch.onnx.export(graph, (dummy,), str(temporary), input_names=["image"],
+        torch.onnx.export(graph, dummies, str(temporary), input_names=inputs,
                           output_names=["peaks", "boxes", "coefficients", "prototypes"], opset_version=17,
                           dynamo=False)
     model = onnx.load(str(temporary))
-    for key, value in (("names", repr(list(names))), ("recipe", json.dumps(recipe)),
+    for key, value in (("names", repr(list(names))), ("inputs", ",".join(inputs)), ("recipe", json.dumps(recipe)),
                        ("format", "manipercept-centermask-1")):
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
