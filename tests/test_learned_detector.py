@@ -134,8 +134,8 @@ def test_train_detector_trains_a_step_and_exports_a_model_the_detector_runs(tmp_
     assert detector.names == list(CLASSES["tabletop"])
     assert detector.recipe["epochs"] == 1 and detector.recipe["train_images"] == 2 and detector.wants_depth
     assert detector.session.get_modelmeta().custom_metadata_map["inputs"] == "image,depth"
-    color = render_sample("tabletop", 5, 0, DatasetConfig(width=320, height=240)).color
-    for detection in detector.detect_image(color, "image"):
+    sample = render_sample("tabletop", 5, 0, DatasetConfig(width=320, height=240))
+    for detection in detector.detect_image(sample.color, "image", sample.depth):
         assert detection.label in CLASSES["tabletop"] and 0 <= detection.score <= 1
 
 
