@@ -137,6 +137,12 @@ def test_train_detector_trains_a_step_and_exports_a_model_the_detector_runs(tmp_
     sample = render_sample("tabletop", 5, 0, DatasetConfig(width=320, height=240))
     for detection in detector.detect_image(sample.color, "image", sample.depth):
         assert detection.label in CLASSES["tabletop"] and 0 <= detection.score <= 1
+    rgb = tmp_path / "rgb.onnx"  # a colour-only model runs without depth
+    assert main(["train-detector", "--data", str(data), "--out", str(rgb), "--epochs", "1", "--batch", "2",
+                 "--inputs", "rgb"]) == 0
+    colour_only = LearnedDetector(rgb)
+    assert not colour_only.wants_depth and colour_only.recipe["inputs"] == "rgb"
+    assert isinstance(colour_only.detect_image(sample.color, "image"), list)
 
 
 def test_train_detector_without_a_coco_set_is_one_line(tmp_path, capsys):
