@@ -282,7 +282,7 @@ def export_dataset(scenario: str, images: int, fmt: str, out: Path, seed: int = 
         else:
             image_id = index + 1
             coco[split]["images"].append({"id": image_id, "file_name": f"{name}.png", "width": config.width,
-                                          "height": config.height, "depth_file": f"../depth/{split}/{name}.png"})
+                                          "height": config.height, "depth_file": f"depth/{split}/{name}.png"})
             for item in found:
                 x0, y0, x1, y1 = item.box
                 coco[split]["annotations"].append({
