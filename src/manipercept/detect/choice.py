@@ -8,6 +8,9 @@ from manipercept.detect.base import Detector
 from manipercept.errors import InputError
 
 DETECTOR_NAMES = ("geometric", "learned", "learned:PATH", "onnx:PATH")
+# The built-in model of the conveyor-stereo cubes (class ``cube``; docs/detectors.md, "The
+# conveyor model"); the tabletop one is ``detect/learned.py: BUILTIN_MODEL``.
+CONVEYOR_MODEL = Path(__file__).parent / "models" / "conveyor.onnx"
 
 
 def make_detector(name: str, classes: str | Path | None = None) -> Detector:

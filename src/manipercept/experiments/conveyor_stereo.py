@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Annotated
+from typing import Annotated, Literal
 
 import cv2
 import numpy as np
@@ -23,6 +23,8 @@ from manipercept.core.config import SEED, ConfigRule, Range
 from manipercept.core.records import OrientedBox
 from manipercept.core.se3 import apply, invert, make_T, rotation_angle
 from manipercept.core.stats import summary
+from manipercept.detect.choice import CONVEYOR_MODEL
+from manipercept.detect.learned import LearnedDetector
 from manipercept.detect.oracle import OracleConfig, OracleDetector
 from manipercept.eval.metrics import per_axis_error, rmse
 from manipercept.eval.report import Headline, Report, Target
@@ -49,6 +51,9 @@ METHOD_NAMES = {"dense": "region SGBM + cube centroid (ours)", "feature": "Algor
 class ConveyorStereoConfig:
     """Attributes:
     scene: the cell (belt, cubes, rig, arm, bins).
+    detector: where the cube's box and mask come from: "oracle" (the truth, with the errors of
+        ``oracle``) or "learned" (the built-in conveyor model, ``detect/choice.py:
+        CONVEYOR_MODEL``), both on the rectified left image.
     oracle: the oracle detector's errors (boxes and masks from the truth).
     pipeline: position methods.
     board: the calibration checkerboard (squares).
@@ -58,6 +63,7 @@ class ConveyorStereoConfig:
     """
 
     scene: ConveyorStereoSceneConfig = field(default_factory=ConveyorStereoSceneConfig)
+    detector: Literal["oracle", "learned"] = "oracle"
     oracle: OracleConfig = field(default_factory=OracleConfig)
     # The cell's drawing: the belt 0.5 m below the cameras, cubes up to 50 mm, so surfaces lie
     # 0.45-0.5 m away; 5-10 cm of margin each side (change it with scene.rig.camera_height).
@@ -159,15 +165,24 @@ class ConveyorStereoExperiment(Experiment):
             truth_left = apply(T_left_world_true, world.centroid_world(cube.body_id))
             current: dict[str, np.ndarray] = {}
             oracle = OracleDetector(lambda _: (current["mask"], {cube.body_id: "cube"}), detector_rng, config.oracle)
+            learned = LearnedDetector(CONVEYOR_MODEL) if config.detector == "learned" else None
             result, captures = None, 0
+            detector_ms: list[float] = []
             while (result is None or not result.workpieces) and captures < config.max_captures:
                 capture = cell.capture(sensor_rng)
                 captures += 1
-                assert capture.instance_mask_left is not None  # captured with segmentation
-                # The detector sees the rectified image: its truth is the rectified instance mask.
-                cube_pixels = pipeline.rectifier.rectify_mask(capture.instance_mask_left == cube.body_id)
-                current["mask"] = np.where(cube_pixels, cube.body_id, -1)
-                detections = oracle.detect(capture.frame)
+                if learned is None:
+                    assert capture.instance_mask_left is not None  # captured with segmentation
+                    # The detector sees the rectified image: its truth is the rectified instance mask.
+                    cube_pixels = pipeline.rectifier.rectify_mask(capture.instance_mask_left == cube.body_id)
+                    current["mask"] = np.where(cube_pixels, cube.body_id, -1)
+                    detections = oracle.detect(capture.frame)
+                else:
+                    start = time.perf_counter()
+                    rectified = pipeline.rectifier.rectify_left_window(
+                        capture.frame.left, (0, 0, *pipeline.rectifier.calibration.image_size))
+                    detections = learned.detect_image(rectified, "rectified left image")
+                    detector_ms.append((time.perf_counter() - start) * 1e3)
                 result = pipeline.process(capture.frame, detections)
             assert result is not None, "max_captures must be at least 1"
             estimates = result.workpieces
@@ -177,7 +192,8 @@ class ConveyorStereoExperiment(Experiment):
                 _record(recorder, world, cube, calibration.T_world_left, pipeline.rectifier, capture.frame, best,
                         estimates)
             row = {"stopped": stopped, "captures": captures, "class_true": cube.cube_class, "edge": cube.edge,
-                   "truth_left": truth_left.tolist(), "rectify_ms": result.rectify_ms, "methods": {}}
+                   "truth_left": truth_left.tolist(), "rectify_ms": result.rectify_ms, "detector": config.detector,
+                   "detector_ms": detector_ms, "methods": {}}
             for method in config.pipeline.methods:
                 position = None if best is None else best.positions[method]
                 row["methods"][method] = {
@@ -224,6 +240,8 @@ class ConveyorStereoExperiment(Experiment):
         cycles = [p["cycle_s"] for p in picks if p["success"]]
         metrics["cycle_time_s_mean"] = float(np.mean(cycles)) if cycles else float("nan")
         metrics["class_accuracy"] = float(np.mean([e["class_estimated"] == e["class_true"] for e in episodes]))
+        if episodes[0].get("detector") == "learned":  # rectifying the whole left image included
+            metrics["detector_time_ms_median"] = float(np.median([ms for e in episodes for ms in e["detector_ms"]]))
         return metrics
 
     def headline(self, metrics: dict[str, float]) -> list[Headline]:
@@ -239,6 +257,8 @@ class ConveyorStereoExperiment(Experiment):
             ("pick_success_rate", Target(">=", 0.99), "[paper: 100/100]"),
             ("cycle_time_s_mean", Target("<=", 15, "s"), "simulated  [paper: 221 s]"),
             ("class_accuracy", None, "bins chosen by colour"),
+            *([("detector_time_ms_median", None, "learned detector per capture, with rectifying the left image")]
+              if "detector_time_ms_median" in metrics else []),
             ("episodes", None, ""),
         ]
 
