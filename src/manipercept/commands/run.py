@@ -45,8 +45,8 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     demo.add_argument("--overwrite", action="store_true", help="replace an earlier run in DIR/SCENARIO")
     demo.add_argument("--detector", metavar="NAME",
                       help="where the boxes come from in the scenarios that offer it (tabletop: oracle, "
-                           "geometric or learned; the other scenarios of the tour keep the oracle); a named scenario "
-                           "must offer it")
+                           "geometric or learned; conveyor-stereo: oracle or learned; the other scenarios of the tour "
+                           "keep the oracle); a named scenario must offer it")
     demo.set_defaults(command=cmd_demo)
 
     evaluate = commands.add_parser(
@@ -71,8 +71,9 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     existing.add_argument("--resume", action="store_true",
                           help="continue the run in --out: keep its finished episodes, run the others")
     evaluate.add_argument("--detector", metavar="NAME",
-                          help="where the boxes come from, for scenarios that offer a choice (tabletop: oracle or "
-                               "geometric); the same as --set detector=NAME")
+                          help="where the boxes come from, for scenarios that offer a choice (tabletop: oracle, "
+                               "geometric or learned; conveyor-stereo: oracle or learned); the same as --set "
+                               "detector=NAME")
     evaluate.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                           help="override a config field, e.g. --set scene.views=2 (repeatable; --print-config "
                                "shows the fields)")
