@@ -218,6 +218,21 @@ def mesh_centroid(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return ((a + b + c) / 4.0 * volumes[:, None]).sum(axis=0) / volumes.sum()
 
 
+def convex_hull_mesh(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The convex hull of (N, 3) ``points``: (V, 3) vertices centred on its volumetric centroid
+    and (F, 3) int64 triangles, counter-clockwise seen from outside."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(points)
+    used, faces = np.unique(hull.simplices, return_inverse=True)
+    faces = faces.reshape(-1, 3).astype(np.int64)
+    vertices = points[used]
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), hull.equations[:, :3]) < 0
+    faces[inward] = faces[inward][:, ::-1]
+    return vertices - mesh_centroid(vertices, faces), faces
+
+
 def _obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
     """Wavefront OBJ of a triangle mesh with one normal per face (flat shading)."""
     a, b, c = (vertices[faces[:, k]] for k in range(3))

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Annotated
 
 import numpy as np
-from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from manipercept.core.camera import CameraIntrinsics
@@ -25,7 +24,7 @@ from manipercept.core.se3 import look_at, make_T
 from manipercept.sim.camera import LightingConfig, RGBDCamera, SimCapture
 from manipercept.sim.noise import DepthNoiseConfig, ImageNoiseConfig
 from manipercept.sim.scenarios.background import add_background
-from manipercept.sim.world import World, mesh_centroid
+from manipercept.sim.world import World, convex_hull_mesh
 
 TABLE_TOP_Z = 0.4  # a table standing on the ground plane
 
@@ -193,14 +192,7 @@ def irregular_mesh(rng: np.random.Generator, dims: np.ndarray, points: int = 24)
     # A flat base, as most things on a table have: a hull of random points alone rocks and rolls.
     base = -0.2 * dims[2]
     cloud[:, 2] = np.maximum(cloud[:, 2], base)
-    hull = ConvexHull(cloud)
-    used, faces = np.unique(hull.simplices, return_inverse=True)
-    faces = faces.reshape(-1, 3)
-    vertices = cloud[used]
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), hull.equations[:, :3]) < 0
-    faces[inward] = faces[inward][:, ::-1]
-    return vertices - mesh_centroid(vertices, faces), faces
+    return convex_hull_mesh(cloud)
 
 
 def _place_in_contact(world: World, rng: np.random.Generator, body: int, neighbour: int, others: list[int],

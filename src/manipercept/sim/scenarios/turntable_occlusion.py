@@ -41,7 +41,6 @@ from typing import Annotated
 import cv2
 import numpy as np
 from scipy.ndimage import map_coordinates
-from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from manipercept.calibrate.chessboard import StereoCalibration
@@ -54,7 +53,7 @@ from manipercept.errors import InputError
 from manipercept.sim.camera import LightingConfig, RGBDCamera
 from manipercept.sim.noise import ImageNoiseConfig, apply_image_noise
 from manipercept.sim.stereo import ProjectorConfig, dot_pattern, projector_light
-from manipercept.sim.world import World, mesh_centroid
+from manipercept.sim.world import World, convex_hull_mesh, mesh_centroid
 
 # The paper's pre-defined relative moves (Section 3.4): (Euler x, y, z in degrees, t in mm).
 PAPER_MOVES: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
@@ -213,14 +212,7 @@ class TurntableEpisode:
 # -- meshes ---------------------------------------------------------------------------------
 def hull_mesh(points: np.ndarray) -> Mesh:
     """The convex hull of ``points`` as an outward-oriented mesh centred on its centroid."""
-    hull = ConvexHull(points)
-    used, faces = np.unique(hull.simplices, return_inverse=True)
-    faces = faces.reshape(-1, 3)
-    vertices = points[used]
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), hull.equations[:, :3]) < 0
-    faces[inward] = faces[inward][:, ::-1]
-    return Mesh(vertices - mesh_centroid(vertices, faces), faces.astype(np.int64))
+    return Mesh(*convex_hull_mesh(points))
 
 
 def _prism(sides: int, radius: float, height: float) -> np.ndarray:
