@@ -52,6 +52,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -105,8 +106,7 @@ def cmd_bin_scan(args: argparse.Namespace) -> int:
         clouds = sorted(path for path in args.cloud.iterdir() if path.suffix.lower() in CLOUD_SUFFIXES)
         if not clouds:
             raise InputError(args.cloud, "holds no .ply or .pcd scan")
-        stems = [path.stem for path in clouds]
-        twice = next((stem for stem in stems if stems.count(stem) > 1), None)
+        twice = next((stem for stem, count in Counter(path.stem for path in clouds).items() if count > 1), None)
         if twice is not None:
             raise InputError(args.cloud, f"holds two scans named {twice!r} (their POSES would share {twice}.json)")
         if args.image is not None:
